@@ -1,0 +1,215 @@
+#!/usr/bin/env bash
+# Lunar Lab build driver. Every step is idempotent: a second run checks what is in place and says so.
+#
+#   ./build.sh setup          make this machine able to build for wasm32 (toolchain, wasm-bindgen, wasm-pack)
+#   ./build.sh build          the wasm module for the page, into www/pkg
+#   ./build.sh serve [PORT]   setup + build, then serve www/ on http://127.0.0.1:PORT (default 8080)
+#   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
+#   ./build.sh bench [--peers] performance figures (with --peers: also Gymnasium in a venv)
+#   ./build.sh pretrain       train and evaluate the pretrained weights in pretrained/
+#
+# Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
+# fresh clone of the repository reuses them instead of compiling them again.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+TOOLS="${LUNAR_TOOLS:-$HOME/.cache/lunar-lab}"
+LOGS="$TOOLS/logs"
+WASM_TARGET=wasm32-unknown-unknown
+mkdir -p "$TOOLS/bin" "$LOGS"
+export PATH="$TOOLS/bin:$PATH"
+
+say() { printf '==> %s\n' "$*"; }
+skip() { printf '    %s (already done)\n' "$*"; }
+die() { printf '\nbuild.sh: %s\n' "$*" >&2; exit 1; }
+
+# Runs a long command with its output in a log; on failure shows the end of the log and names the step.
+logged() {
+    local step="$1"; shift
+    local log="$LOGS/$step.log"
+    local started=$SECONDS
+    if ! "$@" >"$log" 2>&1; then
+        tail -n 25 "$log" >&2
+        die "step '$step' failed (full log: $log)"
+    fi
+    printf '    %s took %ds\n' "$step" $((SECONDS - started))
+}
+
+wasm_bindgen_version() {
+    # The CLI must match the library exactly, so read the version Cargo.lock pinned.
+    awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' "$ROOT/Cargo.lock"
+}
+
+# --- toolchain -----------------------------------------------------------------------------------
+
+# Debian's rustc-web ships without a wasm32 std; we build it once from the matching std source.
+DEBIAN_RUSTLIB=/usr/lib/rustlib
+have_rustup_wasm() {
+    command -v rustup >/dev/null 2>&1 && rustup target list --installed 2>/dev/null | grep -qx "$WASM_TARGET"
+}
+
+setup_toolchain() {
+    # LUNAR_TOOLCHAIN=debian forces the offline route (to test it on a machine where rustup works).
+    if [ "${LUNAR_TOOLCHAIN:-auto}" = debian ]; then
+        setup_debian_toolchain
+        return
+    fi
+    if have_rustup_wasm; then
+        skip "rustup has the $WASM_TARGET target"
+        return
+    fi
+    if command -v rustup >/dev/null 2>&1 && [ ! -e "$TOOLS/rustup-offline" ]; then
+        say "rustup target add $WASM_TARGET"
+        if timeout 120 rustup target add "$WASM_TARGET" >"$LOGS/rustup-target.log" 2>&1; then
+            return
+        fi
+        # Remember that the rustup route is closed here, so later runs go straight to Debian's.
+        touch "$TOOLS/rustup-offline"
+        say "rustup cannot download the target here; using Debian's rustc-web toolchain instead"
+    fi
+    setup_debian_toolchain
+}
+
+setup_debian_toolchain() {
+    local pkgs="rustc-web cargo-web rust-web-src lld-22"
+    # shellcheck disable=SC2086
+    if dpkg -s $pkgs >/dev/null 2>&1; then
+        skip "Debian packages $pkgs"
+    else
+        say "apt-get install $pkgs"
+        command -v apt-get >/dev/null 2>&1 || die "step 'apt-install' failed: no rustup wasm32 target and no apt-get"
+        logged apt-update apt-get update
+        # shellcheck disable=SC2086
+        logged apt-install env DEBIAN_FRONTEND=noninteractive apt-get install -y $pkgs
+    fi
+    use_debian_toolchain
+    local version stamp
+    version="$(/usr/bin/rustc --version)"
+    stamp="$DEBIAN_RUSTLIB/$WASM_TARGET/lib/.lunar-std-built"
+    if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$version" ]; then
+        skip "wasm32 std for $version"
+        return
+    fi
+    say "building the wasm32 std from /usr/lib/rustlib/src/rust (once)"
+    local scratch="$TOOLS/std-build"
+    rm -rf "$scratch"
+    mkdir -p "$scratch/src"
+    printf '[package]\nname = "lunar_std_seed"\nversion = "0.0.0"\nedition = "2021"\n[lib]\npath = "src/lib.rs"\n' >"$scratch/Cargo.toml"
+    : >"$scratch/src/lib.rs"
+    # `test` must be in the list: wasm-bindgen-test's harness links against it.
+    logged wasm-std env -C "$scratch" RUSTC_BOOTSTRAP=1 RUSTFLAGS=-Zforce-unstable-if-unmarked \
+        CARGO_TARGET_DIR="$scratch/target" \
+        cargo build --release --target "$WASM_TARGET" -Zbuild-std=std,panic_abort,panic_unwind,test
+    mkdir -p "$DEBIAN_RUSTLIB/$WASM_TARGET/lib"
+    find "$scratch/target/$WASM_TARGET/release/deps" -name '*.rlib' ! -name 'liblunar_std_seed*' \
+        -exec cp {} "$DEBIAN_RUSTLIB/$WASM_TARGET/lib/" \;
+    printf '%s' "$version" >"$stamp"
+    rm -rf "$scratch"
+}
+
+use_debian_toolchain() {
+    # Debian's compiler must win over rustup's shims, and our tools over both.
+    export PATH="$TOOLS/bin:/usr/bin:$PATH"
+}
+
+select_toolchain() {
+    if { [ "${LUNAR_TOOLCHAIN:-auto}" = debian ] || ! have_rustup_wasm; } && [ -f "$DEBIAN_RUSTLIB/$WASM_TARGET/lib/.lunar-std-built" ]; then
+        use_debian_toolchain
+    fi
+}
+
+setup_tools() {
+    local wbg
+    wbg="$(wasm_bindgen_version)"
+    [ -n "$wbg" ] || die "step 'wasm-bindgen-cli' failed: no wasm-bindgen version in Cargo.lock"
+    if command -v wasm-bindgen >/dev/null 2>&1 && [ "$(wasm-bindgen --version)" = "wasm-bindgen $wbg" ]; then
+        skip "wasm-bindgen-cli $wbg"
+    else
+        say "cargo install wasm-bindgen-cli $wbg (about 10 minutes, once)"
+        logged wasm-bindgen-cli cargo install --root "$TOOLS" wasm-bindgen-cli --version "$wbg"
+    fi
+    if command -v wasm-pack >/dev/null 2>&1; then
+        skip "$(wasm-pack --version)"
+    else
+        say "cargo install wasm-pack (about 10 minutes, once)"
+        logged wasm-pack cargo install --root "$TOOLS" wasm-pack --version 0.15.1
+    fi
+}
+
+setup_browser() {
+    if [ -x /usr/bin/chromium ]; then
+        skip "chromium"
+    else
+        say "apt-get install chromium"
+        logged apt-update-browser apt-get update
+        logged apt-chromium env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium
+    fi
+    if [ -d "$ROOT/tests/e2e/node_modules/playwright-core" ]; then
+        skip "playwright-core"
+    else
+        say "npm ci (playwright-core)"
+        logged npm-e2e npm --prefix "$ROOT/tests/e2e" ci --no-audit --no-fund
+    fi
+}
+
+cmd_setup() {
+    local started=$SECONDS
+    say "setup"
+    setup_toolchain
+    select_toolchain
+    setup_tools
+    printf '    setup finished in %ds\n' $((SECONDS - started))
+}
+
+# --- build, serve, test --------------------------------------------------------------------------
+
+cmd_build() {
+    say "wasm-pack build --target web --release -> www/pkg"
+    logged wasm-pack-build wasm-pack build "$ROOT" --target web --release --out-dir www/pkg --no-typescript
+    ls -l "$ROOT/www/pkg/"*.wasm | awk '{ printf "    %s: %d KiB\n", $NF, $5 / 1024 }'
+}
+
+cmd_serve() {
+    local port="${1:-8080}"
+    cmd_setup
+    cmd_build
+    say "serving www/ on http://127.0.0.1:$port (Ctrl-C stops)"
+    exec python3 "$ROOT/tests/e2e/serve.py" --port "$port" --dir "$ROOT/www"
+}
+
+cmd_test() {
+    cmd_setup
+    local started=$SECONDS
+    say "wasm-pack test --node"
+    (cd "$ROOT" && wasm-pack test --node) || die "step 'wasm-pack test --node' failed"
+    say "cargo test (native)"
+    (cd "$ROOT" && cargo test --release) || die "step 'cargo test' failed"
+    if [ -f "$ROOT/tests/e2e/package.json" ]; then
+        setup_browser
+        cmd_build
+        say "browser tests (headless Chromium)"
+        (cd "$ROOT/tests/e2e" && node --test) || die "step 'browser tests' failed"
+    fi
+    printf '    tests finished in %ds\n' $((SECONDS - started))
+}
+
+cmd_bench() {
+    cmd_setup
+    (cd "$ROOT" && bash tests/bench/run.sh "$@")
+}
+
+cmd_pretrain() {
+    (cd "$ROOT" && cargo run --release --bin lunar -- pretrain "$@")
+}
+
+case "${1:-}" in
+    setup) cmd_setup ;;
+    setup-browser) setup_browser ;;
+    setup-toolchain) setup_toolchain ;;
+    build) cmd_setup; cmd_build ;;
+    serve) shift; cmd_serve "$@" ;;
+    test) cmd_test ;;
+    bench) shift; cmd_bench "$@" ;;
+    pretrain) shift; cmd_pretrain "$@" ;;
+    *) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+esac

@@ -1,0 +1,13 @@
+//! Lunar Lab: Gymnasium's LunarLander-v3 re-made on rapier2d, with reinforcement- and
+//! imitation-learning agents on candle, built once for native and for wasm32.
+//!
+//! Data flows one way: `env` <- `nn` <- `agents` <- (`wasm` facade | `lunar` CLI) <- `www/`.
+
+pub mod agents;
+pub mod demos;
+pub mod env;
+pub mod eval;
+pub mod nn;
+pub mod rng;
+#[cfg(target_arch = "wasm32")]
+pub mod wasm;
