@@ -166,15 +166,43 @@ cmd_setup() {
 cmd_build() {
     say "wasm-pack build --target web --release -> www/pkg"
     logged wasm-pack-build wasm-pack build "$ROOT" --target web --release --out-dir www/pkg --no-typescript
+    # The page fetches weights from its own origin, so the served tree carries a copy of pretrained/.
+    rm -rf "$ROOT/www/pretrained"
+    mkdir -p "$ROOT/www/pretrained"
+    cp "$ROOT/pretrained/"* "$ROOT/www/pretrained/" 2>/dev/null || true
     ls -l "$ROOT/www/pkg/"*.wasm | awk '{ printf "    %s: %d KiB\n", $NF, $5 / 1024 }'
+}
+
+# Static server for www/: loopback only, correct MIME type for .wasm (instantiateStreaming needs it),
+# no caching so a rebuild shows at the next reload.
+serve_www() {
+    local port="$1"
+    command -v python3 >/dev/null 2>&1 || die "step 'serve' failed: python3 is needed to serve the page"
+    cd "$ROOT/www"
+    exec python3 -c '
+import http.server, sys
+class Handler(http.server.SimpleHTTPRequestHandler):
+    extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map,
+                      ".wasm": "application/wasm", ".js": "text/javascript", ".mjs": "text/javascript",
+                      ".safetensors": "application/octet-stream", ".json": "application/json"}
+    def end_headers(self):
+        self.send_header("Cache-Control", "no-store")
+        super().end_headers()
+    def log_message(self, *args):
+        pass
+http.server.ThreadingHTTPServer(("127.0.0.1", int(sys.argv[1])), Handler).serve_forever()
+' "$port"
 }
 
 cmd_serve() {
     local port="${1:-8080}"
-    cmd_setup
-    cmd_build
+    # LUNAR_NO_BUILD=1 serves what is built already (the browser tests start the server that way).
+    if [ "${LUNAR_NO_BUILD:-0}" != 1 ]; then
+        cmd_setup
+        cmd_build
+    fi
     say "serving www/ on http://127.0.0.1:$port (Ctrl-C stops)"
-    exec python3 "$ROOT/tests/e2e/serve.py" --port "$port" --dir "$ROOT/www"
+    serve_www "$port"
 }
 
 cmd_test() {
@@ -183,7 +211,7 @@ cmd_test() {
     say "wasm-pack test --node"
     (cd "$ROOT" && wasm-pack test --node) || die "step 'wasm-pack test --node' failed"
     say "cargo test (native)"
-    (cd "$ROOT" && cargo test --release) || die "step 'cargo test' failed"
+    (cd "$ROOT" && cargo test) || die "step 'cargo test' failed"
     if [ -f "$ROOT/tests/e2e/package.json" ]; then
         setup_browser
         cmd_build
