@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Performance figures for Lunar Lab, called by `./build.sh bench [--peers] [--learning]`.
+#   env throughput (random actions, one thread): native release, wasm under Node, and — with
+#   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
+#   --learning: wall time and env steps for PPO and DQN to reach a mean >= 200 (minutes each).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+TOOLS="${LUNAR_TOOLS:-$HOME/.cache/lunar-lab}"
+peers=0
+learning=0
+for arg in "$@"; do
+    case "$arg" in
+        --peers) peers=1 ;;
+        --learning) learning=1 ;;
+        *) echo "bench: unknown option $arg (known: --peers --learning)" >&2; exit 2 ;;
+    esac
+done
+results="$(mktemp)"
+trap 'rm -f "$results"' EXIT
+
+echo "==> native env throughput (release)"
+cargo run --quiet --release --bin lunar -- bench env --json | tee -a "$results"
+
+echo "==> wasm env throughput (Node, release build)"
+wasm-pack build "$ROOT" --quiet --target nodejs --release --out-dir target/bench-pkg --no-typescript >/dev/null
+node "$ROOT/tests/bench/wasm_env.mjs" "$ROOT/target/bench-pkg" | tee -a "$results"
+
+if [ "$peers" = 1 ]; then
+    echo "==> Gymnasium env throughput (venv in $TOOLS/venv)"
+    if [ ! -x "$TOOLS/venv/bin/python" ] || ! "$TOOLS/venv/bin/python" -c 'import gymnasium, Box2D' 2>/dev/null; then
+        python3 -m venv "$TOOLS/venv"
+        "$TOOLS/venv/bin/pip" install --quiet "gymnasium[box2d]==1.4.0"
+    fi
+    "$TOOLS/venv/bin/python" "$ROOT/tests/bench/gymnasium_env.py" | tee -a "$results"
+fi
+
+if [ "$learning" = 1 ]; then
+    echo "==> learning: PPO and DQN to a mean >= 200"
+    cargo run --quiet --release --bin lunar -- bench learn --json | tee -a "$results"
+fi
+
+echo
+node "$ROOT/tests/bench/summary.mjs" "$results"
