@@ -164,8 +164,11 @@ cmd_setup() {
 # --- build, serve, test --------------------------------------------------------------------------
 
 cmd_build() {
-    say "wasm-pack build --target web --release -> www/pkg"
-    logged wasm-pack-build wasm-pack build "$ROOT" --target web --release --out-dir www/pkg --no-typescript
+    # The browser tests build with --dev: it reuses the dependencies `wasm-pack test` just compiled
+    # (they are at opt-level 3 in the dev profile too), which saves a full release build in CI.
+    local profile="${1:---release}"
+    say "wasm-pack build --target web $profile -> www/pkg"
+    logged wasm-pack-build wasm-pack build "$ROOT" --target web "$profile" --out-dir www/pkg --no-typescript
     # The page fetches weights from its own origin, so the served tree carries a copy of pretrained/.
     rm -rf "$ROOT/www/pretrained"
     mkdir -p "$ROOT/www/pretrained"
@@ -214,7 +217,7 @@ cmd_test() {
     (cd "$ROOT" && cargo test) || die "step 'cargo test' failed"
     if [ -f "$ROOT/tests/e2e/package.json" ]; then
         setup_browser
-        cmd_build
+        cmd_build --dev
         say "browser tests (headless Chromium)"
         (cd "$ROOT/tests/e2e" && node --test) || die "step 'browser tests' failed"
     fi
