@@ -1,0 +1,465 @@
+//! The rapier2d world of one episode: terrain, hull, legs on motorised revolute joints, the contact
+//! listener (game over, leg contact) and Box2D's island-sleep rule ("the lander is not awake").
+//!
+//! Gymnasium builds a fresh Box2D world on every reset so that an episode never depends on the
+//! previous one; [`World::new`] does the same with a fresh set of rapier structures. Within an
+//! episode nothing is allocated per step beyond what rapier keeps in its own reused buffers.
+
+use core::sync::atomic::{AtomicBool, Ordering};
+
+use rapier2d::prelude::*;
+
+use super::terrain::Terrain;
+use super::{
+    FPS, LANDER_POLY, LEG_AWAY, LEG_DOWN, LEG_H, LEG_SPRING_TORQUE, LEG_W, SCALE, VIEWPORT_H,
+    VIEWPORT_W,
+};
+
+/// Box2D's `b2_linearSleepTolerance` (m/s): slower bodies count as resting.
+pub const LINEAR_SLEEP_TOLERANCE: f32 = 0.01;
+/// Box2D's `b2_angularSleepTolerance`: 2 degrees per second.
+pub const ANGULAR_SLEEP_TOLERANCE: f32 = 2.0 / 180.0 * core::f32::consts::PI;
+/// Box2D's `b2_timeToSleep` (s): how long the whole lander must rest before it falls asleep.
+pub const TIME_TO_SLEEP: f32 = 0.5;
+
+/// Box2D's `b2_polygonRadius`: every Box2D polygon and edge carries this skin, so shapes touch
+/// (and contacts begin) 2 × 0.01 apart. Rapier's contact skin reproduces it.
+const POLYGON_SKIN: f32 = 0.01;
+
+/// Solver substeps per 1/50 s step. Box2D runs 180 velocity and 60 position iterations in one
+/// step; rapier's soft-constraint TGS solver converges with far fewer (see the README).
+const SOLVER_SUBSTEPS: usize = 8;
+
+/// Damping factor of the leg motors' velocity constraint. Box2D's motor is a hard velocity
+/// constraint bounded by the maximal torque; a large damping makes rapier's motor just as hard.
+const LEG_MOTOR_DAMPING: f32 = 1.0e4;
+
+/// Collision groups: Box2D's category bits 0x0001 (ground), 0x0010 (hull), 0x0020 (legs), with
+/// hull and legs masked to collide with the ground only.
+const GROUND_GROUP: Group = Group::GROUP_1;
+const HULL_GROUP: Group = Group::GROUP_5;
+const LEG_GROUP: Group = Group::GROUP_6;
+
+/// Gymnasium's contact listener, driven by rapier's collision events.
+///
+/// Flags are atomics only because rapier requires event handlers to be `Sync`; the env steps on
+/// one thread, so relaxed ordering is enough.
+struct ContactListener {
+    hull: ColliderHandle,
+    legs: [ColliderHandle; 2],
+    game_over: AtomicBool,
+    leg_contact: [AtomicBool; 2],
+}
+
+impl EventHandler for ContactListener {
+    fn handle_collision_event(
+        &self,
+        _bodies: &RigidBodySet,
+        _colliders: &ColliderSet,
+        event: CollisionEvent,
+        _contact_pair: Option<&ContactPair>,
+    ) {
+        let involves = |handle: ColliderHandle| {
+            event.collider1() == handle || event.collider2() == handle
+        };
+        // Like Gymnasium's BeginContact/EndContact: the leg flag is a plain boolean, not a
+        // counter, so a leg leaving one terrain edge while still on the next reads "no contact"
+        // until the next Started event. That quirk is kept on purpose.
+        if event.started() && involves(self.hull) {
+            self.game_over.store(true, Ordering::Relaxed);
+        }
+        for (leg, flag) in self.legs.iter().zip(&self.leg_contact) {
+            if involves(*leg) {
+                flag.store(event.started(), Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn handle_contact_force_event(
+        &self,
+        _dt: Real,
+        _bodies: &RigidBodySet,
+        _colliders: &ColliderSet,
+        _contact_pair: &ContactPair,
+        _total_force_magnitude: Real,
+    ) {
+    }
+
+    fn handle_soft_body_tear_event(&self, _soft_bodies: &SoftBodySet, _event: &SoftBodyTearEvent) {}
+}
+
+/// Pose and velocity of one body, in world units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BodyState {
+    /// Body origin (for the hull: the point the spec's formulas call `lander.position`).
+    pub position: [f32; 2],
+    /// Orientation in (-π, π].
+    pub angle: f32,
+    /// Velocity of the centre of mass.
+    pub linvel: [f32; 2],
+    pub angvel: f32,
+}
+
+/// One episode's physics.
+pub struct World {
+    gravity: Vector,
+    params: IntegrationParameters,
+    pipeline: PhysicsPipeline,
+    islands: IslandManager,
+    broad_phase: DefaultBroadPhase,
+    narrow_phase: NarrowPhase,
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    soft_bodies: SoftBodySet,
+    ccd: CCDSolver,
+    hull: RigidBodyHandle,
+    legs: [RigidBodyHandle; 2],
+    listener: ContactListener,
+    /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
+    sleep_time: [f32; 3],
+    asleep: bool,
+    /// The hull angle, unwrapped like Box2D's integrated angle (rapier keeps a unit complex).
+    hull_angle: f64,
+    hull_angle_wrapped: f32,
+}
+
+fn v(x: f64, y: f64) -> Vector {
+    Vector::new(x as f32, y as f32)
+}
+
+/// Angle of a rotation in (-π, π], through `libm` so it is the same natively and in wasm.
+fn angle_of(rotation: &Rotation) -> f32 {
+    libm::atan2f(rotation.sin(), rotation.cos())
+}
+
+impl World {
+    /// Builds the moon, the lander and its legs for `terrain`, exactly where Gymnasium puts them.
+    pub fn new(terrain: &Terrain, gravity: f32) -> World {
+        let w = VIEWPORT_W / SCALE;
+        let h = VIEWPORT_H / SCALE;
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let mut impulse_joints = ImpulseJointSet::new();
+
+        let ground_groups =
+            InteractionGroups::new(GROUND_GROUP, Group::ALL, InteractionTestMode::And);
+        let moon = bodies.insert(RigidBodyBuilder::fixed());
+        // Gymnasium's first moon fixture: the bottom edge with Box2D's default friction 0.2.
+        colliders.insert_with_parent(
+            ColliderBuilder::segment(v(0.0, 0.0), v(w, 0.0))
+                .friction(0.2)
+                .friction_combine_rule(CoefficientCombineRule::GeometricMean)
+                .restitution(0.0)
+                .contact_skin(POLYGON_SKIN)
+                .collision_groups(ground_groups),
+            moon,
+            &mut bodies,
+        );
+        // One collider per terrain edge, as Box2D's one fixture per edge: contact events are
+        // per edge, which keeps the plain-boolean leg-contact quirk of the original.
+        for i in 0..terrain.chunk_x.len() - 1 {
+            let p1 = v(terrain.chunk_x[i], terrain.smooth_y[i]);
+            let p2 = v(terrain.chunk_x[i + 1], terrain.smooth_y[i + 1]);
+            colliders.insert_with_parent(
+                ColliderBuilder::segment(p1, p2)
+                    .friction(0.1)
+                    .friction_combine_rule(CoefficientCombineRule::GeometricMean)
+                    .restitution(0.0)
+                    .contact_skin(POLYGON_SKIN)
+                    .collision_groups(ground_groups),
+                moon,
+                &mut bodies,
+            );
+        }
+
+        let hull = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(v(w / 2.0, h))
+                // The env decides "asleep" itself with Box2D's rule (see `update_sleep`);
+                // rapier's own sleeping would freeze bodies on a different criterion.
+                .can_sleep(false),
+        );
+        let hull_points: Vec<Vector> = LANDER_POLY
+            .iter()
+            .map(|&(x, y)| v(x / SCALE, y / SCALE))
+            .collect();
+        let hull_collider = colliders.insert_with_parent(
+            ColliderBuilder::convex_hull(&hull_points)
+                .expect("the lander polygon is convex")
+                .density(5.0)
+                .friction(0.1)
+                .friction_combine_rule(CoefficientCombineRule::GeometricMean)
+                .restitution(0.0)
+                .contact_skin(POLYGON_SKIN)
+                .collision_groups(InteractionGroups::new(
+                    HULL_GROUP,
+                    GROUND_GROUP,
+                    InteractionTestMode::And,
+                ))
+                .active_events(ActiveEvents::COLLISION_EVENTS),
+            hull,
+            &mut bodies,
+        );
+
+        let mut legs = [hull; 2];
+        let mut leg_colliders = [hull_collider; 2];
+        for (k, side) in [-1.0f64, 1.0].into_iter().enumerate() {
+            let leg = bodies.insert(
+                RigidBodyBuilder::dynamic()
+                    .translation(v(w / 2.0 - side * LEG_AWAY / SCALE, h))
+                    .rotation((side * 0.05) as f32)
+                    .can_sleep(false),
+            );
+            leg_colliders[k] = colliders.insert_with_parent(
+                ColliderBuilder::cuboid((LEG_W / SCALE) as f32, (LEG_H / SCALE) as f32)
+                    .density(1.0)
+                    .friction(0.2)
+                    .friction_combine_rule(CoefficientCombineRule::GeometricMean)
+                    .restitution(0.0)
+                    .contact_skin(POLYGON_SKIN)
+                    .collision_groups(InteractionGroups::new(
+                        LEG_GROUP,
+                        GROUND_GROUP,
+                        InteractionTestMode::And,
+                    ))
+                    .active_events(ActiveEvents::COLLISION_EVENTS),
+                leg,
+                &mut bodies,
+            );
+            // Joint angle = leg angle - hull angle, as in Box2D. The motor drives each leg to
+            // its lowest pose; ground loads push it the other way against 40 units of torque.
+            let limits = if side < 0.0 {
+                [0.9 - 0.5, 0.9]
+            } else {
+                [-0.9, -0.9 + 0.5]
+            };
+            let joint = RevoluteJointBuilder::new()
+                .local_anchor1(Vector::ZERO)
+                .local_anchor2(v(side * LEG_AWAY / SCALE, LEG_DOWN / SCALE))
+                .limits(limits)
+                .motor_velocity((0.3 * side) as f32, LEG_MOTOR_DAMPING)
+                .motor_max_force(LEG_SPRING_TORQUE as f32);
+            impulse_joints.insert(hull, leg, joint, true);
+            legs[k] = leg;
+        }
+
+        let params = IntegrationParameters {
+            dt: (1.0 / FPS) as f32,
+            num_solver_iterations: SOLVER_SUBSTEPS,
+            ..IntegrationParameters::default()
+        };
+
+        World {
+            gravity: Vector::new(0.0, gravity),
+            params,
+            pipeline: PhysicsPipeline::new(),
+            islands: IslandManager::new(),
+            broad_phase: DefaultBroadPhase::new(),
+            narrow_phase: NarrowPhase::new(),
+            bodies,
+            colliders,
+            impulse_joints,
+            multibody_joints: MultibodyJointSet::new(),
+            soft_bodies: SoftBodySet::new(),
+            ccd: CCDSolver::new(),
+            hull,
+            legs,
+            listener: ContactListener {
+                hull: hull_collider,
+                legs: leg_colliders,
+                game_over: AtomicBool::new(false),
+                leg_contact: [AtomicBool::new(false), AtomicBool::new(false)],
+            },
+            sleep_time: [0.0; 3],
+            asleep: false,
+            hull_angle: 0.0,
+            hull_angle_wrapped: 0.0,
+        }
+    }
+
+    /// A force on the hull's centre of mass during the next step only (Box2D clears forces
+    /// after every step; rapier keeps them until reset, which `step` does).
+    pub fn apply_force_to_center(&mut self, force: [f32; 2]) {
+        self.bodies[self.hull].add_force(Vector::new(force[0], force[1]), true);
+    }
+
+    /// A torque on the hull during the next step only.
+    pub fn apply_torque(&mut self, torque: f32) {
+        self.bodies[self.hull].add_torque(torque, true);
+    }
+
+    /// An instantaneous impulse on the hull at a world point.
+    pub fn apply_impulse_at(&mut self, impulse: [f32; 2], point: [f32; 2]) {
+        self.bodies[self.hull].apply_impulse_at_point(
+            Vector::new(impulse[0], impulse[1]),
+            Vector::new(point[0], point[1]),
+            true,
+        );
+    }
+
+    /// Advances the world by 1/50 s, then clears the one-step forces and applies the sleep rule.
+    pub fn step(&mut self) {
+        self.pipeline.step(
+            self.gravity,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &self.listener,
+        );
+        let hull = &mut self.bodies[self.hull];
+        hull.reset_forces(false);
+        hull.reset_torques(false);
+
+        let wrapped = angle_of(hull.rotation());
+        let mut delta = (wrapped - self.hull_angle_wrapped) as f64;
+        if delta > core::f64::consts::PI {
+            delta -= core::f64::consts::TAU;
+        } else if delta < -core::f64::consts::PI {
+            delta += core::f64::consts::TAU;
+        }
+        self.hull_angle += delta;
+        self.hull_angle_wrapped = wrapped;
+
+        self.update_sleep();
+    }
+
+    /// Box2D 2.3's island-sleep rule (`b2Island::Solve`) on the lander's island (hull and legs;
+    /// the static moon is not part of islands): every body's timer grows by dt while it is
+    /// below both tolerances and restarts otherwise; when the smallest timer reaches
+    /// `TIME_TO_SLEEP`, the island sleeps, which Gymnasium reads as "landed".
+    fn update_sleep(&mut self) {
+        let dt = self.params.dt;
+        let mut min_sleep_time = f32::MAX;
+        let handles = [self.hull, self.legs[0], self.legs[1]];
+        for (timer, handle) in self.sleep_time.iter_mut().zip(handles) {
+            let body = &self.bodies[handle];
+            let linvel = body.linvel();
+            let angvel = body.angvel();
+            if angvel * angvel > ANGULAR_SLEEP_TOLERANCE * ANGULAR_SLEEP_TOLERANCE
+                || linvel.dot(linvel) > LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE
+            {
+                *timer = 0.0;
+                min_sleep_time = 0.0;
+            } else {
+                *timer += dt;
+                min_sleep_time = min_sleep_time.min(*timer);
+            }
+        }
+        if min_sleep_time >= TIME_TO_SLEEP {
+            self.asleep = true;
+        }
+    }
+
+    /// Whether the lander's island is still awake (false once it came to rest).
+    pub fn awake(&self) -> bool {
+        !self.asleep
+    }
+
+    /// Whether the hull has touched the ground since the episode began.
+    pub fn game_over(&self) -> bool {
+        self.listener.game_over.load(Ordering::Relaxed)
+    }
+
+    /// Gymnasium's `legs[k].ground_contact`.
+    pub fn leg_contact(&self, k: usize) -> bool {
+        self.listener.leg_contact[k].load(Ordering::Relaxed)
+    }
+
+    /// The hull's body-origin position, unwrapped angle, and velocities.
+    pub fn hull_state(&self) -> (BodyState, f64) {
+        (self.body_state(self.hull), self.hull_angle)
+    }
+
+    fn body_state(&self, handle: RigidBodyHandle) -> BodyState {
+        let body = &self.bodies[handle];
+        let p = body.translation();
+        let lv = body.linvel();
+        BodyState {
+            position: [p.x, p.y],
+            angle: angle_of(body.rotation()),
+            linvel: [lv.x, lv.y],
+            angvel: body.angvel(),
+        }
+    }
+
+    /// The joint angle (leg angle minus hull angle) of leg `k`, in (-π, π].
+    pub fn leg_joint_angle(&self, k: usize) -> f32 {
+        let hull = angle_of(self.bodies[self.hull].rotation());
+        let leg = angle_of(self.bodies[self.legs[k]].rotation());
+        let mut a = leg - hull;
+        if a > core::f32::consts::PI {
+            a -= core::f32::consts::TAU;
+        } else if a < -core::f32::consts::PI {
+            a += core::f32::consts::TAU;
+        }
+        a
+    }
+
+    /// Moves the whole lander rigidly so that the hull has the given state (legs keep their pose
+    /// relative to the hull and get the matching rigid-body velocities). For tests and tools that
+    /// need a precise starting situation; resets the sleep timers.
+    pub fn set_hull_state(&mut self, position: [f32; 2], angle: f32, linvel: [f32; 2], angvel: f32) {
+        let old = *self.bodies[self.hull].position();
+        let new = Pose::new(Vector::new(position[0], position[1]), angle);
+        let delta = new * old.inverse();
+        let linvel = Vector::new(linvel[0], linvel[1]);
+        let new_com = new * self.bodies[self.hull].local_center_of_mass();
+        for handle in [self.hull, self.legs[0], self.legs[1]] {
+            let body = &mut self.bodies[handle];
+            let pose = delta * *body.position();
+            body.set_position(pose, true);
+            // Rigid motion about the hull's centre of mass: v = v_c + ω × r.
+            let r = pose * body.local_center_of_mass() - new_com;
+            body.set_linvel(linvel + Vector::new(-angvel * r.y, angvel * r.x), true);
+            body.set_angvel(angvel, true);
+        }
+        self.hull_angle = angle as f64;
+        self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
+        self.sleep_time = [0.0; 3];
+        self.asleep = false;
+    }
+
+    /// World-space vertices of the hull polygon (in `LANDER_POLY` order).
+    pub fn hull_polygon(&self) -> Vec<[f32; 2]> {
+        let pose = self.bodies[self.hull].position();
+        LANDER_POLY
+            .iter()
+            .map(|&(x, y)| {
+                let p = pose * v(x / SCALE, y / SCALE);
+                [p.x, p.y]
+            })
+            .collect()
+    }
+
+    /// World-space corners of leg `k`'s box (counter-clockwise from bottom-left).
+    pub fn leg_polygon(&self, k: usize) -> Vec<[f32; 2]> {
+        let pose = self.bodies[self.legs[k]].position();
+        let (hx, hy) = (LEG_W / SCALE, LEG_H / SCALE);
+        [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
+            .iter()
+            .map(|&(x, y)| {
+                let p = pose * v(x, y);
+                [p.x, p.y]
+            })
+            .collect()
+    }
+
+    /// Total mass of hull and legs (for tests of the spec's measured figures).
+    pub fn masses(&self) -> [f32; 3] {
+        [
+            self.bodies[self.hull].mass(),
+            self.bodies[self.legs[0]].mass(),
+            self.bodies[self.legs[1]].mass(),
+        ]
+    }
+}
