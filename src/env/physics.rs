@@ -5,7 +5,7 @@
 //! previous one; [`World::new`] does the same with a fresh set of rapier structures. Within an
 //! episode nothing is allocated per step beyond what rapier keeps in its own reused buffers.
 
-use core::sync::atomic::{AtomicBool, Ordering};
+use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use rapier2d::prelude::*;
 
@@ -26,13 +26,32 @@ pub const TIME_TO_SLEEP: f32 = 0.5;
 /// (and contacts begin) 2 × 0.01 apart. Rapier's contact skin reproduces it.
 const POLYGON_SKIN: f32 = 0.01;
 
-/// Solver substeps per 1/50 s step. Box2D runs 180 velocity and 60 position iterations in one
-/// step; rapier's soft-constraint TGS solver converges with far fewer (see the README).
+/// Solver substeps per 1/50 s step, and Gauss-Seidel sweeps per substep. Box2D runs 180
+/// velocity and 60 position iterations in one step; rapier's substepping solver needs far
+/// fewer, but one sweep per substep leaves a resting lander jittering above the sleep
+/// tolerances (see the README for the measurements behind these values).
 const SOLVER_SUBSTEPS: usize = 8;
+const PGS_ITERATIONS: usize = 2;
+
+/// Damping ratio of rapier's soft contacts (see `World::new`).
+const CONTACT_DAMPING_RATIO: f32 = 1.0;
+
+/// Joint angle magnitude of a fully extended leg (its limit on the motor's side).
+const LEG_EXTENDED: f32 = 0.4;
+
+/// Joint angle magnitude the legs start at (see `World::new`).
+const INITIAL_LEG_ANGLE: f32 = 0.546;
+
+// LEG_JOINT_NOTE: the legs weigh 1/68 of the hull. Rapier solves impulse joints before contacts
+// in each pass and its iterative solver barely converges at that mass ratio, so with impulse
+// joints the ground folded the legs as if the 40-unit motors were not there (Box2D needs its
+// 180 velocity iterations for the same reason). A multibody joint solves the legs in reduced
+// coordinates with the articulated inertia of the whole lander, and the motor holds.
 
 /// Damping factor of the leg motors' velocity constraint. Box2D's motor is a hard velocity
-/// constraint bounded by the maximal torque; a large damping makes rapier's motor just as hard.
-const LEG_MOTOR_DAMPING: f32 = 1.0e4;
+/// constraint bounded by the maximal torque. Rapier's velocity motor is soft (its damping acts like a
+/// CFM): at 1e4 it let the legs fold under the lander's weight; 1e7 makes it as hard as Box2D's.
+const LEG_MOTOR_DAMPING: f32 = 1.0e7;
 
 /// Collision groups: Box2D's category bits 0x0001 (ground), 0x0010 (hull), 0x0020 (legs), with
 /// hull and legs masked to collide with the ground only.
@@ -48,7 +67,8 @@ struct ContactListener {
     hull: ColliderHandle,
     legs: [ColliderHandle; 2],
     game_over: AtomicBool,
-    leg_contact: [AtomicBool; 2],
+    /// Number of ground colliders each leg touches.
+    leg_contacts: [AtomicU32; 2],
 }
 
 impl EventHandler for ContactListener {
@@ -62,15 +82,25 @@ impl EventHandler for ContactListener {
         let involves = |handle: ColliderHandle| {
             event.collider1() == handle || event.collider2() == handle
         };
-        // Like Gymnasium's BeginContact/EndContact: the leg flag is a plain boolean, not a
-        // counter, so a leg leaving one terrain edge while still on the next reads "no contact"
-        // until the next Started event. That quirk is kept on purpose.
         if event.started() && involves(self.hull) {
             self.game_over.store(true, Ordering::Relaxed);
         }
-        for (leg, flag) in self.legs.iter().zip(&self.leg_contact) {
+        // Gymnasium's flag is a plain boolean that any EndContact clears, even while the leg
+        // still touches the neighbouring terrain edge. Box2D's contacts persist, so that rarely
+        // matters there; rapier's contacts flicker at the speculative margin while a foot rests
+        // across an edge vertex, and the plain boolean then loses the contact of resting legs
+        // (the heuristic, believing itself airborne, never settles). Counting the touching
+        // edges per leg keeps the flag true exactly while the leg touches the ground.
+        for (leg, count) in self.legs.iter().zip(&self.leg_contacts) {
             if involves(*leg) {
-                flag.store(event.started(), Ordering::Relaxed);
+                if event.started() {
+                    count.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    // Saturating: a Stopped without its Started (never expected) must not wrap.
+                    let _ = count.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |c| {
+                        Some(c.saturating_sub(1))
+                    });
+                }
             }
         }
     }
@@ -116,10 +146,15 @@ pub struct World {
     ccd: CCDSolver,
     hull: RigidBodyHandle,
     legs: [RigidBodyHandle; 2],
+    leg_joints: [MultibodyJointHandle; 2],
     listener: ContactListener,
     /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
     sleep_time: [f32; 3],
     asleep: bool,
+    /// Whether a step has run, so the multibody's Jacobians and mass matrix exist.
+    dynamics_ready: bool,
+    /// Reused workspace for `apply_impulse_at` (no allocation per step).
+    generalized_impulse: rapier2d::na::DVector<Real>,
     /// The hull angle, unwrapped like Box2D's integrated angle (rapier keeps a unit complex).
     hull_angle: f64,
     hull_angle_wrapped: f32,
@@ -141,7 +176,8 @@ impl World {
         let h = VIEWPORT_H / SCALE;
         let mut bodies = RigidBodySet::new();
         let mut colliders = ColliderSet::new();
-        let mut impulse_joints = ImpulseJointSet::new();
+        let mut multibody_joints = MultibodyJointSet::new();
+        let mut leg_joints = [MultibodyJointHandle::invalid(); 2];
 
         let ground_groups =
             InteractionGroups::new(GROUND_GROUP, Group::ALL, InteractionTestMode::And);
@@ -231,9 +267,9 @@ impl World {
             // Joint angle = leg angle - hull angle, as in Box2D. The motor drives each leg to
             // its lowest pose; ground loads push it the other way against 40 units of torque.
             let limits = if side < 0.0 {
-                [0.9 - 0.5, 0.9]
+                [LEG_EXTENDED, 0.9]
             } else {
-                [-0.9, -0.9 + 0.5]
+                [-0.9, -LEG_EXTENDED]
             };
             let joint = RevoluteJointBuilder::new()
                 .local_anchor1(Vector::ZERO)
@@ -241,15 +277,39 @@ impl World {
                 .limits(limits)
                 .motor_velocity((0.3 * side) as f32, LEG_MOTOR_DAMPING)
                 .motor_max_force(LEG_SPRING_TORQUE as f32);
-            impulse_joints.insert(hull, leg, joint, true);
+            // A multibody (reduced-coordinate) joint, not an impulse joint: see LEG_JOINT_NOTE.
+            leg_joints[k] = multibody_joints
+                .insert(hull, leg, joint, true)
+                .expect("hull and legs form a tree");
             legs[k] = leg;
         }
+        // Start the legs at the joint angles Box2D's solver snaps them to during the first step
+        // (±0.54 after reset, measured); the reset's own step then runs the motor from there.
+        {
+            let (multibody, _) = multibody_joints
+                .get_mut(leg_joints[0])
+                .expect("the leg joint was just inserted");
+            let mut displacement = vec![0.0; multibody.ndofs()];
+            for (k, side) in [-1.0f32, 1.0].into_iter().enumerate() {
+                let link = multibody
+                    .links()
+                    .find(|link| link.rigid_body_handle() == legs[k])
+                    .expect("each leg is a link");
+                displacement[link.assembly_id()] = -side * INITIAL_LEG_ANGLE;
+            }
+            multibody.apply_displacements(&displacement);
+        }
 
-        let params = IntegrationParameters {
+        let mut params = IntegrationParameters {
             dt: (1.0 / FPS) as f32,
             num_solver_iterations: SOLVER_SUBSTEPS,
             ..IntegrationParameters::default()
         };
+        // Critically damped contacts (rapier's default ζ = 10 is tuned for piles): with ζ = 10
+        // the lander rocks on its feet for ever and never falls asleep; see the README.
+        params.contact_softness.damping_ratio = CONTACT_DAMPING_RATIO;
+        params.static_contact_softness.damping_ratio = CONTACT_DAMPING_RATIO;
+        params.num_internal_pgs_iterations = PGS_ITERATIONS;
 
         World {
             gravity: Vector::new(0.0, gravity),
@@ -260,8 +320,9 @@ impl World {
             narrow_phase: NarrowPhase::new(),
             bodies,
             colliders,
-            impulse_joints,
-            multibody_joints: MultibodyJointSet::new(),
+            impulse_joints: ImpulseJointSet::new(),
+            multibody_joints,
+            leg_joints,
             soft_bodies: SoftBodySet::new(),
             ccd: CCDSolver::new(),
             hull,
@@ -270,17 +331,21 @@ impl World {
                 hull: hull_collider,
                 legs: leg_colliders,
                 game_over: AtomicBool::new(false),
-                leg_contact: [AtomicBool::new(false), AtomicBool::new(false)],
+                leg_contacts: [AtomicU32::new(0), AtomicU32::new(0)],
             },
             sleep_time: [0.0; 3],
             asleep: false,
+            dynamics_ready: false,
+            generalized_impulse: rapier2d::na::DVector::zeros(5),
             hull_angle: 0.0,
             hull_angle_wrapped: 0.0,
         }
     }
 
     /// A force on the hull's centre of mass during the next step only (Box2D clears forces
-    /// after every step; rapier keeps them until reset, which `step` does).
+    /// after every step; rapier keeps them until reset, which `step` does). Rapier applies 7/8 of
+    /// a multibody's force in its step and the last 1/8 in the next (see `apply_impulse_at`);
+    /// for the reset push and the slowly varying wind that delay is immaterial.
     pub fn apply_force_to_center(&mut self, force: [f32; 2]) {
         self.bodies[self.hull].add_force(Vector::new(force[0], force[1]), true);
     }
@@ -290,13 +355,40 @@ impl World {
         self.bodies[self.hull].add_torque(torque, true);
     }
 
-    /// An instantaneous impulse on the hull at a world point.
+    /// An instantaneous impulse on the hull at a world point (Box2D's `ApplyLinearImpulse`).
+    ///
+    /// The multibody's generalized velocities are its state, so the impulse is applied there:
+    /// Δq̇ = M⁻¹ Jᵀ (j, r × j), with the hull's body Jacobian J and the articulated mass M, so the
+    /// legs respond as the joints dictate. (A one-step force would not do: rapier builds the
+    /// first substep's multibody accelerations from the previous step's forces, so 1/8 of it
+    /// would arrive a step late.) Before the first step has built M, it falls back to a force.
     pub fn apply_impulse_at(&mut self, impulse: [f32; 2], point: [f32; 2]) {
-        self.bodies[self.hull].apply_impulse_at_point(
-            Vector::new(impulse[0], impulse[1]),
-            Vector::new(point[0], point[1]),
-            true,
-        );
+        let com = self.bodies[self.hull].center_of_mass();
+        let j = Vector::new(impulse[0], impulse[1]);
+        let r = Vector::new(point[0], point[1]) - com;
+        let angular = r.x * j.y - r.y * j.x;
+        if !self.dynamics_ready {
+            let inv_dt = 1.0 / self.params.dt;
+            self.bodies[self.hull].add_force_at_point(j * inv_dt, com + r, true);
+            return;
+        }
+        let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) else {
+            return;
+        };
+        let jacobian = multibody.body_jacobian(0);
+        let ndofs = multibody.ndofs();
+        self.generalized_impulse.resize_vertically_mut(ndofs, 0.0);
+        for c in 0..ndofs {
+            self.generalized_impulse[c] =
+                jacobian[(0, c)] * j.x + jacobian[(1, c)] * j.y + jacobian[(2, c)] * angular;
+        }
+        multibody
+            .inv_augmented_mass()
+            .solve_mut(&mut self.generalized_impulse);
+        let mut velocities = multibody.generalized_velocity_mut();
+        for c in 0..ndofs {
+            velocities[c] += self.generalized_impulse[c];
+        }
     }
 
     /// Advances the world by 1/50 s, then clears the one-step forces and applies the sleep rule.
@@ -316,6 +408,7 @@ impl World {
             &(),
             &self.listener,
         );
+        self.dynamics_ready = true;
         let hull = &mut self.bodies[self.hull];
         hull.reset_forces(false);
         hull.reset_torques(false);
@@ -372,7 +465,7 @@ impl World {
 
     /// Gymnasium's `legs[k].ground_contact`.
     pub fn leg_contact(&self, k: usize) -> bool {
-        self.listener.leg_contact[k].load(Ordering::Relaxed)
+        self.listener.leg_contacts[k].load(Ordering::Relaxed) > 0
     }
 
     /// The hull's body-origin position, unwrapped angle, and velocities.
@@ -405,9 +498,9 @@ impl World {
         a
     }
 
-    /// Moves the whole lander rigidly so that the hull has the given state (legs keep their pose
-    /// relative to the hull and get the matching rigid-body velocities). For tests and tools that
-    /// need a precise starting situation; resets the sleep timers.
+    /// Moves the whole lander so that the hull has the given state, legs fully extended and moving
+    /// rigidly with the hull. For tests and tools that need a precise starting situation; resets
+    /// the sleep timers.
     pub fn set_hull_state(&mut self, position: [f32; 2], angle: f32, linvel: [f32; 2], angvel: f32) {
         let old = *self.bodies[self.hull].position();
         let new = Pose::new(Vector::new(position[0], position[1]), angle);
@@ -422,6 +515,23 @@ impl World {
             let r = pose * body.local_center_of_mass() - new_com;
             body.set_linvel(linvel + Vector::new(-angvel * r.y, angvel * r.x), true);
             body.set_angvel(angvel, true);
+        }
+        // The multibody's generalized velocities are the real state (rigid-body velocities are
+        // derived from them each step): root dofs (vx, vy, ω) first, then the two leg joints.
+        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
+            // Legs fully extended (at their motor-side limits), the pose they rest in.
+            let mut displacement = vec![0.0; multibody.ndofs()];
+            for link in multibody.links().skip(1) {
+                let current = link.joint().coords()[2];
+                let target = if current > 0.0 { LEG_EXTENDED } else { -LEG_EXTENDED };
+                displacement[link.assembly_id()] = target - current;
+            }
+            multibody.apply_displacements(&displacement);
+            let mut velocities = multibody.generalized_velocity_mut();
+            velocities.fill(0.0);
+            velocities[0] = linvel.x;
+            velocities[1] = linvel.y;
+            velocities[2] = angvel;
         }
         self.hull_angle = angle as f64;
         self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
