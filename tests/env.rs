@@ -156,6 +156,48 @@ fn engines_push_the_way_the_spec_says() {
     assert!(right[2] > noop[2] && right[5] < noop[5], "action 3 pushes right and turns CW");
 }
 
+/// The mean velocity change of each engine in free flight equals the spec's impulse over the
+/// lander's mass (a delayed or partial impulse would show here).
+#[wasm_bindgen_test(unsupported = test)]
+fn engine_impulses_have_the_spec_magnitudes() {
+    let mut env = LunarLander::new(discrete()).unwrap();
+    let total_mass: f32 = env.body_masses().iter().sum();
+    let mut mean_delta = |action: u8| {
+        let (mut dvx, mut dvy, mut dw) = (0.0f64, 0.0f64, 0.0f64);
+        let n = 100;
+        for seed in 0..n {
+            env.reset(seed);
+            for _ in 0..30 {
+                env.step(Action::Discrete(0)); // legs settle against their limits
+            }
+            let before = env.obs();
+            let after = env.step(Action::Discrete(action)).obs;
+            dvx += (after[2] - before[2]) as f64 / (W / 2.0 / FPS);
+            dvy += (after[3] - before[3]) as f64 / (H / 2.0 / FPS);
+            dw += (after[5] - before[5]) as f64 / (20.0 / FPS);
+        }
+        (dvx / n as f64, dvy / n as f64, dw / n as f64)
+    };
+    let gravity_dv = -10.0 / FPS;
+    let (_, noop_dvy, _) = mean_delta(0);
+    assert!((noop_dvy - gravity_dv).abs() < 1e-3, "free fall {noop_dvy}");
+    // Main engine, upright: mean vertical impulse 13 × 4/30 on the whole lander.
+    let (_, main_dvy, _) = mean_delta(2);
+    let expected = 13.0 * 4.0 / 30.0 / total_mass as f64;
+    assert!(
+        ((main_dvy - gravity_dv) - expected).abs() < 0.03 * expected,
+        "main engine Δv {} vs {expected}",
+        main_dvy - gravity_dv
+    );
+    // Side engines: lateral impulse 0.6 × 12/30, and the spec's measured turn rate (~0.1 rad/s).
+    let side = 0.6 * 12.0 / 30.0 / total_mass as f64;
+    let (left_dvx, _, left_dw) = mean_delta(1);
+    let (right_dvx, _, right_dw) = mean_delta(3);
+    assert!((left_dvx + side).abs() < 0.05 * side, "left Δvx {left_dvx} vs {}", -side);
+    assert!((right_dvx - side).abs() < 0.05 * side, "right Δvx {right_dvx} vs {side}");
+    assert!((0.08..0.12).contains(&left_dw) && (-0.12..-0.08).contains(&right_dw));
+}
+
 #[wasm_bindgen_test(unsupported = test)]
 fn bodies_have_the_measured_masses() {
     let env = LunarLander::new(discrete()).unwrap();
