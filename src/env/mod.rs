@@ -28,6 +28,7 @@
 mod heuristic;
 mod physics;
 mod render;
+mod soak;
 mod terrain;
 mod vec_env;
 
@@ -36,6 +37,7 @@ use serde::{Deserialize, Serialize};
 use crate::rng::Rng;
 pub use heuristic::heuristic;
 pub use physics::{ANGULAR_SLEEP_TOLERANCE, LINEAR_SLEEP_TOLERANCE, TIME_TO_SLEEP};
+pub use soak::{RandomRun, random_run};
 pub use render::{EngineFiring, Engines, RenderState};
 pub use terrain::{CHUNKS, Terrain};
 pub use vec_env::{EpisodeEnd, VecEnv, VecStep, episode_seed};
