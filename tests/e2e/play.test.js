@@ -1,0 +1,111 @@
+// The page loads cleanly, draws the scene, responds to the keyboard, and keeps human flights as
+// demonstrations that survive a download/upload round trip.
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { join } from 'node:path';
+import { startServer, openPage, screenshot, sleep, ARTIFACTS } from './harness.js';
+
+let server;
+let session;
+
+before(async () => {
+  server = await startServer();
+  session = await openPage(server);
+});
+
+after(async () => {
+  if (session) await session.close();
+  if (server) server.stop();
+});
+
+test('the page loads with no console error and no foreign request', async () => {
+  const { page, errors, foreign } = session;
+  await sleep(500);
+  await screenshot(page, 'play-loaded');
+  assert.deepEqual(errors, []);
+  assert.deepEqual(foreign, []);
+  assert.equal(await page.title(), 'Lunar Lab — land it yourself, then teach a machine');
+});
+
+test('the canvas shows a scene, not a blank rectangle', async () => {
+  const { page } = session;
+  const stats = await page.evaluate(() => {
+    const c = document.getElementById('view');
+    const ctx = c.getContext('2d');
+    const { data } = ctx.getImageData(0, 0, c.width, c.height);
+    const colours = new Set();
+    let lit = 0;
+    const n = data.length / 4;
+    for (let i = 0; i < data.length; i += 4 * 7) {
+      colours.add((data[i] >> 3) << 10 | (data[i + 1] >> 3) << 5 | (data[i + 2] >> 3));
+      if (data[i] + data[i + 1] + data[i + 2] > 300) lit++;
+    }
+    // The hull's purple must be somewhere on screen.
+    let purple = 0;
+    for (let i = 0; i < data.length; i += 4) {
+      if (Math.abs(data[i] - 128) < 6 && Math.abs(data[i + 1] - 102) < 6 && Math.abs(data[i + 2] - 230) < 6) purple++;
+    }
+    return { width: c.width, height: c.height, colours: colours.size, litShare: lit / (n / 7), purple };
+  });
+  assert.ok(stats.width >= 300 && stats.height >= 200, `canvas is ${stats.width}x${stats.height}`);
+  assert.ok(stats.colours > 30, `only ${stats.colours} distinct colours`);
+  assert.ok(stats.litShare > 0.1, `bright terrain covers only ${(stats.litShare * 100).toFixed(1)}%`);
+  assert.ok(stats.purple > 100, `lander hull not visible (${stats.purple} purple pixels)`);
+});
+
+test('holding the up arrow fires the main engine: vertical speed rises', async () => {
+  const { page } = session;
+  await page.evaluate(() => window.lunarLab.flight.reset(7));
+  const before = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
+  await page.keyboard.down('ArrowUp');
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone >= s + 30, before.steps);
+  const during = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
+  await screenshot(page, 'play-main-engine');
+  await page.keyboard.up('ArrowUp');
+  // Gravity alone takes vy down by ~0.025 per step in observation units; the engine nets ~+0.01.
+  assert.ok(during.vy > before.vy + 0.1, `vy went ${before.vy.toFixed(3)} -> ${during.vy.toFixed(3)} over ${during.steps - before.steps} steps`);
+  // And without the engine it falls: the same check must fail when nothing is pressed.
+  const fall0 = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone >= s + 20 || window.lunarLab.flight.outcome, fall0.steps);
+  const fall1 = await page.evaluate(() => window.lunarLab.flight.obs[3]);
+  assert.ok(fall1 < fall0.vy, `without thrust vy should fall: ${fall0.vy} -> ${fall1}`);
+});
+
+test('a human flight appears in the list and survives a download/upload round trip', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos()));
+  await page.evaluate(() => window.lunarLab.flight.reset(3));
+  // A short burst starts the flight; then the lander falls until the episode ends.
+  await page.keyboard.down('ArrowLeft');
+  await sleep(200);
+  await page.keyboard.up('ArrowLeft');
+  await page.waitForFunction(() => document.querySelectorAll('#demo-list li[data-index]').length === 1, null, { timeout: 30000 });
+  const row = await page.textContent('#demo-list li[data-index="0"]');
+  assert.match(row, /human · seed 3/);
+  await screenshot(page, 'play-recorded');
+
+  const [dl] = await Promise.all([page.waitForEvent('download'), page.click('#demos-download')]);
+  const file = join(ARTIFACTS, 'demos-roundtrip.safetensors');
+  await dl.saveAs(file);
+
+  await page.click('#demos-clear');
+  await page.waitForFunction(() => document.getElementById('demo-count').textContent === '0');
+
+  await page.setInputFiles('#demos-upload', file);
+  await page.waitForFunction(() => document.querySelectorAll('#demo-list li[data-index]').length === 1);
+  assert.equal(await page.textContent('#demo-list li[data-index="0"]'), row);
+  assert.deepEqual(errors, []);
+});
+
+test('an upload that is not a demonstrations file is refused and the list is kept', async () => {
+  const { page } = session;
+  const before = await page.textContent('#demo-list');
+  await page.setInputFiles('#demos-upload', { name: 'broken.safetensors', mimeType: 'application/octet-stream', buffer: Buffer.from('this is not safetensors') });
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /broken\.safetensors/);
+  assert.equal(await page.textContent('#demo-list'), before);
+  await screenshot(page, 'play-bad-demos-upload');
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  session.errors.length = 0;
+});

@@ -1,0 +1,312 @@
+// Page wiring: loads the wasm module, connects the canvas, the flight loop, the demonstrations
+// panel, training runs and saved state. Learning and physics happen in wasm; this file moves
+// values between the module, the DOM and the workers.
+
+import init, * as wasm from './pkg/lunar_lab.js';
+import { Renderer } from './render.js';
+import { Flight } from './play.js';
+import { Chart } from './chart.js';
+import { Trainer } from './train.js';
+import { storage } from './storage.js';
+
+const $ = (id) => document.getElementById(id);
+
+// ---- messages ---------------------------------------------------------------------------------
+
+export function notify(text, kind = 'info', ttl = kind === 'error' ? 0 : 5000) {
+  const box = document.createElement('div');
+  box.className = `message ${kind}`;
+  box.setAttribute('data-kind', kind);
+  const span = document.createElement('span');
+  span.textContent = text;
+  const close = document.createElement('button');
+  close.textContent = '×';
+  close.setAttribute('aria-label', 'dismiss');
+  close.onclick = () => box.remove();
+  box.append(span, close);
+  $('messages').append(box);
+  if (ttl) setTimeout(() => box.remove(), ttl);
+  return box;
+}
+
+const errorText = (err) => (err && err.message) || String(err);
+
+export function download(bytes, name) {
+  const url = URL.createObjectURL(new Blob([bytes], { type: 'application/octet-stream' }));
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10000);
+}
+
+export async function readFile(input) {
+  const file = input.files && input.files[0];
+  input.value = '';
+  if (!file) return null;
+  return { name: file.name, bytes: new Uint8Array(await file.arrayBuffer()) };
+}
+
+// ---- demonstrations ---------------------------------------------------------------------------
+
+class DemoPanel {
+  constructor(onChange) {
+    this.demos = new wasm.Demos();
+    this.onChange = onChange;
+    $('demos-download').onclick = () => this.download();
+    $('demos-upload').onchange = (e) => this.upload(e.target);
+    $('demos-clear').onclick = () => {
+      if (this.demos.len() && !confirm(`Drop all ${this.demos.len()} demonstrations?`)) return;
+      this.replace(new wasm.Demos());
+    };
+    this.render();
+  }
+
+  append(episode) {
+    try {
+      this.demos.append({
+        source: episode.source, seed: episode.seed, continuous: episode.continuous,
+        obs: Float32Array.from(episode.obs), actions: episode.actions,
+        rewards: Float32Array.from(episode.rewards), terminated: episode.terminated, truncated: episode.truncated,
+      });
+      this.changed();
+    } catch (err) {
+      notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
+    }
+  }
+
+  replace(demos) {
+    this.demos.free();
+    this.demos = demos;
+    this.changed();
+  }
+
+  changed() {
+    this.render();
+    this.onChange(this);
+  }
+
+  bytes() { return this.demos.to_bytes(); }
+
+  download() {
+    if (!this.demos.len()) { notify('There are no demonstrations to download yet: fly first.'); return; }
+    download(this.bytes(), 'lunar-demos.safetensors');
+  }
+
+  async upload(input) {
+    const file = await readFile(input);
+    if (!file) return;
+    try {
+      // A bad file throws here, before anything replaces the current set.
+      const loaded = wasm.Demos.from_bytes(file.bytes);
+      this.replace(loaded);
+      notify(`Loaded ${loaded.len()} demonstrations from ${file.name}.`, 'ok');
+    } catch (err) {
+      notify(`${file.name} is not a demonstrations file Lunar Lab can read: ${errorText(err)}. Your current demonstrations are unchanged.`, 'error');
+    }
+  }
+
+  render() {
+    const list = $('demo-list');
+    const rows = this.demos.summaries();
+    $('demo-count').textContent = String(rows.length);
+    if (!rows.length) {
+      const li = document.createElement('li');
+      li.className = 'empty';
+      li.textContent = 'No flights yet. Fly the lander (or record the heuristic) and they appear here.';
+      list.replaceChildren(li);
+      return;
+    }
+    list.replaceChildren(...rows.map((r, i) => {
+      const li = document.createElement('li');
+      li.dataset.index = String(i);
+      const idx = document.createElement('span'); idx.className = 'idx'; idx.textContent = `${i + 1}.`;
+      const what = document.createElement('span');
+      what.textContent = `${r.source} · seed ${r.seed} · ${r.len} steps`;
+      const ret = document.createElement('span');
+      ret.className = `ret ${r.ret >= 200 ? 'good' : r.ret < 0 ? 'bad' : ''}`;
+      ret.textContent = r.ret.toFixed(1);
+      const drop = document.createElement('button');
+      drop.className = 'small'; drop.textContent = 'drop'; drop.setAttribute('aria-label', `drop flight ${i + 1}`);
+      drop.onclick = () => { this.demos.remove(i); this.changed(); };
+      li.append(idx, what, ret, drop);
+      return li;
+    }));
+    list.scrollTop = list.scrollHeight;
+  }
+}
+
+// ---- page -------------------------------------------------------------------------------------
+
+function envConfigFromForm() {
+  return {
+    continuous: $('continuous').checked,
+    enable_wind: $('wind').checked,
+    wind_power: Number($('wind-power').value),
+    turbulence_power: Number($('turbulence').value),
+    gravity: Number($('gravity').value),
+  };
+}
+
+async function main() {
+  await init();
+  $('loading').remove();
+
+  const renderer = new Renderer($('view'));
+  let demoPanel;
+  const flight = new Flight({
+    wasm,
+    renderer,
+    hud: $('hud'),
+    outcomeBox: $('outcome'),
+    onEpisode: (episode, pilot) => {
+      if (pilot.kind === 'policy') { pilot.onEpisode && pilot.onEpisode(episode); return; }
+      if (flight.record) demoPanel.append(episode);
+    },
+    onError: (err) => notify(`The simulation stopped: ${errorText(err)}`, 'error'),
+  });
+  flight.onSeed = (seed) => { $('seed').value = String(seed); };
+  flight.configure(envConfigFromForm());
+
+  const persist = new Persistence();
+  demoPanel = new DemoPanel((panel) => persist.saveDemos(panel));
+
+  const chart = new Chart($('chart'), $('chart-legend'));
+  const trainer = new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+
+  // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
+  $('pilot').onchange = () => {
+    const value = $('pilot').value;
+    if (value === 'human' || value === 'heuristic') flight.setPilot({ kind: value });
+    else trainer.fly(value);
+    updateInsight();
+  };
+  $('pause').onclick = () => {
+    flight.paused = !flight.paused;
+    $('pause').textContent = flight.paused ? 'Resume' : 'Pause';
+  };
+  $('restart').onclick = () => flight.reset(Number($('seed').value) >>> 0);
+  $('seed').onchange = () => flight.reset(Number($('seed').value) >>> 0);
+  $('next-seed').onchange = () => { flight.autoNextSeed = $('next-seed').checked; };
+  $('record').onchange = () => { flight.record = $('record').checked; };
+  $('apply-env').onclick = () => {
+    try {
+      flight.configure(envConfigFromForm());
+      trainer.envChanged();
+      notify('Environment settings applied.', 'ok');
+    } catch (err) {
+      notify(`Those environment settings are not valid: ${errorText(err)}`, 'error');
+    }
+  };
+  $('record-heuristic').onclick = () => {
+    try {
+      const before = demoPanel.demos.len();
+      demoPanel.demos.record_heuristic(flight.envConfig, 10, (Number($('seed').value) >>> 0) + 1000);
+      demoPanel.changed();
+      notify(`Recorded ${demoPanel.demos.len() - before} heuristic flights.`, 'ok');
+    } catch (err) {
+      notify(`Recording failed: ${errorText(err)}`, 'error');
+    }
+  };
+
+  const updateInsight = () => {
+    const on = $('show-insight').checked && flight.pilot.kind === 'policy';
+    $('insight').hidden = !on;
+  };
+  $('show-insight').onchange = updateInsight;
+  flight.onStep = () => {
+    if (!$('insight').hidden) trainer.renderInsight($('insight'), flight.obs);
+  };
+
+  flight.start();
+  await persist.restore({ demoPanel, trainer });
+  trainer.setupPretrained($('pretrained'), $('pretrained-score'));
+
+  $('storage-clear').onclick = async () => {
+    if (!confirm('Remove the demonstrations and weights saved in this browser? (What is on screen stays until you reload.)')) return;
+    try {
+      await storage.clear();
+      notify('Saved data removed from this browser.', 'ok');
+    } catch (err) {
+      notify(`Could not clear saved data: ${errorText(err)}`, 'error');
+    }
+    persist.status();
+  };
+
+  // For the browser tests and the curious: read-only handles on the live objects.
+  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, ready: true };
+  document.body.dataset.ready = 'true';
+}
+
+// ---- persistence ------------------------------------------------------------------------------
+
+class Persistence {
+  constructor() { this.reported = false; }
+
+  fail(what, err) {
+    // One message per kind of failure, not one per progress tick.
+    if (this.reported) return;
+    this.reported = true;
+    notify(`Could not save ${what} in this browser: ${errorText(err)}`, 'error');
+  }
+
+  async saveDemos(panel) {
+    try {
+      if (panel.demos.len()) await storage.put('demos', panel.bytes());
+      else await storage.remove('demos');
+      this.status();
+    } catch (err) { this.fail('the demonstrations', err); }
+  }
+
+  async saveRun(id, record) {
+    try { await storage.put(`run:${id}`, record); this.status(); } catch (err) { this.fail('the training run', err); }
+  }
+
+  async removeRun(id) {
+    try { await storage.remove(`run:${id}`); this.status(); } catch (err) { this.fail('the training run', err); }
+  }
+
+  async restore({ demoPanel, trainer }) {
+    try {
+      const bytes = await storage.get('demos');
+      if (bytes) {
+        try {
+          demoPanel.replace(wasm.Demos.from_bytes(bytes));
+        } catch (err) {
+          notify(`The saved demonstrations could not be read (${errorText(err)}); they were left in storage untouched.`, 'error');
+        }
+      }
+      const keys = (await storage.keys()).filter((k) => String(k).startsWith('run:'));
+      for (const key of keys) {
+        const record = await storage.get(key);
+        if (record) trainer.restoreRun(record);
+      }
+      if (bytes || keys.length) notify(`Restored ${demoPanel.demos.len()} demonstrations and ${keys.length} training runs saved in this browser.`, 'ok');
+    } catch (err) {
+      notify(`Saved data could not be read: ${errorText(err)}`, 'error');
+    }
+    this.status();
+  }
+
+  async status() {
+    try {
+      const keys = await storage.keys();
+      const runs = keys.filter((k) => String(k).startsWith('run:')).length;
+      const demos = keys.includes('demos');
+      const est = await storage.estimate();
+      const size = est ? ` · ${(est.usage / 1024).toFixed(0)} KiB used` : '';
+      $('storage-status').textContent = `${demos ? 'demonstrations' : 'no demonstrations'}, ${runs} run${runs === 1 ? '' : 's'} saved${size}`;
+    } catch (err) {
+      $('storage-status').textContent = `storage unavailable: ${errorText(err)}`;
+    }
+  }
+}
+
+main().catch((err) => {
+  const loading = $('loading');
+  if (loading) loading.textContent = `The simulator failed to load: ${errorText(err)}`;
+  notify(`The simulator failed to load: ${errorText(err)}`, 'error');
+  throw err;
+});

@@ -1,0 +1,196 @@
+// Learning curves for several runs on one canvas: episode returns (dots), their moving mean (line),
+// the 200 "solved" line, and the training loss below on a log scale. Our own ~200 lines rather than
+// a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
+// draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
+
+const MEAN_WINDOW = 20;
+const SOLVED = 200;
+
+export const RUN_COLOURS = ['#8a74f0', '#3ccf8e', '#f2a541', '#4cc3ff', '#ff6b9a', '#d4e157', '#b388ff', '#ff8a65'];
+
+export class Chart {
+  constructor(canvas, legend) {
+    this.canvas = canvas;
+    this.legend = legend;
+    this.ctx = canvas.getContext('2d');
+    this.series = new Map();
+    this.pending = false;
+    new ResizeObserver(() => this.requestDraw()).observe(canvas);
+    this.requestDraw();
+  }
+
+  addSeries(id, label, colour) {
+    this.series.set(id, { label, colour, returns: [], means: [], losses: [], sum: [] });
+    this.renderLegend();
+    this.requestDraw();
+  }
+
+  removeSeries(id) {
+    this.series.delete(id);
+    this.renderLegend();
+    this.requestDraw();
+  }
+
+  setLabel(id, label) {
+    const s = this.series.get(id);
+    if (s) { s.label = label; this.renderLegend(); }
+  }
+
+  // returns: [[step, episodeReturn], ...]; losses: [[step, loss], ...]
+  add(id, returns = [], losses = []) {
+    const s = this.series.get(id);
+    if (!s) return;
+    for (const [step, ret] of returns) {
+      if (!Number.isFinite(ret)) continue;
+      s.returns.push([step, ret]);
+      const from = Math.max(0, s.returns.length - MEAN_WINDOW);
+      let total = 0;
+      for (let i = from; i < s.returns.length; i++) total += s.returns[i][1];
+      s.means.push([step, total / (s.returns.length - from)]);
+    }
+    for (const [step, loss] of losses) if (Number.isFinite(loss) && loss > 0) s.losses.push([step, loss]);
+    this.requestDraw();
+  }
+
+  // The latest moving mean of a run, or null before its first episode.
+  latestMean(id) {
+    const s = this.series.get(id);
+    return s && s.means.length ? s.means[s.means.length - 1][1] : null;
+  }
+
+  pointCount() {
+    let n = 0;
+    for (const s of this.series.values()) n += s.returns.length;
+    return n;
+  }
+
+  // Drawing is coalesced to one per animation frame however many progress messages arrive.
+  requestDraw() {
+    if (this.pending) return;
+    this.pending = true;
+    requestAnimationFrame(() => { this.pending = false; this.draw(); });
+  }
+
+  renderLegend() {
+    this.legend.replaceChildren(...[...this.series.values()].map((s) => {
+      const el = document.createElement('span');
+      const sw = document.createElement('span');
+      sw.className = 'swatch';
+      sw.style.background = s.colour;
+      el.append(sw, s.label);
+      return el;
+    }));
+  }
+
+  draw() {
+    const dpr = window.devicePixelRatio || 1;
+    const rect = this.canvas.getBoundingClientRect();
+    const W = Math.max(1, Math.round(rect.width * dpr));
+    const H = Math.max(1, Math.round(rect.height * dpr));
+    if (this.canvas.width !== W || this.canvas.height !== H) { this.canvas.width = W; this.canvas.height = H; }
+    const ctx = this.ctx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, W, H);
+    ctx.scale(dpr, dpr);
+    const w = rect.width, h = rect.height;
+    const left = 52, right = 12, top = 10, gap = 26, bottom = 22;
+    const plotW = Math.max(10, w - left - right);
+    const upperH = Math.max(10, (h - top - gap - bottom) * 0.68);
+    const lowerH = Math.max(10, h - top - gap - bottom - upperH);
+    const upper = { x: left, y: top, w: plotW, h: upperH };
+    const lower = { x: left, y: top + upperH + gap, w: plotW, h: lowerH };
+
+    const all = [...this.series.values()];
+    let maxStep = 1, lo = -300, hi = 300, lossLo = Infinity, lossHi = -Infinity;
+    for (const s of all) {
+      for (const [x, y] of s.returns) { maxStep = Math.max(maxStep, x); lo = Math.min(lo, y); hi = Math.max(hi, y); }
+      for (const [x, l] of s.losses) { maxStep = Math.max(maxStep, x); lossLo = Math.min(lossLo, l); lossHi = Math.max(lossHi, l); }
+    }
+    lo = Math.max(lo, -1000); hi = Math.min(hi, 400);
+    const xOf = (x) => left + (x / maxStep) * plotW;
+    const yOf = (y) => upper.y + upper.h - ((Math.min(Math.max(y, lo), hi) - lo) / (hi - lo)) * upper.h;
+
+    ctx.font = '11px system-ui, sans-serif';
+    ctx.textBaseline = 'middle';
+    // Grid and axis labels for returns.
+    ctx.strokeStyle = '#2b3157';
+    ctx.fillStyle = '#9aa0bd';
+    ctx.lineWidth = 1;
+    for (const tick of niceTicks(lo, hi, 5)) {
+      const y = yOf(tick);
+      ctx.beginPath(); ctx.moveTo(left, y); ctx.lineTo(left + plotW, y); ctx.stroke();
+      ctx.textAlign = 'right';
+      ctx.fillText(String(tick), left - 6, y);
+    }
+    ctx.save();
+    ctx.translate(12, upper.y + upper.h / 2); ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = 'center'; ctx.fillText('episode return', 0, 0);
+    ctx.restore();
+
+    // The "solved" threshold.
+    if (SOLVED >= lo && SOLVED <= hi) {
+      ctx.save();
+      ctx.setLineDash([6, 4]);
+      ctx.strokeStyle = '#3ccf8e';
+      ctx.beginPath(); ctx.moveTo(left, yOf(SOLVED)); ctx.lineTo(left + plotW, yOf(SOLVED)); ctx.stroke();
+      ctx.restore();
+      ctx.fillStyle = '#3ccf8e'; ctx.textAlign = 'left';
+      ctx.fillText('200 = solved', left + 4, yOf(SOLVED) - 8);
+    }
+
+    for (const s of all) {
+      ctx.fillStyle = s.colour + '55';
+      for (const [x, y] of s.returns) ctx.fillRect(xOf(x) - 1.5, yOf(y) - 1.5, 3, 3);
+      line(ctx, s.means, xOf, yOf, s.colour, 2.2);
+    }
+
+    // Loss panel (log scale: losses of different agents differ by orders of magnitude).
+    ctx.strokeStyle = '#2b3157';
+    ctx.strokeRect(lower.x, lower.y, lower.w, lower.h);
+    ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'right';
+    if (lossHi > 0 && Number.isFinite(lossLo)) {
+      const a = Math.log10(lossLo), b = Math.max(Math.log10(lossHi), a + 1e-6);
+      const lyOf = (l) => lower.y + lower.h - ((Math.log10(l) - a) / (b - a)) * lower.h;
+      ctx.fillText(fmt(lossHi), left - 6, lower.y + 4);
+      ctx.fillText(fmt(lossLo), left - 6, lower.y + lower.h - 4);
+      for (const s of all) line(ctx, s.losses, xOf, lyOf, s.colour, 1.2);
+    }
+    ctx.save();
+    ctx.translate(12, lower.y + lower.h / 2); ctx.rotate(-Math.PI / 2);
+    ctx.textAlign = 'center'; ctx.fillText('loss (log)', 0, 0);
+    ctx.restore();
+
+    // Shared x axis: env steps.
+    ctx.textAlign = 'center';
+    for (const tick of niceTicks(0, maxStep, 6)) {
+      ctx.fillText(fmtSteps(tick), xOf(tick), lower.y + lower.h + 12);
+    }
+    if (!all.length || !all.some((s) => s.returns.length)) {
+      ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'center'; ctx.font = '13px system-ui, sans-serif';
+      ctx.fillText('Start a training run: its episode returns appear here.', left + plotW / 2, upper.y + upper.h / 2);
+    }
+  }
+}
+
+function line(ctx, pts, xOf, yOf, colour, width) {
+  if (pts.length < 2) return;
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = width;
+  ctx.beginPath();
+  pts.forEach(([x, y], i) => (i ? ctx.lineTo(xOf(x), yOf(y)) : ctx.moveTo(xOf(x), yOf(y))));
+  ctx.stroke();
+}
+
+function niceTicks(lo, hi, count) {
+  const span = hi - lo;
+  if (!(span > 0)) return [lo];
+  const raw = span / count;
+  const mag = 10 ** Math.floor(Math.log10(raw));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw) || raw;
+  const out = [];
+  for (let t = Math.ceil(lo / step) * step; t <= hi + 1e-9; t += step) out.push(Math.round(t * 1e6) / 1e6);
+  return out;
+}
+
+const fmt = (v) => (v >= 100 || v < 0.01 ? v.toExponential(0) : v.toPrecision(2));
+const fmtSteps = (v) => (v >= 1e6 ? `${v / 1e6}M` : v >= 1e3 ? `${v / 1e3}k` : String(v));

@@ -1,0 +1,224 @@
+// Draws the environment's RenderState on a canvas. Pure drawing: the physics lives in the wasm
+// module; the only state kept here is decorative (stars, exhaust particles), which never feeds back.
+
+const WORLD_W = 20;            // world units across the 600 px Gymnasium viewport (SCALE = 30)
+const WORLD_H = 400 / 30;
+
+const HULL_FILL = 'rgb(128,102,230)';
+const HULL_EDGE = 'rgb(77,77,128)';
+const FLAG = 'rgb(204,204,0)';
+
+export class Renderer {
+  constructor(canvas) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext('2d');
+    this.particles = [];
+    // Fixed star field (seeded so it does not jump on resize); it is scenery, not simulation.
+    let s = 12345;
+    const rand = () => ((s = (s * 1103515245 + 12345) >>> 0) / 4294967296);
+    this.stars = Array.from({ length: 90 }, () => ({ x: rand() * WORLD_W, y: WORLD_H * (0.25 + 0.75 * rand()), r: rand() }));
+    this.resize();
+    new ResizeObserver(() => this.resize()).observe(canvas);
+  }
+
+  // Backing store in device pixels so lines stay crisp on high-DPI screens.
+  resize() {
+    const dpr = window.devicePixelRatio || 1;
+    const rect = this.canvas.getBoundingClientRect();
+    const w = Math.max(1, Math.round(rect.width * dpr));
+    const h = Math.max(1, Math.round(rect.height * dpr));
+    if (this.canvas.width !== w || this.canvas.height !== h) {
+      this.canvas.width = w;
+      this.canvas.height = h;
+    }
+    this.scale = w / WORLD_W;
+    if (this.last) this.draw(this.last, false);
+  }
+
+  toPx([x, y]) { return [x * this.scale, this.canvas.height - y * this.scale]; }
+
+  path(points, close = true) {
+    const ctx = this.ctx;
+    ctx.beginPath();
+    points.forEach((p, i) => {
+      const [px, py] = this.toPx(p);
+      if (i === 0) ctx.moveTo(px, py); else ctx.lineTo(px, py);
+    });
+    if (close) ctx.closePath();
+  }
+
+  // `advance` is false for a redraw of the same frame (resize), so particles do not age twice.
+  draw(raw, advance = true) {
+    const st = readState(raw);
+    this.last = raw;
+    const { ctx, canvas } = this;
+    const sky = ctx.createLinearGradient(0, 0, 0, canvas.height);
+    sky.addColorStop(0, '#05060f');
+    sky.addColorStop(1, '#1a1d3d');
+    ctx.fillStyle = sky;
+    ctx.fillRect(0, 0, canvas.width, canvas.height);
+
+    for (const star of this.stars) {
+      const [px, py] = this.toPx([star.x, star.y]);
+      ctx.fillStyle = `rgba(255,255,255,${0.35 + 0.5 * star.r})`;
+      ctx.fillRect(px, py, 1 + star.r * this.scale * 0.05, 1 + star.r * this.scale * 0.05);
+    }
+
+    // Moon surface: the terrain polyline closed down to the bottom edge.
+    if (st.terrain.length > 1) {
+      const ground = [[st.terrain[0][0], 0], ...st.terrain, [st.terrain[st.terrain.length - 1][0], 0]];
+      this.path(ground);
+      const g = ctx.createLinearGradient(0, this.toPx([0, 4])[1], 0, canvas.height);
+      g.addColorStop(0, '#c9cbd6');
+      g.addColorStop(1, '#6d7085');
+      ctx.fillStyle = g;
+      ctx.fill();
+      this.path(st.terrain, false);
+      ctx.strokeStyle = '#eef0f8';
+      ctx.lineWidth = Math.max(1, this.scale * 0.04);
+      ctx.stroke();
+    }
+
+    // Landing pad: a brighter strip between the flags, then the flags themselves.
+    if (st.flags.length === 2) {
+      const [a, b] = st.flags;
+      this.path([[a.x, a.y], [b.x, b.y]], false);
+      ctx.strokeStyle = 'rgba(242,193,78,.8)';
+      ctx.lineWidth = Math.max(2, this.scale * 0.08);
+      ctx.stroke();
+    }
+    for (const f of st.flags) {
+      this.path([[f.x, f.y], [f.x, f.top]], false);
+      ctx.strokeStyle = '#fff';
+      ctx.lineWidth = Math.max(1, this.scale * 0.035);
+      ctx.stroke();
+      this.path([[f.x, f.top], [f.x, f.top - 10 / 30], [f.x + 25 / 30, f.top - 5 / 30]]);
+      ctx.fillStyle = FLAG;
+      ctx.fill();
+    }
+
+    if (advance) this.emitExhaust(st);
+    this.drawParticles(advance);
+
+    for (const leg of st.legs) this.drawBody(leg);
+    if (st.hull.length) this.drawBody(st.hull);
+    this.drawFlames(st);
+  }
+
+  drawBody(poly) {
+    this.path(poly);
+    this.ctx.fillStyle = HULL_FILL;
+    this.ctx.fill();
+    this.ctx.strokeStyle = HULL_EDGE;
+    this.ctx.lineWidth = Math.max(1, this.scale * 0.05);
+    this.ctx.stroke();
+  }
+
+  // Engine nozzle positions in world units, from the hull's pose.
+  nozzles(st) {
+    const { cx, cy, angle } = st.pose;
+    const tip = [-Math.sin(angle), Math.cos(angle)];      // the hull's "up", counter-clockwise angle
+    const side = [Math.cos(angle), Math.sin(angle)];      // the hull's "right"
+    const at = (along, up) => [cx + side[0] * along + tip[0] * up, cy + side[1] * along + tip[1] * up];
+    return {
+      main: { p: at(0, -10 / 30), dir: [-tip[0], -tip[1]] },
+      left: { p: at(-17 / 30, 7 / 30), dir: [-side[0], -side[1]] },
+      right: { p: at(17 / 30, 7 / 30), dir: [side[0], side[1]] },
+    };
+  }
+
+  drawFlames(st) {
+    const ctx = this.ctx;
+    const n = this.nozzles(st);
+    const flame = (nozzle, power, length) => {
+      if (!(power > 0)) return;
+      const flicker = 0.8 + 0.4 * Math.random();
+      const len = length * power * flicker;
+      const [x, y] = nozzle.p;
+      const [dx, dy] = nozzle.dir;
+      const w = length * 0.28;
+      const tipP = [x + dx * len, y + dy * len];
+      const l = [x - dy * w, y + dx * w];
+      const r = [x + dy * w, y - dx * w];
+      this.path([l, tipP, r]);
+      const [x0, y0] = this.toPx(nozzle.p);
+      const [x1, y1] = this.toPx(tipP);
+      const g = ctx.createLinearGradient(x0, y0, x1, y1);
+      g.addColorStop(0, 'rgba(255,255,220,.95)');
+      g.addColorStop(0.35, 'rgba(255,170,40,.9)');
+      g.addColorStop(1, 'rgba(255,60,0,0)');
+      ctx.fillStyle = g;
+      ctx.fill();
+    };
+    flame(n.main, st.engines.main, 1.1);
+    // Gymnasium's "left engine" (action 1) pushes the craft left: its nozzle is on the right.
+    flame(n.right, st.engines.left, 0.45);
+    flame(n.left, st.engines.right, 0.45);
+  }
+
+  emitExhaust(st) {
+    const n = this.nozzles(st);
+    const spawn = (nozzle, power, count) => {
+      for (let i = 0; i < count * power; i++) {
+        const spread = (Math.random() - 0.5) * 0.6;
+        const [dx, dy] = nozzle.dir;
+        const speed = 4 + Math.random() * 3;
+        this.particles.push({
+          x: nozzle.p[0], y: nozzle.p[1],
+          vx: (dx - dy * spread) * speed * 0.02, vy: (dy + dx * spread) * speed * 0.02,
+          ttl: 1,
+        });
+      }
+    };
+    spawn(n.main, st.engines.main, 3);
+    spawn(n.right, st.engines.left, 1);
+    spawn(n.left, st.engines.right, 1);
+    if (this.particles.length > 600) this.particles.splice(0, this.particles.length - 600);
+  }
+
+  drawParticles(advance) {
+    const ctx = this.ctx;
+    for (const p of this.particles) {
+      if (advance) {
+        p.x += p.vx; p.y += p.vy; p.vy -= 0.002; p.ttl -= 0.04;
+        if (p.y < 0) p.vy = 0;
+      }
+      if (p.ttl <= 0) continue;
+      const [px, py] = this.toPx([p.x, p.y]);
+      const r = Math.max(1, this.scale * 0.06 * (1.5 - p.ttl));
+      ctx.fillStyle = `rgba(255,${Math.round(120 + 120 * p.ttl)},${Math.round(60 * p.ttl)},${p.ttl * 0.7})`;
+      ctx.beginPath();
+      ctx.arc(px, py, r, 0, Math.PI * 2);
+      ctx.fill();
+    }
+    if (advance) this.particles = this.particles.filter((p) => p.ttl > 0);
+  }
+}
+
+// The one place that knows the RenderState's field names (serialised from src/env/render.rs).
+// Points arrive as [x, y] pairs in world units.
+export function readState(rs) {
+  const pt = (p) => (Array.isArray(p) ? [p[0], p[1]] : [p.x, p.y]);
+  const hull = (rs.hull || []).map(pt);
+  const legs = (rs.legs || []).map((leg) => leg.map(pt));
+  const terrain = (rs.terrain || []).map(pt);
+  const flags = (rs.flags || []).map((f) => (Array.isArray(f)
+    ? { x: f[0], y: f[1], top: f[2] }
+    : { x: f.x, y: f.y ?? f.bottom, top: f.top }));
+  const e = rs.engines || {};
+  const engines = { main: +(e.main ?? 0), left: +(e.left ?? 0), right: +(e.right ?? 0) };
+  let pose;
+  if (rs.hull_position && rs.hull_angle !== undefined) {
+    pose = { cx: rs.hull_position[0], cy: rs.hull_position[1], angle: rs.hull_angle };
+  } else if (hull.length >= 4) {
+    // LANDER_POLY's third and fourth vertices are the bottom corners: their mid-point sits
+    // 10 px below the body origin, and their direction gives the hull angle.
+    const [a, b] = [hull[2], hull[3]];
+    const angle = Math.atan2(b[1] - a[1], b[0] - a[0]);
+    const mx = (a[0] + b[0]) / 2, my = (a[1] + b[1]) / 2;
+    pose = { cx: mx - Math.sin(angle) * (10 / 30), cy: my + Math.cos(angle) * (10 / 30), angle };
+  } else {
+    pose = { cx: WORLD_W / 2, cy: WORLD_H, angle: 0 };
+  }
+  return { hull, legs, terrain, flags, engines, pose };
+}

@@ -1,0 +1,519 @@
+// Training runs: the hyperparameter form (generated from each agent's config defaults), one Web
+// Worker per run, progress bars, the shared chart, flying a run's current policy, weights download
+// and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
+
+import { RUN_COLOURS } from './chart.js';
+import { download, readFile } from './app.js';
+
+const $ = (id) => document.getElementById(id);
+const errorText = (err) => (err && err.message) || String(err);
+const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
+
+export class Trainer {
+  constructor({ wasm, chart, flight, notify, demos, envConfig, persist }) {
+    Object.assign(this, { wasm, chart, flight, notify, demos, envConfig, persist });
+    this.runs = new Map();
+    this.nextId = 1;
+    this.flying = null;            // { key, agent } of the policy on the canvas
+    this.kinds = wasm.Agent.kinds();
+    const select = $('agent-kind');
+    select.replaceChildren(...this.kinds.map((k) => new Option(k.label, k.id)));
+    select.onchange = () => this.buildForm();
+    $('hparams-reset').onclick = () => this.buildForm();
+    $('start').onclick = () => this.start();
+    this.buildForm();
+  }
+
+  kind(id) { return this.kinds.find((k) => k.id === id); }
+
+  // ---- hyperparameter form --------------------------------------------------------------------
+
+  buildForm() {
+    const kind = this.kind($('agent-kind').value);
+    $('agent-about').textContent = kind.about;
+    const form = $('hparams');
+    const fields = this.wasm.Agent.config_fields(kind.id);
+    form.replaceChildren(...fields.map((f) => {
+      const row = document.createElement('div');
+      row.className = 'field';
+      row.dataset.name = f.name;
+      const label = document.createElement('label');
+      label.textContent = f.name;
+      label.htmlFor = `hp-${f.name}`;
+      let input;
+      if (typeof f.default === 'boolean') {
+        input = document.createElement('input');
+        input.type = 'checkbox';
+        input.checked = f.default;
+      } else {
+        input = document.createElement('input');
+        input.type = 'text';
+        input.inputMode = typeof f.default === 'number' ? 'decimal' : 'text';
+        input.value = Array.isArray(f.default) ? f.default.join(', ') : String(f.default);
+      }
+      input.id = `hp-${f.name}`;
+      input.name = f.name;
+      input.dataset.kind = Array.isArray(f.default) ? 'list' : typeof f.default;
+      input.oninput = input.onchange = () => this.validateForm();
+      const err = document.createElement('div');
+      err.className = 'error';
+      err.hidden = true;
+      row.append(label, input);
+      if (f.doc) {
+        const doc = document.createElement('div');
+        doc.className = 'doc';
+        doc.textContent = f.doc;
+        row.append(doc);
+      }
+      row.append(err);
+      return row;
+    }));
+    this.validateForm();
+  }
+
+  // Reads the form into a config object; a value that is not even a number is flagged here, the
+  // rest is judged by the agent's own validation in wasm.
+  readForm() {
+    const config = {};
+    const problems = [];
+    for (const input of $('hparams').querySelectorAll('input')) {
+      const name = input.name;
+      switch (input.dataset.kind) {
+        case 'boolean': config[name] = input.checked; break;
+        case 'number': {
+          const text = input.value.trim();
+          const v = text === '' ? NaN : Number(text);
+          if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number`]);
+          config[name] = v;
+          break;
+        }
+        case 'list': {
+          const parts = input.value.split(/[\s,]+/).filter(Boolean).map(Number);
+          if (parts.some((v) => !Number.isInteger(v))) problems.push([name, 'expected whole numbers separated by commas']);
+          config[name] = parts;
+          break;
+        }
+        default: config[name] = input.value;
+      }
+    }
+    return { config, problems };
+  }
+
+  validateForm() {
+    const kind = $('agent-kind').value;
+    const { config, problems } = this.readForm();
+    for (const row of $('hparams').querySelectorAll('.field')) {
+      row.classList.remove('invalid');
+      row.querySelector('.error').hidden = true;
+    }
+    let error = null;
+    if (problems.length) {
+      error = problems;
+    } else {
+      const message = this.wasm.Agent.validate(kind, config);
+      if (message) error = [[this.fieldIn(message), message]];
+    }
+    for (const [name, text] of error || []) {
+      const row = $('hparams').querySelector(`.field[data-name="${CSS.escape(name || '')}"]`);
+      if (row) {
+        row.classList.add('invalid');
+        const box = row.querySelector('.error');
+        box.textContent = text;
+        box.hidden = false;
+      } else {
+        this.notify(`Hyperparameters: ${text}`, 'error');
+      }
+    }
+    if (error) $('hparams-box').open = true;
+    $('start').disabled = !!error;
+    return error ? null : config;
+  }
+
+  // The field a validation message is about: the longest field name it mentions.
+  fieldIn(message) {
+    let best = null;
+    for (const input of $('hparams').querySelectorAll('input')) {
+      if (message.includes(input.name) && (!best || input.name.length > best.length)) best = input.name;
+    }
+    return best;
+  }
+
+  // ---- runs -------------------------------------------------------------------------------------
+
+  start() {
+    const config = this.validateForm();
+    if (!config) return;
+    const kind = this.kind($('agent-kind').value);
+    let demos = null;
+    if (kind.needs_demos) {
+      const panel = this.demos();
+      if (!panel.demos.len()) {
+        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first.`, 'error');
+        return;
+      }
+      demos = panel.bytes();
+    }
+    const id = this.nextId++;
+    const run = new Run(this, {
+      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos,
+      seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
+    });
+    this.runs.set(id, run);
+    run.spawn();
+    return run;
+  }
+
+  restoreRun(record) {
+    const kind = this.kind(record.kindId);
+    if (!kind) return;
+    this.nextId = Math.max(this.nextId, record.id + 1);
+    const run = new Run(this, record);
+    run.restored(record);
+    this.runs.set(record.id, run);
+  }
+
+  envChanged() {
+    // Runs keep the settings they were started with; a policy on the canvas keeps flying.
+  }
+
+  removeRun(run) {
+    this.runs.delete(run.id);
+    this.chart.removeSeries(run.id);
+    this.persist.removeRun(run.id);
+    this.unregisterPilot(`run:${run.id}`);
+  }
+
+  // ---- flying policies --------------------------------------------------------------------------
+
+  registerPilot(key, label) {
+    const select = $('pilot');
+    let option = [...select.options].find((o) => o.value === key);
+    if (!option) { option = new Option(label, key); select.append(option); }
+    option.textContent = label;
+  }
+
+  unregisterPilot(key) {
+    const option = [...$('pilot').options].find((o) => o.value === key);
+    if (option) option.remove();
+    if (this.flying && this.flying.key === key) {
+      this.flying.agent.free();
+      this.flying = null;
+      $('pilot').value = 'human';
+      this.flight.setPilot({ kind: 'human' });
+    }
+  }
+
+  // Builds a main-thread agent from weights bytes and puts it at the controls.
+  flyWeights(key, label, kindId, config, weights, onEpisode) {
+    const agent = kindId
+      ? new this.wasm.Agent(kindId, config, this.flight.envConfig, 0)
+      : this.wasm.Agent.from_weights(weights, this.flight.envConfig);
+    if (kindId) agent.load(weights);
+    if (this.flying) this.flying.agent.free();
+    this.flying = { key, agent, label };
+    this.registerPilot(key, label);
+    $('pilot').value = key;
+    this.flight.setPilot({
+      kind: 'policy', name: label, onEpisode,
+      policy: { act: (obs) => agent.act(obs, true) },
+    });
+  }
+
+  fly(key) {
+    if (key.startsWith('run:')) this.runs.get(Number(key.slice(4)))?.fly();
+    else if (key.startsWith('pretrained:')) this.flyPretrained(key.slice(11));
+  }
+
+  renderInsight(box, obs) {
+    if (!this.flying) { box.hidden = true; return; }
+    let view;
+    try { view = this.flying.agent.policy_view(Float32Array.from(obs)); } catch (err) { box.textContent = errorText(err); return; }
+    const bars = [];
+    const values = view.q_values || view.probs || view.mean || [];
+    const isProb = !!view.probs;
+    const title = view.q_values ? 'Q-values' : view.probs ? 'action probabilities' : 'action mean';
+    const best = values.indexOf(Math.max(...values));
+    const lo = isProb ? 0 : Math.min(0, ...values), hi = isProb ? 1 : Math.max(1e-6, ...values);
+    values.forEach((v, i) => {
+      const frac = Math.max(0, Math.min(1, (v - lo) / (hi - lo || 1)));
+      const label = view.mean ? ['main', 'lateral'][i] : INSIGHT_LABELS[i];
+      bars.push(`<div class="bar${i === best ? ' best' : ''}"><span>${label}</span><span class="track"><span class="fill" style="width:${(frac * 100).toFixed(1)}%"></span></span><span class="num">${v.toFixed(isProb ? 2 : 1)}</span></div>`);
+    });
+    const value = Number.isFinite(view.value) ? `<div class="bar"><span>value</span><span></span><span class="num">${view.value.toFixed(1)}</span></div>` : '';
+    box.innerHTML = `<h3>${this.flying.label}: ${title}</h3>${bars.join('')}${value}`;
+  }
+
+  // ---- pretrained -------------------------------------------------------------------------------
+
+  setupPretrained(container, scoreBox) {
+    this.scoreBox = scoreBox;
+    container.replaceChildren(...this.wasm.Agent.pretrained_names().map((name) => {
+      const b = document.createElement('button');
+      b.type = 'button';
+      b.textContent = name.toUpperCase();
+      b.dataset.agent = name;
+      b.onclick = () => this.flyPretrained(name);
+      return b;
+    }));
+  }
+
+  async flyPretrained(name) {
+    let bytes;
+    try {
+      const res = await fetch(`pretrained/${name}.safetensors`);
+      if (!res.ok) throw new Error(`the server answered ${res.status}`);
+      bytes = new Uint8Array(await res.arrayBuffer());
+    } catch (err) {
+      this.notify(`Pretrained ${name.toUpperCase()} is not available: ${errorText(err)}`, 'error');
+      return;
+    }
+    try {
+      const info = this.wasm.Agent.weights_info(bytes);
+      const returns = [];
+      const recorded = info.score ? `recorded score ${info.score}` : 'no recorded score';
+      this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · flying…`;
+      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, null, null, bytes, (ep) => {
+        returns.push(ep.ret);
+        const mean = returns.reduce((a, b) => a + b, 0) / returns.length;
+        this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · here: last ${ep.ret.toFixed(1)}, mean ${mean.toFixed(1)} over ${returns.length} episode${returns.length === 1 ? '' : 's'}`;
+        this.scoreBox.dataset.lastReturn = String(ep.ret);
+        this.scoreBox.dataset.episodes = String(returns.length);
+      });
+    } catch (err) {
+      this.notify(`Pretrained ${name.toUpperCase()} could not be loaded: ${errorText(err)}`, 'error');
+    }
+  }
+}
+
+// One training run and its card in the panel.
+class Run {
+  constructor(trainer, { id, kindId, label, config, envConfig, demos, seed, colour }) {
+    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, seed, colour });
+    this.state = 'starting';
+    this.progress = null;
+    this.checkpoint = null;        // last weights bytes the worker posted
+    this.curve = { returns: [], losses: [] };
+    this.worker = null;
+    trainer.chart.addSeries(id, label, colour);
+    this.buildCard();
+  }
+
+  get total() { return this.progress ? this.progress.total : 0; }
+
+  spawn(fromCheckpoint = false) {
+    const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+    this.worker = worker;
+    this.spawnedAt = performance.now();
+    this.stepsAtSpawn = this.progress ? this.progress.steps : 0;
+    worker.onmessage = (e) => this.onMessage(e.data);
+    // An uncaught exception in the worker, or a script that fails to load.
+    worker.onerror = (e) => { e.preventDefault(); this.died(e.message || 'the worker failed'); };
+    worker.onmessageerror = () => this.died('the worker sent a message that could not be read');
+    worker.postMessage({
+      type: 'init', kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
+      demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null,
+      stepsDone: fromCheckpoint && this.progress ? this.progress.steps : 0,
+    });
+    this.setState('starting');
+  }
+
+  onMessage(msg) {
+    switch (msg.type) {
+      case 'ready':
+        this.progress = { ...msg.progress, ...(this.progress ? { steps: msg.progress.steps } : {}) };
+        this.worker.postMessage({ type: 'run' });
+        this.setState('training');
+        break;
+      case 'progress': this.onProgress(msg.progress); break;
+      case 'checkpoint':
+      case 'snapshot':
+      case 'done':
+        this.checkpoint = msg.weights;
+        this.onProgress(msg.progress, false);
+        this.save();
+        if (msg.type === 'done') { this.setState('finished'); this.stopWorker(); }
+        if (msg.type === 'snapshot' && this.pendingFly) { this.pendingFly = false; this.flyCheckpoint(); }
+        break;
+      case 'loaded': this.trainer.notify(`${this.label}: uploaded weights loaded.`, 'ok'); break;
+      case 'error':
+        if (msg.fatal) this.died(msg.message);
+        else { this.error = msg.message; this.setState('stopped'); this.trainer.notify(`${this.label} stopped: ${msg.message}. Its last good weights are kept.`, 'error'); }
+        break;
+    }
+  }
+
+  onProgress(p, addPoints = true) {
+    if (!p) return;
+    this.progress = p;
+    if (addPoints) {
+      const returns = (p.episodes || []).map((e) => [e.step, e.ret]);
+      const losses = Number.isFinite(p.loss) ? [[p.steps, p.loss]] : [];
+      this.curve.returns.push(...returns);
+      this.curve.losses.push(...losses);
+      this.trainer.chart.add(this.id, returns, losses);
+    }
+    this.renderStats();
+  }
+
+  died(message) {
+    this.stopWorker();
+    this.error = message;
+    this.setState('crashed');
+    this.trainer.notify(`${this.label}: the training worker died (${message}). Restart continues from its last checkpoint.`, 'error');
+  }
+
+  stopWorker() {
+    if (this.worker) { this.worker.terminate(); this.worker = null; }
+  }
+
+  save() {
+    this.trainer.persist.saveRun(this.id, {
+      id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
+      seed: this.seed, colour: this.colour, weights: this.checkpoint, progress: this.progress, curve: this.curve,
+      demos: this.demos,
+    });
+  }
+
+  restored(record) {
+    this.checkpoint = record.weights;
+    this.progress = record.progress;
+    this.curve = record.curve || { returns: [], losses: [] };
+    this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
+    this.setState(this.progress && this.progress.finished ? 'finished' : 'stopped');
+    this.renderStats();
+  }
+
+  // ---- card -------------------------------------------------------------------------------------
+
+  buildCard() {
+    const card = document.createElement('div');
+    card.className = 'run';
+    card.dataset.run = String(this.id);
+    card.style.setProperty('--c', this.colour);
+    card.innerHTML = `
+      <div class="title"><span class="name"></span><span class="state"></span></div>
+      <progress max="1" value="0"></progress>
+      <div class="stats"></div>
+      <div class="err" hidden></div>
+      <div class="buttons">
+        <button type="button" class="small" data-act="pause">Pause</button>
+        <button type="button" class="small" data-act="stop">Stop</button>
+        <button type="button" class="small" data-act="restart" hidden>Restart from checkpoint</button>
+        <button type="button" class="small" data-act="fly">Fly it</button>
+        <button type="button" class="small" data-act="download">Download weights</button>
+        <label class="button small">Upload weights<input type="file" accept=".safetensors" data-act="upload" hidden></label>
+        <button type="button" class="small danger" data-act="remove">Remove</button>
+      </div>`;
+    card.querySelector('.name').textContent = this.label;
+    const act = (name) => card.querySelector(`[data-act="${name}"]`);
+    act('pause').onclick = () => this.togglePause();
+    act('stop').onclick = () => { if (this.worker) this.worker.postMessage({ type: 'stop' }); };
+    act('restart').onclick = () => this.restart();
+    act('fly').onclick = () => this.fly();
+    act('download').onclick = () => {
+      if (!this.checkpoint) { this.trainer.notify(`${this.label} has no weights yet.`); return; }
+      download(this.checkpoint, `lunar-${this.kindId}-run${this.id}.safetensors`);
+    };
+    act('upload').onchange = (e) => this.upload(e.target);
+    act('remove').onclick = () => { this.stopWorker(); card.remove(); this.trainer.removeRun(this); };
+    this.card = card;
+    $('runs').prepend(card);
+  }
+
+  setState(state) {
+    this.state = state;
+    const el = this.card.querySelector('.state');
+    el.textContent = state;
+    el.classList.toggle('error', state === 'crashed');
+    const alive = !!this.worker && (state === 'training' || state === 'paused' || state === 'starting');
+    const btn = (n) => this.card.querySelector(`[data-act="${n}"]`);
+    btn('pause').disabled = !alive;
+    btn('pause').textContent = state === 'paused' ? 'Resume' : 'Pause';
+    btn('stop').disabled = !alive;
+    btn('restart').hidden = !(state === 'crashed' || state === 'stopped') || !this.checkpoint;
+    const err = this.card.querySelector('.err');
+    err.hidden = !(state === 'crashed' || (state === 'stopped' && this.error));
+    err.textContent = this.error ? `Error: ${this.error}` : '';
+    this.card.dataset.state = state;
+  }
+
+  togglePause() {
+    if (!this.worker) return;
+    if (this.state === 'paused') { this.worker.postMessage({ type: 'run' }); this.setState('training'); }
+    else { this.worker.postMessage({ type: 'pause' }); this.setState('paused'); }
+  }
+
+  restart() {
+    if (!this.checkpoint) return;
+    this.error = null;
+    this.spawn(true);
+  }
+
+  renderStats() {
+    const p = this.progress;
+    if (!p) return;
+    const bar = this.card.querySelector('progress');
+    bar.max = p.total || 1;
+    bar.value = Math.min(p.steps, p.total || 1);
+    const elapsed = (performance.now() - (this.spawnedAt || performance.now())) / 1000;
+    const rate = elapsed > 0.5 ? (p.steps - this.stepsAtSpawn) / elapsed : 0;
+    const left = rate > 0 ? (p.total - p.steps) / rate : NaN;
+    const mean = this.trainer.chart.latestMean(this.id);
+    const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
+    if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
+    if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
+    if (Number.isFinite(p.loss)) parts.push(`loss ${p.loss.toPrecision(3)}`);
+    for (const [k, v] of Object.entries(p.extra || {})) parts.push(`${k} ${Number(v).toPrecision(3)}`);
+    this.card.querySelector('.stats').textContent = parts.join(' · ');
+    if (this.checkpoint) this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);
+  }
+
+  // Flies the newest weights: asks a live worker for a snapshot, else uses the last checkpoint.
+  fly() {
+    if (this.worker && this.state !== 'crashed') {
+      this.pendingFly = true;
+      this.worker.postMessage({ type: 'snapshot' });
+    } else if (this.checkpoint) {
+      this.flyCheckpoint();
+    } else {
+      this.trainer.notify(`${this.label} has no weights yet.`);
+    }
+  }
+
+  flyCheckpoint() {
+    try {
+      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.kindId, this.config, this.checkpoint);
+    } catch (err) {
+      this.trainer.notify(`${this.label}: could not fly these weights: ${errorText(err)}`, 'error');
+    }
+  }
+
+  // Uploaded weights are checked on a scratch agent first; a bad file changes nothing.
+  async upload(input) {
+    const file = await readFile(input);
+    if (!file) return;
+    const { wasm } = this.trainer;
+    let probe;
+    try {
+      probe = new wasm.Agent(this.kindId, this.config, this.envConfig, 0);
+      probe.load(file.bytes);
+    } catch (err) {
+      this.trainer.notify(`${file.name} does not fit ${this.label}: ${errorText(err)}. The run's weights are unchanged.`, 'error');
+      return;
+    } finally {
+      if (probe) probe.free();
+    }
+    this.checkpoint = file.bytes;
+    if (this.worker) this.worker.postMessage({ type: 'load', weights: file.bytes });
+    this.save();
+    this.renderStats();
+    if (this.trainer.flying && this.trainer.flying.key === `run:${this.id}`) this.flyCheckpoint();
+    else this.trainer.notify(`${this.label}: weights from ${file.name} loaded.`, 'ok');
+  }
+}
+
+function formatTime(s) {
+  if (!Number.isFinite(s) || s < 0) return '–';
+  if (s < 90) return `${Math.round(s)} s`;
+  return `${Math.floor(s / 60)} min ${Math.round(s % 60)} s`;
+}

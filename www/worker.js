@@ -1,0 +1,88 @@
+// One training run: its own wasm instance and one agent, trained in bounded chunks (train_for) so
+// that pause / stop / snapshot messages are answered between chunks. Posts progress after every
+// chunk and a checkpoint (weights bytes) every few seconds, from which the page can restart a run
+// whose worker died.
+
+import init, * as wasm from './pkg/lunar_lab.js';
+
+const TARGET_CHUNK_MS = 120;     // long enough to amortise messaging, short enough to stay responsive
+const CHECKPOINT_MS = 2000;
+
+let agent = null;
+let running = false;
+let looping = false;
+let chunk = 256;
+let lastCheckpoint = 0;
+let crashRequested = false;
+
+const post = (msg, transfer) => self.postMessage(msg, transfer || []);
+const message = (err) => (err && err.message) || String(err);
+
+function checkpoint(type = 'checkpoint') {
+  const weights = agent.save();
+  post({ type, weights, progress: agent.progress() }, [weights.buffer]);
+  lastCheckpoint = performance.now();
+}
+
+function loop() {
+  looping = false;
+  // Test hook: an uncaught exception, exactly like a bug in this file would raise.
+  if (crashRequested) throw new Error('worker crashed on request');
+  if (!running || !agent) return;
+  const started = performance.now();
+  let progress;
+  try {
+    progress = agent.train_for(chunk);
+  } catch (err) {
+    running = false;
+    // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
+    // a bad setting) keeps the last good weights, which we hand back.
+    const fatal = err instanceof WebAssembly.RuntimeError;
+    post({ type: 'error', message: message(err), fatal });
+    if (!fatal) { try { checkpoint(); } catch (_) { /* nothing better to offer */ } }
+    return;
+  }
+  const took = performance.now() - started;
+  chunk = Math.max(16, Math.min(65536, Math.round(chunk * (took > 0 ? Math.min(2, TARGET_CHUNK_MS / took) : 2))));
+  post({ type: 'progress', progress });
+  if (progress.finished) {
+    running = false;
+    checkpoint('done');
+    return;
+  }
+  if (performance.now() - lastCheckpoint > CHECKPOINT_MS) checkpoint();
+  schedule();
+}
+
+function schedule() {
+  if (looping) return;
+  looping = true;
+  setTimeout(loop, 0);   // yield to the message queue between chunks
+}
+
+self.onmessage = async (e) => {
+  const msg = e.data;
+  try {
+    switch (msg.type) {
+      case 'init': {
+        await init();
+        agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed);
+        if (msg.demos) agent.set_demos(msg.demos);
+        if (msg.weights) agent.load(msg.weights);
+        if (msg.stepsDone) agent.set_steps_done(msg.stepsDone);
+        lastCheckpoint = performance.now();
+        post({ type: 'ready', progress: agent.progress() });
+        break;
+      }
+      case 'run': running = true; schedule(); break;
+      case 'pause': running = false; checkpoint(); break;
+      case 'stop': running = false; checkpoint('done'); break;
+      case 'snapshot': checkpoint('snapshot'); break;
+      case 'load': agent.load(msg.weights); post({ type: 'loaded' }); break;
+      case 'crash': crashRequested = true; schedule(); break;
+      default: throw new Error(`unknown message ${msg.type}`);
+    }
+  } catch (err) {
+    post({ type: 'error', message: message(err), fatal: msg.type === 'init' || err instanceof WebAssembly.RuntimeError, during: msg.type });
+  }
+};
