@@ -1,1 +1,803 @@
-//! (to be written)
+//! Demonstrations: recorded episodes of a policy (a human at the keyboard, the built-in heuristic,
+//! or a trained agent), the data that Behavioural Cloning, GAIL and GCSL learn from.
+//!
+//! # File format
+//!
+//! A dataset is saved as safetensors bytes, so the page (IndexedDB, downloads), the CLI and a
+//! Python user (`safetensors.numpy.load(open(f, "rb").read())`) all read the same thing. With `N`
+//! steps over `E` episodes, stored episode after episode:
+//!
+//! | tensor           | dtype | shape              | meaning                                                  |
+//! |------------------|-------|--------------------|----------------------------------------------------------|
+//! | `obs`            | F32   | `[N, 8]`           | observation the action was chosen from                   |
+//! | `action`         | I64   | `[N]`              | discrete action 0..=3 (discrete datasets)                |
+//! | `action`         | F32   | `[N, 2]`           | continuous action in [-1, 1] (continuous datasets)       |
+//! | `reward`         | F32   | `[N]`              | environment reward of that step                          |
+//! | `terminated`     | U8    | `[N]`              | 1 on the last step of an episode the env ended           |
+//! | `truncated`      | U8    | `[N]`              | 1 on the last step of an episode cut by the time limit   |
+//! | `episode_start`  | I64   | `[E]`              | index of the episode's first step in the step tensors    |
+//! | `episode_length` | I64   | `[E]`              | number of steps                                          |
+//! | `episode_seed`   | U64   | `[E]`              | the seed its env was reset with                          |
+//! | `episode_return` | F32   | `[E]`              | sum of its rewards                                       |
+//! | `final_obs`      | F32   | `[E, 8]`           | observation after its last action (GCSL's last goal)     |
+//!
+//! The header's metadata (string to string) holds `format` = `"lunar-lab-demos"`, `version` =
+//! `"1"`, `action_space` = `"discrete"` or `"continuous"`, and `episodes`: a JSON array with one
+//! `{"source": "human" | "heuristic" | "agent:<name>", "outcome": "Landed" | "Crashed" |
+//! "OutOfBounds" | "TimeLimit" | null}` per episode.
+//!
+//! Loading checks every tensor's dtype and shape, that values are finite, actions in range, episode
+//! boundaries consistent and the stored returns equal to the rewards' sums; the error names the
+//! first bad field. Loading is a pure function of the bytes, so a bad file cannot damage a dataset
+//! already in memory ([`Demonstrations::replace_from_safetensors`] makes that explicit).
+
+use std::borrow::Cow;
+use std::collections::HashMap;
+use std::fmt;
+use std::str::FromStr;
+
+use safetensors::{Dtype, SafeTensors, View};
+use serde::{Deserialize, Serialize};
+
+use crate::env::{
+    Action, CONT_ACTION_DIM, Config, EnvError, LunarLander, N_DISCRETE_ACTIONS, OBS_DIM, Obs,
+    Outcome, Step,
+};
+use crate::rng::Rng;
+
+const FORMAT: &str = "lunar-lab-demos";
+const VERSION: &str = "1";
+
+/// Whether a dataset's actions are `Action::Discrete` or `Action::Continuous`; one dataset never
+/// mixes the two, since no learner could use such a mix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionSpace {
+    Discrete,
+    Continuous,
+}
+
+impl ActionSpace {
+    pub fn of(config: &Config) -> Self {
+        if config.continuous { Self::Continuous } else { Self::Discrete }
+    }
+
+    pub fn is_continuous(self) -> bool {
+        self == Self::Continuous
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::Discrete => "discrete",
+            Self::Continuous => "continuous",
+        }
+    }
+}
+
+/// Who produced an episode. Written as `human`, `heuristic` or `agent:<name>` in files.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Source {
+    Human,
+    Heuristic,
+    Agent(String),
+}
+
+impl fmt::Display for Source {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Human => f.write_str("human"),
+            Self::Heuristic => f.write_str("heuristic"),
+            Self::Agent(name) => write!(f, "agent:{name}"),
+        }
+    }
+}
+
+impl FromStr for Source {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "human" => Ok(Self::Human),
+            "heuristic" => Ok(Self::Heuristic),
+            _ => match s.strip_prefix("agent:") {
+                Some(name) if !name.is_empty() => Ok(Self::Agent(name.to_string())),
+                _ => Err(format!("unknown source `{s}` (expected human, heuristic or agent:<name>)")),
+            },
+        }
+    }
+}
+
+impl Serialize for Source {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for Source {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        String::deserialize(d)?.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// One recorded episode. `obs[t]` is what the policy saw when it chose `actions[t]`, which earned
+/// `rewards[t]`; `final_obs` is the state the last action led to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode {
+    pub source: Source,
+    pub seed: u64,
+    pub obs: Vec<Obs>,
+    pub actions: Vec<Action>,
+    pub rewards: Vec<f32>,
+    pub final_obs: Obs,
+    /// The env ended the episode (landed, crashed, flew off).
+    pub terminated: bool,
+    /// The time limit ended it (or a human stopped recording mid-flight).
+    pub truncated: bool,
+    pub outcome: Option<Outcome>,
+}
+
+impl Episode {
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+
+    /// Undiscounted return, summed in f64 so that long episodes do not drift.
+    pub fn ret(&self) -> f32 {
+        self.rewards.iter().map(|&r| r as f64).sum::<f64>() as f32
+    }
+
+    /// State `t` of the episode for `t` in `0..=len()`: `obs[t]`, or `final_obs` at `t == len()`.
+    pub fn state(&self, t: usize) -> &Obs {
+        if t == self.obs.len() { &self.final_obs } else { &self.obs[t] }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DemosError {
+    #[error("not a readable safetensors file: {0}")]
+    Malformed(String),
+    #[error("metadata `{key}`: {reason}")]
+    BadMetadata { key: &'static str, reason: String },
+    #[error("missing tensor `{0}`")]
+    MissingTensor(&'static str),
+    #[error("tensor `{name}` has dtype {found}, expected {expected}")]
+    WrongDtype { name: &'static str, expected: &'static str, found: String },
+    #[error("tensor `{name}` has shape {found:?}, expected {expected}")]
+    WrongShape { name: &'static str, expected: String, found: Vec<usize> },
+    #[error("`{field}` is not finite at row {row}")]
+    NonFinite { field: &'static str, row: usize },
+    #[error("`action` at row {row} is {value}, outside the {space} action range")]
+    ActionOutOfRange { row: usize, value: String, space: &'static str },
+    #[error("`action` at row {row} is {found:?}, but the dataset is {expected:?}")]
+    WrongActionKind { row: usize, expected: ActionSpace, found: Action },
+    #[error("`{field}`: {reason}")]
+    BadEpisodeIndex { field: &'static str, reason: String },
+    #[error("`{field}` is set at row {row}, which is not the last step of its episode")]
+    FlagMidEpisode { field: &'static str, row: usize },
+    #[error("`{field}` of episode {episode} is set together with the other end flag")]
+    BothEndFlags { field: &'static str, episode: usize },
+    #[error("`episode_return` of episode {episode} is {stored}, but its rewards sum to {summed}")]
+    ReturnMismatch { episode: usize, stored: f32, summed: f32 },
+    #[error("episode {0} has no steps")]
+    EmptyEpisode(usize),
+    #[error("episode {episode}: `{field}` has {found} entries, expected {expected}")]
+    LengthMismatch { episode: usize, field: &'static str, expected: usize, found: usize },
+    #[error("cannot combine a {0:?} dataset with a {1:?} one")]
+    ActionSpaceMismatch(ActionSpace, ActionSpace),
+    #[error("validation fraction {0} must be in [0, 1)")]
+    BadFraction(f32),
+    #[error("the episode has already ended")]
+    EpisodeOver,
+    #[error(transparent)]
+    Env(#[from] EnvError),
+}
+
+impl DemosError {
+    /// The tensor or metadata key the error is about, when there is one (for UIs and tests).
+    pub fn field(&self) -> Option<&'static str> {
+        match self {
+            Self::BadMetadata { key, .. } => Some(key),
+            Self::MissingTensor(name)
+            | Self::WrongDtype { name, .. }
+            | Self::WrongShape { name, .. } => Some(name),
+            Self::NonFinite { field, .. }
+            | Self::BadEpisodeIndex { field, .. }
+            | Self::FlagMidEpisode { field, .. }
+            | Self::BothEndFlags { field, .. }
+            | Self::LengthMismatch { field, .. } => Some(field),
+            Self::ActionOutOfRange { .. } | Self::WrongActionKind { .. } => Some("action"),
+            Self::ReturnMismatch { .. } => Some("episode_return"),
+            _ => None,
+        }
+    }
+}
+
+/// A set of episodes sharing one action space.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demonstrations {
+    action_space: ActionSpace,
+    episodes: Vec<Episode>,
+}
+
+impl Demonstrations {
+    pub fn new(action_space: ActionSpace) -> Self {
+        Self { action_space, episodes: Vec::new() }
+    }
+
+    pub fn action_space(&self) -> ActionSpace {
+        self.action_space
+    }
+
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// Number of episodes.
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    pub fn n_steps(&self) -> usize {
+        self.episodes.iter().map(Episode::len).sum()
+    }
+
+    pub fn mean_return(&self) -> Option<f32> {
+        if self.episodes.is_empty() {
+            return None;
+        }
+        let total: f64 = self.episodes.iter().map(|e| e.ret() as f64).sum();
+        Some((total / self.episodes.len() as f64) as f32)
+    }
+
+    /// Every (observation, action) pair, episode after episode: what a supervised learner needs.
+    pub fn pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        self.episodes.iter().flat_map(|e| e.obs.iter().zip(&e.actions))
+    }
+
+    /// Adds an episode after checking it as a loaded file would be checked.
+    pub fn push(&mut self, episode: Episode) -> Result<(), DemosError> {
+        validate_episode(&episode, self.episodes.len(), self.action_space, self.n_steps())?;
+        self.episodes.push(episode);
+        Ok(())
+    }
+
+    /// Appends `other`'s episodes; fails (changing nothing) if the action spaces differ.
+    pub fn merge(&mut self, other: Demonstrations) -> Result<(), DemosError> {
+        if other.action_space != self.action_space {
+            return Err(DemosError::ActionSpaceMismatch(self.action_space, other.action_space));
+        }
+        self.episodes.extend(other.episodes);
+        Ok(())
+    }
+
+    /// The episodes whose return is at least `min_return` (e.g. keep only successful landings).
+    pub fn filter_by_return(&self, min_return: f32) -> Demonstrations {
+        Demonstrations {
+            action_space: self.action_space,
+            episodes: self.episodes.iter().filter(|e| e.ret() >= min_return).cloned().collect(),
+        }
+    }
+
+    /// Splits whole episodes (not steps: consecutive steps are near-duplicates, so a step-level
+    /// split would leak training data into validation) into (train, validation), shuffled by
+    /// `seed`. The validation part gets `round(fraction * len)` episodes, at least one when the
+    /// fraction is positive and there are two episodes or more.
+    pub fn split(
+        &self,
+        validation_fraction: f32,
+        seed: u64,
+    ) -> Result<(Demonstrations, Demonstrations), DemosError> {
+        if !(0.0..1.0).contains(&validation_fraction) {
+            return Err(DemosError::BadFraction(validation_fraction));
+        }
+        let n = self.episodes.len();
+        let mut order: Vec<usize> = (0..n).collect();
+        let mut rng = Rng::new(seed);
+        for i in (1..n).rev() {
+            let j = rng.below(i as u64 + 1) as usize;
+            order.swap(i, j);
+        }
+        let mut n_val = (validation_fraction * n as f32).round() as usize;
+        if validation_fraction > 0.0 && n >= 2 {
+            n_val = n_val.clamp(1, n - 1);
+        }
+        let pick = |idx: &[usize]| Demonstrations {
+            action_space: self.action_space,
+            episodes: idx.iter().map(|&i| self.episodes[i].clone()).collect(),
+        };
+        let (val, train) = order.split_at(n_val);
+        Ok((pick(train), pick(val)))
+    }
+
+    /// Serialises to safetensors bytes (see the module docs for the layout).
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, DemosError> {
+        let n = self.n_steps();
+        let e = self.episodes.len();
+        let mut obs = Vec::with_capacity(n * OBS_DIM * 4);
+        let mut action = Vec::with_capacity(n * 8);
+        let mut reward = Vec::with_capacity(n * 4);
+        let mut terminated = Vec::with_capacity(n);
+        let mut truncated = Vec::with_capacity(n);
+        let (mut start, mut length, mut seed, mut ret, mut final_obs) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut offset = 0usize;
+        for ep in &self.episodes {
+            for (t, (o, a)) in ep.obs.iter().zip(&ep.actions).enumerate() {
+                o.iter().for_each(|v| obs.extend(v.to_le_bytes()));
+                match *a {
+                    Action::Discrete(d) => action.extend((d as i64).to_le_bytes()),
+                    Action::Continuous(c) => c.iter().for_each(|v| action.extend(v.to_le_bytes())),
+                }
+                reward.extend(ep.rewards[t].to_le_bytes());
+                let last = t + 1 == ep.len();
+                terminated.push((last && ep.terminated) as u8);
+                truncated.push((last && ep.truncated) as u8);
+            }
+            start.extend((offset as i64).to_le_bytes());
+            length.extend((ep.len() as i64).to_le_bytes());
+            seed.extend(ep.seed.to_le_bytes());
+            ret.extend(ep.ret().to_le_bytes());
+            ep.final_obs.iter().for_each(|v| final_obs.extend(v.to_le_bytes()));
+            offset += ep.len();
+        }
+        let action_tensor = match self.action_space {
+            ActionSpace::Discrete => RawTensor::new(Dtype::I64, vec![n], action),
+            ActionSpace::Continuous => RawTensor::new(Dtype::F32, vec![n, CONT_ACTION_DIM], action),
+        };
+        let tensors = vec![
+            ("obs", RawTensor::new(Dtype::F32, vec![n, OBS_DIM], obs)),
+            ("action", action_tensor),
+            ("reward", RawTensor::new(Dtype::F32, vec![n], reward)),
+            ("terminated", RawTensor::new(Dtype::U8, vec![n], terminated)),
+            ("truncated", RawTensor::new(Dtype::U8, vec![n], truncated)),
+            ("episode_start", RawTensor::new(Dtype::I64, vec![e], start)),
+            ("episode_length", RawTensor::new(Dtype::I64, vec![e], length)),
+            ("episode_seed", RawTensor::new(Dtype::U64, vec![e], seed)),
+            ("episode_return", RawTensor::new(Dtype::F32, vec![e], ret)),
+            ("final_obs", RawTensor::new(Dtype::F32, vec![e, OBS_DIM], final_obs)),
+        ];
+        let infos: Vec<EpisodeInfo> = self
+            .episodes
+            .iter()
+            .map(|ep| EpisodeInfo { source: ep.source.clone(), outcome: ep.outcome })
+            .collect();
+        let metadata = HashMap::from([
+            ("format".to_string(), FORMAT.to_string()),
+            ("version".to_string(), VERSION.to_string()),
+            ("action_space".to_string(), self.action_space.name().to_string()),
+            (
+                "episodes".to_string(),
+                serde_json::to_string(&infos).map_err(|e| DemosError::Malformed(e.to_string()))?,
+            ),
+        ]);
+        safetensors::serialize(tensors, Some(metadata)).map_err(|e| DemosError::Malformed(e.to_string()))
+    }
+
+    /// Parses and validates safetensors bytes written by [`Demonstrations::to_safetensors`] (or by
+    /// any tool following the documented layout).
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, DemosError> {
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| DemosError::Malformed(e.to_string()))?;
+        let file = SafeTensors::deserialize(bytes).map_err(|e| DemosError::Malformed(e.to_string()))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let meta_str = |key: &'static str| {
+            meta.get(key).map(String::as_str).ok_or(DemosError::BadMetadata {
+                key,
+                reason: "missing".to_string(),
+            })
+        };
+        if meta_str("format")? != FORMAT {
+            return Err(bad_meta("format", format!("expected `{FORMAT}`")));
+        }
+        if meta_str("version")? != VERSION {
+            return Err(bad_meta("version", format!("this build reads version {VERSION}")));
+        }
+        let action_space = match meta_str("action_space")? {
+            "discrete" => ActionSpace::Discrete,
+            "continuous" => ActionSpace::Continuous,
+            other => return Err(bad_meta("action_space", format!("unknown value `{other}`"))),
+        };
+
+        let obs = read_f32(&file, "obs", Some(OBS_DIM))?;
+        let n = obs.len() / OBS_DIM;
+        let actions: Vec<Action> = match action_space {
+            ActionSpace::Discrete => read_i64(&file, "action", n)?
+                .into_iter()
+                .enumerate()
+                .map(|(row, a)| {
+                    if (0..N_DISCRETE_ACTIONS as i64).contains(&a) {
+                        Ok(Action::Discrete(a as u8))
+                    } else {
+                        Err(DemosError::ActionOutOfRange { row, value: a.to_string(), space: "discrete" })
+                    }
+                })
+                .collect::<Result<_, _>>()?,
+            ActionSpace::Continuous => {
+                let flat = read_f32(&file, "action", Some(CONT_ACTION_DIM))?;
+                expect_rows("action", flat.len() / CONT_ACTION_DIM, n, Some(CONT_ACTION_DIM))?;
+                flat.chunks_exact(CONT_ACTION_DIM).map(|c| Action::Continuous([c[0], c[1]])).collect()
+            }
+        };
+        let reward = read_f32(&file, "reward", None)?;
+        expect_rows("reward", reward.len(), n, None)?;
+        let terminated = read_flags(&file, "terminated", n)?;
+        let truncated = read_flags(&file, "truncated", n)?;
+        let start = read_i64(&file, "episode_start", usize::MAX)?;
+        let e = start.len();
+        let length = read_i64(&file, "episode_length", e)?;
+        let seed = read_u64(&file, "episode_seed", e)?;
+        let stored_return = read_f32(&file, "episode_return", None)?;
+        expect_rows("episode_return", stored_return.len(), e, None)?;
+        let final_obs = read_f32(&file, "final_obs", Some(OBS_DIM))?;
+        expect_rows("final_obs", final_obs.len() / OBS_DIM, e, Some(OBS_DIM))?;
+        let infos: Vec<EpisodeInfo> = serde_json::from_str(meta_str("episodes")?)
+            .map_err(|err| bad_meta("episodes", err.to_string()))?;
+        if infos.len() != e {
+            return Err(bad_meta("episodes", format!("{} entries for {e} episodes", infos.len())));
+        }
+
+        // Episodes must tile the step tensors exactly, in order, without gaps or overlaps.
+        let mut expected_start = 0i64;
+        for (i, (&s, &len)) in start.iter().zip(&length).enumerate() {
+            if s != expected_start {
+                return Err(DemosError::BadEpisodeIndex {
+                    field: "episode_start",
+                    reason: format!("episode {i} starts at {s}, expected {expected_start}"),
+                });
+            }
+            if len < 1 {
+                return Err(DemosError::BadEpisodeIndex {
+                    field: "episode_length",
+                    reason: format!("episode {i} has length {len}"),
+                });
+            }
+            expected_start = s.saturating_add(len);
+            if expected_start > n as i64 {
+                return Err(DemosError::BadEpisodeIndex {
+                    field: "episode_length",
+                    reason: format!("episode {i} ends at step {expected_start}, past the {n} steps"),
+                });
+            }
+        }
+        if expected_start != n as i64 {
+            return Err(DemosError::BadEpisodeIndex {
+                field: "episode_length",
+                reason: format!("episodes cover {expected_start} steps of {n}"),
+            });
+        }
+
+        let mut demos = Demonstrations::new(action_space);
+        for (i, info) in infos.into_iter().enumerate() {
+            let (s, len) = (start[i] as usize, length[i] as usize);
+            let range = s..s + len;
+            for (field, flags) in [("terminated", &terminated), ("truncated", &truncated)] {
+                if let Some(row) = range.clone().take(len - 1).find(|&r| flags[r]) {
+                    return Err(DemosError::FlagMidEpisode { field, row });
+                }
+            }
+            let last = s + len - 1;
+            let episode = Episode {
+                source: info.source,
+                seed: seed[i],
+                obs: obs[s * OBS_DIM..(s + len) * OBS_DIM].chunks_exact(OBS_DIM).map(to_obs).collect(),
+                actions: actions[range.clone()].to_vec(),
+                rewards: reward[range].to_vec(),
+                final_obs: to_obs(&final_obs[i * OBS_DIM..(i + 1) * OBS_DIM]),
+                terminated: terminated[last],
+                truncated: truncated[last],
+                outcome: info.outcome,
+            };
+            validate_episode(&episode, i, action_space, s)?;
+            let summed = episode.ret();
+            let stored = stored_return[i];
+            if !stored.is_finite() {
+                return Err(DemosError::NonFinite { field: "episode_return", row: i });
+            }
+            // Rounding differs between writers (f32 vs f64 sums), not by more than this.
+            if (stored - summed).abs() > 1e-3 * summed.abs().max(1.0) {
+                return Err(DemosError::ReturnMismatch { episode: i, stored, summed });
+            }
+            demos.episodes.push(episode);
+        }
+        Ok(demos)
+    }
+
+    /// Replaces this dataset with the one in `bytes`, or leaves it untouched if they are invalid.
+    pub fn replace_from_safetensors(&mut self, bytes: &[u8]) -> Result<(), DemosError> {
+        *self = Self::from_safetensors(bytes)?;
+        Ok(())
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EpisodeInfo {
+    source: Source,
+    outcome: Option<Outcome>,
+}
+
+/// Checks an episode's internal consistency. `first_row` is the row of its first step in the
+/// file, so that errors point at the same row a Python user would look at.
+fn validate_episode(
+    ep: &Episode,
+    index: usize,
+    space: ActionSpace,
+    first_row: usize,
+) -> Result<(), DemosError> {
+    if ep.actions.is_empty() {
+        return Err(DemosError::EmptyEpisode(index));
+    }
+    for (field, found) in [("obs", ep.obs.len()), ("reward", ep.rewards.len())] {
+        if found != ep.actions.len() {
+            return Err(DemosError::LengthMismatch { episode: index, field, expected: ep.actions.len(), found });
+        }
+    }
+    if ep.terminated && ep.truncated {
+        return Err(DemosError::BothEndFlags { field: "truncated", episode: index });
+    }
+    for (t, o) in ep.obs.iter().enumerate() {
+        if o.iter().any(|v| !v.is_finite()) {
+            return Err(DemosError::NonFinite { field: "obs", row: first_row + t });
+        }
+    }
+    for (t, a) in ep.actions.iter().enumerate() {
+        let row = first_row + t;
+        match (*a, space) {
+            (Action::Discrete(d), ActionSpace::Discrete) => {
+                if d as usize >= N_DISCRETE_ACTIONS {
+                    return Err(DemosError::ActionOutOfRange { row, value: d.to_string(), space: "discrete" });
+                }
+            }
+            (Action::Continuous(c), ActionSpace::Continuous) => {
+                if c.iter().any(|v| !v.is_finite()) {
+                    return Err(DemosError::NonFinite { field: "action", row });
+                }
+                if c.iter().any(|v| v.abs() > 1.0) {
+                    return Err(DemosError::ActionOutOfRange { row, value: format!("{c:?}"), space: "continuous" });
+                }
+            }
+            (found, expected) => return Err(DemosError::WrongActionKind { row, expected, found }),
+        }
+    }
+    if let Some(t) = ep.rewards.iter().position(|r| !r.is_finite()) {
+        return Err(DemosError::NonFinite { field: "reward", row: first_row + t });
+    }
+    if ep.final_obs.iter().any(|v| !v.is_finite()) {
+        return Err(DemosError::NonFinite { field: "final_obs", row: index });
+    }
+    Ok(())
+}
+
+fn bad_meta(key: &'static str, reason: String) -> DemosError {
+    DemosError::BadMetadata { key, reason }
+}
+
+fn to_obs(values: &[f32]) -> Obs {
+    let mut obs = [0.0; OBS_DIM];
+    obs.copy_from_slice(values);
+    obs
+}
+
+/// A tensor owned as little-endian bytes, for `safetensors::serialize`.
+struct RawTensor {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+impl RawTensor {
+    fn new(dtype: Dtype, shape: Vec<usize>, data: Vec<u8>) -> Self {
+        Self { dtype, shape, data }
+    }
+}
+
+impl View for RawTensor {
+    fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> Cow<'_, [u8]> {
+        Cow::Borrowed(&self.data)
+    }
+    fn data_len(&self) -> usize {
+        self.data.len()
+    }
+}
+
+/// Fetches a tensor and checks its dtype. safetensors has already checked that the byte length
+/// matches dtype and shape.
+fn tensor<'a>(
+    file: &'a SafeTensors<'a>,
+    name: &'static str,
+    dtype: Dtype,
+    dtype_name: &'static str,
+) -> Result<safetensors::tensor::TensorView<'a>, DemosError> {
+    let view = file.tensor(name).map_err(|_| DemosError::MissingTensor(name))?;
+    if view.dtype() != dtype {
+        return Err(DemosError::WrongDtype { name, expected: dtype_name, found: format!("{:?}", view.dtype()) });
+    }
+    Ok(view)
+}
+
+/// Checks that a tensor is `[rows]` (`cols == None`) or `[rows, cols]`.
+fn expect_rows(name: &'static str, found_rows: usize, rows: usize, cols: Option<usize>) -> Result<(), DemosError> {
+    if found_rows != rows {
+        let expected = match cols {
+            None => format!("[{rows}]"),
+            Some(c) => format!("[{rows}, {c}]"),
+        };
+        let found = match cols {
+            None => vec![found_rows],
+            Some(c) => vec![found_rows, c],
+        };
+        return Err(DemosError::WrongShape { name, expected, found });
+    }
+    Ok(())
+}
+
+fn check_shape(name: &'static str, shape: &[usize], cols: Option<usize>) -> Result<(), DemosError> {
+    let ok = match cols {
+        None => shape.len() == 1,
+        Some(c) => shape.len() == 2 && shape[1] == c,
+    };
+    if !ok {
+        let expected = match cols {
+            None => "[rows]".to_string(),
+            Some(c) => format!("[rows, {c}]"),
+        };
+        return Err(DemosError::WrongShape { name, expected, found: shape.to_vec() });
+    }
+    Ok(())
+}
+
+/// Reads an F32 tensor of shape `[rows]` or `[rows, cols]`, rejecting non-finite values.
+fn read_f32(file: &SafeTensors<'_>, name: &'static str, cols: Option<usize>) -> Result<Vec<f32>, DemosError> {
+    let view = tensor(file, name, Dtype::F32, "F32")?;
+    check_shape(name, view.shape(), cols)?;
+    let values: Vec<f32> =
+        view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        return Err(DemosError::NonFinite { field: name, row: i / cols.unwrap_or(1) });
+    }
+    Ok(values)
+}
+
+/// Reads an I64 tensor of shape `[rows]`; `rows == usize::MAX` accepts any length.
+fn read_i64(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<Vec<i64>, DemosError> {
+    let view = tensor(file, name, Dtype::I64, "I64")?;
+    check_shape(name, view.shape(), None)?;
+    if rows != usize::MAX {
+        expect_rows(name, view.shape()[0], rows, None)?;
+    }
+    Ok(view.data().chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+}
+
+fn read_u64(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<Vec<u64>, DemosError> {
+    let view = tensor(file, name, Dtype::U64, "U64")?;
+    check_shape(name, view.shape(), None)?;
+    expect_rows(name, view.shape()[0], rows, None)?;
+    Ok(view.data().chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+}
+
+fn read_flags(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<Vec<bool>, DemosError> {
+    let view = tensor(file, name, Dtype::U8, "U8")?;
+    check_shape(name, view.shape(), None)?;
+    expect_rows(name, view.shape()[0], rows, None)?;
+    view.data()
+        .iter()
+        .enumerate()
+        .map(|(row, &b)| match b {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(DemosError::BadEpisodeIndex { field: name, reason: format!("value {b} at row {row} is not 0 or 1") }),
+        })
+        .collect()
+}
+
+/// Builds an [`Episode`] step by step, for callers that drive the env themselves (the page records
+/// a human's flight this way, one key-press-driven step per animation frame).
+#[derive(Clone, Debug)]
+pub struct EpisodeRecorder {
+    episode: Episode,
+    done: bool,
+}
+
+impl EpisodeRecorder {
+    /// Starts an episode from the observation `reset(seed)` returned.
+    pub fn new(source: Source, seed: u64, reset_obs: Obs) -> Self {
+        let episode = Episode {
+            source,
+            seed,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            final_obs: reset_obs,
+            terminated: false,
+            truncated: false,
+            outcome: None,
+        };
+        Self { episode, done: false }
+    }
+
+    /// Records that `action` was taken from the current observation and produced `step`.
+    pub fn record(&mut self, action: Action, step: &Step) -> Result<(), DemosError> {
+        if self.done {
+            return Err(DemosError::EpisodeOver);
+        }
+        let ep = &mut self.episode;
+        ep.obs.push(ep.final_obs);
+        // Store what the env applied: it clips continuous actions, and the file format promises
+        // actions in [-1, 1].
+        ep.actions.push(match action {
+            Action::Continuous(c) => Action::Continuous(c.map(|v| v.clamp(-1.0, 1.0))),
+            discrete => discrete,
+        });
+        ep.rewards.push(step.reward);
+        ep.final_obs = step.obs;
+        ep.terminated = step.terminated;
+        ep.truncated = step.truncated && !step.terminated;
+        ep.outcome = step.outcome;
+        self.done = step.terminated || step.truncated;
+        Ok(())
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    pub fn len(&self) -> usize {
+        self.episode.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.episode.is_empty()
+    }
+
+    /// Ends the recording. An unfinished flight (the human stopped) is marked truncated, so that
+    /// learners do not treat its last state as terminal.
+    pub fn finish(mut self) -> Result<Episode, DemosError> {
+        if self.episode.is_empty() {
+            return Err(DemosError::EmptyEpisode(0));
+        }
+        if !self.done {
+            self.episode.truncated = true;
+        }
+        Ok(self.episode)
+    }
+}
+
+/// Runs `policy` for one episode per seed and records every step.
+pub fn record<P: FnMut(&Obs) -> Action>(
+    config: &Config,
+    seeds: &[u64],
+    source: Source,
+    mut policy: P,
+) -> Result<Demonstrations, DemosError> {
+    let mut env = LunarLander::new(config.clone())?;
+    let mut demos = Demonstrations::new(ActionSpace::of(config));
+    for &seed in seeds {
+        let mut recorder = EpisodeRecorder::new(source.clone(), seed, env.reset(seed));
+        while !recorder.is_done() {
+            let action = policy(&recorder.episode.final_obs);
+            let step = env.step(action);
+            recorder.record(action, &step)?;
+        }
+        demos.push(recorder.finish()?)?;
+    }
+    Ok(demos)
+}
+
+/// Records the built-in heuristic expert, one episode per seed.
+pub fn record_heuristic(config: &Config, seeds: &[u64]) -> Result<Demonstrations, DemosError> {
+    let continuous = config.continuous;
+    record(config, seeds, Source::Heuristic, |obs| crate::env::heuristic(obs, continuous))
+}
