@@ -6,6 +6,7 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
+use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 
 fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
@@ -16,6 +17,20 @@ fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
 
 fn from_js<T: serde::de::DeserializeOwned>(value: JsValue, what: &str) -> Result<T, JsError> {
     serde_wasm_bindgen::from_value(value).map_err(|e| JsError::new(&format!("{what}: {e}")))
+}
+
+/// Settings go through JSON so that serde's `deny_unknown_fields` sees every key the page sent
+/// (serde-wasm-bindgen only looks up the fields it expects, so a misspelt one would pass silently).
+fn from_json<T: serde::de::DeserializeOwned>(value: &JsValue, what: &str) -> Result<T, JsError> {
+    let text = js_sys::JSON::stringify(value)
+        .ok()
+        .and_then(|s| s.as_string())
+        .ok_or_else(|| JsError::new(&format!("{what}: not a plain object")))?;
+    serde_json::from_str(&text).map_err(|e| JsError::new(&format!("{what}: {e}")))
+}
+
+fn err(e: impl std::fmt::Display) -> JsError {
+    JsError::new(&e.to_string())
 }
 
 fn obs_from(values: &[f32]) -> Result<Obs, JsError> {
@@ -38,10 +53,12 @@ struct StepView {
     outcome: Option<Outcome>,
 }
 
-/// One LunarLander, for the page's own flight (play, heuristic, policies).
+/// One LunarLander, for the page's own flight (play, heuristic, policies). Every episode since the
+/// last reset is recorded as it is flown, so a finished flight can become a demonstration.
 #[wasm_bindgen]
 pub struct Env {
     inner: LunarLander,
+    recorder: Option<EpisodeRecorder>,
 }
 
 #[wasm_bindgen]
@@ -52,10 +69,10 @@ impl Env {
         let config: Config = if config.is_undefined() || config.is_null() {
             Config::default()
         } else {
-            from_js(config, "environment settings")?
+            from_json(&config, "environment settings")?
         };
-        let inner = LunarLander::new(config).map_err(|e| JsError::new(&e.to_string()))?;
-        Ok(Env { inner })
+        let inner = LunarLander::new(config).map_err(err)?;
+        Ok(Env { inner, recorder: None })
     }
 
     pub fn config(&self) -> Result<JsValue, JsError> {
@@ -63,7 +80,9 @@ impl Env {
     }
 
     pub fn reset(&mut self, seed: u32) -> Vec<f32> {
-        self.inner.reset(u64::from(seed)).to_vec()
+        let obs = self.inner.reset(u64::from(seed));
+        self.recorder = Some(EpisodeRecorder::new(Source::Human, u64::from(seed), obs));
+        obs.to_vec()
     }
 
     /// `action`: `{Discrete: 0..3}` or `{Continuous: [main, lateral]}`, matching the env's kind.
@@ -71,6 +90,10 @@ impl Env {
         let action: Action = from_js(action, "action")?;
         check_action(&action, self.inner.config().continuous)?;
         let step = self.inner.step(action);
+        if let Some(recorder) = &mut self.recorder {
+            // Steps after the episode's end (none from the page) are simply not recorded.
+            let _ = recorder.record(action, &step);
+        }
         to_js(&StepView {
             obs: step.obs,
             reward: step.reward,
@@ -98,5 +121,97 @@ fn check_action(action: &Action, continuous: bool) -> Result<(), JsError> {
         (Action::Continuous(_), true) => Err(JsError::new("continuous action values must be finite numbers")),
         (_, true) => Err(JsError::new("this environment takes continuous actions")),
         (_, false) => Err(JsError::new("this environment takes discrete actions")),
+    }
+}
+
+/// The demonstrations dataset the page shows, downloads, uploads and trains BC / GAIL / GCSL on.
+#[wasm_bindgen]
+pub struct Demos {
+    inner: Demonstrations,
+}
+
+#[derive(Serialize)]
+struct EpisodeSummary {
+    source: String,
+    seed: u64,
+    ret: f32,
+    len: usize,
+    outcome: Option<Outcome>,
+}
+
+fn space(continuous: bool) -> ActionSpace {
+    if continuous { ActionSpace::Continuous } else { ActionSpace::Discrete }
+}
+
+#[wasm_bindgen]
+impl Demos {
+    #[wasm_bindgen(constructor)]
+    pub fn new(continuous: bool) -> Demos {
+        Demos { inner: Demonstrations::new(space(continuous)) }
+    }
+
+    /// Parses and validates a safetensors dataset; on error nothing is created.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Demos, JsError> {
+        Ok(Demos { inner: Demonstrations::from_safetensors(bytes).map_err(err)? })
+    }
+
+    pub fn to_bytes(&self) -> Result<Vec<u8>, JsError> {
+        self.inner.to_safetensors().map_err(err)
+    }
+
+    pub fn len(&self) -> usize {
+        self.inner.len()
+    }
+
+    pub fn continuous(&self) -> bool {
+        self.inner.action_space().is_continuous()
+    }
+
+    /// Moves the episode `env` has flown since its last reset into the dataset. `source`:
+    /// "human", "heuristic" or "agent:<name>".
+    pub fn push_flight(&mut self, env: &mut Env, source: &str) -> Result<(), JsError> {
+        let recorder = env.recorder.take().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
+        let mut episode = recorder.finish().map_err(err)?;
+        episode.source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        self.inner.push(episode).map_err(err)
+    }
+
+    /// Records the heuristic expert for `episodes` seeds starting at `first_seed`.
+    pub fn record_heuristic(&mut self, config: JsValue, episodes: u32, first_seed: u32) -> Result<(), JsError> {
+        let config: Config = from_json(&config, "environment settings")?;
+        let seeds: Vec<u64> = (0..u64::from(episodes)).map(|i| u64::from(first_seed) + i).collect();
+        self.inner.merge(demos::record_heuristic(&config, &seeds).map_err(err)?).map_err(err)
+    }
+
+    /// Drops episode `index` (0-based, in list order).
+    pub fn remove(&mut self, index: usize) -> Result<(), JsError> {
+        if index >= self.inner.len() {
+            return Err(JsError::new(&format!("there is no episode {index}")));
+        }
+        let mut kept = Demonstrations::new(self.inner.action_space());
+        for (i, episode) in self.inner.episodes().iter().enumerate() {
+            if i != index {
+                kept.push(episode.clone()).map_err(err)?;
+            }
+        }
+        self.inner = kept;
+        Ok(())
+    }
+
+    /// One line per episode for the list: source, seed, return, length, outcome.
+    pub fn summaries(&self) -> Result<JsValue, JsError> {
+        let rows: Vec<EpisodeSummary> = self
+            .inner
+            .episodes()
+            .iter()
+            .map(|e| EpisodeSummary { source: e.source.to_string(), seed: e.seed, ret: e.ret(), len: e.len(), outcome: e.outcome })
+            .collect();
+        to_js(&rows)
+    }
+}
+
+impl Demos {
+    pub fn dataset(&self) -> &Demonstrations {
+        &self.inner
     }
 }

@@ -5,7 +5,7 @@
 
 use lunar_lab::env::{self, Action, Config, LunarLander};
 use lunar_lab::wasm::Env;
-use wasm_bindgen::JsValue;
+use wasm_bindgen::{JsCast, JsValue};
 use wasm_bindgen_test::wasm_bindgen_test;
 
 fn js<T: serde::Serialize>(value: &T) -> JsValue {

@@ -52,29 +52,36 @@ export async function readFile(input) {
 // ---- demonstrations ---------------------------------------------------------------------------
 
 class DemoPanel {
-  constructor(onChange) {
-    this.demos = new wasm.Demos();
+  constructor(onChange, continuous) {
+    this.demos = new wasm.Demos(continuous);
     this.onChange = onChange;
     $('demos-download').onclick = () => this.download();
     $('demos-upload').onchange = (e) => this.upload(e.target);
     $('demos-clear').onclick = () => {
       if (this.demos.len() && !confirm(`Drop all ${this.demos.len()} demonstrations?`)) return;
-      this.replace(new wasm.Demos());
+      this.replace(new wasm.Demos(this.continuousEnv()));
     };
     this.render();
   }
 
-  append(episode) {
+  // Takes the flight the env has just recorded.
+  pushFlight(flight, source) {
+    if (!this.matches(flight.continuous)) return;
     try {
-      this.demos.append({
-        source: episode.source, seed: episode.seed, continuous: episode.continuous,
-        obs: Float32Array.from(episode.obs), actions: episode.actions,
-        rewards: Float32Array.from(episode.rewards), terminated: episode.terminated, truncated: episode.truncated,
-      });
+      this.demos.push_flight(flight.env, source);
       this.changed();
     } catch (err) {
       notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
     }
+  }
+
+  // One dataset holds one kind of action; an empty one simply switches kind.
+  matches(continuous) {
+    if (this.demos.continuous() === continuous) return true;
+    if (!this.demos.len()) { this.replace(new wasm.Demos(continuous)); return true; }
+    const kind = (c) => (c ? 'continuous' : 'discrete');
+    notify(`This flight used ${kind(continuous)} actions but your demonstrations are ${kind(!continuous)}: download and clear them to record the other kind.`, 'error');
+    return false;
   }
 
   replace(demos) {
@@ -163,7 +170,7 @@ async function main() {
     outcomeBox: $('outcome'),
     onEpisode: (episode, pilot) => {
       if (pilot.kind === 'policy') { pilot.onEpisode && pilot.onEpisode(episode); return; }
-      if (flight.record) demoPanel.append(episode);
+      if (flight.record) demoPanel.pushFlight(flight, pilot.kind);
     },
     onError: (err) => notify(`The simulation stopped: ${errorText(err)}`, 'error'),
   });
@@ -171,10 +178,11 @@ async function main() {
   flight.configure(envConfigFromForm());
 
   const persist = new Persistence();
-  demoPanel = new DemoPanel((panel) => persist.saveDemos(panel));
+  demoPanel = new DemoPanel((panel) => persist.saveDemos(panel), flight.continuous);
+  demoPanel.continuousEnv = () => flight.continuous;
 
   const chart = new Chart($('chart'), $('chart-legend'));
-  const trainer = new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  const trainer = !wasm.Agent ? null : new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
 
   // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
   $('pilot').onchange = () => {
@@ -202,6 +210,7 @@ async function main() {
   };
   $('record-heuristic').onclick = () => {
     try {
+      if (!demoPanel.matches(flight.continuous)) return;
       const before = demoPanel.demos.len();
       demoPanel.demos.record_heuristic(flight.envConfig, 10, (Number($('seed').value) >>> 0) + 1000);
       demoPanel.changed();
@@ -221,8 +230,8 @@ async function main() {
   };
 
   flight.start();
-  await persist.restore({ demoPanel, trainer });
-  trainer.setupPretrained($('pretrained'), $('pretrained-score'));
+  if (trainer) await persist.restore({ demoPanel, trainer });
+  if (trainer) trainer.setupPretrained($('pretrained'), $('pretrained-score'));
 
   $('storage-clear').onclick = async () => {
     if (!confirm('Remove the demonstrations and weights saved in this browser? (What is on screen stays until you reload.)')) return;

@@ -165,6 +165,8 @@ export class Chart {
     for (const tick of niceTicks(0, maxStep, 6)) {
       ctx.fillText(fmtSteps(tick), xOf(tick), lower.y + lower.h + 12);
     }
+    ctx.textAlign = 'right';
+    ctx.fillText('env steps →', left + plotW, lower.y - 8);
     if (!all.length || !all.some((s) => s.returns.length)) {
       ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'center'; ctx.font = '13px system-ui, sans-serif';
       ctx.fillText('Start a training run: its episode returns appear here.', left + plotW / 2, upper.y + upper.h / 2);

@@ -1,5 +1,6 @@
 // The flight loop on the main thread: input (keyboard, touch) -> action -> env.step at 50 steps/s,
-// the HUD, and turning finished human or heuristic flights into demonstration episodes.
+// the HUD and the end-of-episode banner. The env records each flight as it goes (in wasm); a
+// finished human or heuristic flight is handed to the demonstrations panel.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
 
 const STEP_MS = 20;              // 50 steps per second, the env's FPS
@@ -65,7 +66,6 @@ export class Flight {
     this.len = 0;
     this.outcome = null;
     this.endedAt = 0;
-    this.episode = { obs: [], actions: [], rewards: [] };
     // A human flight waits for the first key press, so nobody loses an episode while reading.
     this.waiting = this.pilot.kind === 'human';
     this.outcomeBox.hidden = true;
@@ -109,17 +109,13 @@ export class Flight {
       return;
     }
     if (this.waiting) return;
-    const obsBefore = this.obs;
-    const action = this.chooseAction(obsBefore);
+    const action = this.chooseAction(this.obs);
     const step = this.env.step(action);
     this.stepsDone++;
     this.obs = Array.from(step.obs);
     this.lastReward = step.reward;
     this.ret += step.reward;
     this.len++;
-    this.episode.obs.push(...obsBefore);
-    this.episode.actions.push(action);
-    this.episode.rewards.push(step.reward);
     this.onStep(step, this);
     if (step.terminated || step.truncated) this.finish(step, now);
   }
@@ -152,12 +148,9 @@ export class Flight {
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = `outcome ${cls}`;
     this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>`;
-    const source = this.pilot.kind === 'policy' ? this.pilot.name : this.pilot.kind;
-    const episode = {
-      source, seed: this.seed, obs: this.episode.obs, actions: this.episode.actions,
-      rewards: this.episode.rewards, terminated: !!step.terminated, truncated: !!step.truncated,
-      ret: this.ret, len: this.len, outcome, continuous: this.continuous,
-    };
+    // The env recorded the flight itself; the listener may take it as a demonstration now,
+    // before the next reset starts a new recording.
+    const episode = { seed: this.seed, ret: this.ret, len: this.len, outcome, continuous: this.continuous };
     if (this.onEpisode) this.onEpisode(episode, this.pilot);
   }
 

@@ -224,23 +224,41 @@ export class Trainer {
     else if (key.startsWith('pretrained:')) this.flyPretrained(key.slice(11));
   }
 
+  // Bars for the policy's view of the state on screen. Built with DOM calls, not markup, since
+  // the page's CSP forbids inline style attributes.
   renderInsight(box, obs) {
     if (!this.flying) { box.hidden = true; return; }
     let view;
     try { view = this.flying.agent.policy_view(Float32Array.from(obs)); } catch (err) { box.textContent = errorText(err); return; }
-    const bars = [];
     const values = view.q_values || view.probs || view.mean || [];
     const isProb = !!view.probs;
-    const title = view.q_values ? 'Q-values' : view.probs ? 'action probabilities' : 'action mean';
+    const title = view.q_values ? 'Q-values' : view.probs ? 'action probabilities' : 'action (mean)';
     const best = values.indexOf(Math.max(...values));
-    const lo = isProb ? 0 : Math.min(0, ...values), hi = isProb ? 1 : Math.max(1e-6, ...values);
-    values.forEach((v, i) => {
-      const frac = Math.max(0, Math.min(1, (v - lo) / (hi - lo || 1)));
-      const label = view.mean ? ['main', 'lateral'][i] : INSIGHT_LABELS[i];
-      bars.push(`<div class="bar${i === best ? ' best' : ''}"><span>${label}</span><span class="track"><span class="fill" style="width:${(frac * 100).toFixed(1)}%"></span></span><span class="num">${v.toFixed(isProb ? 2 : 1)}</span></div>`);
-    });
-    const value = Number.isFinite(view.value) ? `<div class="bar"><span>value</span><span></span><span class="num">${view.value.toFixed(1)}</span></div>` : '';
-    box.innerHTML = `<h3>${this.flying.label}: ${title}</h3>${bars.join('')}${value}`;
+    const lo = isProb ? 0 : Math.min(...values, view.mean ? -1 : Infinity);
+    const hi = isProb ? 1 : Math.max(...values, view.mean ? 1 : -Infinity);
+    const bar = (label, v, frac, cls) => {
+      const row = document.createElement('div');
+      row.className = `bar${cls ? ` ${cls}` : ''}`;
+      const name = document.createElement('span'); name.textContent = label;
+      const track = document.createElement('span'); track.className = 'track';
+      const fill = document.createElement('span'); fill.className = 'fill';
+      fill.style.width = `${(Math.max(0, Math.min(1, frac)) * 100).toFixed(1)}%`;
+      track.append(fill);
+      const num = document.createElement('span'); num.className = 'num'; num.textContent = v;
+      row.append(name, track, num);
+      return row;
+    };
+    const h = document.createElement('h3');
+    h.textContent = `${this.flying.label}: ${title}`;
+    const rows = values.map((v, i) => bar(view.mean ? ['main', 'lateral'][i] : INSIGHT_LABELS[i],
+      v.toFixed(isProb ? 2 : 1), (v - lo) / ((hi - lo) || 1), i === best && !view.mean ? 'best' : ''));
+    if (Number.isFinite(view.value)) {
+      const row = bar('value', view.value.toFixed(1), 0, 'value');
+      row.querySelector('.track').remove();
+      row.insertBefore(document.createElement('span'), row.lastChild);
+      rows.push(row);
+    }
+    box.replaceChildren(h, ...rows);
   }
 
   // ---- pretrained -------------------------------------------------------------------------------
@@ -312,7 +330,7 @@ class Run {
     worker.postMessage({
       type: 'init', kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
       demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null,
-      stepsDone: fromCheckpoint && this.progress ? this.progress.steps : 0,
+      stepsDone: fromCheckpoint ? this.checkpointSteps || 0 : 0,
     });
     this.setState('starting');
   }
@@ -320,7 +338,7 @@ class Run {
   onMessage(msg) {
     switch (msg.type) {
       case 'ready':
-        this.progress = { ...msg.progress, ...(this.progress ? { steps: msg.progress.steps } : {}) };
+        this.progress = msg.progress;
         this.worker.postMessage({ type: 'run' });
         this.setState('training');
         break;
@@ -329,6 +347,7 @@ class Run {
       case 'snapshot':
       case 'done':
         this.checkpoint = msg.weights;
+        this.checkpointSteps = msg.progress ? msg.progress.steps : 0;
         this.onProgress(msg.progress, false);
         this.save();
         if (msg.type === 'done') { this.setState('finished'); this.stopWorker(); }
@@ -369,13 +388,15 @@ class Run {
   save() {
     this.trainer.persist.saveRun(this.id, {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
-      seed: this.seed, colour: this.colour, weights: this.checkpoint, progress: this.progress, curve: this.curve,
+      seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointSteps: this.checkpointSteps,
+      progress: this.progress, curve: this.curve,
       demos: this.demos,
     });
   }
 
   restored(record) {
     this.checkpoint = record.weights;
+    this.checkpointSteps = record.checkpointSteps || 0;
     this.progress = record.progress;
     this.curve = record.curve || { returns: [], losses: [] };
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);

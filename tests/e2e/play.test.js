@@ -74,7 +74,7 @@ test('holding the up arrow fires the main engine: vertical speed rises', async (
 
 test('a human flight appears in the list and survives a download/upload round trip', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos()));
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
   await page.evaluate(() => window.lunarLab.flight.reset(3));
   // A short burst starts the flight; then the lander falls until the episode ends.
   await page.keyboard.down('ArrowLeft');

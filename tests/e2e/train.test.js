@@ -1,0 +1,123 @@
+// Training in Web Workers: the form, progress, the live chart, a smooth main thread, flying the
+// current policy, and error handling for bad hyperparameters and corrupt weights.
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, openPage, screenshot, sleep } from './harness.js';
+
+let server;
+let session;
+
+before(async () => {
+  server = await startServer();
+  session = await openPage(server);
+});
+
+after(async () => {
+  if (session) await session.close();
+  if (server) server.stop();
+});
+
+const runState = (page, id) => page.getAttribute(`.run[data-run="${id}"]`, 'data-state');
+
+async function clearMessages(page) {
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+}
+
+test('a bad hyperparameter is shown next to its field and blocks the start', async () => {
+  const { page } = session;
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.click('#hparams-box summary');
+  const lrName = await page.evaluate(() => [...document.querySelectorAll('#hparams .field')]
+    .map((f) => f.dataset.name).find((n) => /(^|_)lr$|learning_rate/.test(n)));
+  assert.ok(lrName, 'the PPO form has a learning-rate field');
+  const field = `#hparams .field[data-name="${lrName}"]`;
+
+  await page.fill(`${field} input`, '-0.001');
+  await page.waitForSelector(`${field}.invalid`);
+  assert.match(await page.textContent(`${field} .error`), /./);
+  assert.equal(await page.isDisabled('#start'), true);
+
+  await page.fill(`${field} input`, 'fast');
+  await page.waitForSelector(`${field}.invalid`);
+  assert.match(await page.textContent(`${field} .error`), /not a number/);
+  await screenshot(page, 'train-bad-hyperparameter');
+
+  await page.click('#hparams-reset');
+  await page.waitForFunction(() => !document.querySelector('#hparams .field.invalid'));
+  assert.equal(await page.isDisabled('#start'), false);
+});
+
+test('PPO trains in a worker: the progress bar and the chart grow while frames keep coming', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => {
+    window.__frames = [];
+    const tick = (t) => { window.__frames.push(t); requestAnimationFrame(tick); };
+    requestAnimationFrame(tick);
+  });
+  // The heuristic flies meanwhile, so the main thread is doing its full job while we watch.
+  await page.selectOption('#pilot', 'heuristic');
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.click('#start');
+  await page.waitForFunction(() => document.querySelector('.run[data-run="1"]')?.dataset.state === 'training', null, { timeout: 30000 });
+  const t0 = await page.evaluate(() => performance.now());
+  await page.waitForFunction(() => window.lunarLab.chart.pointCount() >= 5, null, { timeout: 120000 });
+  const first = await page.evaluate(() => ({ points: window.lunarLab.chart.pointCount(), bar: document.querySelector('.run[data-run="1"] progress').value }));
+  await sleep(3000);
+  const second = await page.evaluate(() => ({ points: window.lunarLab.chart.pointCount(), bar: document.querySelector('.run[data-run="1"] progress').value }));
+  const t1 = await page.evaluate(() => performance.now());
+  const gaps = await page.evaluate(([a, b]) => {
+    const f = window.__frames.filter((t) => t >= a && t <= b);
+    let worst = 0;
+    for (let i = 1; i < f.length; i++) worst = Math.max(worst, f[i] - f[i - 1]);
+    return { worst, frames: f.length, seconds: (b - a) / 1000 };
+  }, [t0, t1]);
+  await screenshot(page, 'train-ppo-running');
+  assert.ok(second.bar > first.bar && first.bar > 0, `progress ${first.bar} -> ${second.bar}`);
+  assert.ok(second.points > first.points, `chart points ${first.points} -> ${second.points}`);
+  assert.ok(gaps.frames > gaps.seconds * 30, `${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s`);
+  assert.ok(gaps.worst <= 100, `longest gap between animation frames: ${gaps.worst.toFixed(1)} ms`);
+  assert.match(await page.textContent('.run[data-run="1"] .stats'), /\/s/);
+  assert.deepEqual(errors, []);
+});
+
+test('the current policy flies on the canvas, and a corrupt weights upload leaves it flying', async () => {
+  const { page, errors } = session;
+  await page.click('.run[data-run="1"] [data-act="fly"]');
+  await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
+  assert.equal(await page.inputValue('#pilot'), 'run:1');
+  await page.check('#show-insight');
+  const s0 = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone > s + 25, s0);
+  await page.waitForSelector('#insight:not([hidden]) .bar');
+  await screenshot(page, 'train-fly-policy-insight');
+
+  await clearMessages(page);
+  await page.setInputFiles('.run[data-run="1"] input[data-act="upload"]', {
+    name: 'corrupt.safetensors', mimeType: 'application/octet-stream', buffer: Buffer.from([1, 2, 3, 4, 5, 6, 7, 8, 9]),
+  });
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /corrupt\.safetensors/);
+  const s1 = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone > s + 25, s1);
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.pilot.kind), 'policy');
+  assert.notEqual(await runState(page, 1), 'crashed');
+  await screenshot(page, 'train-corrupt-weights');
+  assert.deepEqual(errors, []);
+  await clearMessages(page);
+});
+
+test('several runs train at once, each with its own curve', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#agent-kind', 'dqn');
+  await page.click('#start');
+  await page.waitForFunction(() => document.querySelector('.run[data-run="2"]')?.dataset.state === 'training', null, { timeout: 30000 });
+  await page.waitForFunction(() => window.lunarLab.chart.series.get(2).returns.length >= 2, null, { timeout: 120000 });
+  const legend = await page.textContent('#chart-legend');
+  assert.match(legend, /#1/);
+  assert.match(legend, /#2/);
+  await screenshot(page, 'train-two-runs');
+  for (const id of [1, 2]) await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction(() => [...document.querySelectorAll('.run')].every((r) => r.dataset.state === 'finished'), null, { timeout: 30000 });
+  assert.deepEqual(errors, []);
+});
