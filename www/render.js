@@ -100,16 +100,33 @@ export class Renderer {
     if (advance) this.emitExhaust(st);
     this.drawParticles(advance);
 
-    for (const leg of st.legs) this.drawBody(leg);
-    if (st.hull.length) this.drawBody(st.hull);
+    st.legs.forEach((leg, i) => this.drawBody(leg, st.legContact[i] ? '#3ccf8e' : HULL_EDGE));
+    if (st.hull.length) this.drawBody(st.hull, HULL_EDGE);
     this.drawFlames(st);
+    if (st.wind) this.drawWind(st.wind[0]);
   }
 
-  drawBody(poly) {
+  // A wind sock in the top-right corner: direction and strength of the last step's wind force.
+  drawWind(force) {
+    const ctx = this.ctx;
+    const [x, y] = this.toPx([WORLD_W - 1.6, WORLD_H - 0.7]);
+    const len = Math.max(-1, Math.min(1, force / 20)) * this.scale * 1.2;
+    ctx.strokeStyle = '#4cc3ff';
+    ctx.fillStyle = '#4cc3ff';
+    ctx.lineWidth = Math.max(1.5, this.scale * 0.06);
+    ctx.beginPath(); ctx.moveTo(x - len, y); ctx.lineTo(x + len, y); ctx.stroke();
+    const head = Math.sign(len || 1) * this.scale * 0.25;
+    ctx.beginPath(); ctx.moveTo(x + len + head, y); ctx.lineTo(x + len, y - head * 0.6); ctx.lineTo(x + len, y + head * 0.6); ctx.fill();
+    ctx.font = `${Math.round(this.scale * 0.38)}px system-ui, sans-serif`;
+    ctx.textAlign = 'center';
+    ctx.fillText('wind', x, y - this.scale * 0.35);
+  }
+
+  drawBody(poly, edge) {
     this.path(poly);
     this.ctx.fillStyle = HULL_FILL;
     this.ctx.fill();
-    this.ctx.strokeStyle = HULL_EDGE;
+    this.ctx.strokeStyle = edge;
     this.ctx.lineWidth = Math.max(1, this.scale * 0.05);
     this.ctx.stroke();
   }
@@ -130,8 +147,10 @@ export class Renderer {
   drawFlames(st) {
     const ctx = this.ctx;
     const n = this.nozzles(st);
-    const flame = (nozzle, power, length) => {
+    const flame = (nozzle, engine, length) => {
+      const power = engine.power;
       if (!(power > 0)) return;
+      nozzle = { p: nozzle.p, dir: engine.dir || nozzle.dir };
       const flicker = 0.8 + 0.4 * Math.random();
       const len = length * power * flicker;
       const [x, y] = nozzle.p;
@@ -158,10 +177,10 @@ export class Renderer {
 
   emitExhaust(st) {
     const n = this.nozzles(st);
-    const spawn = (nozzle, power, count) => {
-      for (let i = 0; i < count * power; i++) {
+    const spawn = (nozzle, engine, count) => {
+      for (let i = 0; i < count * engine.power; i++) {
         const spread = (Math.random() - 0.5) * 0.6;
-        const [dx, dy] = nozzle.dir;
+        const [dx, dy] = engine.dir || nozzle.dir;
         const speed = 4 + Math.random() * 3;
         this.particles.push({
           x: nozzle.p[0], y: nozzle.p[1],
@@ -198,27 +217,28 @@ export class Renderer {
 // The one place that knows the RenderState's field names (serialised from src/env/render.rs).
 // Points arrive as [x, y] pairs in world units.
 export function readState(rs) {
-  const pt = (p) => (Array.isArray(p) ? [p[0], p[1]] : [p.x, p.y]);
-  const hull = (rs.hull || []).map(pt);
-  const legs = (rs.legs || []).map((leg) => leg.map(pt));
-  const terrain = (rs.terrain || []).map(pt);
-  const flags = (rs.flags || []).map((f) => (Array.isArray(f)
-    ? { x: f[0], y: f[1], top: f[2] }
-    : { x: f.x, y: f.y ?? f.bottom, top: f.top }));
+  const hull = rs.hull || [];
+  const legs = rs.legs || [];
+  const terrain = rs.terrain || [];
+  const top = rs.pad_y + 50 / 30;
+  const flags = (rs.pad_x || []).map((x) => ({ x, y: rs.pad_y, top }));
   const e = rs.engines || {};
-  const engines = { main: +(e.main ?? 0), left: +(e.left ?? 0), right: +(e.right ?? 0) };
-  let pose;
-  if (rs.hull_position && rs.hull_angle !== undefined) {
-    pose = { cx: rs.hull_position[0], cy: rs.hull_position[1], angle: rs.hull_angle };
-  } else if (hull.length >= 4) {
+  // An engine that fired reports its impulse; the exhaust leaves along its negation.
+  const firing = (f) => (f ? { power: f.power, dir: unit([-f.impulse[0], -f.impulse[1]]) } : { power: 0, dir: null });
+  const engines = { main: firing(e.main), left: firing(e.left), right: firing(e.right) };
+  let pose = { cx: WORLD_W / 2, cy: WORLD_H, angle: 0 };
+  if (hull.length >= 4) {
     // LANDER_POLY's third and fourth vertices are the bottom corners: their mid-point sits
     // 10 px below the body origin, and their direction gives the hull angle.
     const [a, b] = [hull[2], hull[3]];
     const angle = Math.atan2(b[1] - a[1], b[0] - a[0]);
     const mx = (a[0] + b[0]) / 2, my = (a[1] + b[1]) / 2;
     pose = { cx: mx - Math.sin(angle) * (10 / 30), cy: my + Math.cos(angle) * (10 / 30), angle };
-  } else {
-    pose = { cx: WORLD_W / 2, cy: WORLD_H, angle: 0 };
   }
-  return { hull, legs, terrain, flags, engines, pose };
+  return { hull, legs, legContact: rs.leg_contact || [false, false], terrain, flags, engines, pose, wind: rs.wind };
+}
+
+function unit([x, y]) {
+  const n = Math.hypot(x, y);
+  return n > 0 ? [x / n, y / n] : null;
 }
