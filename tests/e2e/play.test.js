@@ -109,3 +109,20 @@ test('an upload that is not a demonstrations file is refused and the list is kep
   await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
   session.errors.length = 0;
 });
+
+// How well the heuristic lands is the env's fidelity test (tests/env.rs); here: the button records
+// ten complete heuristic episodes with consistent summaries, and the heuristic pilot records too.
+test('the heuristic expert records ten flights into the list', async () => {
+  const { page, errors } = session;
+  const before = await page.evaluate(() => window.lunarLab.demoPanel.demos.len());
+  await page.click('#record-heuristic');
+  await page.waitForFunction((n) => window.lunarLab.demoPanel.demos.len() === n + 10, before);
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  const added = rows.slice(before);
+  assert.ok(added.every((r) => r.source === 'heuristic' && r.len > 0 && r.outcome), JSON.stringify(added));
+  assert.equal(new Set(added.map((r) => r.seed)).size, 10, 'ten different seeds');
+  await page.selectOption('#pilot', 'heuristic');
+  await page.waitForFunction((n) => window.lunarLab.demoPanel.demos.len() > n, before + 10, { timeout: 30000 });
+  await screenshot(page, 'play-heuristic');
+  assert.deepEqual(errors, []);
+});
