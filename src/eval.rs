@@ -1,1 +1,93 @@
-//! (to be written)
+//! Evaluation: run a policy for one episode per seed and summarise the returns.
+//!
+//! The same function serves the tests, the CLI, the benchmark and the page, so "mean return over
+//! 100 episodes" means the same thing everywhere: episode `i` starts from `reset(seeds[i])`, runs
+//! until termination or the env's time limit, and its return is the undiscounted sum of rewards.
+
+use serde::{Deserialize, Serialize};
+
+use crate::agents::{Agent, AgentError};
+use crate::env::{self, Action, EnvError, LunarLander, Obs, Outcome};
+
+/// The score the task counts as solved (Gymnasium's `reward_threshold`).
+pub const SOLVED_RETURN: f32 = 200.0;
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    pub episodes: usize,
+    pub mean: f32,
+    /// Population standard deviation of the returns.
+    pub std: f32,
+    pub min: f32,
+    pub max: f32,
+    /// Share of episodes with a return >= 200.
+    pub solved_share: f32,
+    pub mean_length: f32,
+    /// Share of episodes that ended with both legs resting on the ground (`Outcome::Landed`).
+    pub landed_share: f32,
+    pub returns: Vec<f32>,
+}
+
+impl Stats {
+    pub fn from_episodes(episodes: &[(f32, u32, Option<Outcome>)]) -> Self {
+        let n = episodes.len();
+        if n == 0 {
+            return Self::default();
+        }
+        let returns: Vec<f32> = episodes.iter().map(|e| e.0).collect();
+        let mean = returns.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+        let var = returns.iter().map(|&r| (r as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+        Self {
+            episodes: n,
+            mean: mean as f32,
+            std: var.sqrt() as f32,
+            min: returns.iter().cloned().fold(f32::INFINITY, f32::min),
+            max: returns.iter().cloned().fold(f32::NEG_INFINITY, f32::max),
+            solved_share: returns.iter().filter(|&&r| r >= SOLVED_RETURN).count() as f32 / n as f32,
+            mean_length: episodes.iter().map(|e| e.1 as f64).sum::<f64>() as f32 / n as f32,
+            landed_share: episodes.iter().filter(|e| e.2 == Some(Outcome::Landed)).count() as f32 / n as f32,
+            returns,
+        }
+    }
+}
+
+/// Seeds `first, first + 1, ...`: a fixed evaluation set that does not overlap training seeds as
+/// long as training uses seeds derived by the VecEnv (which are hashed, not small integers).
+pub fn seeds(first: u64, count: usize) -> Vec<u64> {
+    (0..count as u64).map(|i| first + i).collect()
+}
+
+/// Runs `policy` for one episode per seed.
+pub fn evaluate<E>(
+    policy: &mut dyn FnMut(&Obs) -> Result<Action, E>,
+    config: &env::Config,
+    seeds: &[u64],
+) -> Result<Stats, E>
+where
+    E: From<EnvError>,
+{
+    let mut env = LunarLander::new(config.clone())?;
+    let mut episodes = Vec::with_capacity(seeds.len());
+    for &seed in seeds {
+        let mut obs = env.reset(seed);
+        let mut ret = 0.0f64;
+        let mut len = 0u32;
+        loop {
+            let step = env.step(policy(&obs)?);
+            ret += step.reward as f64;
+            len += 1;
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                episodes.push((ret as f32, len, step.outcome));
+                break;
+            }
+        }
+    }
+    Ok(Stats::from_episodes(&episodes))
+}
+
+/// Evaluates an agent's greedy (or sampled) policy on its own env configuration.
+pub fn evaluate_agent(agent: &mut dyn Agent, seeds: &[u64], greedy: bool) -> Result<Stats, AgentError> {
+    let config = agent.env_config().clone();
+    evaluate(&mut |obs: &Obs| agent.act(obs, greedy), &config, seeds)
+}

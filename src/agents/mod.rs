@@ -1,1 +1,609 @@
-//! (to be written)
+//! The one shape shared by all five agents, and the pieces they share.
+//!
+//! Every agent is an [`Agent`]: built from a hyperparameter struct (serde, documented defaults,
+//! [`validate`](DqnConfig::validate) before anything is allocated), trained in bounded chunks by
+//! [`Agent::train_for`] so a Web Worker can report, pause, resume and stop between chunks, queried
+//! by [`Agent::act`] and [`Agent::policy_view`], and checkpointed to safetensors bytes.
+//!
+//! There is no clock in here: a chunk reports work done (env steps, updates); the caller divides
+//! by its own clock for steps/s.
+//!
+//! Agents by name (the CLI's `--agent`, the page's menu): `dqn`, `ddqn` (the DQN agent with
+//! `double_q = true`: Double DQN is a flag of one algorithm, not a second file), `ppo`, `bc`,
+//! `gail`, `gcsl`. [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`]
+//! rebuilds one from a checkpoint alone.
+//!
+//! # Checkpoint format
+//! Safetensors bytes; tensor names are the networks' parameter names (e.g. `q.0.weight`,
+//! `actor.2.bias`, see each agent). Header metadata, every value JSON:
+//! - `format`: `"lunar-lab/1"`
+//! - `agent`: the agent's name, e.g. `"ppo"`, `"ddqn"`
+//! - `config`: the agent's hyperparameters (its config struct)
+//! - `env`: the environment's `Config`
+//! - `progress`: `{"env_steps": n, "updates": n}` at the time of saving
+//!
+//! Only weights are saved (no optimiser moments, no replay buffer): a loaded agent acts exactly as
+//! saved and can continue training with a fresh optimiser.
+//!
+//! # Shared pieces
+//! [`Rollout`] and [`compute_gae`] (on-policy data, used by PPO and through it by GAIL),
+//! [`Metrics`] (per-chunk loss averages), [`RecentReturns`], the validation helpers, and
+//! `crate::eval` for evaluation.
+
+pub mod dqn;
+pub mod ppo;
+
+use std::collections::{BTreeMap, VecDeque};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::env::{self, Action, EnvError, Obs, Outcome};
+use crate::nn::NnError;
+use crate::nn::checkpoint::{CheckpointError, Metadata, Reader};
+
+pub use dqn::{Dqn, DqnConfig};
+pub use ppo::{Ppo, PpoConfig};
+
+/// Checkpoint format tag, bumped when tensor names or metadata change incompatibly.
+pub const CHECKPOINT_FORMAT: &str = "lunar-lab/1";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// DQN and Double DQN (`DqnConfig::double_q`).
+    Dqn,
+    Ppo,
+    Bc,
+    Gail,
+    Gcsl,
+}
+
+impl AgentKind {
+    pub const ALL: [AgentKind; 5] = [AgentKind::Dqn, AgentKind::Ppo, AgentKind::Bc, AgentKind::Gail, AgentKind::Gcsl];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentKind::Dqn => "dqn",
+            AgentKind::Ppo => "ppo",
+            AgentKind::Bc => "bc",
+            AgentKind::Gail => "gail",
+            AgentKind::Gcsl => "gcsl",
+        }
+    }
+}
+
+/// Names accepted by [`build_agent`], in menu order.
+pub const AGENT_NAMES: [&str; 6] = ["dqn", "ddqn", "ppo", "bc", "gail", "gcsl"];
+
+/// Maps a user-facing name to its kind (`ddqn` is the DQN agent with `double_q` on).
+pub fn kind_from_name(name: &str) -> Result<AgentKind, AgentError> {
+    match name {
+        "dqn" | "ddqn" => Ok(AgentKind::Dqn),
+        "ppo" => Ok(AgentKind::Ppo),
+        "bc" => Ok(AgentKind::Bc),
+        "gail" => Ok(AgentKind::Gail),
+        "gcsl" => Ok(AgentKind::Gcsl),
+        other => Err(AgentError::UnknownAgent(other.to_string())),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Errors and validation
+
+/// A hyperparameter that cannot work, named, with the reason.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("invalid {agent} hyperparameter `{field}`: {reason}")]
+pub struct ConfigError {
+    pub agent: &'static str,
+    pub field: &'static str,
+    pub reason: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("environment: {0}")]
+    Env(#[from] EnvError),
+    #[error("checkpoint: {0}")]
+    Checkpoint(#[from] CheckpointError),
+    #[error("network: {0}")]
+    Nn(NnError),
+    /// The NaN/inf guard fired: training is stopped for good and the weights are those after the
+    /// last update that was entirely finite.
+    #[error("training diverged at update {update}: {what}; training stopped, the last good weights are kept")]
+    Diverged { update: u64, what: String },
+    #[error("unknown agent `{0}` (expected one of dqn, ddqn, ppo, bc, gail, gcsl)")]
+    UnknownAgent(String),
+    #[error("config JSON: {0}")]
+    ConfigJson(String),
+    #[error("checkpoint is for agent `{found}`, not `{expected}`")]
+    WrongAgent { expected: String, found: String },
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+impl From<NnError> for AgentError {
+    fn from(e: NnError) -> Self {
+        AgentError::Nn(e)
+    }
+}
+
+impl From<candle_core::Error> for AgentError {
+    fn from(e: candle_core::Error) -> Self {
+        AgentError::Nn(NnError::from(e))
+    }
+}
+
+/// Validation helpers: each names the agent and field so the message says what to change.
+pub mod check {
+    use super::ConfigError;
+
+    fn err(agent: &'static str, field: &'static str, reason: String) -> Result<(), ConfigError> {
+        Err(ConfigError { agent, field, reason })
+    }
+
+    /// A finite number > 0 (learning rates, batch-independent scales).
+    pub fn positive(agent: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
+        if !v.is_finite() {
+            return err(agent, field, format!("must be a finite number, got {v}"));
+        }
+        if v <= 0.0 {
+            return err(agent, field, format!("must be > 0, got {v}"));
+        }
+        Ok(())
+    }
+
+    /// A finite number >= 0 (coefficients that may be switched off).
+    pub fn non_negative(agent: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
+        if !v.is_finite() || v < 0.0 {
+            return err(agent, field, format!("must be a finite number >= 0, got {v}"));
+        }
+        Ok(())
+    }
+
+    /// `lo <= v <= hi`, finite.
+    pub fn in_range(agent: &'static str, field: &'static str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+        if !v.is_finite() || v < lo || v > hi {
+            return err(agent, field, format!("must be in [{lo}, {hi}], got {v}"));
+        }
+        Ok(())
+    }
+
+    pub fn non_zero(agent: &'static str, field: &'static str, v: u64) -> Result<(), ConfigError> {
+        if v == 0 {
+            return err(agent, field, "must be at least 1, got 0".into());
+        }
+        Ok(())
+    }
+
+    /// Hidden layer sizes: each between 1 and 4096 (larger would not fit a browser tab's budget).
+    pub fn hidden(agent: &'static str, field: &'static str, sizes: &[usize]) -> Result<(), ConfigError> {
+        if let Some(bad) = sizes.iter().find(|&&s| s == 0 || s > 4096) {
+            return err(agent, field, format!("layer sizes must be in 1..=4096, got {bad}"));
+        }
+        Ok(())
+    }
+
+    /// A relation between two fields, e.g. a batch no larger than the buffer it is drawn from.
+    pub fn that(agent: &'static str, field: &'static str, ok: bool, reason: impl FnOnce() -> String) -> Result<(), ConfigError> {
+        if ok { Ok(()) } else { err(agent, field, reason()) }
+    }
+}
+
+/// Reads hyperparameters from JSON over a base config: keys present in `json` replace the base's,
+/// absent keys keep the base's value, unknown keys are an error (a typo must not pass silently).
+pub fn config_from_json<T: Serialize + DeserializeOwned>(base: &T, json: &str) -> Result<T, AgentError> {
+    let bad = |e: serde_json::Error| AgentError::ConfigJson(e.to_string());
+    let mut merged = serde_json::to_value(base).map_err(bad)?;
+    let overlay: serde_json::Value = serde_json::from_str(json).map_err(bad)?;
+    let serde_json::Value::Object(fields) = overlay else {
+        return Err(AgentError::ConfigJson("expected a JSON object of hyperparameters".into()));
+    };
+    let target = merged.as_object_mut().expect("config structs serialise to objects");
+    for (k, v) in fields {
+        target.insert(k, v);
+    }
+    serde_json::from_value(merged).map_err(bad)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The agent shape
+
+/// What a chunk of work counts in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorkUnit {
+    /// Environment steps (DQN, PPO, GAIL, GCSL).
+    #[default]
+    EnvSteps,
+    /// Gradient updates (BC, which never touches the environment while training).
+    Updates,
+}
+
+/// One finished training episode.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSummary {
+    /// Environment return (always the env's reward, also for GAIL which trains on another).
+    pub ret: f32,
+    pub len: u32,
+    pub outcome: Outcome,
+    /// Env steps done by the agent when this episode ended (x axis of learning curves).
+    pub at_env_step: u64,
+}
+
+/// The outcome of one `train_for` chunk.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Work done so far and planned, in `unit`.
+    pub done: u64,
+    pub total: u64,
+    pub unit: WorkUnit,
+    pub env_steps: u64,
+    pub updates: u64,
+    /// Episodes finished during this chunk.
+    pub episodes: Vec<EpisodeSummary>,
+    /// Means over this chunk's updates, by name (`loss`, `value_loss`, `policy_loss`, `entropy`,
+    /// `approx_kl`, `clip_fraction`, `q_mean`, `grad_norm`, ...). Empty if no update ran.
+    pub metrics: BTreeMap<String, f32>,
+    /// Current exploration rate (epsilon-greedy agents).
+    pub epsilon: Option<f32>,
+    /// Mean policy entropy at the last update (stochastic-policy agents).
+    pub entropy: Option<f32>,
+    pub learning_rate: f64,
+    /// `done >= total`: further calls do nothing.
+    pub finished: bool,
+}
+
+/// What the page's overlay shows about the policy at one observation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyView {
+    /// The greedy action.
+    pub action: Action,
+    pub q_values: Option<Vec<f32>>,
+    pub action_probs: Option<Vec<f32>>,
+    /// Continuous policies: mean and standard deviation of each action dimension.
+    pub action_mean: Option<Vec<f32>>,
+    pub action_std: Option<Vec<f32>>,
+    /// State value estimate (for DQN: the largest Q-value).
+    pub value: Option<f32>,
+}
+
+pub trait Agent {
+    fn kind(&self) -> AgentKind;
+
+    /// The name this agent is built and saved under (`dqn`, `ddqn`, `ppo`, ...).
+    fn name(&self) -> &'static str;
+
+    /// The hyperparameters as JSON (what `build_agent` accepts back).
+    fn config_json(&self) -> String;
+
+    fn env_config(&self) -> &env::Config;
+
+    /// Does at most about `budget` units of work (see [`Progress::unit`]; an agent may round up to
+    /// its natural step, e.g. one step of all its envs, and an update that falls due runs whole),
+    /// then returns. After divergence every call returns [`AgentError::Diverged`].
+    fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError>;
+
+    /// Progress so far, without doing work (episodes and metrics empty).
+    fn progress(&self) -> Progress;
+
+    /// The action for `obs`: greedy, or sampled from the policy (epsilon-greedy for DQN with the
+    /// current epsilon). Sampling uses the agent's own acting RNG, so calling it does not change
+    /// what training does next.
+    fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError>;
+
+    fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError>;
+
+    /// Weights and metadata as safetensors bytes (see the module docs for the format).
+    fn save(&self) -> Result<Vec<u8>, AgentError>;
+
+    /// Replaces the weights by a checkpoint's. The checkpoint must be for the same agent and
+    /// network shapes; on any error the current weights are kept.
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError>;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Building agents by name
+
+/// Everything needed to build an agent by name.
+#[derive(Clone, Debug)]
+pub struct AgentSetup {
+    /// One of [`AGENT_NAMES`].
+    pub name: String,
+    /// Hyperparameters as a JSON object over the agent's defaults (`None`: defaults).
+    pub config_json: Option<String>,
+    pub env: env::Config,
+    pub seed: u64,
+    /// Demonstrations (safetensors bytes of `crate::demos`), for the imitation agents.
+    pub demos: Option<Vec<u8>>,
+}
+
+impl AgentSetup {
+    pub fn new(name: &str, env: env::Config, seed: u64) -> Self {
+        Self { name: name.to_string(), config_json: None, env, seed, demos: None }
+    }
+}
+
+/// Builds any agent by name with a JSON config.
+pub fn build_agent(setup: &AgentSetup) -> Result<Box<dyn Agent>, AgentError> {
+    let json = setup.config_json.as_deref().unwrap_or("{}");
+    match setup.name.as_str() {
+        "dqn" | "ddqn" => {
+            let base = DqnConfig { double_q: setup.name == "ddqn", ..DqnConfig::default() };
+            let config = config_from_json(&base, json)?;
+            Ok(Box::new(Dqn::new(config, setup.env.clone(), setup.seed)?))
+        }
+        "ppo" => {
+            let config = config_from_json(&PpoConfig::default(), json)?;
+            Ok(Box::new(Ppo::new(config, setup.env.clone(), setup.seed)?))
+        }
+        "bc" | "gail" | "gcsl" => Err(AgentError::Unsupported(format!(
+            "agent `{}` is not available in this build",
+            setup.name
+        ))),
+        other => Err(AgentError::UnknownAgent(other.to_string())),
+    }
+}
+
+/// The header of an agent checkpoint.
+#[derive(Clone, Debug)]
+pub struct CheckpointHeader {
+    pub agent: String,
+    pub config_json: String,
+    pub env: env::Config,
+    pub env_steps: u64,
+    pub updates: u64,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SavedProgress {
+    env_steps: u64,
+    updates: u64,
+}
+
+/// The metadata every agent checkpoint carries.
+pub fn checkpoint_metadata(agent: &dyn Agent) -> Metadata {
+    let progress = agent.progress();
+    let mut m = Metadata::new();
+    m.insert("format".into(), json(&CHECKPOINT_FORMAT));
+    m.insert("agent".into(), json(&agent.name()));
+    m.insert("config".into(), agent.config_json());
+    m.insert("env".into(), json(agent.env_config()));
+    m.insert(
+        "progress".into(),
+        json(&SavedProgress { env_steps: progress.env_steps, updates: progress.updates }),
+    );
+    m
+}
+
+fn json<T: Serialize + ?Sized>(value: &T) -> String {
+    serde_json::to_string(value).expect("plain data serialises to JSON")
+}
+
+/// Reads and checks the metadata of an agent checkpoint.
+pub fn read_checkpoint_header(bytes: &[u8]) -> Result<CheckpointHeader, AgentError> {
+    let reader = Reader::new(bytes)?;
+    let format: String = reader.metadata_json("format")?;
+    if format != CHECKPOINT_FORMAT {
+        return Err(CheckpointError::Metadata {
+            key: "format".into(),
+            reason: format!("`{format}` is not `{CHECKPOINT_FORMAT}`"),
+        }
+        .into());
+    }
+    let agent: String = reader.metadata_json("agent")?;
+    let config: serde_json::Value = reader.metadata_json("config")?;
+    let env: env::Config = reader.metadata_json("env")?;
+    let progress: SavedProgress = reader.metadata_json("progress")?;
+    Ok(CheckpointHeader {
+        agent,
+        config_json: config.to_string(),
+        env,
+        env_steps: progress.env_steps,
+        updates: progress.updates,
+    })
+}
+
+/// Checks that a checkpoint belongs to `agent` before its weights are read.
+pub fn check_checkpoint_agent(agent: &dyn Agent, bytes: &[u8]) -> Result<CheckpointHeader, AgentError> {
+    let header = read_checkpoint_header(bytes)?;
+    let same_family = kind_from_name(&header.agent).ok() == Some(agent.kind());
+    if !same_family {
+        return Err(AgentError::WrongAgent { expected: agent.name().into(), found: header.agent });
+    }
+    Ok(header)
+}
+
+/// Rebuilds an agent from a checkpoint alone: name, hyperparameters and env config come from the
+/// metadata, the weights from the tensors.
+pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
+    let header = read_checkpoint_header(bytes)?;
+    let setup = AgentSetup {
+        name: header.agent.clone(),
+        config_json: Some(header.config_json.clone()),
+        env: header.env.clone(),
+        seed: 0,
+        demos,
+    };
+    let mut agent = build_agent(&setup)?;
+    agent.load(bytes)?;
+    Ok(agent)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shared training pieces
+
+/// Means of named scalars over the updates of one chunk.
+#[derive(Clone, Debug, Default)]
+pub struct Metrics {
+    sums: BTreeMap<&'static str, (f64, u32)>,
+}
+
+impl Metrics {
+    pub fn add(&mut self, name: &'static str, value: f32) {
+        let entry = self.sums.entry(name).or_insert((0.0, 0));
+        entry.0 += value as f64;
+        entry.1 += 1;
+    }
+
+    pub fn means(&self) -> BTreeMap<String, f32> {
+        self.sums.iter().map(|(k, (s, n))| (k.to_string(), (*s / *n as f64) as f32)).collect()
+    }
+
+    pub fn mean(&self, name: &str) -> Option<f32> {
+        self.sums.get(name).map(|(s, n)| (*s / *n as f64) as f32)
+    }
+
+    pub fn clear(&mut self) {
+        self.sums.clear();
+    }
+}
+
+/// The last `capacity` training returns (for progress lines: "recent mean return").
+#[derive(Clone, Debug)]
+pub struct RecentReturns {
+    returns: VecDeque<f32>,
+    capacity: usize,
+}
+
+impl RecentReturns {
+    pub fn new(capacity: usize) -> Self {
+        Self { returns: VecDeque::with_capacity(capacity), capacity: capacity.max(1) }
+    }
+
+    pub fn push(&mut self, ret: f32) {
+        if self.returns.len() == self.capacity {
+            self.returns.pop_front();
+        }
+        self.returns.push_back(ret);
+    }
+
+    pub fn mean(&self) -> Option<f32> {
+        if self.returns.is_empty() {
+            return None;
+        }
+        Some(self.returns.iter().sum::<f32>() / self.returns.len() as f32)
+    }
+
+    pub fn len(&self) -> usize {
+        self.returns.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.returns.is_empty()
+    }
+}
+
+/// On-policy experience from `n_envs` environments over `n_steps` steps, stored time-major:
+/// entry `t * n_envs + e` is env `e` at step `t`.
+///
+/// Rewards are deliberately NOT stored here: whoever updates from a rollout passes the rewards
+/// explicitly (PPO the environment's, GAIL its discriminator's), so an algorithm that must not see
+/// the environment's reward cannot reach it through the rollout.
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    pub n_envs: usize,
+    pub n_steps: usize,
+    pub obs: Vec<Obs>,
+    pub actions: Vec<Action>,
+    /// log pi_old(a | s) at collection time.
+    pub log_probs: Vec<f32>,
+    /// V_old(s) at collection time.
+    pub values: Vec<f32>,
+    /// The episode ended at this step (terminated or truncated); the next entry of this env is the
+    /// first step of a new episode.
+    pub dones: Vec<bool>,
+    /// V(final observation) where the episode was cut by the time limit, else 0. A time limit is
+    /// not a terminal state, so its value is bootstrapped into that step's reward (as SB3 does).
+    pub timeout_values: Vec<f32>,
+    /// V(s) of each env's observation after the last step, to bootstrap the last advantages.
+    pub last_values: Vec<f32>,
+}
+
+impl Rollout {
+    pub fn new(n_envs: usize, n_steps: usize) -> Self {
+        let cap = n_envs * n_steps;
+        Self {
+            n_envs,
+            n_steps,
+            obs: Vec::with_capacity(cap),
+            actions: Vec::with_capacity(cap),
+            log_probs: Vec::with_capacity(cap),
+            values: Vec::with_capacity(cap),
+            dones: Vec::with_capacity(cap),
+            timeout_values: Vec::with_capacity(cap),
+            last_values: vec![0.0; n_envs],
+        }
+    }
+
+    /// Number of transitions stored (all envs together).
+    pub fn len(&self) -> usize {
+        self.obs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.obs.is_empty()
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.obs.len() >= self.n_envs * self.n_steps
+    }
+
+    pub fn clear(&mut self) {
+        self.obs.clear();
+        self.actions.clear();
+        self.log_probs.clear();
+        self.values.clear();
+        self.dones.clear();
+        self.timeout_values.clear();
+    }
+}
+
+/// Generalised advantage estimation (Schulman et al. 2016), time-major over `n_envs` envs:
+///
+/// delta_t = r_t + gamma * V(s_{t+1}) * (1 - done_t) - V(s_t)
+/// A_t     = delta_t + gamma * lambda * (1 - done_t) * A_{t+1}
+///
+/// with V(s_T) = `last_values`. Returns (advantages, returns = advantages + values).
+pub fn compute_gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_values: &[f32],
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n_envs = last_values.len();
+    let len = rewards.len();
+    debug_assert!(values.len() == len && dones.len() == len && n_envs > 0 && len % n_envs == 0);
+    let mut advantages = vec![0.0f32; len];
+    let mut next_advantage = vec![0.0f32; n_envs];
+    let mut next_value = last_values.to_vec();
+    for i in (0..len).rev() {
+        let e = i % n_envs;
+        let not_done = if dones[i] { 0.0 } else { 1.0 };
+        let delta = rewards[i] + gamma * next_value[e] * not_done - values[i];
+        next_advantage[e] = delta + gamma * lambda * not_done * next_advantage[e];
+        advantages[i] = next_advantage[e];
+        next_value[e] = values[i];
+    }
+    let returns = advantages.iter().zip(values).map(|(a, v)| a + v).collect();
+    (advantages, returns)
+}
+
+/// A uniformly random permutation of `0..n` (Fisher-Yates) from the crate's RNG.
+pub fn permutation(n: usize, rng: &mut crate::rng::Rng) -> Vec<usize> {
+    let mut p: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = rng.below(i as u64 + 1) as usize;
+        p.swap(i, j);
+    }
+    p
+}
+
+/// Observations as one row-major `[rows, OBS_DIM]` float buffer.
+pub fn flatten_obs<'a>(obs: impl IntoIterator<Item = &'a Obs>) -> Vec<f32> {
+    obs.into_iter().flat_map(|o| o.iter().copied()).collect()
+}

@@ -1,1 +1,275 @@
-fn main() {}
+//! `lunar`: the native command line over the library.
+//!
+//! ```text
+//! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
+//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors
+//! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! ```
+//!
+//! Each subcommand is one function taking the parsed [`Args`]; adding one is a line in
+//! [`COMMANDS`] and a function. The wall clock lives here, never in the library.
+
+use std::collections::BTreeMap;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
+use lunar_lab::env;
+use lunar_lab::eval::{self, Stats};
+
+type CommandFn = fn(Args) -> Result<(), String>;
+
+/// (name, one-line usage, function).
+const COMMANDS: &[(&str, &str, CommandFn)] = &[
+    (
+        "train",
+        "train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous] \
+         [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors",
+        train,
+    ),
+    ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
+];
+
+/// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
+const DEFAULT_FIRST_EVAL_SEED: u64 = 1_000_000;
+
+fn main() -> ExitCode {
+    let mut argv = std::env::args().skip(1);
+    let Some(command) = argv.next() else {
+        eprint!("{}", usage());
+        return ExitCode::FAILURE;
+    };
+    if matches!(command.as_str(), "help" | "-h" | "--help") {
+        print!("{}", usage());
+        return ExitCode::SUCCESS;
+    }
+    let Some((_, _, run)) = COMMANDS.iter().find(|(name, _, _)| *name == command) else {
+        eprintln!("lunar: unknown command `{command}`\n\n{}", usage());
+        return ExitCode::FAILURE;
+    };
+    let result = Args::parse(argv.collect()).and_then(run);
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("lunar {command}: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn usage() -> String {
+    let mut s = String::from("usage:\n");
+    for (_, line, _) in COMMANDS {
+        s.push_str(&format!("  lunar {line}\n"));
+    }
+    s
+}
+
+/// `--name value` options and `--name` switches. Every option must be consumed by the command,
+/// so a misspelt flag is an error rather than silently ignored.
+pub struct Args {
+    values: BTreeMap<String, Option<String>>,
+}
+
+impl Args {
+    fn parse(argv: Vec<String>) -> Result<Self, String> {
+        let mut values = BTreeMap::new();
+        let mut it = argv.into_iter().peekable();
+        while let Some(arg) = it.next() {
+            let Some(name) = arg.strip_prefix("--") else {
+                return Err(format!("unexpected argument `{arg}` (options are --name value)"));
+            };
+            let value = match it.peek() {
+                Some(next) if !next.starts_with("--") => it.next(),
+                _ => None,
+            };
+            if values.insert(name.to_string(), value).is_some() {
+                return Err(format!("--{name} given twice"));
+            }
+        }
+        Ok(Self { values })
+    }
+
+    fn take(&mut self, name: &str) -> Result<Option<String>, String> {
+        match self.values.remove(name) {
+            None => Ok(None),
+            Some(Some(v)) => Ok(Some(v)),
+            Some(None) => Err(format!("--{name} needs a value")),
+        }
+    }
+
+    fn required(&mut self, name: &str) -> Result<String, String> {
+        self.take(name)?.ok_or_else(|| format!("--{name} is required"))
+    }
+
+    fn parsed<T: std::str::FromStr>(&mut self, name: &str) -> Result<Option<T>, String>
+    where
+        T::Err: std::fmt::Display,
+    {
+        match self.take(name)? {
+            None => Ok(None),
+            Some(v) => v.parse().map(Some).map_err(|e| format!("--{name} `{v}`: {e}")),
+        }
+    }
+
+    fn switch(&mut self, name: &str) -> Result<bool, String> {
+        match self.values.remove(name) {
+            None => Ok(false),
+            Some(None) => Ok(true),
+            Some(Some(v)) => Err(format!("--{name} takes no value (got `{v}`)")),
+        }
+    }
+
+    /// Fails on any option the command did not read.
+    fn finish(self) -> Result<(), String> {
+        match self.values.keys().next() {
+            Some(name) => Err(format!("unknown option --{name}")),
+            None => Ok(()),
+        }
+    }
+}
+
+fn read_bytes(path: &str) -> Result<Vec<u8>, String> {
+    std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))
+}
+
+fn write_bytes(path: &str, bytes: &[u8]) -> Result<(), String> {
+    std::fs::write(path, bytes).map_err(|e| format!("cannot write `{path}`: {e}"))
+}
+
+fn print_stats(label: &str, s: &Stats) {
+    println!(
+        "{label}: {} episodes  mean {:.1}  std {:.1}  min {:.1}  max {:.1}  >=200 {:.0}%  landed {:.0}%  mean length {:.0}",
+        s.episodes,
+        s.mean,
+        s.std,
+        s.min,
+        s.max,
+        100.0 * s.solved_share,
+        100.0 * s.landed_share,
+        s.mean_length
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+
+fn train(mut args: Args) -> Result<(), String> {
+    let name = args.required("agent")?;
+    let out = args.required("out")?;
+    let config_path = args.take("config")?;
+    let steps: Option<u64> = args.parsed("steps")?;
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let continuous = args.switch("continuous")?;
+    let report_every: u64 = args.parsed("report-every")?.unwrap_or(20_000);
+    let eval_every: Option<u64> = args.parsed("eval-every")?;
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
+    let stop_at: Option<f32> = args.parsed("stop-at")?;
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    args.finish()?;
+
+    let mut config: serde_json::Value = match &config_path {
+        Some(path) => {
+            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+            serde_json::from_str(&text).map_err(|e| format!("`{path}`: {e}"))?
+        }
+        None => serde_json::json!({}),
+    };
+    if let Some(n) = steps {
+        let object = config.as_object_mut().ok_or("the config file must hold a JSON object")?;
+        object.insert("total_steps".into(), n.into());
+    }
+    let env_config = env::Config { continuous, ..env::Config::default() };
+    let setup = AgentSetup { config_json: Some(config.to_string()), ..AgentSetup::new(&name, env_config, seed) };
+    let mut agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
+    println!("{} {}", agent.name(), agent.config_json());
+
+    let eval_seeds = eval::seeds(first_seed, eval_episodes);
+    let mut recent = RecentReturns::new(100);
+    let started = Instant::now();
+    let mut training_secs = 0.0f64;
+    let mut next_eval = eval_every;
+    let mut last_report_steps = 0u64;
+    let mut last_report_secs = 0.0f64;
+    loop {
+        let chunk_start = Instant::now();
+        let progress = match agent.train_for(report_every) {
+            Ok(p) => p,
+            Err(e) => {
+                // The guard kept the last good weights: save them so the run is not lost.
+                write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
+                return Err(format!("{e} (last good weights saved to {out})"));
+            }
+        };
+        training_secs += chunk_start.elapsed().as_secs_f64();
+        for ep in &progress.episodes {
+            recent.push(ep.ret);
+        }
+        let rate = (progress.env_steps - last_report_steps) as f64 / (training_secs - last_report_secs).max(1e-9);
+        last_report_steps = progress.env_steps;
+        last_report_secs = training_secs;
+        let mut line = format!(
+            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s  recent mean return {}",
+            progress.env_steps,
+            progress.total,
+            rate,
+            training_secs,
+            recent.mean().map(|m| format!("{m:>7.1}")).unwrap_or_else(|| "      -".into())
+        );
+        if let Some(eps) = progress.epsilon {
+            line.push_str(&format!("  eps {eps:.3}"));
+        }
+        for (k, v) in &progress.metrics {
+            line.push_str(&format!("  {k} {v:.4}"));
+        }
+        println!("{line}");
+
+        let mut stop = progress.finished;
+        if let Some(every) = eval_every {
+            let due = next_eval.is_some_and(|n| progress.env_steps >= n);
+            if due || progress.finished {
+                let stats = eval::evaluate_agent(agent.as_mut(), &eval_seeds, true).map_err(|e| e.to_string())?;
+                print_stats(&format!("eval at {} steps, {:.1}s of training", progress.env_steps, training_secs), &stats);
+                next_eval = Some(progress.env_steps + every);
+                if stop_at.is_some_and(|target| stats.mean >= target) {
+                    println!(
+                        "reached mean {:.1} >= {} after {} env steps, {:.1}s of training ({:.1}s wall)",
+                        stats.mean,
+                        stop_at.unwrap_or_default(),
+                        progress.env_steps,
+                        training_secs,
+                        started.elapsed().as_secs_f64()
+                    );
+                    stop = true;
+                }
+            }
+        }
+        if stop {
+            break;
+        }
+    }
+    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
+    println!("saved {out} ({:.1}s training, {:.1}s wall)", training_secs, started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn evaluate(mut args: Args) -> Result<(), String> {
+    let weights = args.required("weights")?;
+    let expected = args.take("agent")?;
+    let episodes: usize = args.parsed("episodes")?.unwrap_or(100);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    let sample = args.switch("sample")?;
+    args.finish()?;
+
+    let bytes = read_bytes(&weights)?;
+    let mut agent: Box<dyn Agent> = agents::load_agent(&bytes, None).map_err(|e| format!("`{weights}`: {e}"))?;
+    if let Some(name) = expected
+        && name != agent.name()
+    {
+        return Err(format!("`{weights}` holds a `{}` agent, not `{name}`", agent.name()));
+    }
+    let started = Instant::now();
+    let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
+    print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
+    println!("({:.1}s)", started.elapsed().as_secs_f64());
+    Ok(())
+}

@@ -1,0 +1,676 @@
+//! Proximal Policy Optimization (Schulman et al. 2017), clipped surrogate, discrete and continuous.
+//!
+//! ```text
+//! repeat:
+//!     collect:  run pi_old in n_envs envs for n_steps steps; store s, a, log pi_old(a|s), V_old(s)
+//!     rewards:  r_t from the env (PPO) or from elsewhere (GAIL's discriminator) -- passed to update
+//!     GAE:      advantages A_t (gamma, lambda), returns R_t = A_t + V_old(s_t)
+//!     for n_epochs, for each shuffled minibatch of batch_size:
+//!         A     <- (A - mean A) / (std A + 1e-8)                         (normalize_advantage)
+//!         ratio =  pi(a|s) / pi_old(a|s)
+//!         L_pi  = -mean(min(ratio * A, clip(ratio, 1 - eps, 1 + eps) * A))
+//!         V'    =  V(s), or V_old + clip(V(s) - V_old, -eps_v, eps_v)     (clip_range_vf)
+//!         L_v   =  mean((R - V')^2)
+//!         L     =  L_pi + vf_coef * L_v - ent_coef * mean(entropy)
+//!         Adam step on L with the gradient clipped to max_grad_norm
+//! ```
+//!
+//! Defaults are rl-zoo's tuned LunarLander-v3 PPO (SB3's loss conventions). Separate actor and
+//! critic MLPs as in SB3's `MlpPolicy`. Continuous actions: a diagonal Gaussian with a learned
+//! state-independent log std; actions are stored unclipped and clipped to [-1, 1] for the env.
+//!
+//! Tensor names: `actor.{i}.weight|bias`, `critic.{i}.weight|bias`, and `actor.log_std` `[2]` for
+//! the continuous lander.
+//!
+//! For GAIL the loop is split: [`Ppo::collect`] fills the rollout, [`Ppo::rollout`] exposes it
+//! (without rewards), and [`Ppo::update`] takes the rewards to learn from as an argument.
+
+use candle_core::{D, Tensor, Var};
+use serde::{Deserialize, Serialize};
+
+use super::{
+    Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
+    check, check_checkpoint_agent, checkpoint_metadata, compute_gae, flatten_obs, permutation,
+};
+use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
+use crate::nn::checkpoint::{load_params, save_params};
+use crate::nn::optim::{Adam, AdamConfig};
+use crate::nn::{Activation, DEVICE, Mlp, NnError, ParamSet, categorical, gaussian};
+use crate::rng::Rng;
+
+const AGENT: &str = "ppo";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    /// Env steps of the whole run (all envs together). rl-zoo: 1M.
+    pub total_steps: u64,
+    /// Parallel environments. rl-zoo: 16.
+    pub n_envs: usize,
+    /// Steps per env per rollout. rl-zoo: 1024.
+    pub n_steps: usize,
+    /// Minibatch size. rl-zoo: 64.
+    pub batch_size: usize,
+    /// Passes over each rollout. rl-zoo: 4.
+    pub n_epochs: usize,
+    /// Discount. rl-zoo: 0.999.
+    pub gamma: f64,
+    /// GAE lambda. rl-zoo: 0.98.
+    pub gae_lambda: f64,
+    /// Surrogate clip epsilon. SB3 default: 0.2.
+    pub clip_range: f64,
+    /// Value clip around the old value; `None` = no value clipping. SB3 default: None.
+    pub clip_range_vf: Option<f64>,
+    /// Normalise advantages per minibatch. SB3 default: true.
+    pub normalize_advantage: bool,
+    /// Entropy bonus. rl-zoo: 0.01.
+    pub ent_coef: f64,
+    /// Value loss weight. SB3 default: 0.5.
+    pub vf_coef: f64,
+    /// Global gradient-norm clip. SB3 default: 0.5.
+    pub max_grad_norm: f64,
+    /// Adam step size. SB3 default: 3e-4.
+    pub learning_rate: f64,
+    /// Decay the learning rate linearly to 0 over `total_steps`. rl-zoo: off (constant).
+    pub anneal_lr: bool,
+    /// Hidden sizes of both actor and critic. SB3 default: [64, 64].
+    pub hidden: Vec<usize>,
+    /// SB3 default for PPO: tanh.
+    pub activation: Activation,
+    /// Initial log std of the Gaussian policy (continuous only). SB3 default: 0.
+    pub log_std_init: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 1_000_000,
+            n_envs: 16,
+            n_steps: 1024,
+            batch_size: 64,
+            n_epochs: 4,
+            gamma: 0.999,
+            gae_lambda: 0.98,
+            clip_range: 0.2,
+            clip_range_vf: None,
+            normalize_advantage: true,
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            learning_rate: 3e-4,
+            anneal_lr: false,
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+        }
+    }
+}
+
+impl PpoConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::non_zero(AGENT, "total_steps", self.total_steps)?;
+        check::non_zero(AGENT, "n_envs", self.n_envs as u64)?;
+        check::that(AGENT, "n_envs", self.n_envs <= 256, || format!("at most 256, got {}", self.n_envs))?;
+        check::non_zero(AGENT, "n_steps", self.n_steps as u64)?;
+        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
+        let rollout = self.n_envs * self.n_steps;
+        check::that(AGENT, "batch_size", self.batch_size <= rollout, || {
+            format!(
+                "a minibatch of {} is larger than the rollout buffer of n_envs * n_steps = {rollout}",
+                self.batch_size
+            )
+        })?;
+        check::that(AGENT, "batch_size", !self.normalize_advantage || self.batch_size > 1, || {
+            "must be at least 2 to normalise advantages per minibatch".into()
+        })?;
+        check::non_zero(AGENT, "n_epochs", self.n_epochs as u64)?;
+        check::in_range(AGENT, "gamma", self.gamma, 0.0, 1.0)?;
+        check::in_range(AGENT, "gae_lambda", self.gae_lambda, 0.0, 1.0)?;
+        check::positive(AGENT, "clip_range", self.clip_range)?;
+        if let Some(v) = self.clip_range_vf {
+            check::positive(AGENT, "clip_range_vf", v)?;
+        }
+        check::non_negative(AGENT, "ent_coef", self.ent_coef)?;
+        check::non_negative(AGENT, "vf_coef", self.vf_coef)?;
+        check::positive(AGENT, "max_grad_norm", self.max_grad_norm)?;
+        check::positive(AGENT, "learning_rate", self.learning_rate)?;
+        check::hidden(AGENT, "hidden", &self.hidden)?;
+        check::in_range(AGENT, "log_std_init", self.log_std_init, -20.0, 2.0)?;
+        Ok(())
+    }
+}
+
+/// Averages over one update's minibatches.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    pub loss: f32,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    /// Estimate of KL(pi_old || pi): mean of (ratio - 1) - ln ratio.
+    pub approx_kl: f32,
+    /// Share of samples whose ratio left [1 - eps, 1 + eps].
+    pub clip_fraction: f32,
+    pub grad_norm: f32,
+    pub learning_rate: f64,
+    pub minibatches: u32,
+}
+
+/// The policy's decision for a batch of observations.
+struct Decisions {
+    actions: Vec<Action>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+}
+
+pub struct Ppo {
+    config: PpoConfig,
+    env_config: env::Config,
+    actor: Mlp,
+    critic: Mlp,
+    /// Continuous lander only.
+    log_std: Option<Var>,
+    params: ParamSet,
+    optimizer: Adam,
+    envs: VecEnv,
+    rng: Rng,
+    act_rng: Rng,
+    rollout: Rollout,
+    /// The env's rewards of the rollout being collected: private, used only by `train_for`.
+    env_rewards: Vec<f32>,
+    env_steps: u64,
+    updates: u64,
+    last_stats: Option<UpdateStats>,
+    diverged: Option<(u64, String)>,
+}
+
+impl Ppo {
+    pub fn new(config: PpoConfig, env_config: env::Config, seed: u64) -> Result<Self, AgentError> {
+        config.validate()?;
+        let mut rng = Rng::new(seed);
+        let mut init_rng = rng.split();
+        let act_rng = rng.split();
+        let env_seed = rng.next_u64();
+        let action_dim = if env_config.continuous { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
+        let sizes = |out: usize| {
+            let mut s = vec![OBS_DIM];
+            s.extend(&config.hidden);
+            s.push(out);
+            s
+        };
+        // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
+        let actor = Mlp::new("actor", &sizes(action_dim), config.activation, 0.01, &mut init_rng)?;
+        let critic = Mlp::new("critic", &sizes(1), config.activation, 1.0, &mut init_rng)?;
+        let mut params = ParamSet::new();
+        params.extend(actor.params());
+        params.extend(critic.params());
+        let log_std = if env_config.continuous {
+            let v = Var::from_vec(vec![config.log_std_init as f32; CONT_ACTION_DIM], CONT_ACTION_DIM, &DEVICE)?;
+            params.push("actor.log_std", v.clone());
+            Some(v)
+        } else {
+            None
+        };
+        let optimizer = Adam::new(
+            params.clone(),
+            // SB3 builds PPO's Adam with eps = 1e-5.
+            AdamConfig { lr: config.learning_rate, eps: 1e-5, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
+        );
+        let envs = VecEnv::new(env_config.clone(), config.n_envs, env_seed)?;
+        Ok(Self {
+            rollout: Rollout::new(config.n_envs, config.n_steps),
+            env_rewards: Vec::with_capacity(config.n_envs * config.n_steps),
+            config,
+            env_config,
+            actor,
+            critic,
+            log_std,
+            params,
+            optimizer,
+            envs,
+            rng,
+            act_rng,
+            env_steps: 0,
+            updates: 0,
+            last_stats: None,
+            diverged: None,
+        })
+    }
+
+    pub fn config(&self) -> &PpoConfig {
+        &self.config
+    }
+
+    pub fn params(&self) -> &ParamSet {
+        &self.params
+    }
+
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    pub fn last_stats(&self) -> Option<UpdateStats> {
+        self.last_stats
+    }
+
+    /// The rollout collected so far (no rewards: see [`Rollout`]).
+    pub fn rollout(&self) -> &Rollout {
+        &self.rollout
+    }
+
+    fn log_std_values(&self) -> Result<Vec<f32>, AgentError> {
+        match &self.log_std {
+            Some(v) => Ok(v.as_tensor().to_vec1::<f32>()?),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    fn values(&self, obs: &[Obs]) -> Result<Vec<f32>, AgentError> {
+        Ok(self.critic.forward_rows(&flatten_obs(obs))?.into_iter().map(|row| row[0]).collect())
+    }
+
+    /// Actions for a batch of observations: sampled with `rng`, or greedy when `rng` is `None`.
+    fn decide(&self, obs: &[Obs], rng: Option<&mut Rng>) -> Result<Decisions, AgentError> {
+        let heads = self.actor.forward_rows(&flatten_obs(obs))?;
+        let values = self.values(obs)?;
+        let mut actions = Vec::with_capacity(obs.len());
+        let mut log_probs = Vec::with_capacity(obs.len());
+        let mut rng = rng;
+        if self.env_config.continuous {
+            let log_std = self.log_std_values()?;
+            for mean in &heads {
+                let a = match rng.as_deref_mut() {
+                    Some(r) => gaussian::sample(mean, &log_std, r),
+                    None => mean.clone(),
+                };
+                log_probs.push(gaussian_log_prob(mean, &log_std, &a));
+                actions.push(Action::Continuous([a[0], a[1]]));
+            }
+        } else {
+            for logits in &heads {
+                let probs = categorical::probs(logits);
+                let a = match rng.as_deref_mut() {
+                    Some(r) => categorical::sample(&probs, r),
+                    None => categorical::argmax(logits),
+                };
+                log_probs.push(categorical_log_prob(logits, a));
+                actions.push(Action::Discrete(a as u8));
+            }
+        }
+        Ok(Decisions { actions, log_probs, values })
+    }
+
+    /// Steps all envs with the current policy until the rollout is full or about `max_env_steps`
+    /// env steps were taken (at least one step of every env). Returns the episodes that ended.
+    pub fn collect(&mut self, max_env_steps: u64) -> Result<Vec<EpisodeSummary>, AgentError> {
+        self.check_not_diverged()?;
+        let n = self.config.n_envs;
+        let mut taken = 0u64;
+        let mut episodes = Vec::new();
+        while !self.rollout.is_full() && (taken == 0 || taken < max_env_steps) {
+            let obs: Vec<Obs> = self.envs.obs().to_vec();
+            let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
+            let decided = self.decide(&obs, Some(&mut rng));
+            self.rng = rng;
+            let decided = decided?;
+            let env_actions: Vec<Action> = decided.actions.iter().map(|a| clip_action(*a)).collect();
+            let steps = self.envs.step(&env_actions);
+            self.env_steps += n as u64;
+            taken += n as u64;
+
+            // Time-limit cuts: bootstrap V(final observation), which needs one more critic pass.
+            let cut: Vec<usize> = (0..n).filter(|&e| steps[e].step.truncated && !steps[e].step.terminated).collect();
+            let mut timeout_values = vec![0.0f32; n];
+            if !cut.is_empty() {
+                let final_obs: Vec<Obs> = cut.iter().map(|&e| steps[e].step.obs).collect();
+                for (&e, v) in cut.iter().zip(self.values(&final_obs)?) {
+                    timeout_values[e] = v;
+                }
+            }
+            for (e, s) in steps.iter().enumerate() {
+                self.rollout.obs.push(obs[e]);
+                self.rollout.actions.push(decided.actions[e]);
+                self.rollout.log_probs.push(decided.log_probs[e]);
+                self.rollout.values.push(decided.values[e]);
+                self.rollout.dones.push(s.step.terminated || s.step.truncated);
+                self.rollout.timeout_values.push(timeout_values[e]);
+                self.env_rewards.push(s.step.reward);
+                if let Some(end) = &s.episode {
+                    episodes.push(EpisodeSummary { ret: end.ret, len: end.len, outcome: end.outcome, at_env_step: self.env_steps });
+                }
+            }
+        }
+        if self.rollout.is_full() {
+            let next_obs = self.envs.obs().to_vec();
+            self.rollout.last_values = self.values(&next_obs)?;
+        }
+        Ok(episodes)
+    }
+
+    /// Learns from the full rollout with the given per-step rewards (same order as the rollout),
+    /// then clears the rollout. PPO passes the env's rewards; GAIL its discriminator's.
+    pub fn update(&mut self, rewards: &[f32]) -> Result<UpdateStats, AgentError> {
+        self.check_not_diverged()?;
+        let r = &self.rollout;
+        if !r.is_full() {
+            return Err(AgentError::Unsupported(format!(
+                "PPO update needs a full rollout ({} of {} steps collected)",
+                r.len(),
+                r.n_envs * r.n_steps
+            )));
+        }
+        if rewards.len() != r.len() {
+            return Err(AgentError::Unsupported(format!(
+                "PPO update got {} rewards for a rollout of {} steps",
+                rewards.len(),
+                r.len()
+            )));
+        }
+        if let Some(i) = rewards.iter().position(|x| !x.is_finite()) {
+            let update = self.updates + 1;
+            let what = format!("reward {i} of the rollout is {}", rewards[i]);
+            self.diverged = Some((update, what.clone()));
+            return Err(AgentError::Diverged { update, what });
+        }
+        let c = self.config.clone();
+        let gamma = c.gamma as f32;
+        let rewards: Vec<f32> = rewards.iter().zip(&r.timeout_values).map(|(rw, tv)| rw + gamma * tv).collect();
+        let (advantages, returns) = compute_gae(&rewards, &r.values, &r.dones, &r.last_values, gamma, c.gae_lambda as f32);
+
+        let lr = if c.anneal_lr {
+            c.learning_rate * (1.0 - self.env_steps as f64 / c.total_steps as f64).max(0.0)
+        } else {
+            c.learning_rate
+        };
+        self.optimizer.set_lr(lr);
+
+        let mut metrics = Metrics::default();
+        let len = r.len();
+        for _ in 0..c.n_epochs {
+            let order = permutation(len, &mut self.rng);
+            for chunk in order.chunks(c.batch_size) {
+                let m = self.minibatch_step(chunk, &advantages, &returns)?;
+                for (name, value) in m {
+                    metrics.add(name, value);
+                }
+            }
+        }
+        self.rollout.clear();
+        self.env_rewards.clear();
+        let mean = |k: &str| metrics.mean(k).unwrap_or(0.0);
+        let stats = UpdateStats {
+            loss: mean("loss"),
+            policy_loss: mean("policy_loss"),
+            value_loss: mean("value_loss"),
+            entropy: mean("entropy"),
+            approx_kl: mean("approx_kl"),
+            clip_fraction: mean("clip_fraction"),
+            grad_norm: mean("grad_norm"),
+            learning_rate: lr,
+            minibatches: (c.n_epochs * len.div_ceil(c.batch_size)) as u32,
+        };
+        self.last_stats = Some(stats);
+        Ok(stats)
+    }
+
+    /// One gradient step on the rollout entries `idx`.
+    fn minibatch_step(
+        &mut self,
+        idx: &[usize],
+        advantages: &[f32],
+        returns: &[f32],
+    ) -> Result<[(&'static str, f32); 7], AgentError> {
+        let c = &self.config;
+        let r = &self.rollout;
+        let b = idx.len();
+        let obs = Tensor::from_vec(flatten_obs(idx.iter().map(|&i| &r.obs[i])), (b, OBS_DIM), &DEVICE)?;
+        let old_log_probs = Tensor::from_vec(idx.iter().map(|&i| r.log_probs[i]).collect::<Vec<_>>(), b, &DEVICE)?;
+        let mut adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
+        if c.normalize_advantage && b > 1 {
+            normalize(&mut adv);
+        }
+        let adv = Tensor::from_vec(adv, b, &DEVICE)?;
+        let returns = Tensor::from_vec(idx.iter().map(|&i| returns[i]).collect::<Vec<_>>(), b, &DEVICE)?;
+
+        // log pi(a|s) and entropy under the current policy.
+        let head = self.actor.forward(&obs)?;
+        let (log_probs, entropy) = match &self.log_std {
+            None => {
+                let actions: Vec<u32> = idx.iter().map(|&i| discrete_index(r.actions[i])).collect();
+                let actions = Tensor::from_vec(actions, (b, 1), &DEVICE)?;
+                let all = categorical::log_probs_all(&head)?;
+                let lp = all.gather(&actions, 1)?.squeeze(1)?;
+                let ent = (all.exp()? * &all)?.sum(D::Minus1)?.neg()?.mean_all()?;
+                (lp, ent)
+            }
+            Some(log_std) => {
+                let actions: Vec<f32> = idx.iter().flat_map(|&i| continuous_values(r.actions[i])).collect();
+                let actions = Tensor::from_vec(actions, (b, CONT_ACTION_DIM), &DEVICE)?;
+                let lp = gaussian::log_prob(&head, log_std.as_tensor(), &actions)?;
+                (lp, gaussian::entropy(log_std.as_tensor())?)
+            }
+        };
+
+        // Clipped surrogate.
+        let log_ratio = (&log_probs - &old_log_probs)?;
+        let ratio = log_ratio.exp()?;
+        let surrogate = (&ratio * &adv)?;
+        let clipped = (ratio.clamp(1.0 - c.clip_range as f32, 1.0 + c.clip_range as f32)? * &adv)?;
+        let policy_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
+
+        // Value loss, optionally clipped around the value at collection time.
+        let values = self.critic.forward(&obs)?.squeeze(1)?;
+        let values = match c.clip_range_vf {
+            None => values,
+            Some(clip) => {
+                let old = Tensor::from_vec(idx.iter().map(|&i| r.values[i]).collect::<Vec<_>>(), b, &DEVICE)?;
+                (&old + (values - &old)?.clamp(-clip as f32, clip as f32)?)?
+            }
+        };
+        let value_loss = (returns - values)?.sqr()?.mean_all()?;
+
+        let loss = ((&policy_loss + (&value_loss * c.vf_coef)?)? - (&entropy * c.ent_coef)?)?;
+        let step = match self.optimizer.backward_step(&loss) {
+            Ok(step) => step,
+            Err(e) => return Err(self.diverge(e)),
+        };
+        self.updates += 1;
+
+        let ratios = ratio.to_vec1::<f32>()?;
+        let log_ratios = log_ratio.to_vec1::<f32>()?;
+        let clip = self.config.clip_range as f32;
+        let approx_kl = ratios.iter().zip(&log_ratios).map(|(r, lr)| (r - 1.0) - lr).sum::<f32>() / b as f32;
+        let clip_fraction = ratios.iter().filter(|r| (*r - 1.0).abs() > clip).count() as f32 / b as f32;
+        Ok([
+            ("loss", loss.to_scalar::<f32>()?),
+            ("policy_loss", policy_loss.to_scalar::<f32>()?),
+            ("value_loss", value_loss.to_scalar::<f32>()?),
+            ("entropy", entropy.to_scalar::<f32>()?),
+            ("approx_kl", approx_kl),
+            ("clip_fraction", clip_fraction),
+            ("grad_norm", step.grad_norm),
+        ])
+    }
+
+    fn check_not_diverged(&self) -> Result<(), AgentError> {
+        match &self.diverged {
+            Some((update, what)) => Err(AgentError::Diverged { update: *update, what: what.clone() }),
+            None => Ok(()),
+        }
+    }
+
+    fn diverge(&mut self, e: NnError) -> AgentError {
+        match e {
+            NnError::NonFinite { what } => {
+                let update = self.updates + 1;
+                self.diverged = Some((update, what.clone()));
+                AgentError::Diverged { update, what }
+            }
+            other => AgentError::Nn(other),
+        }
+    }
+
+    fn finished(&self) -> bool {
+        // Like SB3, the rollout under way is completed even if it passes `total_steps`.
+        self.env_steps >= self.config.total_steps && self.rollout.is_empty()
+    }
+}
+
+impl Agent for Ppo {
+    fn kind(&self) -> AgentKind {
+        AgentKind::Ppo
+    }
+
+    fn name(&self) -> &'static str {
+        "ppo"
+    }
+
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.config).expect("config serialises")
+    }
+
+    fn env_config(&self) -> &env::Config {
+        &self.env_config
+    }
+
+    fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        self.check_not_diverged()?;
+        let mut episodes = Vec::new();
+        let mut metrics = Metrics::default();
+        let start = self.env_steps;
+        while !self.finished() && (self.env_steps == start || self.env_steps - start < budget) {
+            let left = budget.saturating_sub(self.env_steps - start);
+            episodes.extend(self.collect(left)?);
+            if self.rollout.is_full() {
+                let rewards = std::mem::take(&mut self.env_rewards);
+                let stats = self.update(&rewards)?;
+                self.env_rewards = rewards;
+                self.env_rewards.clear();
+                for (name, value) in [
+                    ("loss", stats.loss),
+                    ("policy_loss", stats.policy_loss),
+                    ("value_loss", stats.value_loss),
+                    ("entropy", stats.entropy),
+                    ("approx_kl", stats.approx_kl),
+                    ("clip_fraction", stats.clip_fraction),
+                    ("grad_norm", stats.grad_norm),
+                ] {
+                    metrics.add(name, value);
+                }
+            }
+        }
+        Ok(Progress { episodes, metrics: metrics.means(), ..self.progress() })
+    }
+
+    fn progress(&self) -> Progress {
+        Progress {
+            done: self.env_steps,
+            total: self.config.total_steps,
+            unit: WorkUnit::EnvSteps,
+            env_steps: self.env_steps,
+            updates: self.updates,
+            episodes: Vec::new(),
+            metrics: Default::default(),
+            epsilon: None,
+            entropy: self.last_stats.map(|s| s.entropy),
+            learning_rate: self.last_stats.map(|s| s.learning_rate).unwrap_or(self.config.learning_rate),
+            finished: self.finished(),
+        }
+    }
+
+    fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
+        let mut rng = std::mem::replace(&mut self.act_rng, Rng::new(0));
+        let decided = self.decide(std::slice::from_ref(obs), if greedy { None } else { Some(&mut rng) });
+        self.act_rng = rng;
+        Ok(clip_action(decided?.actions[0]))
+    }
+
+    fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
+        let head = self.actor.forward_rows(obs)?.remove(0);
+        let value = self.values(std::slice::from_ref(obs))?[0];
+        if self.env_config.continuous {
+            let std: Vec<f32> = self.log_std_values()?.iter().map(|l| l.exp()).collect();
+            Ok(PolicyView {
+                action: clip_action(Action::Continuous([head[0], head[1]])),
+                q_values: None,
+                action_probs: None,
+                action_mean: Some(head),
+                action_std: Some(std),
+                value: Some(value),
+            })
+        } else {
+            Ok(PolicyView {
+                action: Action::Discrete(categorical::argmax(&head) as u8),
+                q_values: None,
+                action_probs: Some(categorical::probs(&head)),
+                action_mean: None,
+                action_std: None,
+                value: Some(value),
+            })
+        }
+    }
+
+    fn save(&self) -> Result<Vec<u8>, AgentError> {
+        Ok(save_params(&self.params, &checkpoint_metadata(self))?)
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        check_checkpoint_agent(self, bytes)?;
+        load_params(&self.params, bytes)?;
+        Ok(())
+    }
+}
+
+fn clip_action(a: Action) -> Action {
+    match a {
+        Action::Continuous([x, y]) => Action::Continuous([x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0)]),
+        discrete => discrete,
+    }
+}
+
+fn discrete_index(a: Action) -> u32 {
+    match a {
+        Action::Discrete(i) => i as u32,
+        Action::Continuous(_) => unreachable!("a discrete PPO only stores discrete actions"),
+    }
+}
+
+fn continuous_values(a: Action) -> [f32; CONT_ACTION_DIM] {
+    match a {
+        Action::Continuous(v) => v,
+        Action::Discrete(_) => unreachable!("a continuous PPO only stores continuous actions"),
+    }
+}
+
+/// log softmax(logits)[a], in f64 like the sampling probabilities.
+fn categorical_log_prob(logits: &[f32], a: usize) -> f32 {
+    let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
+    let log_sum = logits.iter().map(|&l| (l as f64 - max).exp()).sum::<f64>().ln();
+    (logits[a] as f64 - max - log_sum) as f32
+}
+
+fn gaussian_log_prob(mean: &[f32], log_std: &[f32], a: &[f32]) -> f32 {
+    const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+    let mut sum = 0.0f64;
+    for ((&m, &ls), &x) in mean.iter().zip(log_std).zip(a) {
+        let z = (x as f64 - m as f64) / (ls as f64).exp();
+        sum += -0.5 * z * z - ls as f64 - HALF_LN_2PI;
+    }
+    sum as f32
+}
+
+/// (x - mean) / (std + 1e-8) with the sample standard deviation (n - 1), as torch's `std()`
+/// computes it in SB3.
+fn normalize(values: &mut [f32]) {
+    let n = values.len() as f64;
+    let mean = values.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = values.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    let std = var.sqrt();
+    for v in values.iter_mut() {
+        *v = ((*v as f64 - mean) / (std + 1e-8)) as f32;
+    }
+}

@@ -1,0 +1,173 @@
+//! Adam (Kingma & Ba 2015) with clipping by global gradient norm, as PPO's `max_grad_norm` needs.
+//!
+//! The step is fused: each parameter's gradient is read once into plain floats, the moments live
+//! in `Vec<f32>`s owned by the optimiser, and the new values are written back with one `Var::set`.
+//! candle's generic `AdamW` builds about a dozen intermediate tensors per parameter per step, which
+//! dominates the cost of the small networks used here.
+//!
+//! The step is also the last line of the NaN guard: a non-finite gradient or a non-finite updated
+//! value aborts the step before anything (weights or moments) is changed.
+
+use candle_core::Tensor;
+use candle_core::backprop::GradStore;
+use serde::{Deserialize, Serialize};
+
+use super::{DEVICE, NnError, ParamSet};
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// Global gradient-norm clipping threshold; `None` disables clipping.
+    pub max_grad_norm: Option<f64>,
+}
+
+impl Default for AdamConfig {
+    /// PyTorch's Adam defaults, no clipping.
+    fn default() -> Self {
+        Self { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-8, max_grad_norm: None }
+    }
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepInfo {
+    /// Global L2 norm of the gradient before clipping.
+    pub grad_norm: f32,
+    pub clipped: bool,
+}
+
+pub struct Adam {
+    params: ParamSet,
+    config: AdamConfig,
+    first_moment: Vec<Vec<f32>>,
+    second_moment: Vec<Vec<f32>>,
+    steps: u64,
+}
+
+impl Adam {
+    pub fn new(params: ParamSet, config: AdamConfig) -> Self {
+        let zeros = |p: &super::Param| vec![0.0f32; p.var.elem_count()];
+        let first_moment = params.iter().map(zeros).collect();
+        let second_moment = params.iter().map(zeros).collect();
+        Self { params, config, first_moment, second_moment, steps: 0 }
+    }
+
+    pub fn config(&self) -> &AdamConfig {
+        &self.config
+    }
+
+    pub fn set_lr(&mut self, lr: f64) {
+        self.config.lr = lr;
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Computes the gradients of `loss` and applies one step.
+    pub fn backward_step(&mut self, loss: &Tensor) -> Result<StepInfo, NnError> {
+        let loss_value = loss.to_scalar::<f32>()?;
+        if !loss_value.is_finite() {
+            return Err(NnError::NonFinite { what: "loss".into() });
+        }
+        let grads = loss.backward()?;
+        self.step(&grads)
+    }
+
+    /// One Adam step from a gradient store. Parameters the loss does not reach have no gradient and
+    /// are skipped, as PyTorch skips a `None` grad, so their moments do not decay; the global norm
+    /// is taken over the gradients that exist.
+    pub fn step(&mut self, grads: &GradStore) -> Result<StepInfo, NnError> {
+        let mut flat_grads: Vec<Option<Vec<f32>>> = Vec::with_capacity(self.params.len());
+        for p in self.params.iter() {
+            let g = match grads.get(p.var.as_tensor()) {
+                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
+                None => None,
+            };
+            flat_grads.push(g);
+        }
+        let grad_norm = global_norm(flat_grads.iter().flatten().map(|g| g.as_slice()));
+        if !grad_norm.is_finite() {
+            return Err(NnError::NonFinite { what: "gradient".into() });
+        }
+        let scale = clip_scale(grad_norm, self.config.max_grad_norm);
+
+        let t = self.steps + 1;
+        let AdamConfig { lr, beta1, beta2, eps, .. } = self.config;
+        let bias1 = 1.0 - beta1.powi(t.min(i32::MAX as u64) as i32);
+        let bias2 = 1.0 - beta2.powi(t.min(i32::MAX as u64) as i32);
+        let step_size = (lr / bias1) as f32;
+        let bias2_sqrt = bias2.sqrt() as f32;
+        let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
+
+        // Compute every new value first, so a non-finite result leaves all state untouched.
+        let mut updates: Vec<Option<(Vec<f32>, Vec<f32>, Vec<f32>)>> = Vec::with_capacity(self.params.len());
+        for (i, (p, g)) in self.params.iter().zip(&flat_grads).enumerate() {
+            let Some(g) = g else {
+                updates.push(None);
+                continue;
+            };
+            let mut values = p.var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            let mut m = self.first_moment[i].clone();
+            let mut v = self.second_moment[i].clone();
+            for j in 0..values.len() {
+                let gj = g[j] * scale;
+                m[j] = b1 * m[j] + (1.0 - b1) * gj;
+                v[j] = b2 * v[j] + (1.0 - b2) * gj * gj;
+                let denom = v[j].sqrt() / bias2_sqrt + eps;
+                values[j] -= step_size * m[j] / denom;
+            }
+            if values.iter().any(|x| !x.is_finite()) {
+                return Err(NnError::NonFinite { what: format!("updated value of `{}`", p.name) });
+            }
+            updates.push(Some((values, m, v)));
+        }
+        for (i, (p, update)) in self.params.iter().zip(updates).enumerate() {
+            if let Some((values, m, v)) = update {
+                p.var.set(&Tensor::from_vec(values, p.var.shape(), &DEVICE)?)?;
+                self.first_moment[i] = m;
+                self.second_moment[i] = v;
+            }
+        }
+        self.steps = t;
+        Ok(StepInfo { grad_norm, clipped: scale < 1.0 })
+    }
+}
+
+/// L2 norm of all gradients taken together, accumulated in f64.
+pub fn global_norm<'a>(grads: impl IntoIterator<Item = &'a [f32]>) -> f32 {
+    let mut sum = 0.0f64;
+    for g in grads {
+        for &x in g {
+            sum += (x as f64) * (x as f64);
+        }
+    }
+    sum.sqrt() as f32
+}
+
+/// The factor that brings a gradient of norm `norm` down to `max_norm` (1 if already within).
+/// Same rule as `torch.nn.utils.clip_grad_norm_`: scale = max_norm / (norm + 1e-6), capped at 1.
+pub fn clip_scale(norm: f32, max_norm: Option<f64>) -> f32 {
+    match max_norm {
+        Some(max) => ((max as f32) / (norm + 1e-6)).min(1.0),
+        None => 1.0,
+    }
+}
+
+/// Clips gradients in place so that their global norm is at most `max_norm`; returns the norm
+/// before clipping.
+pub fn clip_by_global_norm(grads: &mut [Vec<f32>], max_norm: f64) -> f32 {
+    let norm = global_norm(grads.iter().map(|g| g.as_slice()));
+    let scale = clip_scale(norm, Some(max_norm));
+    if scale < 1.0 {
+        for g in grads.iter_mut() {
+            for x in g.iter_mut() {
+                *x *= scale;
+            }
+        }
+    }
+    norm
+}
