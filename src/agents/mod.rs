@@ -30,6 +30,7 @@
 //! [`Metrics`] (per-chunk loss averages), [`RecentReturns`], the validation helpers, and
 //! `crate::eval` for evaluation.
 
+pub mod bc;
 pub mod dqn;
 pub mod ppo;
 
