@@ -6,6 +6,8 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
+use crate::agents::bc::BcConfig;
+use crate::agents::{self, AgentError, AgentSetup, ConfigError, DqnConfig, PpoConfig};
 use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 
@@ -213,5 +215,150 @@ impl Demos {
 impl Demos {
     pub fn dataset(&self) -> &Demonstrations {
         &self.inner
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Agents
+
+/// The hyperparameter defaults an agent name starts from, as the JSON object the form edits.
+fn default_config(name: &str) -> Result<serde_json::Value, AgentError> {
+    let value = match name {
+        "dqn" | "ddqn" => serde_json::to_value(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }),
+        "ppo" => serde_json::to_value(PpoConfig::default()),
+        "bc" => serde_json::to_value(BcConfig::default()),
+        other => return Err(agents::kind_from_name(other).err().unwrap_or_else(|| AgentError::Unsupported(format!("agent `{other}` is not available in this build")))),
+    };
+    Ok(value.expect("config structs serialise to JSON"))
+}
+
+/// The agent's own validation of a (partial) config over its defaults.
+fn validate_config(name: &str, json: &str) -> Result<(), AgentError> {
+    fn check<T: Serialize + serde::de::DeserializeOwned>(base: T, json: &str, validate: impl Fn(&T) -> Result<(), ConfigError>) -> Result<(), AgentError> {
+        Ok(validate(&agents::config_from_json(&base, json)?)?)
+    }
+    match name {
+        "dqn" | "ddqn" => check(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }, json, DqnConfig::validate),
+        "ppo" => check(PpoConfig::default(), json, PpoConfig::validate),
+        "bc" => check(BcConfig::default(), json, BcConfig::validate),
+        _ => default_config(name).map(|_| ()),
+    }
+}
+
+#[derive(Serialize)]
+struct ValidationError {
+    /// The hyperparameter at fault, when the agent named one.
+    field: Option<&'static str>,
+    message: String,
+}
+
+#[derive(Serialize)]
+struct CheckpointInfo {
+    agent: String,
+    config: serde_json::Value,
+    env: Config,
+    env_steps: u64,
+    updates: u64,
+    /// Every metadata entry, JSON-decoded where it is JSON (evaluation scores of pretrained files).
+    metadata: std::collections::BTreeMap<String, serde_json::Value>,
+}
+
+/// A learning agent: in a worker it trains, on the page it flies and explains itself.
+#[wasm_bindgen]
+pub struct Agent {
+    inner: Box<dyn agents::Agent>,
+}
+
+#[wasm_bindgen]
+impl Agent {
+    /// `name`: one of `Agent.names()`; `config`: hyperparameters over the defaults; `env`: the
+    /// environment settings; `demos`: safetensors bytes of a demonstrations set (BC, GAIL).
+    #[wasm_bindgen(constructor)]
+    pub fn new(name: &str, config: JsValue, env: JsValue, seed: u32, demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
+        let config_json = if config.is_undefined() || config.is_null() {
+            None
+        } else {
+            Some(js_sys::JSON::stringify(&config).ok().and_then(|s| s.as_string()).ok_or_else(|| JsError::new("hyperparameters: not a plain object"))?)
+        };
+        let env: Config = if env.is_undefined() || env.is_null() { Config::default() } else { from_json(&env, "environment settings")? };
+        let setup = AgentSetup { name: name.to_string(), config_json, env, seed: u64::from(seed), demos };
+        Ok(Agent { inner: agents::build_agent(&setup).map_err(err)? })
+    }
+
+    /// Rebuilds an agent from a checkpoint alone (name, hyperparameters and env from its header).
+    pub fn from_checkpoint(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
+        Ok(Agent { inner: agents::load_agent(bytes, demos).map_err(err)? })
+    }
+
+    /// Agent names in menu order.
+    pub fn names() -> Result<JsValue, JsError> {
+        to_js(&agents::AGENT_NAMES)
+    }
+
+    pub fn default_config(name: &str) -> Result<JsValue, JsError> {
+        to_js(&default_config(name).map_err(err)?)
+    }
+
+    /// `null` when `config` is acceptable, else `{field, message}`.
+    pub fn validate(name: &str, config: JsValue) -> Result<JsValue, JsError> {
+        let json = js_sys::JSON::stringify(&config).ok().and_then(|s| s.as_string()).unwrap_or_default();
+        match validate_config(name, &json) {
+            Ok(()) => Ok(JsValue::NULL),
+            Err(AgentError::Config(e)) => to_js(&ValidationError { field: Some(e.field), message: e.reason.clone() }),
+            Err(e) => to_js(&ValidationError { field: None, message: e.to_string() }),
+        }
+    }
+
+    /// What a checkpoint file says about itself, without building the agent.
+    pub fn checkpoint_info(bytes: &[u8]) -> Result<JsValue, JsError> {
+        let header = agents::read_checkpoint_header(bytes).map_err(err)?;
+        let reader = crate::nn::checkpoint::Reader::new(bytes).map_err(err)?;
+        let metadata = reader
+            .metadata()
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::from_str(v).unwrap_or_else(|_| serde_json::Value::String(v.clone()))))
+            .collect();
+        to_js(&CheckpointInfo {
+            agent: header.agent,
+            config: serde_json::from_str(&header.config_json).unwrap_or(serde_json::Value::Null),
+            env: header.env,
+            env_steps: header.env_steps,
+            updates: header.updates,
+            metadata,
+        })
+    }
+
+    pub fn name(&self) -> String {
+        self.inner.name().to_string()
+    }
+
+    pub fn env_config(&self) -> Result<JsValue, JsError> {
+        to_js(self.inner.env_config())
+    }
+
+    /// One bounded chunk of training; returns the agent's `Progress`.
+    pub fn train_for(&mut self, budget: u32) -> Result<JsValue, JsError> {
+        to_js(&self.inner.train_for(u64::from(budget)).map_err(err)?)
+    }
+
+    pub fn progress(&self) -> Result<JsValue, JsError> {
+        to_js(&self.inner.progress())
+    }
+
+    pub fn act(&mut self, obs: &[f32], greedy: bool) -> Result<JsValue, JsError> {
+        to_js(&self.inner.act(&obs_from(obs)?, greedy).map_err(err)?)
+    }
+
+    pub fn policy_view(&self, obs: &[f32]) -> Result<JsValue, JsError> {
+        to_js(&self.inner.policy_view(&obs_from(obs)?).map_err(err)?)
+    }
+
+    pub fn save(&self) -> Result<Vec<u8>, JsError> {
+        self.inner.save().map_err(err)
+    }
+
+    /// Replaces the weights; a file for another agent or other shapes changes nothing.
+    pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
+        self.inner.load(bytes).map_err(err)
     }
 }

@@ -182,7 +182,7 @@ async function main() {
   demoPanel.continuousEnv = () => flight.continuous;
 
   const chart = new Chart($('chart'), $('chart-legend'));
-  const trainer = !wasm.Agent ? null : new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  const trainer = new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
 
   // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
   $('pilot').onchange = () => {
@@ -230,8 +230,8 @@ async function main() {
   };
 
   flight.start();
-  if (trainer) await persist.restore({ demoPanel, trainer });
-  if (trainer) trainer.setupPretrained($('pretrained'), $('pretrained-score'));
+  await persist.restore({ demoPanel, trainer });
+  trainer.setupPretrained($('pretrained'), $('pretrained-score'));
 
   $('storage-clear').onclick = async () => {
     if (!confirm('Remove the demonstrations and weights saved in this browser? (What is on screen stays until you reload.)')) return;

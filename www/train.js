@@ -9,15 +9,35 @@ const $ = (id) => document.getElementById(id);
 const errorText = (err) => (err && err.message) || String(err);
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 
+// Menu copy for each agent name the module offers.
+const AGENT_INFO = {
+  dqn: ['DQN', false, 'Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily.'],
+  ddqn: ['Double DQN', false, 'DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values.'],
+  ppo: ['PPO', false, 'Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps.'],
+  bc: ['Behavioural Cloning', true, 'Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations.'],
+  gail: ['GAIL', true, 'Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent\'s, and PPO learns to fool it. Needs demonstrations.'],
+  gcsl: ['GCSL', false, 'Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal.'],
+};
+export const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
+
 export class Trainer {
   constructor({ wasm, chart, flight, notify, demos, envConfig, persist }) {
     Object.assign(this, { wasm, chart, flight, notify, demos, envConfig, persist });
     this.runs = new Map();
     this.nextId = 1;
     this.flying = null;            // { key, agent } of the policy on the canvas
-    this.kinds = wasm.Agent.kinds();
+    this.kinds = wasm.Agent.names().map((id) => {
+      const [label, needs_demos, about] = AGENT_INFO[id] || [id.toUpperCase(), false, ''];
+      let defaults = null;
+      try { defaults = wasm.Agent.default_config(id); } catch (_) { /* not in this build */ }
+      return { id, label, needs_demos, about, defaults };
+    });
     const select = $('agent-kind');
-    select.replaceChildren(...this.kinds.map((k) => new Option(k.label, k.id)));
+    select.replaceChildren(...this.kinds.map((k) => {
+      const option = new Option(k.defaults ? k.label : `${k.label} (not available yet)`, k.id);
+      option.disabled = !k.defaults;
+      return option;
+    }));
     select.onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
@@ -32,7 +52,7 @@ export class Trainer {
     const kind = this.kind($('agent-kind').value);
     $('agent-about').textContent = kind.about;
     const form = $('hparams');
-    const fields = this.wasm.Agent.config_fields(kind.id);
+    const fields = Object.entries(kind.defaults || {}).map(([name, value]) => ({ name, default: value }));
     form.replaceChildren(...fields.map((f) => {
       const row = document.createElement('div');
       row.className = 'field';
@@ -49,11 +69,15 @@ export class Trainer {
         input = document.createElement('input');
         input.type = 'text';
         input.inputMode = typeof f.default === 'number' ? 'decimal' : 'text';
-        input.value = Array.isArray(f.default) ? f.default.join(', ') : String(f.default);
+        const optional = f.default === undefined || f.default === null;
+        input.value = optional ? '' : Array.isArray(f.default) ? f.default.join(', ') : String(f.default);
+        if (optional) input.placeholder = 'off';
       }
       input.id = `hp-${f.name}`;
       input.name = f.name;
-      input.dataset.kind = Array.isArray(f.default) ? 'list' : typeof f.default;
+      // An optional setting (None by default) is a number when filled in, off when empty.
+      input.dataset.kind = f.default === undefined || f.default === null ? 'optional'
+        : Array.isArray(f.default) ? 'list' : typeof f.default;
       input.oninput = input.onchange = () => this.validateForm();
       const err = document.createElement('div');
       err.className = 'error';
@@ -87,6 +111,14 @@ export class Trainer {
           config[name] = v;
           break;
         }
+        case 'optional': {
+          const text = input.value.trim();
+          if (text === '') { config[name] = null; break; }
+          const v = Number(text);
+          if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number (leave empty for off)`]);
+          config[name] = v;
+          break;
+        }
         case 'list': {
           const parts = input.value.split(/[\s,]+/).filter(Boolean).map(Number);
           if (parts.some((v) => !Number.isInteger(v))) problems.push([name, 'expected whole numbers separated by commas']);
@@ -110,8 +142,8 @@ export class Trainer {
     if (problems.length) {
       error = problems;
     } else {
-      const message = this.wasm.Agent.validate(kind, config);
-      if (message) error = [[this.fieldIn(message), message]];
+      const verdict = this.wasm.Agent.validate(kind, config);
+      if (verdict) error = [[verdict.field, verdict.message]];
     }
     for (const [name, text] of error || []) {
       const row = $('hparams').querySelector(`.field[data-name="${CSS.escape(name || '')}"]`);
@@ -127,15 +159,6 @@ export class Trainer {
     if (error) $('hparams-box').open = true;
     $('start').disabled = !!error;
     return error ? null : config;
-  }
-
-  // The field a validation message is about: the longest field name it mentions.
-  fieldIn(message) {
-    let best = null;
-    for (const input of $('hparams').querySelectorAll('input')) {
-      if (message.includes(input.name) && (!best || input.name.length > best.length)) best = input.name;
-    }
-    return best;
   }
 
   // ---- runs -------------------------------------------------------------------------------------
@@ -204,11 +227,10 @@ export class Trainer {
   }
 
   // Builds a main-thread agent from weights bytes and puts it at the controls.
-  flyWeights(key, label, kindId, config, weights, onEpisode) {
-    const agent = kindId
-      ? new this.wasm.Agent(kindId, config, this.flight.envConfig, 0)
-      : this.wasm.Agent.from_weights(weights, this.flight.envConfig);
-    if (kindId) agent.load(weights);
+  flyWeights(key, label, weights, demos, onEpisode) {
+    // The env on screen may differ from the one the agent trained on; the agent only needs
+    // observations, so it is built from its own checkpoint header.
+    const agent = this.wasm.Agent.from_checkpoint(weights, demos || undefined);
     if (this.flying) this.flying.agent.free();
     this.flying = { key, agent, label };
     this.registerPilot(key, label);
@@ -230,6 +252,7 @@ export class Trainer {
     if (!this.flying) { box.hidden = true; return; }
     let view;
     try { view = this.flying.agent.policy_view(Float32Array.from(obs)); } catch (err) { box.textContent = errorText(err); return; }
+    view = { q_values: view.q_values, probs: view.action_probs, mean: view.action_mean, value: view.value };
     const values = view.q_values || view.probs || view.mean || [];
     const isProb = !!view.probs;
     const title = view.q_values ? 'Q-values' : view.probs ? 'action probabilities' : 'action (mean)';
@@ -265,7 +288,7 @@ export class Trainer {
 
   setupPretrained(container, scoreBox) {
     this.scoreBox = scoreBox;
-    container.replaceChildren(...this.wasm.Agent.pretrained_names().map((name) => {
+    container.replaceChildren(...PRETRAINED.map((name) => {
       const b = document.createElement('button');
       b.type = 'button';
       b.textContent = name.toUpperCase();
@@ -286,11 +309,12 @@ export class Trainer {
       return;
     }
     try {
-      const info = this.wasm.Agent.weights_info(bytes);
+      const info = this.wasm.Agent.checkpoint_info(bytes);
       const returns = [];
-      const recorded = info.score ? `recorded score ${info.score}` : 'no recorded score';
+      const score = recordedScore(info.metadata);
+      const recorded = score ? `recorded ${score}` : 'no recorded score';
       this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · flying…`;
-      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, null, null, bytes, (ep) => {
+      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, bytes, null, (ep) => {
         returns.push(ep.ret);
         const mean = returns.reduce((a, b) => a + b, 0) / returns.length;
         this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · here: last ${ep.ret.toFixed(1)}, mean ${mean.toFixed(1)} over ${returns.length} episode${returns.length === 1 ? '' : 's'}`;
@@ -503,7 +527,7 @@ class Run {
 
   flyCheckpoint() {
     try {
-      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.kindId, this.config, this.checkpoint);
+      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.checkpoint, this.demos);
     } catch (err) {
       this.trainer.notify(`${this.label}: could not fly these weights: ${errorText(err)}`, 'error');
     }
@@ -516,7 +540,7 @@ class Run {
     const { wasm } = this.trainer;
     let probe;
     try {
-      probe = new wasm.Agent(this.kindId, this.config, this.envConfig, 0);
+      probe = new wasm.Agent(this.kindId, this.config, this.envConfig, 0, this.demos || undefined);
       probe.load(file.bytes);
     } catch (err) {
       this.trainer.notify(`${file.name} does not fit ${this.label}: ${errorText(err)}. The run's weights are unchanged.`, 'error');
@@ -537,4 +561,16 @@ function formatTime(s) {
   if (!Number.isFinite(s) || s < 0) return '–';
   if (s < 90) return `${Math.round(s)} s`;
   return `${Math.floor(s / 60)} min ${Math.round(s % 60)} s`;
+}
+
+// The evaluation figures a pretrained file carries in its header, whatever the key they sit under.
+function recordedScore(metadata) {
+  for (const [key, value] of Object.entries(metadata || {})) {
+    if (value && typeof value === 'object' && Number.isFinite(value.mean)) {
+      const std = Number.isFinite(value.std) ? ` ± ${value.std.toFixed(0)}` : '';
+      const n = value.episodes ? ` over ${value.episodes} episodes` : '';
+      return `${key}: mean ${value.mean.toFixed(1)}${std}${n}`;
+    }
+  }
+  return null;
 }

@@ -14,13 +14,31 @@ let looping = false;
 let chunk = 256;
 let lastCheckpoint = 0;
 let crashRequested = false;
+// A run restarted from a checkpoint continues its step count where the checkpoint was taken
+// (the agent itself counts from zero again: checkpoints hold weights, not optimiser state).
+let offset = 0;
+
+// The agent's Progress, in the terms the page shows: steps of total, episodes on the x axis.
+function view(p) {
+  const byUpdates = p.unit === 'updates';
+  const steps = p.done + offset;
+  const extra = {};
+  if (p.epsilon !== null && p.epsilon !== undefined) extra['ε'] = p.epsilon;
+  if (p.entropy !== null && p.entropy !== undefined) extra.entropy = p.entropy;
+  return {
+    steps, total: p.total, unit: byUpdates ? 'updates' : 'env steps', finished: p.finished || steps >= p.total,
+    episodes: (p.episodes || []).map((e) => ({ step: (byUpdates ? p.done : e.at_env_step) + offset, ret: e.ret, outcome: e.outcome })),
+    loss: p.metrics ? p.metrics.loss : undefined,
+    extra,
+  };
+}
 
 const post = (msg, transfer) => self.postMessage(msg, transfer || []);
 const message = (err) => (err && err.message) || String(err);
 
 function checkpoint(type = 'checkpoint') {
   const weights = agent.save();
-  post({ type, weights, progress: agent.progress() }, [weights.buffer]);
+  post({ type, weights, progress: view(agent.progress()) }, [weights.buffer]);
   lastCheckpoint = performance.now();
 }
 
@@ -32,7 +50,7 @@ function loop() {
   const started = performance.now();
   let progress;
   try {
-    progress = agent.train_for(chunk);
+    progress = view(agent.train_for(chunk));
   } catch (err) {
     running = false;
     // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
@@ -66,12 +84,11 @@ self.onmessage = async (e) => {
     switch (msg.type) {
       case 'init': {
         await init();
-        agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed);
-        if (msg.demos) agent.set_demos(msg.demos);
+        agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed, msg.demos || undefined);
         if (msg.weights) agent.load(msg.weights);
-        if (msg.stepsDone) agent.set_steps_done(msg.stepsDone);
+        offset = msg.stepsDone || 0;
         lastCheckpoint = performance.now();
-        post({ type: 'ready', progress: agent.progress() });
+        post({ type: 'ready', progress: view(agent.progress()) });
         break;
       }
       case 'run': running = true; schedule(); break;
