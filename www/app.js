@@ -292,7 +292,7 @@ class Persistence {
         const record = await storage.get(key);
         if (record) trainer.restoreRun(record);
       }
-      if (bytes || keys.length) notify(`Restored ${demoPanel.demos.len()} demonstrations and ${keys.length} training runs saved in this browser.`, 'ok');
+      if (bytes || keys.length) notify(`Restored ${plural(demoPanel.demos.len(), "demonstration")} and ${plural(keys.length, "training run")} saved in this browser.`, "ok");
     } catch (err) {
       notify(`Saved data could not be read: ${errorText(err)}`, 'error');
     }
@@ -319,3 +319,5 @@ main().catch((err) => {
   notify(`The simulator failed to load: ${errorText(err)}`, 'error');
   throw err;
 });
+
+function plural(n, word) { return `${n} ${word}${n === 1 ? '' : 's'}`; }

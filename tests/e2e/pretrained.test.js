@@ -1,0 +1,65 @@
+// One click on a pretrained agent loads pretrained/<agent>.safetensors and flies it. With the
+// committed PPO file served, its first episode must score above 200; without it (before the
+// pretrained weights exist), a PPO checkpoint trained in this test stands in for the file, which
+// checks the loading and flying path but cannot check the score.
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { existsSync } from 'node:fs';
+import { join } from 'node:path';
+import { startServer, openPage, screenshot, ROOT } from './harness.js';
+
+let server;
+let session;
+// Once the repository has the file, the page must serve it (a packaging gap fails the test).
+const served = ['www/pretrained/ppo.safetensors', 'pretrained/ppo.safetensors'].some((p) => existsSync(join(ROOT, p)));
+
+before(async () => {
+  server = await startServer();
+  session = await openPage(server);
+});
+
+after(async () => {
+  if (session) await session.close();
+  if (server) server.stop();
+});
+
+async function trainedInPage(page) {
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.click('#start');
+  const id = await page.evaluate(() => Math.max(...window.lunarLab.trainer.runs.keys()));
+  await page.waitForFunction((i) => !!window.lunarLab.trainer.runs.get(i).checkpoint, id, { timeout: 60000 });
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  return Buffer.from(await page.evaluate((i) => Array.from(window.lunarLab.trainer.runs.get(i).checkpoint), id));
+}
+
+test('the pretrained PPO button flies a whole episode', async () => {
+  const { page, errors } = session;
+  if (!served) {
+    const body = await trainedInPage(page);
+    await page.route('**/pretrained/ppo.safetensors', (route) => route.fulfill({ status: 200, contentType: 'application/octet-stream', body }));
+  }
+  await page.click('#pretrained button[data-agent="ppo"]');
+  await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy');
+  assert.equal(await page.inputValue('#pilot'), 'pretrained:ppo');
+  await page.waitForFunction(() => Number(document.getElementById('pretrained-score').dataset.episodes) >= 1, null, { timeout: 60000 });
+  const last = Number(await page.getAttribute('#pretrained-score', 'data-last-return'));
+  await screenshot(page, 'pretrained-ppo');
+  assert.match(await page.textContent('#pretrained-score'), /PPO: .*mean/);
+  if (served) assert.ok(last > 200, `pretrained PPO scored ${last.toFixed(1)}`);
+  else console.log(`# no pretrained/ppo.safetensors served: flew a checkpoint trained in the test (return ${last.toFixed(1)}); the > 200 check needs the real file`);
+  assert.deepEqual(errors, []);
+});
+
+test('a missing or corrupt pretrained file is reported and the current pilot keeps flying', async () => {
+  const { page } = session;
+  await page.route('**/pretrained/dqn.safetensors', (route) => route.fulfill({ status: 200, body: Buffer.from('not weights') }));
+  const before = await page.inputValue('#pilot');
+  await page.click('#pretrained button[data-agent="dqn"]');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /Pretrained DQN could not be loaded/);
+  assert.equal(await page.inputValue('#pilot'), before);
+  const s = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+  await page.waitForFunction((n) => window.lunarLab.flight.stepsDone > n + 10, s);
+});
