@@ -20,6 +20,42 @@ const AGENT_INFO = {
 };
 export const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
 
+// One-line explanations for the form, and the settings a student is most likely to change first.
+const FIELD_DOCS = {
+  total_steps: 'length of the whole run, in environment steps',
+  learning_rate: 'size of each gradient step (too big diverges, too small crawls)',
+  gamma: 'discount: how much future reward counts (0.99 ≈ a 100-step horizon)',
+  batch_size: 'samples per gradient step',
+  hidden: 'hidden layer widths of the network, e.g. 64, 64',
+  activation: 'relu or tanh',
+  buffer_size: 'replay buffer capacity (oldest steps are forgotten)',
+  learning_starts: 'random steps before learning begins',
+  exploration_fraction: 'share of the run over which ε falls to its final value',
+  exploration_initial_eps: 'ε at the start: chance of a random action',
+  exploration_final_eps: 'ε at the end',
+  target_update_interval: 'steps between copies into the target network',
+  train_freq: 'env steps between training phases',
+  gradient_steps: 'gradient steps per phase (-1: one per env step)',
+  double_q: 'Double DQN target',
+  n_envs: 'landers flown in parallel',
+  n_steps: 'steps per lander in each rollout',
+  n_epochs: 'passes over each rollout',
+  gae_lambda: 'GAE λ: bias/variance trade-off of the advantage',
+  clip_range: 'how far one update may move the policy',
+  clip_range_vf: 'value clipping (empty: off)',
+  ent_coef: 'entropy bonus: rewards keeping options open',
+  vf_coef: 'weight of the value loss',
+  max_grad_norm: 'gradient norm clip',
+  anneal_lr: 'decay the learning rate to 0 over the run',
+  normalize_advantage: 'standardise advantages per minibatch',
+  log_std_init: 'initial log std of continuous actions',
+  validation_fraction: 'share of episodes held out to detect over-fitting',
+  patience: 'epochs without improvement before stopping',
+  max_epochs: 'upper limit on epochs',
+};
+const FIRST_FIELDS = ['total_steps', 'max_epochs', 'learning_rate', 'gamma', 'batch_size', 'hidden'];
+const fieldRank = (name) => { const i = FIRST_FIELDS.indexOf(name); return i < 0 ? FIRST_FIELDS.length : i; };
+
 export class Trainer {
   constructor({ wasm, chart, flight, notify, demos, envConfig, persist }) {
     Object.assign(this, { wasm, chart, flight, notify, demos, envConfig, persist });
@@ -52,7 +88,9 @@ export class Trainer {
     const kind = this.kind($('agent-kind').value);
     $('agent-about').textContent = kind.about;
     const form = $('hparams');
-    const fields = Object.entries(kind.defaults || {}).map(([name, value]) => ({ name, default: value }));
+    const fields = Object.entries(kind.defaults || {})
+      .map(([name, value]) => ({ name, default: value, doc: FIELD_DOCS[name] }))
+      .sort((a, b) => fieldRank(a.name) - fieldRank(b.name) || a.name.localeCompare(b.name));
     form.replaceChildren(...fields.map((f) => {
       const row = document.createElement('div');
       row.className = 'field';
@@ -480,6 +518,7 @@ class Run {
     err.hidden = !(state === 'crashed' || (state === 'stopped' && this.error));
     err.textContent = this.error ? `Error: ${this.error}` : '';
     this.card.dataset.state = state;
+    this.renderStats();
   }
 
   togglePause() {

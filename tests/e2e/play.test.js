@@ -126,3 +126,27 @@ test('the heuristic expert records ten flights into the list', async () => {
   await screenshot(page, 'play-heuristic');
   assert.deepEqual(errors, []);
 });
+
+test('continuous mode: the settings apply, and up is full throttle', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#pilot', 'human');
+  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
+  await page.check('#continuous');
+  await page.click('#apply-env');
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.continuous), true);
+  await page.evaluate(() => window.lunarLab.flight.reset(7));
+  const before = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
+  await page.keyboard.down('KeyW');
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone >= s + 30, before.steps);
+  const vy = await page.evaluate(() => window.lunarLab.flight.obs[3]);
+  await page.keyboard.up('KeyW');
+  assert.ok(vy > before.vy + 0.1, `vy went ${before.vy.toFixed(3)} -> ${vy.toFixed(3)}`);
+
+  await page.fill('#gravity', '3');
+  await page.click('#apply-env');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /not valid/);
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.continuous), true, 'the previous env keeps running');
+  await screenshot(page, 'play-continuous-bad-gravity');
+  assert.deepEqual(errors, []);
+});
