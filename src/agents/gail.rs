@@ -1,0 +1,291 @@
+//! Generative Adversarial Imitation Learning (Ho & Ermon 2016, Algorithm 1 of the paper, the seed's
+//! Algorithm 2).
+//!
+//! ```text
+//! expert pairs (s, a) from the demonstrations
+//! repeat:
+//!     collect:        run pi in the envs for one PPO rollout               (Ppo::collect)
+//!     discriminator:  for disc_epochs, over minibatches of policy pairs and as many expert pairs:
+//!                         L_D = -mean log D(s_E, a_E) - mean log(1 - D(s_pi, a_pi))
+//!                     where D(s, a) = sigmoid(f(s, onehot(a))) = P(pair is the expert's)
+//!     reward:         r_t = -log(1 - D(s_t, a_t)) = softplus(f(s_t, a_t))
+//!     generator:      one PPO update on r_t                                (Ppo::update)
+//! ```
+//!
+//! The generator is the crate's PPO, not a copy: GAIL drives its collect/update split. A PPO
+//! rollout carries no rewards (see `agents::Rollout`); the env's rewards stay private inside
+//! `Ppo`, and the only rewards `Ppo::update` receives here are the discriminator's. So the
+//! environment's reward cannot reach GAIL's update; it reaches only the episode summaries
+//! (`EpisodeSummary::ret`) that are logged for the learning curve.
+//!
+//! # Which reward
+//! `-log(1 - D)` (positive, "survival bonus") rather than `log D` (negative). In LunarLander an
+//! episode can be ended early by crashing or flying off; with `log D` every step costs, so the
+//! quickest way to stop paying is to crash, which is the opposite of imitation. `-log(1 - D)`
+//! makes every step worth something, so ending early is never attractive; its known bias, towards
+//! long episodes, is bounded by the time limit (whose cut PPO bootstraps instead of treating as
+//! terminal), and an expert-like landing is the state the discriminator rewards most. It is also
+//! the non-saturating form: its gradient is large when D is small, which is exactly where a fresh
+//! policy starts.
+//!
+//! Tensor names: PPO's (`actor.*`, `critic.*`, `actor.log_std`) and `discriminator.{i}.weight|bias`.
+
+use candle_core::Tensor;
+use serde::{Deserialize, Serialize};
+
+use super::ppo::{Ppo, PpoConfig};
+use super::{
+    Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check, check_checkpoint_agent,
+    checkpoint_metadata,
+};
+use crate::demos::{ActionSpace, Demonstrations};
+use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
+use crate::nn::checkpoint::{load_params, save_params};
+use crate::nn::optim::{Adam, AdamConfig};
+use crate::nn::{Activation, DEVICE, Mlp, ParamSet};
+use crate::rng::Rng;
+
+const AGENT: &str = "gail";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GailConfig {
+    /// The generator's hyperparameters (PPO's defaults, 1.5M env steps).
+    pub ppo: PpoConfig,
+    /// Hidden sizes of the discriminator.
+    pub disc_hidden: Vec<usize>,
+    pub disc_learning_rate: f64,
+    /// Policy pairs per discriminator minibatch (with as many expert pairs).
+    pub disc_batch_size: usize,
+    /// Passes of the discriminator over each rollout.
+    pub disc_epochs: usize,
+}
+
+impl Default for GailConfig {
+    fn default() -> Self {
+        Self {
+            ppo: PpoConfig { total_steps: 1_500_000, ..PpoConfig::default() },
+            disc_hidden: vec![64, 64],
+            disc_learning_rate: 3e-4,
+            disc_batch_size: 512,
+            disc_epochs: 1,
+        }
+    }
+}
+
+impl GailConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.ppo.validate()?;
+        check::hidden(AGENT, "disc_hidden", &self.disc_hidden)?;
+        check::positive(AGENT, "disc_learning_rate", self.disc_learning_rate)?;
+        check::non_zero(AGENT, "disc_batch_size", self.disc_batch_size as u64)?;
+        check::non_zero(AGENT, "disc_epochs", self.disc_epochs as u64)?;
+        Ok(())
+    }
+}
+
+/// The discriminator f(s, a) -> logit of "expert", on the observation and a one-hot (discrete) or
+/// raw (continuous) action.
+pub struct Discriminator {
+    net: Mlp,
+    optimizer: Adam,
+    space: ActionSpace,
+}
+
+impl Discriminator {
+    pub fn new(space: ActionSpace, hidden: &[usize], learning_rate: f64, rng: &mut Rng) -> Result<Self, AgentError> {
+        let action_features = if space.is_continuous() { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
+        let mut sizes = vec![OBS_DIM + action_features];
+        sizes.extend(hidden);
+        sizes.push(1);
+        let net = Mlp::new("discriminator", &sizes, Activation::Tanh, 1.0, rng)?;
+        let optimizer = Adam::new(net.params().clone(), AdamConfig { lr: learning_rate, ..AdamConfig::default() });
+        Ok(Self { net, optimizer, space })
+    }
+
+    pub fn params(&self) -> &ParamSet {
+        self.net.params()
+    }
+
+    /// Rows of (obs, action features) for a batch of pairs.
+    fn features<'a>(&self, pairs: impl IntoIterator<Item = (&'a Obs, &'a Action)>) -> Result<Tensor, AgentError> {
+        let width = self.net.input_dim();
+        let mut rows = Vec::new();
+        for (o, a) in pairs {
+            rows.extend_from_slice(o);
+            match *a {
+                Action::Discrete(d) => {
+                    let mut one_hot = [0.0f32; N_DISCRETE_ACTIONS];
+                    one_hot[d as usize] = 1.0;
+                    rows.extend_from_slice(&one_hot);
+                }
+                Action::Continuous(c) => rows.extend(c.map(|v| v.clamp(-1.0, 1.0))),
+            }
+        }
+        if rows.len() % width != 0 || (self.space.is_continuous() != (width == OBS_DIM + CONT_ACTION_DIM)) {
+            return Err(AgentError::Unsupported("action kind does not match the discriminator".into()));
+        }
+        Ok(Tensor::from_vec(rows.clone(), (rows.len() / width, width), &DEVICE)?)
+    }
+
+    /// Logits f(s, a), one per pair.
+    pub fn logits<'a>(&self, pairs: impl IntoIterator<Item = (&'a Obs, &'a Action)>) -> Result<Vec<f32>, AgentError> {
+        let x = self.features(pairs)?;
+        Ok(self.net.forward(&x)?.squeeze(1)?.to_vec1::<f32>()?)
+    }
+
+    /// One step on the binary cross-entropy of expert pairs (label 1) against policy pairs
+    /// (label 0). Returns the loss.
+    pub fn train_step<'a>(
+        &mut self,
+        expert: impl IntoIterator<Item = (&'a Obs, &'a Action)>,
+        policy: impl IntoIterator<Item = (&'a Obs, &'a Action)>,
+    ) -> Result<f32, AgentError> {
+        let expert_logits = self.net.forward(&self.features(expert)?)?;
+        let policy_logits = self.net.forward(&self.features(policy)?)?;
+        // -log sigmoid(x) = softplus(-x) and -log(1 - sigmoid(x)) = softplus(x), written stably.
+        let loss = (softplus(&expert_logits.neg()?)?.mean_all()? + softplus(&policy_logits)?.mean_all()?)?;
+        let value = loss.to_scalar::<f32>()?;
+        self.optimizer.backward_step(&loss)?;
+        Ok(value)
+    }
+
+    /// GAIL's reward -log(1 - D(s, a)) = softplus(f(s, a)).
+    pub fn rewards<'a>(&self, pairs: impl IntoIterator<Item = (&'a Obs, &'a Action)>) -> Result<Vec<f32>, AgentError> {
+        Ok(self.logits(pairs)?.into_iter().map(softplus_scalar).collect())
+    }
+}
+
+/// softplus(x) = max(x, 0) + ln(1 + e^-|x|), stable for large |x|.
+fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+}
+
+fn softplus_scalar(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+pub struct Gail {
+    config: GailConfig,
+    generator: Ppo,
+    discriminator: Discriminator,
+    params: ParamSet,
+    expert_obs: Vec<Obs>,
+    expert_actions: Vec<Action>,
+    rng: Rng,
+}
+
+impl Gail {
+    pub fn new(config: GailConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
+        config.validate()?;
+        if ActionSpace::of(&env_config) != demos.action_space() {
+            return Err(AgentError::Unsupported(format!(
+                "the demonstrations are {:?} but the environment is {:?}",
+                demos.action_space(),
+                ActionSpace::of(&env_config)
+            )));
+        }
+        if demos.n_steps() == 0 {
+            return Err(AgentError::Unsupported("GAIL needs demonstrations with at least one step".into()));
+        }
+        let mut rng = Rng::new(seed);
+        let generator = Ppo::new(config.ppo.clone(), env_config, rng.next_u64())?;
+        let mut init_rng = rng.split();
+        let discriminator =
+            Discriminator::new(demos.action_space(), &config.disc_hidden, config.disc_learning_rate, &mut init_rng)?;
+        let mut params = generator.params().clone();
+        params.extend(discriminator.params());
+        let (expert_obs, expert_actions) = demos.pairs().map(|(o, a)| (*o, *a)).unzip();
+        Ok(Self { config, generator, discriminator, params, expert_obs, expert_actions, rng })
+    }
+
+    pub fn discriminator(&self) -> &Discriminator {
+        &self.discriminator
+    }
+
+    /// Trains the discriminator on the full rollout, then updates the generator on its reward.
+    fn adversarial_update(&mut self, metrics: &mut Metrics) -> Result<(), AgentError> {
+        let rollout = self.generator.rollout();
+        let n = rollout.len();
+        let batch = self.config.disc_batch_size.min(n);
+        for _ in 0..self.config.disc_epochs {
+            let order = super::permutation(n, &mut self.rng);
+            for chunk in order.chunks(batch) {
+                let expert_idx: Vec<usize> =
+                    (0..chunk.len()).map(|_| self.rng.below(self.expert_obs.len() as u64) as usize).collect();
+                let loss = self.discriminator.train_step(
+                    expert_idx.iter().map(|&i| (&self.expert_obs[i], &self.expert_actions[i])),
+                    chunk.iter().map(|&i| (&rollout.obs[i], &rollout.actions[i])),
+                )?;
+                metrics.add("disc_loss", loss);
+            }
+        }
+        let logits = self.discriminator.logits(rollout.obs.iter().zip(&rollout.actions))?;
+        let policy_fooled = logits.iter().filter(|&&l| l > 0.0).count() as f32 / n as f32;
+        let rewards: Vec<f32> = logits.into_iter().map(softplus_scalar).collect();
+        metrics.add("gail_reward", rewards.iter().sum::<f32>() / n as f32);
+        metrics.add("disc_policy_as_expert", policy_fooled);
+        let stats = self.generator.update(&rewards)?;
+        metrics.add("policy_loss", stats.policy_loss);
+        metrics.add("value_loss", stats.value_loss);
+        metrics.add("entropy", stats.entropy);
+        metrics.add("approx_kl", stats.approx_kl);
+        Ok(())
+    }
+}
+
+impl Agent for Gail {
+    fn kind(&self) -> AgentKind {
+        AgentKind::Gail
+    }
+
+    fn name(&self) -> &'static str {
+        AGENT
+    }
+
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.config).expect("config serialises")
+    }
+
+    fn env_config(&self) -> &env::Config {
+        self.generator.env_config()
+    }
+
+    /// `budget` counts env steps; a rollout that fills up is followed by its whole update.
+    fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        let mut episodes = Vec::new();
+        let mut metrics = Metrics::default();
+        let start = self.generator.env_steps();
+        while !self.generator.progress().finished && (self.generator.env_steps() == start || self.generator.env_steps() - start < budget) {
+            let left = budget.saturating_sub(self.generator.env_steps() - start);
+            // Episode summaries carry the env's return: logged, never learned from.
+            episodes.extend(self.generator.collect(left)?);
+            if self.generator.rollout().is_full() {
+                self.adversarial_update(&mut metrics)?;
+            }
+        }
+        Ok(Progress { episodes, metrics: metrics.means(), ..self.progress() })
+    }
+
+    fn progress(&self) -> Progress {
+        self.generator.progress()
+    }
+
+    fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
+        self.generator.act(obs, greedy)
+    }
+
+    fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
+        self.generator.policy_view(obs)
+    }
+
+    fn save(&self) -> Result<Vec<u8>, AgentError> {
+        Ok(save_params(&self.params, &checkpoint_metadata(self))?)
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        check_checkpoint_agent(self, bytes)?;
+        load_params(&self.params, bytes)?;
+        Ok(())
+    }
+}
