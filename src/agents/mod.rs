@@ -32,6 +32,8 @@
 
 pub mod bc;
 pub mod dqn;
+pub mod gail;
+pub mod gcsl;
 pub mod ppo;
 
 use std::collections::{BTreeMap, VecDeque};
@@ -43,7 +45,10 @@ use crate::env::{self, Action, EnvError, Obs, Outcome};
 use crate::nn::NnError;
 use crate::nn::checkpoint::{CheckpointError, Metadata, Reader};
 
+pub use bc::{Bc, BcConfig};
 pub use dqn::{Dqn, DqnConfig};
+pub use gail::{Gail, GailConfig};
+pub use gcsl::{Gcsl, GcslConfig};
 pub use ppo::{Ppo, PpoConfig};
 
 /// Checkpoint format tag, bumped when tensor names or metadata change incompatibly.
@@ -340,12 +345,29 @@ pub fn build_agent(setup: &AgentSetup) -> Result<Box<dyn Agent>, AgentError> {
             let config = config_from_json(&PpoConfig::default(), json)?;
             Ok(Box::new(Ppo::new(config, setup.env.clone(), setup.seed)?))
         }
-        "bc" | "gail" | "gcsl" => Err(AgentError::Unsupported(format!(
-            "agent `{}` is not available in this build",
-            setup.name
-        ))),
+        "bc" => {
+            let config = config_from_json(&BcConfig::default(), json)?;
+            Ok(Box::new(Bc::new(config, setup.env.clone(), &setup_demos(setup)?, setup.seed)?))
+        }
+        "gail" => {
+            let config = config_from_json(&GailConfig::default(), json)?;
+            Ok(Box::new(Gail::new(config, setup.env.clone(), &setup_demos(setup)?, setup.seed)?))
+        }
+        "gcsl" => {
+            let config = config_from_json(&GcslConfig::default(), json)?;
+            Ok(Box::new(Gcsl::new(config, setup.env.clone(), setup.seed)?))
+        }
         other => Err(AgentError::UnknownAgent(other.to_string())),
     }
+}
+
+/// The demonstrations an imitation agent is built from.
+fn setup_demos(setup: &AgentSetup) -> Result<crate::demos::Demonstrations, AgentError> {
+    let bytes = setup
+        .demos
+        .as_deref()
+        .ok_or_else(|| AgentError::Unsupported(format!("agent `{}` needs demonstrations", setup.name)))?;
+    crate::demos::Demonstrations::from_safetensors(bytes).map_err(|e| AgentError::Unsupported(format!("demonstrations: {e}")))
 }
 
 /// The header of an agent checkpoint.
