@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
-use lunar_lab::env;
+use lunar_lab::{demos, env};
 use lunar_lab::eval::{self, Stats};
 
 type CommandFn = fn(Args) -> Result<(), String>;
@@ -23,9 +23,19 @@ type CommandFn = fn(Args) -> Result<(), String>;
 const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
-        "train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous] \
+        "train --agent dqn|ddqn|ppo|bc|gail [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
          [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors",
         train,
+    ),
+    (
+        "demos record",
+        "demos record --expert heuristic|w.safetensors [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
+        demos_record,
+    ),
+    (
+        "train-gcsl",
+        "train --agent gcsl [--config f.json] [--steps N] [--seed S] [--report-every N] [--eval-episodes K] --out w.safetensors",
+        train_gcsl,
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
 ];
@@ -43,6 +53,15 @@ fn main() -> ExitCode {
         print!("{}", usage());
         return ExitCode::SUCCESS;
     }
+    // Two-word commands (`demos record`) and `train --agent gcsl`, whose landing-goal report
+    // needs the concrete agent.
+    let mut argv: Vec<String> = argv.collect();
+    let command = match command.as_str() {
+        "demos" if !argv.is_empty() => format!("demos {}", argv.remove(0)),
+        "train" if argv.windows(2).any(|w| w[0] == "--agent" && w[1] == "gcsl") => "train-gcsl".to_string(),
+        _ => command,
+    };
+    let argv = argv.into_iter();
     let Some((_, _, run)) = COMMANDS.iter().find(|(name, _, _)| *name == command) else {
         eprintln!("lunar: unknown command `{command}`\n\n{}", usage());
         return ExitCode::FAILURE;
@@ -165,6 +184,7 @@ fn train(mut args: Args) -> Result<(), String> {
     let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
     let stop_at: Option<f32> = args.parsed("stop-at")?;
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    let demos_path = args.take("demos")?;
     args.finish()?;
 
     let mut config: serde_json::Value = match &config_path {
@@ -179,7 +199,8 @@ fn train(mut args: Args) -> Result<(), String> {
         object.insert("total_steps".into(), n.into());
     }
     let env_config = env::Config { continuous, ..env::Config::default() };
-    let setup = AgentSetup { config_json: Some(config.to_string()), ..AgentSetup::new(&name, env_config, seed) };
+    let demos = demos_path.as_deref().map(read_bytes).transpose()?;
+    let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed) };
     let mut agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
     println!("{} {}", agent.name(), agent.config_json());
 
@@ -271,5 +292,100 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Imitation learning
+
+/// Records demonstrations from the heuristic expert or from a trained agent's greedy policy.
+fn demos_record(mut args: Args) -> Result<(), String> {
+    let expert = args.required("expert")?;
+    let out = args.required("out")?;
+    let episodes: usize = args.parsed("episodes")?.unwrap_or(50);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(0);
+    let continuous = args.switch("continuous")?;
+    args.finish()?;
+    let seeds = eval::seeds(first_seed, episodes);
+    let started = Instant::now();
+    let demos = if expert == "heuristic" {
+        demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, &seeds)
+            .map_err(|e| e.to_string())?
+    } else {
+        let mut agent = agents::load_agent(&read_bytes(&expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
+        let config = agent.env_config().clone();
+        let source = demos::Source::Agent(agent.name().to_string());
+        let mut failure = None;
+        let demos = demos::record(&config, &seeds, source, |obs| {
+            agent.act(obs, true).unwrap_or_else(|e| {
+                failure.get_or_insert(e.to_string());
+                env::Action::Discrete(0)
+            })
+        })
+        .map_err(|e| e.to_string())?;
+        if let Some(e) = failure {
+            return Err(format!("the agent failed to act: {e}"));
+        }
+        demos
+    };
+    write_bytes(&out, &demos.to_safetensors().map_err(|e| e.to_string())?)?;
+    println!(
+        "recorded {} episodes, {} steps, mean return {:.1}, in {:.1}s -> {out}",
+        demos.len(),
+        demos.n_steps(),
+        demos.mean_return().unwrap_or(f32::NAN),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// GCSL's training loop: like `train`, plus the landing-goal success rate at every report.
+fn train_gcsl(mut args: Args) -> Result<(), String> {
+    let _ = args.required("agent")?;
+    let out = args.required("out")?;
+    let config_path = args.take("config")?;
+    let steps: Option<u64> = args.parsed("steps")?;
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let report_every: u64 = args.parsed("report-every")?.unwrap_or(20_000);
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    args.finish()?;
+    let base = agents::GcslConfig::default();
+    let mut config = match &config_path {
+        Some(path) => {
+            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+            agents::config_from_json(&base, &text).map_err(|e| e.to_string())?
+        }
+        None => base,
+    };
+    if let Some(n) = steps {
+        config.total_steps = n;
+    }
+    let mut agent = agents::Gcsl::new(config, env::Config::default(), seed).map_err(|e| e.to_string())?;
+    println!("gcsl {}", agent.config_json());
+    let eval_seeds = eval::seeds(first_seed, eval_episodes);
+    let mut training_secs = 0.0f64;
+    loop {
+        let chunk_start = Instant::now();
+        let progress = agent.train_for(report_every).map_err(|e| e.to_string())?;
+        training_secs += chunk_start.elapsed().as_secs_f64();
+        let landing = agent.evaluate_landing(&eval_seeds).map_err(|e| e.to_string())?;
+        let explore_success = progress.metrics.get("landing_success").copied().unwrap_or(f32::NAN);
+        println!(
+            "steps {:>8}/{}  train {:>6.1}s  explore success {:>5.1}%  landing-goal success {:>5.1}%  env return {:.1}  landed {:.0}%",
+            progress.env_steps,
+            progress.total,
+            training_secs,
+            100.0 * explore_success,
+            100.0 * landing.success_rate,
+            landing.env.mean,
+            100.0 * landing.env.landed_share
+        );
+        if progress.finished {
+            break;
+        }
+    }
+    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
+    println!("saved {out} ({training_secs:.1}s training)");
     Ok(())
 }
