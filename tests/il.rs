@@ -7,6 +7,9 @@ use lunar_lab::eval::{self, evaluate_agent};
 use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
 
+/// Env steps of the GCSL learning test.
+const GCSL_TEST_STEPS: u64 = 40_000;
+
 /// Evaluation seeds, disjoint from the small seeds the demonstrations are recorded on.
 fn eval_seeds() -> Vec<u64> {
     eval::seeds(10_000, 20)
@@ -30,4 +33,122 @@ fn bc_on_20_heuristic_episodes_beats_random_by_150() {
     let cloned = evaluate_agent(&mut bc, &eval_seeds(), true).unwrap().mean;
     let random = random_mean(&config);
     assert!(cloned >= random + 150.0, "BC {cloned:.1} vs random {random:.1} (untrained {untrained:.1})");
+}
+
+// ---------------------------------------------------------------------------------------------
+// GAIL
+
+/// Five heuristic episodes recorded with `lunar demos record --expert heuristic --episodes 5`.
+const EXPERT_FIXTURE: &[u8] = include_bytes!("fixtures/il_expert5.safetensors");
+
+#[wasm_bindgen_test(unsupported = test)]
+fn discriminator_separates_expert_from_random_pairs() {
+    use lunar_lab::agents::gail::Discriminator;
+    use lunar_lab::demos::{ActionSpace, Demonstrations, Source, record};
+
+    let expert = Demonstrations::from_safetensors(EXPERT_FIXTURE).unwrap();
+    assert_eq!(expert.len(), 5);
+    let mut rng = Rng::new(3);
+    let random = record(&Config::default(), &[50, 51, 52, 53, 54, 55, 56, 57, 58, 59], Source::Agent("random".into()), |_| {
+        random_action(&mut rng, false)
+    })
+    .unwrap();
+    // Hold out the last expert episode and the last random ones.
+    let (e_train, e_test) = expert.episodes().split_at(4);
+    let (r_train, r_test) = random.episodes().split_at(8);
+    let pairs = |eps: &[lunar_lab::demos::Episode]| -> Vec<([f32; 8], Action)> {
+        eps.iter().flat_map(|e| e.obs.iter().copied().zip(e.actions.iter().copied())).collect()
+    };
+    let (e_train, e_test, r_train, r_test) = (pairs(e_train), pairs(e_test), pairs(r_train), pairs(r_test));
+
+    let mut init = Rng::new(0);
+    let mut d = Discriminator::new(ActionSpace::Discrete, &[64, 64], 1e-3, &mut init).unwrap();
+    let accuracy = |d: &Discriminator| {
+        let e = d.logits(e_test.iter().map(|(o, a)| (o, a))).unwrap();
+        let r = d.logits(r_test.iter().map(|(o, a)| (o, a))).unwrap();
+        let right = e.iter().filter(|&&l| l > 0.0).count() + r.iter().filter(|&&l| l <= 0.0).count();
+        right as f32 / (e.len() + r.len()) as f32
+    };
+    let before = accuracy(&d);
+    let mut pick = Rng::new(9);
+    for _ in 0..300 {
+        let eb: Vec<usize> = (0..128).map(|_| pick.below(e_train.len() as u64) as usize).collect();
+        let rb: Vec<usize> = (0..128).map(|_| pick.below(r_train.len() as u64) as usize).collect();
+        d.train_step(eb.iter().map(|&i| (&e_train[i].0, &e_train[i].1)), rb.iter().map(|&i| (&r_train[i].0, &r_train[i].1)))
+            .unwrap();
+    }
+    let after = accuracy(&d);
+    assert!(after >= 0.9, "held-out accuracy {after:.3} (before training {before:.3})");
+    // The reward -log(1 - D) is higher on expert pairs.
+    let mean = |v: Vec<f32>| v.iter().sum::<f32>() / v.len() as f32;
+    let re = mean(d.rewards(e_test.iter().map(|(o, a)| (o, a))).unwrap());
+    let rr = mean(d.rewards(r_test.iter().map(|(o, a)| (o, a))).unwrap());
+    assert!(re > rr && rr >= 0.0, "expert reward {re}, random reward {rr}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// GCSL
+
+#[wasm_bindgen_test(unsupported = test)]
+fn relabelling_uses_the_later_state_as_goal_and_the_gap_as_horizon() {
+    use lunar_lab::agents::gcsl::{GoalSpace, relabel, sample_relabelled};
+    use lunar_lab::demos::{Episode, Source};
+
+    // States whose components encode the step index, so every relabelled field is checkable.
+    let state = |t: usize| -> [f32; 8] {
+        let t = t as f32;
+        [t, 10.0 + t, 20.0 + t, 30.0 + t, 40.0 + t, 50.0 + t, (t >= 4.0) as u8 as f32, (t >= 5.0) as u8 as f32]
+    };
+    let episode = Episode {
+        source: Source::Human,
+        seed: 0,
+        obs: (0..5).map(state).collect(),
+        actions: (0..5).map(|t| Action::Discrete((t % 4) as u8)).collect(),
+        rewards: vec![0.0; 5],
+        final_obs: state(5),
+        terminated: true,
+        truncated: false,
+        outcome: None,
+    };
+    let r = relabel(&episode, 1, 4, GoalSpace::PositionAngleLegs);
+    assert_eq!(r.state, state(1));
+    assert_eq!(r.action, Action::Discrete(1));
+    assert_eq!(r.goal, vec![4.0, 14.0, 44.0, 1.0, 0.0], "(x, y, angle, legs) of s_4");
+    assert_eq!(r.horizon, 3);
+    let last = relabel(&episode, 4, 5, GoalSpace::Position);
+    assert_eq!((last.goal, last.horizon), (vec![5.0, 15.0], 1), "t2 = len is the final observation");
+    assert_eq!(relabel(&episode, 0, 2, GoalSpace::Full).goal, state(2).to_vec());
+
+    let mut rng = Rng::new(5);
+    let mut seen_final = false;
+    for _ in 0..500 {
+        let r = sample_relabelled(&episode, GoalSpace::Position, &mut rng);
+        let t1 = r.state[0] as usize;
+        let t2 = r.goal[0] as usize;
+        assert!(t1 < t2 && t2 <= 5 && r.horizon == t2 - t1);
+        assert_eq!(r.action, episode.actions[t1]);
+        seen_final |= t2 == 5;
+    }
+    assert!(seen_final);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn gcsl_landing_success_rises_over_a_short_run() {
+    use lunar_lab::agents::Agent;
+    use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
+
+    let config = GcslConfig { total_steps: GCSL_TEST_STEPS, ..GcslConfig::default() };
+    let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
+    let seeds = eval::seeds(20_000, 20);
+    let before = gcsl.evaluate_landing(&seeds).unwrap();
+    while !gcsl.train_for(10_000).unwrap().finished {}
+    let after = gcsl.evaluate_landing(&seeds).unwrap();
+    assert!(
+        after.success_rate > before.success_rate + 0.2,
+        "landing-goal success {:.2} -> {:.2} (env return {:.1} -> {:.1})",
+        before.success_rate,
+        after.success_rate,
+        before.env.mean,
+        after.env.mean
+    );
 }
