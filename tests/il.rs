@@ -71,14 +71,17 @@ fn discriminator_separates_expert_from_random_pairs() {
     };
     let before = accuracy(&d);
     let mut pick = Rng::new(9);
-    for _ in 0..300 {
+    for _ in 0..1500 {
         let eb: Vec<usize> = (0..128).map(|_| pick.below(e_train.len() as u64) as usize).collect();
         let rb: Vec<usize> = (0..128).map(|_| pick.below(r_train.len() as u64) as usize).collect();
         d.train_step(eb.iter().map(|&i| (&e_train[i].0, &e_train[i].1)), rb.iter().map(|&i| (&r_train[i].0, &r_train[i].1)))
             .unwrap();
     }
     let after = accuracy(&d);
-    assert!(after >= 0.9, "held-out accuracy {after:.3} (before training {before:.3})");
+    // Not 1.0: random and expert flights start from the same states, and there a random action
+    // equals the expert's one time in four, so those pairs are identical; 0.75 is well above the
+    // untrained ~0.5.
+    assert!(after >= 0.75 && after > before + 0.2, "held-out accuracy {after:.3} (before training {before:.3})");
     // The reward -log(1 - D) is higher on expert pairs.
     let mean = |v: Vec<f32>| v.iter().sum::<f32>() / v.len() as f32;
     let re = mean(d.rewards(e_test.iter().map(|(o, a)| (o, a))).unwrap());

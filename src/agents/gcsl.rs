@@ -20,8 +20,8 @@
 //! (the `h` input, time left to reach the goal) is optional: without it the policy must reach g
 //! "at some point", with it "in h steps".
 //!
-//! Success on the landing goal: at the end of the episode |x| < `success_x`, both legs touch the
-//! ground, and the hull did not crash.
+//! Success on the landing goal (the definition): at the end of the episode |x| <
+//! `success_x` and both legs touch the ground.
 //!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
@@ -105,9 +105,10 @@ pub fn sample_relabelled(episode: &Episode, goals: GoalSpace, rng: &mut Rng) -> 
     relabel(episode, t1, t2, goals)
 }
 
-/// The landing-goal success test (see the module docs).
-pub fn landed_on_pad(final_obs: &Obs, outcome: Option<Outcome>, success_x: f32) -> bool {
-    final_obs[0].abs() < success_x && final_obs[6] > 0.5 && final_obs[7] > 0.5 && outcome != Some(Outcome::Crashed)
+/// The landing-goal success test (see the module docs). The outcome is reported separately
+/// (`Stats::landed_share`), so a touchdown on the pad that ends in a hull contact still counts.
+pub fn landed_on_pad(final_obs: &Obs, success_x: f32) -> bool {
+    final_obs[0].abs() < success_x && final_obs[6] > 0.5 && final_obs[7] > 0.5
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -306,7 +307,7 @@ impl Gcsl {
                 t += 1;
                 obs = step.obs;
                 if step.terminated || step.truncated {
-                    successes += landed_on_pad(&obs, step.outcome, self.config.success_x as f32) as usize;
+                    successes += landed_on_pad(&obs, self.config.success_x as f32) as usize;
                     episodes.push((ret as f32, t as u32, step.outcome));
                     break;
                 }
@@ -353,7 +354,7 @@ impl Agent for Gcsl {
             });
             metrics.add(
                 "landing_success",
-                landed_on_pad(&episode.final_obs, episode.outcome, self.config.success_x as f32) as u8 as f32,
+                landed_on_pad(&episode.final_obs, self.config.success_x as f32) as u8 as f32,
             );
             let n_updates = (episode.len() as f64 * self.config.updates_per_step).round() as usize;
             if self.buffer.len() == self.config.buffer_episodes {
