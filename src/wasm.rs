@@ -6,8 +6,7 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::bc::BcConfig;
-use crate::agents::{self, AgentError, AgentSetup, ConfigError, DqnConfig, PpoConfig};
+use crate::agents::{self, AgentError, AgentSetup, BcConfig, ConfigError, DqnConfig, GailConfig, GcslConfig, PpoConfig};
 use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 
@@ -227,6 +226,8 @@ fn default_config(name: &str) -> Result<serde_json::Value, AgentError> {
         "dqn" | "ddqn" => serde_json::to_value(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }),
         "ppo" => serde_json::to_value(PpoConfig::default()),
         "bc" => serde_json::to_value(BcConfig::default()),
+        "gail" => serde_json::to_value(GailConfig::default()),
+        "gcsl" => serde_json::to_value(GcslConfig::default()),
         other => return Err(agents::kind_from_name(other).err().unwrap_or_else(|| AgentError::Unsupported(format!("agent `{other}` is not available in this build")))),
     };
     Ok(value.expect("config structs serialise to JSON"))
@@ -241,6 +242,8 @@ fn validate_config(name: &str, json: &str) -> Result<(), AgentError> {
         "dqn" | "ddqn" => check(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }, json, DqnConfig::validate),
         "ppo" => check(PpoConfig::default(), json, PpoConfig::validate),
         "bc" => check(BcConfig::default(), json, BcConfig::validate),
+        "gail" => check(GailConfig::default(), json, GailConfig::validate),
+        "gcsl" => check(GcslConfig::default(), json, GcslConfig::validate),
         _ => default_config(name).map(|_| ()),
     }
 }

@@ -85,7 +85,9 @@ export class Flight {
     let last = performance.now();
     let acc = 0;
     const frame = (now) => {
-      const dt = Math.min(now - last, 250);   // a backgrounded tab must not replay minutes at once
+      // After a stalled frame the flight slows down rather than replaying a burst of steps in one
+      // frame (which would stall the next one too); a background tab does not replay minutes.
+      const dt = Math.min(now - last, 100);
       last = now;
       if (!this.paused) acc += dt;
       try {

@@ -88,8 +88,8 @@ export class Trainer {
     const kind = this.kind($('agent-kind').value);
     $('agent-about').textContent = kind.about;
     const form = $('hparams');
-    const fields = Object.entries(kind.defaults || {})
-      .map(([name, value]) => ({ name, default: value, doc: FIELD_DOCS[name] }))
+    const fields = flatten(kind.defaults || {})
+      .map(([name, value]) => ({ name, default: value, doc: FIELD_DOCS[name.split('.').pop()] }))
       .sort((a, b) => fieldRank(a.name) - fieldRank(b.name) || a.name.localeCompare(b.name));
     form.replaceChildren(...fields.map((f) => {
       const row = document.createElement('div');
@@ -136,37 +136,37 @@ export class Trainer {
   // Reads the form into a config object; a value that is not even a number is flagged here, the
   // rest is judged by the agent's own validation in wasm.
   readForm() {
-    const config = {};
+    const flat = {};
     const problems = [];
     for (const input of $('hparams').querySelectorAll('input')) {
       const name = input.name;
       switch (input.dataset.kind) {
-        case 'boolean': config[name] = input.checked; break;
+        case 'boolean': flat[name] = input.checked; break;
         case 'number': {
           const text = input.value.trim();
           const v = text === '' ? NaN : Number(text);
           if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number`]);
-          config[name] = v;
+          flat[name] = v;
           break;
         }
         case 'optional': {
           const text = input.value.trim();
-          if (text === '') { config[name] = null; break; }
+          if (text === '') { flat[name] = null; break; }
           const v = Number(text);
           if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number (leave empty for off)`]);
-          config[name] = v;
+          flat[name] = v;
           break;
         }
         case 'list': {
           const parts = input.value.split(/[\s,]+/).filter(Boolean).map(Number);
           if (parts.some((v) => !Number.isInteger(v))) problems.push([name, 'expected whole numbers separated by commas']);
-          config[name] = parts;
+          flat[name] = parts;
           break;
         }
-        default: config[name] = input.value;
+        default: flat[name] = input.value;
       }
     }
-    return { config, problems };
+    return { config: unflatten(flat), problems };
   }
 
   validateForm() {
@@ -268,7 +268,7 @@ export class Trainer {
   flyWeights(key, label, weights, demos, onEpisode) {
     // The env on screen may differ from the one the agent trained on; the agent only needs
     // observations, so it is built from its own checkpoint header.
-    const agent = this.wasm.Agent.from_checkpoint(weights, demos || undefined);
+    const agent = this.wasm.Agent.from_checkpoint(weights, demos || this.demosForLoading(weights));
     if (this.flying) this.flying.agent.free();
     this.flying = { key, agent, label };
     this.registerPilot(key, label);
@@ -277,6 +277,23 @@ export class Trainer {
       kind: 'policy', name: label, onEpisode,
       policy: { act: (obs) => agent.act(obs, true) },
     });
+  }
+
+  // BC and GAIL are built from a demonstrations set even to act; their weights do not depend on
+  // it. The page's own set serves, or two heuristic flights when it is empty.
+  demosForLoading(weights) {
+    let name;
+    try { name = this.wasm.Agent.checkpoint_info(weights).agent; } catch (_) { return undefined; }
+    if (!AGENT_INFO[name] || !AGENT_INFO[name][1]) return undefined;
+    const panel = this.demos();
+    if (panel.demos.len()) return panel.bytes();
+    const scratch = new this.wasm.Demos(!!this.flight.continuous);
+    try {
+      scratch.record_heuristic(this.flight.envConfig, 2, 0);
+      return scratch.to_bytes();
+    } finally {
+      scratch.free();
+    }
   }
 
   fly(key) {
@@ -612,4 +629,22 @@ function recordedScore(metadata) {
     }
   }
   return null;
+}
+
+// Nested settings (GAIL's `ppo` block) appear in the form as dotted names, e.g. `ppo.gamma`.
+function flatten(obj, prefix = '') {
+  return Object.entries(obj).flatMap(([k, v]) => (v && typeof v === 'object' && !Array.isArray(v)
+    ? flatten(v, `${prefix}${k}.`)
+    : [[`${prefix}${k}`, v]]));
+}
+
+function unflatten(flat) {
+  const out = {};
+  for (const [name, value] of Object.entries(flat)) {
+    const parts = name.split('.');
+    let node = out;
+    for (const p of parts.slice(0, -1)) node = node[p] = node[p] || {};
+    node[parts[parts.length - 1]] = value;
+  }
+  return out;
 }

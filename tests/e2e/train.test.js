@@ -121,3 +121,43 @@ test('several runs train at once, each with its own curve', async () => {
   await page.waitForFunction(() => [...document.querySelectorAll('.run')].every((r) => r.dataset.state === 'finished'), null, { timeout: 30000 });
   assert.deepEqual(errors, []);
 });
+
+test('BC asks for demonstrations, then learns from recorded heuristic flights and flies', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await clearMessages(page);
+  await page.selectOption('#agent-kind', 'bc');
+  await page.click('#start');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /demonstrations/);
+  await clearMessages(page);
+
+  await page.click('#record-heuristic');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 10);
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
+  const stats = await page.textContent(`.run[data-run="${id}"] .stats`);
+  assert.match(stats, /updates/);
+  await page.click(`.run[data-run="${id}"] [data-act="fly"]`);
+  await page.waitForFunction((i) => window.lunarLab.flight.pilot.kind === 'policy' && document.getElementById('pilot').value === `run:${i}`, id);
+  const s0 = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone > s + 50, s0);
+  await screenshot(page, 'train-bc-flying');
+  assert.deepEqual(errors, []);
+});
+
+test('GAIL (with the nested PPO settings) and GCSL start and report progress', async () => {
+  const { page, errors } = session;
+  for (const kind of ['gail', 'gcsl']) {
+    await page.selectOption('#agent-kind', kind);
+    if (kind === 'gail') assert.ok(await page.$('#hparams .field[data-name="ppo.learning_rate"]'), 'nested PPO settings are in the form');
+    const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+    await page.click('#start');
+    await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.progress?.steps ?? 0) > 0, id, { timeout: 120000 });
+    await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+    await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 60000 });
+  }
+  await screenshot(page, 'train-imitation-runs');
+  assert.deepEqual(errors, []);
+});
