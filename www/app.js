@@ -131,7 +131,9 @@ class DemoPanel {
       li.dataset.index = String(i);
       const idx = document.createElement('span'); idx.className = 'idx'; idx.textContent = `${i + 1}.`;
       const what = document.createElement('span');
+      what.className = 'what';
       what.textContent = `${r.source} · seed ${r.seed} · ${r.len} steps`;
+      what.title = `${what.textContent}${r.outcome ? ` · ${r.outcome}` : ''}`;
       const ret = document.createElement('span');
       ret.className = `ret ${r.ret >= 200 ? 'good' : r.ret < 0 ? 'bad' : ''}`;
       ret.textContent = r.ret.toFixed(1);
