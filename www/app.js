@@ -160,7 +160,10 @@ function envConfigFromForm() {
 }
 
 async function main() {
-  await init();
+  // Compiled once here and handed to every training worker: a 5 MB module compiled again per
+  // worker would take CPU from the animation exactly when a run starts.
+  const module = await WebAssembly.compileStreaming(fetch(new URL('./pkg/lunar_lab_bg.wasm', import.meta.url)));
+  await init({ module_or_path: module });
   $('loading').remove();
 
   const renderer = new Renderer($('view'));
@@ -184,7 +187,7 @@ async function main() {
   demoPanel.continuousEnv = () => flight.continuous;
 
   const chart = new Chart($('chart'), $('chart-legend'));
-  const trainer = new Trainer({ wasm, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
 
   // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
   $('pilot').onchange = () => {

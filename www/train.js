@@ -57,8 +57,8 @@ const FIRST_FIELDS = ['total_steps', 'max_epochs', 'learning_rate', 'gamma', 'ba
 const fieldRank = (name) => { const i = FIRST_FIELDS.indexOf(name); return i < 0 ? FIRST_FIELDS.length : i; };
 
 export class Trainer {
-  constructor({ wasm, chart, flight, notify, demos, envConfig, persist }) {
-    Object.assign(this, { wasm, chart, flight, notify, demos, envConfig, persist });
+  constructor({ wasm, module, chart, flight, notify, demos, envConfig, persist }) {
+    Object.assign(this, { wasm, module, chart, flight, notify, demos, envConfig, persist });
     this.runs = new Map();
     this.nextId = 1;
     this.flying = null;            // { key, agent } of the policy on the canvas
@@ -407,7 +407,7 @@ class Run {
     worker.onerror = (e) => { e.preventDefault(); this.died(e.message || 'the worker failed'); };
     worker.onmessageerror = () => this.died('the worker sent a message that could not be read');
     worker.postMessage({
-      type: 'init', kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
+      type: 'init', module: this.trainer.module, kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
       demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null,
       stepsDone: fromCheckpoint ? this.checkpointSteps || 0 : 0,
     });

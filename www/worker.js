@@ -83,7 +83,7 @@ self.onmessage = async (e) => {
   try {
     switch (msg.type) {
       case 'init': {
-        await init();
+        await init({ module_or_path: msg.module });
         agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed, msg.demos || undefined);
         if (msg.weights) agent.load(msg.weights);
         offset = msg.stepsDone || 0;
