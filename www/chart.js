@@ -149,10 +149,12 @@ export class Chart {
     ctx.strokeRect(lower.x, lower.y, lower.w, lower.h);
     ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'right';
     if (lossHi > 0 && Number.isFinite(lossLo)) {
-      const a = Math.log10(lossLo), b = Math.max(Math.log10(lossHi), a + 1e-6);
+      // At least one decade tall, so a nearly flat loss is a visible line, not a border.
+      const mid = (Math.log10(lossLo) + Math.log10(lossHi)) / 2;
+      const a = Math.min(Math.log10(lossLo), mid - 0.5), b = Math.max(Math.log10(lossHi), mid + 0.5);
       const lyOf = (l) => lower.y + lower.h - ((Math.log10(l) - a) / (b - a)) * lower.h;
-      ctx.fillText(fmt(lossHi), left - 6, lower.y + 4);
-      ctx.fillText(fmt(lossLo), left - 6, lower.y + lower.h - 4);
+      ctx.fillText(fmt(10 ** b), left - 6, lower.y + 4);
+      ctx.fillText(fmt(10 ** a), left - 6, lower.y + lower.h - 4);
       for (const s of all) line(ctx, s.losses, xOf, lyOf, s.colour, 1.2);
     }
     ctx.save();
