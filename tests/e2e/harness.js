@@ -2,7 +2,7 @@
 // Chromium with a fresh profile, console-error collection, and screenshots into artifacts/.
 
 import { spawn } from 'node:child_process';
-import { mkdtempSync, mkdirSync, readFileSync, rmSync } from 'node:fs';
+import { mkdtempSync, mkdirSync, rmSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { dirname, join } from 'node:path';
@@ -45,15 +45,10 @@ async function waitForServer(url, child, timeoutMs) {
 }
 
 // Serves the already built page with `./build.sh serve` (LUNAR_NO_BUILD=1: `./build.sh test`
-// has built it just before). A build.sh without that switch is bypassed for the plain server.
+// has built it just before).
 export async function startServer() {
   const port = await freePort();
-  const buildSh = join(ROOT, 'build.sh');
-  const canSkipBuild = readFileSync(buildSh, 'utf8').includes('LUNAR_NO_BUILD');
-  const [cmd, args] = canSkipBuild
-    ? ['bash', [buildSh, 'serve', String(port)]]
-    : ['python3', [join(HERE, 'serve.py'), '--port', String(port), '--dir', join(ROOT, 'www')]];
-  const child = spawn(cmd, args, {
+  const child = spawn('bash', [join(ROOT, 'build.sh'), 'serve', String(port)], {
     cwd: ROOT, env: { ...process.env, LUNAR_NO_BUILD: '1' }, stdio: ['ignore', 'ignore', 'inherit'], detached: true,
   });
   const url = `http://127.0.0.1:${port}/`;
