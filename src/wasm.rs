@@ -1,1 +1,367 @@
-//! (to be written)
+//! The browser's view of the library: thin `#[wasm_bindgen]` shells over the same calls the CLI
+//! makes. Values cross as plain JS objects (serde-wasm-bindgen); every error becomes a JS `Error`
+//! with the library's message, and input the library would reject by panicking (a wrong action
+//! kind) is checked here first, so nothing from the page can trap the module.
+
+use serde::Serialize;
+use wasm_bindgen::prelude::*;
+
+use crate::agents::{self, AgentError, AgentSetup, BcConfig, ConfigError, DqnConfig, GailConfig, GcslConfig, PpoConfig};
+use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
+use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
+
+fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
+    // Plain objects, not JS Maps, so the page can read fields directly.
+    let serializer = serde_wasm_bindgen::Serializer::new().serialize_maps_as_objects(true);
+    value.serialize(&serializer).map_err(|e| JsError::new(&e.to_string()))
+}
+
+fn from_js<T: serde::de::DeserializeOwned>(value: JsValue, what: &str) -> Result<T, JsError> {
+    serde_wasm_bindgen::from_value(value).map_err(|e| JsError::new(&format!("{what}: {e}")))
+}
+
+/// Settings go through JSON so that serde's `deny_unknown_fields` sees every key the page sent
+/// (serde-wasm-bindgen only looks up the fields it expects, so a misspelt one would pass silently).
+fn from_json<T: serde::de::DeserializeOwned>(value: &JsValue, what: &str) -> Result<T, JsError> {
+    let text = js_sys::JSON::stringify(value)
+        .ok()
+        .and_then(|s| s.as_string())
+        .ok_or_else(|| JsError::new(&format!("{what}: not a plain object")))?;
+    serde_json::from_str(&text).map_err(|e| JsError::new(&format!("{what}: {e}")))
+}
+
+fn err(e: impl std::fmt::Display) -> JsError {
+    JsError::new(&e.to_string())
+}
+
+fn obs_from(values: &[f32]) -> Result<Obs, JsError> {
+    values.try_into().map_err(|_| JsError::new(&format!("an observation has {OBS_DIM} values, got {}", values.len())))
+}
+
+/// A panic inside the module would otherwise surface as a bare "unreachable"; this puts the
+/// message on the console so a report can say what went wrong.
+#[wasm_bindgen(start)]
+pub fn start() {
+    std::panic::set_hook(Box::new(|info| web_sys::console::error_1(&info.to_string().into())));
+}
+
+#[derive(Serialize)]
+struct StepView {
+    obs: Obs,
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    outcome: Option<Outcome>,
+}
+
+/// One LunarLander, for the page's own flight (play, heuristic, policies). Every episode since the
+/// last reset is recorded as it is flown, so a finished flight can become a demonstration.
+#[wasm_bindgen]
+pub struct Env {
+    inner: LunarLander,
+    recorder: Option<EpisodeRecorder>,
+}
+
+#[wasm_bindgen]
+impl Env {
+    /// `config`: a partial `Config` object (missing fields take Gymnasium's defaults) or undefined.
+    #[wasm_bindgen(constructor)]
+    pub fn new(config: JsValue) -> Result<Env, JsError> {
+        let config: Config = if config.is_undefined() || config.is_null() {
+            Config::default()
+        } else {
+            from_json(&config, "environment settings")?
+        };
+        let inner = LunarLander::new(config).map_err(err)?;
+        Ok(Env { inner, recorder: None })
+    }
+
+    pub fn config(&self) -> Result<JsValue, JsError> {
+        to_js(self.inner.config())
+    }
+
+    pub fn reset(&mut self, seed: u32) -> Vec<f32> {
+        let obs = self.inner.reset(u64::from(seed));
+        self.recorder = Some(EpisodeRecorder::new(Source::Human, u64::from(seed), obs));
+        obs.to_vec()
+    }
+
+    /// `action`: `{Discrete: 0..3}` or `{Continuous: [main, lateral]}`, matching the env's kind.
+    pub fn step(&mut self, action: JsValue) -> Result<JsValue, JsError> {
+        let action: Action = from_js(action, "action")?;
+        check_action(&action, self.inner.config().continuous)?;
+        let step = self.inner.step(action);
+        if let Some(recorder) = &mut self.recorder {
+            // Steps after the episode's end (none from the page) are simply not recorded.
+            let _ = recorder.record(action, &step);
+        }
+        to_js(&StepView {
+            obs: step.obs,
+            reward: step.reward,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            outcome: step.outcome,
+        })
+    }
+
+    pub fn render_state(&self) -> Result<JsValue, JsError> {
+        to_js(&self.inner.render_state())
+    }
+
+    /// The built-in expert's action for `obs`, in this env's action kind.
+    pub fn heuristic(&self, obs: &[f32]) -> Result<JsValue, JsError> {
+        to_js(&env::heuristic(&obs_from(obs)?, self.inner.config().continuous))
+    }
+}
+
+fn check_action(action: &Action, continuous: bool) -> Result<(), JsError> {
+    match (action, continuous) {
+        (Action::Discrete(a), false) if usize::from(*a) < N_DISCRETE_ACTIONS => Ok(()),
+        (Action::Discrete(a), false) => Err(JsError::new(&format!("discrete action {a} is not in 0..{N_DISCRETE_ACTIONS}"))),
+        (Action::Continuous(a), true) if a.iter().all(|v| v.is_finite()) => Ok(()),
+        (Action::Continuous(_), true) => Err(JsError::new("continuous action values must be finite numbers")),
+        (_, true) => Err(JsError::new("this environment takes continuous actions")),
+        (_, false) => Err(JsError::new("this environment takes discrete actions")),
+    }
+}
+
+/// The demonstrations dataset the page shows, downloads, uploads and trains BC / GAIL / GCSL on.
+#[wasm_bindgen]
+pub struct Demos {
+    inner: Demonstrations,
+}
+
+#[derive(Serialize)]
+struct EpisodeSummary {
+    source: String,
+    seed: u64,
+    ret: f32,
+    len: usize,
+    outcome: Option<Outcome>,
+}
+
+fn space(continuous: bool) -> ActionSpace {
+    if continuous { ActionSpace::Continuous } else { ActionSpace::Discrete }
+}
+
+#[wasm_bindgen]
+impl Demos {
+    #[wasm_bindgen(constructor)]
+    pub fn new(continuous: bool) -> Demos {
+        Demos { inner: Demonstrations::new(space(continuous)) }
+    }
+
+    /// Parses and validates a safetensors dataset; on error nothing is created.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Demos, JsError> {
+        Ok(Demos { inner: Demonstrations::from_safetensors(bytes).map_err(err)? })
+    }
+
+    pub fn to_bytes(&self) -> Result<Vec<u8>, JsError> {
+        self.inner.to_safetensors().map_err(err)
+    }
+
+    pub fn len(&self) -> usize {
+        self.inner.len()
+    }
+
+    pub fn continuous(&self) -> bool {
+        self.inner.action_space().is_continuous()
+    }
+
+    /// Moves the episode `env` has flown since its last reset into the dataset. `source`:
+    /// "human", "heuristic" or "agent:<name>".
+    pub fn push_flight(&mut self, env: &mut Env, source: &str) -> Result<(), JsError> {
+        let recorder = env.recorder.take().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
+        let mut episode = recorder.finish().map_err(err)?;
+        episode.source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        self.inner.push(episode).map_err(err)
+    }
+
+    /// Records the heuristic expert for `episodes` seeds starting at `first_seed`.
+    pub fn record_heuristic(&mut self, config: JsValue, episodes: u32, first_seed: u32) -> Result<(), JsError> {
+        let config: Config = from_json(&config, "environment settings")?;
+        let seeds: Vec<u64> = (0..u64::from(episodes)).map(|i| u64::from(first_seed) + i).collect();
+        self.inner.merge(demos::record_heuristic(&config, &seeds).map_err(err)?).map_err(err)
+    }
+
+    /// Drops episode `index` (0-based, in list order).
+    pub fn remove(&mut self, index: usize) -> Result<(), JsError> {
+        if index >= self.inner.len() {
+            return Err(JsError::new(&format!("there is no episode {index}")));
+        }
+        let mut kept = Demonstrations::new(self.inner.action_space());
+        for (i, episode) in self.inner.episodes().iter().enumerate() {
+            if i != index {
+                kept.push(episode.clone()).map_err(err)?;
+            }
+        }
+        self.inner = kept;
+        Ok(())
+    }
+
+    /// One line per episode for the list: source, seed, return, length, outcome.
+    pub fn summaries(&self) -> Result<JsValue, JsError> {
+        let rows: Vec<EpisodeSummary> = self
+            .inner
+            .episodes()
+            .iter()
+            .map(|e| EpisodeSummary { source: e.source.to_string(), seed: e.seed, ret: e.ret(), len: e.len(), outcome: e.outcome })
+            .collect();
+        to_js(&rows)
+    }
+}
+
+impl Demos {
+    pub fn dataset(&self) -> &Demonstrations {
+        &self.inner
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Agents
+
+/// The hyperparameter defaults an agent name starts from, as the JSON object the form edits.
+fn default_config(name: &str) -> Result<serde_json::Value, AgentError> {
+    let value = match name {
+        "dqn" | "ddqn" => serde_json::to_value(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }),
+        "ppo" => serde_json::to_value(PpoConfig::default()),
+        "bc" => serde_json::to_value(BcConfig::default()),
+        "gail" => serde_json::to_value(GailConfig::default()),
+        "gcsl" => serde_json::to_value(GcslConfig::default()),
+        other => return Err(agents::kind_from_name(other).err().unwrap_or_else(|| AgentError::Unsupported(format!("agent `{other}` is not available in this build")))),
+    };
+    Ok(value.expect("config structs serialise to JSON"))
+}
+
+/// The agent's own validation of a (partial) config over its defaults.
+fn validate_config(name: &str, json: &str) -> Result<(), AgentError> {
+    fn check<T: Serialize + serde::de::DeserializeOwned>(base: T, json: &str, validate: impl Fn(&T) -> Result<(), ConfigError>) -> Result<(), AgentError> {
+        Ok(validate(&agents::config_from_json(&base, json)?)?)
+    }
+    match name {
+        "dqn" | "ddqn" => check(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }, json, DqnConfig::validate),
+        "ppo" => check(PpoConfig::default(), json, PpoConfig::validate),
+        "bc" => check(BcConfig::default(), json, BcConfig::validate),
+        "gail" => check(GailConfig::default(), json, GailConfig::validate),
+        "gcsl" => check(GcslConfig::default(), json, GcslConfig::validate),
+        _ => default_config(name).map(|_| ()),
+    }
+}
+
+#[derive(Serialize)]
+struct ValidationError {
+    /// The hyperparameter at fault, when the agent named one.
+    field: Option<&'static str>,
+    message: String,
+}
+
+#[derive(Serialize)]
+struct CheckpointInfo {
+    agent: String,
+    config: serde_json::Value,
+    env: Config,
+    env_steps: u64,
+    updates: u64,
+    /// Every metadata entry, JSON-decoded where it is JSON (evaluation scores of pretrained files).
+    metadata: std::collections::BTreeMap<String, serde_json::Value>,
+}
+
+/// A learning agent: in a worker it trains, on the page it flies and explains itself.
+#[wasm_bindgen]
+pub struct Agent {
+    inner: Box<dyn agents::Agent>,
+}
+
+#[wasm_bindgen]
+impl Agent {
+    /// `name`: one of `Agent.names()`; `config`: hyperparameters over the defaults; `env`: the
+    /// environment settings; `demos`: safetensors bytes of a demonstrations set (BC, GAIL).
+    #[wasm_bindgen(constructor)]
+    pub fn new(name: &str, config: JsValue, env: JsValue, seed: u32, demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
+        let config_json = if config.is_undefined() || config.is_null() {
+            None
+        } else {
+            Some(js_sys::JSON::stringify(&config).ok().and_then(|s| s.as_string()).ok_or_else(|| JsError::new("hyperparameters: not a plain object"))?)
+        };
+        let env: Config = if env.is_undefined() || env.is_null() { Config::default() } else { from_json(&env, "environment settings")? };
+        let setup = AgentSetup { name: name.to_string(), config_json, env, seed: u64::from(seed), demos };
+        Ok(Agent { inner: agents::build_agent(&setup).map_err(err)? })
+    }
+
+    /// Rebuilds an agent from a checkpoint alone (name, hyperparameters and env from its header).
+    pub fn from_checkpoint(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
+        Ok(Agent { inner: agents::load_agent(bytes, demos).map_err(err)? })
+    }
+
+    /// Agent names in menu order.
+    pub fn names() -> Result<JsValue, JsError> {
+        to_js(&agents::AGENT_NAMES)
+    }
+
+    pub fn default_config(name: &str) -> Result<JsValue, JsError> {
+        to_js(&default_config(name).map_err(err)?)
+    }
+
+    /// `null` when `config` is acceptable, else `{field, message}`.
+    pub fn validate(name: &str, config: JsValue) -> Result<JsValue, JsError> {
+        let json = js_sys::JSON::stringify(&config).ok().and_then(|s| s.as_string()).unwrap_or_default();
+        match validate_config(name, &json) {
+            Ok(()) => Ok(JsValue::NULL),
+            Err(AgentError::Config(e)) => to_js(&ValidationError { field: Some(e.field), message: e.reason.clone() }),
+            Err(e) => to_js(&ValidationError { field: None, message: e.to_string() }),
+        }
+    }
+
+    /// What a checkpoint file says about itself, without building the agent.
+    pub fn checkpoint_info(bytes: &[u8]) -> Result<JsValue, JsError> {
+        let header = agents::read_checkpoint_header(bytes).map_err(err)?;
+        let reader = crate::nn::checkpoint::Reader::new(bytes).map_err(err)?;
+        let metadata = reader
+            .metadata()
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::from_str(v).unwrap_or_else(|_| serde_json::Value::String(v.clone()))))
+            .collect();
+        to_js(&CheckpointInfo {
+            agent: header.agent,
+            config: serde_json::from_str(&header.config_json).unwrap_or(serde_json::Value::Null),
+            env: header.env,
+            env_steps: header.env_steps,
+            updates: header.updates,
+            metadata,
+        })
+    }
+
+    pub fn name(&self) -> String {
+        self.inner.name().to_string()
+    }
+
+    pub fn env_config(&self) -> Result<JsValue, JsError> {
+        to_js(self.inner.env_config())
+    }
+
+    /// One bounded chunk of training; returns the agent's `Progress`.
+    pub fn train_for(&mut self, budget: u32) -> Result<JsValue, JsError> {
+        to_js(&self.inner.train_for(u64::from(budget)).map_err(err)?)
+    }
+
+    pub fn progress(&self) -> Result<JsValue, JsError> {
+        to_js(&self.inner.progress())
+    }
+
+    pub fn act(&mut self, obs: &[f32], greedy: bool) -> Result<JsValue, JsError> {
+        to_js(&self.inner.act(&obs_from(obs)?, greedy).map_err(err)?)
+    }
+
+    pub fn policy_view(&self, obs: &[f32]) -> Result<JsValue, JsError> {
+        to_js(&self.inner.policy_view(&obs_from(obs)?).map_err(err)?)
+    }
+
+    pub fn save(&self) -> Result<Vec<u8>, JsError> {
+        self.inner.save().map_err(err)
+    }
+
+    /// Replaces the weights; a file for another agent or other shapes changes nothing.
+    pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
+        self.inner.load(bytes).map_err(err)
+    }
+}
