@@ -365,3 +365,12 @@ impl Agent {
         self.inner.load(bytes).map_err(err)
     }
 }
+
+/// The throughput benchmark's loop (`env::random_run`), for `./build.sh bench` under Node: the
+/// same code the native benchmark runs, so the two figures compare. Returns the reward sum.
+#[wasm_bindgen]
+pub fn bench_env_random(steps: u32, seed: u64, continuous: bool) -> Result<f64, JsError> {
+    let config = Config { continuous, ..Config::default() };
+    let run = env::random_run(&config, u64::from(steps), seed).map_err(err)?;
+    Ok(run.reward_sum)
+}

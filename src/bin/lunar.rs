@@ -38,6 +38,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         train_gcsl,
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
+    ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
@@ -57,7 +58,7 @@ fn main() -> ExitCode {
     // needs the concrete agent.
     let mut argv: Vec<String> = argv.collect();
     let command = match command.as_str() {
-        "demos" if !argv.is_empty() => format!("demos {}", argv.remove(0)),
+        "demos" | "bench" if !argv.is_empty() => format!("{command} {}", argv.remove(0)),
         "train" if argv.windows(2).any(|w| w[0] == "--agent" && w[1] == "gcsl") => "train-gcsl".to_string(),
         _ => command,
     };
@@ -387,5 +388,36 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
     }
     write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
     println!("saved {out} ({training_secs:.1}s training)");
+    Ok(())
+}
+
+/// Env throughput with uniform random actions on one thread: the median over repeats, as JSON
+/// lines for `./build.sh bench` (which sets them beside the wasm and Gymnasium figures).
+fn bench_env(mut args: Args) -> Result<(), String> {
+    let steps: u64 = args.parsed("--steps")?.unwrap_or(200_000);
+    let repeats: u64 = args.parsed("--repeats")?.unwrap_or(5);
+    let json = args.switch("--json")?;
+    args.finish()?;
+    for continuous in [false, true] {
+        let config = env::Config { continuous, ..env::Config::default() };
+        let mut runs = Vec::new();
+        for seed in 0..repeats.max(1) {
+            let started = Instant::now();
+            let run = env::random_run(&config, steps, seed).map_err(|e| e.to_string())?;
+            runs.push(steps as f64 / started.elapsed().as_secs_f64());
+            if run.non_finite > 0 {
+                return Err(format!("{} non-finite observations in a random run (seed {seed})", run.non_finite));
+            }
+        }
+        let mut sorted = runs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let mode = if continuous { "continuous" } else { "discrete" };
+        if json {
+            println!("{}", serde_json::json!({"engine": "lunar-native", "mode": mode, "median_steps_per_s": median, "runs": runs}));
+        } else {
+            println!("{mode}: {median:.0} env steps/s (median of {repeats} runs of {steps} random steps)");
+        }
+    }
     Ok(())
 }

@@ -2,7 +2,8 @@
 # Performance figures for Lunar Lab, called by `./build.sh bench [--peers] [--learning]`.
 #   env throughput (random actions, one thread): native release, wasm under Node, and — with
 #   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
-#   --learning: wall time and env steps for PPO and DQN to reach a mean >= 200 (minutes each).
+#   --learning: wall time and env steps for PPO and DQN to reach a mean >= 200 over 100
+#   evaluation episodes (minutes each; the training progress lines say when).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 TOOLS="${LUNAR_TOOLS:-$HOME/.cache/lunar-lab}"
@@ -35,8 +36,13 @@ if [ "$peers" = 1 ]; then
 fi
 
 if [ "$learning" = 1 ]; then
-    echo "==> learning: PPO and DQN to a mean >= 200"
-    cargo run --quiet --release --bin lunar -- bench learn --json | tee -a "$results"
+    for agent in ppo ddqn; do
+        echo "==> learning: $agent until an evaluation mean >= 200 over 100 episodes"
+        started=$SECONDS
+        cargo run --quiet --release --bin lunar -- train --agent "$agent" --seed 1 --steps 2000000 \
+            --eval-every 50000 --eval-episodes 100 --stop-at 200 --out "$ROOT/target/bench-$agent.safetensors"
+        echo "{\"learning\": \"$agent\", \"wall_s\": $((SECONDS - started))}" | tee -a "$results"
+    done
 fi
 
 echo
