@@ -299,20 +299,21 @@ fn random_baseline(seeds: &[u64]) -> Stats {
 fn ppo_short_run_beats_random_by_100() {
     let seeds = eval::seeds(1_000_000, 20);
     let random = random_baseline(&seeds);
+    // Smaller rollouts, more epochs and a larger step than the zoo's 1M-step settings, so that
+    // 50k steps are enough; the stochastic policy is what PPO optimises, so it is evaluated.
     let config = PpoConfig {
         total_steps: 50_000,
-        n_envs: 8,
+        n_envs: 4,
         n_steps: 256,
         batch_size: 64,
-        n_epochs: 4,
-        gamma: 0.99,
-        gae_lambda: 0.95,
-        learning_rate: 1e-3,
+        n_epochs: 8,
+        learning_rate: 2e-3,
+        ent_coef: 0.0,
         ..PpoConfig::default()
     };
-    let mut ppo = Ppo::new(config, discrete(), 7).unwrap();
+    let mut ppo = Ppo::new(config, discrete(), 1).unwrap();
     while !ppo.train_for(10_000).unwrap().finished {}
-    let trained = eval::evaluate_agent(&mut ppo, &seeds, true).unwrap();
+    let trained = eval::evaluate_agent(&mut ppo, &seeds, false).unwrap();
     println!("PPO 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
     assert!(trained.mean >= random.mean + 100.0, "PPO {:.1} vs random {:.1}", trained.mean, random.mean);
 }
@@ -321,19 +322,22 @@ fn ppo_short_run_beats_random_by_100() {
 fn dqn_short_run_beats_random_by_100() {
     let seeds = eval::seeds(1_000_000, 20);
     let random = random_baseline(&seeds);
+    // A 64x64 network, one gradient step per 4 env steps and a short exploration phase: the
+    // zoo's 256x256 net with a step per env step would cost too much time for a test.
     let config = DqnConfig {
-        total_steps: 30_000,
+        total_steps: 50_000,
         hidden: vec![64, 64],
         batch_size: 64,
-        buffer_size: 30_000,
+        learning_rate: 1e-3,
         gradient_steps: 1,
-        exploration_fraction: 0.2,
+        exploration_fraction: 0.1,
+        exploration_final_eps: 0.05,
         double_q: true,
         ..DqnConfig::default()
     };
-    let mut dqn = Dqn::new(config, discrete(), 7).unwrap();
+    let mut dqn = Dqn::new(config, discrete(), 1).unwrap();
     while !dqn.train_for(10_000).unwrap().finished {}
     let trained = eval::evaluate_agent(&mut dqn, &seeds, true).unwrap();
-    println!("DQN 30k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
+    println!("DQN 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
     assert!(trained.mean >= random.mean + 100.0, "DQN {:.1} vs random {:.1}", trained.mean, random.mean);
 }

@@ -34,6 +34,12 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
 const DEFAULT_FIRST_EVAL_SEED: u64 = 1_000_000;
 
 fn main() -> ExitCode {
+    // candle splits every matmul over all cores; for these tiny networks the threads cost more
+    // than they save (single-threaded PPO ran ~1.8x faster here) and wasm has one thread anyway.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any other thread exists.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     let mut argv = std::env::args().skip(1);
     let Some(command) = argv.next() else {
         eprint!("{}", usage());
