@@ -28,6 +28,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         train,
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
+    ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
@@ -277,5 +278,36 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// Times PPO's update on full zoo-sized rollouts (16 envs x 1024 steps, 4 epochs of batch-64
+/// minibatches of a 64x64 actor and critic) and reports the time per minibatch step.
+fn update_time(mut args: Args) -> Result<(), String> {
+    let rollouts: u32 = args.parsed("rollouts")?.unwrap_or(3);
+    args.finish()?;
+    let mut ppo = agents::Ppo::new(agents::PpoConfig::default(), env::Config::default(), 0).map_err(|e| e.to_string())?;
+    let (mut update_secs, mut collect_secs, mut minibatches) = (0.0f64, 0.0f64, 0u64);
+    for _ in 0..rollouts {
+        let t = Instant::now();
+        ppo.collect(u64::MAX).map_err(|e| e.to_string())?;
+        collect_secs += t.elapsed().as_secs_f64();
+        // The rewards' values do not change the amount of work.
+        let rewards = vec![0.0f32; ppo.rollout().len()];
+        let t = Instant::now();
+        let stats = ppo.update(&rewards).map_err(|e| e.to_string())?;
+        update_secs += t.elapsed().as_secs_f64();
+        minibatches += stats.minibatches as u64;
+    }
+    let steps = rollouts as f64 * 16.0 * 1024.0;
+    println!(
+        "PPO minibatch step (batch 64, 64x64 actor + critic, forward + backward + Adam): {:.0} us over {minibatches} steps",
+        1e6 * update_secs / minibatches as f64
+    );
+    println!(
+        "rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share of time {:.0}%",
+        1e6 * collect_secs / steps,
+        100.0 * update_secs / (update_secs + collect_secs)
+    );
     Ok(())
 }
