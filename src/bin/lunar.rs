@@ -39,12 +39,19 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
+    ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
 const DEFAULT_FIRST_EVAL_SEED: u64 = 1_000_000;
 
 fn main() -> ExitCode {
+    // candle splits every matmul over all cores; for these tiny networks the threads cost more
+    // than they save (single-threaded PPO ran ~1.8x faster here) and wasm has one thread anyway.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any other thread exists.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     let mut argv = std::env::args().skip(1);
     let Some(command) = argv.next() else {
         eprint!("{}", usage());
@@ -394,9 +401,9 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
 /// Env throughput with uniform random actions on one thread: the median over repeats, as JSON
 /// lines for `./build.sh bench` (which sets them beside the wasm and Gymnasium figures).
 fn bench_env(mut args: Args) -> Result<(), String> {
-    let steps: u64 = args.parsed("--steps")?.unwrap_or(200_000);
-    let repeats: u64 = args.parsed("--repeats")?.unwrap_or(5);
-    let json = args.switch("--json")?;
+    let steps: u64 = args.parsed("steps")?.unwrap_or(200_000);
+    let repeats: u64 = args.parsed("repeats")?.unwrap_or(5);
+    let json = args.switch("json")?;
     args.finish()?;
     for continuous in [false, true] {
         let config = env::Config { continuous, ..env::Config::default() };
@@ -419,5 +426,35 @@ fn bench_env(mut args: Args) -> Result<(), String> {
             println!("{mode}: {median:.0} env steps/s (median of {repeats} runs of {steps} random steps)");
         }
     }
+    Ok(())
+}
+/// Times PPO's update on full zoo-sized rollouts (16 envs x 1024 steps, 4 epochs of batch-64
+/// minibatches of a 64x64 actor and critic) and reports the time per minibatch step.
+fn update_time(mut args: Args) -> Result<(), String> {
+    let rollouts: u32 = args.parsed("rollouts")?.unwrap_or(3);
+    args.finish()?;
+    let mut ppo = agents::Ppo::new(agents::PpoConfig::default(), env::Config::default(), 0).map_err(|e| e.to_string())?;
+    let (mut update_secs, mut collect_secs, mut minibatches) = (0.0f64, 0.0f64, 0u64);
+    for _ in 0..rollouts {
+        let t = Instant::now();
+        ppo.collect(u64::MAX).map_err(|e| e.to_string())?;
+        collect_secs += t.elapsed().as_secs_f64();
+        // The rewards' values do not change the amount of work.
+        let rewards = vec![0.0f32; ppo.rollout().len()];
+        let t = Instant::now();
+        let stats = ppo.update(&rewards).map_err(|e| e.to_string())?;
+        update_secs += t.elapsed().as_secs_f64();
+        minibatches += stats.minibatches as u64;
+    }
+    let steps = rollouts as f64 * 16.0 * 1024.0;
+    println!(
+        "PPO minibatch step (batch 64, 64x64 actor + critic, forward + backward + Adam): {:.0} us over {minibatches} steps",
+        1e6 * update_secs / minibatches as f64
+    );
+    println!(
+        "rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share of time {:.0}%",
+        1e6 * collect_secs / steps,
+        100.0 * update_secs / (update_secs + collect_secs)
+    );
     Ok(())
 }
