@@ -5,8 +5,8 @@
 #   ./build.sh build          the wasm module for the page, into www/pkg
 #   ./build.sh serve [PORT]   setup + build, then serve www/ on http://127.0.0.1:PORT (default 8080)
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
-#   ./build.sh bench [--peers] performance figures (with --peers: also Gymnasium in a venv)
-#   ./build.sh pretrain       train and evaluate the pretrained weights in pretrained/
+#   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
+#                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
 # fresh clone of the repository reuses them instead of compiling them again.
@@ -229,10 +229,6 @@ cmd_bench() {
     (cd "$ROOT" && bash tests/bench/run.sh "$@")
 }
 
-cmd_pretrain() {
-    (cd "$ROOT" && cargo run --release --bin lunar -- pretrain "$@")
-}
-
 case "${1:-}" in
     setup) cmd_setup ;;
     setup-browser) setup_browser ;;
@@ -241,6 +237,5 @@ case "${1:-}" in
     serve) shift; cmd_serve "$@" ;;
     test) cmd_test ;;
     bench) shift; cmd_bench "$@" ;;
-    pretrain) shift; cmd_pretrain "$@" ;;
-    *) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+    *) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac
