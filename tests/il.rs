@@ -63,13 +63,16 @@ fn discriminator_separates_expert_from_random_pairs() {
 
     let mut init = Rng::new(0);
     let mut d = Discriminator::new(ActionSpace::Discrete, &[64, 64], 1e-3, &mut init).unwrap();
-    let accuracy = |d: &Discriminator| {
+    // Held-out recall of each class: the pooled accuracy alone could be carried by the larger class.
+    let recalls = |d: &Discriminator| {
         let e = d.logits(e_test.iter().map(|(o, a)| (o, a))).unwrap();
         let r = d.logits(r_test.iter().map(|(o, a)| (o, a))).unwrap();
-        let right = e.iter().filter(|&&l| l > 0.0).count() + r.iter().filter(|&&l| l <= 0.0).count();
-        right as f32 / (e.len() + r.len()) as f32
+        let expert_right = e.iter().filter(|&&l| l > 0.0).count();
+        let random_right = r.iter().filter(|&&l| l <= 0.0).count();
+        let pooled = (expert_right + random_right) as f32 / (e.len() + r.len()) as f32;
+        (pooled, expert_right as f32 / e.len() as f32, random_right as f32 / r.len() as f32)
     };
-    let before = accuracy(&d);
+    let (before, _, _) = recalls(&d);
     let mut pick = Rng::new(9);
     for _ in 0..1500 {
         let eb: Vec<usize> = (0..128).map(|_| pick.below(e_train.len() as u64) as usize).collect();
@@ -77,11 +80,16 @@ fn discriminator_separates_expert_from_random_pairs() {
         d.train_step(eb.iter().map(|&i| (&e_train[i].0, &e_train[i].1)), rb.iter().map(|&i| (&r_train[i].0, &r_train[i].1)))
             .unwrap();
     }
-    let after = accuracy(&d);
-    // Not 1.0: random and expert flights start from the same states, and there a random action
-    // equals the expert's one time in four, so those pairs are identical; 0.75 is well above the
-    // untrained ~0.5.
-    assert!(after >= 0.75 && after > before + 0.2, "held-out accuracy {after:.3} (before training {before:.3})");
+    let (after, expert_recall, random_recall) = recalls(&d);
+    // Measured on the faithful env over six init/minibatch seeds: pooled 0.85-0.87, expert recall
+    // 0.99, random recall 0.74-0.78. Random flights start where the expert's start (same spawn,
+    // same early states), so the first part of each random flight is hard to tell apart; that caps
+    // the random recall, hence not 0.9. An untrained net scores ~0.5 and a constant answer fails
+    // one of the per-class bars.
+    assert!(
+        after >= 0.8 && after > before + 0.2 && expert_recall >= 0.9 && random_recall >= 0.6,
+        "held-out accuracy {after:.3} (before training {before:.3}), expert recall {expert_recall:.3}, random recall {random_recall:.3}"
+    );
     // The reward -log(1 - D) is higher on expert pairs.
     let mean = |v: Vec<f32>| v.iter().sum::<f32>() / v.len() as f32;
     let re = mean(d.rewards(e_test.iter().map(|(o, a)| (o, a))).unwrap());
