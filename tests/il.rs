@@ -7,8 +7,8 @@ use lunar_lab::eval::{self, evaluate_agent};
 use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
 
-/// Env steps of the GCSL learning test.
-const GCSL_TEST_STEPS: u64 = 40_000;
+/// Env steps of the GCSL learning test: kept small so the test stays well under a minute in wasm.
+const GCSL_TEST_STEPS: u64 = 20_000;
 
 /// Evaluation seeds, disjoint from the small seeds the demonstrations are recorded on.
 fn eval_seeds() -> Vec<u64> {
@@ -148,14 +148,20 @@ fn gcsl_landing_success_rises_over_a_short_run() {
     use lunar_lab::agents::Agent;
     use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
 
-    let config = GcslConfig { total_steps: GCSL_TEST_STEPS, ..GcslConfig::default() };
+    // A smaller net and a shorter uniform-random phase (50 episodes, about 5k steps) than the
+    // defaults, so the policy-driven GCSL iterations happen inside the short run.
+    let config =
+        GcslConfig { total_steps: GCSL_TEST_STEPS, hidden: vec![64, 64], random_episodes: 50, ..GcslConfig::default() };
     let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
-    let seeds = eval::seeds(20_000, 20);
+    let seeds = eval::seeds(20_000, 30);
     let before = gcsl.evaluate_landing(&seeds).unwrap();
     while !gcsl.train_for(10_000).unwrap().finished {}
     let after = gcsl.evaluate_landing(&seeds).unwrap();
+    // Measured with this config on agent seeds 0-3: untrained 0.13 / 0.00 / 0.00 / 0.40, after
+    // 20k steps 0.43 / 0.47 / 0.43 / 0.43. An untrained greedy net repeats one action, and for
+    // some inits that drops the lander onto the pad, hence the absolute bar as well as the rise.
     assert!(
-        after.success_rate > before.success_rate + 0.2,
+        after.success_rate >= 0.3 && after.success_rate > before.success_rate + 0.2,
         "landing-goal success {:.2} -> {:.2} (env return {:.1} -> {:.1})",
         before.success_rate,
         after.success_rate,
