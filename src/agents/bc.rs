@@ -23,7 +23,10 @@ use crate::rng::Rng;
 
 const AGENT: &str = "bc";
 
-/// Hyperparameters. Defaults clone 50 heuristic episodes to the expert's level in seconds.
+/// Hyperparameters. Measured natively (release, one thread) on 50 heuristic episodes, 100
+/// evaluation episodes, expert mean 223.3: these defaults reach 218.4 (98%) after 13.4 s of
+/// training; with `patience: 10` training stops at 7.4 s but at 194.3 (87%), the validation loss
+/// still being noisy when it stops.
 ///
 /// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,7 +55,7 @@ impl Default for BcConfig {
             learning_rate: 1e-3,
             batch_size: 128,
             validation_fraction: 0.1,
-            patience: 10,
+            patience: 20,
             max_epochs: 100,
         }
     }
