@@ -23,6 +23,14 @@
 //! Success on the landing goal (the definition): at the end of the episode |x| <
 //! `success_x` and both legs touch the ground.
 //!
+//! Measured on the faithful env (defaults, 300k env steps, native release, 50 evaluation
+//! episodes): landing-goal success 54% at the end (between 30% and 70% at the 25k-step
+//! checkpoints), env return -177.9, `Landed` outcome 0-8%; without horizon conditioning 74% at
+//! the end (22-74% over the run), env return -145.4, `Landed` 0%. So the 80% bar is not met, the
+//! env return stays low with or without horizon conditioning, and the successes are mostly
+//! touchdowns on the pad that end in a hull contact rather than rest: hindsight goals of (x, y,
+//! angle, legs) carry no velocity, so reaching the landing state fast is as good as gently.
+//!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
 use candle_core::Tensor;
