@@ -24,7 +24,7 @@
 //! `success_x` and both legs touch the ground.
 //!
 //! Measured on the faithful env (defaults, 300k env steps, native release, 50 evaluation
-//! episodes): landing-goal success 54% at the end (between 30% and 70% at the 25k-step
+//! episodes): landing-goal success 54% at the end (between 18% and 70% at the 25k-step
 //! checkpoints), env return -177.9, `Landed` outcome 0-8%; without horizon conditioning 74% at
 //! the end (22-74% over the run), env return -145.4, `Landed` 0%. So the 80% bar is not met, the
 //! env return stays low with or without horizon conditioning, and the successes are mostly
