@@ -28,6 +28,13 @@
 //! the non-saturating form: its gradient is large when D is small, which is exactly where a fresh
 //! policy starts.
 //!
+//! Measured on the faithful env (50 heuristic episodes, defaults, 1.5M env steps, 100 greedy
+//! evaluation episodes; expert 223.3): `-log(1 - D)` ends at mean 61.0 (29% >= 200, 40% landed,
+//! mean length 595; 52.3 / -21.6 / 7.1 / -28.9 at 1.5M / 1.2M / 0.9M / 0.6M), short of 200. The
+//! long episodes are the survival bias at work: a landing at rest ends the episode and with it
+//! the pay. `reward: "logit"` (log D - log(1 - D), no sign bias) shortens them (mean length 430)
+//! but ends lower, at 29.9 (14% >= 200, 19% landed). Neither reaches 200 within 1.5M steps.
+//!
 //! Tensor names: PPO's (`actor.*`, `critic.*`, `actor.log_std`) and `discriminator.{i}.weight|bias`.
 
 use candle_core::Tensor;
@@ -59,6 +66,28 @@ pub struct GailConfig {
     pub disc_batch_size: usize,
     /// Passes of the discriminator over each rollout.
     pub disc_epochs: usize,
+    /// Which function of D the generator is paid (see the module docs).
+    pub reward: GailReward,
+}
+
+/// The generator's reward as a function of the discriminator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GailReward {
+    /// -log(1 - D) = softplus(f): always positive, so it pays for every step survived.
+    SurvivalBonus,
+    /// log D - log(1 - D) = f: no sign bias, so ending an episode (a landing at rest ends it) is
+    /// not a loss of future pay in itself.
+    Logit,
+}
+
+impl GailReward {
+    fn of_logit(self, logit: f32) -> f32 {
+        match self {
+            GailReward::SurvivalBonus => softplus_scalar(logit),
+            GailReward::Logit => logit,
+        }
+    }
 }
 
 impl Default for GailConfig {
@@ -69,6 +98,7 @@ impl Default for GailConfig {
             disc_learning_rate: 3e-4,
             disc_batch_size: 512,
             disc_epochs: 1,
+            reward: GailReward::SurvivalBonus,
         }
     }
 }
@@ -222,7 +252,7 @@ impl Gail {
         }
         let logits = self.discriminator.logits(rollout.obs.iter().zip(&rollout.actions))?;
         let policy_fooled = logits.iter().filter(|&&l| l > 0.0).count() as f32 / n as f32;
-        let rewards: Vec<f32> = logits.into_iter().map(softplus_scalar).collect();
+        let rewards: Vec<f32> = logits.into_iter().map(|l| self.config.reward.of_logit(l)).collect();
         metrics.add("gail_reward", rewards.iter().sum::<f32>() / n as f32);
         metrics.add("disc_policy_as_expert", policy_fooled);
         let stats = self.generator.update(&rewards)?;
