@@ -7,8 +7,8 @@ use lunar_lab::eval::{self, evaluate_agent};
 use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
 
-/// Env steps of the GCSL learning test.
-const GCSL_TEST_STEPS: u64 = 40_000;
+/// Env steps of the GCSL learning test: kept small so the test stays well under a minute in wasm.
+const GCSL_TEST_STEPS: u64 = 20_000;
 
 /// Evaluation seeds, disjoint from the small seeds the demonstrations are recorded on.
 fn eval_seeds() -> Vec<u64> {
@@ -63,13 +63,16 @@ fn discriminator_separates_expert_from_random_pairs() {
 
     let mut init = Rng::new(0);
     let mut d = Discriminator::new(ActionSpace::Discrete, &[64, 64], 1e-3, &mut init).unwrap();
-    let accuracy = |d: &Discriminator| {
+    // Held-out recall of each class: the pooled accuracy alone could be carried by the larger class.
+    let recalls = |d: &Discriminator| {
         let e = d.logits(e_test.iter().map(|(o, a)| (o, a))).unwrap();
         let r = d.logits(r_test.iter().map(|(o, a)| (o, a))).unwrap();
-        let right = e.iter().filter(|&&l| l > 0.0).count() + r.iter().filter(|&&l| l <= 0.0).count();
-        right as f32 / (e.len() + r.len()) as f32
+        let expert_right = e.iter().filter(|&&l| l > 0.0).count();
+        let random_right = r.iter().filter(|&&l| l <= 0.0).count();
+        let pooled = (expert_right + random_right) as f32 / (e.len() + r.len()) as f32;
+        (pooled, expert_right as f32 / e.len() as f32, random_right as f32 / r.len() as f32)
     };
-    let before = accuracy(&d);
+    let (before, _, _) = recalls(&d);
     let mut pick = Rng::new(9);
     for _ in 0..1500 {
         let eb: Vec<usize> = (0..128).map(|_| pick.below(e_train.len() as u64) as usize).collect();
@@ -77,11 +80,16 @@ fn discriminator_separates_expert_from_random_pairs() {
         d.train_step(eb.iter().map(|&i| (&e_train[i].0, &e_train[i].1)), rb.iter().map(|&i| (&r_train[i].0, &r_train[i].1)))
             .unwrap();
     }
-    let after = accuracy(&d);
-    // Not 1.0: random and expert flights start from the same states, and there a random action
-    // equals the expert's one time in four, so those pairs are identical; 0.75 is well above the
-    // untrained ~0.5.
-    assert!(after >= 0.75 && after > before + 0.2, "held-out accuracy {after:.3} (before training {before:.3})");
+    let (after, expert_recall, random_recall) = recalls(&d);
+    // Measured on the faithful env over six init/minibatch seeds: pooled 0.85-0.87, expert recall
+    // 0.99, random recall 0.74-0.78. Random flights start where the expert's start (same spawn,
+    // same early states), so the first part of each random flight is hard to tell apart; that caps
+    // the random recall, hence not 0.9. An untrained net scores ~0.5 and a constant answer fails
+    // one of the per-class bars.
+    assert!(
+        after >= 0.8 && after > before + 0.2 && expert_recall >= 0.9 && random_recall >= 0.6,
+        "held-out accuracy {after:.3} (before training {before:.3}), expert recall {expert_recall:.3}, random recall {random_recall:.3}"
+    );
     // The reward -log(1 - D) is higher on expert pairs.
     let mean = |v: Vec<f32>| v.iter().sum::<f32>() / v.len() as f32;
     let re = mean(d.rewards(e_test.iter().map(|(o, a)| (o, a))).unwrap());
@@ -140,14 +148,20 @@ fn gcsl_landing_success_rises_over_a_short_run() {
     use lunar_lab::agents::Agent;
     use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
 
-    let config = GcslConfig { total_steps: GCSL_TEST_STEPS, ..GcslConfig::default() };
+    // A smaller net and a shorter uniform-random phase (50 episodes, about 5k steps) than the
+    // defaults, so the policy-driven GCSL iterations happen inside the short run.
+    let config =
+        GcslConfig { total_steps: GCSL_TEST_STEPS, hidden: vec![64, 64], random_episodes: 50, ..GcslConfig::default() };
     let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
-    let seeds = eval::seeds(20_000, 20);
+    let seeds = eval::seeds(20_000, 30);
     let before = gcsl.evaluate_landing(&seeds).unwrap();
     while !gcsl.train_for(10_000).unwrap().finished {}
     let after = gcsl.evaluate_landing(&seeds).unwrap();
+    // Measured with this config on agent seeds 0-3: untrained 0.13 / 0.00 / 0.00 / 0.40, after
+    // 20k steps 0.43 / 0.47 / 0.43 / 0.43. An untrained greedy net repeats one action, and for
+    // some inits that drops the lander onto the pad, hence the absolute bar as well as the rise.
     assert!(
-        after.success_rate > before.success_rate + 0.2,
+        after.success_rate >= 0.3 && after.success_rate > before.success_rate + 0.2,
         "landing-goal success {:.2} -> {:.2} (env return {:.1} -> {:.1})",
         before.success_rate,
         after.success_rate,

@@ -428,6 +428,7 @@ fn bench_env(mut args: Args) -> Result<(), String> {
     }
     Ok(())
 }
+
 /// Times PPO's update on full zoo-sized rollouts (16 envs x 1024 steps, 4 epochs of batch-64
 /// minibatches of a 64x64 actor and critic) and reports the time per minibatch step.
 fn update_time(mut args: Args) -> Result<(), String> {
