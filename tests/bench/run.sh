@@ -23,7 +23,7 @@ echo "==> native env throughput (release)"
 cargo run --quiet --release --bin lunar -- bench env --json | tee -a "$results"
 
 echo "==> wasm env throughput (Node, release build)"
-wasm-pack build "$ROOT" --quiet --target nodejs --release --out-dir target/bench-pkg --no-typescript >/dev/null
+wasm-pack --quiet build "$ROOT" --target nodejs --release --out-dir target/bench-pkg --no-typescript >/dev/null
 node "$ROOT/tests/bench/wasm_env.mjs" "$ROOT/target/bench-pkg" | tee -a "$results"
 
 if [ "$peers" = 1 ]; then
