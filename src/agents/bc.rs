@@ -122,7 +122,7 @@ pub struct Bc {
     best: Option<(f32, Vec<Tensor>)>,
     epochs_since_best: usize,
     finished: bool,
-    diverged: Option<(u64, String)>,
+    diverged: super::DivergenceGuard,
 }
 
 impl Bc {
@@ -174,7 +174,7 @@ impl Bc {
             best: None,
             epochs_since_best: 0,
             finished: false,
-            diverged: None,
+            diverged: super::DivergenceGuard::default(),
         })
     }
 
@@ -257,14 +257,7 @@ impl Bc {
     }
 
     fn diverge(&mut self, e: NnError) -> AgentError {
-        match e {
-            NnError::NonFinite { what } => {
-                let update = self.updates + 1;
-                self.diverged = Some((update, what.clone()));
-                AgentError::Diverged { update, what }
-            }
-            other => AgentError::Nn(other),
-        }
+        self.diverged.network_error(self.updates + 1, e)
     }
 
     /// Trains until early stopping or `max_epochs`.
@@ -301,9 +294,7 @@ impl Agent for Bc {
 
     /// `budget` counts gradient updates: BC never steps the environment while training.
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
-        if let Some((update, what)) = &self.diverged {
-            return Err(AgentError::Diverged { update: *update, what: what.clone() });
-        }
+        self.diverged.check()?;
         let mut metrics = super::Metrics::default();
         let epoch_before = self.epoch;
         for _ in 0..budget {

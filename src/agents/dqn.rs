@@ -279,7 +279,7 @@ pub struct Dqn {
     act_rng: Rng,
     env_steps: u64,
     updates: u64,
-    diverged: Option<(u64, String)>,
+    diverged: super::DivergenceGuard,
 }
 
 impl Dqn {
@@ -317,7 +317,7 @@ impl Dqn {
             act_rng,
             env_steps: 0,
             updates: 0,
-            diverged: None,
+            diverged: super::DivergenceGuard::default(),
         })
     }
 
@@ -363,14 +363,7 @@ impl Dqn {
     }
 
     fn diverge(&mut self, e: NnError) -> AgentError {
-        match e {
-            NnError::NonFinite { what } => {
-                let update = self.updates + 1;
-                self.diverged = Some((update, what.clone()));
-                AgentError::Diverged { update, what }
-            }
-            other => AgentError::Nn(other),
-        }
+        self.diverged.network_error(self.updates + 1, e)
     }
 
     fn finished(&self) -> bool {
@@ -396,9 +389,7 @@ impl Agent for Dqn {
     }
 
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
-        if let Some((update, what)) = &self.diverged {
-            return Err(AgentError::Diverged { update: *update, what: what.clone() });
-        }
+        self.diverged.check()?;
         let mut episodes = Vec::new();
         let mut metrics = Metrics::default();
         let end = (self.env_steps + budget.max(1)).min(self.config.total_steps);

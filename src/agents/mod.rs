@@ -130,6 +130,36 @@ pub enum AgentError {
     Unsupported(String),
 }
 
+/// The NaN/inf guard's memory, shared by every agent: the first non-finite loss, gradient or
+/// reward stops training for good, so later `train_for` calls keep failing and the weights stay
+/// those of the last finite update.
+#[derive(Clone, Debug, Default)]
+pub struct DivergenceGuard(Option<(u64, String)>);
+
+impl DivergenceGuard {
+    /// Fails if training has diverged before.
+    pub fn check(&self) -> Result<(), AgentError> {
+        match &self.0 {
+            Some((update, what)) => Err(AgentError::Diverged { update: *update, what: what.clone() }),
+            None => Ok(()),
+        }
+    }
+
+    /// Records that `update` met a non-finite `what`, and returns the error to report.
+    pub fn trip(&mut self, update: u64, what: String) -> AgentError {
+        self.0 = Some((update, what.clone()));
+        AgentError::Diverged { update, what }
+    }
+
+    /// Turns a network error met during `update` into the agent's error; a non-finite value trips the guard.
+    pub fn network_error(&mut self, update: u64, e: NnError) -> AgentError {
+        match e {
+            NnError::NonFinite { what } => self.trip(update, what),
+            other => AgentError::Nn(other),
+        }
+    }
+}
+
 impl From<NnError> for AgentError {
     fn from(e: NnError) -> Self {
         AgentError::Nn(e)

@@ -181,7 +181,7 @@ pub struct Ppo {
     env_steps: u64,
     updates: u64,
     last_stats: Option<UpdateStats>,
-    diverged: Option<(u64, String)>,
+    diverged: super::DivergenceGuard,
 }
 
 impl Ppo {
@@ -233,7 +233,7 @@ impl Ppo {
             env_steps: 0,
             updates: 0,
             last_stats: None,
-            diverged: None,
+            diverged: super::DivergenceGuard::default(),
         })
     }
 
@@ -307,7 +307,7 @@ impl Ppo {
     /// Steps all envs with the current policy until the rollout is full or about `max_env_steps`
     /// env steps were taken (at least one step of every env). Returns the episodes that ended.
     pub fn collect(&mut self, max_env_steps: u64) -> Result<Vec<EpisodeSummary>, AgentError> {
-        self.check_not_diverged()?;
+        self.diverged.check()?;
         let n = self.config.n_envs;
         let mut taken = 0u64;
         let mut episodes = Vec::new();
@@ -354,7 +354,7 @@ impl Ppo {
     /// Learns from the full rollout with the given per-step rewards (same order as the rollout),
     /// then clears the rollout. PPO passes the env's rewards; GAIL its discriminator's.
     pub fn update(&mut self, rewards: &[f32]) -> Result<UpdateStats, AgentError> {
-        self.check_not_diverged()?;
+        self.diverged.check()?;
         let r = &self.rollout;
         if !r.is_full() {
             return Err(AgentError::Unsupported(format!(
@@ -373,8 +373,7 @@ impl Ppo {
         if let Some(i) = rewards.iter().position(|x| !x.is_finite()) {
             let update = self.updates + 1;
             let what = format!("reward {i} of the rollout is {}", rewards[i]);
-            self.diverged = Some((update, what.clone()));
-            return Err(AgentError::Diverged { update, what });
+            return Err(self.diverged.trip(update, what));
         }
         let c = self.config.clone();
         let gamma = c.gamma as f32;
@@ -496,22 +495,8 @@ impl Ppo {
         ])
     }
 
-    fn check_not_diverged(&self) -> Result<(), AgentError> {
-        match &self.diverged {
-            Some((update, what)) => Err(AgentError::Diverged { update: *update, what: what.clone() }),
-            None => Ok(()),
-        }
-    }
-
     fn diverge(&mut self, e: NnError) -> AgentError {
-        match e {
-            NnError::NonFinite { what } => {
-                let update = self.updates + 1;
-                self.diverged = Some((update, what.clone()));
-                AgentError::Diverged { update, what }
-            }
-            other => AgentError::Nn(other),
-        }
+        self.diverged.network_error(self.updates + 1, e)
     }
 
     fn finished(&self) -> bool {
@@ -538,7 +523,7 @@ impl Agent for Ppo {
     }
 
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
-        self.check_not_diverged()?;
+        self.diverged.check()?;
         let mut episodes = Vec::new();
         let mut metrics = Metrics::default();
         let start = self.env_steps;
