@@ -5,6 +5,9 @@
 
 const MEAN_WINDOW = 20;
 const SOLVED = 200;
+// New points are drawn at most this often: a full redraw per progress message (several a second
+// per run, several runs) is main-thread time the animation needs more than the curve does.
+const DATA_REDRAW_MS = 250;
 
 export const RUN_COLOURS = ['#8a74f0', '#3ccf8e', '#f2a541', '#4cc3ff', '#ff6b9a', '#d4e157', '#b388ff', '#ff8a65'];
 
@@ -15,8 +18,15 @@ export class Chart {
     this.ctx = canvas.getContext('2d');
     this.series = new Map();
     this.pending = false;
-    new ResizeObserver(() => this.requestDraw()).observe(canvas);
-    this.requestDraw();
+    this.drawnAt = -Infinity;
+    this.size = null;
+    // The observer hands over the size, so drawing never asks for layout (getBoundingClientRect in
+    // a frame callback forces a synchronous layout of the whole page).
+    new ResizeObserver((entries) => {
+      const box = entries[entries.length - 1].contentRect;
+      this.size = { width: box.width, height: box.height };
+      this.requestDraw(true);
+    }).observe(canvas);
   }
 
   addSeries(id, label, colour) {
@@ -49,7 +59,7 @@ export class Chart {
       s.means.push([step, total / (s.returns.length - from)]);
     }
     for (const [step, loss] of losses) if (Number.isFinite(loss) && loss > 0) s.losses.push([step, loss]);
-    this.requestDraw();
+    this.requestDraw(false);
   }
 
   // The latest moving mean of a run, or null before its first episode.
@@ -64,11 +74,19 @@ export class Chart {
     return n;
   }
 
-  // Drawing is coalesced to one per animation frame however many progress messages arrive.
-  requestDraw() {
+  // Drawing is coalesced into one animation frame however many progress messages arrive, and new
+  // data waits until DATA_REDRAW_MS have passed since the last drawing; a resize or a new series
+  // (`now`) asks for the next frame, unless a drawing is already on its way.
+  requestDraw(now = true) {
     if (this.pending) return;
     this.pending = true;
-    requestAnimationFrame(() => { this.pending = false; this.draw(); });
+    const wait = Math.max(0, this.drawnAt + DATA_REDRAW_MS - performance.now());
+    const frame = () => requestAnimationFrame(() => {
+      this.pending = false;
+      this.draw();
+    });
+    if (now || wait === 0) frame();
+    else setTimeout(() => frame(), wait);
   }
 
   renderLegend() {
@@ -83,8 +101,10 @@ export class Chart {
   }
 
   draw() {
+    if (!this.size) return;           // not laid out yet: the observer draws once it is
+    this.drawnAt = performance.now();
     const dpr = window.devicePixelRatio || 1;
-    const rect = this.canvas.getBoundingClientRect();
+    const rect = this.size;
     const W = Math.max(1, Math.round(rect.width * dpr));
     const H = Math.max(1, Math.round(rect.height * dpr));
     if (this.canvas.width !== W || this.canvas.height !== H) { this.canvas.width = W; this.canvas.height = H; }

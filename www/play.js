@@ -5,6 +5,9 @@
 
 const STEP_MS = 20;              // 50 steps per second, the env's FPS
 const PAUSE_AFTER_EPISODE_MS = 1600;
+// Figures that change 50 times a second cannot be read, and every HUD change costs the main thread
+// a style, layout and paint pass: 10 updates a second are readable and cheap.
+const HUD_MS = 100;
 
 const OUTCOME_TEXT = {
   Landed: ['Landed!', 'landed'],
@@ -39,6 +42,9 @@ export class Flight {
     this.record = true;
     this.envConfig = null;
     this.stepsDone = 0;               // total env steps on this page (tests read it)
+    this.dirty = true;                // the scene must be drawn again although no step was taken
+    this.hudAt = -Infinity;
+    this.buildHud();
     this.bindInput();
   }
 
@@ -71,7 +77,7 @@ export class Flight {
     this.outcomeBox.hidden = true;
     this.showWaiting();
     this.onSeed && this.onSeed(this.seed);
-    this.render();
+    this.render(true);
   }
 
   showWaiting() {
@@ -91,11 +97,14 @@ export class Flight {
       last = now;
       if (!this.paused) acc += dt;
       try {
+        const before = this.stepsDone;
         while (acc >= STEP_MS) {
           acc -= STEP_MS;
           this.tick(now);
         }
-        this.render();
+        // A scene that has not moved (paused, waiting for the first key, banner shown and exhaust
+        // gone) is not drawn again: each canvas frame costs the compositor a full-size copy.
+        if (this.stepsDone !== before || this.dirty || this.renderer.animating()) this.render();
       } catch (err) {
         this.onError(err);
         this.paused = true;
@@ -150,30 +159,56 @@ export class Flight {
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = `outcome ${cls}`;
     this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>`;
+    this.renderHud(true);
     // The env recorded the flight itself; the listener may take it as a demonstration now,
     // before the next reset starts a new recording.
     const episode = { seed: this.seed, ret: this.ret, len: this.len, outcome, continuous: this.continuous };
     if (this.onEpisode) this.onEpisode(episode, this.pilot);
   }
 
-  render() {
+  render(forceHud = false) {
     if (!this.env) return;
+    this.dirty = false;
     this.renderer.draw(this.env.render_state(), !this.paused && !this.waiting);
-    this.renderHud();
+    this.renderHud(forceHud);
   }
 
-  renderHud() {
-    const rows = this.obs.map((v, i) => {
-      const val = i >= 6 ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3);
-      return `<span class="k">${OBS_LABELS[i]}</span><span class="v" data-obs="${i}">${val}</span>`;
+  // The HUD's nodes are made once; updates only change the text of the values that moved.
+  buildHud() {
+    const labels = [...OBS_LABELS, null, 'step reward', 'return', 'step', 'outcome'];
+    this.hudValues = [];
+    const nodes = [];
+    for (const label of labels) {
+      if (label === null) {
+        const sep = document.createElement('span');
+        sep.className = 'sep';
+        nodes.push(sep);
+        continue;
+      }
+      const k = document.createElement('span');
+      k.className = 'k';
+      k.textContent = label;
+      const v = document.createElement('span');
+      v.className = 'v';
+      v.textContent = '–';
+      nodes.push(k, v);
+      this.hudValues.push(v);
+    }
+    this.hudValues.slice(0, OBS_LABELS.length).forEach((v, i) => { v.dataset.obs = String(i); });
+    this.hud.replaceChildren(...nodes);
+  }
+
+  renderHud(force = false) {
+    const now = performance.now();
+    if (!force && now - this.hudAt < HUD_MS) return;
+    this.hudAt = now;
+    const texts = this.obs.map((v, i) => (i >= 6 ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
+    texts.push(this.lastReward.toFixed(2), this.ret.toFixed(1), String(this.len),
+      this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : 'flying');
+    texts.forEach((text, i) => {
+      const node = this.hudValues[i];
+      if (node.textContent !== text) node.textContent = text;
     });
-    rows.push('<span class="sep"></span>');
-    rows.push(`<span class="k">step reward</span><span class="v">${this.lastReward.toFixed(2)}</span>`);
-    rows.push(`<span class="k">return</span><span class="v" id="hud-return">${this.ret.toFixed(1)}</span>`);
-    rows.push(`<span class="k">step</span><span class="v">${this.len}</span>`);
-    rows.push(`<span class="k">outcome</span><span class="v">${this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : 'flying'}</span>`);
-    const html = rows.join('');
-    if (html !== this.hudHtml) { this.hud.innerHTML = html; this.hudHtml = html; }
   }
 
   press(engine, down) {

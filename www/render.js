@@ -32,6 +32,7 @@ export class Renderer {
       this.canvas.height = h;
     }
     this.scale = w / WORLD_W;
+    this.backdropKey = null;
     if (this.last) this.draw(this.last, false);
   }
 
@@ -51,52 +52,7 @@ export class Renderer {
   draw(raw, advance = true) {
     const st = readState(raw);
     this.last = raw;
-    const { ctx, canvas } = this;
-    const sky = ctx.createLinearGradient(0, 0, 0, canvas.height);
-    sky.addColorStop(0, '#05060f');
-    sky.addColorStop(1, '#1a1d3d');
-    ctx.fillStyle = sky;
-    ctx.fillRect(0, 0, canvas.width, canvas.height);
-
-    for (const star of this.stars) {
-      const [px, py] = this.toPx([star.x, star.y]);
-      ctx.fillStyle = `rgba(255,255,255,${0.35 + 0.5 * star.r})`;
-      ctx.fillRect(px, py, 1 + star.r * this.scale * 0.05, 1 + star.r * this.scale * 0.05);
-    }
-
-    // Moon surface: the terrain polyline closed down to the bottom edge.
-    if (st.terrain.length > 1) {
-      const ground = [[st.terrain[0][0], 0], ...st.terrain, [st.terrain[st.terrain.length - 1][0], 0]];
-      this.path(ground);
-      const g = ctx.createLinearGradient(0, this.toPx([0, 4])[1], 0, canvas.height);
-      g.addColorStop(0, '#c9cbd6');
-      g.addColorStop(1, '#6d7085');
-      ctx.fillStyle = g;
-      ctx.fill();
-      this.path(st.terrain, false);
-      ctx.strokeStyle = '#eef0f8';
-      ctx.lineWidth = Math.max(1, this.scale * 0.04);
-      ctx.stroke();
-    }
-
-    // Landing pad: a brighter strip between the flags, then the flags themselves.
-    if (st.flags.length === 2) {
-      const [a, b] = st.flags;
-      this.path([[a.x, a.y], [b.x, b.y]], false);
-      ctx.strokeStyle = 'rgba(242,193,78,.8)';
-      ctx.lineWidth = Math.max(2, this.scale * 0.08);
-      ctx.stroke();
-    }
-    for (const f of st.flags) {
-      this.path([[f.x, f.y], [f.x, f.top]], false);
-      ctx.strokeStyle = '#fff';
-      ctx.lineWidth = Math.max(1, this.scale * 0.035);
-      ctx.stroke();
-      this.path([[f.x, f.top], [f.x, f.top - 10 / 30], [f.x + 25 / 30, f.top - 5 / 30]]);
-      ctx.fillStyle = FLAG;
-      ctx.fill();
-    }
-
+    this.ctx.drawImage(this.backdrop(st), 0, 0);
     if (advance) this.emitExhaust(st);
     this.drawParticles(advance);
 
@@ -104,6 +60,77 @@ export class Renderer {
     if (st.hull.length) this.drawBody(st.hull, HULL_EDGE);
     this.drawFlames(st);
     if (st.wind) this.drawWind(st.wind[0]);
+  }
+
+  // Whether exhaust is still fading, i.e. the scene changes even when the lander does not.
+  animating() { return this.particles.length > 0; }
+
+  // Sky, stars, terrain, pad and flags change only with the episode (and the canvas size), so they
+  // are painted once into a second canvas and copied in each frame: one blit instead of gradients,
+  // polygon fills and ninety colour strings per frame.
+  backdrop(st) {
+    const { canvas } = this;
+    const key = `${canvas.width}x${canvas.height}:${st.terrain.map((p) => p[1].toFixed(4)).join(',')}:${st.flags.map((f) => f.x).join(',')}`;
+    if (this.backdropKey === key) return this.backdropCanvas;
+    if (!this.backdropCanvas) this.backdropCanvas = document.createElement('canvas');
+    const bg = this.backdropCanvas;
+    bg.width = canvas.width;
+    bg.height = canvas.height;
+    const main = this.ctx;
+    const ctx = bg.getContext('2d');
+    // The path helpers draw on this.ctx; point them at the backdrop while it is painted.
+    this.ctx = ctx;
+    try {
+      const sky = ctx.createLinearGradient(0, 0, 0, bg.height);
+      sky.addColorStop(0, '#05060f');
+      sky.addColorStop(1, '#1a1d3d');
+      ctx.fillStyle = sky;
+      ctx.fillRect(0, 0, bg.width, bg.height);
+
+      for (const star of this.stars) {
+        const [px, py] = this.toPx([star.x, star.y]);
+        const size = Math.max(1, Math.round(this.scale / 30 * (1 + star.r * 1.5)));
+        ctx.fillStyle = `rgba(255,255,255,${0.35 + 0.5 * star.r})`;
+        ctx.fillRect(Math.round(px), Math.round(py), size, size);
+      }
+
+      // Moon surface: the terrain polyline closed down to the bottom edge.
+      if (st.terrain.length > 1) {
+        const ground = [[st.terrain[0][0], 0], ...st.terrain, [st.terrain[st.terrain.length - 1][0], 0]];
+        this.path(ground);
+        const g = ctx.createLinearGradient(0, this.toPx([0, 4])[1], 0, bg.height);
+        g.addColorStop(0, '#c9cbd6');
+        g.addColorStop(1, '#6d7085');
+        ctx.fillStyle = g;
+        ctx.fill();
+        this.path(st.terrain, false);
+        ctx.strokeStyle = '#eef0f8';
+        ctx.lineWidth = Math.max(1, this.scale * 0.04);
+        ctx.stroke();
+      }
+
+      // Landing pad: a brighter strip between the flags, then the flags themselves.
+      if (st.flags.length === 2) {
+        const [a, b] = st.flags;
+        this.path([[a.x, a.y], [b.x, b.y]], false);
+        ctx.strokeStyle = 'rgba(242,193,78,.8)';
+        ctx.lineWidth = Math.max(2, this.scale * 0.08);
+        ctx.stroke();
+      }
+      for (const f of st.flags) {
+        this.path([[f.x, f.y], [f.x, f.top]], false);
+        ctx.strokeStyle = '#fff';
+        ctx.lineWidth = Math.max(1, this.scale * 0.035);
+        ctx.stroke();
+        this.path([[f.x, f.top], [f.x, f.top - 10 / 30], [f.x + 25 / 30, f.top - 5 / 30]]);
+        ctx.fillStyle = FLAG;
+        ctx.fill();
+      }
+    } finally {
+      this.ctx = main;
+    }
+    this.backdropKey = key;
+    return bg;
   }
 
   // A wind sock in the top-right corner: direction and strength of the last step's wind force.
@@ -195,21 +222,33 @@ export class Renderer {
     if (this.particles.length > 600) this.particles.splice(0, this.particles.length - 600);
   }
 
+  // Particles are drawn in a few brightness bands, one path and one colour per band, rather than
+  // one fill (and one colour string to parse) per particle.
   drawParticles(advance) {
     const ctx = this.ctx;
+    const BANDS = 6;
+    const bands = Array.from({ length: BANDS }, () => []);
     for (const p of this.particles) {
       if (advance) {
         p.x += p.vx; p.y += p.vy; p.vy -= 0.002; p.ttl -= 0.04;
         if (p.y < 0) p.vy = 0;
       }
       if (p.ttl <= 0) continue;
-      const [px, py] = this.toPx([p.x, p.y]);
-      const r = Math.max(1, this.scale * 0.06 * (1.5 - p.ttl));
-      ctx.fillStyle = `rgba(255,${Math.round(120 + 120 * p.ttl)},${Math.round(60 * p.ttl)},${p.ttl * 0.7})`;
-      ctx.beginPath();
-      ctx.arc(px, py, r, 0, Math.PI * 2);
-      ctx.fill();
+      bands[Math.min(BANDS - 1, Math.floor(p.ttl * BANDS))].push(p);
     }
+    bands.forEach((band, i) => {
+      if (!band.length) return;
+      const ttl = (i + 0.5) / BANDS;
+      const r = Math.max(1, this.scale * 0.06 * (1.5 - ttl));
+      ctx.fillStyle = `rgba(255,${Math.round(120 + 120 * ttl)},${Math.round(60 * ttl)},${(ttl * 0.7).toFixed(2)})`;
+      ctx.beginPath();
+      for (const p of band) {
+        const [px, py] = this.toPx([p.x, p.y]);
+        ctx.moveTo(px + r, py);
+        ctx.arc(px, py, r, 0, Math.PI * 2);
+      }
+      ctx.fill();
+    });
     if (advance) this.particles = this.particles.filter((p) => p.ttl > 0);
   }
 }
