@@ -126,6 +126,8 @@ class DemoPanel {
       list.replaceChildren(li);
       return;
     }
+    // Newest first, so a new flight is visible without scrolling the list (reading scrollHeight
+    // to scroll would force a layout in the middle of a frame).
     list.replaceChildren(...rows.map((r, i) => {
       const li = document.createElement('li');
       li.dataset.index = String(i);
@@ -142,8 +144,7 @@ class DemoPanel {
       drop.onclick = () => { this.demos.remove(i); this.changed(); };
       li.append(idx, what, ret, drop);
       return li;
-    }));
-    list.scrollTop = list.scrollHeight;
+    }).reverse());
   }
 }
 
@@ -238,16 +239,21 @@ async function main() {
   await persist.restore({ demoPanel, trainer });
   trainer.setupPretrained($('pretrained'), $('pretrained-score'));
 
+  // Clearing is a fresh start: what is saved goes, and so does what it would be saved from (the
+  // demonstrations and the run cards), else the next flight or checkpoint would write it back.
   $('storage-clear').onclick = async () => {
-    if (!confirm('Remove the demonstrations and weights saved in this browser? (What is on screen stays until you reload.)')) return;
+    if (!confirm('Remove the demonstrations and training runs from this page and from this browser\'s storage?')) return;
+    trainer.removeAll();
+    demoPanel.replace(new wasm.Demos(flight.continuous));
     try {
-      await storage.clear();
-      notify('Saved data removed from this browser.', 'ok');
+      await persist.clear();
+      notify('Saved demonstrations and runs removed from this browser.', 'ok');
     } catch (err) {
       notify(`Could not clear saved data: ${errorText(err)}`, 'error');
     }
-    persist.status();
   };
+  // Flights recorded in the last moments before the tab closes are written at once.
+  window.addEventListener('pagehide', () => { if (persist.demosTimer) persist.flushDemos(); });
 
   // For the browser tests and the curious: read-only handles on the live objects.
   window.lunarLab = { wasm, flight, demoPanel, trainer, chart, ready: true };
@@ -257,29 +263,60 @@ async function main() {
 // ---- persistence ------------------------------------------------------------------------------
 
 class Persistence {
-  constructor() { this.reported = false; }
-
-  fail(what, err) {
-    // One message per kind of failure, not one per progress tick.
-    if (this.reported) return;
-    this.reported = true;
-    notify(`Could not save ${what} in this browser: ${errorText(err)}`, 'error');
+  constructor() {
+    this.failures = new Map();     // what -> message, while saving that kind keeps failing
+    this.demosPanel = null;
+    this.statusTimer = null;
   }
 
-  async saveDemos(panel) {
+  // Each kind of failure is announced once while it lasts (a failing save is retried at every
+  // flight or checkpoint, which would otherwise stack one message per try), stays on the storage
+  // status line, and is announced again if it comes back after a save that worked.
+  fail(what, err) {
+    const text = errorText(err);
+    if (!this.failures.has(what)) notify(`Could not save ${what} in this browser: ${text}`, 'error');
+    this.failures.set(what, text);
+    this.status();
+  }
+
+  ok(what) {
+    this.failures.delete(what);
+    this.status();
+  }
+
+  // Flights can end in quick succession (and ten heuristic ones arrive at once): the set is
+  // written once per burst, outside the animation frame that recorded it.
+  saveDemos(panel) {
+    this.demosPanel = panel;
+    if (this.demosTimer) return;
+    this.demosTimer = setTimeout(() => this.flushDemos(), 50);
+  }
+
+  async flushDemos() {
+    this.demosTimer = null;
+    const panel = this.demosPanel;
+    if (!panel) return;
     try {
       if (panel.demos.len()) await storage.put('demos', panel.bytes());
       else await storage.remove('demos');
-      this.status();
+      this.ok('the demonstrations');
     } catch (err) { this.fail('the demonstrations', err); }
   }
 
   async saveRun(id, record) {
-    try { await storage.put(`run:${id}`, record); this.status(); } catch (err) { this.fail('the training run', err); }
+    try { await storage.put(`run:${id}`, record); this.ok('the training runs'); } catch (err) { this.fail('the training runs', err); }
   }
 
   async removeRun(id) {
-    try { await storage.remove(`run:${id}`); this.status(); } catch (err) { this.fail('the training run', err); }
+    try { await storage.remove(`run:${id}`); this.ok('the training runs'); } catch (err) { this.fail('the training runs', err); }
+  }
+
+  async clear() {
+    clearTimeout(this.demosTimer);
+    this.demosTimer = null;
+    await storage.clear();
+    this.failures.clear();
+    this.status();
   }
 
   async restore({ demoPanel, trainer }) {
@@ -297,23 +334,33 @@ class Persistence {
         const record = await storage.get(key);
         if (record) trainer.restoreRun(record);
       }
-      if (bytes || keys.length) notify(`Restored ${plural(demoPanel.demos.len(), "demonstration")} and ${plural(keys.length, "training run")} saved in this browser.`, "ok");
+      if (bytes || keys.length) notify(`Restored ${plural(demoPanel.demos.len(), 'demonstration')} and ${plural(keys.length, 'training run')} saved in this browser.`, 'ok');
     } catch (err) {
       notify(`Saved data could not be read: ${errorText(err)}`, 'error');
     }
     this.status();
   }
 
-  async status() {
+  // The status line is refreshed once per burst of saves, not once per checkpoint of every run.
+  status() {
+    if (this.statusTimer) return;
+    this.statusTimer = setTimeout(() => { this.statusTimer = null; this.renderStatus(); }, 200);
+  }
+
+  async renderStatus() {
+    const box = $('storage-status');
     try {
       const keys = await storage.keys();
       const runs = keys.filter((k) => String(k).startsWith('run:')).length;
       const demos = keys.includes('demos');
       const est = await storage.estimate();
       const size = est ? ` · ${(est.usage / 1024).toFixed(0)} KiB used` : '';
-      $('storage-status').textContent = `${demos ? 'demonstrations' : 'no demonstrations'}, ${runs} run${runs === 1 ? '' : 's'} saved${size}`;
+      const failing = [...this.failures].map(([what, text]) => `${what} could not be saved: ${text}`);
+      box.textContent = [`${demos ? 'demonstrations' : 'no demonstrations'}, ${plural(runs, 'run')} saved${size}`, ...failing].join(' · ');
+      box.classList.toggle('error', failing.length > 0);
     } catch (err) {
-      $('storage-status').textContent = `storage unavailable: ${errorText(err)}`;
+      box.textContent = `storage unavailable: ${errorText(err)}`;
+      box.classList.add('error');
     }
   }
 }

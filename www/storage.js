@@ -26,19 +26,25 @@ function open() {
 function tx(mode, work) {
   return open().then((db) => new Promise((resolve, reject) => {
     const t = db.transaction(STORE, mode);
-    const store = t.objectStore(STORE);
     let result;
-    const req = work(store);
-    if (req) req.onsuccess = () => { result = req.result; };
     t.oncomplete = () => resolve(result);
     t.onerror = () => reject(describe(t.error));
     t.onabort = () => reject(describe(t.error));
+    try {
+      const req = work(t.objectStore(STORE));
+      if (req) req.onsuccess = () => { result = req.result; };
+    } catch (err) {
+      // put() throws at once for a value it cannot store (or when the quota is known to be full);
+      // the transaction is dropped so nothing half-written remains.
+      try { t.abort(); } catch (_) { /* already finished */ }
+      reject(describe(err));
+    }
   }));
 }
 
 function describe(err) {
   if (err && err.name === 'QuotaExceededError') {
-    return new Error('the browser refused to store more data (storage quota exceeded); download your data to keep it');
+    return new Error('the browser refused to store more data (QuotaExceededError: storage quota exceeded); download your data to keep it');
   }
   return err instanceof Error ? err : new Error(String(err && err.message || err));
 }

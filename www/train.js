@@ -8,6 +8,9 @@ import { download, readFile } from './app.js';
 const $ = (id) => document.getElementById(id);
 const errorText = (err) => (err && err.message) || String(err);
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
+// A run card's figures are rewritten at most this often, however many progress messages arrive:
+// each rewrite costs a style and layout pass on the main thread, which the animation needs.
+const STATS_MS = 250;
 
 // Menu copy for each agent name the module offers.
 const AGENT_INFO = {
@@ -237,6 +240,10 @@ export class Trainer {
     // Runs keep the settings they were started with; a policy on the canvas keeps flying.
   }
 
+  removeAll() {
+    for (const run of [...this.runs.values()]) run.remove();
+  }
+
   removeRun(run) {
     this.runs.delete(run.id);
     this.chart.removeSeries(run.id);
@@ -250,7 +257,7 @@ export class Trainer {
     const select = $('pilot');
     let option = [...select.options].find((o) => o.value === key);
     if (!option) { option = new Option(label, key); select.append(option); }
-    option.textContent = label;
+    if (option.textContent !== label) option.textContent = label;
   }
 
   unregisterPilot(key) {
@@ -450,7 +457,13 @@ class Run {
       this.curve.losses.push(...losses);
       this.trainer.chart.add(this.id, returns, losses);
     }
-    this.renderStats();
+    this.scheduleStats();
+  }
+
+  scheduleStats() {
+    if (this.statsTimer) return;
+    const wait = Math.max(0, (this.statsAt || -Infinity) + STATS_MS - performance.now());
+    this.statsTimer = setTimeout(() => requestAnimationFrame(() => { this.statsTimer = null; this.renderStats(); }), wait);
   }
 
   died(message) {
@@ -465,10 +478,11 @@ class Run {
   }
 
   save() {
+    if (this.removed) return;
     this.trainer.persist.saveRun(this.id, {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointSteps: this.checkpointSteps,
-      progress: this.progress, curve: this.curve,
+      progress: this.progress, curve: packCurve(this.curve),
       demos: this.demos,
     });
   }
@@ -477,7 +491,7 @@ class Run {
     this.checkpoint = record.weights;
     this.checkpointSteps = record.checkpointSteps || 0;
     this.progress = record.progress;
-    this.curve = record.curve || { returns: [], losses: [] };
+    this.curve = unpackCurve(record.curve);
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
     this.setState(this.progress && this.progress.finished ? 'finished' : 'stopped');
     this.renderStats();
@@ -515,9 +529,17 @@ class Run {
       download(this.checkpoint, `lunar-${this.kindId}-run${this.id}.safetensors`);
     };
     act('upload').onchange = (e) => this.upload(e.target);
-    act('remove').onclick = () => { this.stopWorker(); card.remove(); this.trainer.removeRun(this); };
+    act('remove').onclick = () => this.remove();
     this.card = card;
     $('runs').prepend(card);
+  }
+
+  remove() {
+    this.stopWorker();
+    clearTimeout(this.statsTimer);
+    this.removed = true;
+    this.card.remove();
+    this.trainer.removeRun(this);
   }
 
   setState(state) {
@@ -553,6 +575,7 @@ class Run {
   renderStats() {
     const p = this.progress;
     if (!p) return;
+    this.statsAt = performance.now();
     const bar = this.card.querySelector('progress');
     bar.max = p.total || 1;
     bar.value = Math.min(p.steps, p.total || 1);
@@ -565,8 +588,13 @@ class Run {
     if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
     if (Number.isFinite(p.loss)) parts.push(`loss ${p.loss.toPrecision(3)}`);
     for (const [k, v] of Object.entries(p.extra || {})) parts.push(`${k} ${Number(v).toPrecision(3)}`);
-    this.card.querySelector('.stats').textContent = parts.join(' · ');
-    if (this.checkpoint) this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);
+    const stats = this.card.querySelector('.stats');
+    const text = parts.join(' · ');
+    if (stats.textContent !== text) stats.textContent = text;
+    if (this.checkpoint && !this.pilotRegistered) {
+      this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);
+      this.pilotRegistered = true;
+    }
   }
 
   // Flies the newest weights: asks a live worker for a snapshot, else uses the last checkpoint.
@@ -611,6 +639,25 @@ class Run {
     if (this.trainer.flying && this.trainer.flying.key === `run:${this.id}`) this.flyCheckpoint();
     else this.trainer.notify(`${this.label}: weights from ${file.name} loaded.`, 'ok');
   }
+}
+
+// The stored curve is two flat Float64Arrays (step, value, step, value, ...): IndexedDB copies one
+// block of numbers much faster than thousands of two-element arrays, and the copy happens on the
+// main thread at every checkpoint.
+function packCurve(curve) {
+  const pack = (pairs) => Float64Array.from(pairs.flat());
+  return { returns: pack(curve.returns), losses: pack(curve.losses) };
+}
+
+function unpackCurve(stored) {
+  const unpack = (v) => {
+    if (!v) return [];
+    if (Array.isArray(v)) return v;          // records saved before the curve was packed
+    const pairs = [];
+    for (let i = 0; i + 1 < v.length; i += 2) pairs.push([v[i], v[i + 1]]);
+    return pairs;
+  };
+  return { returns: unpack(stored && stored.returns), losses: unpack(stored && stored.losses) };
 }
 
 function formatTime(s) {
