@@ -2,9 +2,9 @@
 // Chromium with a fresh profile, console-error collection, and screenshots into artifacts/.
 
 import { spawn } from 'node:child_process';
-import { mkdtempSync, mkdirSync, rmSync } from 'node:fs';
+import { mkdtempSync, mkdirSync, readFileSync, readdirSync, rmSync } from 'node:fs';
 import { createServer } from 'node:net';
-import { tmpdir } from 'node:os';
+import { availableParallelism, tmpdir } from 'node:os';
 import { dirname, join } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
@@ -55,6 +55,7 @@ export async function startServer() {
   await waitForServer(url, child, 30000);
   return {
     url,
+    pid: child.pid,
     stop() { try { process.kill(-child.pid, 'SIGTERM'); } catch (_) { /* already gone */ } },
   };
 }
@@ -89,7 +90,7 @@ export async function openPage(server, { path = '' } = {}) {
   await page.goto(server.url + path);
   await page.waitForFunction(() => document.body.dataset.ready === 'true', null, { timeout: 30000 });
   return {
-    page, context, errors, foreign,
+    page, context, errors, foreign, profile,
     async close() { await context.close(); rmSync(profile, { recursive: true, force: true }); },
   };
 }
@@ -99,3 +100,72 @@ export async function screenshot(page, name) {
 }
 
 export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+// ---- CPU accounting (Linux /proc) ----------------------------------------------------------------
+// A frame-timing assertion is only meaningful when the page has the CPUs it was promised. This
+// measures, over a time window, how much CPU processes other than this test's browser, server and
+// node used, and how long the page's renderer main thread waited for a CPU while it was ready to
+// run (the scheduler's run-queue delay). Returns null where /proc is not available.
+
+const CLK_TCK = 100;   // USER_HZ on every Linux architecture Chromium ships for
+
+function procTicks(pid) {
+  try {
+    const stat = readFileSync(`/proc/${pid}/stat`, 'utf8');
+    const fields = stat.slice(stat.lastIndexOf(')') + 2).split(' ');
+    return Number(fields[11]) + Number(fields[12]);          // utime + stime
+  } catch (_) { return 0; }
+}
+
+function cmdline(pid) {
+  try { return readFileSync(`/proc/${pid}/cmdline`, 'utf8'); } catch (_) { return ''; }
+}
+
+function snapshot(session, server) {
+  const [, ...cpu] = readFileSync('/proc/stat', 'utf8').split('\n')[0].trim().split(/\s+/).map(Number);
+  const idle = cpu[3] + cpu[4];
+  const busy = cpu.slice(0, 8).reduce((a, b) => a + b, 0) - idle;
+  const browser = readdirSync('/proc').filter((d) => /^\d+$/.test(d) && cmdline(d).includes(session.profile));
+  let ours = procTicks(process.pid) + procTicks(process.ppid) + (server ? procTicks(server.pid) : 0);
+  const renderers = {};
+  for (const pid of browser) {
+    ours += procTicks(pid);
+    if (cmdline(pid).includes('--type=renderer')) {
+      try {
+        const [run, wait] = readFileSync(`/proc/${pid}/task/${pid}/schedstat`, 'utf8').trim().split(' ').map(Number);
+        renderers[pid] = { run, wait };
+      } catch (_) { /* gone */ }
+    }
+  }
+  return { at: performance.now(), busy, ours, renderers };
+}
+
+export function cpuMeter(session, server) {
+  let first;
+  try { first = snapshot(session, server); } catch (_) { return { stop: () => null }; }
+  return {
+    stop() {
+      let last;
+      try { last = snapshot(session, server); } catch (_) { return null; }
+      const seconds = (last.at - first.at) / 1000;
+      const foreignCores = Math.max(0, (last.busy - first.busy) - (last.ours - first.ours)) / CLK_TCK / seconds;
+      // The page's renderer is the one whose main thread ran the most in the window.
+      let main = null;
+      for (const [pid, r] of Object.entries(last.renderers)) {
+        const r0 = first.renderers[pid];
+        if (!r0) continue;
+        const d = { ran: (r.run - r0.run) / 1e9 / seconds, waited: (r.wait - r0.wait) / 1e9 / seconds };
+        if (!main || d.ran > main.ran) main = d;
+      }
+      const cores = availableParallelism();
+      return {
+        cores, seconds, foreignCores,
+        mainRan: main ? main.ran : null, mainWaited: main ? main.waited : null,
+        // The page asks for two cores at most (a training worker, and the main thread with the
+        // compositor); with less than 1.75 of them left by other processes its frame timing says
+        // more about the machine than about the page.
+        starved: cores - foreignCores < 1.75,
+      };
+    },
+  };
+}
