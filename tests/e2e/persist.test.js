@@ -1,5 +1,6 @@
 // State that survives: a reload keeps the recorded flights and the trained weights (IndexedDB);
-// a worker that throws is reported and restarts from its last checkpoint.
+// a save the browser refuses (quota) is reported; "Clear saved data" removes it all; a worker that
+// throws is reported and restarts from its last checkpoint.
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
@@ -8,9 +9,21 @@ import { startServer, openPage, screenshot, sleep } from './harness.js';
 let server;
 let session;
 
+// FNV-1a over bytes: enough to tell two weight files apart without shipping them to node.
+function installHash() {
+  window.__hash = (bytes) => {
+    if (!bytes) return null;
+    let h = 0x811c9dc5;
+    for (let i = 0; i < bytes.length; i++) { h ^= bytes[i]; h = Math.imul(h, 0x01000193) >>> 0; }
+    return `${bytes.length}:${h.toString(16)}`;
+  };
+}
+
 before(async () => {
   server = await startServer();
   session = await openPage(server);
+  await session.page.addInitScript(installHash);
+  await session.page.evaluate(installHash);
 });
 
 after(async () => {
@@ -18,7 +31,46 @@ after(async () => {
   if (server) server.stop();
 });
 
-const progressOf = (page, id) => page.evaluate((i) => window.lunarLab.trainer.runs.get(i)?.progress?.steps ?? null, id);
+// What IndexedDB holds, read directly (not through the page's own storage module).
+const stored = (page) => page.evaluate(() => new Promise((resolve, reject) => {
+  const open = indexedDB.open('lunar-lab');
+  open.onerror = () => reject(open.error);
+  open.onsuccess = () => {
+    const db = open.result;
+    const store = db.transaction('kv').objectStore('kv');
+    const keys = store.getAllKeys();
+    keys.onsuccess = () => {
+      const out = { keys: keys.result.map(String), runs: {} };
+      let left = keys.result.length;
+      if (!left) { db.close(); resolve(out); return; }
+      for (const key of keys.result) {
+        const get = store.get(key);
+        get.onsuccess = () => {
+          const v = get.result;
+          // Compared by content: the set's file header is not byte-stable between two saves.
+          if (key === 'demos') {
+            const set = window.lunarLab.wasm.Demos.from_bytes(v);
+            out.demos = JSON.stringify(set.summaries());
+            set.free();
+          }
+          else out.runs[key] = { weights: window.__hash(v.weights), steps: v.progress && v.progress.steps, checkpointSteps: v.checkpointSteps };
+          if (--left === 0) { db.close(); resolve(out); }
+        };
+      }
+    };
+  };
+}));
+
+const runView = (page, id) => page.evaluate((i) => {
+  const run = window.lunarLab.trainer.runs.get(i);
+  if (!run) return null;
+  return {
+    state: run.state, weights: window.__hash(run.checkpoint), steps: run.progress && run.progress.steps,
+    checkpointSteps: run.checkpointSteps, points: window.lunarLab.chart.series.get(i).returns.length,
+  };
+}, id);
+
+const demoRows = (page) => page.evaluate(() => JSON.stringify(window.lunarLab.demoPanel.demos.summaries()));
 
 test('a flight and a run\'s weights are still there after a reload', async () => {
   const { page, errors } = session;
@@ -26,65 +78,126 @@ test('a flight and a run\'s weights are still there after a reload', async () =>
   await page.keyboard.press('ArrowRight');
   await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 1, null, { timeout: 30000 });
   const row = await page.textContent('#demo-list li[data-index="0"]');
+  const demos = await demoRows(page);
 
   await page.selectOption('#agent-kind', 'dqn');
   await page.click('#start');
-  // A checkpoint is posted every couple of seconds; wait for one to be stored.
-  await page.waitForFunction(() => !!window.lunarLab.trainer.runs.get(1)?.checkpoint, null, { timeout: 60000 });
+  // A checkpoint is posted every couple of seconds; wait for one with some training in it.
+  await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.checkpointSteps ?? 0) > 0, null, { timeout: 60000 });
   await page.click('.run[data-run="1"] [data-act="pause"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'paused');
   await sleep(500);
-  const steps = await progressOf(page, 1);
-  const weights = await page.evaluate(() => window.lunarLab.trainer.runs.get(1).checkpoint.length);
-  await page.waitForFunction(() => /1 run saved/.test(document.getElementById('storage-status').textContent), null, { timeout: 10000 });
+  const before = await runView(page, 1);
+  assert.ok(before.weights && before.steps > 0, JSON.stringify(before));
+  // The paused run's weights, step count and the flight are in IndexedDB itself.
+  const deadline = Date.now() + 10000;
+  let db;
+  do {
+    db = await stored(page);
+    if (db.runs['run:1'] && db.runs['run:1'].weights === before.weights && db.demos === demos) break;
+    await sleep(200);
+  } while (Date.now() < deadline);
+  assert.deepEqual(db.runs['run:1'], { weights: before.weights, steps: before.steps, checkpointSteps: before.checkpointSteps });
+  assert.equal(db.demos, demos, 'the stored demonstrations are the flight');
 
   await page.reload();
   await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.lunarLab.trainer.runs.size === 1, null, { timeout: 30000 });
   assert.equal(await page.textContent('#demo-list li[data-index="0"]'), row);
-  const restored = await page.evaluate(() => {
-    const run = window.lunarLab.trainer.runs.get(1);
-    return { weights: run.checkpoint && run.checkpoint.length, steps: run.progress && run.progress.steps, state: run.state };
-  });
-  assert.equal(restored.weights, weights);
-  assert.ok(restored.steps >= steps * 0.5 && restored.steps > 0, `restored ${restored.steps} steps, had ${steps}`);
+  assert.equal(await demoRows(page), demos);
+  const after = await runView(page, 1);
+  assert.deepEqual({ ...after, state: undefined }, { ...before, state: undefined }, 'weights, steps and curve as before the reload');
+  assert.equal(after.state, 'stopped');
   // The restored weights fly.
   await page.click('.run[data-run="1"] [data-act="fly"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy');
+  const s0 = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+  await page.waitForFunction((s) => window.lunarLab.flight.stepsDone > s + 20, s0);
   await screenshot(page, 'persist-after-reload');
   assert.deepEqual(errors.filter((e) => !/worker/.test(e)), []);
 });
 
 test('a worker that throws is reported and restarts from its last checkpoint', async () => {
   const { page } = session;
+  // Every init message a worker receives, as (weights hash, step offset).
+  await page.evaluate(() => {
+    window.__inits = [];
+    const post = Worker.prototype.postMessage;
+    Worker.prototype.postMessage = function (msg, ...rest) {
+      if (msg && msg.type === 'init') window.__inits.push({ weights: window.__hash(msg.weights), stepsDone: msg.stepsDone });
+      return post.call(this, msg, ...rest);
+    };
+  });
+  const restored = await runView(page, 1);
   await page.click('.run[data-run="1"] [data-act="restart"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'training', null, { timeout: 30000 });
-  await page.waitForFunction(() => !!window.lunarLab.trainer.runs.get(1).checkpoint, null, { timeout: 60000 });
-  await sleep(2500);  // let a fresh checkpoint arrive
-  const checkpointSteps = await page.evaluate(() => window.lunarLab.trainer.runs.get(1).checkpointSteps);
-  assert.ok(checkpointSteps > 0, 'a checkpoint with steps was posted');
+  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).checkpointSteps > s, restored.checkpointSteps, { timeout: 60000 });
 
   await page.evaluate(() => window.lunarLab.trainer.runs.get(1).worker.postMessage({ type: 'crash' }));
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'crashed', null, { timeout: 10000 });
   assert.match(await page.textContent('.run[data-run="1"] .err'), /crashed on request/);
   assert.match(await page.textContent('.message.error'), /worker died/);
+  assert.equal(await page.isVisible('.run[data-run="1"] [data-act="restart"]'), true);
+  const crashed = await runView(page, 1);
+  assert.ok(crashed.checkpointSteps > restored.checkpointSteps, JSON.stringify({ restored, crashed }));
   await screenshot(page, 'persist-worker-crashed');
 
   await page.click('.run[data-run="1"] [data-act="restart"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'training', null, { timeout: 30000 });
-  const resumedAt = await progressOf(page, 1);
-  assert.ok(resumedAt >= checkpointSteps, `resumed at ${resumedAt}, checkpoint was at ${checkpointSteps}`);
+  const inits = await page.evaluate(() => window.__inits);
+  assert.deepEqual(inits[inits.length - 1], { weights: crashed.weights, stepsDone: crashed.checkpointSteps }, 'the new worker starts from the last checkpoint');
+  const resumedAt = (await runView(page, 1)).steps;
+  assert.ok(resumedAt >= crashed.checkpointSteps, `resumed at ${resumedAt}, checkpoint was at ${crashed.checkpointSteps}`);
   await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).progress.steps > s, resumedAt, { timeout: 60000 });
+  assert.ok((await runView(page, 1)).points >= crashed.points, 'the curve so far is kept');
   await screenshot(page, 'persist-worker-restarted');
   await page.click('.run[data-run="1"] [data-act="stop"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'finished', null, { timeout: 30000 });
 });
 
-test('"Clear saved data" empties the browser storage', async () => {
+test('a save refused for lack of quota is reported, and saving resumes once there is room', async () => {
   const { page } = session;
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  // IndexedDB refuses every write, as it does when the origin's quota is used up.
+  await page.evaluate(() => {
+    window.__put = IDBObjectStore.prototype.put;
+    IDBObjectStore.prototype.put = function () { throw new DOMException('The quota has been exceeded.', 'QuotaExceededError'); };
+  });
+  const before = await stored(page);
+  await page.click('#record-heuristic');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /Could not save the demonstrations.*QuotaExceededError/);
+  await page.waitForFunction(() => document.getElementById('storage-status').classList.contains('error'));
+  assert.match(await page.textContent('#storage-status'), /demonstrations could not be saved: .*quota/);
+  // The page keeps working: the flights are in the list, only not saved.
+  assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 11);
+  assert.equal((await stored(page)).demos, before.demos, 'storage still holds the previous set');
+  // A second refusal of the same kind does not stack another message.
+  await page.click('#record-heuristic');
+  await sleep(500);
+  assert.equal(await page.locator('.message.error').count(), 1);
+  await screenshot(page, 'persist-quota-error');
+
+  await page.evaluate(() => { IDBObjectStore.prototype.put = window.__put; });
+  await page.click('.demo-list li[data-index="20"] button');
+  await page.waitForFunction(() => !document.getElementById('storage-status').classList.contains('error'), null, { timeout: 10000 });
+  const now = await demoRows(page);
+  const deadline = Date.now() + 10000;
+  while ((await stored(page)).demos !== now && Date.now() < deadline) await sleep(200);
+  assert.equal((await stored(page)).demos, now, 'the current set is saved once writes work again');
+});
+
+test('"Clear saved data" removes the flights and runs from the page and the browser', async () => {
+  const { page } = session;
+  assert.ok((await stored(page)).keys.length >= 2, 'there is something to clear');
   await page.click('#storage-clear');
   await page.waitForFunction(() => /no demonstrations, 0 runs saved/.test(document.getElementById('storage-status').textContent), null, { timeout: 10000 });
+  assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0);
+  assert.equal(await page.evaluate(() => window.lunarLab.trainer.runs.size), 0);
+  assert.equal(await page.locator('.run').count(), 0);
+  assert.deepEqual((await stored(page)).keys, []);
   await page.reload();
   await page.waitForFunction(() => document.body.dataset.ready === 'true');
   assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0);
   assert.equal(await page.evaluate(() => window.lunarLab.trainer.runs.size), 0);
+  assert.deepEqual((await stored(page)).keys, []);
 });
