@@ -40,6 +40,8 @@ test('the pretrained PPO button flies a whole episode', async () => {
     const body = await trainedInPage(page);
     await page.route('**/pretrained/ppo.safetensors', (route) => route.fulfill({ status: 200, contentType: 'application/octet-stream', body }));
   }
+  // The first episode flies seed 0 with the greedy policy: the same episode every run.
+  await page.evaluate(() => window.lunarLab.flight.reset(0));
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy');
   assert.equal(await page.inputValue('#pilot'), 'pretrained:ppo');
@@ -47,7 +49,10 @@ test('the pretrained PPO button flies a whole episode', async () => {
   const last = Number(await page.getAttribute('#pretrained-score', 'data-last-return'));
   await screenshot(page, 'pretrained-ppo');
   assert.match(await page.textContent('#pretrained-score'), /PPO: .*mean/);
-  if (served) assert.ok(last > 200, `pretrained PPO scored ${last.toFixed(1)}`);
+  if (served) {
+    console.log(`# pretrained PPO, seed 0: return ${last.toFixed(1)}`);
+    assert.ok(last > 200, `pretrained PPO scored ${last.toFixed(1)}`);
+  }
   else console.log(`# no pretrained/ppo.safetensors served: flew a checkpoint trained in the test (return ${last.toFixed(1)}); the > 200 check needs the real file`);
   assert.deepEqual(errors, []);
 });
