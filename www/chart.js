@@ -3,6 +3,8 @@
 // a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
 // draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
 
+import { observePixelSize } from './render.js';
+
 const MEAN_WINDOW = 20;
 const SOLVED = 200;
 // New points are drawn at most this often: a full redraw per progress message (several a second
@@ -22,11 +24,7 @@ export class Chart {
     this.size = null;
     // The observer hands over the size, so drawing never asks for layout (getBoundingClientRect in
     // a frame callback forces a synchronous layout of the whole page).
-    new ResizeObserver((entries) => {
-      const box = entries[entries.length - 1].contentRect;
-      this.size = { width: box.width, height: box.height };
-      this.requestDraw(true);
-    }).observe(canvas);
+    observePixelSize(canvas, (size) => { this.size = size; this.requestDraw(true); });
   }
 
   addSeries(id, label, colour) {
@@ -103,16 +101,13 @@ export class Chart {
   draw() {
     if (!this.size) return;           // not laid out yet: the observer draws once it is
     this.drawnAt = performance.now();
-    const dpr = window.devicePixelRatio || 1;
-    const rect = this.size;
-    const W = Math.max(1, Math.round(rect.width * dpr));
-    const H = Math.max(1, Math.round(rect.height * dpr));
+    const { width: W, height: H, cssWidth: w, cssHeight: h } = this.size;
+    if (!(w > 0 && h > 0)) return;
     if (this.canvas.width !== W || this.canvas.height !== H) { this.canvas.width = W; this.canvas.height = H; }
     const ctx = this.ctx;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.clearRect(0, 0, W, H);
-    ctx.scale(dpr, dpr);
-    const w = rect.width, h = rect.height;
+    ctx.scale(W / w, H / h);
     const left = 52, right = 12, top = 10, gap = 26, bottom = 22;
     const plotW = Math.max(10, w - left - right);
     const upperH = Math.max(10, (h - top - gap - bottom) * 0.68);
@@ -159,7 +154,7 @@ export class Chart {
     }
 
     for (const s of all) {
-      ctx.fillStyle = s.colour + '55';
+      ctx.fillStyle = s.colour + '77';
       for (const [x, y] of s.returns) ctx.fillRect(xOf(x) - 1.5, yOf(y) - 1.5, 3, 3);
       line(ctx, s.means, xOf, yOf, s.colour, 2.2);
     }
@@ -175,7 +170,14 @@ export class Chart {
       const lyOf = (l) => lower.y + lower.h - ((Math.log10(l) - a) / (b - a)) * lower.h;
       ctx.fillText(fmt(10 ** b), left - 6, lower.y + 4);
       ctx.fillText(fmt(10 ** a), left - 6, lower.y + lower.h - 4);
-      for (const s of all) line(ctx, s.losses, xOf, lyOf, s.colour, 1.2);
+      for (const s of all) {
+        line(ctx, s.losses, xOf, lyOf, s.colour, 1.2);
+        if (s.losses.length === 1) { ctx.fillStyle = s.colour; ctx.fillRect(xOf(s.losses[0][0]) - 2, lyOf(s.losses[0][1]) - 2, 4, 4); }
+      }
+      ctx.fillStyle = '#9aa0bd';
+    } else if (all.some((s) => s.returns.length)) {
+      ctx.textAlign = 'center';
+      ctx.fillText('the loss appears after the first update', lower.x + lower.w / 2, lower.y + lower.h / 2);
     }
     ctx.save();
     ctx.translate(12, lower.y + lower.h / 2); ctx.rotate(-Math.PI / 2);
@@ -190,8 +192,13 @@ export class Chart {
     ctx.textAlign = 'right';
     ctx.fillText('env steps →', left + plotW, lower.y - 8);
     if (!all.length || !all.some((s) => s.returns.length)) {
-      ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'center'; ctx.font = '13px system-ui, sans-serif';
-      ctx.fillText('Start a training run: its episode returns appear here.', left + plotW / 2, upper.y + upper.h / 2);
+      // Shrunk to fit a phone's plot width, and placed between grid lines rather than on the 0 line.
+      const text = 'Start a training run: its episode returns appear here.';
+      ctx.font = '13px system-ui, sans-serif';
+      const size = Math.max(9, Math.min(13, 13 * (plotW - 16) / ctx.measureText(text).width));
+      ctx.font = `${size.toFixed(1)}px system-ui, sans-serif`;
+      ctx.fillStyle = '#9aa0bd'; ctx.textAlign = 'center';
+      ctx.fillText(text, left + plotW / 2, yOf(-100));
     }
   }
 }

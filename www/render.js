@@ -17,16 +17,16 @@ export class Renderer {
     let s = 12345;
     const rand = () => ((s = (s * 1103515245 + 12345) >>> 0) / 4294967296);
     this.stars = Array.from({ length: 90 }, () => ({ x: rand() * WORLD_W, y: WORLD_H * (0.25 + 0.75 * rand()), r: rand() }));
-    this.resize();
-    new ResizeObserver(() => this.resize()).observe(canvas);
+    const rect = canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    this.resize({ width: Math.round(rect.width * dpr), height: Math.round(rect.height * dpr) });
+    observePixelSize(canvas, (size) => this.resize(size));
   }
 
   // Backing store in device pixels so lines stay crisp on high-DPI screens.
-  resize() {
-    const dpr = window.devicePixelRatio || 1;
-    const rect = this.canvas.getBoundingClientRect();
-    const w = Math.max(1, Math.round(rect.width * dpr));
-    const h = Math.max(1, Math.round(rect.height * dpr));
+  resize({ width, height }) {
+    const w = Math.max(1, width);
+    const h = Math.max(1, height);
     if (this.canvas.width !== w || this.canvas.height !== h) {
       this.canvas.width = w;
       this.canvas.height = h;
@@ -251,6 +251,37 @@ export class Renderer {
     });
     if (advance) this.particles = this.particles.filter((p) => p.ttl > 0);
   }
+}
+
+// Calls `onSize({ width, height, cssWidth, cssHeight })` with a canvas's size in device pixels
+// whenever it changes, including when only the pixel ratio does (browser zoom, a window moved to
+// another screen). The exact device-pixel box, where the browser reports it, keeps one canvas
+// pixel per screen pixel; rounding CSS size times ratio can be a pixel off and blur every line.
+export function observePixelSize(canvas, onSize) {
+  const report = (entry) => {
+    const css = entry ? entry.contentRect : canvas.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    let width = Math.round(css.width * dpr);
+    let height = Math.round(css.height * dpr);
+    const exact = entry && entry.devicePixelContentBoxSize && entry.devicePixelContentBoxSize[0];
+    // Trusted only when it agrees with size x ratio to a pixel (device emulation reports CSS pixels).
+    if (exact && Math.abs(exact.inlineSize - width) <= 1 && Math.abs(exact.blockSize - height) <= 1) {
+      width = exact.inlineSize;
+      height = exact.blockSize;
+    }
+    onSize({
+      width,
+      height,
+      cssWidth: css.width,
+      cssHeight: css.height,
+    });
+  };
+  const observer = new ResizeObserver((entries) => report(entries[entries.length - 1]));
+  try { observer.observe(canvas, { box: 'device-pixel-content-box' }); } catch (_) { observer.observe(canvas); }
+  const watchRatio = () => {
+    matchMedia(`(resolution: ${window.devicePixelRatio || 1}dppx)`).addEventListener('change', () => { report(null); watchRatio(); }, { once: true });
+  };
+  watchRatio();
 }
 
 // The one place that knows the RenderState's field names (serialised from src/env/render.rs).

@@ -61,7 +61,8 @@ export async function startServer() {
 }
 
 // A browser page with every console error and uncaught exception collected in `errors`.
-export async function openPage(server, { path = '' } = {}) {
+// `device`: browser-context options for another screen, e.g. a phone's viewport, pixel ratio, touch.
+export async function openPage(server, { path = '', device = {} } = {}) {
   const profile = mkdtempSync(join(tmpdir(), 'lunar-e2e-'));
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
@@ -69,6 +70,7 @@ export async function openPage(server, { path = '' } = {}) {
     args: CHROMIUM_ARGS,
     viewport: { width: 1360, height: 900 },
     acceptDownloads: true,
+    ...device,
   });
   const page = context.pages()[0] || await context.newPage();
   const errors = [];

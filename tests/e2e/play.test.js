@@ -150,3 +150,42 @@ test('continuous mode: the settings apply, and up is full throttle', async () =>
   await screenshot(page, 'play-continuous-bad-gravity');
   assert.deepEqual(errors, []);
 });
+
+test('on a phone: crisp canvases, no sideways scrolling, the HUD under the scene, touch buttons fly', async () => {
+  const phone = await openPage(server, { device: { viewport: { width: 390, height: 844 }, deviceScaleFactor: 2, isMobile: true, hasTouch: true } });
+  try {
+    const { page, errors } = phone;
+    const layout = await page.evaluate(() => {
+      const box = (el) => el.getBoundingClientRect();
+      const view = document.getElementById('view');
+      const chart = document.getElementById('chart');
+      return {
+        dpr: devicePixelRatio, innerWidth, scrollWidth: document.scrollingElement.scrollWidth,
+        view: [view.width, view.height, box(view).width, box(view).height],
+        chart: [chart.width, chart.height, box(chart).width, box(chart).height],
+        viewBottom: box(view).bottom, hudTop: box(document.getElementById('hud')).top,
+        touch: getComputedStyle(document.querySelector('.touch')).display,
+      };
+    });
+    // One canvas pixel per screen pixel: a backing store at CSS size would be blurred 2x.
+    for (const [w, h, cssW, cssH] of [layout.view, layout.chart]) {
+      assert.ok(Math.abs(w - cssW * layout.dpr) <= 1 && Math.abs(h - cssH * layout.dpr) <= 1, `canvas ${w}x${h} for ${cssW}x${cssH} CSS px at ratio ${layout.dpr}`);
+    }
+    assert.ok(layout.scrollWidth <= layout.innerWidth, `page is ${layout.scrollWidth} px wide on a ${layout.innerWidth} px screen`);
+    assert.ok(layout.hudTop >= layout.viewBottom - 1, `HUD at ${layout.hudTop} covers the scene (canvas ends at ${layout.viewBottom})`);
+    assert.equal(layout.touch, 'flex');
+
+    await page.evaluate(() => window.lunarLab.flight.reset(7));
+    const before = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
+    const up = page.locator('.thruster[data-key="up"]');
+    await up.dispatchEvent('pointerdown');
+    await page.waitForFunction((s) => window.lunarLab.flight.stepsDone >= s + 30, before.steps);
+    const vy = await page.evaluate(() => window.lunarLab.flight.obs[3]);
+    await screenshot(page, 'mobile-main-engine');
+    await up.dispatchEvent('pointerup');
+    assert.ok(vy > before.vy + 0.1, `vy went ${before.vy.toFixed(3)} -> ${vy.toFixed(3)} with the touch button held`);
+    assert.deepEqual(errors, []);
+  } finally {
+    await phone.close();
+  }
+});
