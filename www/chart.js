@@ -186,7 +186,7 @@ export class Chart {
 
     // Shared x axis: env steps.
     ctx.textAlign = 'center';
-    for (const tick of niceTicks(0, maxStep, 6)) {
+    for (const tick of maxStep > 1 ? niceTicks(0, maxStep, 6) : []) {
       ctx.fillText(fmtSteps(tick), xOf(tick), lower.y + lower.h + 12);
     }
     ctx.textAlign = 'right';

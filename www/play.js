@@ -84,7 +84,7 @@ export class Flight {
     if (!this.waiting) return;
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = 'outcome';
-    this.outcomeBox.innerHTML = 'Press <kbd>↑</kbd> to start<small>← → steer, ↑ main engine</small>';
+    this.outcomeBox.innerHTML = 'Press <kbd>↑</kbd> or <kbd>▲</kbd> to start<small>← → steer, ↑ main engine</small>';
   }
 
   start() {

@@ -97,8 +97,10 @@ export async function openPage(server, { path = '', device = {} } = {}) {
   };
 }
 
-export async function screenshot(page, name) {
-  await page.screenshot({ path: join(ARTIFACTS, `${name}.png`), fullPage: true });
+// `fullPage: false` for emulated phones: capturing beyond the viewport drops the touch emulation
+// for the capture, so the picture would show a layout the phone never has.
+export async function screenshot(page, name, { fullPage = true } = {}) {
+  await page.screenshot({ path: join(ARTIFACTS, `${name}.png`), fullPage });
 }
 
 export const sleep = (ms) => new Promise((r) => setTimeout(r, ms));

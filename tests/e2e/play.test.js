@@ -181,7 +181,7 @@ test('on a phone: crisp canvases, no sideways scrolling, the HUD under the scene
     await up.dispatchEvent('pointerdown');
     await page.waitForFunction((s) => window.lunarLab.flight.stepsDone >= s + 30, before.steps);
     const vy = await page.evaluate(() => window.lunarLab.flight.obs[3]);
-    await screenshot(page, 'mobile-main-engine');
+    await screenshot(page, 'mobile-main-engine', { fullPage: false });
     await up.dispatchEvent('pointerup');
     assert.ok(vy > before.vy + 0.1, `vy went ${before.vy.toFixed(3)} -> ${vy.toFixed(3)} with the touch button held`);
     assert.deepEqual(errors, []);
