@@ -81,11 +81,13 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   assert.ok(gaps.frames > gaps.seconds * 10, `${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s`);
   const starvation = cpu && `other processes used ${cpu.foreignCores.toFixed(2)} of ${cpu.cores} cores; the page's main thread ran ${pct(cpu.mainRan)} of the time and waited for a CPU ${pct(cpu.mainWaited)}`;
   console.log(`# frames: worst gap ${gaps.worst.toFixed(1)} ms, ${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s${cpu ? `; ${starvation}` : ''}`);
-  // The page's own main-thread work is ~2.5 ms of CPU per frame while PPO trains. On a machine
-  // where other processes take the CPUs (measured: cores left < 1.75), gaps of several hundred ms
-  // occur with a worker that only spins, and even with no worker, while the main thread got ~10 ms
-  // of CPU in a 500 ms gap: that says nothing about the page, so it is reported, not failed.
-  // With the CPUs to itself the page must keep every gap under 100 ms.
+  // The page's own main-thread work is ~2.5 ms of CPU per frame while PPO trains. What else takes
+  // the CPUs in this window: the worker (one core), and for the first ~5 s of the first run V8
+  // compiling the hot training code with its optimising tier on 2-3 background threads
+  // (tools/tierup.mjs). On a machine where other processes also take the CPUs (measured here:
+  // less than 1.75 cores left), gaps of 100-700 ms occur in which the main thread got 4-50 ms of
+  // CPU (tools/gap-cpu.mjs), also with a worker that only spins: that says nothing about the page,
+  // so it is reported, not failed. With the CPUs to itself the page must keep every gap <= 100 ms.
   if (gaps.worst > 100 && cpu && cpu.starved) {
     t.todo(`longest gap between animation frames ${gaps.worst.toFixed(1)} ms > 100 ms on a starved machine (${starvation})`);
   } else {
