@@ -11,6 +11,10 @@ const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine']
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
 // each rewrite costs a style and layout pass on the main thread, which the animation needs.
 const STATS_MS = 250;
+// A training worker posts after every chunk (~0.1 s) and checkpoints every 2 s. One that has said
+// nothing for this long was killed (out of memory, the browser reclaiming it) or is stuck: it is
+// reported like a crash and can be restarted from its last checkpoint.
+const SILENT_WORKER_MS = 60000;
 
 // Menu copy for each agent name the module offers.
 const AGENT_INFO = {
@@ -63,6 +67,11 @@ export class Trainer {
   constructor({ wasm, module, chart, flight, notify, demos, envConfig, persist }) {
     Object.assign(this, { wasm, module, chart, flight, notify, demos, envConfig, persist });
     this.runs = new Map();
+    this.silentWorkerMs = SILENT_WORKER_MS;
+    setInterval(() => {
+      const now = performance.now();
+      for (const run of this.runs.values()) run.checkAlive(now);
+    }, 1000);
     this.nextId = 1;
     this.flying = null;            // { key, agent } of the policy on the canvas
     this.kinds = wasm.Agent.names().map((id) => {
@@ -409,7 +418,8 @@ class Run {
     this.worker = worker;
     this.spawnedAt = performance.now();
     this.stepsAtSpawn = this.progress ? this.progress.steps : 0;
-    worker.onmessage = (e) => this.onMessage(e.data);
+    this.heardAt = performance.now();
+    worker.onmessage = (e) => { this.heardAt = performance.now(); this.onMessage(e.data); };
     // An uncaught exception in the worker, or a script that fails to load.
     worker.onerror = (e) => { e.preventDefault(); this.died(e.message || 'the worker failed'); };
     worker.onmessageerror = () => this.died('the worker sent a message that could not be read');
@@ -464,6 +474,14 @@ class Run {
     if (this.statsTimer) return;
     const wait = Math.max(0, (this.statsAt || -Infinity) + STATS_MS - performance.now());
     this.statsTimer = setTimeout(() => requestAnimationFrame(() => { this.statsTimer = null; this.renderStats(); }), wait);
+  }
+
+  // Paused runs are silent by design; starting and training ones must keep talking.
+  checkAlive(now) {
+    if (!this.worker || !(this.state === 'training' || this.state === 'starting')) return;
+    if (now - this.heardAt > this.trainer.silentWorkerMs) {
+      this.died(`no word from it for ${Math.round((now - this.heardAt) / 1000)} s`);
+    }
   }
 
   died(message) {

@@ -1,6 +1,6 @@
 // State that survives: a reload keeps the recorded flights and the trained weights (IndexedDB);
-// a save the browser refuses (quota) is reported; "Clear saved data" removes it all; a worker that
-// throws is reported and restarts from its last checkpoint.
+// a worker that throws, or falls silent, is reported and restarts from its last checkpoint; a save
+// the browser refuses (quota) is reported; "Clear saved data" removes it all.
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
@@ -152,6 +152,30 @@ test('a worker that throws is reported and restarts from its last checkpoint', a
   await screenshot(page, 'persist-worker-restarted');
   await page.click('.run[data-run="1"] [data-act="stop"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'finished', null, { timeout: 30000 });
+});
+
+test('a worker killed without a word is reported and restarts from its last checkpoint', async () => {
+  const { page } = session;
+  await page.selectOption('#agent-kind', 'dqn');
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.checkpointSteps ?? 0) > 0, id, { timeout: 60000 });
+  // As when the browser reclaims a worker: no error event, no message, just silence.
+  await page.evaluate((i) => {
+    window.lunarLab.trainer.silentWorkerMs = 3000;
+    window.lunarLab.trainer.runs.get(i).worker.terminate();
+  }, id);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'crashed', id, { timeout: 15000 });
+  assert.match(await page.textContent(`.run[data-run="${id}"] .err`), /no word from it/);
+  const killed = await runView(page, id);
+  await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 60000; });
+  await page.click(`.run[data-run="${id}"] [data-act="restart"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'training', id, { timeout: 30000 });
+  const inits = await page.evaluate(() => window.__inits);
+  assert.deepEqual(inits[inits.length - 1], { weights: killed.weights, stepsDone: killed.checkpointSteps });
+  await page.waitForFunction(([i, s]) => window.lunarLab.trainer.runs.get(i).progress.steps > s, [id, killed.checkpointSteps], { timeout: 60000 });
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
 });
 
 test('a save refused for lack of quota is reported, and saving resumes once there is room', async () => {
