@@ -80,7 +80,12 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   assert.ok(second.points > first.points, `chart points ${first.points} -> ${second.points}`);
   assert.ok(gaps.frames > gaps.seconds * 10, `${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s`);
   const starvation = cpu && `other processes used ${cpu.foreignCores.toFixed(2)} of ${cpu.cores} cores; the page's main thread ran ${pct(cpu.mainRan)} of the time and waited for a CPU ${pct(cpu.mainWaited)}`;
-  console.log(`# frames: worst gap ${gaps.worst.toFixed(1)} ms, ${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s${cpu ? `; ${starvation}` : ''}`);
+  const perFrame = cpu && cpu.mainRan !== null ? (cpu.mainRan * cpu.seconds * 1000) / gaps.frames : null;
+  console.log(`# frames: worst gap ${gaps.worst.toFixed(1)} ms, ${gaps.frames} frames in ${gaps.seconds.toFixed(1)} s${cpu ? `; ${starvation}` : ''}${perFrame !== null ? `; main-thread CPU ${perFrame.toFixed(1)} ms per frame` : ''}`);
+  // What the page itself costs, starved or not: main-thread CPU per frame (it was ~4.5 ms before the
+  // HUD, chart and run cards stopped re-laying out the page per message; 2.3-3.8 ms since, on a
+  // machine 7x oversubscribed). A guard against gross regressions, whatever the machine.
+  if (perFrame !== null) assert.ok(perFrame < 6, `main thread used ${perFrame.toFixed(1)} ms of CPU per frame`);
   // The page's own main-thread work is ~2.5 ms of CPU per frame while PPO trains. What else takes
   // the CPUs in this window: the worker (one core), and for the first ~5 s of the first run V8
   // compiling the hot training code with its optimising tier on 2-3 background threads
