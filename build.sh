@@ -7,6 +7,8 @@
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
 #   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
 #                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
+#   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl]  train, evaluate and write pretrained/*.safetensors
+#                             and pretrained/README.md (native release build; tens of minutes for all)
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
 # fresh clone of the repository reuses them instead of compiling them again.
@@ -229,6 +231,13 @@ cmd_bench() {
     (cd "$ROOT" && bash tests/bench/run.sh "$@")
 }
 
+cmd_pretrain() {
+    # Native only: the weights come from the same library code the page runs, trained on the CPU.
+    say "lunar pretrain $* -> pretrained/"
+    (cd "$ROOT" && cargo build --release --bin lunar) || die "step 'cargo build --release' failed"
+    (cd "$ROOT" && "$ROOT/target/release/lunar" pretrain --out-dir "$ROOT/pretrained" "$@") || die "step 'pretrain' failed"
+}
+
 case "${1:-}" in
     setup) cmd_setup ;;
     setup-browser) setup_browser ;;
@@ -237,5 +246,6 @@ case "${1:-}" in
     serve) shift; cmd_serve "$@" ;;
     test) cmd_test ;;
     bench) shift; cmd_bench "$@" ;;
-    *) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+    pretrain) shift; cmd_pretrain "$@" ;;
+    *) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac

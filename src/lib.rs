@@ -8,6 +8,7 @@ pub mod demos;
 pub mod env;
 pub mod eval;
 pub mod nn;
+pub mod pretrain;
 pub mod rng;
 #[cfg(target_arch = "wasm32")]
 pub mod wasm;

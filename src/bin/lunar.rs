@@ -4,6 +4,7 @@
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl] [--out-dir pretrained]
 //! ```
 //!
 //! Each subcommand is one function taking the parsed [`Args`]; adding one is a line in
@@ -14,7 +15,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
-use lunar_lab::{demos, env};
+use lunar_lab::{demos, env, pretrain};
 use lunar_lab::eval::{self, Stats};
 
 type CommandFn = fn(Args) -> Result<(), String>;
@@ -40,6 +41,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
     ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
+    ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl] [--out-dir pretrained]   (see src/pretrain.rs)", pretrain),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
@@ -457,5 +459,22 @@ fn update_time(mut args: Args) -> Result<(), String> {
         1e6 * collect_secs / steps,
         100.0 * update_secs / (update_secs + collect_secs)
     );
+    Ok(())
+}
+
+/// Trains, evaluates and writes the pretrained files and their README (`lunar_lab::pretrain`).
+fn pretrain(mut args: Args) -> Result<(), String> {
+    let only = args.take("only")?;
+    let out_dir = args.take("out-dir")?.unwrap_or_else(|| "pretrained".into());
+    args.finish()?;
+    let plans = pretrain::Options::select(only.as_deref()).map_err(|e| e.to_string())?;
+    let mut command = String::from("lunar pretrain");
+    if let Some(list) = &only {
+        command.push_str(&format!(" --only {list}"));
+    }
+    let options = pretrain::Options { only: plans, out_dir: out_dir.into(), command };
+    let started = Instant::now();
+    pretrain::run(&options, &mut |line| println!("{line}")).map_err(|e| e.to_string())?;
+    println!("pretrain finished in {:.1}s", started.elapsed().as_secs_f64());
     Ok(())
 }
