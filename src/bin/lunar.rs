@@ -15,7 +15,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
-use lunar_lab::{demos, env, pretrain};
+use lunar_lab::{demos, env};
 use lunar_lab::eval::{self, Stats};
 
 type CommandFn = fn(Args) -> Result<(), String>;
@@ -463,7 +463,9 @@ fn update_time(mut args: Args) -> Result<(), String> {
 }
 
 /// Trains, evaluates and writes the pretrained files and their README (`lunar_lab::pretrain`).
+#[cfg(not(target_arch = "wasm32"))]
 fn pretrain(mut args: Args) -> Result<(), String> {
+    use lunar_lab::pretrain;
     let only = args.take("only")?;
     let out_dir = args.take("out-dir")?.unwrap_or_else(|| "pretrained".into());
     args.finish()?;
@@ -477,4 +479,10 @@ fn pretrain(mut args: Args) -> Result<(), String> {
     pretrain::run(&options, &mut |line| println!("{line}")).map_err(|e| e.to_string())?;
     println!("pretrain finished in {:.1}s", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// The library's training driver is native only; this stub lets `wasm-pack test` build the binary.
+#[cfg(target_arch = "wasm32")]
+fn pretrain(_: Args) -> Result<(), String> {
+    Err("pretrain needs a native build (a clock and a filesystem)".into())
 }
