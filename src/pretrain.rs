@@ -299,10 +299,13 @@ pub fn with_metadata(bytes: &[u8], extra: &[(&str, String)]) -> Result<Vec<u8>, 
 // ---------------------------------------------------------------------------------------------
 // The score table
 
+/// A file of the output directory by stem, with its header or why it could not be read.
+pub type ListedFile = (String, Result<FileInfo, String>);
+
 /// `pretrained/README.md` from the headers of the files present, in [`PLANS`] order, then any
 /// other file by name. A file whose header cannot be read is listed with the reason.
-pub fn readme(files: &[(String, Result<FileInfo, String>)]) -> String {
-    let mut ordered: Vec<&(String, Result<FileInfo, String>)> = Vec::new();
+pub fn readme(files: &[ListedFile]) -> String {
+    let mut ordered: Vec<&ListedFile> = Vec::new();
     for p in &PLANS {
         ordered.extend(files.iter().filter(|(f, _)| f == p.file));
     }
@@ -393,7 +396,7 @@ pub fn readme(files: &[(String, Result<FileInfo, String>)]) -> String {
         })
         .collect();
     if !details.is_empty() {
-        s.push_str("\n");
+        s.push('\n');
         s.push_str(&details.join("\n"));
         s.push('\n');
     }
@@ -522,7 +525,7 @@ mod driver {
     }
 
     /// Every `*.safetensors` in `dir` with its header (or why it could not be read), by name.
-    fn read_dir(dir: &Path) -> Result<Vec<(String, Result<FileInfo, String>)>, PretrainError> {
+    fn read_dir(dir: &Path) -> Result<Vec<ListedFile>, PretrainError> {
         let mut files = Vec::new();
         for entry in std::fs::read_dir(dir).map_err(|e| io(dir, e))? {
             let path = entry.map_err(|e| io(dir, e))?.path();
