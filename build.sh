@@ -7,7 +7,7 @@
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
 #   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
 #                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
-#   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl]  train, evaluate and write pretrained/*.safetensors
+#   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a

@@ -1,9 +1,9 @@
 //! Pretrained weights: how each agent's file in `pretrained/` is made, what its header records,
 //! and how a file is evaluated again (by `lunar pretrain` and by `tests/pretrained.rs`).
 //!
-//! `lunar pretrain [--only ppo,ddqn,bc,gail,gcsl] [--out-dir pretrained]` works through [`PLANS`],
-//! the one table of per-agent choices (file name, agent, training seed, hyperparameter overrides,
-//! checkpoint validation, the issue's bar). For each agent it:
+//! `lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained]` works
+//! through [`PLANS`], the one table of per-agent choices (file name, agent, training seed, action
+//! space, hyperparameter overrides, checkpoint validation, the issue's bar). For each agent it:
 //!
 //! 1. builds the agent with its documented defaults (plus the plan's overrides, none by default)
 //!    and the plan's seed; BC and GAIL get [`DEMO_EPISODES`] heuristic-expert episodes recorded
@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use crate::agents::{self, Agent, AgentError, Gcsl, GcslConfig};
 use crate::demos::{self, Demonstrations, DemosError};
 use crate::env;
-use crate::eval;
+use crate::eval::{self, SOLVED_RETURN};
 use crate::nn::checkpoint::{self, CheckpointError, Metadata, Reader, TensorData};
 
 /// Header key of the evaluation record.
@@ -87,6 +87,8 @@ pub struct Plan {
     pub agent: &'static str,
     /// The training seed.
     pub seed: u64,
+    /// LunarLanderContinuous instead of the discrete lander.
+    pub continuous: bool,
     /// JSON over the agent's documented defaults (`"{}"`: the defaults as they are, including
     /// their step budget `total_steps`). This is the place to change a budget for a re-run.
     pub overrides: &'static str,
@@ -98,13 +100,15 @@ pub struct Plan {
 
 /// The per-agent table. Budgets are the agents' documented defaults (`total_steps`): PPO 1M env
 /// steps (rl-zoo), Double DQN 100k (rl-zoo's DQN), GAIL 1.5M, GCSL 300k; BC trains until its
-/// held-out loss stops improving (at most `max_epochs`).
-pub const PLANS: [Plan; 5] = [
-    Plan { file: "ppo", agent: "ppo", seed: 1, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(230.0) },
-    Plan { file: "dqn", agent: "ddqn", seed: 1, overrides: "{}", validate_every: Some(10_000), bar: Bar::MeanReturn(230.0) },
-    Plan { file: "bc", agent: "bc", seed: 1, overrides: "{}", validate_every: None, bar: Bar::MeanReturn(200.0) },
-    Plan { file: "gail", agent: "gail", seed: 1, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(200.0) },
-    Plan { file: "gcsl", agent: "gcsl", seed: 1, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },
+/// held-out loss stops improving (at most `max_epochs`). Continuous PPO's bar is the task's solved
+/// score (the issue asks for it if it solves LunarLanderContinuous).
+pub const PLANS: [Plan; 6] = [
+    Plan { file: "ppo", agent: "ppo", seed: 1, continuous: false, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(230.0) },
+    Plan { file: "dqn", agent: "ddqn", seed: 1, continuous: false, overrides: "{}", validate_every: Some(10_000), bar: Bar::MeanReturn(230.0) },
+    Plan { file: "bc", agent: "bc", seed: 1, continuous: false, overrides: "{}", validate_every: None, bar: Bar::MeanReturn(200.0) },
+    Plan { file: "gail", agent: "gail", seed: 1, continuous: false, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(200.0) },
+    Plan { file: "gcsl", agent: "gcsl", seed: 1, continuous: false, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },
+    Plan { file: "ppo_continuous", agent: "ppo", seed: 1, continuous: true, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(SOLVED_RETURN) },
 ];
 
 /// The plan for a file or agent name (`dqn` and `ddqn` both name the Double DQN file).
@@ -120,7 +124,7 @@ pub enum PretrainError {
     Checkpoint(#[from] CheckpointError),
     #[error("demonstrations: {0}")]
     Demos(#[from] DemosError),
-    #[error("unknown agent `{0}` (expected some of ppo, ddqn, bc, gail, gcsl)")]
+    #[error("unknown agent `{0}` (expected some of ppo, ddqn, bc, gail, gcsl, ppo_continuous)")]
     UnknownAgent(String),
     #[error("{0}")]
     Io(String),
@@ -343,7 +347,7 @@ pub fn readme(files: &[ListedFile]) -> String {
                 };
                 s.push_str(&format!(
                     "| {file}.safetensors | {} | {steps} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {:.0}% | {:.0}% | {landing} | {bar_text} | {met} | {:.0} s |\n",
-                    i.header.agent,
+                    if i.header.env.continuous { format!("{} (continuous)", i.header.agent) } else { i.header.agent.clone() },
                     i.training.seed,
                     e.mean,
                     e.std,
@@ -402,10 +406,12 @@ pub fn readme(files: &[ListedFile]) -> String {
     }
     s.push_str(
         "\nBars from the project's issue: PPO and Double DQN mean ≥ 230 (rl-zoo publishes PPO 242 ± 32, DQN\n\
-         154 ± 79), BC and GAIL mean ≥ 200, GCSL landing-goal success ≥ 80%. A bar not met is reported as such.\n\n\
-         Reproduce (native, release build; the machine's speed changes the times, not the weights):\n\n\
+         154 ± 79), BC and GAIL mean ≥ 200, GCSL landing-goal success ≥ 80%; continuous PPO, which the issue\n\
+         asks for if it solves LunarLanderContinuous, is held to the solved score, 200. A bar not met is\n\
+         reported as such.\n\n\
+         Reproduce (native, release build, fixed seeds; the times depend on the machine and its load):\n\n\
          ```sh\n\
-         ./build.sh pretrain                      # all five\n\
+         ./build.sh pretrain                      # all of them\n\
          ./build.sh pretrain --only gail,gcsl     # some; the table is rebuilt from every file present\n\
          ./build.sh pretrain --readme-only        # only this table, from the files present\n\
          ```\n\n\
@@ -552,7 +558,7 @@ mod driver {
 
     fn train_one(plan: &Plan, command: &str, log: &mut dyn FnMut(&str)) -> Result<(Vec<u8>, FileInfo), PretrainError> {
         let started = Instant::now();
-        let env_config = env::Config::default();
+        let env_config = env::Config { continuous: plan.continuous, ..env::Config::default() };
         let tag = plan.file;
 
         let kind = agents::kind_from_name(plan.agent)?;

@@ -17,16 +17,18 @@ use lunar_lab::eval::SOLVED_RETURN;
 use lunar_lab::pretrain::{self, Bar, PLANS};
 use wasm_bindgen_test::wasm_bindgen_test;
 
-/// Episodes replayed per file: 5 files of 20 greedy episodes stay well under a minute in wasm.
+/// Episodes replayed per file: 6 files of 20 greedy episodes stay well under a minute in wasm.
 const CHECK_EPISODES: usize = 20;
 
-/// Every file the page offers (`www/train.js`, `PRETRAINED`), with the agent it must hold.
-const FILES: [(&str, &str, &[u8]); 5] = [
+/// Every file the page offers (`www/train.js`, `PRETRAINED`), and continuous PPO, with the agent
+/// each must hold.
+const FILES: [(&str, &str, &[u8]); 6] = [
     ("ppo", "ppo", include_bytes!("../pretrained/ppo.safetensors")),
     ("dqn", "ddqn", include_bytes!("../pretrained/dqn.safetensors")),
     ("bc", "bc", include_bytes!("../pretrained/bc.safetensors")),
     ("gail", "gail", include_bytes!("../pretrained/gail.safetensors")),
     ("gcsl", "gcsl", include_bytes!("../pretrained/gcsl.safetensors")),
+    ("ppo_continuous", "ppo", include_bytes!("../pretrained/ppo_continuous.safetensors")),
 ];
 
 /// The lowest acceptable mean for a recorded mean (see the module docs).
@@ -109,6 +111,11 @@ fn pretrained_gail_scores_as_recorded() {
 #[wasm_bindgen_test(unsupported = test)]
 fn pretrained_gcsl_scores_as_recorded() {
     check_file("gcsl");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn pretrained_ppo_continuous_scores_as_recorded() {
+    check_file("ppo_continuous");
 }
 
 /// A file added to pretrained/ must be added to [`FILES`] too, or it would go unchecked.

@@ -4,7 +4,7 @@
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
-//! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl] [--out-dir pretrained] [--readme-only]
+//! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
 //!
 //! Each subcommand is one function taking the parsed [`Args`]; adding one is a line in
@@ -41,7 +41,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
     ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
-    ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
+    ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
