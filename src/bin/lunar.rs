@@ -40,6 +40,11 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
     ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
+    (
+        "soak",
+        "soak [--steps 10000000] [--seed 0] [--dqn-steps 50000] [--buffer 5000]   (random flights checked step by step; DQN memory)",
+        soak,
+    ),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
@@ -457,5 +462,121 @@ fn update_time(mut args: Args) -> Result<(), String> {
         1e6 * collect_secs / steps,
         100.0 * update_secs / (update_secs + collect_secs)
     );
+    Ok(())
+}
+
+/// Long-run checks: `steps` random-action env steps spread over the four env variants (discrete
+/// and continuous, with and without wind), every observation checked finite and against the
+/// observation space; then a DQN run of several times its replay capacity, with the buffer's
+/// length and the process's resident memory sampled along the way. Fails on a non-finite value,
+/// a buffer past its capacity, or memory that keeps growing once the buffer is full.
+fn soak(mut args: Args) -> Result<(), String> {
+    let steps: u64 = args.parsed("steps")?.unwrap_or(10_000_000);
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let dqn_steps: u64 = args.parsed("dqn-steps")?.unwrap_or(50_000);
+    let buffer: usize = args.parsed("buffer")?.unwrap_or(5_000);
+    args.finish()?;
+
+    let variants = [(false, false), (true, false), (false, true), (true, true)];
+    let mut total = env::RandomRun::default();
+    for (i, (continuous, enable_wind)) in variants.into_iter().enumerate() {
+        let config = env::Config { continuous, enable_wind, ..env::Config::default() };
+        let share = steps / 4 + u64::from((i as u64) < steps % 4);
+        let started = Instant::now();
+        let run = env::random_run(&config, share, seed.wrapping_add(i as u64 * 1_000_003)).map_err(|e| e.to_string())?;
+        println!(
+            "{} {}: {} steps, {} episodes, {} non-finite, {} outside the observation space (by component {:?}) in {:.1}s",
+            if continuous { "continuous" } else { "discrete" },
+            if enable_wind { "wind" } else { "no wind" },
+            run.steps,
+            run.episodes,
+            run.non_finite,
+            run.outside_bounds,
+            run.outside_by_component,
+            started.elapsed().as_secs_f64()
+        );
+        println!("    min {:?}\n    max {:?}", run.min, run.max);
+        total.steps += run.steps;
+        total.episodes += run.episodes;
+        total.non_finite += run.non_finite;
+        total.outside_bounds += run.outside_bounds;
+        for c in 0..env::OBS_DIM {
+            total.outside_by_component[c] += run.outside_by_component[c];
+            total.min[c] = total.min[c].min(run.min[c]);
+            total.max[c] = total.max[c].max(run.max[c]);
+        }
+    }
+    println!(
+        "all: {} steps, {} episodes, {} non-finite, {} outside the observation space ({:.4}%), by component {:?}",
+        total.steps,
+        total.episodes,
+        total.non_finite,
+        total.outside_bounds,
+        100.0 * total.outside_bounds as f64 / total.steps.max(1) as f64,
+        total.outside_by_component
+    );
+    if total.non_finite > 0 {
+        return Err(format!("{} steps gave a non-finite observation or reward", total.non_finite));
+    }
+    if dqn_steps > 0 {
+        soak_dqn_memory(dqn_steps, buffer, seed)?;
+    }
+    Ok(())
+}
+
+/// Resident set size of this process in KiB (Linux; `None` elsewhere).
+fn resident_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn soak_dqn_memory(steps: u64, buffer: usize, seed: u64) -> Result<(), String> {
+    let config = agents::DqnConfig {
+        total_steps: steps,
+        buffer_size: buffer,
+        batch_size: 64,
+        hidden: vec![64, 64],
+        ..agents::DqnConfig::default()
+    };
+    let mut dqn = agents::Dqn::new(config, env::Config::default(), seed).map_err(|e| e.to_string())?;
+    let chunk = (steps / 20).max(1);
+    let started = Instant::now();
+    let mut full_at: Option<(u64, u64)> = None;
+    let mut peak_after_full = 0u64;
+    let mut done = 0;
+    println!("DQN memory: {steps} env steps, replay capacity {buffer} ({:.1}x the capacity)", steps as f64 / buffer as f64);
+    while done < steps {
+        let progress = dqn.train_for(chunk).map_err(|e| e.to_string())?;
+        done = progress.env_steps;
+        let len = dqn.buffer().len();
+        let rss = resident_kib().unwrap_or(0);
+        println!("    {done:>9} steps  buffer {len:>7}/{}  rss {:>7} KiB", dqn.buffer().capacity(), rss);
+        if len > dqn.buffer().capacity() {
+            return Err(format!("the replay buffer holds {len} transitions, past its capacity {buffer}"));
+        }
+        if len == buffer {
+            if full_at.is_none() {
+                full_at = Some((done, rss));
+            }
+            peak_after_full = peak_after_full.max(rss);
+        }
+        if progress.finished {
+            break;
+        }
+    }
+    let Some((full_step, rss_full)) = full_at else {
+        return Err(format!("the buffer never filled ({} of {buffer}): run more steps than the capacity", dqn.buffer().len()));
+    };
+    let growth = peak_after_full.saturating_sub(rss_full);
+    println!(
+        "DQN memory: buffer full at step {full_step} with rss {rss_full} KiB; peak after that {peak_after_full} KiB (+{growth} KiB) over {:.1}s",
+        started.elapsed().as_secs_f64()
+    );
+    // Allocator slack and candle's scratch buffers move by a few MiB; a leak of one transition or
+    // one tensor per step would grow by tens of MiB over these runs.
+    if growth > 16 * 1024 {
+        return Err(format!("resident memory grew by {growth} KiB after the replay buffer filled"));
+    }
     Ok(())
 }
