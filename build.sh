@@ -7,6 +7,9 @@
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
 #   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
 #                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
+#   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step), SECONDS
+#                             each (default 600), one after the other; needs a nightly toolchain
+#   ./build.sh soak           10M random env steps natively + 1M in wasm (Node), and DQN memory
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
 # fresh clone of the repository reuses them instead of compiling them again.
@@ -229,6 +232,54 @@ cmd_bench() {
     (cd "$ROOT" && bash tests/bench/run.sh "$@")
 }
 
+# --- reliability: fuzzing and soak ---------------------------------------------------------------
+
+FUZZ_TARGETS=(checkpoint demos config step)
+
+cmd_fuzz() {
+    local seconds="${1:-600}"
+    [ $# -gt 0 ] && shift
+    local targets=("$@")
+    [ ${#targets[@]} -gt 0 ] || targets=("${FUZZ_TARGETS[@]}")
+    case "$seconds" in *[!0-9]* | '') die "fuzz: SECONDS must be a whole number, got '$seconds'" ;; esac
+    command -v rustup >/dev/null 2>&1 && rustup toolchain list 2>/dev/null | grep -q '^nightly' \
+        || die "step 'fuzz' needs a nightly Rust toolchain (cargo-fuzz builds with -Z flags): rustup toolchain install nightly"
+    if cargo +nightly fuzz --version >/dev/null 2>&1; then
+        skip "$(cargo +nightly fuzz --version)"
+    else
+        say "cargo install cargo-fuzz (a few minutes, once)"
+        logged cargo-fuzz cargo install cargo-fuzz
+    fi
+    local failed=() t log
+    for t in "${targets[@]}"; do
+        # The corpus grows under fuzz/corpus (ignored by git); each target writes its own valid
+        # seed files there at start-up. No sanitizer: the code is safe Rust, and panics, aborts,
+        # overflows (-a: debug assertions) and runaway allocations are what is looked for.
+        mkdir -p "$ROOT/fuzz/corpus/$t"
+        log="$LOGS/fuzz-$t.log"
+        say "fuzz $t for ${seconds}s (log: $log)"
+        if (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 cargo +nightly fuzz run -s none -a "$t" \
+            "$ROOT/fuzz/corpus/$t" -- -max_total_time="$seconds" -print_final_stats=1 -timeout=30 \
+            -rss_limit_mb=2048 -malloc_limit_mb=1024) >"$log" 2>&1; then
+            printf '    %s: %s executions in %ss, no crash\n' "$t" \
+                "$(awk '/stat::number_of_executed_units/ { print $2 }' "$log" | tail -n 1)" "$seconds"
+        else
+            tail -n 30 "$log" >&2
+            printf '    %s: CRASH (input in fuzz/artifacts/%s/)\n' "$t" "$t"
+            failed+=("$t")
+        fi
+    done
+    [ ${#failed[@]} -eq 0 ] || die "fuzz: crashes in ${failed[*]}"
+}
+
+cmd_soak() {
+    cmd_setup
+    say "native soak: 10M random steps, DQN memory (release)"
+    (cd "$ROOT" && nice -n 10 cargo run --quiet --release --bin lunar -- soak) || die "step 'native soak' failed"
+    say "wasm soak: 1M random steps (Node)"
+    (cd "$ROOT" && nice -n 10 wasm-pack test --node -- --test soak -- --include-ignored) || die "step 'wasm soak' failed"
+}
+
 case "${1:-}" in
     setup) cmd_setup ;;
     setup-browser) setup_browser ;;
@@ -237,5 +288,7 @@ case "${1:-}" in
     serve) shift; cmd_serve "$@" ;;
     test) cmd_test ;;
     bench) shift; cmd_bench "$@" ;;
-    *) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+    fuzz) shift; cmd_fuzz "$@" ;;
+    soak) cmd_soak ;;
+    *) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac
