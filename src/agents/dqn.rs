@@ -31,6 +31,10 @@ use crate::rng::Rng;
 
 const AGENT: &str = "dqn";
 
+/// The replay buffer is allocated whole when the agent is built, at 76 bytes per transition:
+/// 2M transitions are 150 MB, twice SB3's default capacity.
+pub const MAX_BUFFER_SIZE: usize = 2_000_000;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DqnConfig {
@@ -102,6 +106,7 @@ impl DqnConfig {
         check::positive(AGENT, "learning_rate", self.learning_rate)?;
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         check::non_zero(AGENT, "buffer_size", self.buffer_size as u64)?;
+        check::at_most(AGENT, "buffer_size", self.buffer_size as u64, MAX_BUFFER_SIZE as u64)?;
         check::that(AGENT, "batch_size", self.batch_size <= self.buffer_size, || {
             format!("a batch of {} cannot be drawn from a buffer of {}", self.batch_size, self.buffer_size)
         })?;

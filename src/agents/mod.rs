@@ -207,6 +207,15 @@ pub mod check {
         Ok(())
     }
 
+    /// A count with an upper bound: sizes that allocate memory up front, where a typo such as
+    /// 1e12 must be an error, not an allocation failure that aborts the page's worker.
+    pub fn at_most(agent: &'static str, field: &'static str, v: u64, max: u64) -> Result<(), ConfigError> {
+        if v > max {
+            return err(agent, field, format!("at most {max}, got {v}"));
+        }
+        Ok(())
+    }
+
     pub fn non_zero(agent: &'static str, field: &'static str, v: u64) -> Result<(), ConfigError> {
         if v == 0 {
             return err(agent, field, "must be at least 1, got 0".into());
