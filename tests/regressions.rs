@@ -48,3 +48,12 @@ fn dqn_buffer_size_too_large_to_allocate_is_a_config_error() {
     fuzz_inputs::config(INPUT);
     assert_config_field(config_error(INPUT), "buffer_size");
 }
+
+/// n_envs * n_steps overflowed in `PpoConfig::validate`: a panic in builds with overflow checks
+/// (the wasm tests' profile), a wrapped rollout size otherwise.
+#[wasm_bindgen_test(unsupported = test)]
+fn ppo_rollout_size_that_overflows_is_a_config_error() {
+    const INPUT: &[u8] = include_bytes!("fixtures/fuzz/config-ppo-rollout-overflow");
+    fuzz_inputs::config(INPUT);
+    assert_config_field(config_error(INPUT), "n_steps");
+}

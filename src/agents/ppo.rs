@@ -40,6 +40,10 @@ use crate::rng::Rng;
 
 const AGENT: &str = "ppo";
 
+/// Transitions in one rollout (n_envs * n_steps), all held in memory and updated on together;
+/// 64 times rl-zoo's 16 x 1024.
+pub const MAX_ROLLOUT: usize = 1 << 20;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PpoConfig {
@@ -113,6 +117,10 @@ impl PpoConfig {
         check::that(AGENT, "n_envs", self.n_envs <= 256, || format!("at most 256, got {}", self.n_envs))?;
         check::non_zero(AGENT, "n_steps", self.n_steps as u64)?;
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
+        // Checked before the product is formed: a huge n_steps must not overflow it.
+        check::that(AGENT, "n_steps", self.n_steps <= MAX_ROLLOUT / self.n_envs, || {
+            format!("n_envs * n_steps must be at most {MAX_ROLLOUT}, got {} * {}", self.n_envs, self.n_steps)
+        })?;
         let rollout = self.n_envs * self.n_steps;
         check::that(AGENT, "batch_size", self.batch_size <= rollout, || {
             format!(
