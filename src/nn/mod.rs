@@ -139,6 +139,21 @@ impl Activation {
             Activation::Relu => x.relu(),
         }
     }
+
+    /// The same function on one value, with libm's tanh (identical natively and in wasm32).
+    fn apply_scalar(self, x: f32) -> f32 {
+        match self {
+            Activation::Tanh => libm::tanhf(x),
+            // Not f32::max: its sign of zero for max(-0, 0) is left to the platform.
+            Activation::Relu => {
+                if x > 0.0 {
+                    x
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
 }
 
 /// A multilayer perceptron `sizes[0] -> sizes[1] -> ... -> sizes[n]`, activation after every layer
@@ -201,7 +216,14 @@ impl Mlp {
         Ok(h)
     }
 
-    /// Forward pass of a batch of rows given as plain floats (`rows * input_dim` values).
+    /// Forward pass of a batch of rows given as plain floats (`rows * input_dim` values): the
+    /// path every agent acts through.
+    ///
+    /// Computed in plain Rust rather than by candle, so that a policy acts bit-identically natively
+    /// and in wasm32: candle's matmul kernels sum in a different order and with fused multiply-adds
+    /// on x86_64 (not in wasm32), and its tanh is the platform's. Here each output is
+    /// `bias + sum_k w[k] * x[k]` summed in k order with separately rounded products, and tanh is
+    /// libm's. (Training keeps candle's `forward`; its gradients need not match across platforms.)
     pub fn forward_rows(&self, rows: &[f32]) -> Result<Vec<Vec<f32>>, NnError> {
         let input = self.sizes[0];
         if rows.is_empty() || rows.len() % input != 0 {
@@ -210,8 +232,40 @@ impl Mlp {
                 rows.len()
             )));
         }
-        let x = Tensor::from_slice(rows, (rows.len() / input, input), &DEVICE)?;
-        Ok(self.forward(&x)?.to_vec2::<f32>()?)
+        // Weights transposed to [in, out], so the inner loop runs over independent outputs.
+        let mut layers = Vec::with_capacity(self.layers.len());
+        for layer in &self.layers {
+            let transposed = layer.weight().t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+            let bias = match layer.bias() {
+                Some(b) => b.to_vec1::<f32>()?,
+                None => vec![0.0; layer.weight().dim(0)?],
+            };
+            layers.push((transposed, bias));
+        }
+        let last = layers.len() - 1;
+        Ok(rows
+            .chunks_exact(input)
+            .map(|row| {
+                let mut x = row.to_vec();
+                for (i, (transposed, bias)) in layers.iter().enumerate() {
+                    let mut y = vec![0.0f32; bias.len()];
+                    for (k, &xk) in x.iter().enumerate() {
+                        let column = &transposed[k * bias.len()..(k + 1) * bias.len()];
+                        for (yj, &w) in y.iter_mut().zip(column) {
+                            *yj += w * xk;
+                        }
+                    }
+                    for (yj, &b) in y.iter_mut().zip(bias) {
+                        *yj += b;
+                        if i < last {
+                            *yj = self.activation.apply_scalar(*yj);
+                        }
+                    }
+                    x = y;
+                }
+                x
+            })
+            .collect())
     }
 
     pub fn params(&self) -> &ParamSet {
@@ -287,7 +341,8 @@ pub mod categorical {
     /// Softmax of one row of logits, in f64 for a stable sum.
     pub fn probs(logits: &[f32]) -> Vec<f32> {
         let max = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-        let exps: Vec<f64> = logits.iter().map(|&l| ((l - max) as f64).exp()).collect();
+        // libm's exp: the probabilities a policy samples from are the same natively and in wasm32.
+        let exps: Vec<f64> = logits.iter().map(|&l| libm::exp((l - max) as f64)).collect();
         let sum: f64 = exps.iter().sum();
         exps.iter().map(|e| (e / sum) as f32).collect()
     }
@@ -339,7 +394,7 @@ pub mod gaussian {
     pub fn sample(mean: &[f32], log_std: &[f32], rng: &mut Rng) -> Vec<f32> {
         mean.iter()
             .zip(log_std)
-            .map(|(&m, &ls)| m + ls.exp() * rng.normal_f32())
+            .map(|(&m, &ls)| m + libm::expf(ls) * rng.normal_f32())
             .collect()
     }
 }
