@@ -258,14 +258,20 @@ cmd_fuzz() {
         mkdir -p "$ROOT/fuzz/corpus/$t"
         log="$LOGS/fuzz-$t.log"
         say "fuzz $t for ${seconds}s (log: $log)"
-        if (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 cargo +nightly fuzz run -s none -a "$t" \
-            "$ROOT/fuzz/corpus/$t" -- -max_total_time="$seconds" -print_final_stats=1 -timeout=30 \
-            -rss_limit_mb=2048 -malloc_limit_mb=1024) >"$log" 2>&1; then
-            printf '    %s: %s executions in %ss, no crash\n' "$t" \
-                "$(awk '/stat::number_of_executed_units/ { print $2 }' "$log" | tail -n 1)" "$seconds"
-        else
-            tail -n 30 "$log" >&2
-            printf '    %s: CRASH (input in fuzz/artifacts/%s/)\n' "$t" "$t"
+        # Fork mode keeps fuzzing after a crash, so one run finds every distinct crash it can
+        # reach in its time; each crashing input lands in fuzz/artifacts/<target>/.
+        rm -rf "$ROOT/fuzz/artifacts/$t"
+        mkdir -p "$ROOT/fuzz/artifacts/$t"
+        (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 cargo +nightly fuzz run -s none -a "$t" \
+            "$ROOT/fuzz/corpus/$t" -- -fork=1 -ignore_crashes=1 -ignore_ooms=1 -ignore_timeouts=1 \
+            -max_total_time="$seconds" -timeout=30 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
+            -artifact_prefix="$ROOT/fuzz/artifacts/$t/") >"$log" 2>&1 || true
+        local execs crashes
+        execs="$(grep -oE '^#[0-9]+' "$log" | tail -n 1 | tr -d '#')"
+        crashes="$(find "$ROOT/fuzz/artifacts/$t" -type f | wc -l)"
+        printf '    %s: %s executions in %ss, %s crashing inputs\n' "$t" "${execs:-?}" "$seconds" "$crashes"
+        if [ "$crashes" -gt 0 ]; then
+            find "$ROOT/fuzz/artifacts/$t" -type f -printf '      %p\n'
             failed+=("$t")
         fi
     done
@@ -277,7 +283,7 @@ cmd_soak() {
     say "native soak: 10M random steps, DQN memory (release)"
     (cd "$ROOT" && nice -n 10 cargo run --quiet --release --bin lunar -- soak) || die "step 'native soak' failed"
     say "wasm soak: 1M random steps (Node)"
-    (cd "$ROOT" && nice -n 10 wasm-pack test --node -- --test soak -- --include-ignored) || die "step 'wasm soak' failed"
+    (cd "$ROOT" && nice -n 10 wasm-pack test --node -- --test soak -- --include-ignored --nocapture) || die "step 'wasm soak' failed"
 }
 
 case "${1:-}" in

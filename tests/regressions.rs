@@ -27,6 +27,8 @@ fn config_error(input: &[u8]) -> AgentError {
 fn assert_config_field(e: AgentError, field: &str) {
     match e {
         AgentError::Config(c) => assert_eq!(c.field, field, "{c}"),
+        // wasm32's usize is 32 bits: a count beyond it is already refused by the JSON parser.
+        AgentError::ConfigJson(m) if cfg!(target_pointer_width = "32") && m.contains("expected usize") => {}
         other => panic!("expected a config error on `{field}`, got {other}"),
     }
 }
@@ -54,6 +56,14 @@ fn dqn_buffer_size_too_large_to_allocate_is_a_config_error() {
 #[wasm_bindgen_test(unsupported = test)]
 fn ppo_rollout_size_that_overflows_is_a_config_error() {
     const INPUT: &[u8] = include_bytes!("fixtures/fuzz/config-ppo-rollout-overflow");
+    fuzz_inputs::config(INPUT);
+    assert_config_field(config_error(INPUT), "n_steps");
+}
+
+/// The same product overflowing 32 bits: n_envs 4 * n_steps 2^31, the wasm32 form of the bug.
+#[wasm_bindgen_test(unsupported = test)]
+fn ppo_rollout_size_that_overflows_32_bits_is_a_config_error() {
+    const INPUT: &[u8] = include_bytes!("fixtures/fuzz/config-ppo-rollout-overflow-32bit");
     fuzz_inputs::config(INPUT);
     assert_config_field(config_error(INPUT), "n_steps");
 }

@@ -1,12 +1,22 @@
 //! The wasm half of `./build.sh soak`: one million random-action steps through the same loop as
 //! the native `lunar soak` (`env::random_run`), every observation checked finite and counted
 //! against the observation space. Ignored by default (about a minute under Node); run with
-//! `wasm-pack test --node -- --test soak -- --include-ignored`.
+//! `wasm-pack test --node -- --test soak -- --include-ignored --nocapture`.
 
 use lunar_lab::env::{Config, RandomRun, random_run};
 use wasm_bindgen_test::wasm_bindgen_test;
 
 const STEPS: u64 = 1_000_000;
+
+/// `println!` natively, the console under Node (wasm32's stdout goes nowhere).
+macro_rules! report {
+    ($($arg:tt)*) => {{
+        #[cfg(target_arch = "wasm32")]
+        wasm_bindgen_test::console_log!($($arg)*);
+        #[cfg(not(target_arch = "wasm32"))]
+        println!($($arg)*);
+    }};
+}
 
 fn soak(steps: u64) -> RandomRun {
     let variants = [(false, false), (true, false), (false, true), (true, true)];
@@ -14,7 +24,7 @@ fn soak(steps: u64) -> RandomRun {
     for (i, (continuous, enable_wind)) in variants.into_iter().enumerate() {
         let config = Config { continuous, enable_wind, ..Config::default() };
         let run = random_run(&config, steps / 4, i as u64 * 1_000_003).unwrap();
-        println!(
+        report!(
             "continuous {continuous}, wind {enable_wind}: {} steps, {} episodes, {} non-finite, {} outside (by component {:?}); min {:?} max {:?}",
             run.steps, run.episodes, run.non_finite, run.outside_bounds, run.outside_by_component, run.min, run.max
         );
@@ -35,7 +45,7 @@ fn soak(steps: u64) -> RandomRun {
 #[ignore]
 fn soak_1m_random_steps() {
     let run = soak(STEPS);
-    println!(
+    report!(
         "all: {} steps, {} episodes, {} non-finite, {} outside the observation space, by component {:?}",
         run.steps, run.episodes, run.non_finite, run.outside_bounds, run.outside_by_component
     );
