@@ -21,7 +21,7 @@ pub fn small_configs() -> Vec<(&'static str, &'static str, bool)> {
         ("ppo", r#"{"hidden":[8],"n_envs":1,"n_steps":16,"batch_size":8}"#, false),
         ("ppo", r#"{"hidden":[8],"n_envs":1,"n_steps":16,"batch_size":8}"#, true),
         ("bc", r#"{"hidden":[8]}"#, false),
-        ("gail", r#"{"hidden":[8]}"#, false),
+        ("gail", r#"{"disc_hidden":[8],"ppo":{"hidden":[8],"n_envs":1,"n_steps":16,"batch_size":8}}"#, false),
         ("gcsl", r#"{"hidden":[8]}"#, false),
     ]
 }
@@ -65,9 +65,23 @@ pub fn checkpoint(data: &[u8], live: &mut [(String, Box<dyn Agent>)]) {
     for (name, agent) in live.iter_mut() {
         let before = agent.save().expect("a live agent saves");
         if agent.load(data).is_err() {
-            assert!(agent.save().expect("saves") == before, "a rejected file changed agent {name}");
+            let after = agent.save().expect("saves");
+            assert!(same_checkpoint(&before, &after), "a rejected file changed agent {name}");
         }
     }
+}
+
+/// Same tensors (bit for bit) and metadata. Not a byte comparison: the safetensors writer orders
+/// the metadata map by hash, so two saves of one state may differ in their bytes.
+pub fn same_checkpoint(a: &[u8], b: &[u8]) -> bool {
+    let (Ok(a), Ok(b)) = (Reader::new(a), Reader::new(b)) else { return false };
+    a.metadata() == b.metadata()
+        && a.names() == b.names()
+        && a.names().iter().all(|name| {
+            let shape = a.shape(name).unwrap();
+            let values = |r: &Reader| r.f32(name, &shape).map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            values(&a) == values(&b)
+        })
 }
 
 // ---- demos -----------------------------------------------------------------------------------------
