@@ -2,13 +2,16 @@
 # Lunar Lab build driver. Every step is idempotent: a second run checks what is in place and says so.
 #
 #   ./build.sh setup          make this machine able to build for wasm32 (toolchain, wasm-bindgen, wasm-pack)
-#   ./build.sh build          the wasm module for the page, into www/pkg
+#   ./build.sh build [--dev]  the wasm module for the page, into www/pkg (release unless --dev)
 #   ./build.sh serve [PORT]   setup + build, then serve www/ on http://127.0.0.1:PORT (default 8080)
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
 #   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
 #                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
 #   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
+#   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step), SECONDS
+#                             each (default 600), one after the other; needs a nightly toolchain
+#   ./build.sh soak           10M random env steps natively + 1M in wasm (Node), and DQN memory
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
 # fresh clone of the repository reuses them instead of compiling them again.
@@ -238,14 +241,70 @@ cmd_pretrain() {
     (cd "$ROOT" && "$ROOT/target/release/lunar" pretrain --out-dir "$ROOT/pretrained" "$@") || die "step 'pretrain' failed"
 }
 
+# --- reliability: fuzzing and soak ---------------------------------------------------------------
+
+FUZZ_TARGETS=(checkpoint demos config step)
+
+cmd_fuzz() {
+    local seconds="${1:-600}"
+    [ $# -gt 0 ] && shift
+    local targets=("$@")
+    [ ${#targets[@]} -gt 0 ] || targets=("${FUZZ_TARGETS[@]}")
+    case "$seconds" in *[!0-9]* | '') die "fuzz: SECONDS must be a whole number, got '$seconds'" ;; esac
+    command -v rustup >/dev/null 2>&1 && rustup toolchain list 2>/dev/null | grep -q '^nightly' \
+        || die "step 'fuzz' needs a nightly Rust toolchain (cargo-fuzz builds with -Z flags): rustup toolchain install nightly"
+    if cargo +nightly fuzz --version >/dev/null 2>&1; then
+        skip "$(cargo +nightly fuzz --version)"
+    else
+        say "cargo install cargo-fuzz (a few minutes, once)"
+        logged cargo-fuzz cargo install cargo-fuzz
+    fi
+    local failed=() t log
+    for t in "${targets[@]}"; do
+        # The corpus grows under fuzz/corpus (ignored by git); each target writes its own valid
+        # seed files there at start-up. No sanitizer: the code is safe Rust, and panics, aborts,
+        # overflows (-a: debug assertions) and runaway allocations are what is looked for.
+        mkdir -p "$ROOT/fuzz/corpus/$t"
+        log="$LOGS/fuzz-$t.log"
+        say "fuzz $t for ${seconds}s (log: $log)"
+        # Fork mode keeps fuzzing after a crash, so one run finds every distinct crash it can
+        # reach in its time; each crashing input lands in fuzz/artifacts/<target>/.
+        rm -rf "$ROOT/fuzz/artifacts/$t"
+        mkdir -p "$ROOT/fuzz/artifacts/$t"
+        (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 cargo +nightly fuzz run -s none -a "$t" \
+            "$ROOT/fuzz/corpus/$t" -- -fork=1 -ignore_crashes=1 -ignore_ooms=1 -ignore_timeouts=1 \
+            -max_total_time="$seconds" -timeout=30 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
+            -artifact_prefix="$ROOT/fuzz/artifacts/$t/") >"$log" 2>&1 || true
+        local execs crashes
+        execs="$(grep -oE '^#[0-9]+' "$log" | tail -n 1 | tr -d '#')"
+        crashes="$(find "$ROOT/fuzz/artifacts/$t" -type f | wc -l)"
+        printf '    %s: %s executions in %ss, %s crashing inputs\n' "$t" "${execs:-?}" "$seconds" "$crashes"
+        if [ "$crashes" -gt 0 ]; then
+            find "$ROOT/fuzz/artifacts/$t" -type f -printf '      %p\n'
+            failed+=("$t")
+        fi
+    done
+    [ ${#failed[@]} -eq 0 ] || die "fuzz: crashes in ${failed[*]}"
+}
+
+cmd_soak() {
+    cmd_setup
+    say "native soak: 10M random steps, DQN memory (release)"
+    (cd "$ROOT" && nice -n 10 cargo run --quiet --release --bin lunar -- soak) || die "step 'native soak' failed"
+    say "wasm soak: 1M random steps (Node)"
+    (cd "$ROOT" && nice -n 10 wasm-pack test --node -- --test soak -- --include-ignored --nocapture) || die "step 'wasm soak' failed"
+}
+
 case "${1:-}" in
     setup) cmd_setup ;;
     setup-browser) setup_browser ;;
     setup-toolchain) setup_toolchain ;;
-    build) cmd_setup; cmd_build ;;
+    build) shift; cmd_setup; cmd_build "$@" ;;
     serve) shift; cmd_serve "$@" ;;
     test) cmd_test ;;
     bench) shift; cmd_bench "$@" ;;
     pretrain) shift; cmd_pretrain "$@" ;;
-    *) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
+    fuzz) shift; cmd_fuzz "$@" ;;
+    soak) cmd_soak ;;
+    *) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 2 ;;
 esac
