@@ -364,6 +364,13 @@ impl Agent {
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
         self.inner.load(bytes).map_err(err)
     }
+
+    /// `eval::evaluate_agent` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,
+    /// so the benchmark's wasm scores compare with the native ones.
+    pub fn evaluate(&mut self, first_seed: u32, episodes: u32, greedy: bool) -> Result<JsValue, JsError> {
+        let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
+        to_js(&crate::eval::evaluate_agent(self.inner.as_mut(), &seeds, greedy).map_err(err)?)
+    }
 }
 
 /// The throughput benchmark's loop (`env::random_run`), for `./build.sh bench` under Node: the

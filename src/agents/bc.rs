@@ -190,6 +190,11 @@ impl Bc {
         self.last_validation_loss
     }
 
+    /// The policy's weights (`policy.{i}.weight|bias`), e.g. to start another learner from them.
+    pub fn policy_params(&self) -> &crate::nn::ParamSet {
+        self.policy.params()
+    }
+
     fn loss(&self, obs: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
         let out = self.policy.forward(obs)?;
         match self.space {

@@ -3,12 +3,14 @@
 //!
 //! ```text
 //! expert pairs (s, a) from the demonstrations
+//! optionally (bc_init): pi <- Behavioural Cloning on the expert pairs            (agents::bc)
 //! repeat:
 //!     collect:        run pi in the envs for one PPO rollout               (Ppo::collect)
 //!     discriminator:  for disc_epochs, over minibatches of policy pairs and as many expert pairs:
 //!                         L_D = -mean log D(s_E, a_E) - mean log(1 - D(s_pi, a_pi))
 //!                     where D(s, a) = sigmoid(f(s, onehot(a))) = P(pair is the expert's)
-//!     reward:         r_t = -log(1 - D(s_t, a_t)) = softplus(f(s_t, a_t))
+//!     reward:         r_t = log D - log(1 - D) = f(s_t, a_t)          (default, `logit`)
+//!                  or r_t = -log(1 - D) = softplus(f(s_t, a_t))        (`survival_bonus`)
 //!     generator:      one PPO update on r_t                                (Ppo::update)
 //! ```
 //!
@@ -16,30 +18,38 @@
 //! rollout carries no rewards (see `agents::Rollout`); the env's rewards stay private inside
 //! `Ppo`, and the only rewards `Ppo::update` receives here are the discriminator's. So the
 //! environment's reward cannot reach GAIL's update; it reaches only the episode summaries
-//! (`EpisodeSummary::ret`) that are logged for the learning curve.
+//! (`EpisodeSummary::ret`) that are logged for the learning curve. The BC pre-training sees only
+//! the demonstrations' (s, a) pairs, never a reward either.
 //!
-//! # Which reward
-//! `-log(1 - D)` (positive, "survival bonus") rather than `log D` (negative). In LunarLander an
-//! episode can be ended early by crashing or flying off; with `log D` every step costs, so the
-//! quickest way to stop paying is to crash, which is the opposite of imitation. `-log(1 - D)`
-//! makes every step worth something, so ending early is never attractive; its known bias, towards
-//! long episodes, is bounded by the time limit (whose cut PPO bootstraps instead of treating as
-//! terminal), and an expert-like landing is the state the discriminator rewards most. It is also
-//! the non-saturating form: its gradient is large when D is small, which is exactly where a fresh
-//! policy starts.
+//! # Which reward, and why the BC start
+//! The reward is the discriminator's logit f = log D - log(1 - D) (as in AIRL): its sum over an
+//! episode estimates log(rho_expert / rho_pi), and it has no sign of its own. The two classic
+//! forms do: `-log(1 - D)` is always positive, so every step alive pays and hovering until the
+//! time limit beats the expert's landing (a landing at rest ends the episode, and with it the
+//! pay); `log D` is always negative, so ending the episode early, i.e. crashing, pays. In
+//! LunarLander, where the expert's own episodes end on a landing, both biases point away from
+//! imitation; the logit's does not.
 //!
-//! Measured on the faithful env (50 heuristic episodes, defaults, 1.5M env steps, 100 greedy
-//! evaluation episodes; expert 223.3): `-log(1 - D)` ends at mean 61.0 (29% >= 200, 40% landed,
-//! mean length 595; 52.3 / -21.6 / 7.1 / -28.9 at 1.5M / 1.2M / 0.9M / 0.6M), short of 200. The
-//! long episodes are the survival bias at work: a landing at rest ends the episode and with it
-//! the pay. `reward: "logit"` (log D - log(1 - D), no sign bias) shortens them (mean length 430)
-//! but ends lower, at 29.9 (14% >= 200, 19% landed). Neither reaches 200 within 1.5M steps.
+//! From a random policy neither reward reached 200 in 1.5M steps (see below): the policy has to
+//! stumble on landings before the discriminator can tell it what a good one looks like. So by
+//! default (`bc_init: true`) the generator's actor starts from BC on the same demonstrations
+//! (the critic starts fresh), a common way to cut GAIL's sample cost; GAIL's part is then to keep and refine a policy that already flies.
+//!
+//! Measured on the faithful env (50 heuristic episodes, mean 220.9; seed 0; 100 greedy evaluation
+//! episodes on seeds 1,000,000..; native release):
+//! - defaults (`bc_init`, `logit`): 189.9 / 198.4 / 243.6 / 239.1 / 208.9 / 191.7 at 0.25M /
+//!   0.49M / 0.74M / 0.98M / 1.23M / 1.47M env steps, 205.9 at 1.5M (83% >= 200, mean length
+//!   254). The figure swings by +-25 between checkpoints, so train with `--eval-every` and
+//!   `--stop-at 200` (or keep the best checkpoint).
+//! - from a random policy (`bc_init: false`): `-log(1 - D)` 61.0 at 1.5M (29% >= 200, mean
+//!   length 595: the survival bias at work), `logit` 29.9 (mean length 430).
 //!
 //! Tensor names: PPO's (`actor.*`, `critic.*`, `actor.log_std`) and `discriminator.{i}.weight|bias`.
 
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
 use super::{
     Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check, check_checkpoint_agent,
@@ -66,8 +76,11 @@ pub struct GailConfig {
     pub disc_batch_size: usize,
     /// Passes of the discriminator over each rollout.
     pub disc_epochs: usize,
-    /// Which function of D the generator is paid (see the module docs).
+    /// Which function of D the generator is paid (see the module docs). Default `logit`.
     pub reward: GailReward,
+    /// Start the generator's actor from Behavioural Cloning on the same demonstrations (BC's
+    /// defaults, with PPO's hidden sizes and activation) before the adversarial loop. Default on.
+    pub bc_init: bool,
 }
 
 /// The generator's reward as a function of the discriminator.
@@ -98,7 +111,8 @@ impl Default for GailConfig {
             disc_learning_rate: 3e-4,
             disc_batch_size: 512,
             disc_epochs: 1,
-            reward: GailReward::SurvivalBonus,
+            reward: GailReward::Logit,
+            bc_init: true,
         }
     }
 }
@@ -203,7 +217,13 @@ pub struct Gail {
     expert_obs: Vec<Obs>,
     expert_actions: Vec<Action>,
     rng: Rng,
+    /// The BC clone being trained while `bc_init` is on and it has not finished.
+    pretrain: Option<Bc>,
 }
+
+/// BC updates per `train_for` call while the generator is being pre-trained: about half a second
+/// of work natively, so a browser worker keeps answering between chunks.
+const PRETRAIN_UPDATES_PER_CALL: u64 = 400;
 
 impl Gail {
     pub fn new(config: GailConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
@@ -219,14 +239,50 @@ impl Gail {
             return Err(AgentError::Unsupported("GAIL needs demonstrations with at least one step".into()));
         }
         let mut rng = Rng::new(seed);
-        let generator = Ppo::new(config.ppo.clone(), env_config, rng.next_u64())?;
+        let generator = Ppo::new(config.ppo.clone(), env_config.clone(), rng.next_u64())?;
         let mut init_rng = rng.split();
         let discriminator =
             Discriminator::new(demos.action_space(), &config.disc_hidden, config.disc_learning_rate, &mut init_rng)?;
         let mut params = generator.params().clone();
         params.extend(discriminator.params());
         let (expert_obs, expert_actions) = demos.pairs().map(|(o, a)| (*o, *a)).unzip();
-        Ok(Self { config, generator, discriminator, params, expert_obs, expert_actions, rng })
+        let pretrain = if config.bc_init {
+            let bc_config = BcConfig { hidden: config.ppo.hidden.clone(), activation: config.ppo.activation, ..BcConfig::default() };
+            Some(Bc::new(bc_config, env_config, demos, rng.next_u64())?)
+        } else {
+            None
+        };
+        Ok(Self { config, generator, discriminator, params, expert_obs, expert_actions, rng, pretrain })
+    }
+
+    /// Copies the BC clone's policy into the generator's actor: both are the same MLP (PPO's
+    /// sizes), so `policy.{i}` maps onto `actor.{i}`. For the discrete lander the logits mean the
+    /// same in both; for the continuous one BC's pre-tanh output becomes the Gaussian mean, which
+    /// the env clips to [-1, 1]: close to BC's tanh inside the range, equal at its ends.
+    fn start_generator_from(&self, bc: &Bc) -> Result<(), AgentError> {
+        for source in bc.policy_params().iter() {
+            let name = source.name.replacen("policy.", "actor.", 1);
+            let target = self
+                .generator
+                .params()
+                .iter()
+                .find(|p| p.name == name)
+                .ok_or_else(|| AgentError::Unsupported(format!("the generator has no `{name}` for BC's weights")))?;
+            target.var.set(source.var.as_tensor())?;
+        }
+        Ok(())
+    }
+
+    /// One chunk of the BC pre-training; hands the clone to the generator once it has finished.
+    fn pretrain_chunk(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        let Some(bc) = self.pretrain.as_mut() else { return Ok(self.progress()) };
+        let bc_progress = bc.train_for(budget.clamp(1, PRETRAIN_UPDATES_PER_CALL))?;
+        if bc_progress.finished {
+            let bc = self.pretrain.take().expect("checked above");
+            self.start_generator_from(&bc)?;
+        }
+        let metrics = bc_progress.metrics.into_iter().map(|(k, v)| (format!("bc_{k}"), v)).collect();
+        Ok(Progress { metrics, ..self.progress() })
     }
 
     pub fn discriminator(&self) -> &Discriminator {
@@ -281,8 +337,13 @@ impl Agent for Gail {
         self.generator.env_config()
     }
 
-    /// `budget` counts env steps; a rollout that fills up is followed by its whole update.
+    /// `budget` counts env steps; a rollout that fills up is followed by its whole update. While
+    /// the BC pre-training runs (`bc_init`), a call does at most `PRETRAIN_UPDATES_PER_CALL` BC
+    /// updates instead and takes no env step.
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        if self.pretrain.is_some() {
+            return self.pretrain_chunk(budget);
+        }
         let mut episodes = Vec::new();
         let mut metrics = Metrics::default();
         let start = self.generator.env_steps();
@@ -316,6 +377,8 @@ impl Agent for Gail {
     fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
         check_checkpoint_agent(self, bytes)?;
         load_params(&self.params, bytes)?;
+        // The loaded actor already holds whatever pre-training its run did.
+        self.pretrain = None;
         Ok(())
     }
 }

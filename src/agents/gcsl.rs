@@ -113,6 +113,18 @@ pub fn sample_relabelled(episode: &Episode, goals: GoalSpace, rng: &mut Rng) -> 
     relabel(episode, t1, t2, goals)
 }
 
+/// Like [`sample_relabelled`], but with probability `final_share` the goal is the episode's final
+/// state (t2 = len). The landing goal is always a final state (touching down ends the episode one
+/// way or another), so these examples are the ones that teach where an episode *ends*.
+pub fn sample_relabelled_mixed(episode: &Episode, goals: GoalSpace, final_share: f64, rng: &mut Rng) -> Relabelled {
+    if final_share > 0.0 && rng.unit_f64() < final_share {
+        let t1 = rng.below(episode.len() as u64) as usize;
+        relabel(episode, t1, episode.len(), goals)
+    } else {
+        sample_relabelled(episode, goals, rng)
+    }
+}
+
 /// The landing-goal success test (see the module docs). The outcome is reported separately
 /// (`Stats::landed_share`), so a touchdown on the pad that ends in a hull contact still counts.
 pub fn landed_on_pad(final_obs: &Obs, success_x: f32) -> bool {
@@ -134,6 +146,9 @@ pub struct GcslConfig {
     pub random_episodes: usize,
     /// The most recent episodes kept for relabelling.
     pub buffer_episodes: usize,
+    /// Share of relabelled examples whose goal is the episode's final state instead of a uniform
+    /// later state (0 = the paper's uniform t2).
+    pub final_goal_share: f64,
     pub goal_space: GoalSpace,
     /// Feed the time left to reach the goal to the policy.
     pub horizon_conditioning: bool,
@@ -154,6 +169,7 @@ impl Default for GcslConfig {
             updates_per_step: 0.1,
             random_episodes: 100,
             buffer_episodes: 2000,
+            final_goal_share: 0.0,
             goal_space: GoalSpace::PositionAngleLegs,
             horizon_conditioning: true,
             command_horizon: 250,
@@ -170,6 +186,7 @@ impl GcslConfig {
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         check::non_negative(AGENT, "updates_per_step", self.updates_per_step)?;
         check::non_zero(AGENT, "buffer_episodes", self.buffer_episodes as u64)?;
+        check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
         check::non_zero(AGENT, "command_horizon", self.command_horizon as u64)?;
         check::in_range(AGENT, "success_x", self.success_x, 0.0, 1.0)?;
         Ok(())
@@ -283,7 +300,8 @@ impl Gcsl {
         let mut actions = Vec::with_capacity(self.config.batch_size);
         for _ in 0..self.config.batch_size {
             let e = self.rng.below(self.buffer.len() as u64) as usize;
-            let example = sample_relabelled(&self.buffer[e], self.config.goal_space, &mut self.rng);
+            let example =
+                sample_relabelled_mixed(&self.buffer[e], self.config.goal_space, self.config.final_goal_share, &mut self.rng);
             self.input(&example.state, &example.goal, example.horizon, &mut rows);
             actions.push(match example.action {
                 Action::Discrete(a) => a as u32,

@@ -204,7 +204,13 @@ fn train(mut args: Args) -> Result<(), String> {
     };
     if let Some(n) = steps {
         let object = config.as_object_mut().ok_or("the config file must hold a JSON object")?;
-        object.insert("total_steps".into(), n.into());
+        if name == "gail" {
+            // GAIL's env steps are its generator's: they sit in the nested PPO config.
+            let ppo = object.entry("ppo").or_insert_with(|| serde_json::json!({}));
+            ppo.as_object_mut().ok_or("gail's `ppo` config must be a JSON object")?.insert("total_steps".into(), n.into());
+        } else {
+            object.insert("total_steps".into(), n.into());
+        }
     }
     let env_config = env::Config { continuous, ..env::Config::default() };
     let demos = demos_path.as_deref().map(read_bytes).transpose()?;

@@ -26,6 +26,11 @@ echo "==> wasm env throughput (Node, release build)"
 wasm-pack --quiet build "$ROOT" --target nodejs --release --out-dir target/bench-pkg --no-typescript >/dev/null
 node "$ROOT/tests/bench/wasm_env.mjs" "$ROOT/target/bench-pkg" | tee -a "$results"
 
+# --- imitation: BC training time in wasm (issue bar: >= 90% of the expert in <= 10 s) ---
+echo "==> BC in wasm (Node): train on 50 heuristic episodes, 100 greedy evaluation episodes"
+node "$ROOT/tests/bench/bc_wasm.mjs" "$ROOT/target/bench-pkg" 50 100 | tee -a "$results"
+# --- end of the BC block ---
+
 if [ "$peers" = 1 ]; then
     echo "==> Gymnasium env throughput (venv in $TOOLS/venv)"
     if [ ! -x "$TOOLS/venv/bin/python" ] || ! "$TOOLS/venv/bin/python" -c 'import gymnasium, Box2D' 2>/dev/null; then
