@@ -97,6 +97,39 @@ fn discriminator_separates_expert_from_random_pairs() {
     assert!(re > rr && rr >= 0.0, "expert reward {re}, random reward {rr}");
 }
 
+#[wasm_bindgen_test(unsupported = test)]
+fn gail_generator_starts_from_the_bc_clone_before_any_env_step() {
+    use lunar_lab::agents::Agent;
+    use lunar_lab::agents::gail::{Gail, GailConfig};
+    use lunar_lab::demos::Demonstrations;
+
+    let expert = Demonstrations::from_safetensors(EXPERT_FIXTURE).unwrap();
+    let agreement = |gail: &mut Gail| {
+        let pairs: Vec<_> = expert.pairs().map(|(o, a)| (*o, *a)).collect();
+        let same = pairs.iter().filter(|(o, a)| gail.act(o, true).unwrap() == *a).count();
+        same as f32 / pairs.len() as f32
+    };
+    let mut gail = Gail::new(GailConfig::default(), Config::default(), &expert, 0).unwrap();
+    let before = agreement(&mut gail);
+    let mut calls = 0;
+    // Budget 1: one BC chunk per call while cloning, then a single vector step of the envs.
+    while gail.train_for(1).unwrap().env_steps == 0 {
+        calls += 1;
+        assert!(calls < 1000, "the BC pre-training never finished");
+    }
+    let after = agreement(&mut gail);
+    eprintln!("GAIL actor agreement with the expert: {before:.3} untrained, {after:.3} after the BC start");
+    // Measured: 0.267 untrained (a near-uniform policy's argmax), 0.880 after the clone.
+    assert!(after >= 0.8 && after > before + 0.3, "agreement with the expert {before:.2} -> {after:.2}");
+
+    // Without bc_init the first call already steps the envs and the actor stays untrained.
+    let mut plain = Gail::new(GailConfig { bc_init: false, ..GailConfig::default() }, Config::default(), &expert, 0).unwrap();
+    assert!(plain.train_for(1).unwrap().env_steps > 0);
+    let plain_agreement = agreement(&mut plain);
+    eprintln!("without bc_init: {plain_agreement:.3}");
+    assert!(plain_agreement < 0.6);
+}
+
 // ---------------------------------------------------------------------------------------------
 // GCSL
 
@@ -141,6 +174,17 @@ fn relabelling_uses_the_later_state_as_goal_and_the_gap_as_horizon() {
         seen_final |= t2 == 5;
     }
     assert!(seen_final);
+
+    // final_goal_share 1: every goal is the final state, reached len - t1 steps later.
+    use lunar_lab::agents::gcsl::sample_relabelled_mixed;
+    let mut uniform_seen_inner = false;
+    for _ in 0..200 {
+        let r = sample_relabelled_mixed(&episode, GoalSpace::Position, 1.0, &mut rng);
+        let t1 = r.state[0] as usize;
+        assert_eq!((r.goal[0], r.horizon), (5.0, 5 - t1));
+        uniform_seen_inner |= sample_relabelled_mixed(&episode, GoalSpace::Position, 0.0, &mut rng).goal[0] < 5.0;
+    }
+    assert!(uniform_seen_inner, "share 0 keeps the paper's uniform t2");
 }
 
 #[wasm_bindgen_test(unsupported = test)]
