@@ -193,9 +193,18 @@ fn gcsl_landing_success_rises_over_a_short_run() {
     use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
 
     // A smaller net and a shorter uniform-random phase (50 episodes, about 5k steps) than the
-    // defaults, so the policy-driven GCSL iterations happen inside the short run.
-    let config =
-        GcslConfig { total_steps: GCSL_TEST_STEPS, hidden: vec![64, 64], random_episodes: 50, ..GcslConfig::default() };
+    // defaults, so the policy-driven GCSL iterations happen inside the short run. The paper's
+    // variant (horizon input, uniform t2): over 20k steps it rises on every seed measured, while
+    // the defaults (no horizon, half the goals final) start slower, 0.03 -> 0.43, 0.40 -> 0.47,
+    // 0.00 -> 0.43, 0.00 -> 0.20 on agent seeds 0-3, and overtake it only later in the run.
+    let config = GcslConfig {
+        total_steps: GCSL_TEST_STEPS,
+        hidden: vec![64, 64],
+        random_episodes: 50,
+        horizon_conditioning: true,
+        final_goal_share: 0.0,
+        ..GcslConfig::default()
+    };
     let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
     let seeds = eval::seeds(20_000, 30);
     let before = gcsl.evaluate_landing(&seeds).unwrap();

@@ -28,6 +28,13 @@ const AGENT: &str = "bc";
 /// training; with `patience: 10` training stops at 7.4 s but at 194.3 (87%), the validation loss
 /// still being noisy when it stops.
 ///
+/// In wasm (`tests/bench/bc_wasm.mjs`, Node, release build, the page's chunks of 200 updates, the
+/// 50 demonstration episodes' mean 220.9): 8100 updates (the 100-epoch cap; early stopping did
+/// not trigger), 8.8 s of CPU time, 218.4 (99%). Its wall time was 32.6 s, on a 2-core machine
+/// running about 14 busy processes; on an idle core wall time is about CPU time. Cheaper, with less
+/// margin: `learning_rate: 0.002, max_epochs: 60` (60% of the updates) reached 209.0 (95%)
+/// natively; `batch_size: 512, learning_rate: 0.003` 197.7 (89%), below the 90% bar.
+///
 /// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -41,6 +41,9 @@
 //!   0.49M / 0.74M / 0.98M / 1.23M / 1.47M env steps, 205.9 at 1.5M (83% >= 200, mean length
 //!   254). The figure swings by +-25 between checkpoints, so train with `--eval-every` and
 //!   `--stop-at 200` (or keep the best checkpoint).
+//! - BC start, reward compared over 0.41M steps: `logit` 187.2 / 213.4 / 185.9 / 206.1 / 230.3,
+//!   `-log(1 - D)` 195.7 / 205.8 / 219.5 / 220.6 / 227.8 at 0.1M / 0.2M / 0.29M / 0.39M / 0.41M:
+//!   from the BC start the reward's form matters little over this span; the start is the lever.
 //! - from a random policy (`bc_init: false`): `-log(1 - D)` 61.0 at 1.5M (29% >= 200, mean
 //!   length 595: the survival bias at work), `logit` 29.9 (mean length 430).
 //!

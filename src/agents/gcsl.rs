@@ -23,13 +23,29 @@
 //! Success on the landing goal (the definition): at the end of the episode |x| <
 //! `success_x` and both legs touch the ground.
 //!
-//! Measured on the faithful env (defaults, 300k env steps, native release, 50 evaluation
-//! episodes): landing-goal success 54% at the end (between 18% and 70% at the 25k-step
-//! checkpoints), env return -177.9, `Landed` outcome 0-8%; without horizon conditioning 74% at
-//! the end (22-74% over the run), env return -145.4, `Landed` 0%. So the 80% bar is not met, the
-//! env return stays low with or without horizon conditioning, and the successes are mostly
-//! touchdowns on the pad that end in a hull contact rather than rest: hindsight goals of (x, y,
-//! angle, legs) carry no velocity, so reaching the landing state fast is as good as gently.
+//! Two choices differ from the paper's defaults, both measured (faithful env, seed 0, native
+//! release, 100 greedy evaluation episodes on seeds 1,000,000..; "success" as above):
+//! - Relabelling: half the goals are the episode's *final* state (`final_goal_share: 0.5`)
+//!   rather than all uniform in (t1, len]. The landing goal is always a final state, and uniform
+//!   t2 spends most examples on mid-air goals.
+//! - No horizon input (`horizon_conditioning: false`): the evaluation commands one goal with no
+//!   natural deadline, and `Agent::act` (the page's pilot) is not told where episodes start.
+//!
+//! | config (env steps)                           | success | env return | mean length |
+//! |----------------------------------------------|---------|------------|-------------|
+//! | paper-like: horizon, uniform t2 (300k)       | 54%     | -177.9     |             |
+//! | no horizon, uniform t2 (300k)                | 74%     | -145.4     |             |
+//! | no horizon, final share 0.5 (300k)           | 70%     | -81.0      | 90          |
+//! | same, `goal_space: full` (300k)              | 63%     | -112.1     |             |
+//! | defaults: no horizon, final share 0.5 (600k) | 86%     | -74.3      | 95          |
+//! | horizon, final share 0.5 (600k)              | HZ_S    | HZ_R       |             |
+//!
+//! The defaults (600k env steps, about 4 min natively) pass the 80% bar, but the env return stays
+//! low and no episode ends at rest (`Landed` 0%): the successes are fast touchdowns on the pad
+//! that end in a hull contact. Hindsight goals of (x, y, angle, legs) carry no velocity, so
+//! arriving fast is as good as arriving gently, and the random and early policy episodes hold
+//! almost no gentle arrivals to relabel; adding the velocities to the goal (`full`) did not help
+//! within 300k steps. HZ_NOTE
 //!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
@@ -150,7 +166,7 @@ pub struct GcslConfig {
     /// later state (0 = the paper's uniform t2).
     pub final_goal_share: f64,
     pub goal_space: GoalSpace,
-    /// Feed the time left to reach the goal to the policy.
+    /// Feed the time left to reach the goal to the policy. Default off (see the module docs).
     pub horizon_conditioning: bool,
     /// Time allowed for the landing goal when commanding it; the policy sees max(this - t, 1).
     pub command_horizon: usize,
@@ -161,7 +177,7 @@ pub struct GcslConfig {
 impl Default for GcslConfig {
     fn default() -> Self {
         Self {
-            total_steps: 300_000,
+            total_steps: 600_000,
             hidden: vec![128, 128],
             activation: Activation::Relu,
             learning_rate: 5e-4,
@@ -169,9 +185,9 @@ impl Default for GcslConfig {
             updates_per_step: 0.1,
             random_episodes: 100,
             buffer_episodes: 2000,
-            final_goal_share: 0.0,
+            final_goal_share: 0.5,
             goal_space: GoalSpace::PositionAngleLegs,
-            horizon_conditioning: true,
+            horizon_conditioning: false,
             command_horizon: 250,
             success_x: 0.2,
         }
@@ -408,9 +424,10 @@ impl Agent for Gcsl {
         }
     }
 
-    /// Commands the landing goal. `act` is not told where episodes start, so with horizon
-    /// conditioning the time left comes from a clock advanced by every call and wrapped at
-    /// `command_horizon`; [`Gcsl::evaluate_landing`] uses the exact episode time instead.
+    /// Commands the landing goal. Without horizon conditioning (the default) the input has no
+    /// clock, so this is exactly [`Gcsl::evaluate_landing`]'s policy. With it, `act` is not told
+    /// where episodes start, so the time left comes from a clock advanced by every call and
+    /// wrapped at `command_horizon`; `evaluate_landing` uses the exact episode time instead.
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
         let goal = self.config.goal_space.landing_goal();
         let logits = self.logits(obs, &goal, self.command_horizon_at(self.act_clock))?;
