@@ -33,19 +33,24 @@
 //!
 //! | config (env steps)                           | success | env return | mean length |
 //! |----------------------------------------------|---------|------------|-------------|
-//! | paper-like: horizon, uniform t2 (300k)       | 54%     | -177.9     |             |
-//! | no horizon, uniform t2 (300k)                | 74%     | -145.4     |             |
+//! | paper-like: horizon, uniform t2 (300k) *     | 54%     | -177.9     |             |
+//! | no horizon, uniform t2 (300k) *              | 74%     | -145.4     |             |
 //! | no horizon, final share 0.5 (300k)           | 70%     | -81.0      | 90          |
 //! | same, `goal_space: full` (300k)              | 63%     | -112.1     |             |
 //! | defaults: no horizon, final share 0.5 (600k) | 86%     | -74.3      | 95          |
-//! | horizon, final share 0.5 (600k)              | HZ_S    | HZ_R       |             |
+//! | horizon, final share 0.5 (600k)              | 46%     | -83.0      |             |
+//!
+//! (* an earlier measurement, over 50 evaluation episodes.)
 //!
 //! The defaults (600k env steps, about 4 min natively) pass the 80% bar, but the env return stays
 //! low and no episode ends at rest (`Landed` 0%): the successes are fast touchdowns on the pad
 //! that end in a hull contact. Hindsight goals of (x, y, angle, legs) carry no velocity, so
 //! arriving fast is as good as arriving gently, and the random and early policy episodes hold
 //! almost no gentle arrivals to relabel; adding the velocities to the goal (`full`) did not help
-//! within 300k steps. HZ_NOTE
+//! within 300k steps. Horizon conditioning is unstable rather than better: with it the run
+//! went 83% / 72% / 53% / 46% at 150k / 300k / 450k / 600k, env return +43.1 / -67.6 / -95.4 /
+//! -83.0 (without it: 23% / 70% / 74% / 86%, -166.5 / -81.0 / -58.4 / -74.3). Its 150k
+//! checkpoint is the only one with a positive env return, but it does not last.
 //!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
