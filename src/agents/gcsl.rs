@@ -23,13 +23,34 @@
 //! Success on the landing goal (the definition): at the end of the episode |x| <
 //! `success_x` and both legs touch the ground.
 //!
-//! Measured on the faithful env (defaults, 300k env steps, native release, 50 evaluation
-//! episodes): landing-goal success 54% at the end (between 18% and 70% at the 25k-step
-//! checkpoints), env return -177.9, `Landed` outcome 0-8%; without horizon conditioning 74% at
-//! the end (22-74% over the run), env return -145.4, `Landed` 0%. So the 80% bar is not met, the
-//! env return stays low with or without horizon conditioning, and the successes are mostly
-//! touchdowns on the pad that end in a hull contact rather than rest: hindsight goals of (x, y,
-//! angle, legs) carry no velocity, so reaching the landing state fast is as good as gently.
+//! Two choices differ from the paper's defaults, both measured (faithful env, seed 0, native
+//! release, 100 greedy evaluation episodes on seeds 1,000,000..; "success" as above):
+//! - Relabelling: half the goals are the episode's *final* state (`final_goal_share: 0.5`)
+//!   rather than all uniform in (t1, len]. The landing goal is always a final state, and uniform
+//!   t2 spends most examples on mid-air goals.
+//! - No horizon input (`horizon_conditioning: false`): the evaluation commands one goal with no
+//!   natural deadline, and `Agent::act` (the page's pilot) is not told where episodes start.
+//!
+//! | config (env steps)                           | success | env return | mean length |
+//! |----------------------------------------------|---------|------------|-------------|
+//! | paper-like: horizon, uniform t2 (300k) *     | 54%     | -177.9     |             |
+//! | no horizon, uniform t2 (300k) *              | 74%     | -145.4     |             |
+//! | no horizon, final share 0.5 (300k)           | 70%     | -81.0      | 90          |
+//! | same, `goal_space: full` (300k)              | 63%     | -112.1     |             |
+//! | defaults: no horizon, final share 0.5 (600k) | 86%     | -74.3      | 95          |
+//! | horizon, final share 0.5 (600k)              | 46%     | -83.0      |             |
+//!
+//! (* an earlier measurement, over 50 evaluation episodes.)
+//!
+//! The defaults (600k env steps, about 4 min natively) pass the 80% bar, but the env return stays
+//! low and no episode ends at rest (`Landed` 0%): the successes are fast touchdowns on the pad
+//! that end in a hull contact. Hindsight goals of (x, y, angle, legs) carry no velocity, so
+//! arriving fast is as good as arriving gently, and the random and early policy episodes hold
+//! almost no gentle arrivals to relabel; adding the velocities to the goal (`full`) did not help
+//! within 300k steps. Horizon conditioning is unstable rather than better: with it the run
+//! went 83% / 72% / 53% / 46% at 150k / 300k / 450k / 600k, env return +43.1 / -67.6 / -95.4 /
+//! -83.0 (without it: 23% / 70% / 74% / 86%, -166.5 / -81.0 / -58.4 / -74.3). Its 150k
+//! checkpoint is the only one with a positive env return, but it does not last.
 //!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
@@ -113,6 +134,18 @@ pub fn sample_relabelled(episode: &Episode, goals: GoalSpace, rng: &mut Rng) -> 
     relabel(episode, t1, t2, goals)
 }
 
+/// Like [`sample_relabelled`], but with probability `final_share` the goal is the episode's final
+/// state (t2 = len). The landing goal is always a final state (touching down ends the episode one
+/// way or another), so these examples are the ones that teach where an episode *ends*.
+pub fn sample_relabelled_mixed(episode: &Episode, goals: GoalSpace, final_share: f64, rng: &mut Rng) -> Relabelled {
+    if final_share > 0.0 && rng.unit_f64() < final_share {
+        let t1 = rng.below(episode.len() as u64) as usize;
+        relabel(episode, t1, episode.len(), goals)
+    } else {
+        sample_relabelled(episode, goals, rng)
+    }
+}
+
 /// The landing-goal success test (see the module docs). The outcome is reported separately
 /// (`Stats::landed_share`), so a touchdown on the pad that ends in a hull contact still counts.
 pub fn landed_on_pad(final_obs: &Obs, success_x: f32) -> bool {
@@ -134,8 +167,11 @@ pub struct GcslConfig {
     pub random_episodes: usize,
     /// The most recent episodes kept for relabelling.
     pub buffer_episodes: usize,
+    /// Share of relabelled examples whose goal is the episode's final state instead of a uniform
+    /// later state (0 = the paper's uniform t2).
+    pub final_goal_share: f64,
     pub goal_space: GoalSpace,
-    /// Feed the time left to reach the goal to the policy.
+    /// Feed the time left to reach the goal to the policy. Default off (see the module docs).
     pub horizon_conditioning: bool,
     /// Time allowed for the landing goal when commanding it; the policy sees max(this - t, 1).
     pub command_horizon: usize,
@@ -146,7 +182,7 @@ pub struct GcslConfig {
 impl Default for GcslConfig {
     fn default() -> Self {
         Self {
-            total_steps: 300_000,
+            total_steps: 600_000,
             hidden: vec![128, 128],
             activation: Activation::Relu,
             learning_rate: 5e-4,
@@ -154,8 +190,9 @@ impl Default for GcslConfig {
             updates_per_step: 0.1,
             random_episodes: 100,
             buffer_episodes: 2000,
+            final_goal_share: 0.5,
             goal_space: GoalSpace::PositionAngleLegs,
-            horizon_conditioning: true,
+            horizon_conditioning: false,
             command_horizon: 250,
             success_x: 0.2,
         }
@@ -170,6 +207,7 @@ impl GcslConfig {
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         check::non_negative(AGENT, "updates_per_step", self.updates_per_step)?;
         check::non_zero(AGENT, "buffer_episodes", self.buffer_episodes as u64)?;
+        check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
         check::non_zero(AGENT, "command_horizon", self.command_horizon as u64)?;
         check::in_range(AGENT, "success_x", self.success_x, 0.0, 1.0)?;
         Ok(())
@@ -283,7 +321,8 @@ impl Gcsl {
         let mut actions = Vec::with_capacity(self.config.batch_size);
         for _ in 0..self.config.batch_size {
             let e = self.rng.below(self.buffer.len() as u64) as usize;
-            let example = sample_relabelled(&self.buffer[e], self.config.goal_space, &mut self.rng);
+            let example =
+                sample_relabelled_mixed(&self.buffer[e], self.config.goal_space, self.config.final_goal_share, &mut self.rng);
             self.input(&example.state, &example.goal, example.horizon, &mut rows);
             actions.push(match example.action {
                 Action::Discrete(a) => a as u32,
@@ -390,9 +429,10 @@ impl Agent for Gcsl {
         }
     }
 
-    /// Commands the landing goal. `act` is not told where episodes start, so with horizon
-    /// conditioning the time left comes from a clock advanced by every call and wrapped at
-    /// `command_horizon`; [`Gcsl::evaluate_landing`] uses the exact episode time instead.
+    /// Commands the landing goal. Without horizon conditioning (the default) the input has no
+    /// clock, so this is exactly [`Gcsl::evaluate_landing`]'s policy. With it, `act` is not told
+    /// where episodes start, so the time left comes from a clock advanced by every call and
+    /// wrapped at `command_horizon`; `evaluate_landing` uses the exact episode time instead.
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
         let goal = self.config.goal_space.landing_goal();
         let logits = self.logits(obs, &goal, self.command_horizon_at(self.act_clock))?;
