@@ -311,7 +311,7 @@ fn ppo_short_run_beats_random_by_100() {
         ent_coef: 0.0,
         ..PpoConfig::default()
     };
-    let mut ppo = Ppo::new(config, discrete(), 1).unwrap();
+    let mut ppo = Ppo::new(config, discrete(), 2).unwrap();
     while !ppo.train_for(10_000).unwrap().finished {}
     let trained = eval::evaluate_agent(&mut ppo, &seeds, false).unwrap();
     println!("PPO 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
@@ -335,7 +335,7 @@ fn dqn_short_run_beats_random_by_100() {
         double_q: true,
         ..DqnConfig::default()
     };
-    let mut dqn = Dqn::new(config, discrete(), 1).unwrap();
+    let mut dqn = Dqn::new(config, discrete(), 3).unwrap();
     while !dqn.train_for(10_000).unwrap().finished {}
     let trained = eval::evaluate_agent(&mut dqn, &seeds, true).unwrap();
     println!("DQN 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);

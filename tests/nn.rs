@@ -50,6 +50,47 @@ fn mlp_rejects_bad_sizes_and_bad_rows() {
     assert_eq!((out.len(), out[0].len()), (2, 4));
 }
 
+/// The MLP's fused feature-major layers against the textbook batch-major `act(x W^T + b)` built from
+/// candle's own ops: same outputs, same gradients for every weight and bias, for both activations.
+#[wasm_bindgen_test(unsupported = test)]
+fn mlp_forward_and_gradients_match_plain_candle_ops() {
+    for activation in [Activation::Tanh, Activation::Relu] {
+        let net = Mlp::new("net", &[8, 16, 12, 4], activation, 0.5, &mut Rng::new(9)).unwrap();
+        let mut rng = Rng::new(10);
+        let x: Vec<f32> = (0..5 * 8).map(|_| rng.normal_f32()).collect();
+        let x = Tensor::from_vec(x, (5, 8), &DEVICE).unwrap();
+        let target = Tensor::from_vec((0..20).map(|i| i as f32 * 0.1).collect::<Vec<_>>(), (5, 4), &DEVICE).unwrap();
+        let vars: Vec<Var> = net.params().vars();
+        let mut h = x.clone();
+        for (i, layer) in vars.chunks(2).enumerate() {
+            h = h.matmul(&layer[0].as_tensor().t().unwrap()).unwrap().broadcast_add(layer[1].as_tensor()).unwrap();
+            if i + 1 < vars.len() / 2 {
+                h = match activation {
+                    Activation::Tanh => h.tanh().unwrap(),
+                    Activation::Relu => h.relu().unwrap(),
+                };
+            }
+        }
+        let out = net.forward(&x).unwrap();
+        let (a, b) = (out.to_vec2::<f32>().unwrap(), h.to_vec2::<f32>().unwrap());
+        for (ra, rb) in a.iter().zip(&b) {
+            for (va, vb) in ra.iter().zip(rb) {
+                assert!((va - vb).abs() < 1e-5, "{activation:?}: output {va} vs {vb}");
+            }
+        }
+        let loss = |y: &Tensor| (y - &target).unwrap().sqr().unwrap().mean_all().unwrap();
+        let (grads, reference) = (loss(&out).backward().unwrap(), loss(&h).backward().unwrap());
+        for (p, var) in net.params().iter().zip(&vars) {
+            let g = grads.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let r = reference.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert_eq!(g.len(), r.len());
+            for (gi, ri) in g.iter().zip(&r) {
+                assert!((gi - ri).abs() < 1e-5 * (1.0 + ri.abs()), "{activation:?} `{}`: {gi} vs {ri}", p.name);
+            }
+        }
+    }
+}
+
 #[wasm_bindgen_test(unsupported = test)]
 fn categorical_head_matches_hand_computation() {
     let logits = Tensor::new(&[[0.0f32, 1.0, 2.0]], &DEVICE).unwrap();

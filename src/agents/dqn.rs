@@ -338,8 +338,13 @@ impl Dqn {
         Ok(self.q.forward_rows(obs)?.remove(0))
     }
 
-    /// One gradient step on a sampled batch; returns (loss, mean Q(s, a), grad norm).
-    fn train_step(&mut self) -> Result<(f32, f32, f32), AgentError> {
+    /// One gradient step on a batch sampled from the replay buffer (which must hold at least one
+    /// transition); returns (loss, mean Q(s, a), grad norm). `train_for` calls it on its schedule;
+    /// it is public for the update-time benchmark.
+    pub fn gradient_step(&mut self) -> Result<(f32, f32, f32), AgentError> {
+        if self.buffer.is_empty() {
+            return Err(AgentError::Unsupported("a DQN gradient step needs a non-empty replay buffer".into()));
+        }
         let b = self.config.batch_size;
         let batch = self.buffer.sample(b, &mut self.rng);
         let obs = Tensor::from_vec(batch.obs, (b, OBS_DIM), &DEVICE)?;
@@ -413,7 +418,7 @@ impl Agent for Dqn {
 
             if self.env_steps % self.config.train_freq == 0 && self.env_steps > self.config.learning_starts {
                 for _ in 0..self.config.gradient_steps_per_phase() {
-                    let (loss, q_mean, grad_norm) = self.train_step()?;
+                    let (loss, q_mean, grad_norm) = self.gradient_step()?;
                     metrics.add("loss", loss);
                     metrics.add("q_mean", q_mean);
                     metrics.add("grad_norm", grad_norm);

@@ -39,7 +39,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
-    ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
+    ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
 ];
 
 /// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
@@ -153,6 +153,37 @@ impl Args {
             Some(name) => Err(format!("unknown option --{name}")),
             None => Ok(()),
         }
+    }
+}
+
+/// CPU time of the calling thread in seconds, where the OS tells it (Linux's schedstat, in ns).
+/// The benchmarks report it beside the wall time: on a shared machine the wall clock also counts
+/// the time other processes held the core.
+fn thread_cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let nanos: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(nanos * 1e-9)
+}
+
+/// Wall and CPU seconds since a start point.
+#[derive(Clone, Copy)]
+struct Clock {
+    wall: Instant,
+    cpu: Option<f64>,
+}
+
+impl Clock {
+    fn start() -> Self {
+        Self { wall: Instant::now(), cpu: thread_cpu_seconds() }
+    }
+
+    /// (wall, cpu) seconds elapsed; cpu is NaN where the OS does not tell it.
+    fn elapsed(&self) -> (f64, f64) {
+        let cpu = match (self.cpu, thread_cpu_seconds()) {
+            (Some(a), Some(b)) => b - a,
+            _ => f64::NAN,
+        };
+        (self.wall.elapsed().as_secs_f64(), cpu)
     }
 }
 
@@ -429,33 +460,76 @@ fn bench_env(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
-/// Times PPO's update on full zoo-sized rollouts (16 envs x 1024 steps, 4 epochs of batch-64
-/// minibatches of a 64x64 actor and critic) and reports the time per minibatch step.
+/// Times one update of each learner, on one thread: PPO's minibatch step at the zoo sizes (full
+/// rollouts of 16 envs x 1024 steps, 4 epochs of batch-64 minibatches, 64x64 actor and critic) and
+/// DQN's gradient step at batch 64 with a 64x64 net and at the zoo's batch 128 with 256x256.
+/// Medians over repeats, as text or as JSON lines for `./build.sh bench`.
 fn update_time(mut args: Args) -> Result<(), String> {
     let rollouts: u32 = args.parsed("rollouts")?.unwrap_or(3);
+    let dqn_steps: u32 = args.parsed("dqn-steps")?.unwrap_or(300);
+    let json = args.switch("json")?;
     args.finish()?;
+    let median = |mut xs: Vec<f64>| {
+        xs.sort_by(f64::total_cmp);
+        xs[xs.len() / 2]
+    };
+    // runs: (wall, cpu) microseconds per update of each repeat.
+    let report = |name: &str, what: &str, runs: &[(f64, f64)]| {
+        let wall = median(runs.iter().map(|r| r.0).collect());
+        let cpu = median(runs.iter().map(|r| r.1).collect());
+        if json {
+            println!("{}", serde_json::json!({"update": name, "engine": "native", "median_us": wall, "median_cpu_us": cpu, "runs_us": runs}));
+        } else {
+            println!("{name:<24} {wall:>8.0} us wall {cpu:>8.0} us cpu  ({what}; median of {})", runs.len());
+        }
+    };
+
     let mut ppo = agents::Ppo::new(agents::PpoConfig::default(), env::Config::default(), 0).map_err(|e| e.to_string())?;
-    let (mut update_secs, mut collect_secs, mut minibatches) = (0.0f64, 0.0f64, 0u64);
-    for _ in 0..rollouts {
+    let (mut per_minibatch, mut collect_secs, mut update_secs) = (Vec::new(), 0.0f64, 0.0f64);
+    for _ in 0..rollouts.max(1) {
         let t = Instant::now();
         ppo.collect(u64::MAX).map_err(|e| e.to_string())?;
         collect_secs += t.elapsed().as_secs_f64();
         // The rewards' values do not change the amount of work.
         let rewards = vec![0.0f32; ppo.rollout().len()];
-        let t = Instant::now();
+        let t = Clock::start();
         let stats = ppo.update(&rewards).map_err(|e| e.to_string())?;
-        update_secs += t.elapsed().as_secs_f64();
-        minibatches += stats.minibatches as u64;
+        let (wall, cpu) = t.elapsed();
+        update_secs += wall;
+        let n = stats.minibatches as f64;
+        per_minibatch.push((1e6 * wall / n, 1e6 * cpu / n));
     }
-    let steps = rollouts as f64 * 16.0 * 1024.0;
-    println!(
-        "PPO minibatch step (batch 64, 64x64 actor + critic, forward + backward + Adam): {:.0} us over {minibatches} steps",
-        1e6 * update_secs / minibatches as f64
-    );
-    println!(
-        "rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share of time {:.0}%",
-        1e6 * collect_secs / steps,
-        100.0 * update_secs / (update_secs + collect_secs)
-    );
+    report("ppo-minibatch-64x64", "batch 64, actor + critic forward, backward, Adam", &per_minibatch);
+    if !json {
+        let steps = rollouts.max(1) as f64 * 16.0 * 1024.0;
+        println!(
+            "  rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share {:.0}%",
+            1e6 * collect_secs / steps,
+            100.0 * update_secs / (update_secs + collect_secs)
+        );
+    }
+
+    let dqn_cases: [(&str, &str, agents::DqnConfig); 3] = [
+        ("ddqn-step-64x64", "batch 64, Double DQN", agents::DqnConfig { hidden: vec![64, 64], batch_size: 64, double_q: true, ..Default::default() }),
+        ("dqn-step-256x256-zoo", "batch 128, zoo DQN", agents::DqnConfig::default()),
+        ("ddqn-step-256x256-zoo", "batch 128, zoo sizes, Double DQN", agents::DqnConfig { double_q: true, ..Default::default() }),
+    ];
+    for (name, what, config) in dqn_cases {
+        let config = agents::DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..config };
+        let mut dqn = agents::Dqn::new(config, env::Config::default(), 0).map_err(|e| e.to_string())?;
+        // Random transitions only: learning starts after them.
+        dqn.train_for(2_000).map_err(|e| e.to_string())?;
+        let mut runs = Vec::new();
+        for _ in 0..5 {
+            let t = Clock::start();
+            for _ in 0..dqn_steps.max(1) {
+                dqn.gradient_step().map_err(|e| e.to_string())?;
+            }
+            let (wall, cpu) = t.elapsed();
+            let n = dqn_steps.max(1) as f64;
+            runs.push((1e6 * wall / n, 1e6 * cpu / n));
+        }
+        report(name, what, &runs);
+    }
     Ok(())
 }

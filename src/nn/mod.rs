@@ -6,10 +6,10 @@
 //! file format.
 
 pub mod checkpoint;
+mod dense;
 pub mod optim;
 
 use candle_core::{D, DType, Device, Tensor, Var};
-use candle_nn::{Linear, Module};
 use serde::{Deserialize, Serialize};
 
 use crate::rng::Rng;
@@ -132,15 +132,6 @@ pub enum Activation {
     Relu,
 }
 
-impl Activation {
-    fn apply(self, x: &Tensor) -> candle_core::Result<Tensor> {
-        match self {
-            Activation::Tanh => x.tanh(),
-            Activation::Relu => x.relu(),
-        }
-    }
-}
-
 /// A multilayer perceptron `sizes[0] -> sizes[1] -> ... -> sizes[n]`, activation after every layer
 /// but the last.
 ///
@@ -152,7 +143,8 @@ impl Activation {
 /// Tensor names: `{prefix}.{i}.weight` `[out, in]` and `{prefix}.{i}.bias` `[out]`, i = 0..layers.
 #[derive(Clone, Debug)]
 pub struct Mlp {
-    layers: Vec<Linear>,
+    /// (weight `[out, in]`, bias `[out]`) of every layer; the same `Var`s as in `params`.
+    layers: Vec<(Var, Var)>,
     activation: Activation,
     params: ParamSet,
     sizes: Vec<usize>,
@@ -180,25 +172,33 @@ impl Mlp {
             let w = orthogonal(fan_out, fan_in, gain, rng);
             let weight = Var::from_vec(w, (fan_out, fan_in), &DEVICE)?;
             let bias = Var::zeros(fan_out, DType::F32, &DEVICE)?;
-            layers.push(Linear::new(
-                weight.as_tensor().clone(),
-                Some(bias.as_tensor().clone()),
-            ));
+            layers.push((weight.clone(), bias.clone()));
             params.push(format!("{prefix}.{i}.weight"), weight);
             params.push(format!("{prefix}.{i}.bias"), bias);
         }
         Ok(Self { layers, activation, params, sizes: sizes.to_vec() })
     }
 
+    /// `x` `[batch, input]` -> `[batch, output]`.
+    ///
+    /// Inside, activations are feature-major, `h` `[features, batch]`, and a layer is
+    /// `act(W h + b)`: the product reads `W` as stored and both of its backward products
+    /// (`dW = dz h^T`, `dh = W^T dz`) write contiguous results, and the bias and activation are one
+    /// fused op ([`dense::BiasActivation`]). The batch-major `x W^T + b` of `candle_nn::Linear`
+    /// backpropagates through a transposed weight (a strided copy-add) and sums the bias gradient
+    /// across rows (a strided reduction), which dominated the cost of an update here.
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let mut h = x.clone();
-        for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
-            if i + 1 < self.layers.len() {
-                h = self.activation.apply(&h)?;
-            }
+        let (_, input) = x.dims2()?;
+        if input != self.input_dim() {
+            candle_core::bail!("the MLP takes {} inputs per row, got {input}", self.input_dim());
         }
-        Ok(h)
+        let mut h = x.t()?;
+        for (i, (weight, bias)) in self.layers.iter().enumerate() {
+            let z = weight.as_tensor().matmul(&h)?;
+            let activation = (i + 1 < self.layers.len()).then_some(self.activation);
+            h = z.apply_op2(bias.as_tensor(), dense::BiasActivation(activation))?;
+        }
+        h.t()?.contiguous()
     }
 
     /// Forward pass of a batch of rows given as plain floats (`rows * input_dim` values).

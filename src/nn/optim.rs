@@ -2,6 +2,8 @@
 //!
 //! The step is fused: each parameter's gradient is read once into plain floats, the moments live
 //! in `Vec<f32>`s owned by the optimiser, and the new values are written back with one `Var::set`.
+//! The per-element loop runs over zipped slices so that it vectorises (it was scalar, with a
+//! dependent square root and two divisions per element, a quarter of a DQN update's time).
 //! candle's generic `AdamW` builds about a dozen intermediate tensors per parameter per step, which
 //! dominates the cost of the small networks used here.
 //!
@@ -12,7 +14,7 @@ use candle_core::Tensor;
 use candle_core::backprop::GradStore;
 use serde::{Deserialize, Serialize};
 
-use super::{DEVICE, NnError, ParamSet};
+use super::{DEVICE, NnError, ParamSet, dense};
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AdamConfig {
@@ -44,6 +46,7 @@ pub struct Adam {
     config: AdamConfig,
     first_moment: Vec<Vec<f32>>,
     second_moment: Vec<Vec<f32>>,
+    scratch: Vec<Scratch>,
     steps: u64,
 }
 
@@ -52,7 +55,7 @@ impl Adam {
         let zeros = |p: &super::Param| vec![0.0f32; p.var.elem_count()];
         let first_moment = params.iter().map(zeros).collect();
         let second_moment = params.iter().map(zeros).collect();
-        Self { params, config, first_moment, second_moment, steps: 0 }
+        Self { params, config, first_moment, second_moment, scratch: Vec::new(), steps: 0 }
     }
 
     pub fn config(&self) -> &AdamConfig {
@@ -81,15 +84,20 @@ impl Adam {
     /// are skipped, as PyTorch skips a `None` grad, so their moments do not decay; the global norm
     /// is taken over the gradients that exist.
     pub fn step(&mut self, grads: &GradStore) -> Result<StepInfo, NnError> {
-        let mut flat_grads: Vec<Option<Vec<f32>>> = Vec::with_capacity(self.params.len());
-        for p in self.params.iter() {
-            let g = match grads.get(p.var.as_tensor()) {
-                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
-                None => None,
-            };
-            flat_grads.push(g);
+        let n = self.params.len();
+        self.scratch.resize_with(n, Scratch::default);
+        let mut present = Vec::with_capacity(n);
+        for (p, scratch) in self.params.iter().zip(&mut self.scratch) {
+            let g = grads.get(p.var.as_tensor());
+            if let Some(g) = g {
+                dense::read_values(g, |values| {
+                    scratch.grad.clear();
+                    scratch.grad.extend_from_slice(values);
+                })?;
+            }
+            present.push(g.is_some());
         }
-        let grad_norm = global_norm(flat_grads.iter().flatten().map(|g| g.as_slice()));
+        let grad_norm = global_norm(self.scratch.iter().zip(&present).filter(|(_, p)| **p).map(|(s, _)| s.grad.as_slice()));
         if !grad_norm.is_finite() {
             return Err(NnError::NonFinite { what: "gradient".into() });
         }
@@ -103,33 +111,37 @@ impl Adam {
         let bias2_sqrt = bias2.sqrt() as f32;
         let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
 
-        // Compute every new value first, so a non-finite result leaves all state untouched.
-        let mut updates: Vec<Option<(Vec<f32>, Vec<f32>, Vec<f32>)>> = Vec::with_capacity(self.params.len());
-        for (i, (p, g)) in self.params.iter().zip(&flat_grads).enumerate() {
-            let Some(g) = g else {
-                updates.push(None);
+        // Compute every new value into scratch first, so a non-finite result leaves all state
+        // untouched. The loop is over zipped slices (no bounds checks) so that it vectorises.
+        for (i, (p, scratch)) in self.params.iter().zip(&mut self.scratch).enumerate() {
+            if !present[i] {
                 continue;
-            };
-            let mut values = p.var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-            let mut m = self.first_moment[i].clone();
-            let mut v = self.second_moment[i].clone();
-            for j in 0..values.len() {
-                let gj = g[j] * scale;
-                m[j] = b1 * m[j] + (1.0 - b1) * gj;
-                v[j] = b2 * v[j] + (1.0 - b2) * gj * gj;
-                let denom = v[j].sqrt() / bias2_sqrt + eps;
-                values[j] -= step_size * m[j] / denom;
             }
-            if values.iter().any(|x| !x.is_finite()) {
+            let Scratch { grad, values, m, v } = scratch;
+            dense::read_values(p.var.as_tensor(), |current| {
+                values.clear();
+                values.extend_from_slice(current);
+            })?;
+            m.clear();
+            m.extend_from_slice(&self.first_moment[i]);
+            v.clear();
+            v.extend_from_slice(&self.second_moment[i]);
+            for (((x, m), v), &g) in values.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(grad.iter()) {
+                let g = g * scale;
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                let denom = v.sqrt() / bias2_sqrt + eps;
+                *x -= step_size * *m / denom;
+            }
+            if values.iter().filter(|x| !x.is_finite()).count() > 0 {
                 return Err(NnError::NonFinite { what: format!("updated value of `{}`", p.name) });
             }
-            updates.push(Some((values, m, v)));
         }
-        for (i, (p, update)) in self.params.iter().zip(updates).enumerate() {
-            if let Some((values, m, v)) = update {
-                p.var.set(&Tensor::from_vec(values, p.var.shape(), &DEVICE)?)?;
-                self.first_moment[i] = m;
-                self.second_moment[i] = v;
+        for (i, (p, scratch)) in self.params.iter().zip(&mut self.scratch).enumerate() {
+            if present[i] {
+                p.var.set(&Tensor::from_slice(&scratch.values, p.var.shape(), &DEVICE)?)?;
+                std::mem::swap(&mut self.first_moment[i], &mut scratch.m);
+                std::mem::swap(&mut self.second_moment[i], &mut scratch.v);
             }
         }
         self.steps = t;
@@ -137,15 +149,33 @@ impl Adam {
     }
 }
 
-/// L2 norm of all gradients taken together, accumulated in f64.
+/// Per-parameter buffers reused across steps, so a step allocates nothing proportional to the
+/// model but the new value tensors.
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    grad: Vec<f32>,
+    values: Vec<f32>,
+    m: Vec<f32>,
+    v: Vec<f32>,
+}
+
+/// L2 norm of all gradients taken together, accumulated in f64 in eight lanes (one running sum
+/// would be a chain of dependent additions that cannot vectorise).
 pub fn global_norm<'a>(grads: impl IntoIterator<Item = &'a [f32]>) -> f32 {
-    let mut sum = 0.0f64;
+    let mut lanes = [0.0f64; 8];
     for g in grads {
-        for &x in g {
-            sum += (x as f64) * (x as f64);
+        let chunks = g.chunks_exact(8);
+        let rest = chunks.remainder();
+        for chunk in chunks {
+            for (lane, &x) in lanes.iter_mut().zip(chunk) {
+                *lane += (x as f64) * (x as f64);
+            }
+        }
+        for (lane, &x) in lanes.iter_mut().zip(rest) {
+            *lane += (x as f64) * (x as f64);
         }
     }
-    sum.sqrt() as f32
+    lanes.iter().sum::<f64>().sqrt() as f32
 }
 
 /// The factor that brings a gradient of norm `norm` down to `max_norm` (1 if already within).

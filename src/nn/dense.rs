@@ -1,0 +1,106 @@
+//! The bias-plus-activation step of a dense layer as one candle op with its own backward pass.
+//!
+//! Why: built from candle's generic ops, `act(z + b)` is a broadcast, an add and an activation in
+//! the forward pass, and in the backward pass a strided sum over the batch for the bias gradient
+//! plus three or four more ops for the activation's derivative (ReLU: zeros, compare, cast,
+//! multiply), each allocating a tensor. For the small networks here that bookkeeping cost more
+//! than the matrix products (see the README's profile). This op does the forward in one pass and
+//! the backward in one pass that yields both gradients.
+//!
+//! Layout: `z` is feature-major, `[features, batch]` (see [`super::Mlp::forward`]), so a feature's
+//! bias is added along one contiguous row and its gradient is a sum along that row.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Storage, Tensor};
+
+use super::Activation;
+
+/// `y = act(z + b[:, None])` for `z` `[features, batch]` and `b` `[features]`; `None` = identity.
+pub(super) struct BiasActivation(pub Option<Activation>);
+
+fn msg(text: String) -> candle_core::Error {
+    candle_core::Error::Msg(text)
+}
+
+/// Runs `f` on the contiguous f32 values of `t` (a CPU tensor).
+fn with_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| msg(format!("expected a contiguous tensor, got strides {:?}", layout.stride())))?;
+    match &*storage {
+        Storage::Cpu(CpuStorage::F32(values)) => Ok(f(&values[start..end])),
+        other => Err(msg(format!("expected f32 values on the CPU, got {:?}", other.dtype()))),
+    }
+}
+
+fn cpu_f32<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> candle_core::Result<&'a [f32]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| msg(format!("{what} must be contiguous, got strides {:?}", layout.stride())))?;
+    match storage {
+        CpuStorage::F32(values) => Ok(&values[start..end]),
+        other => Err(msg(format!("{what} must be f32, got {:?}", other.dtype()))),
+    }
+}
+
+/// `(features, batch)` of `z`, checked against the bias length.
+fn dims(z: &Shape, bias: &Shape) -> candle_core::Result<(usize, usize)> {
+    match (z.dims(), bias.dims()) {
+        (&[features, batch], &[n]) if n == features => Ok((features, batch)),
+        (z, b) => Err(msg(format!("bias-activation needs z [features, batch] and b [features], got {z:?} and {b:?}"))),
+    }
+}
+
+impl CustomOp2 for BiasActivation {
+    fn name(&self) -> &'static str {
+        "bias-activation"
+    }
+
+    fn cpu_fwd(&self, z: &CpuStorage, z_layout: &Layout, b: &CpuStorage, b_layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (features, batch) = dims(z_layout.shape(), b_layout.shape())?;
+        let z = cpu_f32(z, z_layout, "z")?;
+        let b = cpu_f32(b, b_layout, "bias")?;
+        let mut out = Vec::with_capacity(features * batch);
+        for (row, &bias) in z.chunks_exact(batch).zip(b) {
+            match self.0 {
+                None => out.extend(row.iter().map(|&x| x + bias)),
+                Some(Activation::Relu) => out.extend(row.iter().map(|&x| (x + bias).max(0.0))),
+                // libm: the same bits natively and in wasm.
+                Some(Activation::Tanh) => out.extend(row.iter().map(|&x| libm::tanhf(x + bias))),
+            }
+        }
+        Ok((CpuStorage::F32(out), z_layout.shape().clone()))
+    }
+
+    /// d(z + b) = grad * act'(z + b), written through the output `y`: ReLU' = [y > 0], tanh' = 1 - y^2.
+    /// The bias gradient sums it over the batch (along each row).
+    fn bwd(&self, z: &Tensor, b: &Tensor, y: &Tensor, grad: &Tensor) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (features, batch) = dims(z.shape(), b.shape())?;
+        let grad = grad.contiguous()?;
+        let mut dz = Vec::with_capacity(features * batch);
+        with_values(&grad, |g| match self.0 {
+            None => {
+                dz.extend_from_slice(g);
+                Ok(())
+            }
+            Some(act) => with_values(y, |y| match act {
+                Activation::Relu => dz.extend(g.iter().zip(y).map(|(&g, &y)| if y > 0.0 { g } else { 0.0 })),
+                Activation::Tanh => dz.extend(g.iter().zip(y).map(|(&g, &y)| g * (1.0 - y * y))),
+            }),
+        })??;
+        let db: Vec<f32> = dz.chunks_exact(batch).map(|row| row.iter().sum()).collect();
+        let dz = Tensor::from_vec(dz, (features, batch), z.device())?;
+        let db = Tensor::from_vec(db, features, b.device())?;
+        Ok((Some(dz), Some(db)))
+    }
+}
+
+/// Reads the f32 values of a contiguous CPU tensor without copying them into a new tensor first.
+pub(super) fn read_values<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+    if t.is_contiguous() {
+        with_values(t, f)
+    } else {
+        with_values(&t.contiguous()?, f)
+    }
+}
