@@ -127,6 +127,12 @@ impl DqnConfig {
     }
 }
 
+/// The Double DQN of the update-time benchmark (native and wasm time the same thing): batch 64,
+/// 64x64 ReLU net, everything else at the defaults.
+pub fn update_bench_config() -> DqnConfig {
+    DqnConfig { hidden: vec![64, 64], batch_size: 64, double_q: true, ..DqnConfig::default() }
+}
+
 /// Epsilon after `step` env steps: linear from `initial` to `final_eps` over the first
 /// `fraction * total` steps, constant afterwards (SB3's `get_linear_fn`).
 pub fn linear_epsilon(step: u64, total: u64, fraction: f64, initial: f64, final_eps: f64) -> f64 {

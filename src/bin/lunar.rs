@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
-//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors
+//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
+//!             [--keep-best] [--json] --out w.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! ```
 //!
@@ -24,7 +25,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
         "train --agent dqn|ddqn|ppo|bc|gail [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
-         [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors",
+         [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors",
         train,
     ),
     (
@@ -224,7 +225,12 @@ fn train(mut args: Args) -> Result<(), String> {
     let stop_at: Option<f32> = args.parsed("stop-at")?;
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
     let demos_path = args.take("demos")?;
+    let keep_best = args.switch("keep-best")?;
+    let json = args.switch("json")?;
     args.finish()?;
+    if keep_best && eval_every.is_none() {
+        return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
+    }
 
     let mut config: serde_json::Value = match &config_path {
         Some(path) => {
@@ -246,13 +252,21 @@ fn train(mut args: Args) -> Result<(), String> {
     let eval_seeds = eval::seeds(first_seed, eval_episodes);
     let mut recent = RecentReturns::new(100);
     let started = Instant::now();
-    let mut training_secs = 0.0f64;
+    // Training time excludes the evaluations, which are timed apart.
+    let (mut training_secs, mut training_cpu_secs, mut eval_secs) = (0.0f64, 0.0f64, 0.0f64);
     let mut next_eval = eval_every;
     let mut last_report_steps = 0u64;
     let mut last_report_secs = 0.0f64;
+    let mut reached: Option<(u64, f64, f64, f32)> = None;
+    let mut best: Option<(f32, u64, Vec<u8>)> = None;
+    let mut last_eval: Option<Stats> = None;
     loop {
-        let chunk_start = Instant::now();
-        let progress = match agent.train_for(report_every) {
+        let chunk = Clock::start();
+        let result = agent.train_for(report_every);
+        let (wall, cpu) = chunk.elapsed();
+        training_secs += wall;
+        training_cpu_secs += cpu;
+        let progress = match result {
             Ok(p) => p,
             Err(e) => {
                 // The guard kept the last good weights: save them so the run is not lost.
@@ -260,7 +274,6 @@ fn train(mut args: Args) -> Result<(), String> {
                 return Err(format!("{e} (last good weights saved to {out})"));
             }
         };
-        training_secs += chunk_start.elapsed().as_secs_f64();
         for ep in &progress.episodes {
             recent.push(ep.ret);
         }
@@ -268,11 +281,12 @@ fn train(mut args: Args) -> Result<(), String> {
         last_report_steps = progress.env_steps;
         last_report_secs = training_secs;
         let mut line = format!(
-            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s  recent mean return {}",
+            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s (cpu {:>6.1}s)  recent mean return {}",
             progress.env_steps,
             progress.total,
             rate,
             training_secs,
+            training_cpu_secs,
             recent.mean().map(|m| format!("{m:>7.1}")).unwrap_or_else(|| "      -".into())
         );
         if let Some(eps) = progress.epsilon {
@@ -287,28 +301,64 @@ fn train(mut args: Args) -> Result<(), String> {
         if let Some(every) = eval_every {
             let due = next_eval.is_some_and(|n| progress.env_steps >= n);
             if due || progress.finished {
+                let eval_clock = Clock::start();
                 let stats = eval::evaluate_agent(agent.as_mut(), &eval_seeds, true).map_err(|e| e.to_string())?;
+                eval_secs += eval_clock.elapsed().0;
                 print_stats(&format!("eval at {} steps, {:.1}s of training", progress.env_steps, training_secs), &stats);
                 next_eval = Some(progress.env_steps + every);
-                if stop_at.is_some_and(|target| stats.mean >= target) {
+                if keep_best && best.as_ref().is_none_or(|b| stats.mean > b.0) {
+                    best = Some((stats.mean, progress.env_steps, agent.save().map_err(|e| e.to_string())?));
+                }
+                if let Some(target) = stop_at
+                    && stats.mean >= target
+                    && reached.is_none()
+                {
+                    reached = Some((progress.env_steps, training_secs, training_cpu_secs, stats.mean));
                     println!(
-                        "reached mean {:.1} >= {} after {} env steps, {:.1}s of training ({:.1}s wall)",
+                        "reached mean {:.1} >= {target} after {} env steps, {:.1}s of training (cpu {:.1}s; {:.1}s wall with {:.1}s of evaluation)",
                         stats.mean,
-                        stop_at.unwrap_or_default(),
                         progress.env_steps,
                         training_secs,
-                        started.elapsed().as_secs_f64()
+                        training_cpu_secs,
+                        started.elapsed().as_secs_f64(),
+                        eval_secs
                     );
-                    stop = true;
+                    stop = !keep_best;
                 }
+                last_eval = Some(stats);
             }
         }
         if stop {
             break;
         }
     }
-    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
-    println!("saved {out} ({:.1}s training, {:.1}s wall)", training_secs, started.elapsed().as_secs_f64());
+    let (saved_from, bytes) = match best {
+        Some((mean, steps, bytes)) => (format!("best validation mean {mean:.1} at {steps} steps"), bytes),
+        None => ("the last weights".to_string(), agent.save().map_err(|e| e.to_string())?),
+    };
+    write_bytes(&out, &bytes)?;
+    println!(
+        "saved {out} ({saved_from}; {:.1}s training, cpu {:.1}s, {:.1}s evaluation, {:.1}s wall)",
+        training_secs,
+        training_cpu_secs,
+        eval_secs,
+        started.elapsed().as_secs_f64()
+    );
+    if json {
+        let (steps, secs, cpu, mean) = match reached {
+            Some((steps, secs, cpu, mean)) => (Some(steps), Some(secs), Some(cpu), Some(mean)),
+            None => (None, None, None, None),
+        };
+        println!(
+            "{}",
+            serde_json::json!({
+                "learning": name, "engine": "native", "seed": seed, "target": stop_at,
+                "reached_at_env_steps": steps, "train_wall_s": secs, "train_cpu_s": cpu, "reached_mean": mean,
+                "eval_wall_s": eval_secs, "total_wall_s": started.elapsed().as_secs_f64(),
+                "last_eval_mean": last_eval.map(|s| s.mean),
+            })
+        );
+    }
     Ok(())
 }
 
@@ -510,7 +560,7 @@ fn update_time(mut args: Args) -> Result<(), String> {
     }
 
     let dqn_cases: [(&str, &str, agents::DqnConfig); 3] = [
-        ("ddqn-step-64x64", "batch 64, Double DQN", agents::DqnConfig { hidden: vec![64, 64], batch_size: 64, double_q: true, ..Default::default() }),
+        ("ddqn-step-64x64", "batch 64, Double DQN", agents::dqn::update_bench_config()),
         ("dqn-step-256x256-zoo", "batch 128, zoo DQN", agents::DqnConfig::default()),
         ("ddqn-step-256x256-zoo", "batch 128, zoo sizes, Double DQN", agents::DqnConfig { double_q: true, ..Default::default() }),
     ];
