@@ -167,6 +167,10 @@ fn adam_clips_the_step_through_the_global_norm() {
 
 #[wasm_bindgen_test(unsupported = test)]
 fn non_finite_loss_or_gradient_leaves_weights_and_moments_untouched() {
+    // Both activations must pass NaN through to the loss.
+    let relu = Mlp::new("net", &[8, 16, 4], Activation::Relu, 1.0, &mut Rng::new(5)).unwrap();
+    let nan = Tensor::new(&[[f32::NAN; 8]], &DEVICE).unwrap();
+    assert!(relu.forward(&nan).unwrap().to_vec2::<f32>().unwrap()[0].iter().all(|v| v.is_nan()));
     let net = mlp(5);
     let before = net.params().flat_values().unwrap();
     let mut adam = Adam::new(net.params().clone(), AdamConfig::default());

@@ -65,9 +65,13 @@ impl CustomOp2 for BiasActivation {
         for (row, &bias) in z.chunks_exact(batch).zip(b) {
             match self.0 {
                 None => out.extend(row.iter().map(|&x| x + bias)),
-                Some(Activation::Relu) => out.extend(row.iter().map(|&x| (x + bias).max(0.0))),
-                // libm: the same bits natively and in wasm.
-                Some(Activation::Tanh) => out.extend(row.iter().map(|&x| libm::tanhf(x + bias))),
+                // Written as a comparison so that NaN passes through (`f32::max` would turn it
+                // into 0 and hide a diverged input from the NaN guard).
+                Some(Activation::Relu) => out.extend(row.iter().map(|&x| {
+                    let v = x + bias;
+                    if v < 0.0 { 0.0 } else { v }
+                })),
+                Some(Activation::Tanh) => out.extend(row.iter().map(|&x| tanh(x + bias))),
             }
         }
         Ok((CpuStorage::F32(out), z_layout.shape().clone()))
@@ -94,6 +98,30 @@ impl CustomOp2 for BiasActivation {
         let db = Tensor::from_vec(db, features, b.device())?;
         Ok((Some(dz), Some(db)))
     }
+}
+
+/// tanh to within 1.2e-7 (absolute) of the exact value, branch-free so that the loops above
+/// vectorise: (1 - t) / (1 + t) with t = exp(-2|x|), the exponential by range reduction to
+/// 2^n exp(r), |r| <= ln 2 / 2, and a degree-6 Taylor polynomial. libm's `tanhf` (a call per
+/// element) was a quarter of PPO's training time. Only +, -, *, / and bit operations, so the
+/// result is the same bit for bit natively and in wasm.
+pub(super) fn tanh(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split in two so that n * LN2_HI is exact for the n that occur.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Adding and subtracting 1.5 * 2^23 rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    // exp(-87) is still a normal f32; tanh is 1 in f32 long before that. A comparison rather
+    // than `f32::max`, which would turn NaN into -87 (and so NaN into +-1).
+    let a = -2.0 * x.abs();
+    let a = if a < -87.0 { -87.0 } else { a };
+    let n = (a * LOG2_E + ROUND) - ROUND;
+    let r = (a - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let two_to_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let t = p * two_to_n;
+    ((1.0 - t) / (1.0 + t)).copysign(x)
 }
 
 /// Reads the f32 values of a contiguous CPU tensor without copying them into a new tensor first.
