@@ -374,3 +374,55 @@ pub fn bench_env_random(steps: u32, seed: u64, continuous: bool) -> Result<f64, 
     let run = env::random_run(&config, u64::from(steps), seed).map_err(err)?;
     Ok(run.reward_sum)
 }
+
+// ---------------------------------------------------------------------------------------------
+// Benchmark entries (`./build.sh bench`): the same library calls as `lunar update-time` and
+// `lunar train --eval-every`, timed by the JS caller.
+
+/// Greedy evaluation of a training agent on `episodes` seeds from `first_seed` (`eval::evaluate_agent`),
+/// for the learning benchmark's "first mean >= 200" check.
+#[wasm_bindgen]
+pub fn bench_evaluate(agent: &mut Agent, first_seed: u32, episodes: u32) -> Result<JsValue, JsError> {
+    let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
+    let stats = crate::eval::evaluate_agent(agent.inner.as_mut(), &seeds, true).map_err(err)?;
+    to_js(&stats)
+}
+
+/// One learner's update, timed from JS: PPO at the zoo sizes (a full 16 x 1024 rollout, batch-64
+/// minibatches, 64x64 actor and critic) and a Double DQN gradient step at batch 64, 64x64.
+#[wasm_bindgen]
+pub struct UpdateBench {
+    ppo: agents::Ppo,
+    dqn: agents::Dqn,
+}
+
+#[wasm_bindgen]
+impl UpdateBench {
+    #[wasm_bindgen(constructor)]
+    pub fn new() -> Result<UpdateBench, JsError> {
+        let ppo = agents::Ppo::new(PpoConfig::default(), Config::default(), 0).map_err(err)?;
+        let config = DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..agents::dqn::update_bench_config() };
+        let mut dqn = agents::Dqn::new(config, Config::default(), 0).map_err(err)?;
+        agents::Agent::train_for(&mut dqn, 2_000).map_err(err)?;
+        Ok(UpdateBench { ppo, dqn })
+    }
+
+    /// Fills PPO's rollout (not part of the update's time).
+    pub fn collect_ppo(&mut self) -> Result<(), JsError> {
+        self.ppo.collect(u64::MAX).map_err(err)?;
+        Ok(())
+    }
+
+    /// One PPO update over the collected rollout; returns the number of minibatch steps.
+    pub fn update_ppo(&mut self) -> Result<u32, JsError> {
+        let rewards = vec![0.0f32; self.ppo.rollout().len()];
+        Ok(self.ppo.update(&rewards).map_err(err)?.minibatches)
+    }
+
+    pub fn dqn_steps(&mut self, steps: u32) -> Result<(), JsError> {
+        for _ in 0..steps {
+            self.dqn.gradient_step().map_err(err)?;
+        }
+        Ok(())
+    }
+}

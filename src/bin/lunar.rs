@@ -157,12 +157,16 @@ impl Args {
     }
 }
 
-/// CPU time of the calling thread in seconds, where the OS tells it (Linux's schedstat, in ns).
-/// The benchmarks report it beside the wall time: on a shared machine the wall clock also counts
-/// the time other processes held the core.
-fn thread_cpu_seconds() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let nanos: f64 = text.split_whitespace().next()?.parse().ok()?;
+/// CPU time of this process in seconds, summed over its threads (a thread pool may run part of
+/// the work), where the OS tells it (Linux's per-thread schedstat, in ns). The benchmarks report
+/// it beside the wall time: on a shared machine the wall clock also counts the time other
+/// processes held the core.
+fn process_cpu_seconds() -> Option<f64> {
+    let mut nanos = 0.0f64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let text = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        nanos += text.split_whitespace().next()?.parse::<f64>().ok()?;
+    }
     Some(nanos * 1e-9)
 }
 
@@ -175,12 +179,12 @@ struct Clock {
 
 impl Clock {
     fn start() -> Self {
-        Self { wall: Instant::now(), cpu: thread_cpu_seconds() }
+        Self { wall: Instant::now(), cpu: process_cpu_seconds() }
     }
 
     /// (wall, cpu) seconds elapsed; cpu is NaN where the OS does not tell it.
     fn elapsed(&self) -> (f64, f64) {
-        let cpu = match (self.cpu, thread_cpu_seconds()) {
+        let cpu = match (self.cpu, process_cpu_seconds()) {
             (Some(a), Some(b)) => b - a,
             _ => f64::NAN,
         };

@@ -2,8 +2,12 @@
 # Performance figures for Lunar Lab, called by `./build.sh bench [--peers] [--learning]`.
 #   env throughput (random actions, one thread): native release, wasm under Node, and — with
 #   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
-#   --learning: wall time and env steps for PPO and DQN to reach a mean >= 200 over 100
-#   evaluation episodes (minutes each; the training progress lines say when).
+#   update time: one PPO minibatch step (batch 64, 64x64 actor + critic) and one Double DQN
+#   gradient step (batch 64, 64x64), native and wasm, wall and CPU time, medians.
+#   --learning: env steps and training time (wall and CPU, evaluations excluded and reported
+#   apart) for PPO (zoo settings) and Double DQN (DDQN_CONFIG below) to first reach a greedy mean
+#   >= 200 over 100 evaluation episodes, evaluated every 50k steps, seed 1, native and wasm
+#   (Node, one thread, the same Rust code through the wasm facade). Tens of minutes.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 TOOLS="${LUNAR_TOOLS:-$HOME/.cache/lunar-lab}"
@@ -26,6 +30,11 @@ echo "==> wasm env throughput (Node, release build)"
 wasm-pack --quiet build "$ROOT" --target nodejs --release --out-dir target/bench-pkg --no-typescript >/dev/null
 node "$ROOT/tests/bench/wasm_env.mjs" "$ROOT/target/bench-pkg" | tee -a "$results"
 
+echo "==> update time, native (release)"
+cargo run --quiet --release --bin lunar -- update-time --rollouts 2 --json | tee -a "$results"
+echo "==> update time, wasm (Node)"
+node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" update | tee -a "$results"
+
 if [ "$peers" = 1 ]; then
     echo "==> Gymnasium env throughput (venv in $TOOLS/venv)"
     if [ ! -x "$TOOLS/venv/bin/python" ] || ! "$TOOLS/venv/bin/python" -c 'import gymnasium, Box2D' 2>/dev/null; then
@@ -35,13 +44,22 @@ if [ "$peers" = 1 ]; then
     "$TOOLS/venv/bin/python" "$ROOT/tests/bench/gymnasium_env.py" | tee -a "$results"
 fi
 
+# Double DQN as measured best for a fast first 200 (see DqnConfig's docs): 64x64, a gradient step
+# every env step, a 200k buffer. PPO runs the zoo defaults.
+DDQN_CONFIG='{"hidden":[64,64],"learning_rate":0.001,"batch_size":64,"train_freq":1,"gradient_steps":1,"buffer_size":200000}'
 if [ "$learning" = 1 ]; then
     for agent in ppo ddqn; do
-        echo "==> learning: $agent until an evaluation mean >= 200 over 100 episodes"
-        started=$SECONDS
-        cargo run --quiet --release --bin lunar -- train --agent "$agent" --seed 1 --steps 2000000 \
-            --eval-every 50000 --eval-episodes 100 --stop-at 200 --out "$ROOT/target/bench-$agent.safetensors"
-        echo "{\"learning\": \"$agent\", \"wall_s\": $((SECONDS - started))}" | tee -a "$results"
+        config='{}'
+        [ "$agent" = ddqn ] && config="$DDQN_CONFIG"
+        echo "==> learning, native: $agent until an evaluation mean >= 200 over 100 episodes"
+        printf '%s' "$config" >"$ROOT/target/bench-$agent.json"
+        cargo run --quiet --release --bin lunar -- train --agent "$agent" --config "$ROOT/target/bench-$agent.json" \
+            --seed 1 --steps 2000000 --report-every 50000 --eval-every 50000 --eval-episodes 100 --stop-at 200 \
+            --json --out "$ROOT/target/bench-$agent.safetensors" | tee "$ROOT/target/bench-$agent.log" | grep -E '^(eval|reached|\{)' \
+            | tee /dev/stderr | grep '^{' >>"$results" || true
+        echo "==> learning, wasm (Node): $agent"
+        node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" learn "$agent" 1 "$config" 2000000 50000 \
+            | tee -a "$results"
     done
 fi
 

@@ -17,4 +17,27 @@ for (const mode of ['discrete', 'continuous']) {
   });
   console.log(`  ${mode.padEnd(10)} ${cells.join('   ')}`);
 }
-for (const r of rows.filter((r) => r.median_steps_per_s === undefined)) console.log(' ', JSON.stringify(r));
+const updates = rows.filter((r) => r.update !== undefined);
+if (updates.length) {
+  console.log('\ntime of one update, one thread (median; wall / CPU microseconds):');
+  const names = [...new Set(updates.map((r) => r.update))];
+  for (const name of names) {
+    const cell = (engine) => {
+      const r = updates.find((u) => u.update === name && u.engine === engine);
+      return r ? `${r.median_us.toFixed(0).padStart(6)} / ${r.median_cpu_us.toFixed(0).padStart(6)}` : '     -          ';
+    };
+    const n = updates.find((u) => u.update === name && u.engine === 'native');
+    const w = updates.find((u) => u.update === name && u.engine === 'wasm');
+    const ratio = n && w ? `   wasm/native cpu ${(w.median_cpu_us / n.median_cpu_us).toFixed(2)}x` : '';
+    console.log(`  ${name.padEnd(24)} native ${cell('native')}   wasm ${cell('wasm')}${ratio}`);
+  }
+}
+const learning = rows.filter((r) => r.learning !== undefined);
+if (learning.length) {
+  console.log('\nfirst greedy mean >= 200 over 100 episodes (evaluated every 50k steps; training time excludes evaluation):');
+  console.log(`  ${'agent'.padEnd(6)} ${'engine'.padEnd(7)} ${'env steps'.padStart(10)} ${'train wall s'.padStart(13)} ${'train cpu s'.padStart(12)} ${'eval wall s'.padStart(12)}  mean`);
+  const f = (x, d = 1) => (x === null || x === undefined ? '-' : Number(x).toFixed(d));
+  for (const r of learning) {
+    console.log(`  ${r.learning.padEnd(6)} ${r.engine.padEnd(7)} ${String(r.reached_at_env_steps ?? 'not reached').padStart(10)} ${f(r.train_wall_s).padStart(13)} ${f(r.train_cpu_s).padStart(12)} ${f(r.eval_wall_s).padStart(12)}  ${f(r.reached_mean ?? r.last_eval_mean)}`);
+  }
+}
