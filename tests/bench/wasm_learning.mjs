@@ -2,7 +2,7 @@
 // training code as `lunar train --eval-every ... --stop-at 200` and `lunar update-time`, driven
 // through the wasm facade. Training time excludes the evaluations (timed apart), as natively.
 //
-//   node wasm_learning.mjs PKG_DIR update [ppo_updates=2] [dqn_steps=300]
+//   node wasm_learning.mjs PKG_DIR update [ppo_updates=3] [dqn_steps=300]
 //   node wasm_learning.mjs PKG_DIR learn AGENT SEED CONFIG_JSON MAX_STEPS [EVAL_EVERY=50000]
 import { createRequire } from 'node:module';
 import { performance } from 'node:perf_hooks';
@@ -21,7 +21,7 @@ function time(f) {
 }
 
 if (mode === 'update') {
-  const ppoUpdates = Number(rest[0] ?? 2);
+  const ppoUpdates = Number(rest[0] ?? 3);
   const dqnSteps = Number(rest[1] ?? 300);
   const bench = new lunar.UpdateBench();
   const ppo = [];
