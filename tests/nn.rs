@@ -325,3 +325,19 @@ fn var_dtype_is_f32() {
         assert_eq!(p.var.dtype(), DType::F32, "{}", p.name);
     }
 }
+
+/// The policy acts on one observation at a time (batch 1); the rollout and the update see batches.
+/// Each row of a batch must give what that row alone gives.
+#[wasm_bindgen_test(unsupported = test)]
+fn one_row_forward_equals_its_row_in_a_batch() {
+    let net = Mlp::new("net", &[8, 16, 4], Activation::Tanh, 1.0, &mut Rng::new(4)).unwrap();
+    let mut rng = Rng::new(5);
+    let rows: Vec<f32> = (0..3 * 8).map(|_| rng.normal_f32()).collect();
+    let batch = net.forward_rows(&rows).unwrap();
+    for (i, row) in batch.iter().enumerate() {
+        let alone = net.forward_rows(&rows[i * 8..(i + 1) * 8]).unwrap();
+        for (a, b) in alone[0].iter().zip(row) {
+            assert!((a - b).abs() < 1e-6, "row {i}: {a} vs {b}");
+        }
+    }
+}
