@@ -132,6 +132,12 @@ impl DqnConfig {
     }
 }
 
+/// The Double DQN of the update-time benchmark (native and wasm time the same thing): batch 64,
+/// 64x64 ReLU net, everything else at the defaults.
+pub fn update_bench_config() -> DqnConfig {
+    DqnConfig { hidden: vec![64, 64], batch_size: 64, double_q: true, ..DqnConfig::default() }
+}
+
 /// Epsilon after `step` env steps: linear from `initial` to `final_eps` over the first
 /// `fraction * total` steps, constant afterwards (SB3's `get_linear_fn`).
 pub fn linear_epsilon(step: u64, total: u64, fraction: f64, initial: f64, final_eps: f64) -> f64 {
@@ -343,8 +349,13 @@ impl Dqn {
         Ok(self.q.forward_rows(obs)?.remove(0))
     }
 
-    /// One gradient step on a sampled batch; returns (loss, mean Q(s, a), grad norm).
-    fn train_step(&mut self) -> Result<(f32, f32, f32), AgentError> {
+    /// One gradient step on a batch sampled from the replay buffer (which must hold at least one
+    /// transition); returns (loss, mean Q(s, a), grad norm). `train_for` calls it on its schedule;
+    /// it is public for the update-time benchmark.
+    pub fn gradient_step(&mut self) -> Result<(f32, f32, f32), AgentError> {
+        if self.buffer.is_empty() {
+            return Err(AgentError::Unsupported("a DQN gradient step needs a non-empty replay buffer".into()));
+        }
         let b = self.config.batch_size;
         let batch = self.buffer.sample(b, &mut self.rng);
         let obs = Tensor::from_vec(batch.obs, (b, OBS_DIM), &DEVICE)?;
@@ -418,7 +429,7 @@ impl Agent for Dqn {
 
             if self.env_steps % self.config.train_freq == 0 && self.env_steps > self.config.learning_starts {
                 for _ in 0..self.config.gradient_steps_per_phase() {
-                    let (loss, q_mean, grad_norm) = self.train_step()?;
+                    let (loss, q_mean, grad_norm) = self.gradient_step()?;
                     metrics.add("loss", loss);
                     metrics.add("q_mean", q_mean);
                     metrics.add("grad_norm", grad_norm);

@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
-//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors
+//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
+//!             [--keep-best] [--json] --out w.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
@@ -25,7 +26,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
         "train --agent dqn|ddqn|ppo|bc|gail [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
-         [--report-every N] [--eval-every N] [--eval-episodes K] [--stop-at R] --out w.safetensors",
+         [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors",
         train,
     ),
     (
@@ -40,7 +41,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
-    ("update-time", "update-time [--rollouts 3]   (time of one PPO minibatch step, zoo settings: batch 64, 64x64)", update_time),
+    ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
     ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
     (
         "soak",
@@ -163,6 +164,41 @@ impl Args {
     }
 }
 
+/// CPU time of this process in seconds, summed over its threads (a thread pool may run part of
+/// the work), where the OS tells it (Linux's per-thread schedstat, in ns). The benchmarks report
+/// it beside the wall time: on a shared machine the wall clock also counts the time other
+/// processes held the core.
+fn process_cpu_seconds() -> Option<f64> {
+    let mut nanos = 0.0f64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let text = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        nanos += text.split_whitespace().next()?.parse::<f64>().ok()?;
+    }
+    Some(nanos * 1e-9)
+}
+
+/// Wall and CPU seconds since a start point.
+#[derive(Clone, Copy)]
+struct Clock {
+    wall: Instant,
+    cpu: Option<f64>,
+}
+
+impl Clock {
+    fn start() -> Self {
+        Self { wall: Instant::now(), cpu: process_cpu_seconds() }
+    }
+
+    /// (wall, cpu) seconds elapsed; cpu is NaN where the OS does not tell it.
+    fn elapsed(&self) -> (f64, f64) {
+        let cpu = match (self.cpu, process_cpu_seconds()) {
+            (Some(a), Some(b)) => b - a,
+            _ => f64::NAN,
+        };
+        (self.wall.elapsed().as_secs_f64(), cpu)
+    }
+}
+
 fn read_bytes(path: &str) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))
 }
@@ -200,7 +236,12 @@ fn train(mut args: Args) -> Result<(), String> {
     let stop_at: Option<f32> = args.parsed("stop-at")?;
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
     let demos_path = args.take("demos")?;
+    let keep_best = args.switch("keep-best")?;
+    let json = args.switch("json")?;
     args.finish()?;
+    if keep_best && eval_every.is_none() {
+        return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
+    }
 
     let mut config: serde_json::Value = match &config_path {
         Some(path) => {
@@ -228,13 +269,21 @@ fn train(mut args: Args) -> Result<(), String> {
     let eval_seeds = eval::seeds(first_seed, eval_episodes);
     let mut recent = RecentReturns::new(100);
     let started = Instant::now();
-    let mut training_secs = 0.0f64;
+    // Training time excludes the evaluations, which are timed apart.
+    let (mut training_secs, mut training_cpu_secs, mut eval_secs) = (0.0f64, 0.0f64, 0.0f64);
     let mut next_eval = eval_every;
     let mut last_report_steps = 0u64;
     let mut last_report_secs = 0.0f64;
+    let mut reached: Option<(u64, f64, f64, f32)> = None;
+    let mut best: Option<(f32, u64, Vec<u8>)> = None;
+    let mut last_eval: Option<Stats> = None;
     loop {
-        let chunk_start = Instant::now();
-        let progress = match agent.train_for(report_every) {
+        let chunk = Clock::start();
+        let result = agent.train_for(report_every);
+        let (wall, cpu) = chunk.elapsed();
+        training_secs += wall;
+        training_cpu_secs += cpu;
+        let progress = match result {
             Ok(p) => p,
             Err(e) => {
                 // The guard kept the last good weights: save them so the run is not lost.
@@ -242,7 +291,6 @@ fn train(mut args: Args) -> Result<(), String> {
                 return Err(format!("{e} (last good weights saved to {out})"));
             }
         };
-        training_secs += chunk_start.elapsed().as_secs_f64();
         for ep in &progress.episodes {
             recent.push(ep.ret);
         }
@@ -250,11 +298,12 @@ fn train(mut args: Args) -> Result<(), String> {
         last_report_steps = progress.env_steps;
         last_report_secs = training_secs;
         let mut line = format!(
-            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s  recent mean return {}",
+            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s (cpu {:>6.1}s)  recent mean return {}",
             progress.env_steps,
             progress.total,
             rate,
             training_secs,
+            training_cpu_secs,
             recent.mean().map(|m| format!("{m:>7.1}")).unwrap_or_else(|| "      -".into())
         );
         if let Some(eps) = progress.epsilon {
@@ -269,28 +318,64 @@ fn train(mut args: Args) -> Result<(), String> {
         if let Some(every) = eval_every {
             let due = next_eval.is_some_and(|n| progress.env_steps >= n);
             if due || progress.finished {
+                let eval_clock = Clock::start();
                 let stats = eval::evaluate_agent(agent.as_mut(), &eval_seeds, true).map_err(|e| e.to_string())?;
+                eval_secs += eval_clock.elapsed().0;
                 print_stats(&format!("eval at {} steps, {:.1}s of training", progress.env_steps, training_secs), &stats);
                 next_eval = Some(progress.env_steps + every);
-                if stop_at.is_some_and(|target| stats.mean >= target) {
+                if keep_best && best.as_ref().is_none_or(|b| stats.mean > b.0) {
+                    best = Some((stats.mean, progress.env_steps, agent.save().map_err(|e| e.to_string())?));
+                }
+                if let Some(target) = stop_at
+                    && stats.mean >= target
+                    && reached.is_none()
+                {
+                    reached = Some((progress.env_steps, training_secs, training_cpu_secs, stats.mean));
                     println!(
-                        "reached mean {:.1} >= {} after {} env steps, {:.1}s of training ({:.1}s wall)",
+                        "reached mean {:.1} >= {target} after {} env steps, {:.1}s of training (cpu {:.1}s; {:.1}s wall with {:.1}s of evaluation)",
                         stats.mean,
-                        stop_at.unwrap_or_default(),
                         progress.env_steps,
                         training_secs,
-                        started.elapsed().as_secs_f64()
+                        training_cpu_secs,
+                        started.elapsed().as_secs_f64(),
+                        eval_secs
                     );
-                    stop = true;
+                    stop = !keep_best;
                 }
+                last_eval = Some(stats);
             }
         }
         if stop {
             break;
         }
     }
-    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
-    println!("saved {out} ({:.1}s training, {:.1}s wall)", training_secs, started.elapsed().as_secs_f64());
+    let (saved_from, bytes) = match best {
+        Some((mean, steps, bytes)) => (format!("best validation mean {mean:.1} at {steps} steps"), bytes),
+        None => ("the last weights".to_string(), agent.save().map_err(|e| e.to_string())?),
+    };
+    write_bytes(&out, &bytes)?;
+    println!(
+        "saved {out} ({saved_from}; {:.1}s training, cpu {:.1}s, {:.1}s evaluation, {:.1}s wall)",
+        training_secs,
+        training_cpu_secs,
+        eval_secs,
+        started.elapsed().as_secs_f64()
+    );
+    if json {
+        let (steps, secs, cpu, mean) = match reached {
+            Some((steps, secs, cpu, mean)) => (Some(steps), Some(secs), Some(cpu), Some(mean)),
+            None => (None, None, None, None),
+        };
+        println!(
+            "{}",
+            serde_json::json!({
+                "learning": name, "engine": "native", "seed": seed, "target": stop_at,
+                "reached_at_env_steps": steps, "train_wall_s": secs, "train_cpu_s": cpu, "reached_mean": mean,
+                "eval_wall_s": eval_secs, "total_wall_s": started.elapsed().as_secs_f64(),
+                "last_eval_mean": last_eval.map(|s| s.mean),
+            })
+        );
+    }
     Ok(())
 }
 
@@ -442,34 +527,77 @@ fn bench_env(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
-/// Times PPO's update on full zoo-sized rollouts (16 envs x 1024 steps, 4 epochs of batch-64
-/// minibatches of a 64x64 actor and critic) and reports the time per minibatch step.
+/// Times one update of each learner, on one thread: PPO's minibatch step at the zoo sizes (full
+/// rollouts of 16 envs x 1024 steps, 4 epochs of batch-64 minibatches, 64x64 actor and critic) and
+/// DQN's gradient step at batch 64 with a 64x64 net and at the zoo's batch 128 with 256x256.
+/// Medians over repeats, as text or as JSON lines for `./build.sh bench`.
 fn update_time(mut args: Args) -> Result<(), String> {
     let rollouts: u32 = args.parsed("rollouts")?.unwrap_or(3);
+    let dqn_steps: u32 = args.parsed("dqn-steps")?.unwrap_or(300);
+    let json = args.switch("json")?;
     args.finish()?;
+    let median = |mut xs: Vec<f64>| {
+        xs.sort_by(f64::total_cmp);
+        xs[xs.len() / 2]
+    };
+    // runs: (wall, cpu) microseconds per update of each repeat.
+    let report = |name: &str, what: &str, runs: &[(f64, f64)]| {
+        let wall = median(runs.iter().map(|r| r.0).collect());
+        let cpu = median(runs.iter().map(|r| r.1).collect());
+        if json {
+            println!("{}", serde_json::json!({"update": name, "engine": "native", "median_us": wall, "median_cpu_us": cpu, "runs_us": runs}));
+        } else {
+            println!("{name:<24} {wall:>8.0} us wall {cpu:>8.0} us cpu  ({what}; median of {})", runs.len());
+        }
+    };
+
     let mut ppo = agents::Ppo::new(agents::PpoConfig::default(), env::Config::default(), 0).map_err(|e| e.to_string())?;
-    let (mut update_secs, mut collect_secs, mut minibatches) = (0.0f64, 0.0f64, 0u64);
-    for _ in 0..rollouts {
+    let (mut per_minibatch, mut collect_secs, mut update_secs) = (Vec::new(), 0.0f64, 0.0f64);
+    for _ in 0..rollouts.max(1) {
         let t = Instant::now();
         ppo.collect(u64::MAX).map_err(|e| e.to_string())?;
         collect_secs += t.elapsed().as_secs_f64();
         // The rewards' values do not change the amount of work.
         let rewards = vec![0.0f32; ppo.rollout().len()];
-        let t = Instant::now();
+        let t = Clock::start();
         let stats = ppo.update(&rewards).map_err(|e| e.to_string())?;
-        update_secs += t.elapsed().as_secs_f64();
-        minibatches += stats.minibatches as u64;
+        let (wall, cpu) = t.elapsed();
+        update_secs += wall;
+        let n = stats.minibatches as f64;
+        per_minibatch.push((1e6 * wall / n, 1e6 * cpu / n));
     }
-    let steps = rollouts as f64 * 16.0 * 1024.0;
-    println!(
-        "PPO minibatch step (batch 64, 64x64 actor + critic, forward + backward + Adam): {:.0} us over {minibatches} steps",
-        1e6 * update_secs / minibatches as f64
-    );
-    println!(
-        "rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share of time {:.0}%",
-        1e6 * collect_secs / steps,
-        100.0 * update_secs / (update_secs + collect_secs)
-    );
+    report("ppo-minibatch-64x64", "batch 64, actor + critic forward, backward, Adam", &per_minibatch);
+    if !json {
+        let steps = rollouts.max(1) as f64 * 16.0 * 1024.0;
+        println!(
+            "  rollout collection: {:.1} us per env step (policy + value forward for 16 envs, env step); update share {:.0}%",
+            1e6 * collect_secs / steps,
+            100.0 * update_secs / (update_secs + collect_secs)
+        );
+    }
+
+    let dqn_cases: [(&str, &str, agents::DqnConfig); 3] = [
+        ("ddqn-step-64x64", "batch 64, Double DQN", agents::dqn::update_bench_config()),
+        ("dqn-step-256x256-zoo", "batch 128, zoo DQN", agents::DqnConfig::default()),
+        ("ddqn-step-256x256-zoo", "batch 128, zoo sizes, Double DQN", agents::DqnConfig { double_q: true, ..Default::default() }),
+    ];
+    for (name, what, config) in dqn_cases {
+        let config = agents::DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..config };
+        let mut dqn = agents::Dqn::new(config, env::Config::default(), 0).map_err(|e| e.to_string())?;
+        // Random transitions only: learning starts after them.
+        dqn.train_for(2_000).map_err(|e| e.to_string())?;
+        let mut runs = Vec::new();
+        for _ in 0..5 {
+            let t = Clock::start();
+            for _ in 0..dqn_steps.max(1) {
+                dqn.gradient_step().map_err(|e| e.to_string())?;
+            }
+            let (wall, cpu) = t.elapsed();
+            let n = dqn_steps.max(1) as f64;
+            runs.push((1e6 * wall / n, 1e6 * cpu / n));
+        }
+        report(name, what, &runs);
+    }
     Ok(())
 }
 
