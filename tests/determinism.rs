@@ -3,17 +3,16 @@
 //! bit. The native build writes the fixture (`write_agent_returns_fixture`, ignored); both builds
 //! compare against it. The heuristic's counterpart is in tests/env.rs.
 //!
-//! The agent is a small discrete PPO trained natively for this test:
-//! `lunar train --agent ppo --steps 200000 --seed 3 --out tests/fixtures/agent_ppo.safetensors`
-//! (40 KB; greedy episodes are short, which keeps the wasm run to seconds).
-//! To guard a pretrained agent instead, point `CHECKPOINT` at its file and rerun the writer.
+//! The agent is the pretrained discrete PPO (`pretrained/ppo.safetensors`, made by
+//! `./build.sh pretrain`): a policy that lands, so its episodes are short and the wasm run takes
+//! seconds. After the file is regenerated, rerun the writer; a stale fixture fails the test.
 
 use lunar_lab::agents::{Agent, load_agent};
 use lunar_lab::env::{LunarLander, Obs};
 use wasm_bindgen_test::wasm_bindgen_test;
 
-const CHECKPOINT: &[u8] = include_bytes!("fixtures/agent_ppo.safetensors");
-const CHECKPOINT_NAME: &str = "tests/fixtures/agent_ppo.safetensors";
+const CHECKPOINT: &[u8] = include_bytes!("../pretrained/ppo.safetensors");
+const CHECKPOINT_NAME: &str = "pretrained/ppo.safetensors";
 const FIXTURE: &str = include_str!("fixtures/agent_returns.json");
 const SEEDS: std::ops::Range<u64> = 0..100;
 /// Observations of the first episode whose network outputs are compared one by one.
@@ -97,13 +96,14 @@ fn agent_returns_match_the_native_fixture_bit_for_bit() {
     assert_eq!(got.episodes.len(), expected.episodes.len());
 }
 
-/// The fixture's agent was trained (200k steps of PPO: greedy mean -139.5, no landings yet), not a
-/// fresh network: uniform random actions score -191 +- 107 on 100 seeds (spec §8).
+/// The guarded agent flies as a trained lander, not a fresh network, so the episodes compared
+/// cover engines, leg contact and landing: its greedy mean on these seeds is well above the solved
+/// score (uniform random actions score -191 +- 107 on 100 seeds, spec §8).
 #[wasm_bindgen_test(unsupported = test)]
-fn fixture_agent_beats_random_flight() {
+fn fixture_agent_lands() {
     let expected: Fixture = serde_json::from_str(FIXTURE).expect("fixture parses");
     let mean = expected.episodes.iter().map(|e| e.ret as f64).sum::<f64>() / expected.episodes.len() as f64;
-    assert!(mean > -161.0, "mean greedy return {mean:.1}");
+    assert!(mean > 200.0, "mean greedy return {mean:.1}");
 }
 
 /// Regenerates the fixture: `cargo test --test determinism -- --ignored write_agent_returns_fixture`.
