@@ -5,7 +5,7 @@
 //! through [`PLANS`], the one table of per-agent choices (file name, agent, training seed, action
 //! space, hyperparameter overrides, checkpoint validation, the issue's bar). For each agent it:
 //!
-//! 1. builds the agent with its documented defaults (plus the plan's overrides: a longer budget for PPO and Double DQN)
+//! 1. builds the agent with its documented defaults (plus the plan's overrides: a longer budget for PPO)
 //!    and the plan's seed; BC and GAIL get [`DEMO_EPISODES`] heuristic-expert episodes recorded
 //!    from seeds `DEMO_FIRST_SEED..` by the same command;
 //! 2. trains it to its budget in chunks, printing a progress line per chunk; every
@@ -102,12 +102,13 @@ pub struct Plan {
 /// `overrides` says otherwise: PPO 3M env steps instead of rl-zoo's 1M (with the learning rate
 /// annealed over the longer run; measured with seeds 1 and 2: the greedy policy first passes 200
 /// near 0.8–1.3M steps and reaches 258–269 by 2M, where 1M alone left it at 208 and 156), Double
-/// DQN 300k instead of rl-zoo's 100k (its best validation at 100k was 223), GAIL 1.5M, GCSL 600k;
+/// DQN rl-zoo's 100k (a 300k budget, with epsilon decaying over 36k steps, was worse: validation
+/// -979 at 72k, -40 at 120k, -219 at 144k), GAIL 1.5M, GCSL 600k;
 /// BC trains until its held-out loss stops improving (at most `max_epochs`). Continuous PPO's bar
 /// is the task's solved score (the issue asks for it if it solves LunarLanderContinuous).
 pub const PLANS: [Plan; 6] = [
     Plan { file: "ppo", agent: "ppo", seed: 1, continuous: false, overrides: r#"{"total_steps": 3000000}"#, validate_every: Some(250_000), bar: Bar::MeanReturn(230.0) },
-    Plan { file: "dqn", agent: "ddqn", seed: 1, continuous: false, overrides: r#"{"total_steps": 300000}"#, validate_every: Some(20_000), bar: Bar::MeanReturn(230.0) },
+    Plan { file: "dqn", agent: "ddqn", seed: 1, continuous: false, overrides: "{}", validate_every: Some(10_000), bar: Bar::MeanReturn(230.0) },
     Plan { file: "bc", agent: "bc", seed: 1, continuous: false, overrides: "{}", validate_every: None, bar: Bar::MeanReturn(200.0) },
     Plan { file: "gail", agent: "gail", seed: 1, continuous: false, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(200.0) },
     Plan { file: "gcsl", agent: "gcsl", seed: 1, continuous: false, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },
