@@ -235,36 +235,33 @@ impl Mlp {
                 rows.len()
             )));
         }
-        // Weights transposed to [in, out], so the inner loop runs over independent outputs.
-        let mut layers = Vec::with_capacity(self.layers.len());
-        for (weight, bias) in &self.layers {
-            let transposed = weight.as_tensor().t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-            layers.push((transposed, bias.as_tensor().to_vec1::<f32>()?));
+        // Layer by layer over the whole batch, reading the weights in place ([out, in], row j is
+        // output j's weights): each output is 0 + w[j,0] x[0] + w[j,1] x[1] + ... + b[j], in that
+        // order, whatever the platform.
+        let last = self.layers.len() - 1;
+        let mut x = rows.to_vec();
+        let mut width = input;
+        for (i, (weight, bias)) in self.layers.iter().enumerate() {
+            let activation = (i < last).then_some(self.activation);
+            x = dense::read_values(weight.as_tensor(), |w| {
+                dense::read_values(bias.as_tensor(), |b| {
+                    let mut y = Vec::with_capacity(x.len() / width * b.len());
+                    for row in x.chunks_exact(width) {
+                        for (w_j, &b_j) in w.chunks_exact(width).zip(b) {
+                            let mut acc = 0.0f32;
+                            for (&w_jk, &x_k) in w_j.iter().zip(row) {
+                                acc += w_jk * x_k;
+                            }
+                            acc += b_j;
+                            y.push(activation.map_or(acc, |act| act.apply_scalar(acc)));
+                        }
+                    }
+                    y
+                })
+            })??;
+            width = bias.as_tensor().elem_count();
         }
-        let last = layers.len() - 1;
-        Ok(rows
-            .chunks_exact(input)
-            .map(|row| {
-                let mut x = row.to_vec();
-                for (i, (transposed, bias)) in layers.iter().enumerate() {
-                    let mut y = vec![0.0f32; bias.len()];
-                    for (k, &xk) in x.iter().enumerate() {
-                        let column = &transposed[k * bias.len()..(k + 1) * bias.len()];
-                        for (yj, &w) in y.iter_mut().zip(column) {
-                            *yj += w * xk;
-                        }
-                    }
-                    for (yj, &b) in y.iter_mut().zip(bias) {
-                        *yj += b;
-                        if i < last {
-                            *yj = self.activation.apply_scalar(*yj);
-                        }
-                    }
-                    x = y;
-                }
-                x
-            })
-            .collect())
+        Ok(x.chunks_exact(width).map(<[f32]>::to_vec).collect())
     }
 
     pub fn params(&self) -> &ParamSet {
