@@ -11,21 +11,15 @@ use lunar_lab::agents::{Agent, load_agent};
 use lunar_lab::env::{LunarLander, Obs};
 use wasm_bindgen_test::wasm_bindgen_test;
 
+mod common;
+use common::FixtureEpisode;
+
 const CHECKPOINT: &[u8] = include_bytes!("../pretrained/ppo.safetensors");
 const CHECKPOINT_NAME: &str = "pretrained/ppo.safetensors";
 const FIXTURE: &str = include_str!("fixtures/agent_returns.json");
 const SEEDS: std::ops::Range<u64> = 0..100;
 /// Observations of the first episode whose network outputs are compared one by one.
 const PROBED_STEPS: usize = 64;
-
-#[derive(serde::Serialize, serde::Deserialize, Debug, PartialEq)]
-struct FixtureEpisode {
-    seed: u64,
-    return_bits: u32,
-    #[serde(rename = "return")]
-    ret: f32,
-    len: u32,
-}
 
 #[derive(serde::Serialize, serde::Deserialize, Debug, PartialEq)]
 struct Fixture {
@@ -62,8 +56,7 @@ fn agent_fixture() -> Fixture {
                 break;
             }
         }
-        let ret = ret as f32;
-        episodes.push(FixtureEpisode { seed, return_bits: ret.to_bits(), ret, len });
+        episodes.push(FixtureEpisode::new(seed, ret, len));
     }
     Fixture {
         about: "Greedy returns of seeds 0..99 and network outputs of the first steps, written by the \

@@ -466,14 +466,8 @@ fn same_seed_and_actions_give_bit_identical_observations() {
 /// (`write_env_returns_fixture`) and compared bit for bit by both builds.
 const FIXTURE: &str = include_str!("fixtures/env_returns.json");
 
-#[derive(serde::Serialize, serde::Deserialize, Debug, PartialEq)]
-struct FixtureEpisode {
-    seed: u64,
-    return_bits: u32,
-    #[serde(rename = "return")]
-    ret: f32,
-    len: u32,
-}
+mod common;
+use common::FixtureEpisode;
 
 #[derive(serde::Serialize, serde::Deserialize, Debug, PartialEq)]
 struct Fixture {
@@ -488,13 +482,7 @@ fn heuristic_returns_fixture() -> Fixture {
         (0..20)
             .map(|seed| {
                 let ep = heuristic_episode(&mut env, seed);
-                let ret = ep.ret as f32;
-                FixtureEpisode {
-                    seed,
-                    return_bits: ret.to_bits(),
-                    ret,
-                    len: ep.len,
-                }
+                FixtureEpisode::new(seed, ep.ret, ep.len)
             })
             .collect()
     };

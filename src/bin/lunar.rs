@@ -496,6 +496,12 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
+/// The middle value (the upper one of an even count), as every benchmark here reports.
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}
+
 /// Env throughput with uniform random actions on one thread: the median over repeats, as JSON
 /// lines for `./build.sh bench` (which sets them beside the wasm and Gymnasium figures).
 fn bench_env(mut args: Args) -> Result<(), String> {
@@ -514,9 +520,7 @@ fn bench_env(mut args: Args) -> Result<(), String> {
                 return Err(format!("{} non-finite observations in a random run (seed {seed})", run.non_finite));
             }
         }
-        let mut sorted = runs.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
+        let median = median(runs.clone());
         let mode = if continuous { "continuous" } else { "discrete" };
         if json {
             println!("{}", serde_json::json!({"engine": "lunar-native", "mode": mode, "median_steps_per_s": median, "runs": runs}));
@@ -536,10 +540,6 @@ fn update_time(mut args: Args) -> Result<(), String> {
     let dqn_steps: u32 = args.parsed("dqn-steps")?.unwrap_or(300);
     let json = args.switch("json")?;
     args.finish()?;
-    let median = |mut xs: Vec<f64>| {
-        xs.sort_by(f64::total_cmp);
-        xs[xs.len() / 2]
-    };
     // runs: (wall, cpu) microseconds per update of each repeat.
     let report = |name: &str, what: &str, runs: &[(f64, f64)]| {
         let wall = median(runs.iter().map(|r| r.0).collect());
