@@ -63,7 +63,10 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   await page.waitForFunction(() => document.querySelector('.run[data-run="1"]')?.dataset.state === 'training', null, { timeout: 30000 });
   const meter = cpuMeter(session, server);
   const t0 = await page.evaluate(() => performance.now());
-  await page.waitForFunction(() => window.lunarLab.chart.pointCount() >= 5, null, { timeout: 120000 });
+  // The chart takes points as each message arrives; the run card is redrawn at the next animation
+  // frame (at most 4x/s), so the first sample waits until both have shown progress.
+  await page.waitForFunction(() => window.lunarLab.chart.pointCount() >= 5
+    && document.querySelector('.run[data-run="1"] progress').value > 0, null, { timeout: 120000 });
   const first = await page.evaluate(() => ({ points: window.lunarLab.chart.pointCount(), bar: document.querySelector('.run[data-run="1"] progress').value }));
   await sleep(3000);
   const second = await page.evaluate(() => ({ points: window.lunarLab.chart.pointCount(), bar: document.querySelector('.run[data-run="1"] progress').value }));
