@@ -223,6 +223,28 @@ fn safetensors_round_trip_restores_weights_and_metadata() {
     assert_eq!(a.forward_rows(&x).unwrap(), b.forward_rows(&x).unwrap());
 }
 
+#[wasm_bindgen_test(unsupported = test)]
+fn equal_checkpoints_are_equal_bytes_with_a_sorted_header() {
+    let net = mlp(1);
+    let mut m = Metadata::new();
+    for key in ["zeta", "agent", "env", "pretrain", "evaluation", "config", "progress", "format", "b", "a", "y", "x"] {
+        m.insert(key.into(), format!("{{\"z\":1,\"a\":[{{\"k\":2,\"c\":3}}],\"of\":\"{key}\"}}"));
+    }
+    let first = checkpoint::save_params(net.params(), &m).unwrap();
+    // Each save builds a fresh hash map with its own random order; all must give the same bytes.
+    for _ in 0..20 {
+        assert_eq!(checkpoint::save_params(net.params(), &m).unwrap(), first);
+    }
+    let header_len = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+    assert_eq!(header_len % 8, 0, "the data section stays 8-byte aligned");
+    let header = std::str::from_utf8(&first[8..8 + header_len]).unwrap();
+    let at = |needle: &str| header.find(needle).unwrap_or_else(|| panic!("{needle} in {header}"));
+    assert!(at("\"a\":") < at("\"agent\":") && at("\"agent\":") < at("\"zeta\":"), "{header}");
+    assert!(at("\"__metadata__\"") < at("\"net.0.bias\""), "{header}");
+    let loaded = checkpoint::load_params(mlp(2).params(), &first).unwrap();
+    assert_eq!(loaded, m);
+}
+
 /// Rewrites a valid checkpoint with one tensor changed.
 fn with_tensor(bytes: &[u8], name: &str, replacement: Option<(String, TensorData)>) -> Vec<u8> {
     let reader = Reader::new(bytes).unwrap();

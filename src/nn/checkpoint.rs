@@ -81,8 +81,45 @@ impl View for &TensorData {
 pub fn write(tensors: &[(String, TensorData)], metadata: &Metadata) -> Result<Vec<u8>, CheckpointError> {
     let info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let info = if info.is_empty() { None } else { Some(info) };
-    safetensors::tensor::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), info)
-        .map_err(|e| CheckpointError::Write(e.to_string()))
+    let bytes = safetensors::tensor::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), info)
+        .map_err(|e| CheckpointError::Write(e.to_string()))?;
+    canonical_header(bytes)
+}
+
+/// The safetensors crate writes the metadata map in hash order, so the same checkpoint saved twice
+/// gave different bytes. Rewriting the header with every object's keys sorted makes equal
+/// checkpoints byte-identical (and diffs of committed files readable). Tensor offsets are relative
+/// to the data section, so only the header moves.
+fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>, CheckpointError> {
+    let bad = |reason: &str| CheckpointError::Write(format!("rewriting the header: {reason}"));
+    let len_bytes: [u8; 8] = bytes.get(..8).and_then(|b| b.try_into().ok()).ok_or_else(|| bad("no length prefix"))?;
+    let header_len = usize::try_from(u64::from_le_bytes(len_bytes)).map_err(|_| bad("length prefix too large"))?;
+    let header_end = 8usize.checked_add(header_len).filter(|&end| end <= bytes.len()).ok_or_else(|| bad("truncated"))?;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..header_end]).map_err(|e| bad(&e.to_string()))?;
+    let mut text = serde_json::to_string(&sorted_keys(header)).map_err(|e| bad(&e.to_string()))?;
+    // The crate pads the header with spaces to a multiple of 8 so the data section stays aligned.
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - header_end);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[header_end..]);
+    Ok(out)
+}
+
+/// Rebuilds every object with its keys inserted in sorted order, which serialises sorted whether
+/// serde_json's map keeps insertion order or sorts by itself.
+fn sorted_keys(value: serde_json::Value) -> serde_json::Value {
+    match value {
+        serde_json::Value::Object(map) => {
+            let mut entries: Vec<_> = map.into_iter().collect();
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            serde_json::Value::Object(entries.into_iter().map(|(k, v)| (k, sorted_keys(v))).collect())
+        }
+        serde_json::Value::Array(items) => serde_json::Value::Array(items.into_iter().map(sorted_keys).collect()),
+        other => other,
+    }
 }
 
 /// A parsed safetensors buffer with typed, validating accessors.
