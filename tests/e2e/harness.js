@@ -1,7 +1,7 @@
 // Shared set-up for the browser tests: a static server for www/ on a free port, a headless
 // Chromium with a fresh profile, console-error collection, and screenshots into artifacts/.
 
-import { spawn } from 'node:child_process';
+import { spawn, spawnSync } from 'node:child_process';
 import { mkdtempSync, mkdirSync, readFileSync, readdirSync, rmSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { availableParallelism, tmpdir } from 'node:os';
@@ -171,5 +171,60 @@ export function cpuMeter(session, server) {
         starved: cores - foreignCores < 1.75,
       };
     },
+  };
+}
+
+// ---- Machine stalls ---------------------------------------------------------------------------
+// A frame gap can be the machine's, not the page's: on the 2-core virtual machine these tests run
+// on, a real-time thread that sleeps 1 ms wakes up to ~80 ms late about once a second with nothing
+// else running (the host has not scheduled that vCPU), and a thread that never sleeps sees the
+// same freezes. One probe (stall-probe.js) per CPU, pinned to it and at real-time priority where
+// `taskset` and `chrt` allow, records those freezes while a test measures frames; a gap is the
+// page's fault only for the part of it that no probe saw frozen.
+
+function probeCommand(cpu, pin, realtime) {
+  const node = [process.execPath, join(HERE, 'stall-probe.js')];
+  const pinned = pin ? ['taskset', '-c', String(cpu), ...node] : node;
+  return realtime ? ['chrt', '-f', '10', ...pinned] : pinned;
+}
+
+function works(cmd) {
+  return spawnSync(cmd[0], [...cmd.slice(1), '--version'], { stdio: 'ignore', timeout: 5000 }).status === 0;
+}
+
+export function stallProbe() {
+  const cpus = availableParallelism();
+  const pin = works(['taskset', '-c', '0', process.execPath]);
+  const realtime = works(['chrt', '-f', '10', process.execPath]);
+  const stalls = [];
+  const children = [];
+  for (let cpu = 0; cpu < cpus; cpu++) {
+    const [cmd, ...args] = probeCommand(cpu, pin, realtime);
+    const child = spawn(cmd, args, { stdio: ['ignore', 'pipe', 'inherit'] });
+    let buffered = '';
+    child.stdout.on('data', (chunk) => {
+      buffered += chunk;
+      const lines = buffered.split('\n');
+      buffered = lines.pop();
+      for (const line of lines) if (line) stalls.push([...JSON.parse(line), cpu]);
+    });
+    // A test that fails before stop() must not be kept alive by its probes.
+    child.unref();
+    child.stdout.unref();
+    children.push(child);
+  }
+  return {
+    mode: `${cpus} probes${pin ? ', one pinned to each CPU' : ''}${realtime ? ', real-time priority' : ''}`,
+    // The longest time any one probe was frozen inside [from, to] (epoch ms).
+    frozenWithin(from, to) {
+      const per = new Map();
+      for (const [start, len, cpu] of stalls) {
+        const overlap = Math.min(to, start + len) - Math.max(from, start);
+        if (overlap > 0) per.set(cpu, (per.get(cpu) || 0) + overlap);
+      }
+      return Math.max(0, ...per.values());
+    },
+    stalls,
+    stop() { for (const c of children) c.kill('SIGTERM'); },
   };
 }

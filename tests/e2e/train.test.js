@@ -3,7 +3,7 @@
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, sleep, cpuMeter } from './harness.js';
+import { startServer, openPage, screenshot, sleep, cpuMeter, stallProbe } from './harness.js';
 
 let server;
 let session;
@@ -62,6 +62,7 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   await page.click('#start');
   await page.waitForFunction(() => document.querySelector('.run[data-run="1"]')?.dataset.state === 'training', null, { timeout: 30000 });
   const meter = cpuMeter(session, server);
+  const probe = stallProbe();
   const t0 = await page.evaluate(() => performance.now());
   // The chart takes points as each message arrives; the run card is redrawn at the next animation
   // frame (at most 4x/s), so the first sample waits until both have shown progress.
@@ -72,11 +73,17 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   const second = await page.evaluate(() => ({ points: window.lunarLab.chart.pointCount(), bar: document.querySelector('.run[data-run="1"] progress').value }));
   const t1 = await page.evaluate(() => performance.now());
   const cpu = meter.stop();
+  await sleep(200);   // the probes report a stall when it ends
+  probe.stop();
   const gaps = await page.evaluate(([a, b]) => {
     const f = window.__frames.filter((t) => t >= a && t <= b);
     let worst = 0;
-    for (let i = 1; i < f.length; i++) worst = Math.max(worst, f[i] - f[i - 1]);
-    return { worst, frames: f.length, seconds: (b - a) / 1000 };
+    const long = [];
+    for (let i = 1; i < f.length; i++) {
+      worst = Math.max(worst, f[i] - f[i - 1]);
+      if (f[i] - f[i - 1] > 100) long.push([performance.timeOrigin + f[i - 1], performance.timeOrigin + f[i]]);
+    }
+    return { worst, long, frames: f.length, seconds: (b - a) / 1000 };
   }, [t0, t1]);
   await screenshot(page, 'train-ppo-running');
   assert.ok(second.bar > first.bar && first.bar > 0, `progress ${first.bar} -> ${second.bar}`);
@@ -91,17 +98,22 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   if (perFrame !== null) assert.ok(perFrame < 6, `main thread used ${perFrame.toFixed(1)} ms of CPU per frame`);
   // The page's own main-thread work is ~2.5 ms of CPU per frame while PPO trains. What else takes
   // the CPUs in this window: the worker (one core), and for the first ~5 s of the first run V8
-  // compiling the hot training code with its optimising tier on 2-3 background threads
-  // (tools/tierup.mjs). On a machine where other processes also take the CPUs (measured here:
-  // less than 1.75 cores left), gaps of 100-700 ms occur in which the main thread got 4-50 ms of
-  // CPU (tools/gap-cpu.mjs), also with a worker that only spins: that says nothing about the page,
-  // so it is reported, not failed. With the CPUs to itself the page must keep every gap <= 100 ms.
-  // Open (issue 6): on the idle 2-core CI machine, 1 full run in 4 still showed a 133 ms gap with
-  // no other process running, so the 100 ms bar is reported as TODO until its cause is found.
-  if (gaps.worst > 100) {
-    t.todo(`longest gap between animation frames ${gaps.worst.toFixed(1)} ms > 100 ms${cpu ? ` (${starvation})` : ''}`);
+  // compiling the hot training code with its optimising tier on background threads
+  // (tools/tierup.mjs). On a machine where other processes also take the CPUs (less than 1.75
+  // cores left), gaps of 100-700 ms occur in which the main thread got 4-50 ms of CPU
+  // (tools/gap-cpu.mjs), also with a worker that only spins: that says nothing about the page, so
+  // it is reported, not failed. With the CPUs to itself, every gap must stay within 100 ms once
+  // the time the machine itself was frozen (measured by the stall probes) is taken out: on the
+  // idle 2-core CI machine, a thread sleeping 1 ms at real-time priority wakes 30-80 ms late about
+  // once a second, which alone turns a 17 ms frame interval into a 100-130 ms gap now and then.
+  const unexplained = gaps.long.map(([a, b]) => ({ gap: b - a, frozen: probe.frozenWithin(a, b) }));
+  const pageGap = Math.max(0, ...unexplained.map((g) => g.gap - g.frozen));
+  const gapText = unexplained.map((g) => `${g.gap.toFixed(0)} ms (machine frozen ${g.frozen.toFixed(0)} ms of it)`).join(', ');
+  console.log(`# gaps over 100 ms: ${gapText || 'none'}; ${probe.stalls.length} stalls seen by ${probe.mode}`);
+  if (cpu && cpu.starved) {
+    t.diagnostic(`the machine was busy (${starvation}); longest gap ${gaps.worst.toFixed(1)} ms not judged`);
   } else {
-    assert.ok(gaps.worst <= 100, `longest gap between animation frames: ${gaps.worst.toFixed(1)} ms${cpu ? ` (${starvation})` : ''}`);
+    assert.ok(pageGap <= 100, `a gap between animation frames the machine does not explain: ${gapText}${cpu ? ` (${starvation})` : ''}`);
   }
   assert.match(await page.textContent('.run[data-run="1"] .stats'), /\/s/);
   assert.deepEqual(errors, []);
