@@ -101,14 +101,26 @@ pub struct Plan {
 /// The per-agent table. Budgets are the agents' documented defaults (`total_steps`) except where
 /// `overrides` says otherwise: PPO 3M env steps instead of rl-zoo's 1M (with the learning rate
 /// annealed over the longer run; measured with seeds 1 and 2: the greedy policy first passes 200
-/// near 0.8–1.3M steps and reaches 258–269 by 2M, where 1M alone left it at 208 and 156), Double
-/// DQN rl-zoo's 100k (a 300k budget, with epsilon decaying over 36k steps, was worse: validation
-/// -979 at 72k, -40 at 120k, -219 at 144k), GAIL 1.5M, GCSL 600k;
+/// near 0.8–1.3M steps and reaches 258–269 by 2M, where 1M alone left it at 208 and 156), GAIL
+/// 1.5M, GCSL 600k. Double DQN keeps rl-zoo's settings except four: 300k env steps with epsilon
+/// still decaying over the first 12k (as in rl-zoo's 100k), a 128x128 net and the learning rate
+/// annealed to 0 over the run. rl-zoo's own 100k with [256, 256] peaked at 204-223 on validation;
+/// the greedy policy of every 128x128 run oscillates between hovering and landing until ~240k and
+/// then holds 240-267 (seed 1, 100 episodes each: constant rate 258.0 at 300k, annealed 267.3 at
+/// 260k, a 200k buffer 257.9 at 300k);
 /// BC trains until its held-out loss stops improving (at most `max_epochs`). Continuous PPO's bar
 /// is the task's solved score (the issue asks for it if it solves LunarLanderContinuous).
 pub const PLANS: [Plan; 6] = [
     Plan { file: "ppo", agent: "ppo", seed: 1, continuous: false, overrides: r#"{"total_steps": 3000000}"#, validate_every: Some(250_000), bar: Bar::MeanReturn(230.0) },
-    Plan { file: "dqn", agent: "ddqn", seed: 1, continuous: false, overrides: "{}", validate_every: Some(10_000), bar: Bar::MeanReturn(230.0) },
+    Plan {
+        file: "dqn",
+        agent: "ddqn",
+        seed: 1,
+        continuous: false,
+        overrides: r#"{"total_steps": 300000, "exploration_fraction": 0.04, "hidden": [128, 128], "anneal_lr": true}"#,
+        validate_every: Some(10_000),
+        bar: Bar::MeanReturn(230.0),
+    },
     Plan { file: "bc", agent: "bc", seed: 1, continuous: false, overrides: "{}", validate_every: None, bar: Bar::MeanReturn(200.0) },
     Plan { file: "gail", agent: "gail", seed: 1, continuous: false, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(200.0) },
     Plan { file: "gcsl", agent: "gcsl", seed: 1, continuous: false, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },

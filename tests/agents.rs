@@ -83,6 +83,21 @@ fn epsilon_decays_linearly_then_stays() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
+fn dqn_learning_rate_anneals_to_zero_only_when_asked() {
+    let config = |anneal_lr| DqnConfig { total_steps: 400, hidden: vec![8], batch_size: 8, buffer_size: 400, anneal_lr, ..DqnConfig::default() };
+    let mut annealed = Dqn::new(config(true), discrete(), 0).unwrap();
+    let mut constant = Dqn::new(config(false), discrete(), 0).unwrap();
+    assert_eq!(annealed.learning_rate_now(), 6.3e-4);
+    annealed.train_for(100).unwrap();
+    constant.train_for(100).unwrap();
+    assert!((annealed.learning_rate_now() - 0.75 * 6.3e-4).abs() < 1e-12, "{}", annealed.learning_rate_now());
+    assert_eq!(annealed.progress().learning_rate, annealed.learning_rate_now());
+    assert_eq!(constant.learning_rate_now(), 6.3e-4);
+    annealed.train_for(300).unwrap();
+    assert_eq!(annealed.learning_rate_now(), 0.0);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
 fn double_dqn_target_differs_from_dqn_target_when_the_nets_disagree() {
     // Row 0: the online net prefers action 1 (Q 5), the target net action 0 (Q 4).
     // DQN:        y = 1 + 0.5 * max(4, 2)       = 3

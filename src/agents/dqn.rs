@@ -42,6 +42,9 @@ pub struct DqnConfig {
     pub total_steps: u64,
     /// Adam step size. rl-zoo: 6.3e-4.
     pub learning_rate: f64,
+    /// Anneal the step size linearly from `learning_rate` to 0 over `total_steps` (SB3's `lin_`
+    /// schedule). rl-zoo: off (constant).
+    pub anneal_lr: bool,
     /// Transitions per gradient step. rl-zoo: 128.
     pub batch_size: usize,
     /// Replay buffer capacity; the oldest transitions are overwritten. rl-zoo: 50k.
@@ -81,6 +84,7 @@ impl Default for DqnConfig {
         Self {
             total_steps: 100_000,
             learning_rate: 6.3e-4,
+            anneal_lr: false,
             batch_size: 128,
             buffer_size: 50_000,
             learning_starts: 0,
@@ -336,6 +340,12 @@ impl Dqn {
         &self.config
     }
 
+    /// The step size for the next gradient step.
+    pub fn learning_rate_now(&self) -> f64 {
+        let c = &self.config;
+        if c.anneal_lr { c.learning_rate * (1.0 - self.env_steps as f64 / c.total_steps as f64).max(0.0) } else { c.learning_rate }
+    }
+
     pub fn epsilon(&self) -> f64 {
         let c = &self.config;
         linear_epsilon(self.env_steps, c.total_steps, c.exploration_fraction, c.exploration_initial_eps, c.exploration_final_eps)
@@ -370,6 +380,7 @@ impl Dqn {
 
         let q_taken = self.q.forward(&obs)?.gather(&actions, 1)?.squeeze(1)?;
         let loss = huber(&q_taken, &y)?;
+        self.optimizer.set_lr(self.learning_rate_now());
         let step = match self.optimizer.backward_step(&loss) {
             Ok(step) => step,
             Err(e) => return Err(self.diverge(e)),
@@ -453,7 +464,7 @@ impl Agent for Dqn {
             metrics: Default::default(),
             epsilon: Some(self.epsilon() as f32),
             entropy: None,
-            learning_rate: self.config.learning_rate,
+            learning_rate: self.learning_rate_now(),
             finished: self.finished(),
         }
     }

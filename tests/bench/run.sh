@@ -48,21 +48,23 @@ if [ "$peers" = 1 ]; then
     "$TOOLS/venv/bin/python" "$ROOT/tests/bench/gymnasium_env.py" | tee -a "$results"
 fi
 
-# Double DQN as measured best for a fast first 200 (see DqnConfig's docs): 64x64, a gradient step
-# every env step, a 200k buffer. PPO runs the zoo defaults.
-DDQN_CONFIG='{"hidden":[64,64],"learning_rate":0.001,"batch_size":64,"train_freq":1,"gradient_steps":1,"buffer_size":200000}'
+# Double DQN as the pretrained file trains it (src/pretrain.rs): rl-zoo's settings with a 128x128
+# net, 300k env steps (epsilon still decaying over the first 12k) and the learning rate annealed.
+# Its greedy policy swings between hovering and landing from one evaluation to the next, so it is
+# evaluated every 20k steps; PPO runs the zoo defaults, evaluated every 50k, within 2M steps.
+DDQN_CONFIG='{"total_steps":300000,"exploration_fraction":0.04,"hidden":[128,128],"anneal_lr":true}'
 if [ "$learning" = 1 ]; then
     for agent in ppo ddqn; do
-        config='{}'
-        [ "$agent" = ddqn ] && config="$DDQN_CONFIG"
+        config='{}' max_steps=2000000 every=50000
+        [ "$agent" = ddqn ] && config="$DDQN_CONFIG" max_steps=300000 every=20000
         echo "==> learning, native: $agent until an evaluation mean >= 200 over 100 episodes"
         printf '%s' "$config" >"$ROOT/target/bench-$agent.json"
         cargo run --quiet --release --bin lunar -- train --agent "$agent" --config "$ROOT/target/bench-$agent.json" \
-            --seed 1 --steps 2000000 --report-every 50000 --eval-every 50000 --eval-episodes 100 --stop-at 200 \
+            --seed 1 --steps "$max_steps" --report-every "$every" --eval-every "$every" --eval-episodes 100 --stop-at 200 \
             --json --out "$ROOT/target/bench-$agent.safetensors" | tee "$ROOT/target/bench-$agent.log" | grep -E '^(eval|reached|\{)' \
             | tee /dev/stderr | grep '^{' >>"$results" || true
         echo "==> learning, wasm (Node): $agent"
-        node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" learn "$agent" 1 "$config" 2000000 50000 \
+        node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" learn "$agent" 1 "$config" "$max_steps" "$every" \
             | tee -a "$results"
     done
 fi
