@@ -161,6 +161,8 @@ function envConfigFromForm() {
 }
 
 async function main() {
+  // Offline copies of the page's files (www/sw.js). Without it the page still works while online.
+  if ('serviceWorker' in navigator) navigator.serviceWorker.register('sw.js').catch((err) => console.warn(`no offline copy: ${err}`));
   // Compiled once here and handed to every training worker: a 5 MB module compiled again per
   // worker would take CPU from the animation exactly when a run starts.
   const module = await WebAssembly.compileStreaming(fetch(new URL('./pkg/lunar_lab_bg.wasm', import.meta.url)));

@@ -62,7 +62,9 @@ export async function startServer() {
 
 // A browser page with every console error and uncaught exception collected in `errors`.
 // `device`: browser-context options for another screen, e.g. a phone's viewport, pixel ratio, touch.
-export async function openPage(server, { path = '', device = {} } = {}) {
+// The page's offline copy (www/sw.js) is blocked unless a test asks for it with
+// `serviceWorkers: 'allow'`: requests a service worker answers bypass the routes tests set up.
+export async function openPage(server, { path = '', device = {}, serviceWorkers = 'block' } = {}) {
   const profile = mkdtempSync(join(tmpdir(), 'lunar-e2e-'));
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
@@ -70,6 +72,7 @@ export async function openPage(server, { path = '', device = {} } = {}) {
     args: CHROMIUM_ARGS,
     viewport: { width: 1360, height: 900 },
     acceptDownloads: true,
+    serviceWorkers,
     ...device,
   });
   const page = context.pages()[0] || await context.newPage();
