@@ -62,7 +62,11 @@ if [ "$learning" = 1 ]; then
         cargo run --quiet --release --bin lunar -- train --agent "$agent" --config "$ROOT/target/bench-$agent.json" \
             --seed 1 --steps "$max_steps" --report-every "$every" --eval-every "$every" --eval-episodes 100 --stop-at 200 \
             --json --out "$ROOT/target/bench-$agent.safetensors" | tee "$ROOT/target/bench-$agent.log" | grep -E '^(eval|reached|\{)' \
-            | tee /dev/stderr | grep '^{' >>"$results" || true
+            | while IFS= read -r line; do
+                # Not `tee /dev/stderr`: where stderr is a file, that reopens and truncates it.
+                printf '%s\n' "$line" >&2
+                case "$line" in '{'*) printf '%s\n' "$line" >>"$results" ;; esac
+            done || true
         echo "==> learning, wasm (Node): $agent"
         node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" learn "$agent" 1 "$config" "$max_steps" "$every" \
             | tee -a "$results"
