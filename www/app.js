@@ -356,7 +356,8 @@ class Persistence {
       const runs = keys.filter((k) => String(k).startsWith('run:')).length;
       const demos = keys.includes('demos');
       const est = await storage.estimate();
-      const size = est ? ` · ${(est.usage / 1024).toFixed(0)} KiB used` : '';
+      // The origin's whole usage: the service worker's offline copy of the page (www/sw.js) included.
+      const size = est ? ` · ${(est.usage / 1024).toFixed(0)} KiB used, the page's offline copy included` : '';
       const failing = [...this.failures].map(([what, text]) => `${what} could not be saved: ${text}`);
       box.textContent = [`${demos ? 'demonstrations' : 'no demonstrations'}, ${plural(runs, 'run')} saved${size}`, ...failing].join(' · ');
       box.classList.toggle('error', failing.length > 0);

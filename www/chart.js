@@ -193,7 +193,7 @@ export class Chart {
     ctx.fillText('env steps →', left + plotW, lower.y - 8);
     if (!all.length || !all.some((s) => s.returns.length)) {
       // Shrunk to fit a phone's plot width, and placed between grid lines rather than on the 0 line.
-      const text = 'Start a training run: its episode returns appear here.';
+      const text = all.length ? 'Training: each return appears as its episode ends.' : 'Start a training run: its episode returns appear here.';
       ctx.font = '13px system-ui, sans-serif';
       const size = Math.max(9, Math.min(13, 13 * (plotW - 16) / ctx.measureText(text).width));
       ctx.font = `${size.toFixed(1)}px system-ui, sans-serif`;
