@@ -34,7 +34,7 @@ if (updates.length) {
 }
 const learning = rows.filter((r) => r.learning !== undefined);
 if (learning.length) {
-  console.log('\nfirst greedy mean >= 200 over 100 episodes (evaluated every 50k steps; training time excludes evaluation):');
+  console.log('\nfirst greedy mean >= 200 over 100 episodes (evaluated every 50k steps, Double DQN every 20k; training time excludes evaluation):');
   console.log(`  ${'agent'.padEnd(6)} ${'engine'.padEnd(7)} ${'env steps'.padStart(10)} ${'train wall s'.padStart(13)} ${'train cpu s'.padStart(12)} ${'eval wall s'.padStart(12)}  mean`);
   const f = (x, d = 1) => (x === null || x === undefined ? '-' : Number(x).toFixed(d));
   for (const r of learning) {

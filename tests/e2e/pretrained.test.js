@@ -57,6 +57,21 @@ test('the pretrained PPO button flies a whole episode', async () => {
   assert.deepEqual(errors, []);
 });
 
+test('every pretrained button loads its file and flies it', async () => {
+  const { page, errors } = session;
+  const agents = await page.evaluate(() => [...document.querySelectorAll('#pretrained button[data-agent]')].map((b) => b.dataset.agent));
+  assert.deepEqual(agents, ['dqn', 'ppo', 'bc', 'gail', 'gcsl']);
+  for (const name of agents) {
+    await page.click(`#pretrained button[data-agent="${name}"]`);
+    await page.waitForFunction((key) => document.getElementById('pilot').value === key && window.lunarLab.flight.pilot.kind === 'policy', `pretrained:${name}`);
+    assert.match(await page.textContent('#pretrained-score'), new RegExp(`^${name.toUpperCase()}: recorded `));
+    const s = await page.evaluate(() => window.lunarLab.flight.stepsDone);
+    await page.waitForFunction((n) => window.lunarLab.flight.stepsDone > n + 25, s);
+    assert.equal(await page.inputValue('#pilot'), `pretrained:${name}`);
+  }
+  assert.deepEqual(errors, []);
+});
+
 test('a missing or corrupt pretrained file is reported and the current pilot keeps flying', async () => {
   const { page } = session;
   await page.route('**/pretrained/dqn.safetensors', (route) => route.fulfill({ status: 200, body: Buffer.from('not weights') }));

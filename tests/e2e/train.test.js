@@ -3,7 +3,9 @@
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, sleep, cpuMeter, stallProbe } from './harness.js';
+import { readFileSync } from 'node:fs';
+import { join } from 'node:path';
+import { startServer, openPage, screenshot, sleep, cpuMeter, stallProbe, ROOT } from './harness.js';
 
 let server;
 let session;
@@ -141,6 +143,39 @@ test('the current policy flies on the canvas, and a corrupt weights upload leave
   assert.equal(await page.evaluate(() => window.lunarLab.flight.pilot.kind), 'policy');
   assert.notEqual(await runState(page, 1), 'crashed');
   await screenshot(page, 'train-corrupt-weights');
+  assert.deepEqual(errors, []);
+  await clearMessages(page);
+});
+
+test('trained weights download as safetensors and upload back; another agent\'s weights are refused', async () => {
+  const { page, errors } = session;
+  // Paused, once the worker's pause checkpoint is in, the run's weights change only by upload.
+  await page.evaluate(() => { window.__checkpoint = window.lunarLab.trainer.runs.get(1).checkpoint; });
+  await page.click('.run[data-run="1"] [data-act="pause"]');
+  await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).checkpoint !== window.__checkpoint);
+  await sleep(1000);   // a periodic checkpoint may have come first; the pause's own follows within a chunk
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('.run[data-run="1"] [data-act="download"]')]);
+  const bytes = readFileSync(await download.path());
+  const headerLen = Number(bytes.readBigUInt64LE(0));
+  const header = JSON.parse(bytes.subarray(8, 8 + headerLen).toString('utf8'));
+  assert.equal(JSON.parse(header.__metadata__.agent), 'ppo');
+  assert.ok(header['actor.0.weight'] && header['critic.0.weight'], `tensors: ${Object.keys(header).join(', ')}`);
+
+  await clearMessages(page);
+  await page.setInputFiles('.run[data-run="1"] input[data-act="upload"]', { name: 'mine.safetensors', mimeType: 'application/octet-stream', buffer: bytes });
+  await page.waitForFunction((n) => window.lunarLab.trainer.runs.get(1).checkpoint?.length === n, bytes.length);
+  assert.equal(await page.locator('.message.error').count(), 0);
+  const loaded = Buffer.from(await page.evaluate(() => Array.from(window.lunarLab.trainer.runs.get(1).checkpoint)));
+  assert.ok(loaded.equals(bytes), 'the run holds the uploaded weights');
+
+  const dqn = readFileSync(join(ROOT, 'pretrained', 'dqn.safetensors'));
+  await page.setInputFiles('.run[data-run="1"] input[data-act="upload"]', { name: 'dqn.safetensors', mimeType: 'application/octet-stream', buffer: dqn });
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /dqn\.safetensors does not fit PPO #1/);
+  const kept = Buffer.from(await page.evaluate(() => Array.from(window.lunarLab.trainer.runs.get(1).checkpoint)));
+  assert.ok(kept.equals(bytes), 'the refused upload left the run\'s weights as they were');
+  await page.click('.run[data-run="1"] [data-act="pause"]');
+  await page.waitForFunction(() => document.querySelector('.run[data-run="1"]').dataset.state === 'training');
   assert.deepEqual(errors, []);
   await clearMessages(page);
 });
