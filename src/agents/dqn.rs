@@ -343,7 +343,7 @@ impl Dqn {
     /// The step size for the next gradient step.
     pub fn learning_rate_now(&self) -> f64 {
         let c = &self.config;
-        if c.anneal_lr { c.learning_rate * (1.0 - self.env_steps as f64 / c.total_steps as f64).max(0.0) } else { c.learning_rate }
+        super::learning_rate_at(c.learning_rate, c.anneal_lr, self.env_steps, c.total_steps)
     }
 
     pub fn epsilon(&self) -> f64 {

@@ -623,6 +623,12 @@ impl Rollout {
     }
 }
 
+/// The step size after `done` of `total` env steps: `initial` when not annealing, else linear from
+/// `initial` down to 0 at `total` (SB3's `lin_` schedule), shared by DQN and PPO.
+pub fn learning_rate_at(initial: f64, anneal: bool, done: u64, total: u64) -> f64 {
+    if anneal { initial * (1.0 - done as f64 / total as f64).max(0.0) } else { initial }
+}
+
 /// Generalised advantage estimation (Schulman et al. 2016), time-major over `n_envs` envs:
 ///
 /// delta_t = r_t + gamma * V(s_{t+1}) * (1 - done_t) - V(s_t)

@@ -388,11 +388,7 @@ impl Ppo {
         let rewards: Vec<f32> = rewards.iter().zip(&r.timeout_values).map(|(rw, tv)| rw + gamma * tv).collect();
         let (advantages, returns) = compute_gae(&rewards, &r.values, &r.dones, &r.last_values, gamma, c.gae_lambda as f32);
 
-        let lr = if c.anneal_lr {
-            c.learning_rate * (1.0 - self.env_steps as f64 / c.total_steps as f64).max(0.0)
-        } else {
-            c.learning_rate
-        };
+        let lr = super::learning_rate_at(c.learning_rate, c.anneal_lr, self.env_steps, c.total_steps);
         self.optimizer.set_lr(lr);
 
         let mut metrics = Metrics::default();
