@@ -383,17 +383,8 @@ pub fn bench_env_random(steps: u32, seed: u64, continuous: bool) -> Result<f64, 
 }
 
 // ---------------------------------------------------------------------------------------------
-// Benchmark entries (`./build.sh bench`): the same library calls as `lunar update-time` and
-// `lunar train --eval-every`, timed by the JS caller.
-
-/// Greedy evaluation of a training agent on `episodes` seeds from `first_seed` (`eval::evaluate_agent`),
-/// for the learning benchmark's "first mean >= 200" check.
-#[wasm_bindgen]
-pub fn bench_evaluate(agent: &mut Agent, first_seed: u32, episodes: u32) -> Result<JsValue, JsError> {
-    let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
-    let stats = crate::eval::evaluate_agent(agent.inner.as_mut(), &seeds, true).map_err(err)?;
-    to_js(&stats)
-}
+// Benchmark entries (`./build.sh bench`): the same library calls as `lunar update-time`, timed by
+// the JS caller (evaluations go through `Agent::evaluate`, as `lunar train --eval-every` does).
 
 /// One learner's update, timed from JS: PPO at the zoo sizes (a full 16 x 1024 rollout, batch-64
 /// minibatches, 64x64 actor and critic) and a Double DQN gradient step at batch 64, 64x64.
@@ -408,9 +399,7 @@ impl UpdateBench {
     #[wasm_bindgen(constructor)]
     pub fn new() -> Result<UpdateBench, JsError> {
         let ppo = agents::Ppo::new(PpoConfig::default(), Config::default(), 0).map_err(err)?;
-        let config = DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..agents::dqn::update_bench_config() };
-        let mut dqn = agents::Dqn::new(config, Config::default(), 0).map_err(err)?;
-        agents::Agent::train_for(&mut dqn, 2_000).map_err(err)?;
+        let dqn = agents::dqn::update_bench_agent(agents::dqn::update_bench_config()).map_err(err)?;
         Ok(UpdateBench { ppo, dqn })
     }
 

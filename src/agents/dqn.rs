@@ -142,6 +142,15 @@ pub fn update_bench_config() -> DqnConfig {
     DqnConfig { hidden: vec![64, 64], batch_size: 64, double_q: true, ..DqnConfig::default() }
 }
 
+/// A DQN ready for timing gradient steps (`lunar update-time` and the wasm `UpdateBench` time the
+/// same thing): its buffer filled with 2,000 uniform-random transitions, learning not yet started.
+pub fn update_bench_agent(config: DqnConfig) -> Result<Dqn, AgentError> {
+    let config = DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..config };
+    let mut dqn = Dqn::new(config, env::Config::default(), 0)?;
+    dqn.train_for(2_000)?;
+    Ok(dqn)
+}
+
 /// Epsilon after `step` env steps: linear from `initial` to `final_eps` over the first
 /// `fraction * total` steps, constant afterwards (SB3's `get_linear_fn`).
 pub fn linear_epsilon(step: u64, total: u64, fraction: f64, initial: f64, final_eps: f64) -> f64 {

@@ -582,10 +582,7 @@ fn update_time(mut args: Args) -> Result<(), String> {
         ("ddqn-step-256x256-zoo", "batch 128, zoo sizes, Double DQN", agents::DqnConfig { double_q: true, ..Default::default() }),
     ];
     for (name, what, config) in dqn_cases {
-        let config = agents::DqnConfig { learning_starts: 2_000, total_steps: 1_000_000, ..config };
-        let mut dqn = agents::Dqn::new(config, env::Config::default(), 0).map_err(|e| e.to_string())?;
-        // Random transitions only: learning starts after them.
-        dqn.train_for(2_000).map_err(|e| e.to_string())?;
+        let mut dqn = agents::dqn::update_bench_agent(config).map_err(|e| e.to_string())?;
         let mut runs = Vec::new();
         for _ in 0..5 {
             let t = Clock::start();

@@ -86,7 +86,6 @@ impl Adam {
     pub fn step(&mut self, grads: &GradStore) -> Result<StepInfo, NnError> {
         let n = self.params.len();
         self.scratch.resize_with(n, Scratch::default);
-        let mut present = Vec::with_capacity(n);
         for (p, scratch) in self.params.iter().zip(&mut self.scratch) {
             let g = grads.get(p.var.as_tensor());
             if let Some(g) = g {
@@ -95,9 +94,9 @@ impl Adam {
                     scratch.grad.extend_from_slice(values);
                 })?;
             }
-            present.push(g.is_some());
+            scratch.has_grad = g.is_some();
         }
-        let grad_norm = global_norm(self.scratch.iter().zip(&present).filter(|(_, p)| **p).map(|(s, _)| s.grad.as_slice()));
+        let grad_norm = global_norm(self.scratch.iter().filter(|s| s.has_grad).map(|s| s.grad.as_slice()));
         if !grad_norm.is_finite() {
             return Err(NnError::NonFinite { what: "gradient".into() });
         }
@@ -114,10 +113,10 @@ impl Adam {
         // Compute every new value into scratch first, so a non-finite result leaves all state
         // untouched. The loop is over zipped slices (no bounds checks) so that it vectorises.
         for (i, (p, scratch)) in self.params.iter().zip(&mut self.scratch).enumerate() {
-            if !present[i] {
+            let Scratch { has_grad, grad, values, m, v } = scratch;
+            if !*has_grad {
                 continue;
             }
-            let Scratch { grad, values, m, v } = scratch;
             dense::read_values(p.var.as_tensor(), |current| {
                 values.clear();
                 values.extend_from_slice(current);
@@ -133,12 +132,12 @@ impl Adam {
                 let denom = v.sqrt() / bias2_sqrt + eps;
                 *x -= step_size * *m / denom;
             }
-            if values.iter().filter(|x| !x.is_finite()).count() > 0 {
+            if values.iter().any(|x| !x.is_finite()) {
                 return Err(NnError::NonFinite { what: format!("updated value of `{}`", p.name) });
             }
         }
         for (i, (p, scratch)) in self.params.iter().zip(&mut self.scratch).enumerate() {
-            if present[i] {
+            if scratch.has_grad {
                 p.var.set(&Tensor::from_slice(&scratch.values, p.var.shape(), &DEVICE)?)?;
                 std::mem::swap(&mut self.first_moment[i], &mut scratch.m);
                 std::mem::swap(&mut self.second_moment[i], &mut scratch.v);
@@ -153,6 +152,8 @@ impl Adam {
 /// model but the new value tensors.
 #[derive(Clone, Debug, Default)]
 struct Scratch {
+    /// Whether the loss reached this parameter in the current step (`grad` is then its gradient).
+    has_grad: bool,
     grad: Vec<f32>,
     values: Vec<f32>,
     m: Vec<f32>,

@@ -51,7 +51,7 @@ if (mode === 'update') {
     trainWall += t.wall;
     trainCpu += t.cpu;
     const progress = t.out;
-    const e = time(() => lunar.bench_evaluate(agent, 1000000, 100));
+    const e = time(() => agent.evaluate(1000000, 100, true));
     evalWall += e.wall;
     lastEval = e.out.mean;
     console.error(`wasm ${agentName}: ${progress.env_steps} steps, train ${trainWall.toFixed(1)}s (cpu ${trainCpu.toFixed(1)}s), eval mean ${e.out.mean.toFixed(1)} (${(100 * e.out.solved_share).toFixed(0)}% >= 200)`);
