@@ -255,7 +255,7 @@ async function main() {
     }
   };
   // Flights recorded in the last moments before the tab closes are written at once.
-  window.addEventListener('pagehide', () => { if (persist.demosTimer) persist.flushDemos(); });
+  window.addEventListener('pagehide', () => persist.flushPendingDemos());
 
   // For the browser tests and the curious: read-only handles on the live objects.
   window.lunarLab = { wasm, flight, demoPanel, trainer, chart, ready: true };
@@ -269,6 +269,7 @@ class Persistence {
     this.failures = new Map();     // what -> message, while saving that kind keeps failing
     this.demosPanel = null;
     this.statusTimer = null;
+    this.demosTimer = null;
   }
 
   // Each kind of failure is announced once while it lasts (a failing save is retried at every
@@ -294,7 +295,13 @@ class Persistence {
     this.demosTimer = setTimeout(() => this.flushDemos(), 50);
   }
 
+  // A burst still waiting for its timer is written now (the page is going away).
+  flushPendingDemos() {
+    if (this.demosTimer) this.flushDemos();
+  }
+
   async flushDemos() {
+    clearTimeout(this.demosTimer);
     this.demosTimer = null;
     const panel = this.demosPanel;
     if (!panel) return;

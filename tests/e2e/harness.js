@@ -93,11 +93,28 @@ export async function openPage(server, { path = '', device = {}, serviceWorkers 
   });
   page.on('dialog', (d) => d.accept());
   await page.goto(server.url + path);
-  await page.waitForFunction(() => document.body.dataset.ready === 'true', null, { timeout: 30000 });
+  await waitUntilReady(page);
   return {
     page, context, errors, foreign, profile,
     async close() { await context.close(); rmSync(profile, { recursive: true, force: true }); },
   };
+}
+
+// The page has loaded its wasm module and wired itself up; `also` (a function run in the page) adds
+// a condition, e.g. that restored runs are back.
+export async function waitUntilReady(page, also) {
+  await page.waitForFunction(() => document.body.dataset.ready === 'true', null, { timeout: 30000 });
+  if (also) await page.waitForFunction(also, null, { timeout: 30000 });
+}
+
+export async function reloadPage(page, also) {
+  await page.reload();
+  await waitUntilReady(page, also);
+}
+
+// Removes the floating messages, so that the next one a test waits for is new.
+export async function clearMessages(page) {
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
 }
 
 // `fullPage: false` for emulated phones: capturing beyond the viewport drops the touch emulation

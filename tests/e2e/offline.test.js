@@ -3,7 +3,7 @@
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, sleep } from './harness.js';
+import { startServer, openPage, screenshot, sleep, reloadPage } from './harness.js';
 
 let server;
 let session;
@@ -40,8 +40,7 @@ test('with the server gone, the page reloads, flies pretrained PPO and trains', 
     if (up) await sleep(100);
   }
   assert.equal(up, false, 'the server is still answering');
-  await page.reload();
-  await page.waitForFunction(() => document.body.dataset.ready === 'true', null, { timeout: 30000 });
+  await reloadPage(page);
 
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });

@@ -4,7 +4,7 @@
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, sleep } from './harness.js';
+import { startServer, openPage, screenshot, sleep, reloadPage, clearMessages } from './harness.js';
 
 let server;
 let session;
@@ -100,8 +100,7 @@ test('a flight and a run\'s weights are still there after a reload', async () =>
   assert.deepEqual(db.runs['run:1'], { weights: before.weights, steps: before.steps, checkpointSteps: before.checkpointSteps });
   assert.equal(db.demos, demos, 'the stored demonstrations are the flight');
 
-  await page.reload();
-  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.lunarLab.trainer.runs.size === 1, null, { timeout: 30000 });
+  await reloadPage(page, () => window.lunarLab.trainer.runs.size === 1);
   assert.equal(await page.textContent('#demo-list li[data-index="0"]'), row);
   assert.equal(await demoRows(page), demos);
   const after = await runView(page, 1);
@@ -180,7 +179,7 @@ test('a worker killed without a word is reported and restarts from its last chec
 
 test('a save refused for lack of quota is reported, and saving resumes once there is room', async () => {
   const { page } = session;
-  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  await clearMessages(page);
   // IndexedDB refuses every write, as it does when the origin's quota is used up.
   await page.evaluate(() => {
     window.__put = IDBObjectStore.prototype.put;
@@ -219,8 +218,7 @@ test('"Clear saved data" removes the flights and runs from the page and the brow
   assert.equal(await page.evaluate(() => window.lunarLab.trainer.runs.size), 0);
   assert.equal(await page.locator('.run').count(), 0);
   assert.deepEqual((await stored(page)).keys, []);
-  await page.reload();
-  await page.waitForFunction(() => document.body.dataset.ready === 'true');
+  await reloadPage(page);
   assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0);
   assert.equal(await page.evaluate(() => window.lunarLab.trainer.runs.size), 0);
   assert.deepEqual((await stored(page)).keys, []);

@@ -4,7 +4,7 @@
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { join } from 'node:path';
-import { startServer, openPage, screenshot, sleep, ARTIFACTS } from './harness.js';
+import { startServer, openPage, screenshot, sleep, clearMessages, ARTIFACTS } from './harness.js';
 
 let server;
 let session;
@@ -106,7 +106,7 @@ test('an upload that is not a demonstrations file is refused and the list is kep
   assert.match(await page.textContent('.message.error'), /broken\.safetensors/);
   assert.equal(await page.textContent('#demo-list'), before);
   await screenshot(page, 'play-bad-demos-upload');
-  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  await clearMessages(page);
   session.errors.length = 0;
 });
 
