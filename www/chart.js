@@ -17,7 +17,11 @@ export class Chart {
   constructor(canvas, legend) {
     this.canvas = canvas;
     this.legend = legend;
-    this.ctx = canvas.getContext('2d');
+    // Opaque: the compositor then copies the chart instead of blending it over the page, which is
+    // half of its per-frame cost where compositing is done in software. The fill colour is the
+    // canvas's own CSS background, read once.
+    this.ctx = canvas.getContext('2d', { alpha: false });
+    this.background = getComputedStyle(canvas).backgroundColor || '#161a30';
     this.series = new Map();
     this.pending = false;
     this.drawnAt = -Infinity;
@@ -106,7 +110,8 @@ export class Chart {
     if (this.canvas.width !== W || this.canvas.height !== H) { this.canvas.width = W; this.canvas.height = H; }
     const ctx = this.ctx;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.clearRect(0, 0, W, H);
+    ctx.fillStyle = this.background;
+    ctx.fillRect(0, 0, W, H);
     ctx.scale(W / w, H / h);
     const left = 52, right = 12, top = 10, gap = 26, bottom = 22;
     const plotW = Math.max(10, w - left - right);
@@ -155,7 +160,7 @@ export class Chart {
 
     for (const s of all) {
       ctx.fillStyle = s.colour + '77';
-      for (const [x, y] of s.returns) ctx.fillRect(xOf(x) - 1.5, yOf(y) - 1.5, 3, 3);
+      for (const [px, py] of distinctPixels(s.returns, xOf, yOf)) ctx.fillRect(px - 1.5, py - 1.5, 3, 3);
       line(ctx, s.means, xOf, yOf, s.colour, 2.2);
     }
 
@@ -203,12 +208,53 @@ export class Chart {
   }
 }
 
+// A long run has tens of thousands of episodes but the plot is a few hundred pixels wide: the
+// drawing cost must follow the pixels, not the points, or each redraw of a long run becomes a
+// main-thread stall. Returns are drawn once per occupied pixel, lines through at most four
+// vertices per pixel column (the first, lowest, highest and last point in it), which draws the
+// same picture as every vertex would.
+function distinctPixels(pts, xOf, yOf) {
+  const seen = new Set();
+  const out = [];
+  for (const [x, y] of pts) {
+    const px = Math.round(xOf(x)), py = Math.round(yOf(y));
+    const key = px * 65536 + py;
+    if (seen.has(key)) continue;
+    seen.add(key);
+    out.push([px, py]);
+  }
+  return out;
+}
+
+function columnExtremes(pts, xOf, yOf) {
+  const out = [];
+  let column = null, first, low, high, last;
+  const flush = () => {
+    const kept = [first, low, high, last].sort((a, b) => a.i - b.i);
+    for (let k = 0; k < kept.length; k++) if (k === 0 || kept[k].i !== kept[k - 1].i) out.push([kept[k].px, kept[k].py]);
+  };
+  pts.forEach(([x, y], i) => {
+    const p = { i, px: xOf(x), py: yOf(y) };
+    const c = Math.round(p.px);
+    if (c !== column) {
+      if (column !== null) flush();
+      column = c; first = low = high = last = p;
+      return;
+    }
+    if (p.py < low.py) low = p;
+    if (p.py > high.py) high = p;
+    last = p;
+  });
+  if (column !== null) flush();
+  return out;
+}
+
 function line(ctx, pts, xOf, yOf, colour, width) {
   if (pts.length < 2) return;
   ctx.strokeStyle = colour;
   ctx.lineWidth = width;
   ctx.beginPath();
-  pts.forEach(([x, y], i) => (i ? ctx.lineTo(xOf(x), yOf(y)) : ctx.moveTo(xOf(x), yOf(y))));
+  columnExtremes(pts, xOf, yOf).forEach(([px, py], i) => (i ? ctx.lineTo(px, py) : ctx.moveTo(px, py)));
   ctx.stroke();
 }
 

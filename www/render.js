@@ -11,7 +11,9 @@ const FLAG = 'rgb(204,204,0)';
 export class Renderer {
   constructor(canvas) {
     this.canvas = canvas;
-    this.ctx = canvas.getContext('2d');
+    // Opaque (every frame starts from the full backdrop): the compositor copies the canvas instead
+    // of blending it, which halves its per-frame cost where compositing is done in software.
+    this.ctx = canvas.getContext('2d', { alpha: false });
     this.particles = [];
     // Fixed star field (seeded so it does not jump on resize); it is scenery, not simulation.
     let s = 12345;

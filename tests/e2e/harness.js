@@ -235,14 +235,20 @@ export function stallProbe() {
   }
   return {
     mode: `${cpus} probes${pin ? ', one pinned to each CPU' : ''}${realtime ? ', real-time priority' : ''}`,
-    // The longest time any one probe was frozen inside [from, to] (epoch ms).
+    // How much of [from, to] (epoch ms) some CPU was frozen: the union of every probe's stalls.
+    // One frame passes through threads on both CPUs (the page's main thread and compositor, the
+    // browser's display compositor; a scheduler trace shows them on either CPU within one gap), so
+    // a freeze of either CPU holds the frame up.
     frozenWithin(from, to) {
-      const per = new Map();
-      for (const [start, len, cpu] of stalls) {
-        const overlap = Math.min(to, start + len) - Math.max(from, start);
-        if (overlap > 0) per.set(cpu, (per.get(cpu) || 0) + overlap);
+      const spans = stalls.map(([start, len]) => [Math.max(from, start), Math.min(to, start + len)])
+        .filter(([a, b]) => b > a).sort((p, q) => p[0] - q[0]);
+      let frozen = 0, reached = -Infinity;
+      for (const [a, b] of spans) {
+        if (b <= reached) continue;
+        frozen += b - Math.max(a, reached);
+        reached = b;
       }
-      return Math.max(0, ...per.values());
+      return frozen;
     },
     stalls,
     stop() { for (const c of children) c.kill('SIGTERM'); },

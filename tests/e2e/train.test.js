@@ -104,9 +104,12 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   // the time the machine itself was frozen (measured by the stall probes) is taken out: on the
   // idle 2-core CI machine, a thread sleeping 1 ms at real-time priority wakes 30-80 ms late about
   // once a second, which alone turns a 17 ms frame interval into a 100-130 ms gap now and then.
-  // Open (issue 6): the freezes do not explain every gap. About 1 idle run in 5 still shows one of
-  // 100-150 ms of which the probes saw at most 26 ms frozen, while the main thread waited for a CPU
-  // a quarter of the time; until that cause is found the bar is reported as TODO, as before.
+  // Open (issue 6): the freezes do not explain every gap. With the probes and a scheduler trace
+  // side by side (tools/gap-probe.mjs), about one gap a minute stays over 100 ms once the frozen
+  // time is taken out, mostly exactly six frame intervals (100.0-100.1 ms) in which the page's
+  // scripts ran under 20 ms and no task was long: the frame was held up in the browser's
+  // compositing, not by the page. Opaque canvases halved the display compositor's CPU, but until
+  // that remainder is explained the bar is reported as TODO, as before.
   const unexplained = gaps.long.map(([a, b]) => ({ gap: b - a, frozen: probe.frozenWithin(a, b) }));
   const pageGap = Math.max(0, ...unexplained.map((g) => g.gap - g.frozen));
   const gapText = unexplained.map((g) => `${g.gap.toFixed(0)} ms (machine frozen ${g.frozen.toFixed(0)} ms of it)`).join(', ');
@@ -233,5 +236,37 @@ test('GAIL (with the nested PPO settings) and GCSL start and report progress', a
     await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 60000 });
   }
   await screenshot(page, 'train-imitation-runs');
+  assert.deepEqual(errors, []);
+});
+
+test('a long run is drawn through a number of canvas calls bounded by the plot, not by its episodes', async () => {
+  const { page, errors } = session;
+  const counts = await page.evaluate(() => {
+    const chart = window.lunarLab.chart;
+    const ctx = chart.ctx;
+    const count = (n) => {
+      // n returns spread over 1M steps and over the return axis, a loss every 20 episodes.
+      const returns = [], losses = [];
+      for (let i = 0; i < n; i++) returns.push([(i * 1e6) / n, -200 + 400 * ((i * 7919) % 1000) / 1000]);
+      for (let i = 0; i < n / 20; i++) losses.push([(i * 20 * 1e6) / n, 1 + ((i * 31) % 17)]);
+      chart.addSeries('bounded', 'bounded', '#ffffff');
+      chart.add('bounded', returns, losses);
+      const calls = { fillRect: 0, lineTo: 0 };
+      const originals = {};
+      for (const name of Object.keys(calls)) {
+        originals[name] = ctx[name];
+        ctx[name] = function (...args) { calls[name]++; return originals[name].apply(this, args); };
+      }
+      try { chart.draw(); } finally { for (const name of Object.keys(calls)) delete ctx[name]; chart.removeSeries('bounded'); }
+      return calls;
+    };
+    return { small: count(2000), large: count(200000), width: chart.size.cssWidth, height: chart.size.cssHeight };
+  });
+  // Dots: at most one per pixel of the plot; lines: at most four vertices per pixel column (the
+  // mean and the loss line), however many episodes there are.
+  const pixels = counts.width * counts.height;
+  assert.ok(counts.large.fillRect < pixels / 2, `${counts.large.fillRect} dots drawn for 200,000 returns on a ${counts.width}x${counts.height} chart`);
+  assert.ok(counts.large.lineTo < 3 * 4 * counts.width, `${counts.large.lineTo} line vertices for 200,000 returns`);
+  assert.ok(counts.small.fillRect >= 1900, `${counts.small.fillRect} dots for 2,000 spread-out returns: each should be drawn`);
   assert.deepEqual(errors, []);
 });

@@ -23,7 +23,7 @@ const cdp = await context.newCDPSession(page);
 const events = [];
 cdp.on('Tracing.dataCollected', (e) => events.push(...e.value));
 const done = new Promise((r) => cdp.once('Tracing.tracingComplete', r));
-await cdp.send('Tracing.start', { transferMode: 'ReportEvents', traceConfig: { enableThreadInstructionCount: false, includedCategories: ['devtools.timeline', 'toplevel', 'v8', 'blink'] } });
+await cdp.send('Tracing.start', { transferMode: 'ReportEvents', traceConfig: { enableThreadInstructionCount: false, includedCategories: ['devtools.timeline', 'toplevel', 'v8', 'blink', 'disabled-by-default-v8.gc', 'devtools.timeline.frame'] } });
 const load0 = readFileSync('/proc/loadavg', 'utf8').split(' ')[0];
 await sleep(Number(process.argv[3] || 8) * 1000);
 await cdp.send('Tracing.end');
@@ -50,7 +50,7 @@ for (let i = 1; i < frames.length; i++) {
   rows.push(`gap ${gap.toFixed(0)} ms: main-thread tasks ${wall.toFixed(0)} ms wall, ${cpu.toFixed(1)} ms CPU; longest task ${(longest.dur / 1000).toFixed(0)} ms wall / ${((longest.tdur || 0) / 1000).toFixed(1)} ms CPU (${longest.name})`);
 }
 // The heaviest top-level tasks by CPU, with their heaviest nested events.
-const heavy = [...top].sort((a, b) => (b.tdur || 0) - (a.tdur || 0)).slice(0, 4);
+const heavy = [...top].sort((a, b) => (b.tdur || 0) - (a.tdur || 0)).slice(0, Number(process.env.HEAVY || 4));
 for (const t of heavy) {
   const kids = main.filter((e) => e !== t && e.ts >= t.ts && e.ts + e.dur <= t.ts + t.dur).sort((a, b) => (b.tdur || 0) - (a.tdur || 0)).slice(0, 6);
   console.log(`task ${(t.dur / 1000).toFixed(0)} ms wall / ${((t.tdur || 0) / 1000).toFixed(1)} ms CPU: ` + kids.map((k) => `${k.name}${k.args && k.args.data && k.args.data.functionName ? '(' + k.args.data.functionName + ')' : ''}${k.args && k.args.data && k.args.data.url ? '[' + String(k.args.data.url).split('/').pop() + ']' : ''} ${((k.tdur || 0) / 1000).toFixed(1)}`).join(', '));
@@ -60,3 +60,9 @@ console.log(`${scenario}: load ${load0}, ${frames.length} frames, worst gap ${wo
 console.log(rows.join('\n'));
 await s.close();
 server.stop();
+if (process.env.GC) {
+  const gc = main.filter((e) => /GC|Scavenge|MarkCompact|Sweep/i.test(e.name));
+  const byName = {};
+  for (const e of gc) { const k = e.name; byName[k] = byName[k] || { n: 0, cpu: 0, max: 0 }; byName[k].n++; byName[k].cpu += (e.tdur || e.dur) / 1000; byName[k].max = Math.max(byName[k].max, (e.tdur || e.dur) / 1000); }
+  for (const [k, v] of Object.entries(byName).sort((a, b) => b[1].cpu - a[1].cpu).slice(0, 15)) console.log(`GC ${k}: ${v.n}x, ${v.cpu.toFixed(1)} ms CPU, max ${v.max.toFixed(1)}`);
+}
