@@ -102,9 +102,12 @@ export class Flight {
           acc -= STEP_MS;
           this.tick(now);
         }
-        // A scene that has not moved (paused, waiting for the first key, banner shown and exhaust
-        // gone) is not drawn again: each canvas frame costs the compositor a full-size copy.
-        if (this.stepsDone !== before || this.dirty || this.renderer.animating()) this.render();
+        // The scene moves with the env's 50 steps/s, so a frame without a step is not drawn again
+        // (each canvas frame costs the compositor a full-size copy, and on a 60 Hz screen one frame
+        // in six has no step); the exhaust ages per step too. Between episodes, when no steps
+        // come, it still fades frame by frame.
+        const fading = this.outcome && !this.paused && this.renderer.animating();
+        if (this.stepsDone !== before || this.dirty || fading) this.render();
       } catch (err) {
         this.onError(err);
         this.paused = true;

@@ -90,6 +90,36 @@ export class Trainer {
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
     this.buildForm();
+    this.warmUp();
+  }
+
+  // The browser first runs wasm with a quick baseline compiler and re-compiles the code that turns
+  // out hot with its optimising compiler, on background threads. For the training code that is
+  // about a second of CPU, which would fall into the first seconds of the first run, competing
+  // with the animation for the CPUs exactly when the student starts watching. So once the page is
+  // up, a throwaway worker runs each agent's update a few hundred times (tiny rollouts, so updates
+  // come at once) and is dropped; a run started meanwhile stops it, since a run warms its own code.
+  // Only agents that train without demonstrations: BC and GAIL share the same network code.
+  warmUp() {
+    const agents = [
+      { kind: 'ppo', config: { n_steps: 32, total_steps: 1e9 } },
+      { kind: 'dqn', config: { learning_starts: 64, total_steps: 1e9 } },
+      { kind: 'gcsl', config: { random_episodes: 1, total_steps: 1e9 } },
+    ].filter((a) => this.kind(a.kind)?.defaults);
+    document.body.dataset.warm = 'warming';
+    const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+    const finish = (state) => {
+      if (this.warmWorker !== worker) return;
+      this.warmWorker = null;
+      worker.terminate();
+      document.body.dataset.warm = state;
+    };
+    this.warmWorker = worker;
+    this.stopWarmUp = () => finish('skipped');
+    // A warm-up that fails costs nothing but the speed-up: the runs report their own errors.
+    worker.onmessage = (e) => finish(e.data.type === 'warmed' ? 'done' : 'failed');
+    worker.onerror = () => finish('failed');
+    worker.postMessage({ type: 'warm', module: this.module, agents, envConfig: this.envConfig(), msPerAgent: 1500 });
   }
 
   kind(id) { return this.kinds.find((k) => k.id === id); }
@@ -414,6 +444,7 @@ class Run {
   get total() { return this.progress ? this.progress.total : 0; }
 
   spawn(fromCheckpoint = false) {
+    if (this.trainer.stopWarmUp) this.trainer.stopWarmUp();
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     this.worker = worker;
     this.spawnedAt = performance.now();

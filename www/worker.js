@@ -91,6 +91,20 @@ self.onmessage = async (e) => {
         post({ type: 'ready', progress: view(agent.progress()) });
         break;
       }
+      case 'warm': {
+        // Runs each agent's training code briefly and is then dropped (see Trainer.warmUp): the
+        // module is shared with every worker, so the code the browser optimises here is the code
+        // the real runs use.
+        await init({ module_or_path: msg.module });
+        for (const { kind, config } of msg.agents) {
+          const warm = new wasm.Agent(kind, config, msg.envConfig, 0, undefined);
+          const until = performance.now() + msg.msPerAgent;
+          while (performance.now() < until && !warm.progress().finished) warm.train_for(64);
+          warm.free();
+        }
+        post({ type: 'warmed' });
+        break;
+      }
       case 'run': running = true; schedule(); break;
       case 'pause': running = false; checkpoint(); break;
       case 'stop': running = false; checkpoint('done'); break;

@@ -54,6 +54,11 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
     const tick = (t) => { window.__frames.push(t); requestAnimationFrame(tick); };
     requestAnimationFrame(tick);
   });
+  // The page warms the training code once after load (Trainer.warmUp), so that the browser's
+  // optimising compiler does not compete with the first run for the CPUs; a student who starts
+  // within those first seconds stops the warm-up and gets the compile in the run instead.
+  await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
+  assert.equal(await page.evaluate(() => document.body.dataset.warm), 'done', 'the warm-up worker finished');
   // The heuristic flies meanwhile, so the main thread is doing its full job while we watch.
   await page.selectOption('#pilot', 'heuristic');
   await page.selectOption('#agent-kind', 'ppo');
@@ -104,12 +109,13 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   // the time the machine itself was frozen (measured by the stall probes) is taken out: on the
   // idle 2-core CI machine, a thread sleeping 1 ms at real-time priority wakes 30-80 ms late about
   // once a second, which alone turns a 17 ms frame interval into a 100-130 ms gap now and then.
-  // Open (issue 6): the freezes do not explain every gap. With the probes and a scheduler trace
-  // side by side (tools/gap-probe.mjs), about one gap a minute stays over 100 ms once the frozen
-  // time is taken out, mostly exactly six frame intervals (100.0-100.1 ms) in which the page's
-  // scripts ran under 20 ms and no task was long: the frame was held up in the browser's
-  // compositing, not by the page. Opaque canvases halved the display compositor's CPU, but until
-  // that remainder is explained the bar is reported as TODO, as before.
+  // What was left over once the freezes were taken out (one or two gaps a minute over 100 ms
+  // while PPO trained; in this test's window, one run in ten) came from two things the page now
+  // avoids, and two minutes of training since showed none: the browser's
+  // optimising compiler re-compiling the training code on background threads while the first run
+  // starts (now done after load, by Trainer.warmUp), and the display compositor blending two
+  // canvases over the page in software (they are opaque now, which halved its CPU).
+  // tools/gap-probe.mjs and tools/threads.mjs are the measurements behind this.
   const unexplained = gaps.long.map(([a, b]) => ({ gap: b - a, frozen: probe.frozenWithin(a, b) }));
   const pageGap = Math.max(0, ...unexplained.map((g) => g.gap - g.frozen));
   const gapText = unexplained.map((g) => `${g.gap.toFixed(0)} ms (machine frozen ${g.frozen.toFixed(0)} ms of it)`).join(', ');
@@ -117,12 +123,26 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   if (cpu && cpu.starved) {
     t.diagnostic(`the machine was busy (${starvation}); longest gap ${gaps.worst.toFixed(1)} ms not judged`);
   } else {
-    const verdict = `a gap between animation frames the machine does not explain: ${gapText}${cpu ? ` (${starvation})` : ''}`;
-    if (pageGap > 100) t.todo(verdict);
-    else assert.ok(pageGap <= 100, verdict);
+    assert.ok(pageGap <= 100, `a gap between animation frames the machine does not explain: ${gapText}${cpu ? ` (${starvation})` : ''}`);
   }
   assert.match(await page.textContent('.run[data-run="1"] .stats'), /\/s/);
   assert.deepEqual(errors, []);
+});
+
+test('a run started while the page warms up its training code stops the warm-up and trains', async () => {
+  const fresh = await openPage(server);
+  try {
+    const { page, errors } = fresh;
+    assert.equal(await page.evaluate(() => document.body.dataset.warm), 'warming');
+    await page.selectOption('#agent-kind', 'ppo');
+    await page.click('#start');
+    await page.waitForFunction(() => document.body.dataset.warm === 'skipped');
+    await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.progress?.steps ?? 0) > 0, null, { timeout: 60000 });
+    assert.equal(await page.evaluate(() => window.lunarLab.trainer.warmWorker), null);
+    assert.deepEqual(errors, []);
+  } finally {
+    await fresh.close();
+  }
 });
 
 test('the current policy flies on the canvas, and a corrupt weights upload leaves it flying', async () => {

@@ -11,6 +11,8 @@ const scenario = process.argv[3] || 'ppo';
 const server = await startServer();
 const s = await openPage(server);
 const { page } = s;
+// The page warms its training code after load (Trainer.warmUp); measure after that.
+await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
 await page.evaluate(() => {
   window.__loaf = [];
   new PerformanceObserver((l) => {

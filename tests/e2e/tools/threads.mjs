@@ -1,7 +1,7 @@
 // Which threads take the CPUs (diagnosis, not a test; run by hand: node tools/threads.mjs [seconds]
 // [idle|heuristic|ppo|ppo-nofly]): every thread on the machine that ran or waited for a CPU, with its
 // share of running and of waiting in the run queue, and the worst frame gaps. NODRAW=1 stops the
-// lander's canvas drawing, to see what the drawing costs.
+// lander's canvas drawing, to see what the drawing costs; LATER=s starts measuring s seconds later.
 import { startServer, openPage, sleep } from '../harness.js';
 import { readFileSync, readdirSync } from 'node:fs';
 const secs = Number(process.argv[2] || 10);
@@ -26,15 +26,28 @@ function snap() {
 const server = await startServer();
 const s = await openPage(server);
 const { page } = s;
+// The page warms its training code after load (Trainer.warmUp); measure after that.
+await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
 await page.evaluate(() => { window.__frames = []; const tick = (t) => { window.__frames.push(t); requestAnimationFrame(tick); }; requestAnimationFrame(tick); });
 if (scenario !== 'idle') await page.selectOption('#pilot', 'heuristic');
 if (process.env.NODRAW) await page.evaluate(() => { const r = window.lunarLab.flight.renderer; Object.getPrototypeOf(r).draw = function () {}; });
+if (scenario === 'ppo-second') {
+  // A first run warms the shared module (its optimised code is the second run's too), then stops.
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.click('#start');
+  await sleep(10000);
+  await page.click('.run[data-run="1"] [data-act="stop"]');
+  await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'finished', null, { timeout: 60000 });
+  await page.click('#start');
+  await page.waitForFunction(() => window.lunarLab.trainer.runs.get(2)?.state === 'training' && window.lunarLab.chart.pointCount() >= 5 + window.lunarLab.trainer.runs.get(1).curve.returns.length, null, { timeout: 120000 });
+}
 if (scenario === 'ppo' || scenario === 'ppo-nofly') {
   if (scenario === 'ppo-nofly') await page.selectOption('#pilot', 'human');
   await page.selectOption('#agent-kind', 'ppo');
   await page.click('#start');
   await page.waitForFunction(() => window.lunarLab.chart.pointCount() >= 5, null, { timeout: 120000 });
 }
+if (process.env.LATER) await sleep(Number(process.env.LATER) * 1000);
 const a = snap(); const t0 = performance.now(); const p0 = await page.evaluate(() => performance.now());
 await sleep(secs * 1000);
 const b = snap(); const dt = (performance.now() - t0) / 1000; const p1 = await page.evaluate(() => performance.now());
