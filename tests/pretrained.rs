@@ -138,3 +138,21 @@ fn the_tolerance_rule_handles_negative_and_small_means() {
     // 90% of a negative mean would demand an improvement; the drop allowed stays 20 points.
     assert_eq!(return_floor(-150.0), -170.0);
 }
+
+/// `lunar eval` flies every pretrained file, BC and GAIL included: their checkpoints hold no
+/// demonstrations, and the CLI once refused them for that.
+#[cfg(not(target_arch = "wasm32"))]
+#[test]
+fn the_cli_evaluates_every_pretrained_file() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (file, agent, _) in FILES {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_lunar"))
+            .args(["eval", "--episodes", "2", "--agent", agent, "--weights"])
+            .arg(root.join("pretrained").join(format!("{file}.safetensors")))
+            .output()
+            .expect("the lunar binary runs");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "lunar eval {file}: {}{}", stdout, String::from_utf8_lossy(&out.stderr));
+        assert!(stdout.contains(&format!("{agent} greedy: 2 episodes")), "lunar eval {file} printed: {stdout}");
+    }
+}
