@@ -257,16 +257,6 @@ pub fn heuristic_demos(env_config: &env::Config, first_seed: u64, episodes: usiz
     Ok(demos::record_heuristic(env_config, &eval::seeds(first_seed, episodes))?)
 }
 
-/// Rebuilds the agent of a checkpoint. BC and GAIL need a demonstrations set to be built at all
-/// (their weights do not depend on it), so two heuristic episodes stand in, as on the page.
-pub fn load(bytes: &[u8]) -> Result<Box<dyn Agent>, PretrainError> {
-    let header = agents::read_checkpoint_header(bytes)?;
-    let demos = match agents::kind_from_name(&header.agent)? {
-        agents::AgentKind::Bc | agents::AgentKind::Gail => Some(heuristic_demos(&header.env, 0, 2)?.to_safetensors()?),
-        _ => None,
-    };
-    Ok(agents::load_agent(bytes, demos)?)
-}
 
 /// The GCSL agent of a checkpoint, for its landing-goal evaluation.
 fn load_gcsl(bytes: &[u8]) -> Result<Gcsl, PretrainError> {
@@ -295,7 +285,7 @@ pub fn evaluate_bytes(bytes: &[u8], first_seed: u64, episodes: usize) -> Result<
         }
         return Ok(Evaluation::from_stats(&eval::Stats::from_episodes(&episodes), first_seed, Some(successes)));
     }
-    let mut agent = load(bytes)?;
+    let mut agent = agents::load_agent(bytes, None)?;
     let stats = eval::evaluate_agent(agent.as_mut(), &seeds, true)?;
     Ok(Evaluation::from_stats(&stats, first_seed, None))
 }

@@ -160,7 +160,7 @@ export class Chart {
 
     for (const s of all) {
       ctx.fillStyle = s.colour + '77';
-      for (const [px, py] of distinctPixels(s.returns, xOf, yOf)) ctx.fillRect(px - 1.5, py - 1.5, 3, 3);
+      forEachDistinctPixel(s.returns, xOf, yOf, (px, py) => ctx.fillRect(px - 1.5, py - 1.5, 3, 3));
       line(ctx, s.means, xOf, yOf, s.colour, 2.2);
     }
 
@@ -213,40 +213,38 @@ export class Chart {
 // main-thread stall. Returns are drawn once per occupied pixel, lines through at most four
 // vertices per pixel column (the first, lowest, highest and last point in it), which draws the
 // same picture as every vertex would.
-function distinctPixels(pts, xOf, yOf) {
+function forEachDistinctPixel(pts, xOf, yOf, visit) {
   const seen = new Set();
-  const out = [];
   for (const [x, y] of pts) {
     const px = Math.round(xOf(x)), py = Math.round(yOf(y));
     const key = px * 65536 + py;
     if (seen.has(key)) continue;
     seen.add(key);
-    out.push([px, py]);
+    visit(px, py);
   }
-  return out;
 }
 
-function columnExtremes(pts, xOf, yOf) {
-  const out = [];
-  let column = null, first, low, high, last;
+// Calls `visit(px, py)` for the kept vertices in order. Per column only indices are tracked; the
+// pixel coordinates of the up-to-four kept points are recomputed when the column closes.
+function forEachColumnExtreme(pts, xOf, yOf, visit) {
+  let column = null, first = 0, low = 0, high = 0, lowY = 0, highY = 0, last = 0;
   const flush = () => {
-    const kept = [first, low, high, last].sort((a, b) => a.i - b.i);
-    for (let k = 0; k < kept.length; k++) if (k === 0 || kept[k].i !== kept[k - 1].i) out.push([kept[k].px, kept[k].py]);
+    const kept = [first, low, high, last].sort((a, b) => a - b);
+    for (let k = 0; k < 4; k++) if (k === 0 || kept[k] !== kept[k - 1]) visit(xOf(pts[kept[k]][0]), yOf(pts[kept[k]][1]));
   };
-  pts.forEach(([x, y], i) => {
-    const p = { i, px: xOf(x), py: yOf(y) };
-    const c = Math.round(p.px);
+  for (let i = 0; i < pts.length; i++) {
+    const c = Math.round(xOf(pts[i][0]));
+    const py = yOf(pts[i][1]);
     if (c !== column) {
       if (column !== null) flush();
-      column = c; first = low = high = last = p;
-      return;
+      column = c; first = low = high = last = i; lowY = highY = py;
+      continue;
     }
-    if (p.py < low.py) low = p;
-    if (p.py > high.py) high = p;
-    last = p;
-  });
+    if (py < lowY) { low = i; lowY = py; }
+    if (py > highY) { high = i; highY = py; }
+    last = i;
+  }
   if (column !== null) flush();
-  return out;
 }
 
 function line(ctx, pts, xOf, yOf, colour, width) {
@@ -254,7 +252,10 @@ function line(ctx, pts, xOf, yOf, colour, width) {
   ctx.strokeStyle = colour;
   ctx.lineWidth = width;
   ctx.beginPath();
-  columnExtremes(pts, xOf, yOf).forEach(([px, py], i) => (i ? ctx.lineTo(px, py) : ctx.moveTo(px, py)));
+  let started = false;
+  forEachColumnExtreme(pts, xOf, yOf, (px, py) => {
+    if (started) ctx.lineTo(px, py); else { ctx.moveTo(px, py); started = true; }
+  });
   ctx.stroke();
 }
 

@@ -108,18 +108,22 @@ export class Trainer {
     ].filter((a) => this.kind(a.kind)?.defaults);
     document.body.dataset.warm = 'warming';
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
-    const finish = (state) => {
-      if (this.warmWorker !== worker) return;
-      this.warmWorker = null;
-      worker.terminate();
-      document.body.dataset.warm = state;
-    };
     this.warmWorker = worker;
-    this.stopWarmUp = () => finish('skipped');
     // A warm-up that fails costs nothing but the speed-up: the runs report their own errors.
-    worker.onmessage = (e) => finish(e.data.type === 'warmed' ? 'done' : 'failed');
-    worker.onerror = () => finish('failed');
+    const end = (state) => { if (this.warmWorker === worker) this.endWarmUp(state); };
+    worker.onmessage = (e) => end(e.data.type === 'warmed' ? 'done' : 'failed');
+    worker.onerror = () => end('failed');
     worker.postMessage({ type: 'warm', module: this.module, agents, envConfig: this.envConfig(), msPerAgent: 1500 });
+  }
+
+  // A run started during the warm-up warms its own code; the two would only compete.
+  stopWarmUp() { this.endWarmUp('skipped'); }
+
+  endWarmUp(state) {
+    if (!this.warmWorker) return;
+    this.warmWorker.terminate();
+    this.warmWorker = null;
+    document.body.dataset.warm = state;
   }
 
   kind(id) { return this.kinds.find((k) => k.id === id); }
@@ -325,21 +329,14 @@ export class Trainer {
     });
   }
 
-  // BC and GAIL are built from a demonstrations set even to act; their weights do not depend on
-  // it. The page's own set serves, or two heuristic flights when it is empty.
+  // BC and GAIL are built from a demonstrations set even to act (their weights do not depend on
+  // it): the page's own set serves; without one, the module records its stand-in.
   demosForLoading(weights) {
     let name;
     try { name = this.wasm.Agent.checkpoint_info(weights).agent; } catch (_) { return undefined; }
     if (!AGENT_INFO[name] || !AGENT_INFO[name][1]) return undefined;
     const panel = this.demos();
-    if (panel.demos.len()) return panel.bytes();
-    const scratch = new this.wasm.Demos(!!this.flight.continuous);
-    try {
-      scratch.record_heuristic(this.flight.envConfig, 2, 0);
-      return scratch.to_bytes();
-    } finally {
-      scratch.free();
-    }
+    return panel.demos.len() ? panel.bytes() : undefined;
   }
 
   fly(key) {
@@ -444,7 +441,7 @@ class Run {
   get total() { return this.progress ? this.progress.total : 0; }
 
   spawn(fromCheckpoint = false) {
-    if (this.trainer.stopWarmUp) this.trainer.stopWarmUp();
+    this.trainer.stopWarmUp();
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     this.worker = worker;
     this.spawnedAt = performance.now();

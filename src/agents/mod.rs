@@ -479,9 +479,20 @@ pub fn check_checkpoint_agent(agent: &dyn Agent, bytes: &[u8]) -> Result<Checkpo
 }
 
 /// Rebuilds an agent from a checkpoint alone: name, hyperparameters and env config come from the
-/// metadata, the weights from the tensors.
+/// metadata, the weights from the tensors. BC and GAIL are built from a demonstrations set even to
+/// act, though their weights do not depend on it: without `demos`, two heuristic-expert episodes in
+/// the checkpoint's env stand in.
 pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
     let header = read_checkpoint_header(bytes)?;
+    let demos = match demos {
+        None if matches!(kind_from_name(&header.agent)?, AgentKind::Bc | AgentKind::Gail) => {
+            let stand_in = crate::demos::record_heuristic(&header.env, &[0, 1])
+                .and_then(|d| d.to_safetensors())
+                .map_err(|e| AgentError::Unsupported(format!("stand-in demonstrations: {e}")))?;
+            Some(stand_in)
+        }
+        given => given,
+    };
     let setup = AgentSetup {
         name: header.agent.clone(),
         config_json: Some(header.config_json.clone()),

@@ -388,9 +388,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     args.finish()?;
 
     let bytes = read_bytes(&weights)?;
-    // BC and GAIL checkpoints hold no demonstrations; pretrain::load gives them stand-ins to be
-    // built with, as the page does, so they evaluate like any other agent.
-    let mut agent: Box<dyn Agent> = lunar_lab::pretrain::load(&bytes).map_err(|e| format!("`{weights}`: {e}"))?;
+    let mut agent: Box<dyn Agent> = agents::load_agent(&bytes, None).map_err(|e| format!("`{weights}`: {e}"))?;
     if let Some(name) = expected
         && name != agent.name()
     {
@@ -420,7 +418,7 @@ fn demos_record(mut args: Args) -> Result<(), String> {
         demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, &seeds)
             .map_err(|e| e.to_string())?
     } else {
-        let mut agent = lunar_lab::pretrain::load(&read_bytes(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
+        let mut agent = agents::load_agent(&read_bytes(&expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
         let config = agent.env_config().clone();
         let source = demos::Source::Agent(agent.name().to_string());
         let mut failure = None;
