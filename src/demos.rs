@@ -20,13 +20,25 @@
 //! | `episode_seed`   | U64   | `[E]`              | the seed its env was reset with                          |
 //! | `episode_return` | F32   | `[E]`              | sum of its rewards                                       |
 //! | `final_obs`      | F32   | `[E, 8]`           | observation after its last action (GCSL's last goal)     |
+//! | `actor`          | U8    | `[N]`              | who chose the action: 0 expert, 1 human, 2 policy        |
+//! | `intervention`   | U8    | `[N]`              | 1 on the steps of a take-over (see below), else 0        |
+//! | `policy_action`  | like `action` | like `action` | the flying policy's action at that state        |
+//! | `has_policy_action` | U8 | `[N]`              | 1 where `policy_action` holds one, 0 where none flew     |
 //!
-//! The header's metadata (string to string) holds `format` = `"lunar-lab-demos"`, `version` =
-//! `"1"`, `action_space` = `"discrete"` or `"continuous"`, and `episodes`: a JSON array with one
-//! `{"source": "human" | "heuristic" | "agent:<name>", "outcome": "Landed" | "Crashed" |
-//! "OutOfBounds" | "TimeLimit" | null}` per episode.
+//! Who acted, per step: `expert` is an automatic teacher (the built-in heuristic, or a trained
+//! policy recorded *as* the expert with `lunar demos record --expert w.safetensors`), `human` a
+//! person at the keys, `policy` the learner being taught flying on its own. Behavioural Cloning,
+//! GAIL and DAgger learn from `expert` and `human` steps only ([`Demonstrations::learnable_pairs`]):
+//! a policy's own actions are what is being corrected, not something to imitate.
 //!
-//! Loading checks every tensor's dtype and shape, that values are finite, actions in range, episode
+//! A take-over is a person flying while a policy is in charge of the flight (HG-DAgger's
+//! intervention): its steps have actor 1 (human), `intervention` 1 and `has_policy_action` 1,
+//! `policy_action` being what the policy would have done there, i.e. what the person corrected.
+//! `intervention` is 1 only on human steps. Where `has_policy_action` is 0 (a person or the
+//! heuristic flying alone) `policy_action` holds 0 (discrete) or `[0, 0]` (continuous), a finite
+//! placeholder that readers ignore; every value must still be finite and, where present, in range.
+//!
+//! //! Loading checks every tensor's dtype and shape, that values are finite, actions in range, episode
 //! boundaries consistent and the stored returns equal to the rewards' sums; the error names the
 //! first bad field. Loading is a pure function of the bytes, so a bad file cannot damage a dataset
 //! already in memory ([`Demonstrations::replace_from_safetensors`] makes that explicit).
@@ -46,7 +58,11 @@ use crate::env::{
 use crate::rng::Rng;
 
 const FORMAT: &str = "lunar-lab-demos";
-const VERSION: &str = "1";
+const VERSION: &str = "2";
+/// The fastest playback a flight can be recorded at (the page offers up to 4x).
+pub const MAX_SPEED: f32 = 64.0;
+/// The first version, still read (see the module docs).
+const VERSION_1: &str = "1";
 
 /// Whether a dataset's actions are `Action::Discrete` or `Action::Continuous`; one dataset never
 /// mixes the two, since no learner could use such a mix.
@@ -118,6 +134,81 @@ impl<'de> Deserialize<'de> for Source {
     }
 }
 
+/// Who chose one step's action; stored as the `actor` codes 0, 1, 2 (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Actor {
+    /// An automatic teacher: the heuristic, or a trained policy recorded as the expert.
+    Expert,
+    /// A person at the keys.
+    Human,
+    /// The learner flying on its own: never imitated.
+    Policy,
+}
+
+impl Actor {
+    pub const ALL: [Actor; 3] = [Actor::Expert, Actor::Human, Actor::Policy];
+
+    /// The file's code: 0 expert, 1 human, 2 policy.
+    pub fn code(self) -> u8 {
+        match self {
+            Actor::Expert => 0,
+            Actor::Human => 1,
+            Actor::Policy => 2,
+        }
+    }
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|a| a.code() == code)
+    }
+
+    /// Whether imitation learners train on this actor's steps.
+    pub fn is_learnable(self) -> bool {
+        self != Actor::Policy
+    }
+
+    /// The actor of a step recorded without one (and of every step of a version 1 file).
+    pub fn of_source(source: &Source) -> Self {
+        match source {
+            Source::Human => Actor::Human,
+            Source::Heuristic => Actor::Expert,
+            Source::Agent(_) => Actor::Policy,
+        }
+    }
+}
+
+impl FromStr for Actor {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "expert" => Ok(Actor::Expert),
+            "human" => Ok(Actor::Human),
+            "policy" => Ok(Actor::Policy),
+            _ => Err(format!("unknown actor `{s}` (expected expert, human or policy)")),
+        }
+    }
+}
+
+/// Which flights [`Demonstrations::select`] keeps (every criterion must hold; excluded flights
+/// never pass).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Selection {
+    /// Only flights that ended in a landing.
+    pub landed_only: bool,
+    /// `human`: flights a person flew or took over (any human step); `heuristic`: the heuristic's.
+    pub source: Option<SourceFilter>,
+    /// Only flights whose return is at least this.
+    pub min_return: Option<f32>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceFilter {
+    Human,
+    Heuristic,
+}
+
 /// One recorded episode. `obs[t]` is what the policy saw when it chose `actions[t]`, which earned
 /// `rewards[t]`; `final_obs` is the state the last action led to.
 #[derive(Clone, Debug, PartialEq)]
@@ -133,9 +224,85 @@ pub struct Episode {
     /// The time limit ended it (or a human stopped recording mid-flight).
     pub truncated: bool,
     pub outcome: Option<Outcome>,
+    /// Who chose each action: `actors[t]` chose `actions[t]`.
+    pub actors: Vec<Actor>,
+    /// True on the steps of a take-over: a person flying while a policy was in charge.
+    pub interventions: Vec<bool>,
+    /// What the flying policy would have done at `obs[t]`, where a policy was flying (for a
+    /// take-over: the action the person corrected).
+    pub policy_actions: Vec<Option<Action>>,
+    /// The slow-motion factor it was flown at (wall-clock pacing only; 1 = real time).
+    pub speed: f32,
+    /// Chosen for training (an excluded flight is kept in the list, but nothing learns from it).
+    pub included: bool,
 }
 
 impl Episode {
+    /// An episode whose steps were all chosen by its source (see [`Actor::of_source`]), flown at
+    /// real time, included, without take-overs: what a recording without per-step actors is.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_source(
+        source: Source,
+        seed: u64,
+        obs: Vec<Obs>,
+        actions: Vec<Action>,
+        rewards: Vec<f32>,
+        final_obs: Obs,
+        terminated: bool,
+        truncated: bool,
+        outcome: Option<Outcome>,
+    ) -> Self {
+        let n = actions.len();
+        let actor = Actor::of_source(&source);
+        let policy_actions = if actor == Actor::Policy { actions.iter().copied().map(Some).collect() } else { vec![None; n] };
+        Self {
+            source,
+            seed,
+            obs,
+            actions,
+            rewards,
+            final_obs,
+            terminated,
+            truncated,
+            outcome,
+            actors: vec![actor; n],
+            interventions: vec![false; n],
+            policy_actions,
+            speed: 1.0,
+            included: true,
+        }
+    }
+
+    /// Marks every step as chosen by `actor` (e.g. a trained policy recorded as the expert).
+    pub fn set_actor(&mut self, actor: Actor) {
+        self.actors = vec![actor; self.len()];
+        self.interventions = vec![false; self.len()];
+        if actor == Actor::Policy {
+            self.policy_actions = self.actions.iter().copied().map(Some).collect();
+        }
+    }
+
+    /// Number of steps chosen by `actor`.
+    pub fn steps_by(&self, actor: Actor) -> usize {
+        self.actors.iter().filter(|&&a| a == actor).count()
+    }
+
+    /// Number of take-overs: maximal runs of intervention steps.
+    pub fn intervention_segments(&self) -> usize {
+        let mut previous = false;
+        let mut segments = 0;
+        for &i in &self.interventions {
+            segments += usize::from(i && !previous);
+            previous = i;
+        }
+        segments
+    }
+
+    /// The (observation, action) pairs a human or the expert chose, in step order.
+    pub fn learnable_pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        self.obs.iter().zip(&self.actions).zip(&self.actors).filter(|(_, a)| a.is_learnable()).map(|(pair, _)| pair)
+    }
+
     pub fn len(&self) -> usize {
         self.actions.len()
     }
@@ -181,6 +348,12 @@ pub enum DemosError {
     BothEndFlags { field: &'static str, episode: usize },
     #[error("`episode_return` of episode {episode} is {stored}, but its rewards sum to {summed}")]
     ReturnMismatch { episode: usize, stored: f32, summed: f32 },
+    /// A per-step or per-episode field with a bad value (unknown actor code, an intervention on a
+    /// step no person chose, a slow-motion factor that is not a positive number, ...).
+    #[error("demonstrations field `{field}`: {reason}")]
+    BadField { field: &'static str, reason: String },
+    #[error("there is no episode {0}")]
+    NoSuchEpisode(usize),
     #[error("episode {0} has no steps")]
     EmptyEpisode(usize),
     #[error("episode {episode}: `{field}` has {found} entries, expected {expected}")]
@@ -207,7 +380,8 @@ impl DemosError {
             | Self::BadEpisodeIndex { field, .. }
             | Self::FlagMidEpisode { field, .. }
             | Self::BothEndFlags { field, .. }
-            | Self::LengthMismatch { field, .. } => Some(field),
+            | Self::LengthMismatch { field, .. }
+            | Self::BadField { field, .. } => Some(field),
             Self::ActionOutOfRange { .. } | Self::WrongActionKind { .. } => Some("action"),
             Self::ReturnMismatch { .. } => Some("episode_return"),
             _ => None,
@@ -259,6 +433,52 @@ impl Demonstrations {
     /// Every (observation, action) pair, episode after episode: what a supervised learner needs.
     pub fn pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
         self.episodes.iter().flat_map(|e| e.obs.iter().zip(&e.actions))
+    }
+
+    /// The pairs imitation learners train on: the human and expert steps of the included episodes
+    /// (never a policy's own steps, nor anything from an excluded flight).
+    pub fn learnable_pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        self.episodes.iter().filter(|e| e.included).flat_map(Episode::learnable_pairs)
+    }
+
+    /// Number of [`Demonstrations::learnable_pairs`].
+    pub fn learnable_steps(&self) -> usize {
+        self.episodes.iter().filter(|e| e.included).map(|e| e.len() - e.steps_by(Actor::Policy)).sum()
+    }
+
+    /// Marks every step of every episode as chosen by `actor` (a trained policy recorded as the
+    /// expert is `Actor::Expert`, though its episodes' source stays `agent:<name>`).
+    pub fn set_actor(&mut self, actor: Actor) {
+        self.episodes.iter_mut().for_each(|e| e.set_actor(actor));
+    }
+
+    /// Includes or excludes episode `index` from training.
+    pub fn set_included(&mut self, index: usize, included: bool) -> Result<(), DemosError> {
+        self.episodes.get_mut(index).ok_or(DemosError::NoSuchEpisode(index))?.included = included;
+        Ok(())
+    }
+
+    /// Drops episode `index`.
+    pub fn remove(&mut self, index: usize) -> Result<Episode, DemosError> {
+        if index >= self.episodes.len() {
+            return Err(DemosError::NoSuchEpisode(index));
+        }
+        Ok(self.episodes.remove(index))
+    }
+
+    /// The included episodes that pass `selection`, as a new dataset (what the next run uses).
+    pub fn select(&self, selection: &Selection) -> Demonstrations {
+        let keep = |e: &&Episode| {
+            e.included
+                && (!selection.landed_only || e.outcome == Some(Outcome::Landed))
+                && selection.min_return.is_none_or(|m| e.ret() >= m)
+                && match selection.source {
+                    None => true,
+                    Some(SourceFilter::Human) => e.steps_by(Actor::Human) > 0,
+                    Some(SourceFilter::Heuristic) => e.source == Source::Heuristic,
+                }
+        };
+        Demonstrations { action_space: self.action_space, episodes: self.episodes.iter().filter(keep).cloned().collect() }
     }
 
     /// Adds an episode after checking it as a loaded file would be checked.
@@ -322,23 +542,31 @@ impl Demonstrations {
         let e = self.episodes.len();
         let mut obs = Vec::with_capacity(n * OBS_DIM * 4);
         let mut action = Vec::with_capacity(n * 8);
+        let mut policy_action = Vec::with_capacity(n * 8);
         let mut reward = Vec::with_capacity(n * 4);
-        let mut terminated = Vec::with_capacity(n);
-        let mut truncated = Vec::with_capacity(n);
+        let (mut terminated, mut truncated) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let (mut actor, mut intervention, mut has_policy_action) =
+            (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
         let (mut start, mut length, mut seed, mut ret, mut final_obs) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // Absent policy actions are written as this finite placeholder (see the module docs).
+        let placeholder = match self.action_space {
+            ActionSpace::Discrete => Action::Discrete(0),
+            ActionSpace::Continuous => Action::Continuous([0.0; CONT_ACTION_DIM]),
+        };
         let mut offset = 0usize;
         for ep in &self.episodes {
             for (t, (o, a)) in ep.obs.iter().zip(&ep.actions).enumerate() {
                 o.iter().for_each(|v| obs.extend(v.to_le_bytes()));
-                match *a {
-                    Action::Discrete(d) => action.extend((d as i64).to_le_bytes()),
-                    Action::Continuous(c) => c.iter().for_each(|v| action.extend(v.to_le_bytes())),
-                }
+                push_action(&mut action, a);
+                push_action(&mut policy_action, ep.policy_actions[t].as_ref().unwrap_or(&placeholder));
                 reward.extend(ep.rewards[t].to_le_bytes());
                 let last = t + 1 == ep.len();
                 terminated.push((last && ep.terminated) as u8);
                 truncated.push((last && ep.truncated) as u8);
+                actor.push(ep.actors[t].code());
+                intervention.push(ep.interventions[t] as u8);
+                has_policy_action.push(ep.policy_actions[t].is_some() as u8);
             }
             start.extend((offset as i64).to_le_bytes());
             length.extend((ep.len() as i64).to_le_bytes());
@@ -347,16 +575,20 @@ impl Demonstrations {
             ep.final_obs.iter().for_each(|v| final_obs.extend(v.to_le_bytes()));
             offset += ep.len();
         }
-        let action_tensor = match self.action_space {
-            ActionSpace::Discrete => RawTensor::new(Dtype::I64, vec![n], action),
-            ActionSpace::Continuous => RawTensor::new(Dtype::F32, vec![n, CONT_ACTION_DIM], action),
+        let action_tensor = |data| match self.action_space {
+            ActionSpace::Discrete => RawTensor::new(Dtype::I64, vec![n], data),
+            ActionSpace::Continuous => RawTensor::new(Dtype::F32, vec![n, CONT_ACTION_DIM], data),
         };
         let tensors = vec![
             ("obs", RawTensor::new(Dtype::F32, vec![n, OBS_DIM], obs)),
-            ("action", action_tensor),
+            ("action", action_tensor(action)),
             ("reward", RawTensor::new(Dtype::F32, vec![n], reward)),
             ("terminated", RawTensor::new(Dtype::U8, vec![n], terminated)),
             ("truncated", RawTensor::new(Dtype::U8, vec![n], truncated)),
+            ("actor", RawTensor::new(Dtype::U8, vec![n], actor)),
+            ("intervention", RawTensor::new(Dtype::U8, vec![n], intervention)),
+            ("policy_action", action_tensor(policy_action)),
+            ("has_policy_action", RawTensor::new(Dtype::U8, vec![n], has_policy_action)),
             ("episode_start", RawTensor::new(Dtype::I64, vec![e], start)),
             ("episode_length", RawTensor::new(Dtype::I64, vec![e], length)),
             ("episode_seed", RawTensor::new(Dtype::U64, vec![e], seed)),
@@ -366,7 +598,7 @@ impl Demonstrations {
         let infos: Vec<EpisodeInfo> = self
             .episodes
             .iter()
-            .map(|ep| EpisodeInfo { source: ep.source.clone(), outcome: ep.outcome })
+            .map(|ep| EpisodeInfo { source: ep.source.clone(), outcome: ep.outcome, speed: ep.speed, included: ep.included })
             .collect();
         let metadata = HashMap::from([
             ("format".to_string(), FORMAT.to_string()),
@@ -396,9 +628,11 @@ impl Demonstrations {
         if meta_str("format")? != FORMAT {
             return Err(bad_meta("format", format!("expected `{FORMAT}`")));
         }
-        if meta_str("version")? != VERSION {
-            return Err(bad_meta("version", format!("this build reads version {VERSION}")));
+        let version = meta_str("version")?;
+        if version != VERSION && version != VERSION_1 {
+            return Err(bad_meta("version", format!("this build reads versions {VERSION_1} and {VERSION}")));
         }
+        let per_step_actors = version == VERSION;
         let action_space = match meta_str("action_space")? {
             "discrete" => ActionSpace::Discrete,
             "continuous" => ActionSpace::Continuous,
@@ -407,24 +641,7 @@ impl Demonstrations {
 
         let obs = read_f32(&file, "obs", Some(OBS_DIM))?;
         let n = obs.len() / OBS_DIM;
-        let actions: Vec<Action> = match action_space {
-            ActionSpace::Discrete => read_i64(&file, "action", n)?
-                .into_iter()
-                .enumerate()
-                .map(|(row, a)| {
-                    if (0..N_DISCRETE_ACTIONS as i64).contains(&a) {
-                        Ok(Action::Discrete(a as u8))
-                    } else {
-                        Err(DemosError::ActionOutOfRange { row, value: a.to_string(), space: "discrete" })
-                    }
-                })
-                .collect::<Result<_, _>>()?,
-            ActionSpace::Continuous => {
-                let flat = read_f32(&file, "action", Some(CONT_ACTION_DIM))?;
-                expect_rows("action", flat.len() / CONT_ACTION_DIM, n, Some(CONT_ACTION_DIM))?;
-                flat.chunks_exact(CONT_ACTION_DIM).map(|c| Action::Continuous([c[0], c[1]])).collect()
-            }
-        };
+        let actions = read_actions(&file, "action", action_space, n)?;
         let reward = read_f32(&file, "reward", None)?;
         expect_rows("reward", reward.len(), n, None)?;
         let terminated = read_flags(&file, "terminated", n)?;
@@ -442,6 +659,7 @@ impl Demonstrations {
         if infos.len() != e {
             return Err(bad_meta("episodes", format!("{} entries for {e} episodes", infos.len())));
         }
+        let steps = if per_step_actors { Some(read_step_actors(&file, action_space, n)?) } else { None };
 
         // Episodes must tile the step tensors exactly, in order, without gaps or overlaps.
         let mut expected_start = 0i64;
@@ -483,17 +701,24 @@ impl Demonstrations {
                 }
             }
             let last = s + len - 1;
-            let episode = Episode {
-                source: info.source,
-                seed: seed[i],
-                obs: obs[s * OBS_DIM..(s + len) * OBS_DIM].chunks_exact(OBS_DIM).map(to_obs).collect(),
-                actions: actions[range.clone()].to_vec(),
-                rewards: reward[range].to_vec(),
-                final_obs: to_obs(&final_obs[i * OBS_DIM..(i + 1) * OBS_DIM]),
-                terminated: terminated[last],
-                truncated: truncated[last],
-                outcome: info.outcome,
-            };
+            let mut episode = Episode::from_source(
+                info.source,
+                seed[i],
+                obs[s * OBS_DIM..(s + len) * OBS_DIM].chunks_exact(OBS_DIM).map(to_obs).collect(),
+                actions[range.clone()].to_vec(),
+                reward[range.clone()].to_vec(),
+                to_obs(&final_obs[i * OBS_DIM..(i + 1) * OBS_DIM]),
+                terminated[last],
+                truncated[last],
+                info.outcome,
+            );
+            episode.speed = info.speed;
+            episode.included = info.included;
+            if let Some(steps) = &steps {
+                episode.actors = steps.actors[range.clone()].to_vec();
+                episode.interventions = steps.interventions[range.clone()].to_vec();
+                episode.policy_actions = steps.policy_actions[range].to_vec();
+            }
             validate_episode(&episode, i, action_space, s)?;
             let summed = episode.ret();
             let stored = stored_return[i];
@@ -521,6 +746,74 @@ impl Demonstrations {
 struct EpisodeInfo {
     source: Source,
     outcome: Option<Outcome>,
+    #[serde(default = "real_time")]
+    speed: f32,
+    #[serde(default = "included_by_default")]
+    included: bool,
+}
+
+fn real_time() -> f32 {
+    1.0
+}
+
+fn included_by_default() -> bool {
+    true
+}
+
+/// The per-step tensors of a version 2 file.
+struct StepActors {
+    actors: Vec<Actor>,
+    interventions: Vec<bool>,
+    policy_actions: Vec<Option<Action>>,
+}
+
+/// Reads `actor`, `intervention`, `policy_action` and `has_policy_action` (`n` rows each).
+/// Whether an intervention sits on a human step is checked per episode, with the rest.
+fn read_step_actors(file: &SafeTensors<'_>, space: ActionSpace, n: usize) -> Result<StepActors, DemosError> {
+    let actors = read_u8(file, "actor", n)?
+        .into_iter()
+        .enumerate()
+        .map(|(row, code)| {
+            Actor::from_code(code).ok_or_else(|| DemosError::BadField {
+                field: "actor",
+                reason: format!("value {code} at row {row} is not 0 (expert), 1 (human) or 2 (policy)"),
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let interventions = read_flags(file, "intervention", n)?;
+    let has = read_flags(file, "has_policy_action", n)?;
+    let values = read_actions(file, "policy_action", space, n)?;
+    let policy_actions = values.into_iter().zip(has).map(|(a, has)| has.then_some(a)).collect();
+    Ok(StepActors { actors, interventions, policy_actions })
+}
+
+/// Reads an action tensor (`action` or `policy_action`) of `n` rows in the dataset's kind. A
+/// discrete `policy_action` outside 0..=3 becomes an out-of-range marker that the per-episode check
+/// reports only where a policy action is present (an absent one may hold any placeholder, e.g. -1).
+fn read_actions(file: &SafeTensors<'_>, name: &'static str, space: ActionSpace, n: usize) -> Result<Vec<Action>, DemosError> {
+    Ok(match space {
+        ActionSpace::Discrete => read_i64(file, name, n)?
+            .into_iter()
+            .enumerate()
+            .map(|(row, a)| match u8::try_from(a) {
+                Ok(d) if usize::from(d) < N_DISCRETE_ACTIONS => Ok(Action::Discrete(d)),
+                _ if name == "policy_action" => Ok(Action::Discrete(u8::MAX)),
+                _ => Err(DemosError::ActionOutOfRange { row, value: a.to_string(), space: "discrete" }),
+            })
+            .collect::<Result<_, _>>()?,
+        ActionSpace::Continuous => {
+            let flat = read_f32(file, name, Some(CONT_ACTION_DIM))?;
+            expect_rows(name, flat.len() / CONT_ACTION_DIM, n, Some(CONT_ACTION_DIM))?;
+            flat.chunks_exact(CONT_ACTION_DIM).map(|c| Action::Continuous([c[0], c[1]])).collect()
+        }
+    })
+}
+
+fn push_action(bytes: &mut Vec<u8>, action: &Action) {
+    match *action {
+        Action::Discrete(d) => bytes.extend((d as i64).to_le_bytes()),
+        Action::Continuous(c) => c.iter().for_each(|v| bytes.extend(v.to_le_bytes())),
+    }
 }
 
 /// Checks an episode's internal consistency. `first_row` is the row of its first step in the
@@ -534,7 +827,14 @@ fn validate_episode(
     if ep.actions.is_empty() {
         return Err(DemosError::EmptyEpisode(index));
     }
-    for (field, found) in [("obs", ep.obs.len()), ("reward", ep.rewards.len())] {
+    let per_step = [
+        ("obs", ep.obs.len()),
+        ("reward", ep.rewards.len()),
+        ("actor", ep.actors.len()),
+        ("intervention", ep.interventions.len()),
+        ("policy_action", ep.policy_actions.len()),
+    ];
+    for (field, found) in per_step {
         if found != ep.actions.len() {
             return Err(DemosError::LengthMismatch { episode: index, field, expected: ep.actions.len(), found });
         }
@@ -571,6 +871,32 @@ fn validate_episode(
     }
     if ep.final_obs.iter().any(|v| !v.is_finite()) {
         return Err(DemosError::NonFinite { field: "final_obs", row: index });
+    }
+    if let Some(t) = (0..ep.len()).find(|&t| ep.interventions[t] && ep.actors[t] != Actor::Human) {
+        return Err(DemosError::BadField {
+            field: "intervention",
+            reason: format!("set at row {}, whose actor is {:?}, not human", first_row + t, ep.actors[t]),
+        });
+    }
+    for (t, a) in ep.policy_actions.iter().enumerate() {
+        let ok = match (a, space) {
+            (None, _) => true,
+            (Some(Action::Discrete(d)), ActionSpace::Discrete) => usize::from(*d) < N_DISCRETE_ACTIONS,
+            (Some(Action::Continuous(c)), ActionSpace::Continuous) => c.iter().all(|v| v.is_finite() && v.abs() <= 1.0),
+            _ => false,
+        };
+        if !ok {
+            return Err(DemosError::BadField {
+                field: "policy_action",
+                reason: format!("row {} is not a finite {} action in range", first_row + t, space.name()),
+            });
+        }
+    }
+    if !(ep.speed.is_finite() && ep.speed > 0.0 && ep.speed <= MAX_SPEED) {
+        return Err(DemosError::BadField {
+            field: "speed",
+            reason: format!("episode {index} was flown at {}, expected a number in (0, {MAX_SPEED}]", ep.speed),
+        });
     }
     Ok(())
 }
@@ -688,6 +1014,13 @@ fn read_u64(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<V
     Ok(view.data().chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
 }
 
+fn read_u8(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<Vec<u8>, DemosError> {
+    let view = tensor(file, name, Dtype::U8, "U8")?;
+    check_shape(name, view.shape(), None)?;
+    expect_rows(name, view.shape()[0], rows, None)?;
+    Ok(view.data().to_vec())
+}
+
 fn read_flags(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result<Vec<bool>, DemosError> {
     let view = tensor(file, name, Dtype::U8, "U8")?;
     check_shape(name, view.shape(), None)?;
@@ -708,39 +1041,57 @@ fn read_flags(file: &SafeTensors<'_>, name: &'static str, rows: usize) -> Result
 #[derive(Clone, Debug)]
 pub struct EpisodeRecorder {
     episode: Episode,
+    /// Each step's actor where the caller named one; the others get the source's at `finish`,
+    /// because the page names a flight's source only once the flight is kept.
+    actors: Vec<Option<Actor>>,
     done: bool,
+}
+
+/// What the env applied: it clips continuous actions, and the file format promises [-1, 1].
+fn applied(action: Action) -> Action {
+    match action {
+        Action::Continuous(c) => Action::Continuous(c.map(|v| v.clamp(-1.0, 1.0))),
+        discrete => discrete,
+    }
 }
 
 impl EpisodeRecorder {
     /// Starts an episode from the observation `reset(seed)` returned.
     pub fn new(source: Source, seed: u64, reset_obs: Obs) -> Self {
-        let episode = Episode {
-            source,
-            seed,
-            obs: Vec::new(),
-            actions: Vec::new(),
-            rewards: Vec::new(),
-            final_obs: reset_obs,
-            terminated: false,
-            truncated: false,
-            outcome: None,
-        };
-        Self { episode, done: false }
+        let episode =
+            Episode::from_source(source, seed, Vec::new(), Vec::new(), Vec::new(), reset_obs, false, false, None);
+        Self { episode, actors: Vec::new(), done: false }
     }
 
-    /// Records that `action` was taken from the current observation and produced `step`.
+    /// The observation the next action is chosen from.
+    pub fn current_obs(&self) -> &Obs {
+        &self.episode.final_obs
+    }
+
+    /// Records that `action` was taken from the current observation and produced `step`; its
+    /// actor is the episode's source's.
     pub fn record(&mut self, action: Action, step: &Step) -> Result<(), DemosError> {
+        self.record_by(action, step, None, None)
+    }
+
+    /// Like [`EpisodeRecorder::record`], naming who chose `action` and what the flying policy
+    /// would have done (`None` where no policy flew). A human step with a policy action is a
+    /// take-over step.
+    pub fn record_by(
+        &mut self,
+        action: Action,
+        step: &Step,
+        actor: Option<Actor>,
+        policy_action: Option<Action>,
+    ) -> Result<(), DemosError> {
         if self.done {
             return Err(DemosError::EpisodeOver);
         }
         let ep = &mut self.episode;
         ep.obs.push(ep.final_obs);
-        // Store what the env applied: it clips continuous actions, and the file format promises
-        // actions in [-1, 1].
-        ep.actions.push(match action {
-            Action::Continuous(c) => Action::Continuous(c.map(|v| v.clamp(-1.0, 1.0))),
-            discrete => discrete,
-        });
+        ep.actions.push(applied(action));
+        ep.policy_actions.push(policy_action.map(applied));
+        self.actors.push(actor);
         ep.rewards.push(step.reward);
         ep.final_obs = step.obs;
         ep.terminated = step.terminated;
@@ -764,14 +1115,32 @@ impl EpisodeRecorder {
 
     /// Ends the recording. An unfinished flight (the human stopped) is marked truncated, so that
     /// learners do not treat its last state as terminal.
-    pub fn finish(mut self) -> Result<Episode, DemosError> {
-        if self.episode.is_empty() {
+    pub fn finish(self) -> Result<Episode, DemosError> {
+        let source = self.episode.source.clone();
+        self.finish_as(source)
+    }
+
+    /// Ends the recording as a flight of `source`: steps recorded without an actor get
+    /// `source`'s (see [`Actor::of_source`]).
+    pub fn finish_as(self, source: Source) -> Result<Episode, DemosError> {
+        let Self { mut episode, actors, done } = self;
+        if episode.is_empty() {
             return Err(DemosError::EmptyEpisode(0));
         }
-        if !self.done {
-            self.episode.truncated = true;
+        if !done {
+            episode.truncated = true;
         }
-        Ok(self.episode)
+        let default = Actor::of_source(&source);
+        episode.source = source;
+        episode.actors = actors.into_iter().map(|a| a.unwrap_or(default)).collect();
+        for t in 0..episode.len() {
+            if episode.actors[t] == Actor::Policy && episode.policy_actions[t].is_none() {
+                episode.policy_actions[t] = Some(episode.actions[t]);
+            }
+        }
+        episode.interventions =
+            (0..episode.len()).map(|t| episode.actors[t] == Actor::Human && episode.policy_actions[t].is_some()).collect();
+        Ok(episode)
     }
 }
 
@@ -787,7 +1156,7 @@ pub fn record<P: FnMut(&Obs) -> Action>(
     for &seed in seeds {
         let mut recorder = EpisodeRecorder::new(source.clone(), seed, env.reset(seed));
         while !recorder.is_done() {
-            let action = policy(&recorder.episode.final_obs);
+            let action = policy(recorder.current_obs());
             let step = env.step(action);
             recorder.record(action, &step)?;
         }

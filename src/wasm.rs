@@ -6,8 +6,10 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, BcConfig, ConfigError, DqnConfig, GailConfig, GcslConfig, PpoConfig};
-use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
+use crate::agents::{
+    self, AgentError, AgentSetup, BcConfig, ConfigError, Dagger, DaggerConfig, DqnConfig, GailConfig, GcslConfig, PpoConfig,
+};
+use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 
 fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
@@ -87,21 +89,24 @@ impl Env {
     }
 
     /// `action`: `{Discrete: 0..3}` or `{Continuous: [main, lateral]}`, matching the env's kind.
+    /// The step's actor is the source the flight is later pushed with (`Demos.push_flight`).
     pub fn step(&mut self, action: JsValue) -> Result<JsValue, JsError> {
-        let action: Action = from_js(action, "action")?;
-        check_action(&action, self.inner.config().continuous)?;
-        let step = self.inner.step(action);
-        if let Some(recorder) = &mut self.recorder {
-            // Steps after the episode's end (none from the page) are simply not recorded.
-            let _ = recorder.record(action, &step);
-        }
-        to_js(&StepView {
-            obs: step.obs,
-            reward: step.reward,
-            terminated: step.terminated,
-            truncated: step.truncated,
-            outcome: step.outcome,
-        })
+        self.step_as(action, None, None)
+    }
+
+    /// Like `step`, recording who chose `action` (`"human"`, `"policy"` or `"expert"`) and the
+    /// flying policy's action at this state (`null`/`undefined` where no policy flies). A human
+    /// step with a policy action is a take-over step.
+    pub fn step_by(&mut self, action: JsValue, actor: &str, policy_action: JsValue) -> Result<JsValue, JsError> {
+        let actor: Actor = actor.parse().map_err(|e: String| JsError::new(&e))?;
+        let policy_action = if policy_action.is_undefined() || policy_action.is_null() {
+            None
+        } else {
+            let a: Action = from_js(policy_action, "policy action")?;
+            check_action(&a, self.inner.config().continuous)?;
+            Some(a)
+        };
+        self.step_as(action, Some(actor), policy_action)
     }
 
     pub fn render_state(&self) -> Result<JsValue, JsError> {
@@ -111,6 +116,25 @@ impl Env {
     /// The built-in expert's action for `obs`, in this env's action kind.
     pub fn heuristic(&self, obs: &[f32]) -> Result<JsValue, JsError> {
         to_js(&env::heuristic(&obs_from(obs)?, self.inner.config().continuous))
+    }
+}
+
+impl Env {
+    fn step_as(&mut self, action: JsValue, actor: Option<Actor>, policy_action: Option<Action>) -> Result<JsValue, JsError> {
+        let action: Action = from_js(action, "action")?;
+        check_action(&action, self.inner.config().continuous)?;
+        let step = self.inner.step(action);
+        if let Some(recorder) = &mut self.recorder {
+            // Steps after the episode's end (none from the page) are simply not recorded.
+            let _ = recorder.record_by(action, &step, actor, policy_action);
+        }
+        to_js(&StepView {
+            obs: step.obs,
+            reward: step.reward,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            outcome: step.outcome,
+        })
     }
 }
 
@@ -138,6 +162,13 @@ struct EpisodeSummary {
     ret: f32,
     len: usize,
     outcome: Option<Outcome>,
+    speed: f32,
+    included: bool,
+    human_steps: usize,
+    expert_steps: usize,
+    policy_steps: usize,
+    /// Take-over segments.
+    interventions: usize,
 }
 
 fn space(continuous: bool) -> ActionSpace {
@@ -169,11 +200,17 @@ impl Demos {
     }
 
     /// Moves the episode `env` has flown since its last reset into the dataset. `source`:
-    /// "human", "heuristic" or "agent:<name>".
-    pub fn push_flight(&mut self, env: &mut Env, source: &str) -> Result<(), JsError> {
+    /// "human", "heuristic" or "agent:<name>" (the actor of steps taken with `Env.step`);
+    /// `speed`: the slow-motion factor it was flown at (undefined: 1).
+    pub fn push_flight(&mut self, env: &mut Env, source: &str, speed: Option<f64>) -> Result<(), JsError> {
+        let source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        let speed = speed.unwrap_or(1.0);
+        if !(speed.is_finite() && speed > 0.0 && speed <= f64::from(demos::MAX_SPEED)) {
+            return Err(JsError::new(&format!("speed must be a number in (0, {}], got {speed}", demos::MAX_SPEED)));
+        }
         let recorder = env.recorder.take().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
-        let mut episode = recorder.finish().map_err(err)?;
-        episode.source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        let mut episode = recorder.finish_as(source).map_err(err)?;
+        episode.speed = speed as f32;
         self.inner.push(episode).map_err(err)
     }
 
@@ -186,26 +223,46 @@ impl Demos {
 
     /// Drops episode `index` (0-based, in list order).
     pub fn remove(&mut self, index: usize) -> Result<(), JsError> {
-        if index >= self.inner.len() {
-            return Err(JsError::new(&format!("there is no episode {index}")));
-        }
-        let mut kept = Demonstrations::new(self.inner.action_space());
-        for (i, episode) in self.inner.episodes().iter().enumerate() {
-            if i != index {
-                kept.push(episode.clone()).map_err(err)?;
-            }
-        }
-        self.inner = kept;
-        Ok(())
+        self.inner.remove(index).map(drop).map_err(err)
     }
 
-    /// One line per episode for the list: source, seed, return, length, outcome.
+    /// Includes or excludes episode `index` from training (kept in the file's metadata).
+    pub fn set_included(&mut self, index: usize, included: bool) -> Result<(), JsError> {
+        self.inner.set_included(index, included).map_err(err)
+    }
+
+    /// A new dataset of the included flights that pass `filter` = `{landed_only?, source?:
+    /// "human" | "heuristic" | null, min_return?: number | null}` (undefined: every included one).
+    pub fn select(&self, filter: JsValue) -> Result<Demos, JsError> {
+        let selection: Selection =
+            if filter.is_undefined() || filter.is_null() { Selection::default() } else { from_json(&filter, "demonstration filter")? };
+        Ok(Demos { inner: self.inner.select(&selection) })
+    }
+
+    /// Human and expert steps of the included flights: what BC, GAIL and DAgger train on.
+    pub fn learnable_steps(&self) -> usize {
+        self.inner.learnable_steps()
+    }
+
+    /// One line per episode for the list.
     pub fn summaries(&self) -> Result<JsValue, JsError> {
         let rows: Vec<EpisodeSummary> = self
             .inner
             .episodes()
             .iter()
-            .map(|e| EpisodeSummary { source: e.source.to_string(), seed: e.seed, ret: e.ret(), len: e.len(), outcome: e.outcome })
+            .map(|e| EpisodeSummary {
+                source: e.source.to_string(),
+                seed: e.seed,
+                ret: e.ret(),
+                len: e.len(),
+                outcome: e.outcome,
+                speed: e.speed,
+                included: e.included,
+                human_steps: e.steps_by(Actor::Human),
+                expert_steps: e.steps_by(Actor::Expert),
+                policy_steps: e.steps_by(Actor::Policy),
+                interventions: e.intervention_segments(),
+            })
             .collect();
         to_js(&rows)
     }
@@ -228,6 +285,7 @@ fn default_config(name: &str) -> Result<serde_json::Value, AgentError> {
         "bc" => serde_json::to_value(BcConfig::default()),
         "gail" => serde_json::to_value(GailConfig::default()),
         "gcsl" => serde_json::to_value(GcslConfig::default()),
+        "dagger" => serde_json::to_value(DaggerConfig::default()),
         other => return Err(agents::kind_from_name(other).err().unwrap_or_else(|| AgentError::Unsupported(format!("agent `{other}` is not available in this build")))),
     };
     Ok(value.expect("config structs serialise to JSON"))
@@ -244,6 +302,7 @@ fn validate_config(name: &str, json: &str) -> Result<(), AgentError> {
         "bc" => check(BcConfig::default(), json, BcConfig::validate),
         "gail" => check(GailConfig::default(), json, GailConfig::validate),
         "gcsl" => check(GcslConfig::default(), json, GcslConfig::validate),
+        "dagger" => check(DaggerConfig::default(), json, DaggerConfig::validate),
         _ => default_config(name).map(|_| ()),
     }
 }
@@ -269,7 +328,46 @@ struct CheckpointInfo {
 /// A learning agent: in a worker it trains, on the page it flies and explains itself.
 #[wasm_bindgen]
 pub struct Agent {
-    inner: Box<dyn agents::Agent>,
+    inner: Inner,
+}
+
+/// DAgger is kept as itself, for the calls only it answers (`aggregate`, `set_expert`).
+enum Inner {
+    Any(Box<dyn agents::Agent>),
+    Dagger(Box<Dagger>),
+}
+
+impl Inner {
+    fn get(&self) -> &dyn agents::Agent {
+        match self {
+            Inner::Any(a) => a.as_ref(),
+            Inner::Dagger(d) => d.as_ref(),
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn agents::Agent {
+        match self {
+            Inner::Any(a) => a.as_mut(),
+            Inner::Dagger(d) => d.as_mut(),
+        }
+    }
+
+    fn dagger(&mut self) -> Result<&mut Dagger, JsError> {
+        match self {
+            Inner::Dagger(d) => Ok(d),
+            Inner::Any(a) => Err(JsError::new(&format!("only a dagger agent aggregates flights, this is `{}`", a.name()))),
+        }
+    }
+}
+
+/// Builds `setup`, keeping a DAgger agent concrete.
+fn build(setup: &AgentSetup) -> Result<Inner, AgentError> {
+    if setup.name == "dagger" {
+        let config = agents::config_from_json(&DaggerConfig::default(), setup.config_json.as_deref().unwrap_or("{}"))?;
+        let demos = agents::setup_demos(setup)?;
+        return Ok(Inner::Dagger(Box::new(Dagger::new(config, setup.env.clone(), &demos, setup.seed)?)));
+    }
+    agents::build_agent(setup).map(Inner::Any)
 }
 
 #[wasm_bindgen]
@@ -285,12 +383,15 @@ impl Agent {
         };
         let env: Config = if env.is_undefined() || env.is_null() { Config::default() } else { from_json(&env, "environment settings")? };
         let setup = AgentSetup { name: name.to_string(), config_json, env, seed: u64::from(seed), demos };
-        Ok(Agent { inner: agents::build_agent(&setup).map_err(err)? })
+        Ok(Agent { inner: build(&setup).map_err(err)? })
     }
 
     /// Rebuilds an agent from a checkpoint alone (name, hyperparameters and env from its header).
     pub fn from_checkpoint(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(Agent { inner: agents::load_agent(bytes, demos).map_err(err)? })
+        let setup = agents::checkpoint_setup(bytes, demos).map_err(err)?;
+        let mut inner = build(&setup).map_err(err)?;
+        inner.get_mut().load(bytes).map_err(err)?;
+        Ok(Agent { inner })
     }
 
     /// Agent names in menu order.
@@ -332,44 +433,58 @@ impl Agent {
     }
 
     pub fn name(&self) -> String {
-        self.inner.name().to_string()
+        self.inner.get().name().to_string()
     }
 
     pub fn env_config(&self) -> Result<JsValue, JsError> {
-        to_js(self.inner.env_config())
+        to_js(self.inner.get().env_config())
     }
 
     /// One bounded chunk of training; returns the agent's `Progress`.
     pub fn train_for(&mut self, budget: u32) -> Result<JsValue, JsError> {
-        to_js(&self.inner.train_for(u64::from(budget)).map_err(err)?)
+        to_js(&self.inner.get_mut().train_for(u64::from(budget)).map_err(err)?)
     }
 
     pub fn progress(&self) -> Result<JsValue, JsError> {
-        to_js(&self.inner.progress())
+        to_js(&self.inner.get().progress())
     }
 
     pub fn act(&mut self, obs: &[f32], greedy: bool) -> Result<JsValue, JsError> {
-        to_js(&self.inner.act(&obs_from(obs)?, greedy).map_err(err)?)
+        to_js(&self.inner.get_mut().act(&obs_from(obs)?, greedy).map_err(err)?)
     }
 
     pub fn policy_view(&self, obs: &[f32]) -> Result<JsValue, JsError> {
-        to_js(&self.inner.policy_view(&obs_from(obs)?).map_err(err)?)
+        to_js(&self.inner.get().policy_view(&obs_from(obs)?).map_err(err)?)
     }
 
     pub fn save(&self) -> Result<Vec<u8>, JsError> {
-        self.inner.save().map_err(err)
+        self.inner.get().save().map_err(err)
     }
 
     /// Replaces the weights; a file for another agent or other shapes changes nothing.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
-        self.inner.load(bytes).map_err(err)
+        self.inner.get_mut().load(bytes).map_err(err)
+    }
+
+    /// HG-DAgger's round (dagger only): adds the human-flown steps of the included flights in
+    /// `demos_bytes` (a demonstrations file) to the aggregate dataset; the next `train_for` calls
+    /// retrain on it. Returns the number of steps added (0: nothing changes).
+    pub fn aggregate(&mut self, demos_bytes: &[u8]) -> Result<usize, JsError> {
+        let demos = Demonstrations::from_safetensors(demos_bytes).map_err(err)?;
+        self.inner.dagger()?.aggregate(&demos).map_err(err)
+    }
+
+    /// Makes a trained policy checkpoint the expert that labels the states DAgger flies (dagger
+    /// only).
+    pub fn set_expert(&mut self, weights_bytes: &[u8]) -> Result<(), JsError> {
+        self.inner.dagger()?.set_expert_checkpoint(weights_bytes).map_err(err)
     }
 
     /// `eval::evaluate_agent` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,
     /// so the benchmark's wasm scores compare with the native ones.
     pub fn evaluate(&mut self, first_seed: u32, episodes: u32, greedy: bool) -> Result<JsValue, JsError> {
         let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
-        to_js(&crate::eval::evaluate_agent(self.inner.as_mut(), &seeds, greedy).map_err(err)?)
+        to_js(&crate::eval::evaluate_agent(self.inner.get_mut(), &seeds, greedy).map_err(err)?)
     }
 }
 

@@ -5,7 +5,8 @@ use std::borrow::Cow;
 use std::collections::HashMap;
 
 use lunar_lab::demos::{
-    ActionSpace, Demonstrations, DemosError, Episode, EpisodeRecorder, Source, record, record_heuristic,
+    ActionSpace, Actor, Demonstrations, DemosError, Episode, EpisodeRecorder, Selection, Source, SourceFilter, record,
+    record_heuristic,
 };
 use lunar_lab::env::{Action, Config, LunarLander, Outcome};
 use safetensors::{Dtype, SafeTensors, View};
@@ -16,17 +17,17 @@ fn obs(v: f32) -> [f32; 8] {
 }
 
 fn hand_made(source: Source, len: usize, reward: f32, seed: u64) -> Episode {
-    Episode {
+    Episode::from_source(
         source,
         seed,
-        obs: (0..len).map(|t| obs(t as f32 * 0.1)).collect(),
-        actions: (0..len).map(|t| Action::Discrete((t % 4) as u8)).collect(),
-        rewards: vec![reward; len],
-        final_obs: obs(len as f32 * 0.1),
-        terminated: true,
-        truncated: false,
-        outcome: Some(Outcome::Landed),
-    }
+        (0..len).map(|t| obs(t as f32 * 0.1)).collect(),
+        (0..len).map(|t| Action::Discrete((t % 4) as u8)).collect(),
+        vec![reward; len],
+        obs(len as f32 * 0.1),
+        true,
+        false,
+        Some(Outcome::Landed),
+    )
 }
 
 /// Three episodes of different lengths, sources and returns.
@@ -117,6 +118,10 @@ fn file_has_the_documented_tensors_and_metadata() {
         ("episode_seed", Dtype::U64, vec![3]),
         ("episode_return", Dtype::F32, vec![3]),
         ("final_obs", Dtype::F32, vec![3, 8]),
+        ("actor", Dtype::U8, vec![12]),
+        ("intervention", Dtype::U8, vec![12]),
+        ("policy_action", Dtype::I64, vec![12]),
+        ("has_policy_action", Dtype::U8, vec![12]),
     ];
     assert_eq!(file.names().len(), expect.len());
     for (name, dtype, shape) in expect {
@@ -133,10 +138,14 @@ fn file_has_the_documented_tensors_and_metadata() {
     let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap();
     assert_eq!(meta["format"], "lunar-lab-demos");
+    assert_eq!(meta["version"], "2");
     assert_eq!(meta["action_space"], "discrete");
+    // Actors from the sources: heuristic -> expert (0), human -> human (1), agent:ppo -> policy (2).
+    assert_eq!(file.tensor("actor").unwrap().data().to_vec(), [0, 0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2]);
     let episodes: serde_json::Value = serde_json::from_str(&meta["episodes"]).unwrap();
     assert_eq!(episodes[2]["source"], "agent:ppo");
     assert_eq!(episodes[0]["outcome"], "Landed");
+    assert_eq!((episodes[0]["speed"].as_f64(), episodes[0]["included"].as_bool()), (Some(1.0), Some(true)));
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -184,7 +193,7 @@ fn every_missing_tensor_is_named() {
     let bytes = sample().to_safetensors().unwrap();
     for name in [
         "obs", "action", "reward", "terminated", "truncated", "episode_start", "episode_length",
-        "episode_seed", "episode_return", "final_obs",
+        "episode_seed", "episode_return", "final_obs", "actor", "intervention", "policy_action", "has_policy_action",
     ] {
         let err = load_err(&rewrite(&bytes, |t, _| drop(t.remove(name))));
         assert!(matches!(err, DemosError::MissingTensor(n) if n == name), "{name}: {err}");
@@ -413,4 +422,199 @@ fn recorder_marks_stopped_flights_truncated_and_refuses_steps_after_the_end() {
     }
     assert!(matches!(rec.record(Action::Continuous([0.0, 0.0]), &s), Err(DemosError::EpisodeOver)));
     assert!(matches!(EpisodeRecorder::new(Source::Human, 0, [0.0; 8]).finish(), Err(DemosError::EmptyEpisode(_))));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Who acted: per-step actors, take-overs, slow motion, inclusion (format version 2)
+
+/// A policy flight of 6 steps where a person took over at steps 2..4, flown at 0.25x.
+fn taken_over() -> Episode {
+    let mut ep = hand_made(Source::Agent("bc".into()), 6, 0.5, 21);
+    for t in 2..4 {
+        ep.actors[t] = Actor::Human;
+        ep.interventions[t] = true;
+        ep.policy_actions[t] = Some(Action::Discrete(3));
+    }
+    ep.speed = 0.25;
+    ep
+}
+
+fn with_take_over() -> Demonstrations {
+    let mut d = sample();
+    d.push(taken_over()).unwrap();
+    d.set_included(1, false).unwrap();
+    d
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn actors_interventions_policy_actions_speed_and_inclusion_round_trip() {
+    let d = with_take_over();
+    let bytes = d.to_safetensors().unwrap();
+    let back = Demonstrations::from_safetensors(&bytes).unwrap();
+    assert_eq!(back, d);
+    let ep = &back.episodes()[3];
+    assert_eq!(ep.actors, [Actor::Policy, Actor::Policy, Actor::Human, Actor::Human, Actor::Policy, Actor::Policy]);
+    assert_eq!(ep.interventions, [false, false, true, true, false, false]);
+    assert_eq!(ep.policy_actions[2], Some(Action::Discrete(3)));
+    assert_eq!(ep.policy_actions[0], Some(ep.actions[0]), "a policy step's policy action is its own");
+    assert_eq!((ep.speed, ep.intervention_segments()), (0.25, 1));
+    assert!(!back.episodes()[1].included && back.episodes()[0].included);
+    assert_eq!(back.episodes()[0].policy_actions, vec![None; 5], "no policy flew the heuristic's flight");
+
+    // What a Python reader sees: plain U8 / I64 tensors with the documented codes.
+    let file = SafeTensors::deserialize(&bytes).unwrap();
+    let rows = |name: &str| file.tensor(name).unwrap().data().to_vec();
+    assert_eq!(&rows("actor")[12..], [2, 2, 1, 1, 2, 2]);
+    assert_eq!(&rows("intervention")[12..], [0, 0, 1, 1, 0, 0]);
+    assert_eq!(&rows("has_policy_action")[..5], [0; 5]);
+    assert_eq!(rows("has_policy_action")[12..], [1; 6]);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn learnable_steps_are_the_human_and_expert_steps_of_included_flights() {
+    let mut d = with_take_over();
+    // Heuristic 5 (expert) + human 3 (excluded) + ppo 4 (policy) + 2 human steps of the take-over.
+    assert_eq!(d.learnable_steps(), 5 + 2);
+    assert_eq!(d.learnable_pairs().count(), 7);
+    let taken: Vec<_> = d.learnable_pairs().skip(5).map(|(o, a)| (*o, *a)).collect();
+    let ep = taken_over();
+    assert_eq!(taken, [(ep.obs[2], ep.actions[2]), (ep.obs[3], ep.actions[3])]);
+    d.set_included(1, true).unwrap();
+    assert_eq!(d.learnable_steps(), 10);
+    assert!(matches!(d.set_included(9, true), Err(DemosError::NoSuchEpisode(9))));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn select_keeps_included_flights_that_pass_the_filter() {
+    let mut d = with_take_over();
+    let mut crash = hand_made(Source::Human, 2, -50.0, 8);
+    crash.outcome = Some(Outcome::Crashed);
+    d.push(crash).unwrap();
+    let seeds = |s: &Selection| d.select(s).episodes().iter().map(|e| e.seed).collect::<Vec<_>>();
+    assert_eq!(seeds(&Selection::default()), [7, 42, 21, 8], "the excluded human flight (seed u64::MAX) never passes");
+    assert_eq!(seeds(&Selection { landed_only: true, ..Selection::default() }), [7, 21]);
+    assert_eq!(seeds(&Selection { source: Some(SourceFilter::Human), ..Selection::default() }), [21, 8], "flown or taken over");
+    assert_eq!(seeds(&Selection { source: Some(SourceFilter::Heuristic), ..Selection::default() }), [7]);
+    assert_eq!(seeds(&Selection { min_return: Some(1.0), ..Selection::default() }), [7, 42, 21]);
+    let json: Selection = serde_json::from_str(r#"{"landed_only": true, "source": null, "min_return": null}"#).unwrap();
+    assert_eq!(json, Selection { landed_only: true, ..Selection::default() });
+    assert!(serde_json::from_str::<Selection>(r#"{"landed": true}"#).is_err(), "a misspelt filter is an error");
+}
+
+/// A version 2 file rewritten as version 1: the per-step tensors and the new metadata dropped.
+fn as_version_1(bytes: &[u8]) -> Vec<u8> {
+    rewrite(bytes, |t, m| {
+        for name in ["actor", "intervention", "policy_action", "has_policy_action"] {
+            t.remove(name);
+        }
+        m.insert("version".into(), "1".into());
+        let mut episodes: serde_json::Value = serde_json::from_str(&m["episodes"]).unwrap();
+        for e in episodes.as_array_mut().unwrap() {
+            let e = e.as_object_mut().unwrap();
+            e.remove("speed");
+            e.remove("included");
+        }
+        m.insert("episodes".into(), episodes.to_string());
+    })
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn version_1_files_load_with_every_step_taken_as_its_source() {
+    let v1 = as_version_1(&sample().to_safetensors().unwrap());
+    let d = Demonstrations::from_safetensors(&v1).unwrap();
+    assert_eq!(d, sample(), "sources map to actors: human -> human, heuristic -> expert, agent -> policy");
+    let actors: Vec<Vec<Actor>> = d.episodes().iter().map(|e| e.actors.clone()).collect();
+    assert_eq!(actors, [vec![Actor::Expert; 5], vec![Actor::Human; 3], vec![Actor::Policy; 4]]);
+    assert!(d.episodes().iter().all(|e| e.speed == 1.0 && e.included && e.intervention_segments() == 0));
+
+    // The committed fixture was written by the version 1 code.
+    let fixture = Demonstrations::from_safetensors(include_bytes!("fixtures/il_expert5.safetensors")).unwrap();
+    assert_eq!((fixture.len(), fixture.learnable_steps()), (5, fixture.n_steps()));
+    assert!(fixture.episodes().iter().all(|e| e.actors.iter().all(|&a| a == Actor::Expert)));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn bad_actor_tensors_are_named_and_leave_the_dataset_unchanged() {
+    let good = with_take_over().to_safetensors().unwrap();
+    let mut current = with_take_over();
+    let before = current.clone();
+    let bad_files: Vec<(&str, Vec<u8>)> = vec![
+        ("actor", rewrite(&good, |t, _| {
+            let a = t.get_mut("actor").unwrap();
+            a.shape = vec![17];
+            a.data.truncate(17);
+        })),
+        ("actor", rewrite(&good, |t, _| t.get_mut("actor").unwrap().data[4] = 7)),
+        ("actor", rewrite(&good, |t, _| t.get_mut("actor").unwrap().dtype = Dtype::I8)),
+        ("intervention", rewrite(&good, |t, _| t.get_mut("intervention").unwrap().data[0] = 1)),
+        ("intervention", rewrite(&good, |t, _| t.get_mut("intervention").unwrap().data[1] = 2)),
+        ("has_policy_action", rewrite(&good, |t, _| drop(t.remove("has_policy_action")))),
+        ("policy_action", rewrite(&good, |t, _| set_i64(t.get_mut("policy_action").unwrap(), 14, 9))),
+        ("speed", rewrite(&good, |_, m| {
+            let text = m["episodes"].replace("\"speed\":0.25", "\"speed\":-1.0");
+            m.insert("episodes".into(), text);
+        })),
+    ];
+    for (field, bytes) in &bad_files {
+        let err = load_err(bytes);
+        let named = err.field() == Some(field) || err.to_string().contains(&format!("`{field}`"));
+        assert!(named, "{field}: {err}");
+        assert!(current.replace_from_safetensors(bytes).is_err());
+    }
+    let err = load_err(&bad_files[1].1);
+    assert_eq!(err.to_string(), "demonstrations field `actor`: value 7 at row 4 is not 0 (expert), 1 (human) or 2 (policy)");
+    assert_eq!(current, before, "no bad file changed the dataset");
+
+    // NaN in a continuous dataset's policy_action, even where no policy action is present.
+    let mut cont = Demonstrations::new(ActionSpace::Continuous);
+    let mut ep = hand_made(Source::Human, 3, 1.0, 0);
+    ep.actions = vec![Action::Continuous([0.5, -0.5]); 3];
+    cont.push(ep).unwrap();
+    let bytes = cont.to_safetensors().unwrap();
+    let err = load_err(&rewrite(&bytes, |t, _| set_f32(t.get_mut("policy_action").unwrap(), 3, f32::NAN)));
+    assert!(matches!(err, DemosError::NonFinite { field: "policy_action", row: 1 }), "{err}");
+    // An absent discrete policy action may hold any placeholder (e.g. -1 from another writer).
+    let placeholder = rewrite(&sample().to_safetensors().unwrap(), |t, _| set_i64(t.get_mut("policy_action").unwrap(), 0, -1));
+    assert_eq!(Demonstrations::from_safetensors(&placeholder).unwrap(), sample());
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn push_refuses_inconsistent_actors() {
+    let mut d = Demonstrations::new(ActionSpace::Discrete);
+    let mut ep = taken_over();
+    ep.actors.pop();
+    assert!(matches!(d.push(ep), Err(DemosError::LengthMismatch { field: "actor", .. })));
+    let mut ep = taken_over();
+    ep.interventions[0] = true;
+    assert!(matches!(d.push(ep), Err(DemosError::BadField { field: "intervention", .. })));
+    for speed in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+        let mut ep = taken_over();
+        ep.speed = speed;
+        assert!(matches!(d.push(ep), Err(DemosError::BadField { field: "speed", .. })), "{speed}");
+    }
+    assert!(d.is_empty());
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_recorder_keeps_who_acted_and_marks_take_overs() {
+    let config = Config::default();
+    let mut env = LunarLander::new(config).unwrap();
+    let mut rec = EpisodeRecorder::new(Source::Human, 3, env.reset(3));
+    let plan = [
+        (None, None),
+        (Some(Actor::Policy), Some(Action::Discrete(2))),
+        (Some(Actor::Human), Some(Action::Discrete(1))),
+        (Some(Actor::Human), None),
+        (Some(Actor::Expert), None),
+    ];
+    for (actor, policy_action) in plan {
+        let a = Action::Discrete(0);
+        rec.record_by(a, &env.step(a), actor, policy_action).unwrap();
+    }
+    let ep = rec.finish_as(Source::Agent("ppo".into())).unwrap();
+    assert_eq!(ep.actors, [Actor::Policy, Actor::Policy, Actor::Human, Actor::Human, Actor::Expert], "unnamed -> the source's");
+    assert_eq!(ep.interventions, [false, false, true, false, false], "a take-over is a human step with a policy action");
+    assert_eq!(ep.policy_actions[..3], [Some(Action::Discrete(0)), Some(Action::Discrete(2)), Some(Action::Discrete(1))]);
+    assert_eq!(ep.policy_actions[3..], [None, None]);
+    assert_eq!(ep.source, Source::Agent("ppo".into()));
 }

@@ -143,17 +143,17 @@ fn relabelling_uses_the_later_state_as_goal_and_the_gap_as_horizon() {
         let t = t as f32;
         [t, 10.0 + t, 20.0 + t, 30.0 + t, 40.0 + t, 50.0 + t, (t >= 4.0) as u8 as f32, (t >= 5.0) as u8 as f32]
     };
-    let episode = Episode {
-        source: Source::Human,
-        seed: 0,
-        obs: (0..5).map(state).collect(),
-        actions: (0..5).map(|t| Action::Discrete((t % 4) as u8)).collect(),
-        rewards: vec![0.0; 5],
-        final_obs: state(5),
-        terminated: true,
-        truncated: false,
-        outcome: None,
-    };
+    let episode = Episode::from_source(
+        Source::Human,
+        0,
+        (0..5).map(state).collect(),
+        (0..5).map(|t| Action::Discrete((t % 4) as u8)).collect(),
+        vec![0.0; 5],
+        state(5),
+        true,
+        false,
+        None,
+    );
     let r = relabel(&episode, 1, 4, GoalSpace::PositionAngleLegs);
     assert_eq!(r.state, state(1));
     assert_eq!(r.action, Action::Discrete(1));

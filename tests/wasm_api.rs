@@ -90,7 +90,7 @@ fn a_flown_episode_becomes_a_demonstration_that_round_trips() {
     use lunar_lab::wasm::Demos;
     let mut page = Env::new(JsValue::UNDEFINED).unwrap();
     let mut demos = Demos::new(false);
-    assert!(demos.push_flight(&mut page, "human").is_err(), "nothing flown yet");
+    assert!(demos.push_flight(&mut page, "human", None).is_err(), "nothing flown yet");
     page.reset(4);
     let mut ret = 0.0f32;
     let mut steps = 0;
@@ -102,8 +102,8 @@ fn a_flown_episode_becomes_a_demonstration_that_round_trips() {
             break;
         }
     }
-    demos.push_flight(&mut page, "human").unwrap();
-    assert!(demos.push_flight(&mut page, "human").is_err(), "a flight is taken once");
+    demos.push_flight(&mut page, "human", None).unwrap();
+    assert!(demos.push_flight(&mut page, "human", None).is_err(), "a flight is taken once");
     assert_eq!(demos.len(), 1);
     let episode = &demos.dataset().episodes()[0];
     assert_eq!((episode.seed, episode.len()), (4, steps));

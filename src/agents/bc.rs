@@ -79,46 +79,197 @@ impl BcConfig {
     }
 }
 
-/// Observations and targets of one split, as tensors.
-struct Split {
+/// Observations and targets of labelled steps, as tensors.
+pub struct Labelled {
     obs: Tensor,
     target: Tensor,
     len: usize,
 }
 
-impl Split {
-    fn new(demos: &Demonstrations) -> Result<Self, AgentError> {
-        let len = demos.n_steps();
-        let obs: Vec<f32> = demos.pairs().flat_map(|(o, _)| *o).collect();
-        let obs = Tensor::from_vec(obs, (len, OBS_DIM), &DEVICE)?;
-        // Demonstrations guarantees one action kind per dataset, so the other arm never matches.
-        let target = match demos.action_space() {
+impl Labelled {
+    /// `pairs` must all be of the `space` kind (a `Demonstrations` guarantees one kind per set).
+    pub fn new<'a>(space: ActionSpace, pairs: impl Iterator<Item = (&'a Obs, &'a Action)>) -> Result<Self, AgentError> {
+        let (obs, actions): (Vec<&Obs>, Vec<&Action>) = pairs.unzip();
+        let len = obs.len();
+        let obs = Tensor::from_vec(obs.into_iter().flatten().copied().collect::<Vec<f32>>(), (len, OBS_DIM), &DEVICE)?;
+        let target = match space {
             ActionSpace::Discrete => {
-                let a: Vec<u32> =
-                    demos.pairs().filter_map(|(_, a)| if let Action::Discrete(d) = a { Some(*d as u32) } else { None }).collect();
-                Tensor::from_vec(a, len, &DEVICE)?
+                let a: Vec<u32> = actions.iter().filter_map(|a| if let Action::Discrete(d) = a { Some(*d as u32) } else { None }).collect();
+                Tensor::from_vec(a, len, &DEVICE)
             }
             ActionSpace::Continuous => {
                 let a: Vec<f32> =
-                    demos.pairs().filter_map(|(_, a)| if let Action::Continuous(c) = a { Some(*c) } else { None }).flatten().collect();
-                Tensor::from_vec(a, (len, CONT_ACTION_DIM), &DEVICE)?
+                    actions.iter().filter_map(|a| if let Action::Continuous(c) = a { Some(*c) } else { None }).flatten().collect();
+                Tensor::from_vec(a, (len, CONT_ACTION_DIM), &DEVICE)
             }
         };
+        // A wrong-kind action leaves the target short, which `from_vec` refuses.
+        let target = target.map_err(|_| AgentError::Unsupported("labelled actions of the wrong kind".into()))?;
         Ok(Self { obs, target, len })
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+/// The supervised core that BC and DAgger share: a policy network fitted to labelled steps by
+/// minibatches of shuffled epochs. Cross-entropy on the logits (discrete) or the mean squared
+/// error of tanh(output) (continuous). The caller owns the RNG, so each learner keeps its own
+/// random stream.
+pub struct Cloner {
+    space: ActionSpace,
+    policy: Mlp,
+    optimizer: Adam,
+    batch_size: usize,
+    data: Labelled,
+    order: Vec<u32>,
+    cursor: usize,
+}
+
+/// One minibatch step of a [`Cloner`].
+pub struct FitStep {
+    pub loss: f32,
+    /// The step finished a pass over the data.
+    pub epoch_end: bool,
+}
+
+impl Cloner {
+    /// A fresh `OBS_DIM -> hidden -> actions` policy with no data yet.
+    pub fn new(
+        space: ActionSpace,
+        hidden: &[usize],
+        activation: Activation,
+        learning_rate: f64,
+        batch_size: usize,
+        init_rng: &mut Rng,
+    ) -> Result<Self, AgentError> {
+        let out = if space.is_continuous() { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
+        let mut sizes = vec![OBS_DIM];
+        sizes.extend(hidden);
+        sizes.push(out);
+        let policy = Mlp::new("policy", &sizes, activation, 0.01, init_rng)?;
+        let optimizer = Adam::new(policy.params().clone(), AdamConfig { lr: learning_rate, ..AdamConfig::default() });
+        let data = Labelled::new(space, std::iter::empty())?;
+        Ok(Self { space, policy, optimizer, batch_size, data, order: Vec::new(), cursor: 0 })
+    }
+
+    /// Trains on `data` from now on, starting a new epoch (the weights and Adam's moments stay:
+    /// DAgger warm-starts each round from the last).
+    pub fn set_data(&mut self, data: Labelled) {
+        self.order = (0..data.len as u32).collect();
+        self.cursor = data.len; // forces a shuffle before the first batch
+        self.data = data;
+    }
+
+    pub fn data_len(&self) -> usize {
+        self.data.len
+    }
+
+    pub fn params(&self) -> &crate::nn::ParamSet {
+        self.policy.params()
+    }
+
+    pub fn loss(&self, data: &Labelled) -> candle_core::Result<Tensor> {
+        let out = self.policy.forward(&data.obs)?;
+        self.loss_of(&out, &data.target)
+    }
+
+    fn loss_of(&self, out: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
+        match self.space {
+            ActionSpace::Discrete => candle_nn::loss::cross_entropy(out, target),
+            ActionSpace::Continuous => candle_nn::loss::mse(&out.tanh()?, target),
+        }
+    }
+
+    /// One gradient step on the next minibatch, shuffling (with `rng`) at each epoch's start. A
+    /// non-finite loss or gradient is refused before the weights change (`NnError::NonFinite`).
+    pub fn step(&mut self, rng: &mut Rng) -> Result<FitStep, NnError> {
+        if self.data.len == 0 {
+            return Err(NnError::Shape("no labelled steps to fit".into()));
+        }
+        if self.cursor >= self.data.len {
+            for i in (1..self.order.len()).rev() {
+                let j = rng.below(i as u64 + 1) as usize;
+                self.order.swap(i, j);
+            }
+            self.cursor = 0;
+        }
+        let end = (self.cursor + self.batch_size).min(self.data.len);
+        let idx = Tensor::from_slice(&self.order[self.cursor..end], end - self.cursor, &DEVICE)?;
+        self.cursor = end;
+        let out = self.policy.forward(&self.data.obs.index_select(&idx, 0)?)?;
+        let loss = self.loss_of(&out, &self.data.target.index_select(&idx, 0)?)?;
+        let value = loss.to_scalar::<f32>()?;
+        // Adam refuses non-finite losses and gradients before touching the weights.
+        self.optimizer.backward_step(&loss)?;
+        Ok(FitStep { loss: value, epoch_end: self.cursor >= self.data.len })
+    }
+
+    /// Passes over the data per `batch_size` updates, rounded up.
+    pub fn batches_per_epoch(&self) -> u64 {
+        self.data.len.div_ceil(self.batch_size) as u64
+    }
+
+    /// Greedy: the most likely action (discrete) or the predicted action (continuous); sampled
+    /// (discrete only) with `rng`.
+    pub fn act(&self, obs: &Obs, greedy: bool, rng: &mut Rng) -> Result<Action, AgentError> {
+        let out = self.policy.forward_rows(obs)?.remove(0);
+        Ok(match self.space {
+            ActionSpace::Discrete if greedy => Action::Discrete(categorical::argmax(&out) as u8),
+            ActionSpace::Discrete => Action::Discrete(categorical::sample(&categorical::probs(&out), rng) as u8),
+            ActionSpace::Continuous => Action::Continuous([out[0].tanh(), out[1].tanh()]),
+        })
+    }
+
+    pub fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
+        let out = self.policy.forward_rows(obs)?.remove(0);
+        Ok(match self.space {
+            ActionSpace::Discrete => PolicyView {
+                action: Action::Discrete(categorical::argmax(&out) as u8),
+                q_values: None,
+                action_probs: Some(categorical::probs(&out)),
+                action_mean: None,
+                action_std: None,
+                value: None,
+            },
+            ActionSpace::Continuous => {
+                let mean: Vec<f32> = out.iter().map(|v| v.tanh()).collect();
+                PolicyView {
+                    action: Action::Continuous([mean[0], mean[1]]),
+                    q_values: None,
+                    action_probs: None,
+                    action_mean: Some(mean),
+                    action_std: None,
+                    value: None,
+                }
+            }
+        })
+    }
+
+    /// Copies of the weights, to restore later.
+    pub fn snapshot(&self) -> candle_core::Result<Vec<Tensor>> {
+        self.policy.params().iter().map(|p| p.var.as_tensor().copy()).collect()
+    }
+
+    pub fn restore(&self, weights: &[Tensor]) -> candle_core::Result<()> {
+        for (p, w) in self.policy.params().iter().zip(weights) {
+            p.var.set(w)?;
+        }
+        Ok(())
     }
 }
 
 pub struct Bc {
     config: BcConfig,
     env_config: env::Config,
-    space: ActionSpace,
-    policy: Mlp,
-    optimizer: Adam,
-    train: Split,
-    validation: Option<Split>,
+    cloner: Cloner,
+    validation: Option<Labelled>,
     rng: Rng,
-    order: Vec<u32>,
-    cursor: usize,
     epoch: usize,
     updates: u64,
     epoch_loss_sum: f64,
@@ -133,7 +284,9 @@ pub struct Bc {
 }
 
 impl Bc {
-    /// Splits `demos` by episode into training and validation sets and builds the policy.
+    /// Splits `demos` by episode into training and validation sets and builds the policy. Only
+    /// the human and expert steps of included episodes are learned from
+    /// (`Demonstrations::learnable_pairs`): a policy's own steps are never imitated.
     pub fn new(config: BcConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
         env_config.validate()?;
@@ -144,32 +297,31 @@ impl Bc {
                 ActionSpace::of(&env_config)
             )));
         }
-        if demos.n_steps() == 0 {
-            return Err(AgentError::Unsupported("BC needs demonstrations with at least one step".into()));
+        if demos.learnable_steps() == 0 {
+            return Err(AgentError::Unsupported(
+                "BC needs demonstrations with at least one human or expert step in an included flight".into(),
+            ));
         }
         let mut rng = Rng::new(seed);
         let mut init_rng = rng.split();
         let (train, validation) = demos
             .split(config.validation_fraction as f32, rng.next_u64())
             .map_err(|e| AgentError::Unsupported(e.to_string()))?;
-        let train = Split::new(&train)?;
-        let validation = if validation.is_empty() { None } else { Some(Split::new(&validation)?) };
         let space = demos.action_space();
-        let out = if space.is_continuous() { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
-        let mut sizes = vec![OBS_DIM];
-        sizes.extend(&config.hidden);
-        sizes.push(out);
-        let policy = Mlp::new("policy", &sizes, config.activation, 0.01, &mut init_rng)?;
-        let optimizer = Adam::new(policy.params().clone(), AdamConfig { lr: config.learning_rate, ..AdamConfig::default() });
+        // Held-out episodes may hold every learnable step (the others being policy flights):
+        // then train on all of them, without early stopping.
+        let (train, validation) = if train.learnable_steps() == 0 { (demos.clone(), None) } else { (train, Some(validation)) };
+        let validation = match validation {
+            Some(v) if v.learnable_steps() > 0 => Some(Labelled::new(space, v.learnable_pairs())?),
+            _ => None,
+        };
+        let mut cloner =
+            Cloner::new(space, &config.hidden, config.activation, config.learning_rate, config.batch_size, &mut init_rng)?;
+        cloner.set_data(Labelled::new(space, train.learnable_pairs())?);
         Ok(Self {
-            order: (0..train.len as u32).collect(),
-            cursor: train.len, // forces a shuffle before the first batch
             config,
             env_config,
-            space,
-            policy,
-            optimizer,
-            train,
+            cloner,
             validation,
             rng,
             epoch: 0,
@@ -199,59 +351,33 @@ impl Bc {
 
     /// The policy's weights (`policy.{i}.weight|bias`), e.g. to start another learner from them.
     pub fn policy_params(&self) -> &crate::nn::ParamSet {
-        self.policy.params()
-    }
-
-    fn loss(&self, obs: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
-        let out = self.policy.forward(obs)?;
-        match self.space {
-            ActionSpace::Discrete => candle_nn::loss::cross_entropy(&out, target),
-            ActionSpace::Continuous => candle_nn::loss::mse(&out.tanh()?, target),
-        }
+        self.cloner.params()
     }
 
     fn gradient_step(&mut self) -> Result<(), AgentError> {
-        if self.cursor >= self.train.len {
-            self.start_epoch();
-        }
-        let end = (self.cursor + self.config.batch_size).min(self.train.len);
-        let idx = Tensor::from_slice(&self.order[self.cursor..end], end - self.cursor, &DEVICE)?;
-        self.cursor = end;
-        let loss = self.loss(&self.train.obs.index_select(&idx, 0)?, &self.train.target.index_select(&idx, 0)?)?;
-        let value = loss.to_scalar::<f32>()?;
-        // Adam refuses non-finite losses and gradients before touching the weights.
-        self.optimizer.backward_step(&loss).map_err(|e| self.diverge(e))?;
+        let step = self.cloner.step(&mut self.rng).map_err(|e| self.diverge(e))?;
         self.updates += 1;
-        self.epoch_loss_sum += value as f64;
+        self.epoch_loss_sum += step.loss as f64;
         self.epoch_batches += 1;
-        if self.cursor >= self.train.len {
+        if step.epoch_end {
             self.end_epoch()?;
         }
         Ok(())
     }
 
-    fn start_epoch(&mut self) {
-        for i in (1..self.order.len()).rev() {
-            let j = self.rng.below(i as u64 + 1) as usize;
-            self.order.swap(i, j);
-        }
-        self.cursor = 0;
-        self.epoch_loss_sum = 0.0;
-        self.epoch_batches = 0;
-    }
-
     fn end_epoch(&mut self) -> Result<(), AgentError> {
         self.epoch += 1;
         self.last_train_loss = Some((self.epoch_loss_sum / self.epoch_batches.max(1) as f64) as f32);
+        self.epoch_loss_sum = 0.0;
+        self.epoch_batches = 0;
         if let Some(val) = &self.validation {
-            let v = self.loss(&val.obs, &val.target)?.to_scalar::<f32>()?;
+            let v = self.cloner.loss(val)?.to_scalar::<f32>()?;
             if !v.is_finite() {
                 return Err(self.diverge(NnError::NonFinite { what: "validation loss".into() }));
             }
             self.last_validation_loss = Some(v);
             if self.best.as_ref().is_none_or(|(b, _)| v < *b) {
-                let weights = self.policy.params().iter().map(|p| p.var.as_tensor().copy()).collect::<Result<_, _>>()?;
-                self.best = Some((v, weights));
+                self.best = Some((v, self.cloner.snapshot()?));
                 self.epochs_since_best = 0;
             } else {
                 self.epochs_since_best += 1;
@@ -260,9 +386,7 @@ impl Bc {
         if self.epochs_since_best >= self.config.patience || self.epoch >= self.config.max_epochs {
             self.finished = true;
             if let Some((_, weights)) = &self.best {
-                for (p, w) in self.policy.params().iter().zip(weights) {
-                    p.var.set(w)?;
-                }
+                self.cloner.restore(weights)?;
             }
         }
         Ok(())
@@ -282,8 +406,7 @@ impl Bc {
 
     /// An upper bound of the updates left, for progress bars (early stopping may end sooner).
     fn total_updates(&self) -> u64 {
-        let per_epoch = self.train.len.div_ceil(self.config.batch_size) as u64;
-        if self.finished { self.updates } else { per_epoch * self.config.max_epochs as u64 }
+        if self.finished { self.updates } else { self.cloner.batches_per_epoch() * self.config.max_epochs as u64 }
     }
 }
 
@@ -346,46 +469,20 @@ impl Agent for Bc {
     /// Greedy: the most likely action (discrete) or the predicted action (continuous). BC's policy
     /// is its prediction, so sampling differs only for discrete actions.
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
-        let out = self.policy.forward_rows(obs)?.remove(0);
-        Ok(match self.space {
-            ActionSpace::Discrete if greedy => Action::Discrete(categorical::argmax(&out) as u8),
-            ActionSpace::Discrete => Action::Discrete(categorical::sample(&categorical::probs(&out), &mut self.rng) as u8),
-            ActionSpace::Continuous => Action::Continuous([out[0].tanh(), out[1].tanh()]),
-        })
+        self.cloner.act(obs, greedy, &mut self.rng)
     }
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
-        let out = self.policy.forward_rows(obs)?.remove(0);
-        Ok(match self.space {
-            ActionSpace::Discrete => PolicyView {
-                action: Action::Discrete(categorical::argmax(&out) as u8),
-                q_values: None,
-                action_probs: Some(categorical::probs(&out)),
-                action_mean: None,
-                action_std: None,
-                value: None,
-            },
-            ActionSpace::Continuous => {
-                let mean: Vec<f32> = out.iter().map(|v| v.tanh()).collect();
-                PolicyView {
-                    action: Action::Continuous([mean[0], mean[1]]),
-                    q_values: None,
-                    action_probs: None,
-                    action_mean: Some(mean),
-                    action_std: None,
-                    value: None,
-                }
-            }
-        })
+        self.cloner.policy_view(obs)
     }
 
     fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.policy.params(), &checkpoint_metadata(self))?)
+        Ok(save_params(self.cloner.params(), &checkpoint_metadata(self))?)
     }
 
     fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
         check_checkpoint_agent(self, bytes)?;
-        load_params(self.policy.params(), bytes)?;
+        load_params(self.cloner.params(), bytes)?;
         Ok(())
     }
 }

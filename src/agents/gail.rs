@@ -2,7 +2,7 @@
 //! Algorithm 2).
 //!
 //! ```text
-//! expert pairs (s, a) from the demonstrations
+//! expert pairs (s, a) from the demonstrations (their human and expert steps, never a policy's)
 //! optionally (bc_init): pi <- Behavioural Cloning on the expert pairs            (agents::bc)
 //! repeat:
 //!     collect:        run pi in the envs for one PPO rollout               (Ppo::collect)
@@ -238,8 +238,12 @@ impl Gail {
                 ActionSpace::of(&env_config)
             )));
         }
-        if demos.n_steps() == 0 {
-            return Err(AgentError::Unsupported("GAIL needs demonstrations with at least one step".into()));
+        // The expert pairs are the human and expert steps of included flights: a policy's own
+        // steps in the set are not what the discriminator should call "expert".
+        if demos.learnable_steps() == 0 {
+            return Err(AgentError::Unsupported(
+                "GAIL needs demonstrations with at least one human or expert step in an included flight".into(),
+            ));
         }
         let mut rng = Rng::new(seed);
         let generator = Ppo::new(config.ppo.clone(), env_config.clone(), rng.next_u64())?;
@@ -248,7 +252,7 @@ impl Gail {
             Discriminator::new(demos.action_space(), &config.disc_hidden, config.disc_learning_rate, &mut init_rng)?;
         let mut params = generator.params().clone();
         params.extend(discriminator.params());
-        let (expert_obs, expert_actions) = demos.pairs().map(|(o, a)| (*o, *a)).unzip();
+        let (expert_obs, expert_actions) = demos.learnable_pairs().map(|(o, a)| (*o, *a)).unzip();
         let pretrain = if config.bc_init {
             let bc_config = BcConfig { hidden: config.ppo.hidden.clone(), activation: config.ppo.activation, ..BcConfig::default() };
             Some(Bc::new(bc_config, env_config, demos, rng.next_u64())?)

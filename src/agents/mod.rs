@@ -10,7 +10,7 @@
 //!
 //! Agents by name (the CLI's `--agent`, the page's menu): `dqn`, `ddqn` (the DQN agent with
 //! `double_q = true`: Double DQN is a flag of one algorithm, not a second file), `ppo`, `bc`,
-//! `gail`, `gcsl`. [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`]
+//! `gail`, `gcsl`, `dagger`. [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`]
 //! rebuilds one from a checkpoint alone.
 //!
 //! # Checkpoint format
@@ -31,6 +31,7 @@
 //! `crate::eval` for evaluation.
 
 pub mod bc;
+pub mod dagger;
 pub mod dqn;
 pub mod gail;
 pub mod gcsl;
@@ -46,6 +47,7 @@ use crate::nn::NnError;
 use crate::nn::checkpoint::{CheckpointError, Metadata, Reader};
 
 pub use bc::{Bc, BcConfig};
+pub use dagger::{Dagger, DaggerConfig};
 pub use dqn::{Dqn, DqnConfig};
 pub use gail::{Gail, GailConfig};
 pub use gcsl::{Gcsl, GcslConfig};
@@ -63,10 +65,12 @@ pub enum AgentKind {
     Bc,
     Gail,
     Gcsl,
+    Dagger,
 }
 
 impl AgentKind {
-    pub const ALL: [AgentKind; 5] = [AgentKind::Dqn, AgentKind::Ppo, AgentKind::Bc, AgentKind::Gail, AgentKind::Gcsl];
+    pub const ALL: [AgentKind; 6] =
+        [AgentKind::Dqn, AgentKind::Ppo, AgentKind::Bc, AgentKind::Gail, AgentKind::Gcsl, AgentKind::Dagger];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -75,12 +79,13 @@ impl AgentKind {
             AgentKind::Bc => "bc",
             AgentKind::Gail => "gail",
             AgentKind::Gcsl => "gcsl",
+            AgentKind::Dagger => "dagger",
         }
     }
 }
 
 /// Names accepted by [`build_agent`], in menu order.
-pub const AGENT_NAMES: [&str; 6] = ["dqn", "ddqn", "ppo", "bc", "gail", "gcsl"];
+pub const AGENT_NAMES: [&str; 7] = ["dqn", "ddqn", "ppo", "bc", "gail", "gcsl", "dagger"];
 
 /// Maps a user-facing name to its kind (`ddqn` is the DQN agent with `double_q` on).
 pub fn kind_from_name(name: &str) -> Result<AgentKind, AgentError> {
@@ -90,6 +95,7 @@ pub fn kind_from_name(name: &str) -> Result<AgentKind, AgentError> {
         "bc" => Ok(AgentKind::Bc),
         "gail" => Ok(AgentKind::Gail),
         "gcsl" => Ok(AgentKind::Gcsl),
+        "dagger" => Ok(AgentKind::Dagger),
         other => Err(AgentError::UnknownAgent(other.to_string())),
     }
 }
@@ -120,7 +126,7 @@ pub enum AgentError {
     /// last update that was entirely finite.
     #[error("training diverged at update {update}: {what}; training stopped, the last good weights are kept")]
     Diverged { update: u64, what: String },
-    #[error("unknown agent `{0}` (expected one of dqn, ddqn, ppo, bc, gail, gcsl)")]
+    #[error("unknown agent `{0}` (expected one of dqn, ddqn, ppo, bc, gail, gcsl, dagger)")]
     UnknownAgent(String),
     #[error("config JSON: {0}")]
     ConfigJson(String),
@@ -396,12 +402,16 @@ pub fn build_agent(setup: &AgentSetup) -> Result<Box<dyn Agent>, AgentError> {
             let config = config_from_json(&GcslConfig::default(), json)?;
             Ok(Box::new(Gcsl::new(config, setup.env.clone(), setup.seed)?))
         }
+        "dagger" => {
+            let config = config_from_json(&DaggerConfig::default(), json)?;
+            Ok(Box::new(Dagger::new(config, setup.env.clone(), &setup_demos(setup)?, setup.seed)?))
+        }
         other => Err(AgentError::UnknownAgent(other.to_string())),
     }
 }
 
 /// The demonstrations an imitation agent is built from.
-fn setup_demos(setup: &AgentSetup) -> Result<crate::demos::Demonstrations, AgentError> {
+pub fn setup_demos(setup: &AgentSetup) -> Result<crate::demos::Demonstrations, AgentError> {
     let bytes = setup
         .demos
         .as_deref()
@@ -479,13 +489,20 @@ pub fn check_checkpoint_agent(agent: &dyn Agent, bytes: &[u8]) -> Result<Checkpo
 }
 
 /// Rebuilds an agent from a checkpoint alone: name, hyperparameters and env config come from the
-/// metadata, the weights from the tensors. BC and GAIL are built from a demonstrations set even to
+/// metadata, the weights from the tensors. BC, GAIL and DAgger are built from a demonstrations set even to
 /// act, though their weights do not depend on it: without `demos`, two heuristic-expert episodes in
 /// the checkpoint's env stand in.
 pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
+    let mut agent = build_agent(&checkpoint_setup(bytes, demos)?)?;
+    agent.load(bytes)?;
+    Ok(agent)
+}
+
+/// What [`load_agent`] builds a checkpoint's agent from, before loading its weights.
+pub fn checkpoint_setup(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<AgentSetup, AgentError> {
     let header = read_checkpoint_header(bytes)?;
     let demos = match demos {
-        None if matches!(kind_from_name(&header.agent)?, AgentKind::Bc | AgentKind::Gail) => {
+        None if matches!(kind_from_name(&header.agent)?, AgentKind::Bc | AgentKind::Gail | AgentKind::Dagger) => {
             let stand_in = crate::demos::record_heuristic(&header.env, &[0, 1])
                 .and_then(|d| d.to_safetensors())
                 .map_err(|e| AgentError::Unsupported(format!("stand-in demonstrations: {e}")))?;
@@ -493,16 +510,7 @@ pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>
         }
         given => given,
     };
-    let setup = AgentSetup {
-        name: header.agent.clone(),
-        config_json: Some(header.config_json.clone()),
-        env: header.env.clone(),
-        seed: 0,
-        demos,
-    };
-    let mut agent = build_agent(&setup)?;
-    agent.load(bytes)?;
-    Ok(agent)
+    Ok(AgentSetup { name: header.agent, config_json: Some(header.config_json), env: header.env, seed: 0, demos })
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -4,6 +4,9 @@
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
+//! lunar train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors]
+//!             [--iterations 10] [--config f.json] [--seed S] [--continuous] [--eval-episodes K] --out d.safetensors
+//! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
@@ -35,12 +38,24 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         demos_record,
     ),
     (
+        "train-dagger",
+        "train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
+         [--config f.json] [--seed S] [--continuous] [--eval-episodes K] [--first-seed S] --out d.safetensors",
+        train_dagger,
+    ),
+    (
         "train-gcsl",
         "train --agent gcsl [--config f.json] [--steps N] [--seed S] [--report-every N] [--eval-episodes K] --out w.safetensors",
         train_gcsl,
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
+    (
+        "bench dagger",
+        "bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--seed 0] [--svg f.svg] [--json]   \
+         (DAgger vs BC against expert-labelled steps, heuristic expert)",
+        bench_dagger,
+    ),
     ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
     ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
     (
@@ -75,6 +90,7 @@ fn main() -> ExitCode {
     let command = match command.as_str() {
         "demos" | "bench" if !argv.is_empty() => format!("{command} {}", argv.remove(0)),
         "train" if argv.windows(2).any(|w| w[0] == "--agent" && w[1] == "gcsl") => "train-gcsl".to_string(),
+        "train" if argv.windows(2).any(|w| w[0] == "--agent" && w[1] == "dagger") => "train-dagger".to_string(),
         _ => command,
     };
     let argv = argv.into_iter();
@@ -412,28 +428,8 @@ fn demos_record(mut args: Args) -> Result<(), String> {
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(0);
     let continuous = args.switch("continuous")?;
     args.finish()?;
-    let seeds = eval::seeds(first_seed, episodes);
     let started = Instant::now();
-    let demos = if expert == "heuristic" {
-        demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, &seeds)
-            .map_err(|e| e.to_string())?
-    } else {
-        let mut agent = agents::load_agent(&read_bytes(&expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
-        let config = agent.env_config().clone();
-        let source = demos::Source::Agent(agent.name().to_string());
-        let mut failure = None;
-        let demos = demos::record(&config, &seeds, source, |obs| {
-            agent.act(obs, true).unwrap_or_else(|e| {
-                failure.get_or_insert(e.to_string());
-                env::Action::Discrete(0)
-            })
-        })
-        .map_err(|e| e.to_string())?;
-        if let Some(e) = failure {
-            return Err(format!("the agent failed to act: {e}"));
-        }
-        demos
-    };
+    let demos = expert_demos(&expert, &eval::seeds(first_seed, episodes), continuous)?;
     write_bytes(&out, &demos.to_safetensors().map_err(|e| e.to_string())?)?;
     println!(
         "recorded {} episodes, {} steps, mean return {:.1}, in {:.1}s -> {out}",
@@ -442,6 +438,121 @@ fn demos_record(mut args: Args) -> Result<(), String> {
         demos.mean_return().unwrap_or(f32::NAN),
         started.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+/// Flights of `expert` (`heuristic` or a checkpoint's greedy policy), one per seed, every step
+/// marked as the expert's. `continuous` applies to the heuristic; a checkpoint brings its own env.
+fn expert_demos(expert: &str, seeds: &[u64], continuous: bool) -> Result<demos::Demonstrations, String> {
+    if expert == "heuristic" {
+        return demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, seeds).map_err(|e| e.to_string());
+    }
+    let mut agent = agents::load_agent(&read_bytes(expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
+    let config = agent.env_config().clone();
+    let source = demos::Source::Agent(agent.name().to_string());
+    let mut failure = None;
+    let mut demos = demos::record(&config, seeds, source, |obs| {
+        agent.act(obs, true).unwrap_or_else(|e| {
+            failure.get_or_insert(e.to_string());
+            env::Action::Discrete(0)
+        })
+    })
+    .map_err(|e| e.to_string())?;
+    if let Some(e) = failure {
+        return Err(format!("the agent failed to act: {e}"));
+    }
+    // Recorded to be imitated: an `agent:*` source alone would mark its steps as a policy's.
+    demos.set_actor(demos::Actor::Expert);
+    Ok(demos)
+}
+
+/// One evaluated point of a DAgger or BC learning curve.
+#[derive(Clone, Copy, serde::Serialize)]
+struct CurvePoint {
+    /// Steps labelled by the expert so far: the demonstrations' plus every state DAgger flew.
+    labelled_steps: u64,
+    mean: f32,
+    landed_share: f32,
+}
+
+/// Runs DAgger round by round, evaluating greedily on `eval_seeds` after the BC start and after
+/// every round; `report` sees each point as it is measured.
+fn dagger_curve(
+    agent: &mut agents::Dagger,
+    eval_seeds: &[u64],
+    report: &mut dyn FnMut(usize, &CurvePoint, &Stats),
+) -> Result<Vec<CurvePoint>, String> {
+    let mut curve = Vec::new();
+    let mut evaluated_round = None;
+    loop {
+        let progress = agent.train_for(1000).map_err(|e| e.to_string())?;
+        let fitted = progress.finished || agent.fitted();
+        if fitted && evaluated_round != Some(agent.round()) {
+            evaluated_round = Some(agent.round());
+            let stats = eval::evaluate_agent(agent, eval_seeds, true).map_err(|e| e.to_string())?;
+            let labelled = progress.metrics.get("expert_labelled_steps").copied().unwrap_or(0.0) as u64;
+            let point = CurvePoint { labelled_steps: labelled, mean: stats.mean, landed_share: stats.landed_share };
+            report(agent.round(), &point, &stats);
+            curve.push(point);
+        }
+        if progress.finished {
+            return Ok(curve);
+        }
+    }
+}
+
+/// DAgger's training loop: the BC start and every round evaluated on held-out seeds.
+fn train_dagger(mut args: Args) -> Result<(), String> {
+    let _ = args.required("agent")?;
+    let out = args.required("out")?;
+    let expert = args.take("expert")?.unwrap_or_else(|| "heuristic".into());
+    let expert_episodes: Option<usize> = args.parsed("expert-episodes")?;
+    let demos_path = args.take("demos")?;
+    let iterations: Option<usize> = args.parsed("iterations")?;
+    let config_path = args.take("config")?;
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let continuous = args.switch("continuous")?;
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    args.finish()?;
+    if demos_path.is_some() && expert_episodes.is_some() {
+        return Err("give --demos (recorded flights) or --expert-episodes (fresh expert flights), not both".into());
+    }
+    let base = agents::DaggerConfig::default();
+    let mut config = match &config_path {
+        Some(path) => {
+            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+            agents::config_from_json(&base, &text).map_err(|e| e.to_string())?
+        }
+        None => base,
+    };
+    if let Some(n) = iterations {
+        config.iterations = n;
+    }
+    if expert != "heuristic" {
+        config.expert = agents::dagger::ExpertKind::Policy;
+    }
+    let demos = match &demos_path {
+        Some(path) => demos::Demonstrations::from_safetensors(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
+        None => expert_demos(&expert, &eval::seeds(0, expert_episodes.unwrap_or(5)), continuous)?,
+    };
+    let env_config = env::Config { continuous: demos.action_space().is_continuous(), ..env::Config::default() };
+    let mut agent = agents::Dagger::new(config, env_config, &demos, seed).map_err(|e| e.to_string())?;
+    if expert != "heuristic" {
+        agent.set_expert_checkpoint(&read_bytes(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
+    }
+    println!("dagger {}", agent.config_json());
+    println!("starting from {} flights, {} learnable steps", demos.len(), demos.learnable_steps());
+    let started = Instant::now();
+    let eval_seeds = eval::seeds(first_seed, eval_episodes);
+    dagger_curve(&mut agent, &eval_seeds, &mut |round, point, stats| {
+        print_stats(
+            &format!("round {round:>2} ({} expert-labelled steps, {:.1}s)", point.labelled_steps, started.elapsed().as_secs_f64()),
+            stats,
+        );
+    })?;
+    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
+    println!("saved {out} ({:.1}s)", started.elapsed().as_secs_f64());
     Ok(())
 }
 
@@ -494,6 +605,158 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
     write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
     println!("saved {out} ({training_secs:.1}s training)");
     Ok(())
+}
+
+/// The DAgger-vs-BC benchmark (`lunar bench dagger`): DAgger with the heuristic as expert from
+/// `expert-episodes` heuristic flights, evaluated after the BC start and each round; beside it BC
+/// (its defaults) on 5, 10, 20, ... heuristic flights until it has as many expert-labelled steps
+/// as DAgger's last round. Both as mean greedy return on `eval-episodes` seeds from 1,000,000 on
+/// (training flights use seeds below that), written as a table, JSON lines and an SVG figure.
+fn bench_dagger(mut args: Args) -> Result<(), String> {
+    let expert_episodes: usize = args.parsed("expert-episodes")?.unwrap_or(5);
+    let iterations: usize = args.parsed("iterations")?.unwrap_or(10);
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let svg = args.take("svg")?;
+    let json = args.switch("json")?;
+    args.finish()?;
+    let started = Instant::now();
+    let config = env::Config::default();
+    let eval_seeds = eval::seeds(DEFAULT_FIRST_EVAL_SEED, eval_episodes);
+    let mut heuristic = |obs: &env::Obs| Ok::<_, env::EnvError>(env::heuristic(obs, false));
+    let expert = eval::evaluate(&mut heuristic, &config, &eval_seeds).map_err(|e| e.to_string())?;
+    print_stats("expert (heuristic)", &expert);
+
+    let demos = expert_demos("heuristic", &eval::seeds(0, expert_episodes), false)?;
+    let dagger_config = agents::DaggerConfig { iterations, ..agents::DaggerConfig::default() };
+    println!("dagger {}", serde_json::to_string(&dagger_config).unwrap_or_default());
+    let mut agent = agents::Dagger::new(dagger_config, config.clone(), &demos, seed).map_err(|e| e.to_string())?;
+    let dagger = dagger_curve(&mut agent, &eval_seeds, &mut |round, point, stats| {
+        print_stats(&format!("dagger round {round:>2}, {:>6} expert-labelled steps", point.labelled_steps), stats);
+    })?;
+
+    let mut bc = Vec::new();
+    let last = dagger.last().map_or(0, |p| p.labelled_steps);
+    let mut episodes = expert_episodes;
+    loop {
+        let demos = expert_demos("heuristic", &eval::seeds(0, episodes), false)?;
+        let mut agent = agents::Bc::new(agents::BcConfig::default(), config.clone(), &demos, seed).map_err(|e| e.to_string())?;
+        agent.train_to_end().map_err(|e| e.to_string())?;
+        let stats = eval::evaluate_agent(&mut agent, &eval_seeds, true).map_err(|e| e.to_string())?;
+        let point = CurvePoint { labelled_steps: demos.n_steps() as u64, mean: stats.mean, landed_share: stats.landed_share };
+        print_stats(&format!("bc on {episodes:>3} expert flights, {:>6} expert-labelled steps", point.labelled_steps), &stats);
+        bc.push(point);
+        if point.labelled_steps >= last || episodes >= 640 {
+            break;
+        }
+        episodes *= 2;
+    }
+    let bar = 0.95 * expert.mean;
+    let reached = dagger.iter().position(|p| p.mean >= bar);
+    println!(
+        "expert mean {:.1}; 95% bar {bar:.1}; dagger {} (best {:.1}); bc on {expert_episodes} flights {:.1}; {:.1}s",
+        expert.mean,
+        reached.map_or("never reached it".to_string(), |r| format!("reached it at round {r}")),
+        dagger.iter().map(|p| p.mean).fold(f32::NEG_INFINITY, f32::max),
+        bc[0].mean,
+        started.elapsed().as_secs_f64()
+    );
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"bench": "dagger", "expert_mean": expert.mean, "eval_episodes": eval_episodes, "seed": seed,
+                "dagger": dagger, "bc": bc, "reached_round": reached})
+        );
+    }
+    if let Some(path) = svg {
+        let title = format!(
+            "lunar bench dagger --expert-episodes {expert_episodes} --iterations {iterations} --eval-episodes {eval_episodes} --seed {seed}"
+        );
+        write_bytes(&path, curve_svg(&title, expert.mean, &[("DAgger", "#1f77b4", &dagger), ("BC", "#d62728", &bc)]).as_bytes())?;
+        println!("wrote {path}");
+    }
+    Ok(())
+}
+
+/// A line chart of mean return against expert-labelled steps (log scale), with the expert's mean
+/// and the 95% bar as dashed lines: plain SVG, so the README shows it without any tool.
+fn curve_svg(title: &str, expert_mean: f32, series: &[(&str, &str, &[CurvePoint])]) -> String {
+    let (w, h, left, right, top, bottom) = (720.0f64, 420.0f64, 60.0f64, 20.0f64, 40.0f64, 50.0f64);
+    let expert = f64::from(expert_mean);
+    let (mut x_lo, mut x_hi, mut y_lo, mut y_hi) = (f64::INFINITY, 1.0f64, expert, expert);
+    for p in series.iter().flat_map(|s| s.2.iter()) {
+        x_lo = x_lo.min(p.labelled_steps.max(1) as f64);
+        x_hi = x_hi.max(p.labelled_steps.max(1) as f64);
+        y_lo = y_lo.min(f64::from(p.mean));
+        y_hi = y_hi.max(f64::from(p.mean));
+    }
+    let (x_lo, x_hi) = (x_lo.min(x_hi).log10(), x_hi.log10().max(x_lo.min(x_hi).log10() + 0.1));
+    let (y_lo, y_hi) = ((y_lo / 50.0).floor() * 50.0, (y_hi / 50.0).ceil() * 50.0 + 10.0);
+    let px = |steps: f64| left + (steps.max(1.0).log10() - x_lo) / (x_hi - x_lo) * (w - left - right);
+    let py = |ret: f64| top + (y_hi - ret) / (y_hi - y_lo) * (h - top - bottom);
+    let mut svg = format!(
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">
+<rect width="100%" height="100%" fill="white"/>
+<text x="{left}" y="20">{title}</text>
+"##
+    );
+    let mut y = y_lo;
+    while y <= y_hi {
+        let (yy, tx) = (py(y), left - 6.0);
+        svg.push_str(&format!(
+            r##"<line x1="{left}" x2="{:.1}" y1="{yy:.1}" y2="{yy:.1}" stroke="#eee"/><text x="{tx:.1}" y="{:.1}" text-anchor="end">{y}</text>
+"##,
+            w - right,
+            yy + 4.0
+        ));
+        y += 50.0;
+    }
+    for decade in (x_lo.floor() as i32)..=(x_hi.ceil() as i32) {
+        for m in [1.0, 2.0, 5.0] {
+            let steps = m * 10f64.powi(decade);
+            if steps.log10() >= x_lo - 1e-9 && steps.log10() <= x_hi + 1e-9 {
+                let (x, ty) = (px(steps), h - bottom + 16.0);
+                svg.push_str(&format!(r##"<text x="{x:.1}" y="{ty:.1}" text-anchor="middle">{steps}</text>
+"##));
+            }
+        }
+    }
+    let (cx, cy, ly) = ((left + w - right) / 2.0, (top + h - bottom) / 2.0, h - 12.0);
+    svg.push_str(&format!(
+        r##"<text x="{cx:.1}" y="{ly:.1}" text-anchor="middle">expert-labelled steps (log scale)</text>
+<text transform="translate(14 {cy:.1}) rotate(-90)" text-anchor="middle">mean greedy return</text>
+"##
+    ));
+    for (value, label) in [(expert, "expert"), (0.95 * expert, "95% of expert")] {
+        let (yy, tx) = (py(value), w - right - 4.0);
+        svg.push_str(&format!(
+            r##"<line x1="{left}" x2="{:.1}" y1="{yy:.1}" y2="{yy:.1}" stroke="#888" stroke-dasharray="5 4"/><text x="{tx:.1}" y="{:.1}" text-anchor="end" fill="#666">{label} {value:.1}</text>
+"##,
+            w - right,
+            yy - 4.0
+        ));
+    }
+    for (i, (name, colour, points)) in series.iter().enumerate() {
+        let xy: Vec<(f64, f64)> = points.iter().map(|p| (px(p.labelled_steps as f64), py(f64::from(p.mean)))).collect();
+        let path: Vec<String> = xy.iter().map(|(x, y)| format!("{x:.1},{y:.1}")).collect();
+        svg.push_str(&format!(
+            r##"<polyline fill="none" stroke="{colour}" stroke-width="2" points="{}"/>
+"##,
+            path.join(" ")
+        ));
+        for (x, y) in &xy {
+            svg.push_str(&format!(r##"<circle cx="{x:.1}" cy="{y:.1}" r="3" fill="{colour}"/>
+"##));
+        }
+        let (x1, x2, tx, ly) = (left + 12.0, left + 36.0, left + 42.0, top + 16.0 + 18.0 * i as f64);
+        svg.push_str(&format!(
+            r##"<line x1="{x1:.1}" x2="{x2:.1}" y1="{ly:.1}" y2="{ly:.1}" stroke="{colour}" stroke-width="2"/><text x="{tx:.1}" y="{:.1}">{name}</text>
+"##,
+            ly + 4.0
+        ));
+    }
+    svg.push_str("</svg>\n");
+    svg
 }
 
 /// The middle value (the upper one of an even count), as every benchmark here reports.

@@ -1,0 +1,494 @@
+//! DAgger, Dataset Aggregation (Ross, Gordon & Bagnell 2011, Algorithm 3.1), and its human-gated
+//! variant HG-DAgger (Kelly et al. 2019).
+//!
+//! ```text
+//! D <- the human and expert steps of the demonstrations
+//! pi_1 <- BC on D                                                (round 0: the BC start)
+//! for i = 1..=iterations:
+//!     beta_i = beta * beta_decay^(i - 1)
+//!     fly episodes_per_iteration episodes, each step executing the expert's action with
+//!         probability beta_i, else pi_i's                            (Dagger::fly_episode)
+//!     D_i <- {(s, pi*(s)) : every state s visited}                   (the expert labels them all)
+//!     D <- D u D_i                                                   (aggregate)
+//!     pi_{i+1} <- BC on D                                            (Cloner, shared with agents::bc)
+//! ```
+//!
+//! BC alone trains on the expert's state distribution and then meets states of its own, where
+//! its errors compound (Ross et al. show a cost quadratic in the horizon); DAgger labels the
+//! learner's own states, so the aggregate covers where the learner actually goes.
+//!
+//! The expert (`expert` in the config): `heuristic`, the built-in controller; a loaded policy
+//! checkpoint (any agent, acting greedily; [`Dagger::set_expert_checkpoint`], the CLI's
+//! `--expert w.safetensors`; saved as `policy`, whose weights are not in the DAgger file); or
+//! `human`: HG-DAgger, where a person flies with the learner, takes over where it goes wrong, and
+//! only the steps the person flew are labelled. The page records such a flight and hands it to
+//! [`Dagger::aggregate`], one round per flight; nothing is flown automatically then.
+//!
+//! Choices where the papers leave room, and why:
+//! - beta defaults to 0 (the learner flies every step from round 1 on): round 0's BC on expert
+//!   flights already plays the role of beta_1 = 1, which Ross et al. report works well in practice.
+//! - Each round trains `updates_per_iteration` minibatch updates warm-started from the previous
+//!   policy, rather than a fresh network to convergence: cheaper, and every round costs the same,
+//!   so progress is exact (`done / total` in updates). The BC start is such a round too.
+//! - The learner flies greedily (what is evaluated), unless `sample_actions`.
+//! - Training flights use seeds below 1,000,000 (drawn from the agent's seed); evaluation seeds
+//!   from 1,000,000 on (the CLI's default) are therefore never flown in training.
+//!
+//! Work unit: gradient updates. A `train_for(budget)` chunk does at most `budget` updates; it ends
+//! early when a round's fit is complete ([`Dagger::fitted`]: the moment to evaluate a round's
+//! policy) and after flying one training episode (at most 1000 env steps, reported in `env_steps`
+//! and as an episode of the learning curve), so chunks stay short in a browser worker.
+//!
+//! Tensor names of the checkpoint: BC's, `policy.{i}.weight|bias`.
+
+use serde::{Deserialize, Serialize};
+
+use super::bc::{Cloner, Labelled};
+use super::{
+    Agent, AgentError, AgentKind, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
+    check_checkpoint_agent, checkpoint_metadata,
+};
+use crate::demos::{ActionSpace, Actor, Demonstrations};
+use crate::env::{self, Action, LunarLander, Obs};
+use crate::nn::Activation;
+use crate::nn::checkpoint::{load_params, save_params};
+use crate::rng::Rng;
+
+const AGENT: &str = "dagger";
+
+/// Training flights draw their seeds below this; evaluate at or above it.
+pub const TRAINING_SEEDS_BELOW: u64 = 1_000_000;
+
+/// Who labels the states the learner visits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExpertKind {
+    /// The built-in heuristic controller.
+    Heuristic,
+    /// A loaded policy checkpoint (`Dagger::set_expert_checkpoint`).
+    Policy,
+    /// A person, through `Dagger::aggregate` (HG-DAgger).
+    Human,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaggerConfig {
+    pub expert: ExpertKind,
+    /// Rounds of fly, label, aggregate, retrain after the BC start (automatic experts).
+    pub iterations: usize,
+    /// Training flights per round.
+    pub episodes_per_iteration: usize,
+    /// Minibatch updates per round (the BC start included).
+    pub updates_per_iteration: u64,
+    /// Probability of executing the expert's action in round 1; it decays by `beta_decay` per
+    /// round.
+    pub beta: f64,
+    pub beta_decay: f64,
+    /// Fly sampled rather than greedy actions (discrete).
+    pub sample_actions: bool,
+    /// Hidden layer widths of the policy MLP (BC's).
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    pub learning_rate: f64,
+    pub batch_size: usize,
+    /// Cap on the aggregate dataset, in labelled steps (memory: 36 bytes a step).
+    pub max_aggregate_steps: usize,
+}
+
+impl Default for DaggerConfig {
+    fn default() -> Self {
+        Self {
+            expert: ExpertKind::Heuristic,
+            iterations: 10,
+            episodes_per_iteration: 5,
+            updates_per_iteration: 2000,
+            beta: 0.0,
+            beta_decay: 0.5,
+            sample_actions: false,
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            learning_rate: 1e-3,
+            batch_size: 128,
+            max_aggregate_steps: 1_000_000,
+        }
+    }
+}
+
+impl DaggerConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check::at_most(AGENT, "iterations", self.iterations as u64, 10_000)?;
+        check::non_zero(AGENT, "episodes_per_iteration", self.episodes_per_iteration as u64)?;
+        check::at_most(AGENT, "episodes_per_iteration", self.episodes_per_iteration as u64, 10_000)?;
+        check::non_zero(AGENT, "updates_per_iteration", self.updates_per_iteration)?;
+        check::at_most(AGENT, "updates_per_iteration", self.updates_per_iteration, 10_000_000)?;
+        check::in_range(AGENT, "beta", self.beta, 0.0, 1.0)?;
+        check::in_range(AGENT, "beta_decay", self.beta_decay, 0.0, 1.0)?;
+        check::hidden(AGENT, "hidden", &self.hidden)?;
+        check::positive(AGENT, "learning_rate", self.learning_rate)?;
+        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
+        check::non_zero(AGENT, "max_aggregate_steps", self.max_aggregate_steps as u64)?;
+        check::at_most(AGENT, "max_aggregate_steps", self.max_aggregate_steps as u64, 10_000_000)?;
+        Ok(())
+    }
+}
+
+/// The labeller of visited states.
+enum Expert {
+    Heuristic,
+    Policy(Box<dyn Agent>),
+    /// `ExpertKind::Policy` before a checkpoint is set (e.g. a DAgger file loaded to fly).
+    MissingPolicy,
+    Human,
+}
+
+pub struct Dagger {
+    config: DaggerConfig,
+    env_config: env::Config,
+    space: ActionSpace,
+    cloner: Cloner,
+    expert: Expert,
+    env: LunarLander,
+    /// Shuffles, beta draws, flight seeds.
+    rng: Rng,
+    /// Sampling in `act`, apart so that acting does not change training.
+    act_rng: Rng,
+    /// The aggregate dataset D.
+    obs: Vec<Obs>,
+    labels: Vec<Action>,
+    /// Rounds begun after the BC start, and rounds planned (automatic: `iterations`, plus one per
+    /// `aggregate` call).
+    round: usize,
+    planned_rounds: usize,
+    /// Updates left in the current round's fit, and flights flown in this round's collection.
+    fit_left: u64,
+    flown: usize,
+    updates: u64,
+    env_steps: u64,
+    /// Steps labelled by the expert or a person after the demonstrations.
+    labelled_steps: u64,
+    demo_steps: u64,
+    finished: bool,
+    diverged: DivergenceGuard,
+}
+
+impl Dagger {
+    /// Round 0's BC fit on the human and expert steps of the included demonstrations.
+    pub fn new(config: DaggerConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
+        config.validate()?;
+        env_config.validate()?;
+        let space = ActionSpace::of(&env_config);
+        if space != demos.action_space() {
+            return Err(AgentError::Unsupported(format!(
+                "the demonstrations are {:?} but the environment is {:?}",
+                demos.action_space(),
+                space
+            )));
+        }
+        if demos.learnable_steps() == 0 {
+            return Err(AgentError::Unsupported(
+                "DAgger starts from BC: it needs demonstrations with a human or expert step in an included flight".into(),
+            ));
+        }
+        let mut rng = Rng::new(seed);
+        let mut init_rng = rng.split();
+        let act_rng = rng.split();
+        let cloner = Cloner::new(space, &config.hidden, config.activation, config.learning_rate, config.batch_size, &mut init_rng)?;
+        let (obs, labels): (Vec<Obs>, Vec<Action>) = demos.learnable_pairs().map(|(o, a)| (*o, *a)).unzip();
+        let expert = match config.expert {
+            ExpertKind::Heuristic => Expert::Heuristic,
+            ExpertKind::Policy => Expert::MissingPolicy,
+            ExpertKind::Human => Expert::Human,
+        };
+        let planned_rounds = if expert_is_automatic(config.expert) { config.iterations } else { 0 };
+        let mut agent = Self {
+            env: LunarLander::new(env_config.clone())?,
+            demo_steps: obs.len() as u64,
+            fit_left: config.updates_per_iteration,
+            config,
+            env_config,
+            space,
+            cloner,
+            expert,
+            rng,
+            act_rng,
+            obs,
+            labels,
+            round: 0,
+            planned_rounds,
+            flown: 0,
+            updates: 0,
+            env_steps: 0,
+            labelled_steps: 0,
+            finished: false,
+            diverged: DivergenceGuard::default(),
+        };
+        agent.check_cap()?;
+        agent.refresh_data()?;
+        Ok(agent)
+    }
+
+    pub fn config(&self) -> &DaggerConfig {
+        &self.config
+    }
+
+    /// Rounds begun after the BC start.
+    pub fn round(&self) -> usize {
+        self.round
+    }
+
+    /// The current round's fit is complete (its policy is final until the next round's data).
+    pub fn fitted(&self) -> bool {
+        self.fit_left == 0
+    }
+
+    /// Size of the aggregate dataset (demonstration steps included).
+    pub fn aggregate_len(&self) -> usize {
+        self.obs.len()
+    }
+
+    /// Steps the expert (or a person) labelled after the demonstrations.
+    pub fn labelled_steps(&self) -> u64 {
+        self.labelled_steps
+    }
+
+    /// Makes a trained policy checkpoint (any agent) the expert; it labels greedily.
+    pub fn set_expert_checkpoint(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let expert = super::load_agent(bytes, None)?;
+        if expert.env_config().continuous != self.env_config.continuous {
+            return Err(AgentError::Unsupported("the expert's action kind differs from this environment's".into()));
+        }
+        let was_automatic = expert_is_automatic(self.config.expert);
+        self.expert = Expert::Policy(expert);
+        self.config.expert = ExpertKind::Policy;
+        if !was_automatic {
+            // A person was the expert: the loaded policy's rounds follow the ones flown so far.
+            self.planned_rounds = self.round + self.config.iterations;
+            self.finished = false;
+        }
+        Ok(())
+    }
+
+    /// HG-DAgger's round: adds the human-flown steps of `demos`' included flights to the
+    /// aggregate, labelled with the person's actions, and retrains on the aggregate (the next
+    /// `train_for` calls). Returns the number of steps added; a set without human steps changes
+    /// nothing.
+    pub fn aggregate(&mut self, demos: &Demonstrations) -> Result<usize, AgentError> {
+        if demos.action_space() != self.space {
+            return Err(AgentError::Unsupported(format!(
+                "the flights are {:?} but the environment is {:?}",
+                demos.action_space(),
+                self.space
+            )));
+        }
+        let human: Vec<(Obs, Action)> = demos
+            .episodes()
+            .iter()
+            .filter(|e| e.included)
+            .flat_map(|e| e.obs.iter().zip(&e.actions).zip(&e.actors))
+            .filter(|(_, actor)| **actor == Actor::Human)
+            .map(|((o, a), _)| (*o, *a))
+            .collect();
+        if human.is_empty() {
+            return Ok(0);
+        }
+        if self.obs.len() + human.len() > self.config.max_aggregate_steps {
+            return Err(AgentError::Unsupported(format!(
+                "the aggregate would hold {} steps, over max_aggregate_steps {}",
+                self.obs.len() + human.len(),
+                self.config.max_aggregate_steps
+            )));
+        }
+        let added = human.len();
+        for (o, a) in human {
+            self.obs.push(o);
+            self.labels.push(a);
+        }
+        self.labelled_steps += added as u64;
+        self.planned_rounds += 1;
+        self.start_round()?;
+        Ok(added)
+    }
+
+    fn check_cap(&self) -> Result<(), AgentError> {
+        if self.obs.len() > self.config.max_aggregate_steps {
+            return Err(AgentError::Unsupported(format!(
+                "{} labelled steps exceed max_aggregate_steps {}",
+                self.obs.len(),
+                self.config.max_aggregate_steps
+            )));
+        }
+        Ok(())
+    }
+
+    fn refresh_data(&mut self) -> Result<(), AgentError> {
+        self.cloner.set_data(Labelled::new(self.space, self.obs.iter().zip(&self.labels))?);
+        Ok(())
+    }
+
+    /// Retrains on the aggregate from the current weights.
+    fn start_round(&mut self) -> Result<(), AgentError> {
+        self.refresh_data()?;
+        self.round += 1;
+        self.flown = 0;
+        self.fit_left = self.config.updates_per_iteration;
+        self.finished = false;
+        Ok(())
+    }
+
+    /// beta_i for the current round (1-based in the formula; round 0 is the BC start).
+    fn beta(&self) -> f64 {
+        self.config.beta * self.config.beta_decay.powi(self.round as i32)
+    }
+
+    fn label(&mut self, obs: &Obs) -> Result<Action, AgentError> {
+        match &mut self.expert {
+            Expert::Heuristic => Ok(env::heuristic(obs, self.env_config.continuous)),
+            Expert::Policy(agent) => agent.act(obs, true),
+            Expert::MissingPolicy => Err(AgentError::Unsupported("the DAgger expert is a policy, but none is loaded".into())),
+            Expert::Human => Err(AgentError::Unsupported("a human expert labels through aggregate, not automatically".into())),
+        }
+    }
+
+    /// Flies one training episode with beta-mixing and has the expert label every state visited.
+    fn fly_episode(&mut self, metrics: &mut Metrics) -> Result<EpisodeSummary, AgentError> {
+        let seed = self.rng.below(TRAINING_SEEDS_BELOW);
+        let beta = self.beta();
+        let mut obs = self.env.reset(seed);
+        let (mut ret, mut len, mut agreed) = (0.0f64, 0u32, 0u32);
+        loop {
+            let label = self.label(&obs)?;
+            let own = self.cloner.act(&obs, !self.config.sample_actions, &mut self.rng)?;
+            let flown = if beta > 0.0 && self.rng.unit_f64() < beta { label } else { own };
+            agreed += u32::from(same_action(&own, &label));
+            self.obs.push(obs);
+            self.labels.push(label);
+            let step = self.env.step(flown);
+            ret += f64::from(step.reward);
+            len += 1;
+            self.env_steps += 1;
+            self.labelled_steps += 1;
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                metrics.add("expert_agreement", agreed as f32 / len as f32);
+                return Ok(EpisodeSummary {
+                    ret: ret as f32,
+                    len,
+                    outcome: step.outcome.unwrap_or(env::Outcome::TimeLimit),
+                    at_env_step: self.env_steps,
+                });
+            }
+        }
+    }
+
+    fn progress_with(&self, metrics: &Metrics, episodes: Vec<EpisodeSummary>) -> Progress {
+        let mut means = metrics.means();
+        means.insert("round".into(), self.round as f32);
+        means.insert("aggregate_steps".into(), self.obs.len() as f32);
+        means.insert("expert_labelled_steps".into(), (self.demo_steps + self.labelled_steps) as f32);
+        Progress { episodes, metrics: means, ..self.progress() }
+    }
+}
+
+fn expert_is_automatic(kind: ExpertKind) -> bool {
+    kind != ExpertKind::Human
+}
+
+/// Equal actions: discrete the same, continuous within 0.1 on each axis (the engines' dead zone
+/// is wider).
+fn same_action(a: &Action, b: &Action) -> bool {
+    match (a, b) {
+        (Action::Discrete(x), Action::Discrete(y)) => x == y,
+        (Action::Continuous(x), Action::Continuous(y)) => x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 0.1),
+        _ => false,
+    }
+}
+
+impl Agent for Dagger {
+    fn kind(&self) -> AgentKind {
+        AgentKind::Dagger
+    }
+
+    fn name(&self) -> &'static str {
+        AGENT
+    }
+
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.config).expect("config serialises")
+    }
+
+    fn env_config(&self) -> &env::Config {
+        &self.env_config
+    }
+
+    /// `budget` counts gradient updates; a chunk also ends after flying one training episode.
+    fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        self.diverged.check()?;
+        let mut metrics = Metrics::default();
+        let mut episodes = Vec::new();
+        let mut done = 0u64;
+        while done < budget && !self.finished {
+            if self.fit_left > 0 {
+                let step = self.cloner.step(&mut self.rng).map_err(|e| self.diverged.network_error(self.updates + 1, e))?;
+                metrics.add("loss", step.loss);
+                self.fit_left -= 1;
+                self.updates += 1;
+                done += 1;
+                if self.fit_left == 0 {
+                    // A round's policy is complete: a natural point to evaluate it.
+                    break;
+                }
+            } else if self.round < self.planned_rounds && expert_is_automatic(self.config.expert) {
+                if self.flown < self.config.episodes_per_iteration {
+                    if self.obs.len() + 1000 > self.config.max_aggregate_steps {
+                        return Err(AgentError::Unsupported(format!(
+                            "the aggregate is full ({} steps, max_aggregate_steps {})",
+                            self.obs.len(),
+                            self.config.max_aggregate_steps
+                        )));
+                    }
+                    episodes.push(self.fly_episode(&mut metrics)?);
+                    self.flown += 1;
+                    break;
+                }
+                metrics.add("beta", self.beta() as f32);
+                self.start_round()?;
+            } else {
+                self.finished = true;
+            }
+        }
+        Ok(self.progress_with(&metrics, episodes))
+    }
+
+    fn progress(&self) -> Progress {
+        let total = (1 + self.planned_rounds as u64) * self.config.updates_per_iteration;
+        Progress {
+            done: self.updates,
+            total: total.max(self.updates),
+            unit: WorkUnit::Updates,
+            env_steps: self.env_steps,
+            updates: self.updates,
+            learning_rate: self.config.learning_rate,
+            finished: self.finished,
+            ..Progress::default()
+        }
+    }
+
+    fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
+        self.cloner.act(obs, greedy, &mut self.act_rng)
+    }
+
+    fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
+        self.cloner.policy_view(obs)
+    }
+
+    fn save(&self) -> Result<Vec<u8>, AgentError> {
+        Ok(save_params(self.cloner.params(), &checkpoint_metadata(self))?)
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        check_checkpoint_agent(self, bytes)?;
+        load_params(self.cloner.params(), bytes)?;
+        Ok(())
+    }
+}
