@@ -609,8 +609,8 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
 
 /// The DAgger-vs-BC benchmark (`lunar bench dagger`): DAgger with the heuristic as expert from
 /// `expert-episodes` heuristic flights, evaluated after the BC start and each round; beside it BC
-/// (its defaults) on 5, 10, 20, ... heuristic flights until it has as many expert-labelled steps
-/// as DAgger's last round. Both as mean greedy return on `eval-episodes` seeds from 1,000,000 on
+/// on 5, 10, 20, ... heuristic flights (all of them fitted) until it has as many expert-labelled
+/// steps as DAgger's last round, and BC with its defaults on the first 5. Both as mean greedy return on `eval-episodes` seeds from 1,000,000 on
 /// (training flights use seeds below that), written as a table, JSON lines and an SVG figure.
 fn bench_dagger(mut args: Args) -> Result<(), String> {
     let expert_episodes: usize = args.parsed("expert-episodes")?.unwrap_or(5);
@@ -635,16 +635,24 @@ fn bench_dagger(mut args: Args) -> Result<(), String> {
         print_stats(&format!("dagger round {round:>2}, {:>6} expert-labelled steps", point.labelled_steps), stats);
     })?;
 
+    // BC fits every flight (no held-out episode), as DAgger's BC start does, so that both curves
+    // start from the same data; BC's defaults hold one of 5 flights out, measured once beside.
+    let bc_config = agents::BcConfig { validation_fraction: 0.0, ..agents::BcConfig::default() };
+    let bc_on = |episodes: usize, bc_config: &agents::BcConfig, label: &str| -> Result<CurvePoint, String> {
+        let demos = expert_demos("heuristic", &eval::seeds(0, episodes), false)?;
+        let mut agent = agents::Bc::new(bc_config.clone(), config.clone(), &demos, seed).map_err(|e| e.to_string())?;
+        agent.train_to_end().map_err(|e| e.to_string())?;
+        let stats = eval::evaluate_agent(&mut agent, &eval_seeds, true).map_err(|e| e.to_string())?;
+        let point = CurvePoint { labelled_steps: demos.n_steps() as u64, mean: stats.mean, landed_share: stats.landed_share };
+        print_stats(&format!("{label} on {episodes:>3} expert flights, {:>6} expert-labelled steps", point.labelled_steps), &stats);
+        Ok(point)
+    };
+    let bc_defaults = bc_on(expert_episodes, &agents::BcConfig::default(), "bc (defaults: 10% held out)")?;
     let mut bc = Vec::new();
     let last = dagger.last().map_or(0, |p| p.labelled_steps);
     let mut episodes = expert_episodes;
     loop {
-        let demos = expert_demos("heuristic", &eval::seeds(0, episodes), false)?;
-        let mut agent = agents::Bc::new(agents::BcConfig::default(), config.clone(), &demos, seed).map_err(|e| e.to_string())?;
-        agent.train_to_end().map_err(|e| e.to_string())?;
-        let stats = eval::evaluate_agent(&mut agent, &eval_seeds, true).map_err(|e| e.to_string())?;
-        let point = CurvePoint { labelled_steps: demos.n_steps() as u64, mean: stats.mean, landed_share: stats.landed_share };
-        print_stats(&format!("bc on {episodes:>3} expert flights, {:>6} expert-labelled steps", point.labelled_steps), &stats);
+        let point = bc_on(episodes, &bc_config, "bc (every flight)")?;
         bc.push(point);
         if point.labelled_steps >= last || episodes >= 640 {
             break;
@@ -654,18 +662,20 @@ fn bench_dagger(mut args: Args) -> Result<(), String> {
     let bar = 0.95 * expert.mean;
     let reached = dagger.iter().position(|p| p.mean >= bar);
     println!(
-        "expert mean {:.1}; 95% bar {bar:.1}; dagger {} (best {:.1}); bc on {expert_episodes} flights {:.1}; {:.1}s",
+        "expert mean {:.1}; 95% bar {bar:.1}; dagger {} (best {:.1}, last {:.1}); bc on {expert_episodes} flights {:.1} (defaults {:.1}); {:.1}s",
         expert.mean,
         reached.map_or("never reached it".to_string(), |r| format!("reached it at round {r}")),
         dagger.iter().map(|p| p.mean).fold(f32::NEG_INFINITY, f32::max),
+        dagger.last().map_or(f32::NAN, |p| p.mean),
         bc[0].mean,
+        bc_defaults.mean,
         started.elapsed().as_secs_f64()
     );
     if json {
         println!(
             "{}",
             serde_json::json!({"bench": "dagger", "expert_mean": expert.mean, "eval_episodes": eval_episodes, "seed": seed,
-                "dagger": dagger, "bc": bc, "reached_round": reached})
+                "dagger": dagger, "bc": bc, "bc_defaults": bc_defaults, "reached_round": reached})
         );
     }
     if let Some(path) = svg {
