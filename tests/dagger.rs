@@ -214,3 +214,20 @@ fn dagger_builds_by_name_checkpoints_and_takes_a_policy_as_expert() {
     assert!(dagger.set_expert_checkpoint(b"not a checkpoint").is_err());
     assert!(Dagger::new(DaggerConfig { beta: 1.5, ..DaggerConfig::default() }, Config::default(), &demos, 0).is_err());
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_diverging_dagger_stops_for_good_and_keeps_flying() {
+    let demos = record_heuristic(&Config::default(), &[0]).unwrap();
+    let config = DaggerConfig { learning_rate: 1e38, ..small_dagger(ExpertKind::Heuristic, 2) };
+    let mut dagger = Dagger::new(config, Config::default(), &demos, 0).unwrap();
+    let err = loop {
+        match dagger.train_for(50) {
+            Ok(p) => assert!(!p.finished, "a learning rate of 1e38 should diverge"),
+            Err(e) => break e,
+        }
+    };
+    assert!(matches!(err, lunar_lab::agents::AgentError::Diverged { .. }), "{err}");
+    assert!(matches!(dagger.train_for(50), Err(lunar_lab::agents::AgentError::Diverged { .. })), "stopped for good");
+    let obs = LunarLander::new(Config::default()).unwrap().reset(0);
+    assert!(dagger.act(&obs, true).is_ok() && dagger.save().is_ok(), "the last good weights still fly and save");
+}

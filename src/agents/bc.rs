@@ -1,5 +1,10 @@
 //! Behavioural Cloning: supervised learning of the expert's action from the observation.
 //!
+//! It learns from the human and expert steps of the included flights only
+//! (`Demonstrations::learnable_pairs`): a policy's own steps in a dataset (a flight a person took
+//! over, say) are what was being corrected, not something to imitate. The fitting itself is a
+//! [`Cloner`], which DAgger shares.
+//!
 //! Discrete actions: cross-entropy on the policy's logits. Continuous actions: mean squared error
 //! between tanh(output) and the recorded action (the recorded actions live in [-1, 1]).
 //! Minibatches are drawn from a shuffled epoch over the training episodes' steps; after every
@@ -251,6 +256,18 @@ impl Cloner {
         })
     }
 
+    /// The weights as an agent checkpoint of `agent` (BC's tensor names, `policy.{i}.*`).
+    pub fn checkpoint(&self, agent: &dyn Agent) -> Result<Vec<u8>, AgentError> {
+        Ok(save_params(self.policy.params(), &checkpoint_metadata(agent))?)
+    }
+
+    /// Loads `agent`'s checkpoint; on any error the weights are kept.
+    pub fn load_checkpoint(&self, agent: &dyn Agent, bytes: &[u8]) -> Result<(), AgentError> {
+        check_checkpoint_agent(agent, bytes)?;
+        load_params(self.policy.params(), bytes)?;
+        Ok(())
+    }
+
     /// Copies of the weights, to restore later.
     pub fn snapshot(&self) -> candle_core::Result<Vec<Tensor>> {
         self.policy.params().iter().map(|p| p.var.as_tensor().copy()).collect()
@@ -477,12 +494,10 @@ impl Agent for Bc {
     }
 
     fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.cloner.params(), &checkpoint_metadata(self))?)
+        self.cloner.checkpoint(self)
     }
 
     fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.cloner.params(), bytes)?;
-        Ok(())
+        self.cloner.load_checkpoint(self, bytes)
     }
 }

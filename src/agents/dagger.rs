@@ -46,12 +46,10 @@ use serde::{Deserialize, Serialize};
 use super::bc::{Cloner, Labelled};
 use super::{
     Agent, AgentError, AgentKind, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
-    check_checkpoint_agent, checkpoint_metadata,
 };
 use crate::demos::{ActionSpace, Actor, Demonstrations};
 use crate::env::{self, Action, LunarLander, Obs};
 use crate::nn::Activation;
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::rng::Rng;
 
 const AGENT: &str = "dagger";
@@ -474,21 +472,20 @@ impl Agent for Dagger {
         }
     }
 
+    fn save(&self) -> Result<Vec<u8>, AgentError> {
+        self.cloner.checkpoint(self)
+    }
+
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        self.cloner.load_checkpoint(self, bytes)
+    }
+
+    /// The learner's own action, sampled with an RNG apart from training's.
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
         self.cloner.act(obs, greedy, &mut self.act_rng)
     }
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         self.cloner.policy_view(obs)
-    }
-
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.cloner.params(), &checkpoint_metadata(self))?)
-    }
-
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.cloner.params(), bytes)?;
-        Ok(())
     }
 }

@@ -7,6 +7,8 @@
 //! lunar train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [--config f.json] [--seed S] [--continuous] [--eval-episodes K] --out d.safetensors
 //! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
+//! lunar demos record --expert heuristic|w.safetensors [--episodes 50] --out d.safetensors
+//! lunar demos info --demos d.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
@@ -36,6 +38,11 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         "demos record",
         "demos record --expert heuristic|w.safetensors [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
         demos_record,
+    ),
+    (
+        "demos info",
+        "demos info --demos d.safetensors   (one line per flight: who flew it, take-overs, speed, included)",
+        demos_info,
     ),
     (
         "train-dagger",
@@ -441,6 +448,33 @@ fn demos_record(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
+/// Lists a demonstrations file's flights, and what BC, GAIL and DAgger would learn from.
+fn demos_info(mut args: Args) -> Result<(), String> {
+    let path = args.required("demos")?;
+    args.finish()?;
+    let demos = demos::Demonstrations::from_safetensors(&read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
+    println!("{path}: {:?}, {} flights, {} steps", demos.action_space(), demos.len(), demos.n_steps());
+    for (i, e) in demos.episodes().iter().enumerate() {
+        let by = |a| e.steps_by(a);
+        println!(
+            "{i:>4}  {:<14} seed {:>8}  return {:>7.1}  {:>4} steps (expert {}, human {}, policy {})  take-overs {}  speed {}x  {}{}",
+            e.source.to_string(),
+            e.seed,
+            e.ret(),
+            e.len(),
+            by(demos::Actor::Expert),
+            by(demos::Actor::Human),
+            by(demos::Actor::Policy),
+            e.intervention_segments(),
+            e.speed,
+            e.outcome.map_or("unfinished".to_string(), |o| format!("{o:?}")),
+            if e.included { "" } else { "  (excluded)" }
+        );
+    }
+    println!("learnable (human + expert steps of included flights): {}", demos.learnable_steps());
+    Ok(())
+}
+
 /// Flights of `expert` (`heuristic` or a checkpoint's greedy policy), one per seed, every step
 /// marked as the expert's. `continuous` applies to the heuristic; a checkpoint brings its own env.
 fn expert_demos(expert: &str, seeds: &[u64], continuous: bool) -> Result<demos::Demonstrations, String> {
@@ -464,6 +498,13 @@ fn expert_demos(expert: &str, seeds: &[u64], continuous: bool) -> Result<demos::
     // Recorded to be imitated: an `agent:*` source alone would mark its steps as a policy's.
     demos.set_actor(demos::Actor::Expert);
     Ok(demos)
+}
+
+/// Hyperparameters from a `--config` JSON file over `base` (unknown keys are errors).
+fn read_config<T: serde::Serialize + serde::de::DeserializeOwned>(path: Option<&str>, base: T) -> Result<T, String> {
+    let Some(path) = path else { return Ok(base) };
+    let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+    agents::config_from_json(&base, &text).map_err(|e| e.to_string())
 }
 
 /// One evaluated point of a DAgger or BC learning curve.
@@ -518,14 +559,7 @@ fn train_dagger(mut args: Args) -> Result<(), String> {
     if demos_path.is_some() && expert_episodes.is_some() {
         return Err("give --demos (recorded flights) or --expert-episodes (fresh expert flights), not both".into());
     }
-    let base = agents::DaggerConfig::default();
-    let mut config = match &config_path {
-        Some(path) => {
-            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
-            agents::config_from_json(&base, &text).map_err(|e| e.to_string())?
-        }
-        None => base,
-    };
+    let mut config = read_config(config_path.as_deref(), agents::DaggerConfig::default())?;
     if let Some(n) = iterations {
         config.iterations = n;
     }
@@ -567,14 +601,7 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
     let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
     args.finish()?;
-    let base = agents::GcslConfig::default();
-    let mut config = match &config_path {
-        Some(path) => {
-            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
-            agents::config_from_json(&base, &text).map_err(|e| e.to_string())?
-        }
-        None => base,
-    };
+    let mut config = read_config(config_path.as_deref(), agents::GcslConfig::default())?;
     if let Some(n) = steps {
         config.total_steps = n;
     }
@@ -609,8 +636,9 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
 
 /// The DAgger-vs-BC benchmark (`lunar bench dagger`): DAgger with the heuristic as expert from
 /// `expert-episodes` heuristic flights, evaluated after the BC start and each round; beside it BC
-/// on 5, 10, 20, ... heuristic flights (all of them fitted) until it has as many expert-labelled
-/// steps as DAgger's last round, and BC with its defaults on the first 5. Both as mean greedy return on `eval-episodes` seeds from 1,000,000 on
+/// on 5, 10, 20, ... heuristic flights (all of them fitted, at least one DAgger round's updates)
+/// until it has as many expert-labelled steps as DAgger's last round, and BC with its defaults on
+/// the first 5. Both as mean greedy return on `eval-episodes` seeds from 1,000,000 on
 /// (training flights use seeds below that), written as a table, JSON lines and an SVG figure.
 fn bench_dagger(mut args: Args) -> Result<(), String> {
     let expert_episodes: usize = args.parsed("expert-episodes")?.unwrap_or(5);
@@ -635,24 +663,31 @@ fn bench_dagger(mut args: Args) -> Result<(), String> {
         print_stats(&format!("dagger round {round:>2}, {:>6} expert-labelled steps", point.labelled_steps), stats);
     })?;
 
-    // BC fits every flight (no held-out episode), as DAgger's BC start does, so that both curves
-    // start from the same data; BC's defaults hold one of 5 flights out, measured once beside.
-    let bc_config = agents::BcConfig { validation_fraction: 0.0, ..agents::BcConfig::default() };
-    let bc_on = |episodes: usize, bc_config: &agents::BcConfig, label: &str| -> Result<CurvePoint, String> {
+    // BC fits every flight (no held-out episode) for at least as many updates as one DAgger round
+    // and at least its default 100 epochs, so that at 5 flights it is trained as DAgger's BC start
+    // is. BC's defaults (one of 5 flights held out for early stopping) are measured once beside.
+    let updates_per_round = agent.config().updates_per_iteration;
+    let every_flight = |n_steps: usize| {
+        let batches = n_steps.div_ceil(agents::BcConfig::default().batch_size) as u64;
+        let epochs = updates_per_round.div_ceil(batches.max(1)).max(100) as usize;
+        agents::BcConfig { validation_fraction: 0.0, max_epochs: epochs, ..agents::BcConfig::default() }
+    };
+    let bc_on = |episodes: usize, every: bool, label: &str| -> Result<CurvePoint, String> {
         let demos = expert_demos("heuristic", &eval::seeds(0, episodes), false)?;
-        let mut agent = agents::Bc::new(bc_config.clone(), config.clone(), &demos, seed).map_err(|e| e.to_string())?;
+        let bc_config = if every { every_flight(demos.n_steps()) } else { agents::BcConfig::default() };
+        let mut agent = agents::Bc::new(bc_config, config.clone(), &demos, seed).map_err(|e| e.to_string())?;
         agent.train_to_end().map_err(|e| e.to_string())?;
         let stats = eval::evaluate_agent(&mut agent, &eval_seeds, true).map_err(|e| e.to_string())?;
         let point = CurvePoint { labelled_steps: demos.n_steps() as u64, mean: stats.mean, landed_share: stats.landed_share };
         print_stats(&format!("{label} on {episodes:>3} expert flights, {:>6} expert-labelled steps", point.labelled_steps), &stats);
         Ok(point)
     };
-    let bc_defaults = bc_on(expert_episodes, &agents::BcConfig::default(), "bc (defaults: 10% held out)")?;
+    let bc_defaults = bc_on(expert_episodes, false, "bc (defaults: 10% held out)")?;
     let mut bc = Vec::new();
     let last = dagger.last().map_or(0, |p| p.labelled_steps);
     let mut episodes = expert_episodes;
     loop {
-        let point = bc_on(episodes, &bc_config, "bc (every flight)")?;
+        let point = bc_on(episodes, true, "bc (every flight)")?;
         bc.push(point);
         if point.labelled_steps >= last || episodes >= 640 {
             break;
