@@ -39,6 +39,11 @@
 //! policy) and after flying one training episode (at most 1000 env steps, reported in `env_steps`
 //! and as an episode of the learning curve), so chunks stay short in a browser worker.
 //!
+//! Measured (`lunar bench dagger`, defaults, heuristic expert, 5 heuristic flights to start, 100
+//! greedy evaluation episodes on seeds 1,000,000..; the expert's mean there is 223.3): agent seeds
+//! 0 / 1 / 2 start at 188.3 / 171.2 / 158.9 after the BC start, first reach 95 % of the expert at
+//! round 2 / 3 / 2 and end round 10 at 219.9 / 234.6 / 226.3, with 12.8k-15.2k labelled steps.
+//!
 //! Tensor names of the checkpoint: BC's, `policy.{i}.weight|bias`.
 
 use serde::{Deserialize, Serialize};

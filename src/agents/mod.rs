@@ -269,7 +269,8 @@ pub enum WorkUnit {
     /// Environment steps (DQN, PPO, GAIL, GCSL).
     #[default]
     EnvSteps,
-    /// Gradient updates (BC, which never touches the environment while training).
+    /// Gradient updates (BC, which never touches the environment while training; DAgger, whose
+    /// flights are between fits).
     Updates,
 }
 

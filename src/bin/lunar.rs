@@ -717,7 +717,7 @@ fn bench_dagger(mut args: Args) -> Result<(), String> {
         let title = format!(
             "lunar bench dagger --expert-episodes {expert_episodes} --iterations {iterations} --eval-episodes {eval_episodes} --seed {seed}"
         );
-        write_bytes(&path, curve_svg(&title, expert.mean, &[("DAgger", "#1f77b4", &dagger), ("BC", "#d62728", &bc)]).as_bytes())?;
+        write_bytes(&path, curve_svg(&title, expert.mean, &[("DAgger from 5 expert flights", "#1f77b4", &dagger), ("BC on more expert flights", "#d62728", &bc)]).as_bytes())?;
         println!("wrote {path}");
     }
     Ok(())
