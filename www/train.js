@@ -3,10 +3,8 @@
 // and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
 
 import { RUN_COLOURS } from './chart.js';
-import { download, readFile } from './app.js';
+import { $, download, readFile, errorText } from './dom.js';
 
-const $ = (id) => document.getElementById(id);
-const errorText = (err) => (err && err.message) || String(err);
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
 // each rewrite costs a style and layout pass on the main thread, which the animation needs.
