@@ -4,110 +4,12 @@
 
 import init, * as wasm from './pkg/lunar_lab.js';
 import { Renderer } from './render.js';
-import { Flight } from './play.js';
+import { Flight, SPEEDS, HUMAN_MAX_SPEED } from './play.js';
 import { Chart } from './chart.js';
 import { Trainer } from './train.js';
 import { storage } from './storage.js';
-import { $, notify, download, readFile, errorText } from './dom.js';
-
-// ---- demonstrations ---------------------------------------------------------------------------
-
-class DemoPanel {
-  constructor(onChange, continuous) {
-    this.demos = new wasm.Demos(continuous);
-    this.onChange = onChange;
-    $('demos-download').onclick = () => this.download();
-    $('demos-upload').onchange = (e) => this.upload(e.target);
-    $('demos-clear').onclick = () => {
-      if (this.demos.len() && !confirm(`Drop all ${this.demos.len()} demonstrations?`)) return;
-      this.replace(new wasm.Demos(this.continuousEnv()));
-    };
-    this.render();
-  }
-
-  // Takes the flight the env has just recorded.
-  pushFlight(flight, source) {
-    if (!this.matches(flight.continuous)) return;
-    try {
-      this.demos.push_flight(flight.env, source);
-      this.changed();
-    } catch (err) {
-      notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
-    }
-  }
-
-  // One dataset holds one kind of action; an empty one simply switches kind.
-  matches(continuous) {
-    if (this.demos.continuous() === continuous) return true;
-    if (!this.demos.len()) { this.replace(new wasm.Demos(continuous)); return true; }
-    const kind = (c) => (c ? 'continuous' : 'discrete');
-    notify(`This flight used ${kind(continuous)} actions but your demonstrations are ${kind(!continuous)}: download and clear them to record the other kind.`, 'error');
-    return false;
-  }
-
-  replace(demos) {
-    this.demos.free();
-    this.demos = demos;
-    this.changed();
-  }
-
-  changed() {
-    this.render();
-    this.onChange(this);
-  }
-
-  bytes() { return this.demos.to_bytes(); }
-
-  download() {
-    if (!this.demos.len()) { notify('There are no demonstrations to download yet: fly first.'); return; }
-    download(this.bytes(), 'lunar-demos.safetensors');
-  }
-
-  async upload(input) {
-    const file = await readFile(input);
-    if (!file) return;
-    try {
-      // A bad file throws here, before anything replaces the current set.
-      const loaded = wasm.Demos.from_bytes(file.bytes);
-      this.replace(loaded);
-      notify(`Loaded ${loaded.len()} demonstrations from ${file.name}.`, 'ok');
-    } catch (err) {
-      notify(`${file.name} is not a demonstrations file Lunar Lab can read: ${errorText(err)}. Your current demonstrations are unchanged.`, 'error');
-    }
-  }
-
-  render() {
-    const list = $('demo-list');
-    const rows = this.demos.summaries();
-    $('demo-count').textContent = String(rows.length);
-    if (!rows.length) {
-      const li = document.createElement('li');
-      li.className = 'empty';
-      li.textContent = 'No flights yet. Fly the lander (or record the heuristic) and they appear here.';
-      list.replaceChildren(li);
-      return;
-    }
-    // Newest first, so a new flight is visible without scrolling the list (reading scrollHeight
-    // to scroll would force a layout in the middle of a frame).
-    list.replaceChildren(...rows.map((r, i) => {
-      const li = document.createElement('li');
-      li.dataset.index = String(i);
-      const idx = document.createElement('span'); idx.className = 'idx'; idx.textContent = `${i + 1}.`;
-      const what = document.createElement('span');
-      what.className = 'what';
-      what.textContent = `${r.source} · seed ${r.seed} · ${r.len} steps`;
-      what.title = `${what.textContent}${r.outcome ? ` · ${r.outcome}` : ''}`;
-      const ret = document.createElement('span');
-      ret.className = `ret ${r.ret >= 200 ? 'good' : r.ret < 0 ? 'bad' : ''}`;
-      ret.textContent = r.ret.toFixed(1);
-      const drop = document.createElement('button');
-      drop.className = 'small'; drop.textContent = 'drop'; drop.setAttribute('aria-label', `drop flight ${i + 1}`);
-      drop.onclick = () => { this.demos.remove(i); this.changed(); };
-      li.append(idx, what, ret, drop);
-      return li;
-    }).reverse());
-  }
-}
+import { $, notify, errorText, plural } from './dom.js';
+import { DemoPanel } from './demos.js';
 
 // ---- page -------------------------------------------------------------------------------------
 
@@ -136,10 +38,14 @@ async function main() {
     wasm,
     renderer,
     hud: $('hud'),
+    who: $('who'),
     outcomeBox: $('outcome'),
     onEpisode: (episode, pilot) => {
-      if (pilot.kind === 'policy') { pilot.onEpisode && pilot.onEpisode(episode); return; }
-      if (flight.record) demoPanel.pushFlight(flight, pilot.kind);
+      // A policy's own flight is no demonstration; one the person took over is (the module
+      // knows which steps were theirs). The pilot hears of it after it is recorded.
+      const demonstration = pilot.kind !== 'policy' || episode.takeovers > 0;
+      episode.recorded = flight.record && demonstration && demoPanel.pushFlight(flight, pilot.source, episode.speed);
+      if (pilot.onEpisode) pilot.onEpisode(episode);
     },
     onError: (err) => notify(`The simulation stopped: ${errorText(err)}`, 'error'),
   });
@@ -147,16 +53,31 @@ async function main() {
   flight.configure(envConfigFromForm());
 
   const persist = new Persistence();
-  demoPanel = new DemoPanel((panel) => persist.saveDemos(panel), flight.continuous);
+  demoPanel = new DemoPanel(wasm, (panel) => persist.saveDemos(panel), flight.continuous);
   demoPanel.continuousEnv = () => flight.continuous;
 
   const chart = new Chart($('chart'), $('chart-legend'));
   const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  demoPanel.agentLabels = trainer.kinds.filter((k) => k.needs_demos && k.defaults).map((k) => k.label);
+  demoPanel.renderSelection();
+
+  // Speed: wall-clock pace only. Faster than HUMAN_MAX_SPEED is for watching a policy.
+  const speed = $('speed');
+  speed.replaceChildren(...SPEEDS.map((v) => new Option(`${v}×`, String(v))));
+  speed.value = '1';
+  speed.onchange = () => flight.setSpeed(Number(speed.value));
+  const syncSpeed = () => {
+    const human = flight.pilot.kind === 'human';
+    for (const option of speed.options) option.disabled = human && Number(option.value) > HUMAN_MAX_SPEED;
+    if (human && flight.speed > HUMAN_MAX_SPEED) { speed.value = String(HUMAN_MAX_SPEED); flight.setSpeed(HUMAN_MAX_SPEED); }
+  };
+  flight.onPilot = syncSpeed;
+  syncSpeed();
 
   // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
   $('pilot').onchange = () => {
     const value = $('pilot').value;
-    if (value === 'human' || value === 'heuristic') flight.setPilot({ kind: value });
+    if (value === 'human' || value === 'heuristic') flight.setPilot({ kind: value, source: value });
     else trainer.fly(value);
     updateInsight();
   };
@@ -342,5 +263,3 @@ main().catch((err) => {
   notify(`The simulator failed to load: ${errorText(err)}`, 'error');
   throw err;
 });
-
-function plural(n, word) { return `${n} ${word}${n === 1 ? '' : 's'}`; }

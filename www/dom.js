@@ -38,3 +38,5 @@ export async function readFile(input) {
   if (!file) return null;
   return { name: file.name, bytes: new Uint8Array(await file.arrayBuffer()) };
 }
+
+export function plural(n, word) { return `${n} ${word}${n === 1 ? '' : 's'}`; }

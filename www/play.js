@@ -1,9 +1,20 @@
-// The flight loop on the main thread: input (keyboard, touch) -> action -> env.step at 50 steps/s,
-// the HUD and the end-of-episode banner. The env records each flight as it goes (in wasm); a
-// finished human or heuristic flight is handed to the demonstrations panel.
+// The flight loop on the main thread: input (keyboard, touch) -> action -> env.step_by at 50
+// steps/s times the chosen speed, the HUD, who is flying, and the end-of-episode banner. The env
+// records each flight as it goes (in wasm), with who acted at every step; a finished flight is
+// handed to the demonstrations panel. While a policy flies, a thruster key hands the controls to
+// the person; they go back after HANDBACK_STEPS without input, or on Space.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
 
-const STEP_MS = 20;              // 50 steps per second, the env's FPS
+const STEP_MS = 20;              // one env step is 1/50 s of flight, whatever the speed
+// Wall-clock pacing only: the env steps 1/50 s each time, so a flight is the same at any speed.
+export const SPEEDS = [0.25, 0.5, 1, 2, 4];
+// Nobody reacts fast enough to fly faster than real time: 2x and 4x are for watching policies,
+// and a person who takes the controls flies at 1x at most until they hand back.
+export const HUMAN_MAX_SPEED = 1;
+// One second of flight time without a key held hands the controls back to the policy. Counted in
+// env steps, not wall time: in slow motion the person gets the same flight time to react, and a
+// scripted flight hands back at the same step on any machine.
+export const HANDBACK_STEPS = 50;
 const PAUSE_AFTER_EPISODE_MS = 1600;
 // Figures that change 50 times a second cannot be read, and every HUD change costs the main thread
 // a style, layout and paint pass: 10 updates a second are readable and cheap.
@@ -26,16 +37,22 @@ const KEYMAP = {
 const DISCRETE = { none: 0, left: 1, up: 2, right: 3 };
 
 export class Flight {
-  constructor({ wasm, renderer, hud, outcomeBox, onEpisode, onStep, onError }) {
+  constructor({ wasm, renderer, hud, who, outcomeBox, onEpisode, onStep, onError }) {
     this.wasm = wasm;
     this.renderer = renderer;
     this.hud = hud;
     this.outcomeBox = outcomeBox;
-    this.onEpisode = onEpisode;       // (episode) => void, for human and heuristic flights
+    this.onEpisode = onEpisode;       // (episode, pilot) => void, at the end of every flight
     this.onStep = onStep || (() => {});
     this.onError = onError;
     this.pressed = new Map();         // engine name -> time pressed (most recent wins in discrete mode)
-    this.pilot = { kind: 'human' };
+    this.pilot = { kind: 'human', source: 'human' };
+    this.speed = 1;
+    // Keys held since before this time do not take over (a key still held from the last flight).
+    this.armedAt = 0;
+    // For the browser tests: a function obs -> action or null that stands in for the keyboard
+    // (null: no key held). It takes over exactly as a key press does.
+    this.scriptedInput = null;
     this.paused = false;
     this.seed = 0;
     this.autoNextSeed = true;
@@ -44,6 +61,7 @@ export class Flight {
     this.stepsDone = 0;               // total env steps on this page (tests read it)
     this.dirty = true;                // the scene must be drawn again although no step was taken
     this.hudAt = -Infinity;
+    this.who = who;
     this.buildHud();
     this.bindInput();
   }
@@ -59,10 +77,24 @@ export class Flight {
 
   get continuous() { return !!(this.envConfig && this.envConfig.continuous); }
 
+  // `pilot`: { kind: 'human' | 'heuristic' | 'policy', source: the demonstrations' source name,
+  // policy: { act(obs) } for a policy }.
   setPilot(pilot) {
     this.pilot = pilot;
     this.reset();
+    if (this.onPilot) this.onPilot(pilot);
   }
+
+  setSpeed(speed) {
+    if (!SPEEDS.includes(speed)) throw new Error(`speed ${speed} is not one of ${SPEEDS.join(', ')}`);
+    this.speed = speed;
+    this.renderHud(true);
+  }
+
+  // Who is at the controls: the person flies a human flight, and a policy's flight once taken over.
+  get humanFlying() { return this.pilot.kind === 'human' || this.takenOver; }
+
+  get effectiveSpeed() { return this.humanFlying ? Math.min(this.speed, HUMAN_MAX_SPEED) : this.speed; }
 
   reset(seed = this.seed) {
     this.seed = seed >>> 0;
@@ -72,6 +104,12 @@ export class Flight {
     this.len = 0;
     this.outcome = null;
     this.endedAt = 0;
+    this.takenOver = false;
+    this.idleSteps = 0;
+    this.takeovers = 0;
+    this.humanSteps = 0;
+    this.flightSpeed = Infinity;      // the slowest pace any step of this flight was flown at
+    this.armedAt = performance.now();
     // A human flight waits for the first key press, so nobody loses an episode while reading.
     this.waiting = this.pilot.kind === 'human';
     this.outcomeBox.hidden = true;
@@ -98,8 +136,10 @@ export class Flight {
       if (!this.paused) acc += dt;
       try {
         const before = this.stepsDone;
-        while (acc >= STEP_MS) {
-          acc -= STEP_MS;
+        // A step costs STEP_MS of wall time divided by the speed, asked again after every step:
+        // a take-over in the middle of a 4x frame slows the rest of that frame down at once.
+        for (let cost = STEP_MS / this.effectiveSpeed; acc >= cost; cost = STEP_MS / this.effectiveSpeed) {
+          acc -= cost;
           this.tick(now);
         }
         // The scene moves with the env's 50 steps/s, so a frame without a step is not drawn again
@@ -123,8 +163,31 @@ export class Flight {
       return;
     }
     if (this.waiting) return;
-    const action = this.chooseAction(this.obs);
-    const step = this.env.step(action);
+    const obs = Float32Array.from(this.obs);
+    const input = this.readInput(obs);
+    let action;
+    let actor;
+    let policyAction = null;
+    if (this.pilot.kind === 'human') {
+      action = input.action;
+      actor = 'human';
+    } else {
+      // The policy is asked at every step, also while the person flies: its action at the states
+      // the person corrected is what the correction is measured against.
+      const own = this.pilot.kind === 'heuristic' ? this.env.heuristic(obs) : this.pilot.policy.act(obs);
+      this.updateControl(input.active);
+      if (this.takenOver) {
+        action = input.action;
+        actor = 'human';
+        policyAction = own;
+      } else {
+        action = own;
+        actor = this.pilot.kind === 'heuristic' ? 'expert' : 'policy';
+      }
+    }
+    if (actor === 'human') this.humanSteps++;
+    this.flightSpeed = Math.min(this.flightSpeed, this.effectiveSpeed);
+    const step = this.env.step_by(action, actor, policyAction);
     this.stepsDone++;
     this.obs = Array.from(step.obs);
     this.lastReward = step.reward;
@@ -134,15 +197,44 @@ export class Flight {
     if (step.terminated || step.truncated) this.finish(step, now);
   }
 
-  chooseAction(obs) {
-    switch (this.pilot.kind) {
-      case 'heuristic': return this.env.heuristic(Float32Array.from(obs));
-      case 'policy': return this.pilot.policy.act(Float32Array.from(obs));
-      default: return this.humanAction();
+  // Take-over: a key pressed during this flight (or the test's script) gives the person the
+  // controls at once; HANDBACK_STEPS steps without one give them back.
+  updateControl(active) {
+    if (active) {
+      if (!this.takenOver) {
+        this.takenOver = true;
+        this.takeovers++;
+        this.renderHud(true);
+      }
+      this.idleSteps = 0;
+    } else if (this.takenOver && ++this.idleSteps >= HANDBACK_STEPS) {
+      this.handBack();
     }
   }
 
-  humanAction() {
+  // The person's action this step, and whether they are giving input at all (a key pressed
+  // during this flight; keys held from before it do not count).
+  readInput(obs) {
+    if (this.scriptedInput) {
+      const scripted = this.scriptedInput(obs);
+      return { active: scripted !== null, action: scripted ?? this.keyAction() };
+    }
+    let active = false;
+    for (const t of this.pressed.values()) if (t >= this.armedAt) active = true;
+    return { active, action: this.keyAction() };
+  }
+
+  // Space, or a second without input: the policy flies again. Keys still held do not take over
+  // again until pressed anew.
+  handBack() {
+    if (!this.takenOver) return;
+    this.takenOver = false;
+    this.idleSteps = 0;
+    this.armedAt = performance.now();
+    this.renderHud(true);
+  }
+
+  keyAction() {
     const on = (k) => this.pressed.has(k);
     if (this.continuous) {
       const lateral = (on('right') ? 1 : 0) - (on('left') ? 1 : 0);
@@ -165,7 +257,12 @@ export class Flight {
     this.renderHud(true);
     // The env recorded the flight itself; the listener may take it as a demonstration now,
     // before the next reset starts a new recording.
-    const episode = { seed: this.seed, ret: this.ret, len: this.len, outcome, continuous: this.continuous };
+    const episode = {
+      seed: this.seed, ret: this.ret, len: this.len, outcome, continuous: this.continuous,
+      takeovers: this.takeovers, humanSteps: this.humanSteps,
+      speed: Number.isFinite(this.flightSpeed) ? this.flightSpeed : this.speed,
+    };
+    this.takenOver = false;
     if (this.onEpisode) this.onEpisode(episode, this.pilot);
   }
 
@@ -212,6 +309,31 @@ export class Flight {
       const node = this.hudValues[i];
       if (node.textContent !== text) node.textContent = text;
     });
+    this.renderWho();
+  }
+
+  // The banner that says who has the controls, with the take-over countdown.
+  renderWho() {
+    if (!this.who) return;
+    const kind = this.pilot.kind;
+    const pilotName = kind === 'heuristic' ? 'heuristic' : 'agent';
+    let text;
+    let hint = '';
+    if (kind === 'human') {
+      text = 'YOU flying';
+    } else if (this.takenOver) {
+      const left = ((HANDBACK_STEPS - this.idleSteps) * STEP_MS) / this.effectiveSpeed / 1000;
+      text = `YOU flying — returns to ${pilotName} in ${left.toFixed(1)} s`;
+      hint = 'Space hands back now';
+    } else {
+      text = `${pilotName.toUpperCase()} flying`;
+      if (!this.outcome) hint = 'a thruster key takes over';
+    }
+    const pace = this.effectiveSpeed === this.speed ? `${this.speed}×` : `${this.effectiveSpeed}× while you fly`;
+    const full = `${text} · ${pace}${hint ? ` · ${hint}` : ''}`;
+    const actor = this.humanFlying ? 'human' : kind === 'heuristic' ? 'expert' : 'policy';
+    if (this.who.textContent !== full) this.who.textContent = full;
+    if (this.who.dataset.actor !== actor) this.who.dataset.actor = actor;
   }
 
   press(engine, down) {
@@ -229,6 +351,11 @@ export class Flight {
   bindInput() {
     const editable = (el) => el && (el.tagName === 'INPUT' || el.tagName === 'SELECT' || el.tagName === 'TEXTAREA');
     window.addEventListener('keydown', (e) => {
+      if (e.code === 'Space' && this.takenOver && !editable(e.target)) {
+        e.preventDefault();            // not a click on the focused button as well
+        this.handBack();
+        return;
+      }
       const engine = KEYMAP[e.code];
       if (!engine || editable(e.target)) return;
       e.preventDefault();              // arrows must not scroll the page while flying

@@ -21,6 +21,7 @@ const AGENT_INFO = {
   ppo: ['PPO', false, 'Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps.'],
   bc: ['Behavioural Cloning', true, 'Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations.'],
   gail: ['GAIL', true, 'Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent\'s, and PPO learns to fool it. Needs demonstrations.'],
+  dagger: ['DAgger', true, 'Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations.'],
   gcsl: ['GCSL', false, 'Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal.'],
 };
 export const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
@@ -250,17 +251,21 @@ export class Trainer {
     if (!config) return;
     const kind = this.kind($('agent-kind').value);
     let demos = null;
+    let trainingSet = null;
     if (kind.needs_demos) {
-      const panel = this.demos();
-      if (!panel.demos.len()) {
-        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first.`, 'error');
+      // Exactly the flights the demonstrations panel shows as selected (included, and passing
+      // its filter).
+      const set = this.demos().selection(true);
+      if (!set.flights) {
+        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first (or widen the filter: none of your flights is selected).`, 'error');
         return;
       }
-      demos = panel.bytes();
+      demos = set.bytes;
+      trainingSet = { flights: set.flights, steps: set.steps };
     }
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos,
+      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos, trainingSet,
       seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
@@ -308,7 +313,7 @@ export class Trainer {
       this.flying.agent.free();
       this.flying = null;
       $('pilot').value = 'human';
-      this.flight.setPilot({ kind: 'human' });
+      this.flight.setPilot({ kind: 'human', source: 'human' });
     }
   }
 
@@ -322,7 +327,7 @@ export class Trainer {
     this.registerPilot(key, label);
     $('pilot').value = key;
     this.flight.setPilot({
-      kind: 'policy', name: label, onEpisode,
+      kind: 'policy', name: label, source: `agent:${agent.name()}`, onEpisode,
       policy: { act: (obs) => agent.act(obs, true) },
     });
   }
@@ -425,8 +430,8 @@ export class Trainer {
 
 // One training run and its card in the panel.
 class Run {
-  constructor(trainer, { id, kindId, label, config, envConfig, demos, seed, colour }) {
-    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, seed, colour });
+  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour }) {
+    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour });
     this.state = 'starting';
     this.progress = null;
     this.checkpoint = null;        // last weights bytes the worker posted
@@ -527,7 +532,7 @@ class Run {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointSteps: this.checkpointSteps,
       progress: this.progress, curve: packCurve(this.curve),
-      demos: this.demos,
+      demos: this.demos, trainingSet: this.trainingSet,
     });
   }
 
@@ -563,6 +568,10 @@ class Run {
         <button type="button" class="small danger" data-act="remove">Remove</button>
       </div>`;
     card.querySelector('.name').textContent = this.label;
+    if (this.trainingSet) {
+      card.dataset.flights = String(this.trainingSet.flights);
+      card.dataset.steps = String(this.trainingSet.steps);
+    }
     const act = (name) => card.querySelector(`[data-act="${name}"]`);
     act('pause').onclick = () => this.togglePause();
     act('stop').onclick = () => { if (this.worker) this.worker.postMessage({ type: 'stop' }); };
@@ -628,6 +637,7 @@ class Run {
     const left = rate > 0 ? (p.total - p.steps) / rate : NaN;
     const mean = this.trainer.chart.latestMean(this.id);
     const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
+    if (this.trainingSet) parts.push(`learns from ${this.trainingSet.flights} flights, ${this.trainingSet.steps} steps`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
     if (Number.isFinite(p.loss)) parts.push(`loss ${p.loss.toPrecision(3)}`);

@@ -1,0 +1,175 @@
+// The demonstrations panel: the list of recorded flights (who flew them, at what speed, the
+// person's take-over segments), include/exclude per flight, the filter that picks what the next
+// imitation run learns from, download, upload and clear. The dataset and its selection live in
+// wasm (Demos); this file shows them and passes the person's choices on.
+
+import { $, notify, download, readFile, errorText, plural } from './dom.js';
+
+export class DemoPanel {
+  // `wasm`: the module; `onChange(panel)`: after every change (to save it); `continuous`: the
+  // action kind of the first, empty set.
+  constructor(wasm, onChange, continuous) {
+    this.wasm = wasm;
+    this.demos = new wasm.Demos(continuous);
+    this.onChange = onChange;
+    this.agentLabels = [];           // the agents that learn from demonstrations, for the line
+    $('demos-download').onclick = () => this.download();
+    $('demos-upload').onchange = (e) => this.upload(e.target);
+    $('demos-clear').onclick = () => {
+      if (this.demos.len() && !confirm(`Drop all ${this.demos.len()} demonstrations?`)) return;
+      this.replace(new wasm.Demos(this.continuousEnv()));
+    };
+    for (const id of ['filter-landed', 'filter-mine', 'filter-min-return']) {
+      $(id).oninput = $(id).onchange = () => this.renderSelection();
+    }
+    this.render();
+  }
+
+  continuousEnv() { return this.demos.continuous(); }
+
+  // Takes the flight the env has just recorded; `speed`: the pace it was flown at.
+  pushFlight(flight, source, speed) {
+    if (!this.matches(flight.continuous)) return false;
+    try {
+      this.demos.push_flight(flight.env, source, speed);
+      this.changed();
+      return true;
+    } catch (err) {
+      notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
+      return false;
+    }
+  }
+
+  // One dataset holds one kind of action; an empty one simply switches kind.
+  matches(continuous) {
+    if (this.demos.continuous() === continuous) return true;
+    if (!this.demos.len()) { this.replace(new this.wasm.Demos(continuous)); return true; }
+    const kind = (c) => (c ? 'continuous' : 'discrete');
+    notify(`This flight used ${kind(continuous)} actions but your demonstrations are ${kind(!continuous)}: download and clear them to record the other kind.`, 'error');
+    return false;
+  }
+
+  replace(demos) {
+    this.demos.free();
+    this.demos = demos;
+    this.changed();
+  }
+
+  changed() {
+    this.render();
+    this.onChange(this);
+  }
+
+  bytes() { return this.demos.to_bytes(); }
+
+  // ---- selection ----------------------------------------------------------------------------
+
+  // The filter as the module's `Demos.select` takes it.
+  filter() {
+    const min = $('filter-min-return').value.trim();
+    const filter = { landed_only: $('filter-landed').checked };
+    if ($('filter-mine').checked) filter.source = 'human';
+    if (min !== '' && Number.isFinite(Number(min))) filter.min_return = Number(min);
+    return filter;
+  }
+
+  // What the next run learns from: the included flights that pass the filter, counted by the
+  // module (`learnable_steps`: the steps imitation learns from, the policy's own steps left out).
+  // `withBytes`: also the set itself, as the safetensors bytes a run is started with.
+  selection(withBytes = false) {
+    const selected = this.demos.select(this.filter());
+    try {
+      return { flights: selected.len(), steps: selected.learnable_steps(), bytes: withBytes ? selected.to_bytes() : null };
+    } finally {
+      selected.free();
+    }
+  }
+
+  renderSelection() {
+    const box = $('demo-selection');
+    let text;
+    let counts = null;
+    try {
+      counts = this.selection();
+      const who = this.agentLabels.length ? this.agentLabels.join(' / ') : 'imitation';
+      text = `The next ${who} run uses ${plural(counts.flights, 'flight')}, ${plural(counts.steps, 'step')}.`;
+    } catch (err) {
+      text = `The selection could not be made: ${errorText(err)}`;
+    }
+    if (box.textContent !== text) box.textContent = text;
+    box.dataset.flights = counts ? String(counts.flights) : '';
+    box.dataset.steps = counts ? String(counts.steps) : '';
+    box.classList.toggle('empty', !counts || counts.flights === 0);
+  }
+
+  // ---- file ---------------------------------------------------------------------------------
+
+  download() {
+    if (!this.demos.len()) { notify('There are no demonstrations to download yet: fly first.'); return; }
+    download(this.bytes(), 'lunar-demos.safetensors');
+  }
+
+  async upload(input) {
+    const file = await readFile(input);
+    if (!file) return;
+    try {
+      // A bad file throws here, before anything replaces the current set.
+      const loaded = this.wasm.Demos.from_bytes(file.bytes);
+      this.replace(loaded);
+      notify(`Loaded ${loaded.len()} demonstrations from ${file.name}.`, 'ok');
+    } catch (err) {
+      notify(`${file.name} is not a demonstrations file Lunar Lab can read: ${errorText(err)}. Your current demonstrations are unchanged.`, 'error');
+    }
+  }
+
+  // ---- list ---------------------------------------------------------------------------------
+
+  render() {
+    this.renderSelection();
+    const list = $('demo-list');
+    const rows = this.demos.summaries();
+    $('demo-count').textContent = String(rows.length);
+    if (!rows.length) {
+      const li = document.createElement('li');
+      li.className = 'empty';
+      li.textContent = 'No flights yet. Fly the lander (or record the heuristic) and they appear here.';
+      list.replaceChildren(li);
+      return;
+    }
+    // Newest first, so a new flight is visible without scrolling the list (reading scrollHeight
+    // to scroll would force a layout in the middle of a frame).
+    list.replaceChildren(...rows.map((r, i) => this.row(r, i)).reverse());
+  }
+
+  row(r, i) {
+    const li = document.createElement('li');
+    li.dataset.index = String(i);
+    li.classList.toggle('excluded', !r.included);
+    const use = document.createElement('input');
+    use.type = 'checkbox';
+    use.checked = r.included;
+    use.className = 'use';
+    use.setAttribute('aria-label', `use flight ${i + 1} for training`);
+    use.onchange = () => {
+      try { this.demos.set_included(i, use.checked); } catch (err) { notify(errorText(err), 'error'); }
+      this.changed();
+    };
+    const idx = document.createElement('span'); idx.className = 'idx'; idx.textContent = `${i + 1}.`;
+    const what = document.createElement('span');
+    what.className = 'what';
+    const parts = [r.source, `seed ${r.seed}`, `${r.len} steps`];
+    if (r.speed !== 1) parts.push(`${r.speed}×`);
+    // A flight the person took over: how much of it was theirs.
+    if (r.source !== 'human' && r.human_steps > 0) parts.push(`you ${r.human_steps} steps in ${plural(r.interventions, 'take-over')}`);
+    what.textContent = parts.join(' · ');
+    what.title = `${what.textContent}${r.outcome ? ` · ${r.outcome}` : ''}`;
+    const ret = document.createElement('span');
+    ret.className = `ret ${r.ret >= 200 ? 'good' : r.ret < 0 ? 'bad' : ''}`;
+    ret.textContent = r.ret.toFixed(1);
+    const drop = document.createElement('button');
+    drop.className = 'small'; drop.textContent = 'drop'; drop.setAttribute('aria-label', `drop flight ${i + 1}`);
+    drop.onclick = () => { this.demos.remove(i); this.changed(); };
+    li.append(use, idx, what, ret, drop);
+    return li;
+  }
+}
