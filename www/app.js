@@ -42,9 +42,16 @@ async function main() {
     outcomeBox: $('outcome'),
     onEpisode: (episode, pilot) => {
       // A policy's own flight is no demonstration; one the person took over is (the module
-      // knows which steps were theirs). The pilot hears of it after it is recorded.
+      // knows which steps were theirs). A pilot that learns from the person's corrections (an
+      // HG-DAgger run) gets the flight itself, recorded or not. The pilot hears of the flight
+      // after it is recorded.
       const demonstration = pilot.kind !== 'policy' || episode.takeovers > 0;
-      episode.recorded = flight.record && demonstration && demoPanel.pushFlight(flight, pilot.source, episode.speed);
+      const wanted = demonstration && pilot.kind === 'policy' && !!pilot.learnsFromCorrections;
+      if (demonstration && (flight.record || wanted)) {
+        const taken = demoPanel.pushFlight(flight, pilot.source, episode.speed, { keep: flight.record, bytes: wanted });
+        episode.recorded = !!(taken && taken.kept);
+        episode.flightBytes = taken && taken.bytes;
+      }
       if (pilot.onEpisode) pilot.onEpisode(episode);
     },
     onError: (err) => notify(`The simulation stopped: ${errorText(err)}`, 'error'),

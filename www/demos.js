@@ -27,16 +27,39 @@ export class DemoPanel {
 
   continuousEnv() { return this.demos.continuous(); }
 
-  // Takes the flight the env has just recorded; `speed`: the pace it was flown at.
-  pushFlight(flight, source, speed) {
-    if (!this.matches(flight.continuous)) return false;
+  // Takes the flight the env has just recorded; `speed`: the pace it was flown at. `keep`: into
+  // this set (else only the flight's own bytes are made); `bytes`: also return the flight alone,
+  // as a one-flight demonstrations file (what a DAgger round learns from). Returns
+  // { kept, bytes }, or null when the flight could not be taken.
+  pushFlight(flight, source, speed, { keep = true, bytes = false } = {}) {
     try {
+      if (!keep) {
+        const one = new this.wasm.Demos(flight.continuous);
+        try {
+          one.push_flight(flight.env, source, speed);
+          return { kept: false, bytes: bytes ? one.to_bytes() : null };
+        } finally {
+          one.free();
+        }
+      }
+      if (!this.matches(flight.continuous)) return null;
       this.demos.push_flight(flight.env, source, speed);
       this.changed();
-      return true;
+      return { kept: true, bytes: bytes ? this.lastFlightBytes() : null };
     } catch (err) {
       notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
-      return false;
+      return null;
+    }
+  }
+
+  // The newest flight alone (it is included: it was just flown).
+  lastFlightBytes() {
+    const copy = this.demos.select(undefined);
+    try {
+      while (copy.len() > 1) copy.remove(0);
+      return copy.to_bytes();
+    } finally {
+      copy.free();
     }
   }
 

@@ -4,6 +4,7 @@
 
 import { RUN_COLOURS } from './chart.js';
 import { $, download, readFile, errorText } from './dom.js';
+import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
 
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
@@ -317,19 +318,31 @@ export class Trainer {
     }
   }
 
-  // Builds a main-thread agent from weights bytes and puts it at the controls.
-  flyWeights(key, label, weights, demos, onEpisode) {
+  // Builds a main-thread agent from weights bytes and puts it at the controls. `pilot`: more
+  // of the pilot (onEpisode, learnsFromCorrections).
+  flyWeights(key, label, weights, demos, pilot = {}) {
     // The env on screen may differ from the one the agent trained on; the agent only needs
     // observations, so it is built from its own checkpoint header.
     const agent = this.wasm.Agent.from_checkpoint(weights, demos || this.demosForLoading(weights));
     if (this.flying) this.flying.agent.free();
-    this.flying = { key, agent, label };
+    const flying = { key, agent, label };
+    this.flying = flying;
     this.registerPilot(key, label);
     $('pilot').value = key;
     this.flight.setPilot({
-      kind: 'policy', name: label, source: `agent:${agent.name()}`, onEpisode,
-      policy: { act: (obs) => agent.act(obs, true) },
+      kind: 'policy', name: label, source: `agent:${agent.name()}`, ...pilot,
+      policy: { act: (obs) => flying.agent.act(obs, true) },
     });
+  }
+
+  // New weights for the policy on the canvas, without cutting its flight short (a DAgger round
+  // that finished while the person watches).
+  swapWeights(key, weights, demos) {
+    if (!this.flying || this.flying.key !== key) return false;
+    const agent = this.wasm.Agent.from_checkpoint(weights, demos || this.demosForLoading(weights));
+    this.flying.agent.free();
+    this.flying.agent = agent;
+    return true;
   }
 
   // BC and GAIL are built from a demonstrations set even to act (their weights do not depend on
@@ -415,13 +428,13 @@ export class Trainer {
       const score = recordedScore(info.metadata);
       const recorded = score ? `recorded ${score}` : 'no recorded score';
       this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · flying…`;
-      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, bytes, null, (ep) => {
+      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, bytes, null, { onEpisode: (ep) => {
         returns.push(ep.ret);
         const mean = returns.reduce((a, b) => a + b, 0) / returns.length;
         this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · here: last ${ep.ret.toFixed(1)}, mean ${mean.toFixed(1)} over ${returns.length} episode${returns.length === 1 ? '' : 's'}`;
         this.scoreBox.dataset.lastReturn = String(ep.ret);
         this.scoreBox.dataset.episodes = String(returns.length);
-      });
+      } });
     } catch (err) {
       this.notify(`Pretrained ${name.toUpperCase()} could not be loaded: ${errorText(err)}`, 'error');
     }
@@ -437,11 +450,17 @@ class Run {
     this.checkpoint = null;        // last weights bytes the worker posted
     this.curve = { returns: [], losses: [] };
     this.worker = null;
+    this.rounds = 0;               // HG-DAgger rounds: flights with take-overs learnt from
+    this.pendingCorrections = [];  // flights waiting for a worker
     trainer.chart.addSeries(id, label, colour);
     this.buildCard();
   }
 
   get total() { return this.progress ? this.progress.total : 0; }
+
+  // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
+  // flight of this policy the person took over is the next round.
+  get learnsFromCorrections() { return this.kindId === 'dagger' && !!this.config && this.config.expert === 'human'; }
 
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();
@@ -468,6 +487,12 @@ class Run {
         this.progress = msg.progress;
         this.worker.postMessage({ type: 'run' });
         this.setState('training');
+        for (const bytes of this.pendingCorrections.splice(0)) this.worker.postMessage({ type: 'aggregate', demos: bytes });
+        break;
+      case 'aggregated':
+        if (msg.added > 0) this.rounds++;
+        this.save();
+        this.renderStats();
         break;
       case 'progress': this.onProgress(msg.progress); break;
       case 'checkpoint':
@@ -477,7 +502,14 @@ class Run {
         this.checkpointSteps = msg.progress ? msg.progress.steps : 0;
         this.onProgress(msg.progress, false);
         this.save();
-        if (msg.type === 'done') { this.setState('finished'); this.stopWorker(); }
+        if (msg.type === 'done') {
+          this.setState('finished');
+          // The aggregate lives in the worker's agent: a run that learns from the person's
+          // corrections keeps it for the next round.
+          if (!this.learnsFromCorrections) this.stopWorker();
+          if (this.trainer.swapWeights(`run:${this.id}`, this.checkpoint, this.demos)) this.trainer.notify(`${this.label}: now flying the policy of round ${this.rounds}.`, 'ok', 2500);
+          this.compareWithYou();
+        }
         if (msg.type === 'snapshot' && this.pendingFly) { this.pendingFly = false; this.flyCheckpoint(); }
         break;
       case 'loaded': this.trainer.notify(`${this.label}: uploaded weights loaded.`, 'ok'); break;
@@ -532,7 +564,7 @@ class Run {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointSteps: this.checkpointSteps,
       progress: this.progress, curve: packCurve(this.curve),
-      demos: this.demos, trainingSet: this.trainingSet,
+      demos: this.demos, trainingSet: this.trainingSet, rounds: this.rounds,
     });
   }
 
@@ -540,6 +572,7 @@ class Run {
     this.checkpoint = record.weights;
     this.checkpointSteps = record.checkpointSteps || 0;
     this.progress = record.progress;
+    this.rounds = record.rounds || 0;
     this.curve = unpackCurve(record.curve);
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
     this.setState(this.progress && this.progress.finished ? 'finished' : 'stopped');
@@ -558,11 +591,13 @@ class Run {
       <progress max="1" value="0"></progress>
       <div class="stats"></div>
       <div class="err" hidden></div>
+      <div class="clone" hidden></div>
       <div class="buttons">
         <button type="button" class="small" data-act="pause">Pause</button>
         <button type="button" class="small" data-act="stop">Stop</button>
         <button type="button" class="small" data-act="restart" hidden>Restart from checkpoint</button>
         <button type="button" class="small" data-act="fly">Fly it</button>
+        <button type="button" class="small" data-act="clone" hidden>Clone vs you</button>
         <button type="button" class="small" data-act="download">Download weights</button>
         <label class="button small">Upload weights<input type="file" accept=".safetensors" data-act="upload" hidden></label>
         <button type="button" class="small danger" data-act="remove">Remove</button>
@@ -582,6 +617,8 @@ class Run {
       download(this.checkpoint, `lunar-${this.kindId}-run${this.id}.safetensors`);
     };
     act('upload').onchange = (e) => this.upload(e.target);
+    act('clone').onclick = () => this.compareWithYou();
+    act('clone').hidden = !this.yourFlights().length;
     act('remove').onclick = () => this.remove();
     this.card = card;
     $('runs').prepend(card);
@@ -638,6 +675,7 @@ class Run {
     const mean = this.trainer.chart.latestMean(this.id);
     const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
     if (this.trainingSet) parts.push(`learns from ${this.trainingSet.flights} flights, ${this.trainingSet.steps} steps`);
+    if (this.learnsFromCorrections) parts.push(`round ${this.rounds} (fly it and take over where it goes wrong: each flight with take-overs is a round)`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
     if (Number.isFinite(p.loss)) parts.push(`loss ${p.loss.toPrecision(3)}`);
@@ -648,6 +686,29 @@ class Run {
     if (this.checkpoint && !this.pilotRegistered) {
       this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);
       this.pilotRegistered = true;
+    }
+  }
+
+  // The person's own flights in this run's training set (none for agents without demonstrations).
+  yourFlights() {
+    try { return yourFlights(this.trainer.wasm, this.demos); } catch (_) { return []; }
+  }
+
+  // "Your clone vs you": the latest weights fly the seeds of the person's flights it learnt from.
+  async compareWithYou() {
+    const flights = this.yourFlights();
+    if (!flights.length || !this.checkpoint) return;
+    const box = this.card.querySelector('.clone');
+    box.hidden = false;
+    box.dataset.state = 'flying';
+    box.textContent = `Flying your ${flights.length} seeds with ${this.label}…`;
+    try {
+      const episodes = await flySeeds(this.trainer.module, this.checkpoint, this.demos, flights.map((f) => f.seed));
+      renderCloneTable(box, flights, episodes);
+      box.dataset.state = 'done';
+    } catch (err) {
+      box.textContent = `Your clone could not fly: ${errorText(err)}`;
+      box.dataset.state = 'failed';
     }
   }
 
@@ -665,9 +726,26 @@ class Run {
 
   flyCheckpoint() {
     try {
-      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.checkpoint, this.demos);
+      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.checkpoint, this.demos, {
+        learnsFromCorrections: this.learnsFromCorrections,
+        onEpisode: (episode) => this.flown(episode),
+      });
     } catch (err) {
       this.trainer.notify(`${this.label}: could not fly these weights: ${errorText(err)}`, 'error');
+    }
+  }
+
+  // A flight of this policy ended. One the person took over is an HG-DAgger round.
+  flown(episode) {
+    if (!this.learnsFromCorrections || !episode.takeovers || !episode.flightBytes) return;
+    if (this.worker && this.state !== 'crashed') {
+      this.worker.postMessage({ type: 'aggregate', demos: episode.flightBytes });
+      this.setState('training');
+    } else if (this.checkpoint) {
+      // The worker is gone (finished before a reload, crashed): a new one starts from the last
+      // weights and the flight follows. Corrections of earlier rounds live in those weights only.
+      this.pendingCorrections.push(episode.flightBytes);
+      if (!this.worker) this.spawn(true);
     }
   }
 

@@ -105,6 +105,28 @@ self.onmessage = async (e) => {
         post({ type: 'warmed' });
         break;
       }
+      case 'evaluate': {
+        // A throwaway worker flies a checkpoint greedily, one episode per seed (the clone-vs-you
+        // table), so that whole episodes never hold up the page's frames.
+        await init({ module_or_path: msg.module });
+        const flier = wasm.Agent.from_checkpoint(msg.weights, msg.demos || undefined);
+        const episodes = msg.seeds.map((seed) => {
+          const stats = flier.evaluate(seed, 1, true);
+          return { seed, ret: stats.mean, landed: stats.landed_share > 0 };
+        });
+        flier.free();
+        post({ type: 'evaluated', episodes });
+        break;
+      }
+      case 'aggregate': {
+        // HG-DAgger: the person's take-over steps of one flight join the aggregate and the agent
+        // trains a round on it.
+        const added = agent.aggregate(msg.demos);
+        post({ type: 'aggregated', added });
+        running = true;
+        schedule();
+        break;
+      }
       case 'run': running = true; schedule(); break;
       case 'pause': running = false; checkpoint(); break;
       case 'stop': running = false; checkpoint('done'); break;

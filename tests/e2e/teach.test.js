@@ -1,0 +1,304 @@
+// The person as the expert: slow motion, taking over a flying policy, the demonstrations a run
+// learns from, HG-DAgger rounds in a worker and the clone-vs-you table.
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, openPage, screenshot, sleep, clearMessages } from './harness.js';
+
+let server;
+let session;
+
+before(async () => {
+  server = await startServer();
+  session = await openPage(server);
+});
+
+after(async () => {
+  if (session) await session.close();
+  if (server) server.stop();
+});
+
+const flightState = (page) => page.evaluate(() => {
+  const f = window.lunarLab.flight;
+  return { steps: f.stepsDone, len: f.len, actor: document.getElementById('who').dataset.actor, who: document.getElementById('who').textContent, outcome: f.outcome };
+});
+
+// Steps the page takes per wall-clock second with the heuristic flying at `speed`.
+async function stepsPerSecond(page, speed, seconds) {
+  await page.selectOption('#speed', String(speed));
+  await sleep(300);
+  const a = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
+  await sleep(seconds * 1000);
+  const b = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
+  return ((b[0] - a[0]) * 1000) / (b[1] - a[1]);
+}
+
+// One human flight on `seed` at `speed` whose actions are a fixed script of the step index,
+// returning every observation and the return. The script stands in for the keyboard.
+async function scriptedHumanFlight(page, seed, speed) {
+  return page.evaluate(({ seed, speed }) => new Promise((resolve) => {
+    const { flight } = window.lunarLab;
+    flight.autoNextSeed = false;
+    flight.setPilot({ kind: 'human', source: 'human' });
+    flight.setSpeed(speed);
+    document.getElementById('speed').value = String(speed);
+    let i = 0;
+    const trace = [];
+    flight.scriptedInput = () => ({ Discrete: [2, 2, 0, 1, 2, 3, 0, 2][i++ % 8] });
+    const onStep = flight.onStep;
+    flight.onStep = (step, f) => { trace.push(...step.obs); onStep(step, f); };
+    const onEpisode = flight.onEpisode;
+    flight.onEpisode = (episode, pilot) => {
+      flight.onEpisode = onEpisode;
+      flight.onStep = onStep;
+      flight.scriptedInput = null;
+      flight.paused = true;
+      onEpisode(episode, pilot);
+      resolve({ ret: episode.ret, len: episode.len, outcome: episode.outcome, speed: episode.speed, trace });
+    };
+    flight.reset(seed);
+    flight.press('up', true);    // a human flight starts on the first key press
+    flight.press('up', false);
+  }), { seed, speed });
+}
+
+const resume = (page) => page.evaluate(() => { const f = window.lunarLab.flight; f.paused = false; f.autoNextSeed = true; });
+
+test('slow motion: 0.25x takes a quarter of the steps per second, and the flight is the same step for step', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#pilot', 'heuristic');
+  // 2x and 4x are for watching: a person cannot pick them for their own flight.
+  const full = await stepsPerSecond(page, 1, 3);
+  const quarter = await stepsPerSecond(page, 0.25, 4);
+  const fast = await stepsPerSecond(page, 4, 2);
+  console.log(`# steps per wall second: 1x ${full.toFixed(1)}, 0.25x ${quarter.toFixed(1)}, 4x ${fast.toFixed(1)}`);
+  assert.ok(full > 40 && full < 55, `1x flies ${full.toFixed(1)} steps/s`);
+  assert.ok(Math.abs(quarter / full - 0.25) < 0.04, `0.25x flies ${quarter.toFixed(1)} steps/s against ${full.toFixed(1)} at 1x`);
+  assert.ok(fast / full > 3.5, `4x flies ${fast.toFixed(1)} steps/s`);
+  await screenshot(page, 'teach-slow-motion');
+
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  const normal = await scriptedHumanFlight(page, 11, 1);
+  const slow = await scriptedHumanFlight(page, 11, 0.25);
+  assert.ok(normal.len > 20, `the scripted flight lasted ${normal.len} steps`);
+  assert.equal(slow.len, normal.len);
+  assert.equal(slow.ret, normal.ret);
+  assert.deepEqual(slow.trace, normal.trace, 'every observation of the slow flight equals the real-time one');
+  // The speed is kept with the demonstration and shown in the list.
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.deepEqual(rows.map((r) => r.speed), [1, 0.25]);
+  assert.match(await page.textContent('#demo-list li[data-index="1"] .what'), /0\.25×/);
+  assert.doesNotMatch(await page.textContent('#demo-list li[data-index="0"] .what'), /×/);
+  const options = await page.evaluate(() => [...document.getElementById('speed').options].map((o) => [o.value, o.disabled]));
+  assert.deepEqual(options, [['0.25', false], ['0.5', false], ['1', false], ['2', true], ['4', true]], 'a human pilot flies at 1x at most');
+  assert.deepEqual(errors, []);
+  await resume(page);
+});
+
+test('take-over: a key hands the heuristic\'s flight to the person, the HUD says so, control comes back', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await page.selectOption('#pilot', 'heuristic');
+  await page.selectOption('#speed', '4');
+  await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(5); });
+  await page.waitForFunction(() => window.lunarLab.flight.len > 10);
+  let s = await flightState(page);
+  assert.equal(s.actor, 'expert');
+  assert.match(s.who, /HEURISTIC flying/);
+
+  await page.keyboard.down('ArrowUp');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
+  const takenAt = await page.evaluate(() => window.lunarLab.flight.len);
+  // The person flies at 1x at most, whatever the speed chosen for watching.
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 1);
+  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 20, takenAt);
+  await page.keyboard.up('ArrowUp');
+  await page.waitForFunction(() => /returns to heuristic in 0\.[0-9] s/.test(document.getElementById('who').textContent));
+  s = await flightState(page);
+  await screenshot(page, 'teach-takeover-countdown');
+  assert.equal(s.actor, 'human');
+  // About one second of flight without input gives the controls back.
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert', null, { timeout: 5000 });
+  const backAt = await page.evaluate(() => window.lunarLab.flight.len);
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 4);
+
+  // A second take-over ends on Space at once.
+  await page.keyboard.down('ArrowLeft');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
+  await page.keyboard.up('ArrowLeft');
+  await page.keyboard.press('Space');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert');
+  const spaceAt = await page.evaluate(() => window.lunarLab.flight.len);
+  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 30000 });
+  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(rows.length, 1, 'the flight with take-overs is a demonstration');
+  const r = rows[0];
+  console.log(`# take-over flight: ${r.len} steps, human ${r.human_steps}, expert ${r.expert_steps}, ${r.interventions} take-overs (back at ${backAt}, Space at ${spaceAt})`);
+  assert.equal(r.source, 'heuristic');
+  assert.equal(r.interventions, 2);
+  assert.equal(r.human_steps + r.expert_steps, r.len);
+  // The first segment: held ~20 steps, then 50 steps without input before the hand-back.
+  assert.ok(r.human_steps >= 20 + 49 && r.human_steps < r.len, `human steps ${r.human_steps} of ${r.len}`);
+  assert.ok(backAt - takenAt >= 20 + 49, `control came back after ${backAt - takenAt} steps`);
+  assert.match(await page.textContent('#demo-list li[data-index="0"] .what'), /you \d+ steps in 2 take-overs/);
+  await screenshot(page, 'teach-takeover-recorded');
+  assert.deepEqual(errors, []);
+  await page.selectOption('#speed', '1');
+  await resume(page);
+});
+
+test('take-over does nothing while paused or after the episode ended; a policy\'s own flights are not kept', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await page.click('#pretrained button[data-agent="ppo"]');
+  await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
+  await page.waitForFunction(() => window.lunarLab.flight.len > 5);
+  assert.match((await flightState(page)).who, /AGENT flying/);
+
+  await page.click('#pause');
+  const paused = await flightState(page);
+  await page.keyboard.down('ArrowRight');
+  await sleep(400);
+  let s = await flightState(page);
+  assert.equal(s.steps, paused.steps, 'no step while paused');
+  assert.equal(s.actor, 'policy', 'a key while paused does not take over');
+  await page.keyboard.up('ArrowRight');
+  await page.click('#pause');
+
+  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 60000 });
+  await page.keyboard.down('ArrowUp');
+  await sleep(300);
+  s = await flightState(page);
+  assert.equal(s.actor, 'policy', 'a key after the end does not take over the finished flight');
+  // Held over into the next flight, the same key does not take that one either: a fresh press does.
+  await page.waitForFunction(() => !window.lunarLab.flight.outcome && window.lunarLab.flight.len > 10, null, { timeout: 10000 });
+  assert.equal((await flightState(page)).actor, 'policy');
+  await page.keyboard.up('ArrowUp');
+  assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0, 'the policy\'s own flight is no demonstration');
+  assert.deepEqual(errors, []);
+});
+
+test('continuous mode: the throttle keys take over the same way', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#pilot', 'heuristic');
+  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
+  await page.check('#continuous');
+  await page.click('#apply-env');
+  await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(3); });
+  await page.waitForFunction(() => window.lunarLab.flight.len > 5);
+  await page.keyboard.down('KeyW');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
+  const vy0 = await page.evaluate(() => [window.lunarLab.flight.obs[3], window.lunarLab.flight.len]);
+  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 25, vy0[1]);
+  const vy1 = await page.evaluate(() => window.lunarLab.flight.obs[3]);
+  await page.keyboard.up('KeyW');
+  assert.ok(vy1 > vy0[0] + 0.1, `full throttle while taken over: vy ${vy0[0].toFixed(3)} -> ${vy1.toFixed(3)}`);
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert', null, { timeout: 5000 });
+  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 60000 });
+  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  const last = rows[rows.length - 1];
+  assert.equal(last.interventions, 1);
+  assert.ok(last.human_steps >= 25 + 49, `human steps ${last.human_steps}`);
+  await screenshot(page, 'teach-continuous-takeover');
+  await page.uncheck('#continuous');
+  await page.click('#apply-env');
+  assert.deepEqual(errors, []);
+  await resume(page);
+});
+
+test('curation: excluding flights and the filter change what the next run trains on', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await page.click('#record-heuristic');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 10);
+  const line = () => page.evaluate(() => { const b = document.getElementById('demo-selection'); return { text: b.textContent, flights: Number(b.dataset.flights), steps: Number(b.dataset.steps) }; });
+  const all = await line();
+  assert.equal(all.flights, 10);
+  assert.match(all.text, /uses 10 flights, \d+ steps/);
+
+  for (const i of [0, 3, 7]) await page.uncheck(`#demo-list li[data-index="${i}"] input.use`);
+  const seven = await line();
+  assert.equal(seven.flights, 7);
+  assert.ok(seven.steps < all.steps, `steps ${all.steps} -> ${seven.steps}`);
+  await screenshot(page, 'teach-curation');
+
+  const startBc = async () => {
+    await page.selectOption('#agent-kind', 'bc');
+    await page.fill('#hparams .field[data-name="max_epochs"] input', '3');
+    const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+    await page.click('#start');
+    await page.waitForSelector(`.run[data-run="${id}"]`);
+    return page.evaluate((i) => { const c = document.querySelector(`.run[data-run="${i}"]`); return { id: i, flights: Number(c.dataset.flights), steps: Number(c.dataset.steps), stats: c.querySelector('.stats').textContent }; }, id);
+  };
+  const first = await startBc();
+  assert.equal(first.flights, 7);
+  assert.equal(first.steps, seven.steps);
+
+  // Only landings with a return of at least 200.
+  await page.check('#filter-landed');
+  await page.fill('#filter-min-return', '200');
+  const good = await line();
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  const expected = rows.filter((r) => r.included && r.outcome === 'Landed' && r.ret >= 200);
+  assert.equal(good.flights, expected.length);
+  const second = await startBc();
+  assert.equal(second.flights, expected.length);
+  assert.equal(second.steps, good.steps);
+  console.log(`# curation: 10 flights ${all.steps} steps; 7 included ${seven.steps}; landed and >= 200: ${good.flights} flights ${good.steps} steps`);
+
+  // Nothing selected: the run does not start, and says why.
+  await page.fill('#filter-min-return', '100000');
+  await clearMessages(page);
+  const none = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /filter/);
+  assert.equal(await page.evaluate(() => window.lunarLab.trainer.nextId), none);
+  await page.uncheck('#filter-landed');
+  await page.fill('#filter-min-return', '');
+  await clearMessages(page);
+  for (const id of [first.id, second.id]) await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).remove(), id);
+  assert.deepEqual(errors, []);
+});
+
+test('your clone vs you: a BC run on your flights flies their seeds, returns side by side', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
+  const seeds = [21, 22, 23];
+  for (const seed of seeds) {
+    await page.evaluate((seed) => new Promise((resolve) => {
+      const { flight } = window.lunarLab;
+      flight.autoNextSeed = false;
+      flight.setPilot({ kind: 'human', source: 'human' });
+      flight.setSpeed(1);
+      flight.scriptedInput = (obs) => flight.env.heuristic(obs);
+      const onEpisode = flight.onEpisode;
+      flight.onEpisode = (episode, pilot) => { flight.onEpisode = onEpisode; flight.scriptedInput = null; flight.paused = true; onEpisode(episode, pilot); resolve(); };
+      flight.paused = false;
+      flight.reset(seed);
+      flight.press('up', true);
+      flight.press('up', false);
+    }), seed);
+  }
+  const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
+  await page.selectOption('#agent-kind', 'bc');
+  await page.fill('#hparams .field[data-name="max_epochs"] input', '20');
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
+  await page.waitForFunction((i) => document.querySelector(`.run[data-run="${i}"] .clone`).dataset.state === 'done', id, { timeout: 60000 });
+  const table = await page.evaluate((i) => [...document.querySelectorAll(`.run[data-run="${i}"] .clone-table tbody tr`)]
+    .map((tr) => ({ seed: Number(tr.dataset.seed), you: Number(tr.dataset.you), clone: Number(tr.dataset.clone) })), id);
+  console.log(`# clone vs you: ${table.map((r) => `seed ${r.seed}: you ${r.you.toFixed(1)}, clone ${r.clone.toFixed(1)}`).join('; ')}`);
+  assert.deepEqual(table.map((r) => r.seed), seeds);
+  table.forEach((r, i) => assert.equal(r.you, mine[i].ret));
+  assert.ok(table.every((r) => Number.isFinite(r.clone)));
+  await page.locator(`.run[data-run="${id}"]`).scrollIntoViewIfNeeded();
+  await screenshot(page, 'teach-clone-vs-you');
+  assert.deepEqual(errors, []);
+  await resume(page);
+});

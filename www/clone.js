@@ -1,0 +1,69 @@
+// "Your clone vs you": a run that learnt from the person's flights flies the seeds of those
+// flights (greedily, in a throwaway worker, so whole episodes never hold up the page's frames)
+// and the table shows the person's return and the clone's side by side.
+
+import { plural } from './dom.js';
+
+// The newest flights compared; each is one greedy episode in the worker.
+const MAX_FLIGHTS = 20;
+
+// The person's own flights in a training set (bytes of a demonstrations file).
+export function yourFlights(wasm, demosBytes) {
+  if (!demosBytes) return [];
+  const demos = wasm.Demos.from_bytes(demosBytes);
+  try {
+    return demos.summaries().filter((r) => r.source === 'human').slice(-MAX_FLIGHTS);
+  } finally {
+    demos.free();
+  }
+}
+
+// One greedy episode of the checkpoint per seed: [{ seed, ret, landed }].
+export function flySeeds(module, weights, demos, seeds) {
+  const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+  const done = new Promise((resolve, reject) => {
+    worker.onmessage = (e) => {
+      if (e.data.type === 'evaluated') resolve(e.data.episodes);
+      else if (e.data.type === 'error') reject(new Error(e.data.message));
+    };
+    worker.onerror = (e) => { e.preventDefault(); reject(new Error(e.message || 'the worker failed')); };
+  });
+  worker.postMessage({ type: 'evaluate', module, weights, demos, seeds });
+  return done.finally(() => worker.terminate());
+}
+
+// `flights`: the person's summaries; `episodes`: the clone's, seed for seed.
+export function renderCloneTable(box, flights, episodes) {
+  const table = document.createElement('table');
+  table.className = 'clone-table';
+  const caption = document.createElement('caption');
+  caption.textContent = `Your clone vs you, on the seeds of ${plural(flights.length, 'flight')} of yours`;
+  const row = (cells, tag = 'td') => {
+    const tr = document.createElement('tr');
+    for (const [text, cls] of cells) {
+      const cell = document.createElement(tag);
+      cell.textContent = text;
+      if (cls) cell.className = cls;
+      tr.append(cell);
+    }
+    return tr;
+  };
+  const ret = (value, landed) => [`${value.toFixed(1)}${landed ? ' ✓' : ''}`, value >= 200 ? 'good' : value < 0 ? 'bad' : ''];
+  const head = document.createElement('thead');
+  head.append(row([['seed'], ['you'], ['clone']], 'th'));
+  const body = document.createElement('tbody');
+  flights.forEach((f, i) => {
+    const tr = row([[String(f.seed)], ret(f.ret, f.outcome === 'Landed'), ret(episodes[i].ret, episodes[i].landed)]);
+    tr.dataset.seed = String(f.seed);
+    tr.dataset.you = String(f.ret);
+    tr.dataset.clone = String(episodes[i].ret);
+    body.append(tr);
+  });
+  const mean = (values) => values.reduce((a, b) => a + b, 0) / values.length;
+  const landed = (n) => `${n}/${flights.length} landed`;
+  const foot = document.createElement('tfoot');
+  foot.append(row([['mean'], [mean(flights.map((f) => f.ret)).toFixed(1)], [mean(episodes.map((e) => e.ret)).toFixed(1)]]));
+  foot.append(row([[''], [landed(flights.filter((f) => f.outcome === 'Landed').length)], [landed(episodes.filter((e) => e.landed).length)]]));
+  table.append(caption, head, body, foot);
+  box.replaceChildren(table);
+}
