@@ -91,6 +91,7 @@ async function main() {
   $('pause').onclick = () => {
     flight.paused = !flight.paused;
     $('pause').textContent = flight.paused ? 'Resume' : 'Pause';
+    flight.renderHud(true);
   };
   $('restart').onclick = () => flight.reset(Number($('seed').value) >>> 0);
   $('seed').onchange = () => flight.reset(Number($('seed').value) >>> 0);

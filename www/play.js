@@ -254,6 +254,7 @@ export class Flight {
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = `outcome ${cls}`;
     this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>`;
+    this.takenOver = false;
     this.renderHud(true);
     // The env recorded the flight itself; the listener may take it as a demonstration now,
     // before the next reset starts a new recording.
@@ -262,7 +263,6 @@ export class Flight {
       takeovers: this.takeovers, humanSteps: this.humanSteps,
       speed: Number.isFinite(this.flightSpeed) ? this.flightSpeed : this.speed,
     };
-    this.takenOver = false;
     if (this.onEpisode) this.onEpisode(episode, this.pilot);
   }
 
@@ -327,10 +327,10 @@ export class Flight {
       hint = 'Space hands back now';
     } else {
       text = `${pilotName.toUpperCase()} flying`;
-      if (!this.outcome) hint = 'a thruster key takes over';
+      if (!this.outcome && !this.paused) hint = 'a thruster key takes over';
     }
     const pace = this.effectiveSpeed === this.speed ? `${this.speed}×` : `${this.effectiveSpeed}× while you fly`;
-    const full = `${text} · ${pace}${hint ? ` · ${hint}` : ''}`;
+    const full = `${text} · ${this.paused ? 'paused' : pace}${hint ? ` · ${hint}` : ''}`;
     const actor = this.humanFlying ? 'human' : kind === 'heuristic' ? 'expert' : 'policy';
     if (this.who.textContent !== full) this.who.textContent = full;
     if (this.who.dataset.actor !== actor) this.who.dataset.actor = actor;

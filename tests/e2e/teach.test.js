@@ -302,3 +302,60 @@ test('your clone vs you: a BC run on your flights flies their seeds, returns sid
   assert.deepEqual(errors, []);
   await resume(page);
 });
+
+// Landings and mean return of a checkpoint over `seeds`, flown greedily in a worker.
+const landings = (page, weights, seeds) => page.evaluate(async ({ weights, seeds }) => {
+  const { flySeeds } = await import('./clone.js');
+  const episodes = await flySeeds(window.lunarLab.trainer.module, Uint8Array.from(weights), undefined, seeds);
+  return { landed: episodes.filter((e) => e.landed).length, mean: episodes.reduce((a, e) => a + e.ret, 0) / episodes.length };
+}, { weights, seeds });
+
+test('HG-DAgger: five flights with scripted take-overs, each a round in the worker, and the policy lands more often', async () => {
+  const { page, errors } = session;
+  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  // The BC start: one heuristic flight, too little to land reliably.
+  await page.evaluate(() => {
+    const { demoPanel, flight } = window.lunarLab;
+    demoPanel.demos.record_heuristic(flight.envConfig, 1, 500);
+    demoPanel.changed();
+  });
+  await page.selectOption('#agent-kind', 'dagger');
+  await page.fill('#hparams .field[data-name="expert"] input', 'human');
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
+  const seeds = Array.from({ length: 20 }, (_, i) => 2000000 + i);
+  const weights0 = await page.evaluate((i) => Array.from(window.lunarLab.trainer.runs.get(i).checkpoint), id);
+  const before = await landings(page, weights0, seeds);
+
+  // "The person" is the heuristic, and takes over when the policy gets into trouble: tilted,
+  // drifting off the pad, or falling fast near the ground; it hands back (Space) once calm.
+  await page.click(`.run[data-run="${id}"] [data-act="fly"]`);
+  await page.waitForFunction((i) => document.getElementById('pilot').value === `run:${i}`, id);
+  await page.selectOption('#speed', '4');
+  await page.evaluate(() => {
+    const { flight } = window.lunarLab;
+    flight.autoNextSeed = true;
+    flight.scriptedInput = (obs) => {
+      const [x, y, , vy, angle] = obs;
+      const trouble = Math.abs(angle) > 0.25 || Math.abs(x) > 0.35 || (y < 0.6 && vy < -0.3);
+      const calm = Math.abs(angle) < 0.1 && Math.abs(x) < 0.2 && vy > -0.2;
+      if (trouble || (flight.takenOver && !calm)) return flight.env.heuristic(obs);
+      if (flight.takenOver) flight.handBack();
+      return null;
+    };
+  });
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).rounds >= 5, id, { timeout: 300000, polling: 500 });
+  await page.evaluate(() => { window.lunarLab.flight.scriptedInput = null; });
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 120000 });
+  await screenshot(page, 'teach-dagger-rounds');
+  const state = await page.evaluate((i) => { const r = window.lunarLab.trainer.runs.get(i); return { rounds: r.rounds, weights: Array.from(r.checkpoint), stats: document.querySelector(`.run[data-run="${i}"] .stats`).textContent }; }, id);
+  const after = await landings(page, state.weights, seeds);
+  const flights = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries().filter((r) => r.source === 'agent:dagger'));
+  console.log(`# HG-DAgger: before ${before.landed}/20 landed (mean ${before.mean.toFixed(1)}), after ${state.rounds} rounds ${after.landed}/20 (mean ${after.mean.toFixed(1)}); take-over flights ${flights.length}, human steps ${flights.map((f) => f.human_steps).join(', ')}`);
+  assert.match(state.stats, /round \d+/);
+  assert.ok(flights.every((f) => f.human_steps > 0 && f.policy_steps > 0));
+  assert.ok(after.landed > before.landed, `landings ${before.landed}/20 before, ${after.landed}/20 after ${state.rounds} rounds`);
+  await page.selectOption('#speed', '1');
+  assert.deepEqual(errors, []);
+});
