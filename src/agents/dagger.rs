@@ -36,8 +36,8 @@
 //!
 //! Work unit: gradient updates. A `train_for(budget)` chunk does at most `budget` updates; it ends
 //! early when a round's fit is complete ([`Dagger::fitted`]: the moment to evaluate a round's
-//! policy) and after flying one training episode (at most 1000 env steps, reported in `env_steps`
-//! and as an episode of the learning curve), so chunks stay short in a browser worker.
+//! policy) and after flying one training episode (up to the env's time limit, 1000 steps by
+//! default; reported in `env_steps` and as an episode of the learning curve), so chunks stay short in a browser worker.
 //!
 //! Measured (`lunar bench dagger`, defaults, heuristic expert, 5 heuristic flights to start, 100
 //! greedy evaluation episodes on seeds 1,000,000..; the expert's mean there is 223.3): agent seeds
@@ -443,7 +443,8 @@ impl Agent for Dagger {
                 }
             } else if self.round < self.planned_rounds && expert_is_automatic(self.config.expert) {
                 if self.flown < self.config.episodes_per_iteration {
-                    if self.obs.len() + 1000 > self.config.max_aggregate_steps {
+                    // A flight adds at most the env's time limit in steps.
+                    if self.obs.len().saturating_add(self.env_config.max_episode_steps as usize) > self.config.max_aggregate_steps {
                         return Err(AgentError::Unsupported(format!(
                             "the aggregate is full ({} steps, max_aggregate_steps {})",
                             self.obs.len(),
