@@ -40,6 +40,11 @@ logged() {
     printf '    %s took %ds\n' "$step" $((SECONDS - started))
 }
 
+# wasm-opt from binaryen's npm package (a Node program, so no native build and no download per
+# platform). wasm-pack's own wasm-opt step is off in Cargo.toml: it downloads a binary at build time.
+BINARYEN_VERSION=132.0.0
+WASM_OPT="$TOOLS/binaryen/node_modules/binaryen/bin/wasm-opt"
+
 wasm_bindgen_version() {
     # The CLI must match the library exactly, so read the version Cargo.lock pinned.
     awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' "$ROOT/Cargo.lock"
@@ -139,6 +144,14 @@ setup_tools() {
         say "cargo install wasm-pack (about 10 minutes, once)"
         logged wasm-pack cargo install --root "$TOOLS" wasm-pack --version 0.15.1
     fi
+    if [ -f "$WASM_OPT" ]; then
+        skip "binaryen $BINARYEN_VERSION (wasm-opt)"
+    elif command -v npm >/dev/null 2>&1; then
+        say "npm install binaryen@$BINARYEN_VERSION (wasm-opt, once)"
+        logged binaryen npm install --prefix "$TOOLS/binaryen" --no-audit --no-fund "binaryen@$BINARYEN_VERSION"
+    else
+        say "no npm: release builds skip wasm-opt"
+    fi
 }
 
 setup_browser() {
@@ -174,6 +187,9 @@ cmd_build() {
     local profile="${1:---release}"
     say "wasm-pack build --target web $profile -> www/pkg"
     logged wasm-pack-build wasm-pack build "$ROOT" --target web "$profile" --out-dir www/pkg --no-typescript
+    if [ "$profile" = --release ]; then
+        optimize_wasm "$ROOT/www/pkg/lunar_lab_bg.wasm"
+    fi
     # The page fetches weights from its own origin, so the served tree carries a copy of pretrained/.
     rm -rf "$ROOT/www/pretrained"
     mkdir -p "$ROOT/www/pretrained"
@@ -181,20 +197,53 @@ cmd_build() {
     ls -l "$ROOT/www/pkg/"*.wasm | awk '{ printf "    %s: %d KiB\n", $NF, $5 / 1024 }'
 }
 
-# Static server for www/: loopback only, correct MIME type for .wasm (instantiateStreaming needs it),
-# no caching so a rebuild shows at the next reload.
+# wasm-opt -O3 in place (smaller module, same behaviour: binaryen keeps IEEE float semantics, and the
+# features it may use are those the module already declares). Skipped with a note when absent.
+optimize_wasm() {
+    local wasm="$1"
+    if [ ! -f "$WASM_OPT" ] || ! command -v node >/dev/null 2>&1; then
+        say "wasm-opt not installed (./build.sh setup installs it): module left unoptimised"
+        return
+    fi
+    local before after
+    before=$(wc -c <"$wasm")
+    logged wasm-opt node "$WASM_OPT" -O3 "$wasm" -o "$wasm.opt"
+    mv "$wasm.opt" "$wasm"
+    after=$(wc -c <"$wasm")
+    printf '    wasm-opt -O3: %d KiB -> %d KiB\n' $((before / 1024)) $((after / 1024))
+}
+
+# Static server for www/: loopback only, correct MIME type for .wasm (instantiateStreaming needs it).
+# `no-cache` with validators (ETag from mtime and size, Last-Modified): the browser revalidates every
+# file at each load, so a rebuild shows at the next reload, and an unchanged file is a 304 that
+# keeps the browser's cached copy, including the wasm module it already compiled.
 serve_www() {
     local port="$1"
     command -v python3 >/dev/null 2>&1 || die "step 'serve' failed: python3 is needed to serve the page"
     cd "$ROOT/www"
     exec python3 -c '
-import http.server, sys
+import http.server, os, sys
 class Handler(http.server.SimpleHTTPRequestHandler):
     extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map,
                       ".wasm": "application/wasm", ".js": "text/javascript", ".mjs": "text/javascript",
                       ".safetensors": "application/octet-stream", ".json": "application/json"}
+    def send_head(self):
+        self.etag = None
+        path = self.translate_path(self.path)
+        if os.path.isdir(path):
+            path = os.path.join(path, "index.html")
+        if os.path.isfile(path):
+            st = os.stat(path)
+            self.etag = "\"%x-%x\"" % (st.st_mtime_ns, st.st_size)
+            if self.etag in [t.strip() for t in self.headers.get("If-None-Match", "").split(",")]:
+                self.send_response(304)
+                self.end_headers()
+                return None
+        return super().send_head()
     def end_headers(self):
-        self.send_header("Cache-Control", "no-store")
+        self.send_header("Cache-Control", "no-cache")
+        if getattr(self, "etag", None):
+            self.send_header("ETag", self.etag)
         super().end_headers()
     def log_message(self, *args):
         pass

@@ -64,7 +64,10 @@ export async function startServer() {
 // `device`: browser-context options for another screen, e.g. a phone's viewport, pixel ratio, touch.
 // The page's offline copy (www/sw.js) is blocked unless a test asks for it with
 // `serviceWorkers: 'allow'`: requests a service worker answers bypass the routes tests set up.
-export async function openPage(server, { path = '', device = {}, serviceWorkers = 'block' } = {}) {
+// `initScript`: a function run in every document before the page's own scripts (e.g. a timer).
+// `watchRequests: false` leaves requests alone (no foreign-request check): Playwright's request
+// routing turns the browser's HTTP cache off, which a test of caching must not have.
+export async function openPage(server, { path = '', device = {}, serviceWorkers = 'block', initScript, watchRequests = true } = {}) {
   const profile = mkdtempSync(join(tmpdir(), 'lunar-e2e-'));
   const context = await chromium.launchPersistentContext(profile, {
     executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
@@ -85,13 +88,16 @@ export async function openPage(server, { path = '', device = {}, serviceWorkers 
   // Requests leaving the page's own origin are a failure of the no-network rule.
   const origin = new URL(server.url).origin;
   const foreign = [];
-  await context.route('**/*', (route) => {
-    const u = route.request().url();
-    if (u.startsWith(origin) || u.startsWith('data:') || u.startsWith('blob:')) return route.continue();
-    foreign.push(u);
-    return route.abort();
-  });
+  if (watchRequests) {
+    await context.route('**/*', (route) => {
+      const u = route.request().url();
+      if (u.startsWith(origin) || u.startsWith('data:') || u.startsWith('blob:')) return route.continue();
+      foreign.push(u);
+      return route.abort();
+    });
+  }
   page.on('dialog', (d) => d.accept());
+  if (initScript) await context.addInitScript(initScript);
   await page.goto(server.url + path);
   await waitUntilReady(page);
   return {
