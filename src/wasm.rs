@@ -422,3 +422,25 @@ impl UpdateBench {
         Ok(())
     }
 }
+
+// ---- Stable-Baselines3 models (src/sb3) -------------------------------------------------------
+
+/// An SB3 `model.save()` zip as one of our checkpoints, for everything that takes weights
+/// (`Agent.from_checkpoint`, `Agent.load`, `Agent.checkpoint_info`).
+#[wasm_bindgen]
+pub fn sb3_import(bytes: &[u8]) -> Result<Vec<u8>, JsError> {
+    crate::sb3::import(bytes).map_err(err)
+}
+
+/// What an SB3 zip holds: algorithm, our agent for it, layer sizes, activation, SB3 version and
+/// the steps it was trained for.
+#[wasm_bindgen]
+pub fn sb3_summary(bytes: &[u8]) -> Result<JsValue, JsError> {
+    to_js(&crate::sb3::Sb3Model::from_zip(bytes).map_err(err)?.summary())
+}
+
+/// One of our PPO or DQN checkpoints as a zip that SB3's `PPO.load` / `DQN.load` open.
+#[wasm_bindgen]
+pub fn sb3_export(checkpoint: &[u8]) -> Result<Vec<u8>, JsError> {
+    crate::sb3::export(checkpoint).map_err(err)
+}

@@ -7,6 +7,7 @@ import { Renderer } from './render.js';
 import { Flight } from './play.js';
 import { Chart } from './chart.js';
 import { Trainer } from './train.js';
+import { Sb3Panel } from './sb3.js';
 import { storage } from './storage.js';
 
 const $ = (id) => document.getElementById(id);
@@ -258,7 +259,8 @@ async function main() {
   window.addEventListener('pagehide', () => persist.flushPendingDemos());
 
   // For the browser tests and the curious: read-only handles on the live objects.
-  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, ready: true };
+  const sb3 = new Sb3Panel({ wasm, trainer, notify, root: $('sb3-panel') });
+  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, sb3, ready: true };
   document.body.dataset.ready = 'true';
 }
 

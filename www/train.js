@@ -260,13 +260,27 @@ export class Trainer {
       }
       demos = panel.bytes();
     }
+    const run = this.newRun(kind.id, kind.label, config, this.envConfig(), demos);
+    run.spawn();
+    return run;
+  }
+
+  newRun(kindId, label, config, envConfig, demos) {
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos,
-      seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
+      id, kindId, label: `${label} #${id}`, config, envConfig, demos, seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
-    run.spawn();
+    return run;
+  }
+
+  // A run whose initial weights are `weights` (an imported model, www/sb3.js): the worker builds
+  // the agent from `config` and loads them, so the optimiser starts fresh.
+  startFromWeights({ kindId, label, config, envConfig, weights }) {
+    const run = this.newRun(kindId, label, config, envConfig, null);
+    run.checkpoint = weights;
+    run.checkpointSteps = 0;
+    run.spawn(true);
     return run;
   }
 

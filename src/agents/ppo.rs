@@ -79,6 +79,10 @@ pub struct PpoConfig {
     pub anneal_lr: bool,
     /// Hidden sizes of both actor and critic. SB3 default: [64, 64].
     pub hidden: Vec<usize>,
+    /// The critic's hidden sizes where they differ from the actor's (SB3's
+    /// `net_arch=dict(pi=[...], vf=[...])`, e.g. an imported model); `None`: `hidden`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub critic_hidden: Option<Vec<usize>>,
     /// SB3 default for PPO: tanh.
     pub activation: Activation,
     /// Initial log std of the Gaussian policy (continuous only). SB3 default: 0.
@@ -104,6 +108,7 @@ impl Default for PpoConfig {
             learning_rate: 3e-4,
             anneal_lr: false,
             hidden: vec![64, 64],
+            critic_hidden: None,
             activation: Activation::Tanh,
             log_std_init: 0.0,
         }
@@ -143,6 +148,9 @@ impl PpoConfig {
         check::positive(AGENT, "max_grad_norm", self.max_grad_norm)?;
         check::positive(AGENT, "learning_rate", self.learning_rate)?;
         check::hidden(AGENT, "hidden", &self.hidden)?;
+        if let Some(critic) = &self.critic_hidden {
+            check::hidden(AGENT, "critic_hidden", critic)?;
+        }
         check::in_range(AGENT, "log_std_init", self.log_std_init, -20.0, 2.0)?;
         Ok(())
     }
@@ -200,15 +208,16 @@ impl Ppo {
         let act_rng = rng.split();
         let env_seed = rng.next_u64();
         let action_dim = if env_config.continuous { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
-        let sizes = |out: usize| {
+        let sizes = |hidden: &[usize], out: usize| {
             let mut s = vec![OBS_DIM];
-            s.extend(&config.hidden);
+            s.extend(hidden);
             s.push(out);
             s
         };
+        let critic_hidden = config.critic_hidden.as_deref().unwrap_or(&config.hidden);
         // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
-        let actor = Mlp::new("actor", &sizes(action_dim), config.activation, 0.01, &mut init_rng)?;
-        let critic = Mlp::new("critic", &sizes(1), config.activation, 1.0, &mut init_rng)?;
+        let actor = Mlp::new("actor", &sizes(&config.hidden, action_dim), config.activation, 0.01, &mut init_rng)?;
+        let critic = Mlp::new("critic", &sizes(critic_hidden, 1), config.activation, 1.0, &mut init_rng)?;
         let mut params = ParamSet::new();
         params.extend(actor.params());
         params.extend(critic.params());
@@ -268,6 +277,12 @@ impl Ppo {
     /// The rollout collected so far (no rewards: see [`Rollout`]).
     pub fn rollout(&self) -> &Rollout {
         &self.rollout
+    }
+
+    /// The actor's raw outputs (logits, or action means) and the critic's values for a batch:
+    /// what an imported policy is compared on against the network it came from.
+    pub fn heads_and_values(&self, obs: &[Obs]) -> Result<(Vec<Vec<f32>>, Vec<f32>), AgentError> {
+        Ok((self.actor.forward_rows(&flatten_obs(obs))?, self.values(obs)?))
     }
 
     fn log_std_values(&self) -> Result<Vec<f32>, AgentError> {

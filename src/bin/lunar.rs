@@ -4,7 +4,8 @@
 //! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
-//! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! lunar eval  --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! lunar export --weights w.safetensors --sb3 out.zip
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
 //!
@@ -16,7 +17,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
-use lunar_lab::{demos, env};
+use lunar_lab::{demos, env, sb3};
 use lunar_lab::eval::{self, Stats};
 
 type CommandFn = fn(Args) -> Result<(), String>;
@@ -31,7 +32,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     (
         "demos record",
-        "demos record --expert heuristic|w.safetensors [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
+        "demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
         demos_record,
     ),
     (
@@ -39,7 +40,17 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         "train --agent gcsl [--config f.json] [--steps N] [--seed S] [--report-every N] [--eval-episodes K] --out w.safetensors",
         train_gcsl,
     ),
-    ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
+    (
+        "eval",
+        "eval --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]   (model.zip: a Stable-Baselines3 save)",
+        evaluate,
+    ),
+    ("export", "export --weights w.safetensors --sb3 out.zip   (a PPO or DQN checkpoint as a zip for SB3's PPO.load / DQN.load)", export),
+    (
+        "forward",
+        "forward --weights w.safetensors|model.zip --obs obs.json   (raw network outputs on {\"observations\": [[8 floats], ...]}, as JSON)",
+        forward,
+    ),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
     ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
     ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
@@ -201,6 +212,11 @@ impl Clock {
 
 fn read_bytes(path: &str) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))
+}
+
+/// A weights file: one of our checkpoints, or a Stable-Baselines3 zip converted into one.
+fn read_weights(path: &str) -> Result<Vec<u8>, String> {
+    sb3::checkpoint_bytes(read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))
 }
 
 fn write_bytes(path: &str, bytes: &[u8]) -> Result<(), String> {
@@ -387,7 +403,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let sample = args.switch("sample")?;
     args.finish()?;
 
-    let bytes = read_bytes(&weights)?;
+    let bytes = read_weights(&weights)?;
     let mut agent: Box<dyn Agent> = agents::load_agent(&bytes, None).map_err(|e| format!("`{weights}`: {e}"))?;
     if let Some(name) = expected
         && name != agent.name()
@@ -398,6 +414,37 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn export(mut args: Args) -> Result<(), String> {
+    let weights = args.required("weights")?;
+    let out = args.required("sb3")?;
+    args.finish()?;
+    let zip = sb3::export(&read_bytes(&weights)?).map_err(|e| format!("`{weights}`: {e}"))?;
+    write_bytes(&out, &zip)?;
+    println!("{weights} -> {out} ({} bytes; load it with PPO.load / DQN.load)", zip.len());
+    Ok(())
+}
+
+fn forward(mut args: Args) -> Result<(), String> {
+    #[derive(serde::Deserialize)]
+    struct ObsFile {
+        observations: Vec<env::Obs>,
+    }
+    let weights = args.required("weights")?;
+    let obs_path = args.required("obs")?;
+    args.finish()?;
+    let obs: ObsFile = serde_json::from_slice(&read_bytes(&obs_path)?).map_err(|e| format!("`{obs_path}`: {e}"))?;
+    let out = sb3::forward(&read_bytes(&weights)?, &obs.observations).map_err(|e| format!("`{weights}`: {e}"))?;
+    let mut json = serde_json::json!({ out.kind: out.head, "actions": out.actions });
+    if let Some(values) = out.values {
+        json["values"] = values.into();
+    }
+    if let Some(log_std) = out.log_std {
+        json["log_std"] = log_std.into();
+    }
+    println!("{json}");
     Ok(())
 }
 
@@ -418,7 +465,7 @@ fn demos_record(mut args: Args) -> Result<(), String> {
         demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, &seeds)
             .map_err(|e| e.to_string())?
     } else {
-        let mut agent = agents::load_agent(&read_bytes(&expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
+        let mut agent = agents::load_agent(&read_weights(&expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
         let config = agent.env_config().clone();
         let source = demos::Source::Agent(agent.name().to_string());
         let mut failure = None;

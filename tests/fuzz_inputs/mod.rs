@@ -184,3 +184,49 @@ pub fn step(input: &StepInput) {
         }
     }
 }
+
+// ---- sb3 -------------------------------------------------------------------------------------------
+
+/// An SB3 model, the fuzz target's base input for the modes that replace one part of it.
+pub const SB3_DQN: &[u8] = include_bytes!("../fixtures/sb3/dqn.zip");
+
+/// Stable-Baselines3 zips (src/sb3). The first byte picks what the rest is: 0 a whole zip, 1 the
+/// pickle of a `policy.pth` inside the DQN fixture (the zips around it stay valid, so the bytes
+/// reach the pickle reader), 2 the fixture's `data` JSON. A model that imports must load as an
+/// agent and export back to the same weights.
+pub fn sb3(data: &[u8]) {
+    use lunar_lab::sb3::{self, Sb3Model, torch};
+    let Some((&mode, rest)) = data.split_first() else { return };
+    let zip = match mode % 3 {
+        0 => rest.to_vec(),
+        1 => {
+            let _ = torch::scan(rest);
+            let pth = replace_entry(&entry(SB3_DQN, "policy.pth"), "archive/data.pkl", rest.to_vec());
+            replace_entry(SB3_DQN, "policy.pth", pth)
+        }
+        _ => replace_entry(SB3_DQN, "data", rest.to_vec()),
+    };
+    let Ok(checkpoint) = sb3::import(&zip) else { return };
+    load_agent(&checkpoint, None).expect("an imported model loads");
+    let model = Sb3Model::from_checkpoint(&checkpoint).expect("our checkpoint reads back");
+    let again = Sb3Model::from_zip(&model.to_zip().expect("exports")).expect("the export imports");
+    assert!(again.actor == model.actor && again.critic == model.critic, "the export changed the weights");
+}
+
+fn entries(zip: &[u8]) -> Vec<(String, Vec<u8>)> {
+    let mut a = lunar_lab::sb3::archive::Archive::open(zip, "fixture").expect("the fixture opens");
+    let names = a.names().to_vec();
+    names.iter().map(|n| (n.clone(), a.read(n).unwrap().unwrap())).collect()
+}
+
+/// Entry `name` of a fixture zip.
+pub fn entry(zip: &[u8], name: &str) -> Vec<u8> {
+    entries(zip).into_iter().find(|(n, _)| n == name).expect("the fixture has it").1
+}
+
+/// The zip with entry `name` replaced by `bytes`, every other entry as it was.
+pub fn replace_entry(zip: &[u8], name: &str, bytes: Vec<u8>) -> Vec<u8> {
+    let mut all = entries(zip);
+    all.iter_mut().find(|(n, _)| n == name).expect("the fixture has it").1 = bytes;
+    lunar_lab::sb3::archive::write_stored(&all).expect("writes")
+}

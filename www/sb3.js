@@ -1,0 +1,100 @@
+// Bring your own Stable-Baselines3 model: a `model.save()` zip dropped on the panel (or picked) is
+// converted by the module, flown at the controls, evaluated in this env, and offered as the start
+// of a new PPO or DQN run (its weights initial, the optimiser fresh). Conversion, acting and
+// evaluation are the module's (src/sb3); this file only moves bytes and writes the panel.
+
+const errorText = (err) => (err && err.message) || String(err);
+// Far from the seeds a training run derives, like the CLI's default evaluation seeds.
+const FIRST_EVAL_SEED = 1000000;
+
+export class Sb3Panel {
+  // root: the panel element, holding [data-sb3="file"|"drop"|"episodes"|"status"|"eval"|"finetune"].
+  constructor({ wasm, trainer, notify, root }) {
+    Object.assign(this, { wasm, trainer, notify, root });
+    this.model = null;
+    this.evalToken = 0;
+    const el = (name) => root.querySelector(`[data-sb3="${name}"]`);
+    this.el = el;
+    el('file').onchange = async (e) => {
+      const file = e.target.files && e.target.files[0];
+      e.target.value = '';
+      if (file) this.load(file.name, new Uint8Array(await file.arrayBuffer()));
+    };
+    const drop = el('drop');
+    drop.addEventListener('dragover', (e) => { e.preventDefault(); drop.classList.add('over'); });
+    drop.addEventListener('dragleave', () => drop.classList.remove('over'));
+    drop.addEventListener('drop', async (e) => {
+      e.preventDefault();
+      drop.classList.remove('over');
+      const file = e.dataTransfer && e.dataTransfer.files[0];
+      if (file) this.load(file.name, new Uint8Array(await file.arrayBuffer()));
+    });
+    el('finetune').onclick = () => this.fineTune();
+  }
+
+  // A bad file changes nothing: the previous model (if any) stays loaded and flying.
+  load(name, bytes) {
+    let summary;
+    let checkpoint;
+    try {
+      summary = this.wasm.sb3_summary(bytes);
+      checkpoint = this.wasm.sb3_import(bytes);
+    } catch (err) {
+      this.notify(`${name} could not be loaded: ${errorText(err)}. Nothing was loaded.`, 'error');
+      return;
+    }
+    const info = this.wasm.Agent.checkpoint_info(checkpoint);
+    this.model = { name, summary, checkpoint, info };
+    const s = summary;
+    const layers = s.critic_hidden.length && s.critic_hidden.join() !== s.actor_hidden.join()
+      ? `pi [${s.actor_hidden}] vf [${s.critic_hidden}]` : `[${s.actor_hidden}]`;
+    const trained = s.num_timesteps ? `, ${s.num_timesteps.toLocaleString()} steps` : '';
+    this.el('status').textContent = `${name}: SB3 ${s.algorithm} ${s.action_space}, ${layers} ${s.activation}${trained} · flying as ${s.agent.toUpperCase()}`;
+    const label = `SB3 ${s.algorithm} (${name})`;
+    this.trainer.flyWeights('sb3', label, checkpoint, null);
+    this.el('finetune').disabled = false;
+    this.el('finetune').textContent = `Keep training it (${s.agent.toUpperCase()})`;
+    this.evaluate();
+  }
+
+  // Greedy episodes one per task, so the page keeps drawing while they run.
+  evaluate() {
+    const token = ++this.evalToken;
+    const episodes = Math.max(1, Math.min(100, Number(this.el('episodes').value) || 20));
+    const agent = this.wasm.Agent.from_checkpoint(this.model.checkpoint);
+    const box = this.el('eval');
+    const returns = [];
+    let landed = 0;
+    box.dataset.episodes = '0';
+    delete box.dataset.mean;
+    const step = () => {
+      if (token !== this.evalToken) { agent.free(); return; }
+      try {
+        const stats = agent.evaluate(FIRST_EVAL_SEED + returns.length, 1, true);
+        returns.push(stats.mean);
+        landed += stats.landed_share;
+      } catch (err) {
+        agent.free();
+        box.textContent = `Evaluation failed: ${errorText(err)}`;
+        return;
+      }
+      const mean = returns.reduce((a, b) => a + b, 0) / returns.length;
+      const done = returns.length === episodes;
+      box.textContent = `In this env: mean return ${mean.toFixed(1)} over ${returns.length}${done ? '' : ` of ${episodes}`} greedy episodes, ${landed} landed${done ? '' : ' …'}`;
+      box.dataset.episodes = String(returns.length);
+      box.dataset.mean = String(mean);
+      if (done) agent.free();
+      else setTimeout(step, 0);
+    };
+    setTimeout(step, 0);
+  }
+
+  fineTune() {
+    if (!this.model) return;
+    const { info, checkpoint, summary } = this.model;
+    const run = this.trainer.startFromWeights({
+      kindId: info.agent, label: `SB3 ${summary.algorithm} fine-tuned`, config: info.config, envConfig: info.env, weights: checkpoint,
+    });
+    this.notify(`${run.label}: a new ${info.agent.toUpperCase()} run starts from ${this.model.name}'s weights.`, 'ok');
+  }
+}
