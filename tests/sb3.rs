@@ -5,7 +5,6 @@
 
 use lunar_lab::agents;
 use lunar_lab::env::Obs;
-#[allow(unused_imports)]
 use lunar_lab::eval;
 use lunar_lab::sb3::archive::{Archive, write_stored};
 use lunar_lab::sb3::torch::{self, PickleWriter, StateTensor};
@@ -20,8 +19,9 @@ use fuzz_inputs::{entry, replace_entry};
 const OBSERVATIONS: &str = include_str!("fixtures/sb3/observations.json");
 
 /// (name, zip, SB3's outputs)
-const FIXTURES: [(&str, &[u8], &str); 5] = [
+const FIXTURES: [(&str, &[u8], &str); 6] = [
     ("ppo_untrained", include_bytes!("fixtures/sb3/ppo_untrained.zip"), include_str!("fixtures/sb3/ppo_untrained.json")),
+    ("ppo_trained", include_bytes!("fixtures/sb3/ppo_trained.zip"), include_str!("fixtures/sb3/ppo_trained.json")),
     ("ppo_continuous", include_bytes!("fixtures/sb3/ppo_continuous.zip"), include_str!("fixtures/sb3/ppo_continuous.json")),
     ("dqn", include_bytes!("fixtures/sb3/dqn.zip"), include_str!("fixtures/sb3/dqn.json")),
     ("a2c", include_bytes!("fixtures/sb3/a2c.zip"), include_str!("fixtures/sb3/a2c.json")),
@@ -98,7 +98,6 @@ fn untrained_ppo_matches_sb3() {
     check_fixture("ppo_untrained");
 }
 
-#[cfg(any())]
 #[wasm_bindgen_test(unsupported = test)]
 fn trained_ppo_matches_sb3() {
     check_fixture("ppo_trained");
@@ -179,7 +178,6 @@ fn imitation_agents_do_not_export() {
 
 /// The trained fixture's greedy mean here, against its mean in Gymnasium (recorded by the fixture
 /// script over 100 episodes). 100 episodes natively; in wasm the same code on 20.
-#[cfg(any())]
 #[wasm_bindgen_test(unsupported = test)]
 fn trained_sb3_ppo_scores_at_least_90_percent_of_its_gymnasium_mean() {
     let (zip, expected) = fixture("ppo_trained");
@@ -194,7 +192,6 @@ fn trained_sb3_ppo_scores_at_least_90_percent_of_its_gymnasium_mean() {
 /// Fine-tuning: a PPO run built with the imported model's config, its weights loaded (a fresh
 /// optimiser), keeps the score after its first rollout and update.
 #[cfg(not(target_arch = "wasm32"))]
-#[cfg(any())]
 #[test]
 fn a_run_fine_tuned_from_the_sb3_fixture_keeps_its_score() {
     let checkpoint = sb3::import(fixture("ppo_trained").0).unwrap();
@@ -393,4 +390,57 @@ fn a_shared_trunk_is_copied_into_actor_and_critic() {
     assert_eq!(model.actor, original.actor);
     assert_eq!(model.critic[0], original.actor[0]);
     assert_eq!(model.critic[1..], original.critic[1..]);
+}
+
+/// A mutation fuzzer over the same checks as the cargo-fuzz target `sb3` (tests/fuzz_inputs),
+/// for machines without nightly Rust: random byte edits of the fixture zips, their pickles and
+/// their `data` JSON, for `LUNAR_SB3_FUZZ_SECS` seconds (default 600). Prints the executions run;
+/// a failing input is written to the temporary directory and the test fails.
+#[cfg(not(target_arch = "wasm32"))]
+#[test]
+#[ignore = "long: cargo test --test sb3 -- --ignored --nocapture"]
+fn mutation_fuzz_of_the_sb3_reader() {
+    use lunar_lab::rng::Rng;
+    let secs: u64 = std::env::var("LUNAR_SB3_FUZZ_SECS").ok().and_then(|s| s.parse().ok()).unwrap_or(600);
+    let mut seeds: Vec<Vec<u8>> = Vec::new();
+    for (_, zip, _) in FIXTURES {
+        let pkl = entry(&entry(zip, "policy.pth"), "archive/data.pkl");
+        seeds.push([&[0u8][..], zip].concat());
+        seeds.push([&[1u8][..], &pkl].concat());
+        seeds.push([&[2u8][..], &entry(zip, "data")].concat());
+    }
+    let mut rng = Rng::new(16);
+    let started = std::time::Instant::now();
+    let mut runs = 0u64;
+    std::panic::set_hook(Box::new(|_| {}));
+    while started.elapsed().as_secs() < secs {
+        let mut input = seeds[rng.next_u64() as usize % seeds.len()].clone();
+        for _ in 0..1 + rng.next_u64() % 8 {
+            let len = input.len().max(2);
+            let at = 1 + rng.next_u64() as usize % (len - 1);
+            match rng.next_u64() % 6 {
+                0 if at < input.len() => input[at] ^= 1 << (rng.next_u64() % 8),
+                1 if at < input.len() => input[at] = [0, 0xff, 0x7f, 0x80, b'(', b'.'][rng.next_u64() as usize % 6],
+                2 => input.insert(at.min(input.len()), rng.next_u64() as u8),
+                3 if at < input.len() => { input.remove(at); }
+                4 => input.truncate(at),
+                _ => {
+                    let n = (rng.next_u64() % 16) as usize;
+                    let from = rng.next_u64() as usize % input.len().max(1);
+                    let chunk: Vec<u8> = input.iter().skip(from).take(n).cloned().collect();
+                    let to = at.min(input.len());
+                    input.splice(to..to, chunk);
+                }
+            }
+        }
+        runs += 1;
+        if std::panic::catch_unwind(|| fuzz_inputs::sb3(&input)).is_err() {
+            let path = std::env::temp_dir().join(format!("sb3-fuzz-crash-{runs}"));
+            std::fs::write(&path, &input).unwrap();
+            let _ = std::panic::take_hook();
+            panic!("input {runs} failed a check; written to {}", path.display());
+        }
+    }
+    let _ = std::panic::take_hook();
+    println!("sb3 mutation fuzzing: {runs} executions in {secs} s, no failure");
 }

@@ -8,7 +8,7 @@ const errorText = (err) => (err && err.message) || String(err);
 const FIRST_EVAL_SEED = 1000000;
 
 export class Sb3Panel {
-  // root: the panel element, holding [data-sb3="file"|"drop"|"episodes"|"status"|"eval"|"finetune"].
+  // root: the panel element, holding [data-sb3="file"|"drop"|"episodes"|"status"|"flights"|"eval"|"finetune"].
   constructor({ wasm, trainer, notify, root }) {
     Object.assign(this, { wasm, trainer, notify, root });
     this.model = null;
@@ -51,7 +51,14 @@ export class Sb3Panel {
     const trained = s.num_timesteps ? `, ${s.num_timesteps.toLocaleString()} steps` : '';
     this.el('status').textContent = `${name}: SB3 ${s.algorithm} ${s.action_space}, ${layers} ${s.activation}${trained} · flying as ${s.agent.toUpperCase()}`;
     const label = `SB3 ${s.algorithm} (${name})`;
-    this.trainer.flyWeights('sb3', label, checkpoint, null);
+    const flights = this.el('flights');
+    let flown = 0;
+    flights.textContent = '';
+    this.trainer.flyWeights('sb3', label, checkpoint, null, (ep) => {
+      flown += 1;
+      flights.textContent = `On screen: ${ep.outcome.toLowerCase()}, return ${ep.ret.toFixed(1)} (flight ${flown})`;
+      Object.assign(flights.dataset, { outcome: ep.outcome, lastReturn: String(ep.ret), flights: String(flown) });
+    });
     this.el('finetune').disabled = false;
     this.el('finetune').textContent = `Keep training it (${s.agent.toUpperCase()})`;
     this.evaluate();
