@@ -33,7 +33,9 @@ async function drop(page, name, bytes) {
 test('a dropped SB3 PPO zip flies, lands and shows its evaluation', async () => {
   const { page, errors } = session;
   const zip = readFileSync(join(ROOT, 'tests/fixtures/sb3/ppo_trained.zip'));
-  await page.evaluate(() => window.lunarLab.flight.reset(0));
+  // Seed 1: the model lands there (264.3 with `lunar eval --first-seed 1 --episodes 1`); on seed 0
+  // it crashes (36.4, here and in the CLI alike).
+  await page.evaluate(() => window.lunarLab.flight.reset(1));
   await drop(page, 'ppo_trained.zip', zip);
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy');
   assert.equal(await page.inputValue('#pilot'), 'sb3');
@@ -42,8 +44,9 @@ test('a dropped SB3 PPO zip flies, lands and shows its evaluation', async () => 
   await page.waitForFunction(() => Number(document.querySelector('[data-sb3="flights"]').dataset.flights) >= 1, null, { timeout: 90000 });
   const outcome = await page.getAttribute('[data-sb3="flights"]', 'data-outcome');
   const ret = Number(await page.getAttribute('[data-sb3="flights"]', 'data-last-return'));
-  console.log(`# SB3 PPO fixture on screen, seed 0: ${outcome}, return ${ret.toFixed(1)}`);
+  console.log(`# SB3 PPO fixture on screen, seed 1: ${outcome}, return ${ret.toFixed(1)}`);
   assert.equal(outcome, 'Landed');
+  assert.ok(ret > 200, `return ${ret}`);
   // Its evaluation over the panel's episodes (20 by default) shows.
   await page.waitForFunction(() => Number(document.getElementById('sb3-eval').dataset.episodes) >= 20, null, { timeout: 120000 });
   const evalText = await page.textContent('#sb3-eval');
