@@ -261,6 +261,18 @@ fn a_zip_bomb_is_refused_before_inflating() {
     assert!(e.contains("entries above") && e.contains("`data`") && e.contains("3221225472"), "{e}");
 }
 
+/// A re-compressed (deflated) zip: refused with a hint, nothing inflated.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_compressed_zip_is_refused_with_a_hint() {
+    let mut zip = write_stored(&[("data".to_string(), b"{}".to_vec())]).unwrap();
+    let local = zip.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
+    zip[local + 8] = 8;
+    let central = zip.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
+    zip[central + 10] = 8;
+    let e = refused(&zip);
+    assert!(e.contains("`data`") && e.contains("only stored entries") && e.contains("zip -0"), "{e}");
+}
+
 #[wasm_bindgen_test(unsupported = test)]
 fn too_many_entries_are_refused() {
     let many: Vec<(String, Vec<u8>)> = (0..1100).map(|i| (format!("e{i}"), Vec::new())).collect();

@@ -1,5 +1,6 @@
-//! Zip archives from untrusted bytes, with caps checked before anything is inflated, and the
-//! plain stored-entry archives the export writes.
+//! Zip archives from untrusted bytes, with caps checked before any entry is read, and the plain
+//! stored-entry archives the export writes. Only stored entries are read: SB3's `model.save()`
+//! and `torch.save` write nothing else, and without a decompressor no entry can inflate.
 //!
 //! An SB3 model is a zip (`data`, `policy.pth`, ...) and `policy.pth` is itself a zip (PyTorch's
 //! format), so both readers go through here.
@@ -66,7 +67,16 @@ impl<'a> Archive<'a> {
         }
         let what = self.what;
         let bad = |reason: String| Sb3Error::Archive(format!("{what}, entry `{name}`: {reason}"));
-        let mut file = self.zip.by_name(name).map_err(|e| bad(e.to_string()))?;
+        let index = self.zip.index_for_name(name).ok_or_else(|| bad("not found".into()))?;
+        // Looked at without decompressing: SB3's model.save() and torch.save store their
+        // entries, and no decompressor is built in.
+        let method = self.zip.by_index_raw(index).map_err(|e| bad(e.to_string()))?.compression();
+        if method != CompressionMethod::Stored {
+            return Err(bad(format!(
+                "compressed with {method:?}; only stored entries (as SB3's model.save() writes them) are read: re-zip with `zip -0`"
+            )));
+        }
+        let mut file = self.zip.by_index(index).map_err(|e| bad(e.to_string()))?;
         let declared = file.size();
         if declared > MAX_ENTRY_BYTES {
             return Err(bad(format!("{declared} bytes uncompressed; entries above {MAX_ENTRY_BYTES} bytes are refused")));

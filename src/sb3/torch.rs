@@ -203,20 +203,15 @@ impl<'a> Scanner<'a> {
                     self.get(id)?;
                 }
                 b')' | b']' | b'}' | b'N' | 0x88 | 0x89 => self.push(1, 0)?,
-                b'K' => {
-                    self.take(1, "BININT1")?;
-                    self.push(1, 0)?;
-                }
-                b'M' => {
-                    self.take(2, "BININT2")?;
-                    self.push(1, 0)?;
-                }
-                b'J' => {
-                    self.take(4, "BININT")?;
-                    self.push(1, 0)?;
-                }
-                b'G' => {
-                    self.take(8, "BINFLOAT")?;
+                // BININT1, BININT2, BININT, BINFLOAT: a fixed-size argument.
+                b'K' | b'M' | b'J' | b'G' => {
+                    let size = match op {
+                        b'K' => 1,
+                        b'M' => 2,
+                        b'J' => 4,
+                        _ => 8,
+                    };
+                    self.take(size, "number")?;
                     self.push(1, 0)?;
                 }
                 0x8a => {
