@@ -9,7 +9,7 @@
 #                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
 #   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
-#   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step), SECONDS
+#   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step sb3), SECONDS
 #                             each (default 600), one after the other; needs a nightly toolchain
 #   ./build.sh soak           10M random env steps natively + 1M in wasm (Node), and DQN memory
 #
@@ -243,7 +243,7 @@ cmd_pretrain() {
 
 # --- reliability: fuzzing and soak ---------------------------------------------------------------
 
-FUZZ_TARGETS=(checkpoint demos config step)
+FUZZ_TARGETS=(checkpoint demos config step sb3)
 
 cmd_fuzz() {
     local seconds="${1:-600}"
