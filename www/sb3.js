@@ -54,11 +54,11 @@ export class Sb3Panel {
     const flights = this.el('flights');
     let flown = 0;
     flights.textContent = '';
-    this.trainer.flyWeights('sb3', label, checkpoint, null, (ep) => {
+    this.trainer.flyWeights('sb3', label, checkpoint, null, { onEpisode: (ep) => {
       flown += 1;
       flights.textContent = `On screen: ${ep.outcome.toLowerCase()}, return ${ep.ret.toFixed(1)} (flight ${flown})`;
       Object.assign(flights.dataset, { outcome: ep.outcome, lastReturn: String(ep.ret), flights: String(flown) });
-    });
+    } });
     this.el('finetune').disabled = false;
     this.el('finetune').textContent = `Keep training it (${s.agent.toUpperCase()})`;
     this.evaluate();
