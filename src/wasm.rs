@@ -266,6 +266,12 @@ struct CheckpointInfo {
     metadata: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
+#[derive(Serialize)]
+struct GoalView {
+    x: f32,
+    y: f32,
+}
+
 /// A learning agent: in a worker it trains, on the page it flies and explains itself.
 #[wasm_bindgen]
 pub struct Agent {
@@ -363,6 +369,34 @@ impl Agent {
     /// Replaces the weights; a file for another agent or other shapes changes nothing.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
         self.inner.load(bytes).map_err(err)
+    }
+
+    /// GCSL: commands a landing at observation x of `env`'s current terrain (the page's click on
+    /// the ground); returns the goal `{x, y}`. A spot off the terrain or under a slope too steep
+    /// for both legs, or an agent that takes no goals, is an error saying so; the goal stays.
+    pub fn set_goal(&mut self, env: &Env, x: f32) -> Result<JsValue, JsError> {
+        let gcsl = self.inner.as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
+        let (x, y) = gcsl.set_goal(env.inner.terrain(), x).map_err(err)?;
+        to_js(&GoalView { x, y })
+    }
+
+    /// GCSL: back to the pad.
+    pub fn clear_goal(&mut self) {
+        if let Some(gcsl) = self.inner.as_gcsl_mut() {
+            gcsl.clear_goal();
+        }
+    }
+
+    /// The goal the agent commands itself, `{x, y}` in observation coordinates (`null`: it takes
+    /// no goals).
+    pub fn goal(&mut self) -> Result<JsValue, JsError> {
+        match self.inner.as_gcsl_mut() {
+            Some(gcsl) => {
+                let (x, y) = gcsl.goal();
+                to_js(&GoalView { x, y })
+            }
+            None => Ok(JsValue::NULL),
+        }
     }
 
     /// `eval::evaluate_agent` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,

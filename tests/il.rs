@@ -188,7 +188,7 @@ fn relabelling_uses_the_later_state_as_goal_and_the_gap_as_horizon() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
-fn gcsl_landing_success_rises_over_a_short_run() {
+fn gcsl_pad_touchdowns_rise_over_a_short_run() {
     use lunar_lab::agents::Agent;
     use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
 
@@ -203,6 +203,10 @@ fn gcsl_landing_success_rises_over_a_short_run() {
         random_episodes: 50,
         horizon_conditioning: true,
         final_goal_share: 0.0,
+        // The goal space, pad-only exploration and relabelling these figures were measured with.
+        goal_space: lunar_lab::agents::gcsl::GoalSpace::PositionAngleLegs,
+        rest_share: 0.0,
+        random_goal_share: 0.0,
         ..GcslConfig::default()
     };
     let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
@@ -214,10 +218,10 @@ fn gcsl_landing_success_rises_over_a_short_run() {
     // 20k steps 0.43 / 0.47 / 0.43 / 0.43. An untrained greedy net repeats one action, and for
     // some inits that drops the lander onto the pad, hence the absolute bar as well as the rise.
     assert!(
-        after.success_rate >= 0.3 && after.success_rate > before.success_rate + 0.2,
-        "landing-goal success {:.2} -> {:.2} (env return {:.1} -> {:.1})",
-        before.success_rate,
-        after.success_rate,
+        after.touchdown_rate >= 0.3 && after.touchdown_rate > before.touchdown_rate + 0.2,
+        "landing-goal touchdowns {:.2} -> {:.2} (env return {:.1} -> {:.1})",
+        before.touchdown_rate,
+        after.touchdown_rate,
         before.env.mean,
         after.env.mean
     );

@@ -7,6 +7,7 @@ import { Renderer } from './render.js';
 import { Flight } from './play.js';
 import { Chart } from './chart.js';
 import { Trainer } from './train.js';
+import { GoalControl } from './goal.js';
 import { storage } from './storage.js';
 
 const $ = (id) => document.getElementById(id);
@@ -191,6 +192,7 @@ async function main() {
 
   const chart = new Chart($('chart'), $('chart-legend'));
   const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  const goals = new GoalControl({ canvas: $('view'), renderer, flight, trainer, notify });
 
   // Pilot choice: you, the heuristic, or any trained / pretrained policy the trainer registers.
   $('pilot').onchange = () => {
@@ -258,7 +260,7 @@ async function main() {
   window.addEventListener('pagehide', () => persist.flushPendingDemos());
 
   // For the browser tests and the curious: read-only handles on the live objects.
-  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, ready: true };
+  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, goals, ready: true };
   document.body.dataset.ready = 'true';
 }
 

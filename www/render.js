@@ -57,6 +57,7 @@ export class Renderer {
     this.ctx.drawImage(this.backdrop(st), 0, 0);
     if (advance) this.emitExhaust(st);
     this.drawParticles(advance);
+    if (this.decorate) this.decorate(this.ctx, st, this);   // www/goal.js: the landing-goal marker
 
     st.legs.forEach((leg, i) => this.drawBody(leg, st.legContact[i] ? '#3ccf8e' : HULL_EDGE));
     if (st.hull.length) this.drawBody(st.hull, HULL_EDGE);

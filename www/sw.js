@@ -8,7 +8,7 @@ const CACHE = 'lunar-lab';
 // The weights the page offers (www/train.js, PRETRAINED); the e2e offline test checks the two agree.
 const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
 const FILES = [
-  './', 'index.html', 'style.css', 'app.js', 'chart.js', 'play.js', 'render.js', 'storage.js', 'train.js', 'worker.js',
+  './', 'index.html', 'style.css', 'app.js', 'chart.js', 'play.js', 'render.js', 'storage.js', 'train.js', 'worker.js', 'goal.js',
   'pkg/lunar_lab.js', 'pkg/lunar_lab_bg.wasm',
   ...PRETRAINED.map((name) => `pretrained/${name}.safetensors`),
 ];

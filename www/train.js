@@ -4,6 +4,7 @@
 
 import { RUN_COLOURS } from './chart.js';
 import { download, readFile } from './app.js';
+import { goalRows } from './goal.js';
 
 const $ = (id) => document.getElementById(id);
 const errorText = (err) => (err && err.message) || String(err);
@@ -379,6 +380,7 @@ export class Trainer {
       row.insertBefore(document.createElement('span'), row.lastChild);
       rows.push(row);
     }
+    rows.push(...goalRows(this.flying.agent, obs));
     box.replaceChildren(h, ...rows);
   }
 

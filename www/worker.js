@@ -25,6 +25,7 @@ function view(p) {
   const extra = {};
   if (p.epsilon !== null && p.epsilon !== undefined) extra['ε'] = p.epsilon;
   if (p.entropy !== null && p.entropy !== undefined) extra.entropy = p.entropy;
+  if (p.metrics && p.metrics.goal_success !== undefined) extra['at rest on goal'] = p.metrics.goal_success;   // GCSL
   return {
     steps, total: p.total, unit: byUpdates ? 'updates' : 'env steps', finished: p.finished || steps >= p.total,
     episodes: (p.episodes || []).map((e) => ({ step: (byUpdates ? p.done : e.at_env_step) + offset, ret: e.ret, outcome: e.outcome })),

@@ -2,9 +2,9 @@
 //! Supervised Learning").
 //!
 //! ```text
-//! buffer D <- {}
+//! buffer D <- {}                       (+ demonstrations relabelled with their own final states)
 //! repeat:
-//!     g <- the commanded goal (here: the landing goal)
+//!     g <- a commanded goal: the pad, or a random flat spot of this episode's terrain
 //!     run one episode with a ~ uniform random    for the first `random_episodes` episodes,
 //!                          a ~ pi(. | s_t, g, h_t) afterwards           (h_t = time left)
 //!     D <- D + episode
@@ -15,42 +15,28 @@
 //! ```
 //!
 //! Every trajectory is an expert demonstration for reaching the states it did reach, so GCSL needs
-//! no reward: the env's reward is only logged. The goal space is (x, y, angle, left leg, right leg)
-//! by default; the landing goal is the pad centre, upright, both legs down. Horizon conditioning
-//! (the `h` input, time left to reach the goal) is optional: without it the policy must reach g
-//! "at some point", with it "in h steps".
+//! no reward: the env's reward is only logged.
 //!
-//! Success on the landing goal (the issue's definition): at the end of the episode |x| <
-//! `success_x` and both legs touch the ground.
+//! **What a goal means.** The default goal space is (x, y, at rest): the at-rest flag of a
+//! hindsight goal is 1 only for the final state of an episode the env ended as `Landed` (the
+//! lander's island fell asleep), so the commanded goal (x, y, 1) asks for an arrival that comes
+//! to rest there, not for a touchdown at any speed. The older spaces (position, angle and legs;
+//! the whole observation) stay available and checkpoints made with them keep loading and flying;
+//! their commanded goal is "upright on both legs" at the same spot.
 //!
-//! Two choices differ from the paper's defaults, both measured (faithful env, seed 0, native
-//! release, 100 greedy evaluation episodes on seeds 1,000,000..; "success" as above):
-//! - Relabelling: half the goals are the episode's *final* state (`final_goal_share: 0.5`)
-//!   rather than all uniform in (t1, len]. The landing goal is always a final state, and uniform
-//!   t2 spends most examples on mid-air goals.
-//! - No horizon input (`horizon_conditioning: false`): the evaluation commands one goal with no
-//!   natural deadline, and `Agent::act` (the page's pilot) is not told where episodes start.
+//! **Where the data comes from.** Two choices differ from the paper's defaults (figures in the
+//! README's GCSL section): half the relabelled goals are the episode's *final* state
+//! (`final_goal_share`), and a share of them (`rest_share`) is drawn from the episodes that came to
+//! rest, so the few gentle arrivals are not drowned among the crashes. Horizon conditioning is
+//! off by default: the page's pilot is not told where episodes start and it made training
+//! unstable. `demo_episodes > 0` is the "GCSL + demonstrations" variant: before training, the
+//! heuristic expert (steered to each flight's commanded spot, [`heuristic_to`]) flies that many
+//! episodes, which stay in the buffer for good and are relabelled like the agent's own. It is no
+//! longer reward- or demonstration-free and is reported apart.
 //!
-//! | config (env steps)                           | success | env return | mean length |
-//! |----------------------------------------------|---------|------------|-------------|
-//! | paper-like: horizon, uniform t2 (300k) *     | 54%     | -177.9     |             |
-//! | no horizon, uniform t2 (300k) *              | 74%     | -145.4     |             |
-//! | no horizon, final share 0.5 (300k)           | 70%     | -81.0      | 90          |
-//! | same, `goal_space: full` (300k)              | 63%     | -112.1     |             |
-//! | defaults: no horizon, final share 0.5 (600k) | 86%     | -74.3      | 95          |
-//! | horizon, final share 0.5 (600k)              | 46%     | -83.0      |             |
-//!
-//! (* an earlier measurement, over 50 evaluation episodes.)
-//!
-//! The defaults (600k env steps, about 4 min natively) pass the 80% bar, but the env return stays
-//! low and no episode ends at rest (`Landed` 0%): the successes are fast touchdowns on the pad
-//! that end in a hull contact. Hindsight goals of (x, y, angle, legs) carry no velocity, so
-//! arriving fast is as good as arriving gently, and the random and early policy episodes hold
-//! almost no gentle arrivals to relabel; adding the velocities to the goal (`full`) did not help
-//! within 300k steps. Horizon conditioning is unstable rather than better: with it the run
-//! went 83% / 72% / 53% / 46% at 150k / 300k / 450k / 600k, env return +43.1 / -67.6 / -95.4 /
-//! -83.0 (without it: 23% / 70% / 74% / 86%, -166.5 / -81.0 / -58.4 / -74.3). Its 150k
-//! checkpoint is the only one with a positive env return, but it does not last.
+//! **Goals anywhere.** [`flat_spans`] finds where on an episode's terrain both legs can rest
+//! ([`MAX_GOAL_SLOPE`]); [`Gcsl::set_goal`] commands such a spot (the page's click) and
+//! [`Gcsl::evaluate_goals`] scores the pad and random spots.
 //!
 //! Discrete actions only. Tensor names: `policy.{i}.weight|bias`.
 
@@ -62,7 +48,9 @@ use super::{
     check_checkpoint_agent, checkpoint_metadata,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
-use crate::env::{self, Action, LunarLander, N_DISCRETE_ACTIONS, OBS_DIM, Obs, Outcome, random_action};
+use crate::env::{
+    self, Action, H, LEG_AWAY, LunarLander, N_DISCRETE_ACTIONS, OBS_DIM, Obs, Outcome, SCALE, Terrain, W, random_action,
+};
 use crate::eval::Stats;
 use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -70,6 +58,145 @@ use crate::nn::{Activation, DEVICE, Mlp, categorical};
 use crate::rng::Rng;
 
 const AGENT: &str = "gcsl";
+
+// ---- Where a lander can rest ----------------------------------------------------------------
+
+/// Steepest terrain (rise over run) a goal may lie on. The moon's friction is 0.1 and the legs'
+/// 0.2 (mixed: 0.14), so on steeper ground a lander on its legs slides and never falls asleep.
+pub const MAX_GOAL_SLOPE: f64 = 0.1;
+/// Half the distance between the feet, plus a margin (world units): the ground under
+/// `x ± FOOT_REACH` must be flat for both legs.
+pub const FOOT_REACH: f64 = LEG_AWAY / SCALE + 0.1;
+/// Goals stay this far (in observation x) inside the screen edge, where the episode ends.
+pub const EDGE_MARGIN: f32 = 0.1;
+/// Observation y of a lander resting on the pad (both legs on the ground, hull origin above it).
+pub const PAD_REST_Y: f32 = 0.0;
+
+/// Observation x of a world x, and back.
+pub fn obs_x(world_x: f64) -> f32 {
+    ((world_x - W / 2.0) / (W / 2.0)) as f32
+}
+
+pub fn world_x(obs_x: f32) -> f64 {
+    obs_x as f64 * (W / 2.0) + W / 2.0
+}
+
+/// Height of the terrain polyline at world x (clamped to the screen).
+pub fn ground_height(terrain: &Terrain, x: f64) -> f64 {
+    let xs = &terrain.chunk_x;
+    let i = xs.iter().rposition(|&cx| cx <= x).unwrap_or(0).min(xs.len() - 2);
+    let t = ((x - xs[i]) / (xs[i + 1] - xs[i])).clamp(0.0, 1.0);
+    terrain.smooth_y[i] + t * (terrain.smooth_y[i + 1] - terrain.smooth_y[i])
+}
+
+/// Why a spot cannot be a landing goal.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GoalError {
+    #[error("goal x {0} is off the terrain (it spans x from -1 to 1, and goals keep {EDGE_MARGIN} from the edges)")]
+    OffTerrain(f32),
+    #[error("the ground at x {x:.2} is too steep for both legs (slope {slope:.2}, at most {MAX_GOAL_SLOPE} is flat enough)")]
+    TooSteep { x: f32, slope: f32 },
+}
+
+/// The steepest terrain segment under both feet of a lander centred at world x.
+fn steepest_under(terrain: &Terrain, x: f64) -> f64 {
+    let xs = &terrain.chunk_x;
+    (0..xs.len() - 1)
+        .filter(|&i| xs[i + 1] > x - FOOT_REACH && xs[i] < x + FOOT_REACH)
+        .map(|i| (terrain.smooth_y[i + 1] - terrain.smooth_y[i]) / (xs[i + 1] - xs[i]))
+        .fold(0.0f64, |a, s| if s.abs() > a.abs() { s } else { a })
+}
+
+/// The goal (observation x, resting observation y) for a landing at observation x, or why there
+/// is none.
+pub fn goal_at(terrain: &Terrain, x: f32) -> Result<(f32, f32), GoalError> {
+    if !x.is_finite() || x.abs() > 1.0 - EDGE_MARGIN {
+        return Err(GoalError::OffTerrain(x));
+    }
+    let wx = world_x(x);
+    let slope = steepest_under(terrain, wx);
+    if slope.abs() > MAX_GOAL_SLOPE {
+        return Err(GoalError::TooSteep { x, slope: slope as f32 });
+    }
+    let pad_ground = ground_height(terrain, W / 2.0);
+    Ok((x, PAD_REST_Y + ((ground_height(terrain, wx) - pad_ground) / (H / 2.0)) as f32))
+}
+
+/// The intervals of observation x where a lander can come to rest (`goal_at` succeeds), left to
+/// right. The pad is always one of them.
+pub fn flat_spans(terrain: &Terrain) -> Vec<(f32, f32)> {
+    // Segment ends and the foot reach around them are where flatness can change; between two
+    // such points it cannot, so testing the midpoints decides every piece.
+    let lo = world_x(-(1.0 - EDGE_MARGIN));
+    let hi = world_x(1.0 - EDGE_MARGIN);
+    let mut cuts = vec![lo, hi];
+    for &cx in &terrain.chunk_x {
+        cuts.extend([cx - FOOT_REACH, cx + FOOT_REACH].into_iter().filter(|c| (lo..=hi).contains(c)));
+    }
+    cuts.sort_by(f64::total_cmp);
+    let mut spans: Vec<(f32, f32)> = Vec::new();
+    for w in cuts.windows(2) {
+        if w[1] - w[0] < 1e-9 || steepest_under(terrain, (w[0] + w[1]) / 2.0).abs() > MAX_GOAL_SLOPE {
+            continue;
+        }
+        let (a, b) = (obs_x(w[0]), obs_x(w[1]));
+        match spans.last_mut() {
+            Some(last) if (last.1 - a).abs() < 1e-6 => last.1 = b,
+            _ => spans.push((a, b)),
+        }
+    }
+    spans
+}
+
+/// A uniformly random point of the flat spans (the pad centre if there were none, which the pad
+/// rules out). `off_pad`: only points more than `pad_clearance` from the pad centre (`None` when
+/// this terrain has none).
+pub fn random_goal(terrain: &Terrain, off_pad: Option<f32>, rng: &mut Rng) -> Option<(f32, f32)> {
+    let mut spans = flat_spans(terrain);
+    if let Some(clear) = off_pad {
+        spans = spans
+            .into_iter()
+            .flat_map(|(a, b)| [(a, b.min(-clear)), (a.max(clear), b)])
+            .filter(|(a, b)| b - a > 1e-4)
+            .collect();
+    }
+    let total: f32 = spans.iter().map(|(a, b)| b - a).sum();
+    if total <= 0.0 {
+        return if off_pad.is_some() { None } else { Some((0.0, PAD_REST_Y)) };
+    }
+    let mut u = rng.unit_f32() * total;
+    for &(a, b) in &spans {
+        if u <= b - a {
+            return goal_at(terrain, a + u).ok();
+        }
+        u -= b - a;
+    }
+    let (a, b) = *spans.last().expect("non-empty");
+    goal_at(terrain, (a + b) / 2.0).ok()
+}
+
+/// The heuristic expert steered to land at (x, y) instead of the pad: it sees the observation
+/// shifted so that the goal is its origin.
+pub fn heuristic_to(obs: &Obs, goal: (f32, f32)) -> Action {
+    let mut shifted = *obs;
+    shifted[0] -= goal.0;
+    shifted[1] -= goal.1 - PAD_REST_Y;
+    env::heuristic(&shifted, false)
+}
+
+/// Whether an episode that ended in `outcome` at `final_obs` came to rest within `tolerance` of
+/// goal x (the env's `Landed` outcome: the lander fell asleep, which ends the episode).
+pub fn at_rest_on(final_obs: &Obs, outcome: Option<Outcome>, goal_x: f32, tolerance: f32) -> bool {
+    outcome == Some(Outcome::Landed) && (final_obs[0] - goal_x).abs() < tolerance
+}
+
+/// Touchdown on the pad: both legs down with |x| < `success_x`, at any speed (the older, weaker
+/// success test; kept in the reports beside the at-rest one).
+pub fn landed_on_pad(final_obs: &Obs, success_x: f32) -> bool {
+    final_obs[0].abs() < success_x && final_obs[6] > 0.5 && final_obs[7] > 0.5
+}
+
+// ---- Goals and relabelling --------------------------------------------------------------------
 
 /// Which coordinates of a state make its goal.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,32 +208,39 @@ pub enum GoalSpace {
     PositionAngleLegs,
     /// The whole observation.
     Full,
+    /// (x, y, at rest): the flag is 1 for the final state of an episode that came to rest.
+    PositionRest,
 }
 
 impl GoalSpace {
-    const COMPONENTS: [&'static [usize]; 3] = [&[0, 1], &[0, 1, 4, 6, 7], &[0, 1, 2, 3, 4, 5, 6, 7]];
-
-    fn components(self) -> &'static [usize] {
+    pub fn dim(self) -> usize {
         match self {
-            GoalSpace::Position => Self::COMPONENTS[0],
-            GoalSpace::PositionAngleLegs => Self::COMPONENTS[1],
-            GoalSpace::Full => Self::COMPONENTS[2],
+            GoalSpace::Position => 2,
+            GoalSpace::PositionAngleLegs => 5,
+            GoalSpace::Full => OBS_DIM,
+            GoalSpace::PositionRest => 3,
         }
     }
 
-    pub fn dim(self) -> usize {
-        self.components().len()
+    /// The goal a state achieves; `at_rest`: it is the final state of an episode that came to rest.
+    pub fn goal_of(self, obs: &Obs, at_rest: bool) -> Vec<f32> {
+        match self {
+            GoalSpace::Position => vec![obs[0], obs[1]],
+            GoalSpace::PositionAngleLegs => vec![obs[0], obs[1], obs[4], obs[6], obs[7]],
+            GoalSpace::Full => obs.to_vec(),
+            GoalSpace::PositionRest => vec![obs[0], obs[1], at_rest as u8 as f32],
+        }
     }
 
-    /// The goal a state achieves.
-    pub fn goal_of(self, obs: &Obs) -> Vec<f32> {
-        self.components().iter().map(|&i| obs[i]).collect()
+    /// The commanded goal: at rest at (x, y) (upright and on both legs, for the spaces without a
+    /// rest flag).
+    pub fn command(self, x: f32, y: f32) -> Vec<f32> {
+        self.goal_of(&[x, y, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0], true)
     }
 
-    /// The landing goal: pad centre, upright, at rest on both legs.
+    /// The landing goal: pad centre, at rest.
     pub fn landing_goal(self) -> Vec<f32> {
-        // The resting lander's observation: legs extended put the hull origin at y ~ 0.
-        self.goal_of(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        self.command(0.0, PAD_REST_Y)
     }
 }
 
@@ -119,12 +253,23 @@ pub struct Relabelled {
     pub horizon: usize,
 }
 
+/// Whether state `t` of the episode is one at rest: its final state, when the env ended it as
+/// `Landed`.
+fn rests_at(episode: &Episode, t: usize) -> bool {
+    t == episode.len() && episode.outcome == Some(Outcome::Landed)
+}
+
 /// Hindsight relabelling of one (t1, t2) pair: the state at `t2` becomes the goal of the action
 /// taken at `t1`, reached `t2 - t1` steps later. Requires `t1 < t2 <= episode.len()` (state
 /// `len()` is the episode's final observation).
 pub fn relabel(episode: &Episode, t1: usize, t2: usize, goals: GoalSpace) -> Relabelled {
     assert!(t1 < t2 && t2 <= episode.len(), "relabel needs t1 < t2 <= len, got {t1}, {t2}, {}", episode.len());
-    Relabelled { state: episode.obs[t1], action: episode.actions[t1], goal: goals.goal_of(episode.state(t2)), horizon: t2 - t1 }
+    Relabelled {
+        state: episode.obs[t1],
+        action: episode.actions[t1],
+        goal: goals.goal_of(episode.state(t2), rests_at(episode, t2)),
+        horizon: t2 - t1,
+    }
 }
 
 /// Draws t1 uniformly from the episode's steps, then t2 uniformly from the states after it.
@@ -146,16 +291,12 @@ pub fn sample_relabelled_mixed(episode: &Episode, goals: GoalSpace, final_share:
     }
 }
 
-/// The landing-goal success test (see the module docs). The outcome is reported separately
-/// (`Stats::landed_share`), so a touchdown on the pad that ends in a hull contact still counts.
-pub fn landed_on_pad(final_obs: &Obs, success_x: f32) -> bool {
-    final_obs[0].abs() < success_x && final_obs[6] > 0.5 && final_obs[7] > 0.5
-}
+// ---- Config -----------------------------------------------------------------------------------
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GcslConfig {
-    /// Env steps of the whole run.
+    /// Env steps of the whole run (the demonstrations' steps not counted).
     pub total_steps: u64,
     pub hidden: Vec<usize>,
     pub activation: Activation,
@@ -165,17 +306,28 @@ pub struct GcslConfig {
     pub updates_per_step: f64,
     /// Episodes with uniformly random actions before the policy takes over (GCSL's exploration).
     pub random_episodes: usize,
-    /// The most recent episodes kept for relabelling.
+    /// The most recent episodes kept for relabelling (and as many of those that came to rest).
     pub buffer_episodes: usize,
     /// Share of relabelled examples whose goal is the episode's final state instead of a uniform
     /// later state (0 = the paper's uniform t2).
     pub final_goal_share: f64,
+    /// Share of relabelled examples drawn from the episodes that came to rest, with their final
+    /// state as the goal (when there are any; 0 = every episode alike).
+    pub rest_share: f64,
     pub goal_space: GoalSpace,
+    /// Share of exploration episodes commanded to a random flat spot of their terrain rather than
+    /// the pad.
+    pub random_goal_share: f64,
+    /// Curriculum: `random_goal_share` grows linearly from 0 over this many env steps (0: at once).
+    pub curriculum_steps: u64,
+    /// "GCSL + demonstrations": heuristic-expert flights (to each flight's commanded goal) added to
+    /// the buffer for good before training. 0 = pure GCSL.
+    pub demo_episodes: usize,
     /// Feed the time left to reach the goal to the policy. Default off (see the module docs).
     pub horizon_conditioning: bool,
     /// Time allowed for the landing goal when commanding it; the policy sees max(this - t, 1).
     pub command_horizon: usize,
-    /// |x| below which a landing counts as on the pad.
+    /// Distance (observation x) from the goal within which a landing counts as on it.
     pub success_x: f64,
 }
 
@@ -191,13 +343,20 @@ impl Default for GcslConfig {
             random_episodes: 100,
             buffer_episodes: 2000,
             final_goal_share: 0.5,
-            goal_space: GoalSpace::PositionAngleLegs,
+            rest_share: 0.25,
+            goal_space: GoalSpace::PositionRest,
+            random_goal_share: 0.5,
+            curriculum_steps: 0,
+            demo_episodes: 0,
             horizon_conditioning: false,
             command_horizon: 250,
             success_x: 0.2,
         }
     }
 }
+
+/// More would take minutes to record before training starts (and memory in the page's worker).
+const MAX_DEMO_EPISODES: u64 = 5000;
 
 impl GcslConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -207,19 +366,68 @@ impl GcslConfig {
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         check::non_negative(AGENT, "updates_per_step", self.updates_per_step)?;
         check::non_zero(AGENT, "buffer_episodes", self.buffer_episodes as u64)?;
+        check::at_most(AGENT, "buffer_episodes", self.buffer_episodes as u64, 100_000)?;
         check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
+        check::in_range(AGENT, "rest_share", self.rest_share, 0.0, 1.0)?;
+        check::in_range(AGENT, "random_goal_share", self.random_goal_share, 0.0, 1.0)?;
+        check::at_most(AGENT, "demo_episodes", self.demo_episodes as u64, MAX_DEMO_EPISODES)?;
         check::non_zero(AGENT, "command_horizon", self.command_horizon as u64)?;
         check::in_range(AGENT, "success_x", self.success_x, 0.0, 1.0)?;
         Ok(())
     }
 }
 
+// ---- Evaluation records -----------------------------------------------------------------------
+
 /// Landing-goal evaluation: env statistics and the share of episodes that reached the goal.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LandingStats {
+    /// Share of episodes that came to rest on the pad (env outcome `Landed`, |x| < `success_x`).
     pub success_rate: f32,
+    /// Share that touched down on the pad with both legs, at any speed.
+    pub touchdown_rate: f32,
     pub env: Stats,
 }
+
+/// Which goals an evaluation commands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalChoice {
+    /// The pad centre.
+    Pad,
+    /// A uniformly random point of the episode's flat ground (the pad included).
+    Random,
+    /// A random point of flat ground more than 0.25 from the pad centre (seeds whose terrain has
+    /// none are skipped).
+    OffPad,
+}
+
+/// Off-pad goals keep this far from the pad centre: beyond the pad's own span of 0.2, so a
+/// landing on the pad does not count.
+const OFF_PAD_CLEARANCE: f32 = 0.25;
+
+/// A goal-reaching evaluation: one greedy episode per goal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalStats {
+    pub goals: GoalChoice,
+    /// Share of episodes at rest within `success_x` of their goal.
+    pub success_rate: f32,
+    /// Mean |final x - goal x|.
+    pub mean_distance: f32,
+    pub env: Stats,
+}
+
+/// The goal an evaluation episode on `seed` commands (the same for every agent).
+pub fn evaluation_goal(terrain: &Terrain, choice: GoalChoice, seed: u64) -> Option<(f32, f32)> {
+    let mut rng = Rng::new(seed ^ 0x9E37_79B9_7F4A_7C15);
+    match choice {
+        GoalChoice::Pad => Some((0.0, PAD_REST_Y)),
+        GoalChoice::Random => random_goal(terrain, None, &mut rng),
+        GoalChoice::OffPad => random_goal(terrain, Some(OFF_PAD_CLEARANCE), &mut rng),
+    }
+}
+
+// ---- The agent --------------------------------------------------------------------------------
 
 pub struct Gcsl {
     config: GcslConfig,
@@ -228,6 +436,12 @@ pub struct Gcsl {
     optimizer: Adam,
     env: LunarLander,
     buffer: std::collections::VecDeque<Episode>,
+    /// The most recent buffer episodes that came to rest (copies), for `rest_share`.
+    resting: std::collections::VecDeque<Episode>,
+    /// Demonstrations, kept for good; recorded at the first `train_for`.
+    demos: Vec<Episode>,
+    demos_resting: Vec<usize>,
+    demos_recorded: bool,
     rng: Rng,
     act_rng: Rng,
     env_steps: u64,
@@ -235,6 +449,8 @@ pub struct Gcsl {
     episodes_done: u64,
     /// Step index inside the episode `act` is being called for (see [`Agent::act`]).
     act_clock: usize,
+    /// The goal `act` and `policy_view` command (`None`: the pad).
+    commanded: Option<(f32, f32)>,
 }
 
 impl Gcsl {
@@ -259,17 +475,40 @@ impl Gcsl {
             optimizer,
             env,
             buffer: Default::default(),
+            resting: Default::default(),
+            demos: Vec::new(),
+            demos_resting: Vec::new(),
+            demos_recorded: false,
             rng,
             act_rng,
             env_steps: 0,
             updates: 0,
             episodes_done: 0,
             act_clock: 0,
+            commanded: None,
         })
     }
 
     pub fn config(&self) -> &GcslConfig {
         &self.config
+    }
+
+    /// Commands a landing at observation x of `terrain` for `act` and `policy_view` (the page's
+    /// click); returns the goal (x, resting y). An unsuitable spot keeps the previous goal.
+    pub fn set_goal(&mut self, terrain: &Terrain, x: f32) -> Result<(f32, f32), GoalError> {
+        let goal = goal_at(terrain, x)?;
+        self.commanded = Some(goal);
+        Ok(goal)
+    }
+
+    /// Back to the pad.
+    pub fn clear_goal(&mut self) {
+        self.commanded = None;
+    }
+
+    /// The goal `act` commands: (x, y) in observation coordinates.
+    pub fn goal(&self) -> (f32, f32) {
+        self.commanded.unwrap_or((0.0, PAD_REST_Y))
     }
 
     /// The policy's input row for (state, goal, horizon).
@@ -292,27 +531,79 @@ impl Gcsl {
         self.config.command_horizon.saturating_sub(t).max(1)
     }
 
-    /// One exploration episode, as in the paper: uniform random actions first, then actions
-    /// sampled from the policy commanded to land.
-    fn explore_episode(&mut self) -> Result<Episode, AgentError> {
+    /// The goal an exploration (or demonstration) episode commands on the env's current terrain.
+    fn exploration_goal(&mut self) -> (f32, f32) {
+        let ramp = match self.config.curriculum_steps {
+            0 => 1.0,
+            n => (self.env_steps as f64 / n as f64).min(1.0),
+        };
+        if self.rng.unit_f64() < self.config.random_goal_share * ramp {
+            random_goal(self.env.terrain(), None, &mut self.rng).unwrap_or((0.0, PAD_REST_Y))
+        } else {
+            (0.0, PAD_REST_Y)
+        }
+    }
+
+    /// One episode on a fresh seed towards an exploration goal, by `pilot` (None: GCSL's own
+    /// exploration, uniform random actions first, then actions sampled from the policy). Returns
+    /// it with its goal.
+    fn run_episode(&mut self, heuristic: bool) -> Result<(Episode, (f32, f32)), AgentError> {
         let seed = self.rng.next_u64();
-        let goal = self.config.goal_space.landing_goal();
-        let random = self.episodes_done < self.config.random_episodes as u64;
-        let mut recorder = EpisodeRecorder::new(Source::Agent(AGENT.into()), seed, self.env.reset(seed));
+        let source = if heuristic { Source::Heuristic } else { Source::Agent(AGENT.into()) };
+        let mut recorder = EpisodeRecorder::new(source, seed, self.env.reset(seed));
+        let goal = self.exploration_goal();
+        let command = self.config.goal_space.command(goal.0, goal.1);
+        let random = !heuristic && self.episodes_done < self.config.random_episodes as u64;
         let mut obs = self.env.obs();
         while !recorder.is_done() {
-            let action = if random {
+            let action = if heuristic {
+                heuristic_to(&obs, goal)
+            } else if random {
                 random_action(&mut self.rng, false)
             } else {
-                let logits = self.logits(&obs, &goal, self.command_horizon_at(recorder.len()))?;
+                let logits = self.logits(&obs, &command, self.command_horizon_at(recorder.len()))?;
                 Action::Discrete(categorical::sample(&categorical::probs(&logits), &mut self.rng) as u8)
             };
             let step = self.env.step(action);
             recorder.record(action, &step).map_err(|e| AgentError::Unsupported(e.to_string()))?;
             obs = step.obs;
         }
-        self.episodes_done += 1;
-        recorder.finish().map_err(|e| AgentError::Unsupported(e.to_string()))
+        let episode = recorder.finish().map_err(|e| AgentError::Unsupported(e.to_string()))?;
+        Ok((episode, goal))
+    }
+
+    fn record_demos(&mut self) -> Result<(), AgentError> {
+        self.demos_recorded = true;
+        for _ in 0..self.config.demo_episodes {
+            let (episode, _) = self.run_episode(true)?;
+            if episode.outcome == Some(Outcome::Landed) {
+                self.demos_resting.push(self.demos.len());
+            }
+            self.demos.push(episode);
+        }
+        Ok(())
+    }
+
+    /// One relabelled example: from a resting episode with probability `rest_share` (goal: its
+    /// final state), else from any episode of the buffer or the demonstrations.
+    fn sample_example(&mut self) -> Relabelled {
+        let n_resting = self.resting.len() + self.demos_resting.len();
+        let goals = self.config.goal_space;
+        if n_resting > 0 && self.config.rest_share > 0.0 && self.rng.unit_f64() < self.config.rest_share {
+            let i = self.rng.below(n_resting as u64) as usize;
+            let episode = match self.resting.get(i) {
+                Some(e) => e,
+                None => &self.demos[self.demos_resting[i - self.resting.len()]],
+            };
+            let t1 = self.rng.below(episode.len() as u64) as usize;
+            return relabel(episode, t1, episode.len(), goals);
+        }
+        let i = self.rng.below((self.buffer.len() + self.demos.len()) as u64) as usize;
+        let episode = match self.buffer.get(i) {
+            Some(e) => e,
+            None => &self.demos[i - self.buffer.len()],
+        };
+        sample_relabelled_mixed(episode, goals, self.config.final_goal_share, &mut self.rng)
     }
 
     /// One cross-entropy step on a batch of relabelled examples from the buffer.
@@ -320,9 +611,7 @@ impl Gcsl {
         let mut rows = Vec::with_capacity(self.config.batch_size * self.policy.input_dim());
         let mut actions = Vec::with_capacity(self.config.batch_size);
         for _ in 0..self.config.batch_size {
-            let e = self.rng.below(self.buffer.len() as u64) as usize;
-            let example =
-                sample_relabelled_mixed(&self.buffer[e], self.config.goal_space, self.config.final_goal_share, &mut self.rng);
+            let example = self.sample_example();
             self.input(&example.state, &example.goal, example.horizon, &mut rows);
             actions.push(match example.action {
                 Action::Discrete(a) => a as u32,
@@ -338,33 +627,76 @@ impl Gcsl {
         Ok(value)
     }
 
-    /// Greedy episodes commanded to land, one per seed.
-    pub fn evaluate_landing(&self, seeds: &[u64]) -> Result<LandingStats, AgentError> {
-        let goal = self.config.goal_space.landing_goal();
-        let mut env = LunarLander::new(self.env_config.clone())?;
-        let mut episodes = Vec::with_capacity(seeds.len());
-        let mut successes = 0usize;
-        for &seed in seeds {
-            let mut obs = env.reset(seed);
-            let (mut ret, mut t) = (0.0f64, 0usize);
-            loop {
-                let logits = self.logits(&obs, &goal, self.command_horizon_at(t))?;
-                let step = env.step(Action::Discrete(categorical::argmax(&logits) as u8));
-                ret += step.reward as f64;
-                t += 1;
-                obs = step.obs;
-                if step.terminated || step.truncated {
-                    successes += landed_on_pad(&obs, self.config.success_x as f32) as usize;
-                    episodes.push((ret as f32, t as u32, step.outcome));
-                    break;
-                }
+    /// One greedy episode on `seed` commanded to `goal` (None: this terrain has no such goal).
+    fn fly_greedy(
+        &self,
+        env: &mut LunarLander,
+        seed: u64,
+        choice: GoalChoice,
+    ) -> Result<Option<(f32, u32, Option<Outcome>, Obs, (f32, f32))>, AgentError> {
+        let mut obs = env.reset(seed);
+        let Some(goal) = evaluation_goal(env.terrain(), choice, seed) else { return Ok(None) };
+        let command = self.config.goal_space.command(goal.0, goal.1);
+        let (mut ret, mut t) = (0.0f64, 0usize);
+        loop {
+            let logits = self.logits(&obs, &command, self.command_horizon_at(t))?;
+            let step = env.step(Action::Discrete(categorical::argmax(&logits) as u8));
+            ret += step.reward as f64;
+            t += 1;
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                return Ok(Some((ret as f32, t as u32, step.outcome, obs, goal)));
             }
         }
-        Ok(LandingStats { success_rate: successes as f32 / seeds.len().max(1) as f32, env: Stats::from_episodes(&episodes) })
+    }
+
+    /// Greedy episodes commanded to land on the pad, one per seed.
+    pub fn evaluate_landing(&self, seeds: &[u64]) -> Result<LandingStats, AgentError> {
+        let mut env = LunarLander::new(self.env_config.clone())?;
+        let (mut episodes, mut rest, mut touch) = (Vec::with_capacity(seeds.len()), 0usize, 0usize);
+        let tol = self.config.success_x as f32;
+        for &seed in seeds {
+            let (ret, len, outcome, last, _) = self.fly_greedy(&mut env, seed, GoalChoice::Pad)?.expect("the pad is always a goal");
+            rest += at_rest_on(&last, outcome, 0.0, tol) as usize;
+            touch += landed_on_pad(&last, tol) as usize;
+            episodes.push((ret, len, outcome));
+        }
+        let n = seeds.len().max(1) as f32;
+        Ok(LandingStats { success_rate: rest as f32 / n, touchdown_rate: touch as f32 / n, env: Stats::from_episodes(&episodes) })
+    }
+
+    /// Greedy episodes commanded to `choice`'s goals: one per seed from `first_seed` until
+    /// `episodes` had a goal (only off-pad goals can be missing on a terrain).
+    pub fn evaluate_goals(&self, choice: GoalChoice, first_seed: u64, episodes: usize) -> Result<GoalStats, AgentError> {
+        let mut env = LunarLander::new(self.env_config.clone())?;
+        let tol = self.config.success_x as f32;
+        let (mut done, mut hits, mut distance) = (Vec::with_capacity(episodes), 0usize, 0.0f64);
+        let mut seed = first_seed;
+        // A terrain has an off-pad flat spot about two times in three; the cap only guards the loop.
+        while done.len() < episodes && seed < first_seed + 20 * episodes as u64 + 20 {
+            if let Some((ret, len, outcome, last, goal)) = self.fly_greedy(&mut env, seed, choice)? {
+                hits += at_rest_on(&last, outcome, goal.0, tol) as usize;
+                distance += (last[0] - goal.0).abs() as f64;
+                done.push((ret, len, outcome));
+            }
+            seed += 1;
+        }
+        let n = done.len().max(1);
+        Ok(GoalStats {
+            goals: choice,
+            success_rate: hits as f32 / n as f32,
+            mean_distance: (distance / n as f64) as f32,
+            env: Stats::from_episodes(&done),
+        })
     }
 
     fn finished(&self) -> bool {
         self.env_steps >= self.config.total_steps
+    }
+
+    fn command_now(&self) -> Vec<f32> {
+        let (x, y) = self.goal();
+        self.config.goal_space.command(x, y)
     }
 }
 
@@ -385,13 +717,19 @@ impl Agent for Gcsl {
         &self.env_config
     }
 
-    /// `budget` counts env steps, rounded up to whole episodes.
+    /// `budget` counts env steps, rounded up to whole episodes. The first call records the
+    /// demonstrations first (their steps are not counted).
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        if !self.demos_recorded {
+            self.record_demos()?;
+        }
         let mut episodes = Vec::new();
         let mut metrics = Metrics::default();
         let start = self.env_steps;
+        let tol = self.config.success_x as f32;
         while !self.finished() && (self.env_steps == start || self.env_steps - start < budget) {
-            let episode = self.explore_episode()?;
+            let (episode, goal) = self.run_episode(false)?;
+            self.episodes_done += 1;
             self.env_steps += episode.len() as u64;
             episodes.push(EpisodeSummary {
                 ret: episode.ret(),
@@ -399,13 +737,17 @@ impl Agent for Gcsl {
                 outcome: episode.outcome.unwrap_or(Outcome::TimeLimit),
                 at_env_step: self.env_steps,
             });
-            metrics.add(
-                "landing_success",
-                landed_on_pad(&episode.final_obs, self.config.success_x as f32) as u8 as f32,
-            );
+            metrics.add("landing_success", landed_on_pad(&episode.final_obs, tol) as u8 as f32);
+            metrics.add("goal_success", at_rest_on(&episode.final_obs, episode.outcome, goal.0, tol) as u8 as f32);
             let n_updates = (episode.len() as f64 * self.config.updates_per_step).round() as usize;
             if self.buffer.len() == self.config.buffer_episodes {
                 self.buffer.pop_front();
+            }
+            if episode.outcome == Some(Outcome::Landed) {
+                if self.resting.len() == self.config.buffer_episodes {
+                    self.resting.pop_front();
+                }
+                self.resting.push_back(episode.clone());
             }
             self.buffer.push_back(episode);
             for _ in 0..n_updates {
@@ -429,13 +771,12 @@ impl Agent for Gcsl {
         }
     }
 
-    /// Commands the landing goal. Without horizon conditioning (the default) the input has no
-    /// clock, so this is exactly [`Gcsl::evaluate_landing`]'s policy. With it, `act` is not told
-    /// where episodes start, so the time left comes from a clock advanced by every call and
-    /// wrapped at `command_horizon`; `evaluate_landing` uses the exact episode time instead.
+    /// Commands the goal set by [`Gcsl::set_goal`] (the pad by default). Without horizon
+    /// conditioning (the default) the input has no clock, so on the pad this is exactly
+    /// [`Gcsl::evaluate_landing`]'s policy. With it, `act` is not told where episodes start, so
+    /// the time left comes from a clock advanced by every call and wrapped at `command_horizon`.
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
-        let goal = self.config.goal_space.landing_goal();
-        let logits = self.logits(obs, &goal, self.command_horizon_at(self.act_clock))?;
+        let logits = self.logits(obs, &self.command_now(), self.command_horizon_at(self.act_clock))?;
         self.act_clock = (self.act_clock + 1) % self.config.command_horizon;
         let a = if greedy {
             categorical::argmax(&logits)
@@ -446,8 +787,7 @@ impl Agent for Gcsl {
     }
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
-        let goal = self.config.goal_space.landing_goal();
-        let logits = self.logits(obs, &goal, self.config.command_horizon)?;
+        let logits = self.logits(obs, &self.command_now(), self.config.command_horizon)?;
         Ok(PolicyView {
             action: Action::Discrete(categorical::argmax(&logits) as u8),
             q_values: None,
@@ -466,5 +806,9 @@ impl Agent for Gcsl {
         check_checkpoint_agent(self, bytes)?;
         load_params(self.policy.params(), bytes)?;
         Ok(())
+    }
+
+    fn as_gcsl_mut(&mut self) -> Option<&mut Gcsl> {
+        Some(self)
     }
 }

@@ -347,6 +347,11 @@ pub trait Agent {
     /// Replaces the weights by a checkpoint's. The checkpoint must be for the same agent and
     /// network shapes; on any error the current weights are kept.
     fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError>;
+
+    /// The GCSL agent behind this one, for its goal commands (the page's click on the terrain).
+    fn as_gcsl_mut(&mut self) -> Option<&mut gcsl::Gcsl> {
+        None
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

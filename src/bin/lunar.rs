@@ -16,6 +16,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
+use lunar_lab::agents::gcsl::GoalChoice;
 use lunar_lab::{demos, env};
 use lunar_lab::eval::{self, Stats};
 
@@ -398,6 +399,9 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
+    if let Some(gcsl) = agent.as_gcsl_mut() {
+        print_goal_stats(gcsl, first_seed, episodes)?;
+    }
     Ok(())
 }
 
@@ -476,16 +480,18 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
         let progress = agent.train_for(report_every).map_err(|e| e.to_string())?;
         training_secs += chunk_start.elapsed().as_secs_f64();
         let landing = agent.evaluate_landing(&eval_seeds).map_err(|e| e.to_string())?;
-        let explore_success = progress.metrics.get("landing_success").copied().unwrap_or(f32::NAN);
+        let random = agent.evaluate_goals(GoalChoice::Random, first_seed, eval_episodes).map_err(|e| e.to_string())?;
+        let metric = |name: &str| 100.0 * progress.metrics.get(name).copied().unwrap_or(f32::NAN);
         println!(
-            "steps {:>8}/{}  train {:>6.1}s  explore success {:>5.1}%  landing-goal success {:>5.1}%  env return {:.1}  landed {:.0}%",
+            "steps {:>8}/{}  train {:>6.1}s  explore at rest on goal {:>5.1}%  pad: at rest {:>5.1}% touchdown {:>5.1}% env return {:>6.1}  random goals: at rest {:>5.1}%",
             progress.env_steps,
             progress.total,
             training_secs,
-            100.0 * explore_success,
+            metric("goal_success"),
             100.0 * landing.success_rate,
+            100.0 * landing.touchdown_rate,
             landing.env.mean,
-            100.0 * landing.env.landed_share
+            100.0 * random.success_rate,
         );
         if progress.finished {
             break;
@@ -493,6 +499,23 @@ fn train_gcsl(mut args: Args) -> Result<(), String> {
     }
     write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
     println!("saved {out} ({training_secs:.1}s training)");
+    Ok(())
+}
+
+/// GCSL's goal-reaching report of `lunar eval`: at rest on the commanded goal, for the pad and
+/// for random flat spots (seeds from `first_seed`, the goals drawn from each episode's seed).
+fn print_goal_stats(gcsl: &agents::Gcsl, first_seed: u64, episodes: usize) -> Result<(), String> {
+    for (choice, label) in [(GoalChoice::Pad, "pad"), (GoalChoice::Random, "random flat spots"), (GoalChoice::OffPad, "flat spots off the pad")] {
+        let s = gcsl.evaluate_goals(choice, first_seed, episodes).map_err(|e| e.to_string())?;
+        println!(
+            "goal {label:<22} at rest on the goal (|x - goal| < {}) {:>5.1}% of {}  mean distance {:.3}  env return {:.1}",
+            gcsl.config().success_x,
+            100.0 * s.success_rate,
+            s.env.episodes,
+            s.mean_distance,
+            s.env.mean
+        );
+    }
     Ok(())
 }
 

@@ -1,0 +1,102 @@
+// Landing goals for a GCSL pilot: a click on the scene commands the agent to come to rest at that
+// x, the canvas marks the spot, and the insight overlay shows the goal and the lander's distance
+// to it. Whether a spot can be a goal (on the terrain, flat enough for both legs) and what the
+// policy is given are decided in wasm (`Agent.set_goal`); this file turns clicks into that call,
+// keeps the goal across episodes (each has a new terrain: the spot is checked again), and draws.
+
+const WORLD_W = 20;          // world units across the canvas (render.js draws the same viewport)
+
+export class GoalControl {
+  constructor({ canvas, renderer, flight, trainer, notify }) {
+    this.canvas = canvas;
+    this.flight = flight;
+    this.trainer = trainer;
+    this.notify = notify;
+    this.x = null;             // the commanded goal's observation x, null: the pad
+    canvas.addEventListener('click', (e) => this.click(e));
+    renderer.decorate = (ctx, st, r) => this.draw(ctx, st, r);
+    const onSeed = flight.onSeed;
+    flight.onSeed = (seed) => { if (onSeed) onSeed(seed); this.episodeStarted(); };
+  }
+
+  // The GCSL agent at the controls, if it is one.
+  agent() {
+    const flying = this.trainer.flying;
+    if (this.flight.pilot.kind !== 'policy' || !flying) return null;
+    return flying.agent.name() === 'gcsl' ? flying.agent : null;
+  }
+
+  click(e) {
+    const agent = this.agent();
+    if (!agent) {
+      this.notify('Landing goals are for a GCSL pilot: fly a GCSL run or the pretrained GCSL, then click the ground.', 'info');
+      return;
+    }
+    const rect = this.canvas.getBoundingClientRect();
+    const worldX = ((e.clientX - rect.left) / rect.width) * WORLD_W;
+    this.command(agent, worldX / (WORLD_W / 2) - 1, true);
+  }
+
+  // Sets the goal on the agent; a refused spot keeps the previous goal and says why.
+  command(agent, x, fromClick) {
+    try {
+      const goal = agent.set_goal(this.flight.env, x);
+      this.x = goal.x;
+      if (fromClick) this.notify(`Landing goal set at x ${goal.x.toFixed(2)}.`, 'ok', 2500);
+      this.flight.dirty = true;
+      return true;
+    } catch (err) {
+      const why = (err && err.message) || String(err);
+      if (fromClick) this.notify(`No landing there: ${why}.`, 'error', 5000);
+      return false;
+    }
+  }
+
+  // A new episode has new terrain: the spot stays the goal if a lander can still rest there.
+  episodeStarted() {
+    const agent = this.agent();
+    if (this.x === null || !agent) return;
+    if (!this.command(agent, this.x, false)) {
+      agent.clear_goal();
+      this.notify(`x ${this.x.toFixed(2)} is not flat ground on this terrain: the goal is the pad again.`, 'info', 4000);
+      this.x = null;
+    }
+  }
+
+  // The goal the agent commands itself ({x, y} in observation coordinates), or null.
+  goal() {
+    const agent = this.agent();
+    return agent ? agent.goal() : null;
+  }
+
+  // A marker on the ground at the goal: a post with a ring, drawn below the lander.
+  draw(ctx, st, r) {
+    const goal = this.x === null ? null : this.goal();
+    if (!goal || st.terrain.length < 2) return;
+    const wx = (goal.x + 1) * (WORLD_W / 2);
+    const i = Math.max(0, Math.min(st.terrain.length - 2, st.terrain.findIndex((p) => p[0] > wx) - 1));
+    const [[x0, y0], [x1, y1]] = [st.terrain[i], st.terrain[i + 1]];
+    const ground = y0 + ((wx - x0) / ((x1 - x0) || 1)) * (y1 - y0);
+    const [px, py] = r.toPx([wx, ground]);
+    const [, top] = r.toPx([wx, ground + 1.2]);
+    ctx.strokeStyle = '#4cf0b0';
+    ctx.lineWidth = Math.max(1.5, r.scale * 0.06);
+    ctx.beginPath(); ctx.moveTo(px, py); ctx.lineTo(px, top); ctx.stroke();
+    ctx.beginPath(); ctx.arc(px, top, r.scale * 0.22, 0, Math.PI * 2); ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(px - r.scale * 0.7, py); ctx.lineTo(px + r.scale * 0.7, py); ctx.stroke();
+  }
+}
+
+// Lines for the insight overlay: the goal the agent commands and the lander's distance to it.
+export function goalRows(agent, obs) {
+  if (!agent || agent.name() !== 'gcsl') return [];
+  const goal = agent.goal();
+  const row = document.createElement('div');
+  row.className = 'goal';
+  row.dataset.goalX = goal.x.toFixed(3);
+  const dx = obs[0] - goal.x;
+  const dy = obs[1] - goal.y;
+  const where = Math.abs(goal.x) < 1e-6 ? 'the pad' : `x ${goal.x.toFixed(2)}`;
+  row.textContent = `goal: at rest on ${where} · distance ${Math.hypot(dx, dy).toFixed(2)} (Δx ${dx.toFixed(2)})`;
+  return [row];
+}
