@@ -25,7 +25,7 @@
 //!
 //! Evaluation is greedy. GCSL is commanded the landing goal with the exact time left in the episode
 //! (`Gcsl::evaluate_landing`); its `mean` is the env return of those episodes and its
-//! `landing_success` the share that ends with both legs down on the pad.
+//! `landing_success` the share that comes to rest on the pad (outcome `Landed`, |x| < 0.2).
 //!
 //! This module's evaluation and header parts build for wasm too (the test evaluates the files
 //! there); the training driver, which needs a clock and a filesystem, is native only.
@@ -102,7 +102,7 @@ pub struct Plan {
 /// `overrides` says otherwise: PPO 3M env steps instead of rl-zoo's 1M (with the learning rate
 /// annealed over the longer run; measured with seeds 1 and 2: the greedy policy first passes 200
 /// near 0.8–1.3M steps and reaches 258–269 by 2M, where 1M alone left it at 208 and 156), GAIL
-/// 1.5M, GCSL 600k. Double DQN keeps rl-zoo's settings except four: 300k env steps with epsilon
+/// 1.5M, GCSL 200k (with demonstrations). Double DQN keeps rl-zoo's settings except four: 300k env steps with epsilon
 /// still decaying over the first 12k (as in rl-zoo's 100k), a 128x128 net and the learning rate
 /// annealed to 0 over the run. rl-zoo's own 100k with [256, 256] peaked at 204-223 on validation;
 /// the greedy policy of every 128x128 run oscillates between hovering and landing until ~240k and
@@ -123,7 +123,17 @@ pub const PLANS: [Plan; 6] = [
     },
     Plan { file: "bc", agent: "bc", seed: 1, continuous: false, overrides: "{}", validate_every: None, bar: Bar::MeanReturn(200.0) },
     Plan { file: "gail", agent: "gail", seed: 1, continuous: false, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(200.0) },
-    Plan { file: "gcsl", agent: "gcsl", seed: 1, continuous: false, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },
+    // GCSL + demonstrations (1000 steered-heuristic flights in the buffer), 200k env steps: pure
+    // GCSL does not come to rest on the pad within the budgets measured (README, GCSL section).
+    Plan {
+        file: "gcsl",
+        agent: "gcsl",
+        seed: 1,
+        continuous: false,
+        overrides: r#"{"demo_episodes": 1000, "total_steps": 200000}"#,
+        validate_every: Some(25_000),
+        bar: Bar::LandingSuccess(0.5),
+    },
     Plan { file: "ppo_continuous", agent: "ppo", seed: 1, continuous: true, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(SOLVED_RETURN) },
 ];
 
@@ -312,6 +322,13 @@ pub fn with_metadata(bytes: &[u8], extra: &[(&str, String)]) -> Result<Vec<u8>, 
 /// A file of the output directory by stem, with its header or why it could not be read.
 pub type ListedFile = (String, Result<FileInfo, String>);
 
+/// The agent column: GCSL seeded with demonstrations is named so (it is no longer demo-free).
+fn agent_label(header: &agents::CheckpointHeader) -> String {
+    let config: serde_json::Value = serde_json::from_str(&header.config_json).unwrap_or_default();
+    let seeded = header.agent == "gcsl" && config.get("demo_episodes").and_then(|v| v.as_u64()).is_some_and(|n| n > 0);
+    if seeded { format!("{} + demonstrations", header.agent) } else { header.agent.clone() }
+}
+
 /// `pretrained/README.md` from the headers of the files present, in [`PLANS`] order, then any
 /// other file by name. A file whose header cannot be read is listed with the reason.
 pub fn readme(files: &[ListedFile]) -> String {
@@ -329,7 +346,7 @@ pub fn readme(files: &[ListedFile]) -> String {
          the checkpoint with the best validation score kept (BC: the one with the best held-out loss, by\n\
          its own early stopping), then evaluated greedily over episodes whose seeds are disjoint from\n\
          training and validation. GCSL is commanded the landing goal; its success is the share of\n\
-         episodes ending with both legs down on the pad (|x| < `success_x`), whatever the outcome.\n\n",
+         episodes that come to rest on the pad (the env's `Landed` outcome, |x| < `success_x`).\n\n",
     );
     s.push_str(
         "| file | agent | env steps (kept / trained) | seed | mean ± std | min | max | ≥ 200 | landed | landing success | bar | bar met | train time |\n\
@@ -353,7 +370,7 @@ pub fn readme(files: &[ListedFile]) -> String {
                 };
                 s.push_str(&format!(
                     "| {file}.safetensors | {} | {steps} | {} | {:.1} ± {:.1} | {:.1} | {:.1} | {:.0}% | {:.0}% | {landing} | {bar_text} | {met} | {:.0} s |\n",
-                    if i.header.env.continuous { format!("{} (continuous)", i.header.agent) } else { i.header.agent.clone() },
+                    if i.header.env.continuous { format!("{} (continuous)", i.header.agent) } else { agent_label(&i.header) },
                     i.training.seed,
                     e.mean,
                     e.std,

@@ -318,6 +318,9 @@ pub struct GcslConfig {
     /// Share of exploration episodes commanded to a random flat spot of their terrain rather than
     /// the pad.
     pub random_goal_share: f64,
+    /// Share of those random goals drawn off the pad, where the terrain has flat ground there: the
+    /// pad is most of the flat ground, so uniform goals alone would rarely leave it.
+    pub off_pad_share: f64,
     /// Curriculum: `random_goal_share` grows linearly from 0 over this many env steps (0: at once).
     pub curriculum_steps: u64,
     /// "GCSL + demonstrations": heuristic-expert flights (to each flight's commanded goal) added to
@@ -346,6 +349,7 @@ impl Default for GcslConfig {
             rest_share: 0.25,
             goal_space: GoalSpace::PositionRest,
             random_goal_share: 0.5,
+            off_pad_share: 0.5,
             curriculum_steps: 0,
             demo_episodes: 0,
             horizon_conditioning: false,
@@ -370,6 +374,7 @@ impl GcslConfig {
         check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
         check::in_range(AGENT, "rest_share", self.rest_share, 0.0, 1.0)?;
         check::in_range(AGENT, "random_goal_share", self.random_goal_share, 0.0, 1.0)?;
+        check::in_range(AGENT, "off_pad_share", self.off_pad_share, 0.0, 1.0)?;
         check::at_most(AGENT, "demo_episodes", self.demo_episodes as u64, MAX_DEMO_EPISODES)?;
         check::non_zero(AGENT, "command_horizon", self.command_horizon as u64)?;
         check::in_range(AGENT, "success_x", self.success_x, 0.0, 1.0)?;
@@ -538,7 +543,12 @@ impl Gcsl {
             n => (self.env_steps as f64 / n as f64).min(1.0),
         };
         if self.rng.unit_f64() < self.config.random_goal_share * ramp {
-            random_goal(self.env.terrain(), None, &mut self.rng).unwrap_or((0.0, PAD_REST_Y))
+            let off_pad = self.rng.unit_f64() < self.config.off_pad_share;
+            off_pad
+                .then(|| random_goal(self.env.terrain(), Some(OFF_PAD_CLEARANCE), &mut self.rng))
+                .flatten()
+                .or_else(|| random_goal(self.env.terrain(), None, &mut self.rng))
+                .unwrap_or((0.0, PAD_REST_Y))
         } else {
             (0.0, PAD_REST_Y)
         }
