@@ -4,7 +4,7 @@
 
 use lunar_lab::agents::gcsl::{
     FOOT_REACH, GoalChoice, GoalError, GoalSpace, MAX_GOAL_SLOPE, flat_spans, goal_at, ground_height, heuristic_to,
-    random_goal, relabel, world_x,
+    random_goal, relabel, relabel_with, world_x,
 };
 use lunar_lab::agents::{self, Agent, Gcsl, GcslConfig};
 use lunar_lab::demos::{Episode, Source};
@@ -94,6 +94,15 @@ fn only_the_final_state_of_an_episode_that_came_to_rest_is_an_at_rest_goal() {
     assert_eq!(relabel(&landed, 0, 4, GoalSpace::PositionRest).goal, vec![4.0, 14.0, 1.0]);
     assert_eq!(relabel(&landed, 0, 3, GoalSpace::PositionRest).goal, vec![3.0, 13.0, 0.0], "mid-episode: moving");
     assert_eq!(relabel(&episode(Outcome::Crashed), 1, 4, GoalSpace::PositionRest).goal, vec![4.0, 14.0, 0.0]);
+    // With a rest speed, a slow state on both legs counts too (these states have speed 0), but
+    // not one in the air or a fast one.
+    assert_eq!(relabel_with(&episode(Outcome::Crashed), 0, 3, GoalSpace::PositionRest, 0.05).goal[2], 1.0);
+    let mut flying = episode(Outcome::Crashed);
+    flying.obs[3][6] = 0.0;
+    flying.obs[2][2] = 0.5;
+    assert_eq!(relabel_with(&flying, 0, 3, GoalSpace::PositionRest, 0.05).goal[2], 0.0, "one leg up");
+    assert_eq!(relabel_with(&flying, 0, 2, GoalSpace::PositionRest, 0.05).goal[2], 0.0, "too fast");
+    assert_eq!(relabel_with(&flying, 0, 2, GoalSpace::PositionRest, 1.0).goal[2], 1.0);
     // The commanded goal asks for rest (or, without the flag, upright on both legs).
     assert_eq!(GoalSpace::PositionRest.command(0.3, 0.1), vec![0.3, 0.1, 1.0]);
     assert_eq!(GoalSpace::PositionAngleLegs.command(0.3, 0.1), vec![0.3, 0.1, 0.0, 1.0, 1.0]);

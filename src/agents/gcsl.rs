@@ -27,7 +27,8 @@
 //! **Where the data comes from.** Two choices differ from the paper's defaults (figures in the
 //! README's GCSL section): half the relabelled goals are the episode's *final* state
 //! (`final_goal_share`), and a share of them (`rest_share`) is drawn from the episodes that came to
-//! rest, so the few gentle arrivals are not drowned among the crashes. Horizon conditioning is
+//! rest, so the few gentle arrivals are not drowned among the crashes (`rest_speed` loosens "at
+//! rest" to any slow state on both legs, for runs that never fall asleep). Horizon conditioning is
 //! off by default: the page's pilot is not told where episodes start and it made training
 //! unstable. `demo_episodes > 0` is the "GCSL + demonstrations" variant: before training, the
 //! heuristic expert (steered to each flight's commanded spot, [`heuristic_to`]) flies that many
@@ -254,41 +255,56 @@ pub struct Relabelled {
 }
 
 /// Whether state `t` of the episode is one at rest: its final state, when the env ended it as
-/// `Landed`.
-fn rests_at(episode: &Episode, t: usize) -> bool {
-    t == episode.len() && episode.outcome == Some(Outcome::Landed)
+/// `Landed`; with `rest_speed > 0` also any state on both legs slower than that (observation
+/// units), a looser test that gentle touchdowns pass before the lander falls asleep.
+fn rests_at(episode: &Episode, t: usize, rest_speed: f64) -> bool {
+    if t == episode.len() && episode.outcome == Some(Outcome::Landed) {
+        return true;
+    }
+    let s = episode.state(t);
+    rest_speed > 0.0 && s[6] > 0.5 && s[7] > 0.5 && ((s[2] * s[2] + s[3] * s[3]).sqrt() as f64) < rest_speed
+}
+
+/// The latest state of the episode at rest, if any.
+fn last_rest(episode: &Episode, rest_speed: f64) -> Option<usize> {
+    (1..=episode.len()).rev().find(|&t| rests_at(episode, t, rest_speed))
 }
 
 /// Hindsight relabelling of one (t1, t2) pair: the state at `t2` becomes the goal of the action
 /// taken at `t1`, reached `t2 - t1` steps later. Requires `t1 < t2 <= episode.len()` (state
 /// `len()` is the episode's final observation).
 pub fn relabel(episode: &Episode, t1: usize, t2: usize, goals: GoalSpace) -> Relabelled {
+    relabel_with(episode, t1, t2, goals, 0.0)
+}
+
+/// [`relabel`] with the at-rest test's speed threshold (see [`GcslConfig::rest_speed`]).
+pub fn relabel_with(episode: &Episode, t1: usize, t2: usize, goals: GoalSpace, rest_speed: f64) -> Relabelled {
     assert!(t1 < t2 && t2 <= episode.len(), "relabel needs t1 < t2 <= len, got {t1}, {t2}, {}", episode.len());
     Relabelled {
         state: episode.obs[t1],
         action: episode.actions[t1],
-        goal: goals.goal_of(episode.state(t2), rests_at(episode, t2)),
+        goal: goals.goal_of(episode.state(t2), rests_at(episode, t2, rest_speed)),
         horizon: t2 - t1,
     }
 }
 
 /// Draws t1 uniformly from the episode's steps, then t2 uniformly from the states after it.
 pub fn sample_relabelled(episode: &Episode, goals: GoalSpace, rng: &mut Rng) -> Relabelled {
-    let t1 = rng.below(episode.len() as u64) as usize;
-    let t2 = t1 + 1 + rng.below((episode.len() - t1) as u64) as usize;
-    relabel(episode, t1, t2, goals)
+    sample_mixed(episode, goals, 0.0, 0.0, rng)
 }
 
 /// Like [`sample_relabelled`], but with probability `final_share` the goal is the episode's final
 /// state (t2 = len). The landing goal is always a final state (touching down ends the episode one
 /// way or another), so these examples are the ones that teach where an episode *ends*.
 pub fn sample_relabelled_mixed(episode: &Episode, goals: GoalSpace, final_share: f64, rng: &mut Rng) -> Relabelled {
-    if final_share > 0.0 && rng.unit_f64() < final_share {
-        let t1 = rng.below(episode.len() as u64) as usize;
-        relabel(episode, t1, episode.len(), goals)
-    } else {
-        sample_relabelled(episode, goals, rng)
-    }
+    sample_mixed(episode, goals, final_share, 0.0, rng)
+}
+
+fn sample_mixed(episode: &Episode, goals: GoalSpace, final_share: f64, rest_speed: f64, rng: &mut Rng) -> Relabelled {
+    let to_final = final_share > 0.0 && rng.unit_f64() < final_share;
+    let t1 = rng.below(episode.len() as u64) as usize;
+    let t2 = if to_final { episode.len() } else { t1 + 1 + rng.below((episode.len() - t1) as u64) as usize };
+    relabel_with(episode, t1, t2, goals, rest_speed)
 }
 
 // ---- Config -----------------------------------------------------------------------------------
@@ -315,6 +331,9 @@ pub struct GcslConfig {
     /// state as the goal (when there are any; 0 = every episode alike).
     pub rest_share: f64,
     pub goal_space: GoalSpace,
+    /// A state on both legs slower than this (observation units) also counts as at rest; 0: only
+    /// the final state of an episode the env ended as `Landed`.
+    pub rest_speed: f64,
     /// Share of exploration episodes commanded to a random flat spot of their terrain rather than
     /// the pad.
     pub random_goal_share: f64,
@@ -348,6 +367,7 @@ impl Default for GcslConfig {
             final_goal_share: 0.5,
             rest_share: 0.25,
             goal_space: GoalSpace::PositionRest,
+            rest_speed: 0.0,
             random_goal_share: 0.5,
             off_pad_share: 0.5,
             curriculum_steps: 0,
@@ -373,6 +393,7 @@ impl GcslConfig {
         check::at_most(AGENT, "buffer_episodes", self.buffer_episodes as u64, 100_000)?;
         check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
         check::in_range(AGENT, "rest_share", self.rest_share, 0.0, 1.0)?;
+        check::in_range(AGENT, "rest_speed", self.rest_speed, 0.0, 10.0)?;
         check::in_range(AGENT, "random_goal_share", self.random_goal_share, 0.0, 1.0)?;
         check::in_range(AGENT, "off_pad_share", self.off_pad_share, 0.0, 1.0)?;
         check::at_most(AGENT, "demo_episodes", self.demo_episodes as u64, MAX_DEMO_EPISODES)?;
@@ -441,11 +462,13 @@ pub struct Gcsl {
     optimizer: Adam,
     env: LunarLander,
     buffer: std::collections::VecDeque<Episode>,
-    /// The most recent buffer episodes that came to rest (copies), for `rest_share`.
-    resting: std::collections::VecDeque<Episode>,
+    /// The most recent buffer episodes that came to rest (copies, with their latest state at rest),
+    /// for `rest_share`.
+    resting: std::collections::VecDeque<(Episode, usize)>,
     /// Demonstrations, kept for good; recorded at the first `train_for`.
     demos: Vec<Episode>,
-    demos_resting: Vec<usize>,
+    /// (demonstration, its latest state at rest).
+    demos_resting: Vec<(usize, usize)>,
     demos_recorded: bool,
     rng: Rng,
     act_rng: Rng,
@@ -586,8 +609,8 @@ impl Gcsl {
         self.demos_recorded = true;
         for _ in 0..self.config.demo_episodes {
             let (episode, _) = self.run_episode(true)?;
-            if episode.outcome == Some(Outcome::Landed) {
-                self.demos_resting.push(self.demos.len());
+            if let Some(t) = last_rest(&episode, self.config.rest_speed) {
+                self.demos_resting.push((self.demos.len(), t));
             }
             self.demos.push(episode);
         }
@@ -601,19 +624,22 @@ impl Gcsl {
         let goals = self.config.goal_space;
         if n_resting > 0 && self.config.rest_share > 0.0 && self.rng.unit_f64() < self.config.rest_share {
             let i = self.rng.below(n_resting as u64) as usize;
-            let episode = match self.resting.get(i) {
-                Some(e) => e,
-                None => &self.demos[self.demos_resting[i - self.resting.len()]],
+            let (episode, t2) = match self.resting.get(i) {
+                Some((e, t)) => (e, *t),
+                None => {
+                    let (d, t) = self.demos_resting[i - self.resting.len()];
+                    (&self.demos[d], t)
+                }
             };
-            let t1 = self.rng.below(episode.len() as u64) as usize;
-            return relabel(episode, t1, episode.len(), goals);
+            let t1 = self.rng.below(t2 as u64) as usize;
+            return relabel_with(episode, t1, t2, goals, self.config.rest_speed);
         }
         let i = self.rng.below((self.buffer.len() + self.demos.len()) as u64) as usize;
         let episode = match self.buffer.get(i) {
             Some(e) => e,
             None => &self.demos[i - self.buffer.len()],
         };
-        sample_relabelled_mixed(episode, goals, self.config.final_goal_share, &mut self.rng)
+        sample_mixed(episode, goals, self.config.final_goal_share, self.config.rest_speed, &mut self.rng)
     }
 
     /// One cross-entropy step on a batch of relabelled examples from the buffer.
@@ -753,11 +779,11 @@ impl Agent for Gcsl {
             if self.buffer.len() == self.config.buffer_episodes {
                 self.buffer.pop_front();
             }
-            if episode.outcome == Some(Outcome::Landed) {
+            if let Some(t) = last_rest(&episode, self.config.rest_speed) {
                 if self.resting.len() == self.config.buffer_episodes {
                     self.resting.pop_front();
                 }
-                self.resting.push_back(episode.clone());
+                self.resting.push_back((episode.clone(), t));
             }
             self.buffer.push_back(episode);
             for _ in 0..n_updates {
