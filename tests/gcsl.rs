@@ -79,16 +79,9 @@ fn goals_off_the_terrain_or_not_finite_are_refused_with_the_reason() {
 #[wasm_bindgen_test(unsupported = test)]
 fn only_the_final_state_of_an_episode_that_came_to_rest_is_an_at_rest_goal() {
     let state = |t: usize| [t as f32, 10.0 + t as f32, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0];
-    let episode = |outcome| Episode {
-        source: Source::Heuristic,
-        seed: 0,
-        obs: (0..4).map(state).collect(),
-        actions: vec![Action::Discrete(0); 4],
-        rewards: vec![0.0; 4],
-        final_obs: state(4),
-        terminated: true,
-        truncated: false,
-        outcome: Some(outcome),
+    let episode = |outcome| {
+        let obs = (0..4).map(state).collect();
+        Episode::from_source(Source::Heuristic, 0, obs, vec![Action::Discrete(0); 4], vec![0.0; 4], state(4), true, false, Some(outcome))
     };
     let landed = episode(Outcome::Landed);
     assert_eq!(relabel(&landed, 0, 4, GoalSpace::PositionRest).goal, vec![4.0, 14.0, 1.0]);
