@@ -490,14 +490,14 @@ impl Agent {
     /// the ground); returns the goal `{x, y}`. A spot off the terrain or under a slope too steep
     /// for both legs, or an agent that takes no goals, is an error saying so; the goal stays.
     pub fn set_goal(&mut self, env: &Env, x: f32) -> Result<JsValue, JsError> {
-        let gcsl = self.inner.as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
+        let gcsl = self.inner.get_mut().as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
         let (x, y) = gcsl.set_goal(env.inner.terrain(), x).map_err(err)?;
         to_js(&GoalView { x, y })
     }
 
     /// GCSL: back to the pad.
     pub fn clear_goal(&mut self) {
-        if let Some(gcsl) = self.inner.as_gcsl_mut() {
+        if let Some(gcsl) = self.inner.get_mut().as_gcsl_mut() {
             gcsl.clear_goal();
         }
     }
@@ -505,7 +505,7 @@ impl Agent {
     /// The goal the agent commands itself, `{x, y}` in observation coordinates (`null`: it takes
     /// no goals).
     pub fn goal(&mut self) -> Result<JsValue, JsError> {
-        match self.inner.as_gcsl_mut() {
+        match self.inner.get_mut().as_gcsl_mut() {
             Some(gcsl) => {
                 let (x, y) = gcsl.goal();
                 to_js(&GoalView { x, y })
