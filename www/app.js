@@ -8,6 +8,7 @@ import { Flight, SPEEDS, HUMAN_MAX_SPEED } from './play.js';
 import { Chart } from './chart.js';
 import { Trainer } from './train.js';
 import { Sb3Panel } from './sb3.js';
+import { GoalControl } from './goal.js';
 import { storage } from './storage.js';
 import { $, notify, errorText, plural } from './dom.js';
 import { DemoPanel } from './demos.js';
@@ -66,6 +67,7 @@ async function main() {
 
   const chart = new Chart($('chart'), $('chart-legend'));
   const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
+  const goals = new GoalControl({ canvas: $('view'), renderer, flight, trainer, notify });
   demoPanel.agentLabels = trainer.kinds.filter((k) => k.needs_demos && k.defaults).map((k) => k.label);
   demoPanel.renderSelection();
 
@@ -150,7 +152,7 @@ async function main() {
 
   // For the browser tests and the curious: read-only handles on the live objects.
   const sb3 = new Sb3Panel({ wasm, trainer, notify, root: $('sb3-panel') });
-  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, sb3, ready: true };
+  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, goals, sb3, ready: true };
   document.body.dataset.ready = 'true';
 }
 

@@ -5,6 +5,7 @@
 import { RUN_COLOURS } from './chart.js';
 import { $, download, readFile, errorText } from './dom.js';
 import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
+import { goalRows } from './goal.js';
 
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
@@ -410,6 +411,7 @@ export class Trainer {
       row.insertBefore(document.createElement('span'), row.lastChild);
       rows.push(row);
     }
+    rows.push(...goalRows(this.flying.agent, obs));
     box.replaceChildren(h, ...rows);
   }
 
