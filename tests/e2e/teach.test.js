@@ -23,13 +23,24 @@ const flightState = (page) => page.evaluate(() => {
   return { steps: f.stepsDone, len: f.len, actor: document.getElementById('who').dataset.actor, who: document.getElementById('who').textContent, outcome: f.outcome };
 });
 
-// Steps the page takes per wall-clock second with the heuristic flying at `speed`.
+// Steps the page takes per wall-clock second at `speed`, with a policy that hovers (the
+// heuristic's steering, the main engine whenever it falls) so that no episode ends, and no pause
+// between episodes comes, inside the window.
 async function stepsPerSecond(page, speed, seconds) {
+  await page.evaluate(() => {
+    const { flight } = window.lunarLab;
+    const hover = (obs) => {
+      const steer = flight.env.heuristic(obs).Discrete;
+      return { Discrete: steer === 1 || steer === 3 ? steer : obs[3] < 0 ? 2 : 0 };
+    };
+    flight.setPilot({ kind: 'policy', source: 'agent:hover', policy: { act: hover } });
+  });
   await page.selectOption('#speed', String(speed));
   await sleep(300);
   const a = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
   await sleep(seconds * 1000);
-  const b = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
+  const b = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now(), window.lunarLab.flight.outcome]);
+  assert.equal(b[2], null, 'the hovering flight was still going');
   return ((b[0] - a[0]) * 1000) / (b[1] - a[1]);
 }
 
@@ -39,12 +50,13 @@ async function scriptedHumanFlight(page, seed, speed) {
   return page.evaluate(({ seed, speed }) => new Promise((resolve) => {
     const { flight } = window.lunarLab;
     flight.autoNextSeed = false;
+    flight.paused = false;
     flight.setPilot({ kind: 'human', source: 'human' });
     flight.setSpeed(speed);
     document.getElementById('speed').value = String(speed);
     let i = 0;
     const trace = [];
-    flight.scriptedInput = () => ({ Discrete: [2, 2, 0, 1, 2, 3, 0, 2][i++ % 8] });
+    flight.scriptedInput = () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
     const onStep = flight.onStep;
     flight.onStep = (step, f) => { trace.push(...step.obs); onStep(step, f); };
     const onEpisode = flight.onEpisode;
@@ -66,8 +78,6 @@ const resume = (page) => page.evaluate(() => { const f = window.lunarLab.flight;
 
 test('slow motion: 0.25x takes a quarter of the steps per second, and the flight is the same step for step', async () => {
   const { page, errors } = session;
-  await page.selectOption('#pilot', 'heuristic');
-  // 2x and 4x are for watching: a person cannot pick them for their own flight.
   const full = await stepsPerSecond(page, 1, 3);
   const quarter = await stepsPerSecond(page, 0.25, 4);
   const fast = await stepsPerSecond(page, 4, 2);
@@ -226,6 +236,7 @@ test('curation: excluding flights and the filter change what the next run trains
 
   const startBc = async () => {
     await page.selectOption('#agent-kind', 'bc');
+    await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
     await page.fill('#hparams .field[data-name="max_epochs"] input', '3');
     const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
     await page.click('#start');
@@ -286,6 +297,7 @@ test('your clone vs you: a BC run on your flights flies their seeds, returns sid
   const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
   assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
   await page.selectOption('#agent-kind', 'bc');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="max_epochs"] input', '20');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
@@ -320,6 +332,7 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
     demoPanel.changed();
   });
   await page.selectOption('#agent-kind', 'dagger');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="expert"] input', 'human');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
