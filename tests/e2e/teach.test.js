@@ -74,10 +74,31 @@ async function scriptedHumanFlight(page, seed, speed) {
   }), { seed, speed });
 }
 
+// A clean start for a test: you at the controls (a human flight waits for a key, so nothing is
+// recorded meanwhile), no script, 1x, the env kind asked for and an empty demonstrations set.
+async function prepare(page, { continuous = false } = {}) {
+  await page.selectOption('#pilot', 'human');
+  await page.selectOption('#speed', '1');
+  await page.evaluate((continuous) => {
+    const { flight, demoPanel, wasm } = window.lunarLab;
+    flight.paused = false;
+    flight.scriptedInput = null;
+    flight.autoNextSeed = true;
+    if (flight.continuous !== continuous) {
+      document.getElementById('continuous').checked = continuous;
+      document.getElementById('apply-env').click();
+    }
+    demoPanel.replace(new wasm.Demos(continuous));
+  }, continuous);
+}
+
 const resume = (page) => page.evaluate(() => { const f = window.lunarLab.flight; f.paused = false; f.autoNextSeed = true; });
 
 test('slow motion: 0.25x takes a quarter of the steps per second, and the flight is the same step for step', async () => {
   const { page, errors } = session;
+  // The page warms its training code in a worker for a few seconds after load; measured during
+  // that, the pace says more about the CPUs than about the page.
+  await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
   const full = await stepsPerSecond(page, 1, 3);
   const quarter = await stepsPerSecond(page, 0.25, 4);
   const fast = await stepsPerSecond(page, 4, 2);
@@ -87,7 +108,7 @@ test('slow motion: 0.25x takes a quarter of the steps per second, and the flight
   assert.ok(fast / full > 3.5, `4x flies ${fast.toFixed(1)} steps/s`);
   await screenshot(page, 'teach-slow-motion');
 
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   const normal = await scriptedHumanFlight(page, 11, 1);
   const slow = await scriptedHumanFlight(page, 11, 0.25);
   assert.ok(normal.len > 20, `the scripted flight lasted ${normal.len} steps`);
@@ -107,60 +128,67 @@ test('slow motion: 0.25x takes a quarter of the steps per second, and the flight
 
 test('take-over: a key hands the heuristic\'s flight to the person, the HUD says so, control comes back', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.selectOption('#pilot', 'heuristic');
-  await page.selectOption('#speed', '4');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(5); });
   await page.waitForFunction(() => window.lunarLab.flight.len > 10);
   let s = await flightState(page);
   assert.equal(s.actor, 'expert');
   assert.match(s.who, /HEURISTIC flying/);
 
+  // The main engine for 40 steps: high enough to coast through the second before the hand-back.
   await page.keyboard.down('ArrowUp');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
   const takenAt = await page.evaluate(() => window.lunarLab.flight.len);
   // The person flies at 1x at most, whatever the speed chosen for watching.
+  await page.selectOption('#speed', '4');
   assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 1);
-  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 20, takenAt);
+  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 40, takenAt);
   await page.keyboard.up('ArrowUp');
   await page.waitForFunction(() => /returns to heuristic in 0\.[0-9] s/.test(document.getElementById('who').textContent));
   s = await flightState(page);
   await screenshot(page, 'teach-takeover-countdown');
   assert.equal(s.actor, 'human');
-  // About one second of flight without input gives the controls back.
+  // About one second of flight without input gives the controls back, and the watching speed.
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert', null, { timeout: 5000 });
-  const backAt = await page.evaluate(() => window.lunarLab.flight.len);
-  assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 4);
+  const back = await page.evaluate(() => ({ len: window.lunarLab.flight.len, outcome: window.lunarLab.flight.outcome, speed: window.lunarLab.flight.effectiveSpeed }));
+  assert.equal(back.outcome, null, 'the flight was still going when control came back');
+  assert.equal(back.speed, 4);
+  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 30000 });
+  let rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(rows.length, 1, 'the flight with a take-over is a demonstration');
+  let r = rows[0];
+  console.log(`# take-over flight: ${r.len} steps, human ${r.human_steps}, expert ${r.expert_steps}, ${r.interventions} take-over (taken at step ${takenAt}, back at ${back.len})`);
+  assert.equal(r.source, 'heuristic');
+  assert.equal(r.interventions, 1);
+  assert.equal(r.human_steps + r.expert_steps, r.len);
+  // Held 40 steps, then 50 steps without input before the hand-back.
+  assert.ok(r.human_steps >= 40 + 49 && r.human_steps < r.len, `human steps ${r.human_steps} of ${r.len}`);
+  assert.ok(back.len - takenAt >= 40 + 49, `control came back after ${back.len - takenAt} steps`);
+  assert.match(await page.textContent('#demo-list li[data-index="0"] .what'), /heuristic · seed 5 · \d+ steps · you \d+ steps in 1 take-over$/);
+  await screenshot(page, 'teach-takeover-recorded');
 
-  // A second take-over ends on Space at once.
+  // The next flight (the same seed): a take-over that Space ends at once.
+  await page.selectOption('#speed', '1');
+  await page.waitForFunction(() => !window.lunarLab.flight.outcome && window.lunarLab.flight.len > 10, null, { timeout: 10000 });
   await page.keyboard.down('ArrowLeft');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
   await page.keyboard.up('ArrowLeft');
   await page.keyboard.press('Space');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert');
-  const spaceAt = await page.evaluate(() => window.lunarLab.flight.len);
-  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 30000 });
-  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
-  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
-  assert.equal(rows.length, 1, 'the flight with take-overs is a demonstration');
-  const r = rows[0];
-  console.log(`# take-over flight: ${r.len} steps, human ${r.human_steps}, expert ${r.expert_steps}, ${r.interventions} take-overs (back at ${backAt}, Space at ${spaceAt})`);
-  assert.equal(r.source, 'heuristic');
-  assert.equal(r.interventions, 2);
-  assert.equal(r.human_steps + r.expert_steps, r.len);
-  // The first segment: held ~20 steps, then 50 steps without input before the hand-back.
-  assert.ok(r.human_steps >= 20 + 49 && r.human_steps < r.len, `human steps ${r.human_steps} of ${r.len}`);
-  assert.ok(backAt - takenAt >= 20 + 49, `control came back after ${backAt - takenAt} steps`);
-  assert.match(await page.textContent('#demo-list li[data-index="0"] .what'), /you \d+ steps in 2 take-overs/);
-  await screenshot(page, 'teach-takeover-recorded');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 2, null, { timeout: 30000 });
+  rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  r = rows[1];
+  console.log(`# Space: ${r.len} steps, human ${r.human_steps}, ${r.interventions} take-over`);
+  assert.equal(r.interventions, 1);
+  assert.ok(r.human_steps >= 1 && r.human_steps < 20, `Space handed back after ${r.human_steps} steps`);
   assert.deepEqual(errors, []);
-  await page.selectOption('#speed', '1');
   await resume(page);
 });
 
 test('take-over does nothing while paused or after the episode ended; a policy\'s own flights are not kept', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
   await page.waitForFunction(() => window.lunarLab.flight.len > 5);
@@ -191,10 +219,8 @@ test('take-over does nothing while paused or after the episode ended; a policy\'
 
 test('continuous mode: the throttle keys take over the same way', async () => {
   const { page, errors } = session;
+  await prepare(page, { continuous: true });
   await page.selectOption('#pilot', 'heuristic');
-  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
-  await page.check('#continuous');
-  await page.click('#apply-env');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(3); });
   await page.waitForFunction(() => window.lunarLab.flight.len > 5);
   await page.keyboard.down('KeyW');
@@ -212,15 +238,14 @@ test('continuous mode: the throttle keys take over the same way', async () => {
   assert.equal(last.interventions, 1);
   assert.ok(last.human_steps >= 25 + 49, `human steps ${last.human_steps}`);
   await screenshot(page, 'teach-continuous-takeover');
-  await page.uncheck('#continuous');
-  await page.click('#apply-env');
+  await prepare(page);
   assert.deepEqual(errors, []);
   await resume(page);
 });
 
 test('curation: excluding flights and the filter change what the next run trains on', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.click('#record-heuristic');
   await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 10);
   const line = () => page.evaluate(() => { const b = document.getElementById('demo-selection'); return { text: b.textContent, flights: Number(b.dataset.flights), steps: Number(b.dataset.steps) }; });
@@ -276,7 +301,7 @@ test('curation: excluding flights and the filter change what the next run trains
 
 test('your clone vs you: a BC run on your flights flies their seeds, returns side by side', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
   const seeds = [21, 22, 23];
   for (const seed of seeds) {
@@ -324,7 +349,7 @@ const landings = (page, weights, seeds) => page.evaluate(async ({ weights, seeds
 
 test('HG-DAgger: five flights with scripted take-overs, each a round in the worker, and the policy lands more often', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   // The BC start: one heuristic flight, too little to land reliably.
   await page.evaluate(() => {
     const { demoPanel, flight } = window.lunarLab;
