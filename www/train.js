@@ -3,7 +3,7 @@
 // and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
 
 import { RUN_COLOURS } from './chart.js';
-import { $, download, readFile, errorText } from './dom.js';
+import { $, download, readFile, errorText, plural } from './dom.js';
 import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
 
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
@@ -674,7 +674,7 @@ class Run {
     const left = rate > 0 ? (p.total - p.steps) / rate : NaN;
     const mean = this.trainer.chart.latestMean(this.id);
     const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
-    if (this.trainingSet) parts.push(`learns from ${this.trainingSet.flights} flights, ${this.trainingSet.steps} steps`);
+    if (this.trainingSet) parts.push(`learns from ${plural(this.trainingSet.flights, 'flight')}, ${plural(this.trainingSet.steps, 'step')}`);
     if (this.learnsFromCorrections) parts.push(`round ${this.rounds} (fly it and take over where it goes wrong: each flight with take-overs is a round)`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
