@@ -44,10 +44,11 @@ async function stepsPerSecond(page, speed, seconds) {
   return ((b[0] - a[0]) * 1000) / (b[1] - a[1]);
 }
 
-// One human flight on `seed` at `speed` whose actions are a fixed script of the step index,
-// returning every observation and the return. The script stands in for the keyboard.
-async function scriptedHumanFlight(page, seed, speed) {
-  return page.evaluate(({ seed, speed }) => new Promise((resolve) => {
+// One human flight on `seed` at `speed`, returning every observation and the return. The script
+// stands in for the keyboard: `pattern`, a fixed cycle of actions by step index; `heuristic`,
+// the heuristic's action (a person who flies well).
+async function scriptedHumanFlight(page, seed, speed, script = 'pattern') {
+  return page.evaluate(({ seed, speed, script }) => new Promise((resolve) => {
     const { flight } = window.lunarLab;
     flight.autoNextSeed = false;
     flight.paused = false;
@@ -56,7 +57,7 @@ async function scriptedHumanFlight(page, seed, speed) {
     document.getElementById('speed').value = String(speed);
     let i = 0;
     const trace = [];
-    flight.scriptedInput = () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
+    flight.scriptedInput = script === 'heuristic' ? (obs) => flight.env.heuristic(obs) : () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
     const onStep = flight.onStep;
     flight.onStep = (step, f) => { trace.push(...step.obs); onStep(step, f); };
     const onEpisode = flight.onEpisode;
@@ -71,7 +72,7 @@ async function scriptedHumanFlight(page, seed, speed) {
     flight.reset(seed);
     flight.press('up', true);    // a human flight starts on the first key press
     flight.press('up', false);
-  }), { seed, speed });
+  }), { seed, speed, script });
 }
 
 // A clean start for a test: you at the controls (a human flight waits for a key, so nothing is
@@ -214,6 +215,19 @@ test('take-over does nothing while paused or after the episode ended; a policy\'
   assert.equal((await flightState(page)).actor, 'policy');
   await page.keyboard.up('ArrowUp');
   assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0, 'the policy\'s own flight is no demonstration');
+
+  // A touch thruster button takes over like a key.
+  const up = page.locator('.thruster[data-key="up"]');
+  await up.dispatchEvent('pointerdown');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
+  await up.dispatchEvent('pointerup');
+  await page.keyboard.press('Space');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'policy');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 1, null, { timeout: 60000 });
+  const [row] = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(row.source, 'agent:ppo');
+  assert.equal(row.interventions, 1);
+  assert.equal(row.human_steps + row.policy_steps, row.len);
   assert.deepEqual(errors, []);
 });
 
@@ -304,21 +318,7 @@ test('your clone vs you: a BC run on your flights flies their seeds, returns sid
   await prepare(page);
   // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
   const seeds = [21, 22, 23];
-  for (const seed of seeds) {
-    await page.evaluate((seed) => new Promise((resolve) => {
-      const { flight } = window.lunarLab;
-      flight.autoNextSeed = false;
-      flight.setPilot({ kind: 'human', source: 'human' });
-      flight.setSpeed(1);
-      flight.scriptedInput = (obs) => flight.env.heuristic(obs);
-      const onEpisode = flight.onEpisode;
-      flight.onEpisode = (episode, pilot) => { flight.onEpisode = onEpisode; flight.scriptedInput = null; flight.paused = true; onEpisode(episode, pilot); resolve(); };
-      flight.paused = false;
-      flight.reset(seed);
-      flight.press('up', true);
-      flight.press('up', false);
-    }), seed);
-  }
+  for (const seed of seeds) await scriptedHumanFlight(page, seed, 1, 'heuristic');
   const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
   assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
   await page.selectOption('#agent-kind', 'bc');
