@@ -23,28 +23,41 @@ const flightState = (page) => page.evaluate(() => {
   return { steps: f.stepsDone, len: f.len, actor: document.getElementById('who').dataset.actor, who: document.getElementById('who').textContent, outcome: f.outcome };
 });
 
-// Steps the page takes per wall-clock second with the heuristic flying at `speed`.
+// Steps the page takes per wall-clock second at `speed`, with a policy that hovers (the
+// heuristic's steering, the main engine whenever it falls) so that no episode ends, and no pause
+// between episodes comes, inside the window.
 async function stepsPerSecond(page, speed, seconds) {
+  await page.evaluate(() => {
+    const { flight } = window.lunarLab;
+    const hover = (obs) => {
+      const steer = flight.env.heuristic(obs).Discrete;
+      return { Discrete: steer === 1 || steer === 3 ? steer : obs[3] < 0 ? 2 : 0 };
+    };
+    flight.setPilot({ kind: 'policy', source: 'agent:hover', policy: { act: hover } });
+  });
   await page.selectOption('#speed', String(speed));
   await sleep(300);
   const a = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
   await sleep(seconds * 1000);
-  const b = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now()]);
+  const b = await page.evaluate(() => [window.lunarLab.flight.stepsDone, performance.now(), window.lunarLab.flight.outcome]);
+  assert.equal(b[2], null, 'the hovering flight was still going');
   return ((b[0] - a[0]) * 1000) / (b[1] - a[1]);
 }
 
-// One human flight on `seed` at `speed` whose actions are a fixed script of the step index,
-// returning every observation and the return. The script stands in for the keyboard.
-async function scriptedHumanFlight(page, seed, speed) {
-  return page.evaluate(({ seed, speed }) => new Promise((resolve) => {
+// One human flight on `seed` at `speed`, returning every observation and the return. The script
+// stands in for the keyboard: `pattern`, a fixed cycle of actions by step index; `heuristic`,
+// the heuristic's action (a person who flies well).
+async function scriptedHumanFlight(page, seed, speed, script = 'pattern') {
+  return page.evaluate(({ seed, speed, script }) => new Promise((resolve) => {
     const { flight } = window.lunarLab;
     flight.autoNextSeed = false;
+    flight.paused = false;
     flight.setPilot({ kind: 'human', source: 'human' });
     flight.setSpeed(speed);
     document.getElementById('speed').value = String(speed);
     let i = 0;
     const trace = [];
-    flight.scriptedInput = () => ({ Discrete: [2, 2, 0, 1, 2, 3, 0, 2][i++ % 8] });
+    flight.scriptedInput = script === 'heuristic' ? (obs) => flight.env.heuristic(obs) : () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
     const onStep = flight.onStep;
     flight.onStep = (step, f) => { trace.push(...step.obs); onStep(step, f); };
     const onEpisode = flight.onEpisode;
@@ -59,15 +72,34 @@ async function scriptedHumanFlight(page, seed, speed) {
     flight.reset(seed);
     flight.press('up', true);    // a human flight starts on the first key press
     flight.press('up', false);
-  }), { seed, speed });
+  }), { seed, speed, script });
+}
+
+// A clean start for a test: you at the controls (a human flight waits for a key, so nothing is
+// recorded meanwhile), no script, 1x, the env kind asked for and an empty demonstrations set.
+async function prepare(page, { continuous = false } = {}) {
+  await page.selectOption('#pilot', 'human');
+  await page.selectOption('#speed', '1');
+  await page.evaluate((continuous) => {
+    const { flight, demoPanel, wasm } = window.lunarLab;
+    flight.paused = false;
+    flight.scriptedInput = null;
+    flight.autoNextSeed = true;
+    if (flight.continuous !== continuous) {
+      document.getElementById('continuous').checked = continuous;
+      document.getElementById('apply-env').click();
+    }
+    demoPanel.replace(new wasm.Demos(continuous));
+  }, continuous);
 }
 
 const resume = (page) => page.evaluate(() => { const f = window.lunarLab.flight; f.paused = false; f.autoNextSeed = true; });
 
 test('slow motion: 0.25x takes a quarter of the steps per second, and the flight is the same step for step', async () => {
   const { page, errors } = session;
-  await page.selectOption('#pilot', 'heuristic');
-  // 2x and 4x are for watching: a person cannot pick them for their own flight.
+  // The page warms its training code in a worker for a few seconds after load; measured during
+  // that, the pace says more about the CPUs than about the page.
+  await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
   const full = await stepsPerSecond(page, 1, 3);
   const quarter = await stepsPerSecond(page, 0.25, 4);
   const fast = await stepsPerSecond(page, 4, 2);
@@ -77,7 +109,7 @@ test('slow motion: 0.25x takes a quarter of the steps per second, and the flight
   assert.ok(fast / full > 3.5, `4x flies ${fast.toFixed(1)} steps/s`);
   await screenshot(page, 'teach-slow-motion');
 
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   const normal = await scriptedHumanFlight(page, 11, 1);
   const slow = await scriptedHumanFlight(page, 11, 0.25);
   assert.ok(normal.len > 20, `the scripted flight lasted ${normal.len} steps`);
@@ -97,60 +129,67 @@ test('slow motion: 0.25x takes a quarter of the steps per second, and the flight
 
 test('take-over: a key hands the heuristic\'s flight to the person, the HUD says so, control comes back', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.selectOption('#pilot', 'heuristic');
-  await page.selectOption('#speed', '4');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(5); });
   await page.waitForFunction(() => window.lunarLab.flight.len > 10);
   let s = await flightState(page);
   assert.equal(s.actor, 'expert');
   assert.match(s.who, /HEURISTIC flying/);
 
+  // The main engine for 40 steps: high enough to coast through the second before the hand-back.
   await page.keyboard.down('ArrowUp');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
   const takenAt = await page.evaluate(() => window.lunarLab.flight.len);
   // The person flies at 1x at most, whatever the speed chosen for watching.
+  await page.selectOption('#speed', '4');
   assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 1);
-  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 20, takenAt);
+  await page.waitForFunction((n) => window.lunarLab.flight.len >= n + 40, takenAt);
   await page.keyboard.up('ArrowUp');
   await page.waitForFunction(() => /returns to heuristic in 0\.[0-9] s/.test(document.getElementById('who').textContent));
   s = await flightState(page);
   await screenshot(page, 'teach-takeover-countdown');
   assert.equal(s.actor, 'human');
-  // About one second of flight without input gives the controls back.
+  // About one second of flight without input gives the controls back, and the watching speed.
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert', null, { timeout: 5000 });
-  const backAt = await page.evaluate(() => window.lunarLab.flight.len);
-  assert.equal(await page.evaluate(() => window.lunarLab.flight.effectiveSpeed), 4);
+  const back = await page.evaluate(() => ({ len: window.lunarLab.flight.len, outcome: window.lunarLab.flight.outcome, speed: window.lunarLab.flight.effectiveSpeed }));
+  assert.equal(back.outcome, null, 'the flight was still going when control came back');
+  assert.equal(back.speed, 4);
+  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 30000 });
+  let rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(rows.length, 1, 'the flight with a take-over is a demonstration');
+  let r = rows[0];
+  console.log(`# take-over flight: ${r.len} steps, human ${r.human_steps}, expert ${r.expert_steps}, ${r.interventions} take-over (taken at step ${takenAt}, back at ${back.len})`);
+  assert.equal(r.source, 'heuristic');
+  assert.equal(r.interventions, 1);
+  assert.equal(r.human_steps + r.expert_steps, r.len);
+  // Held 40 steps, then 50 steps without input before the hand-back.
+  assert.ok(r.human_steps >= 40 + 49 && r.human_steps < r.len, `human steps ${r.human_steps} of ${r.len}`);
+  assert.ok(back.len - takenAt >= 40 + 49, `control came back after ${back.len - takenAt} steps`);
+  assert.match(await page.textContent('#demo-list li[data-index="0"] .what'), /heuristic · seed 5 · \d+ steps · you \d+ steps in 1 take-over$/);
+  await screenshot(page, 'teach-takeover-recorded');
 
-  // A second take-over ends on Space at once.
+  // The next flight (the same seed): a take-over that Space ends at once.
+  await page.selectOption('#speed', '1');
+  await page.waitForFunction(() => !window.lunarLab.flight.outcome && window.lunarLab.flight.len > 10, null, { timeout: 10000 });
   await page.keyboard.down('ArrowLeft');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
   await page.keyboard.up('ArrowLeft');
   await page.keyboard.press('Space');
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert');
-  const spaceAt = await page.evaluate(() => window.lunarLab.flight.len);
-  await page.waitForFunction(() => window.lunarLab.flight.outcome, null, { timeout: 30000 });
-  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
-  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
-  assert.equal(rows.length, 1, 'the flight with take-overs is a demonstration');
-  const r = rows[0];
-  console.log(`# take-over flight: ${r.len} steps, human ${r.human_steps}, expert ${r.expert_steps}, ${r.interventions} take-overs (back at ${backAt}, Space at ${spaceAt})`);
-  assert.equal(r.source, 'heuristic');
-  assert.equal(r.interventions, 2);
-  assert.equal(r.human_steps + r.expert_steps, r.len);
-  // The first segment: held ~20 steps, then 50 steps without input before the hand-back.
-  assert.ok(r.human_steps >= 20 + 49 && r.human_steps < r.len, `human steps ${r.human_steps} of ${r.len}`);
-  assert.ok(backAt - takenAt >= 20 + 49, `control came back after ${backAt - takenAt} steps`);
-  assert.match(await page.textContent('#demo-list li[data-index="0"] .what'), /you \d+ steps in 2 take-overs/);
-  await screenshot(page, 'teach-takeover-recorded');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 2, null, { timeout: 30000 });
+  rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  r = rows[1];
+  console.log(`# Space: ${r.len} steps, human ${r.human_steps}, ${r.interventions} take-over`);
+  assert.equal(r.interventions, 1);
+  assert.ok(r.human_steps >= 1 && r.human_steps < 20, `Space handed back after ${r.human_steps} steps`);
   assert.deepEqual(errors, []);
-  await page.selectOption('#speed', '1');
   await resume(page);
 });
 
 test('take-over does nothing while paused or after the episode ended; a policy\'s own flights are not kept', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
   await page.waitForFunction(() => window.lunarLab.flight.len > 5);
@@ -176,15 +215,26 @@ test('take-over does nothing while paused or after the episode ended; a policy\'
   assert.equal((await flightState(page)).actor, 'policy');
   await page.keyboard.up('ArrowUp');
   assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.len()), 0, 'the policy\'s own flight is no demonstration');
+
+  // A touch thruster button takes over like a key.
+  const up = page.locator('.thruster[data-key="up"]');
+  await up.dispatchEvent('pointerdown');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'human');
+  await up.dispatchEvent('pointerup');
+  await page.keyboard.press('Space');
+  await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'policy');
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 1, null, { timeout: 60000 });
+  const [row] = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(row.source, 'agent:ppo');
+  assert.equal(row.interventions, 1);
+  assert.equal(row.human_steps + row.policy_steps, row.len);
   assert.deepEqual(errors, []);
 });
 
 test('continuous mode: the throttle keys take over the same way', async () => {
   const { page, errors } = session;
+  await prepare(page, { continuous: true });
   await page.selectOption('#pilot', 'heuristic');
-  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
-  await page.check('#continuous');
-  await page.click('#apply-env');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(3); });
   await page.waitForFunction(() => window.lunarLab.flight.len > 5);
   await page.keyboard.down('KeyW');
@@ -202,15 +252,14 @@ test('continuous mode: the throttle keys take over the same way', async () => {
   assert.equal(last.interventions, 1);
   assert.ok(last.human_steps >= 25 + 49, `human steps ${last.human_steps}`);
   await screenshot(page, 'teach-continuous-takeover');
-  await page.uncheck('#continuous');
-  await page.click('#apply-env');
+  await prepare(page);
   assert.deepEqual(errors, []);
   await resume(page);
 });
 
 test('curation: excluding flights and the filter change what the next run trains on', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   await page.click('#record-heuristic');
   await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 10);
   const line = () => page.evaluate(() => { const b = document.getElementById('demo-selection'); return { text: b.textContent, flights: Number(b.dataset.flights), steps: Number(b.dataset.steps) }; });
@@ -226,6 +275,7 @@ test('curation: excluding flights and the filter change what the next run trains
 
   const startBc = async () => {
     await page.selectOption('#agent-kind', 'bc');
+    await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
     await page.fill('#hparams .field[data-name="max_epochs"] input', '3');
     const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
     await page.click('#start');
@@ -265,27 +315,14 @@ test('curation: excluding flights and the filter change what the next run trains
 
 test('your clone vs you: a BC run on your flights flies their seeds, returns side by side', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
   const seeds = [21, 22, 23];
-  for (const seed of seeds) {
-    await page.evaluate((seed) => new Promise((resolve) => {
-      const { flight } = window.lunarLab;
-      flight.autoNextSeed = false;
-      flight.setPilot({ kind: 'human', source: 'human' });
-      flight.setSpeed(1);
-      flight.scriptedInput = (obs) => flight.env.heuristic(obs);
-      const onEpisode = flight.onEpisode;
-      flight.onEpisode = (episode, pilot) => { flight.onEpisode = onEpisode; flight.scriptedInput = null; flight.paused = true; onEpisode(episode, pilot); resolve(); };
-      flight.paused = false;
-      flight.reset(seed);
-      flight.press('up', true);
-      flight.press('up', false);
-    }), seed);
-  }
+  for (const seed of seeds) await scriptedHumanFlight(page, seed, 1, 'heuristic');
   const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
   assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
   await page.selectOption('#agent-kind', 'bc');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="max_epochs"] input', '20');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
@@ -312,7 +349,7 @@ const landings = (page, weights, seeds) => page.evaluate(async ({ weights, seeds
 
 test('HG-DAgger: five flights with scripted take-overs, each a round in the worker, and the policy lands more often', async () => {
   const { page, errors } = session;
-  await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
+  await prepare(page);
   // The BC start: one heuristic flight, too little to land reliably.
   await page.evaluate(() => {
     const { demoPanel, flight } = window.lunarLab;
@@ -320,6 +357,7 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
     demoPanel.changed();
   });
   await page.selectOption('#agent-kind', 'dagger');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="expert"] input', 'human');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
