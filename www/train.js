@@ -3,8 +3,9 @@
 // and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
 
 import { RUN_COLOURS } from './chart.js';
-import { $, download, readFile, errorText } from './dom.js';
+import { $, download, readFile, errorText, plural } from './dom.js';
 import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
+import { goalRows } from './goal.js';
 
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
@@ -264,13 +265,28 @@ export class Trainer {
       demos = set.bytes;
       trainingSet = { flights: set.flights, steps: set.steps };
     }
+    const run = this.newRun(kind.id, kind.label, config, this.envConfig(), demos, trainingSet);
+    run.spawn();
+    return run;
+  }
+
+  newRun(kindId, label, config, envConfig, demos, trainingSet = null) {
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos, trainingSet,
+      id, kindId, label: `${label} #${id}`, config, envConfig, demos, trainingSet,
       seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
-    run.spawn();
+    return run;
+  }
+
+  // A run whose initial weights are `weights` (an imported model, www/sb3.js): the worker builds
+  // the agent from `config` and loads them, so the optimiser starts fresh.
+  startFromWeights({ kindId, label, config, envConfig, weights }) {
+    const run = this.newRun(kindId, label, config, envConfig, null);
+    run.checkpoint = weights;
+    run.checkpointSteps = 0;
+    run.spawn(true);
     return run;
   }
 
@@ -395,6 +411,7 @@ export class Trainer {
       row.insertBefore(document.createElement('span'), row.lastChild);
       rows.push(row);
     }
+    rows.push(...goalRows(this.flying.agent, obs));
     box.replaceChildren(h, ...rows);
   }
 
@@ -674,7 +691,7 @@ class Run {
     const left = rate > 0 ? (p.total - p.steps) / rate : NaN;
     const mean = this.trainer.chart.latestMean(this.id);
     const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
-    if (this.trainingSet) parts.push(`learns from ${this.trainingSet.flights} flights, ${this.trainingSet.steps} steps`);
+    if (this.trainingSet) parts.push(`learns from ${plural(this.trainingSet.flights, 'flight')}, ${plural(this.trainingSet.steps, 'step')}`);
     if (this.learnsFromCorrections) parts.push(`round ${this.rounds} (fly it and take over where it goes wrong: each flight with take-overs is a round)`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
