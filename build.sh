@@ -40,11 +40,6 @@ logged() {
     printf '    %s took %ds\n' "$step" $((SECONDS - started))
 }
 
-# wasm-opt from binaryen's npm package (a Node program, so no native build and no download per
-# platform). wasm-pack's own wasm-opt step is off in Cargo.toml: it downloads a binary at build time.
-BINARYEN_VERSION=132.0.0
-WASM_OPT="$TOOLS/binaryen/node_modules/binaryen/bin/wasm-opt"
-
 wasm_bindgen_version() {
     # The CLI must match the library exactly, so read the version Cargo.lock pinned.
     awk '/^name = "wasm-bindgen"$/ { getline; gsub(/version = |"/, ""); print; exit }' "$ROOT/Cargo.lock"
@@ -144,14 +139,6 @@ setup_tools() {
         say "cargo install wasm-pack (about 10 minutes, once)"
         logged wasm-pack cargo install --root "$TOOLS" wasm-pack --version 0.15.1
     fi
-    if [ -f "$WASM_OPT" ]; then
-        skip "binaryen $BINARYEN_VERSION (wasm-opt)"
-    elif command -v npm >/dev/null 2>&1; then
-        say "npm install binaryen@$BINARYEN_VERSION (wasm-opt, once)"
-        logged binaryen npm install --prefix "$TOOLS/binaryen" --no-audit --no-fund "binaryen@$BINARYEN_VERSION"
-    else
-        say "no npm: release builds skip wasm-opt"
-    fi
 }
 
 setup_browser() {
@@ -187,30 +174,11 @@ cmd_build() {
     local profile="${1:---release}"
     say "wasm-pack build --target web $profile -> www/pkg"
     logged wasm-pack-build wasm-pack build "$ROOT" --target web "$profile" --out-dir www/pkg --no-typescript
-    if [ "$profile" = --release ]; then
-        optimize_wasm "$ROOT/www/pkg/lunar_lab_bg.wasm"
-    fi
     # The page fetches weights from its own origin, so the served tree carries a copy of pretrained/.
     rm -rf "$ROOT/www/pretrained"
     mkdir -p "$ROOT/www/pretrained"
     cp "$ROOT/pretrained/"* "$ROOT/www/pretrained/" 2>/dev/null || true
     ls -l "$ROOT/www/pkg/"*.wasm | awk '{ printf "    %s: %d KiB\n", $NF, $5 / 1024 }'
-}
-
-# wasm-opt -O3 in place (smaller module, same behaviour: binaryen keeps IEEE float semantics, and the
-# features it may use are those the module already declares). Skipped with a note when absent.
-optimize_wasm() {
-    local wasm="$1"
-    if [ ! -f "$WASM_OPT" ] || ! command -v node >/dev/null 2>&1; then
-        say "wasm-opt not installed (./build.sh setup installs it): module left unoptimised"
-        return
-    fi
-    local before after
-    before=$(wc -c <"$wasm")
-    logged wasm-opt node "$WASM_OPT" -O3 "$wasm" -o "$wasm.opt"
-    mv "$wasm.opt" "$wasm"
-    after=$(wc -c <"$wasm")
-    printf '    wasm-opt -O3: %d KiB -> %d KiB\n' $((before / 1024)) $((after / 1024))
 }
 
 # Static server for www/: loopback only, correct MIME type for .wasm (instantiateStreaming needs it).
