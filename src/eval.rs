@@ -3,10 +3,12 @@
 //! The same function serves the tests, the CLI, the benchmark and the page, so "mean return over
 //! 100 episodes" means the same thing everywhere: episode `i` starts from `reset(seeds[i])`, runs
 //! until termination or the env's time limit, and its return is the undiscounted sum of rewards.
+//!
+//! A leaf: it knows the env and policies as closures, not agents. Agents evaluate themselves
+//! through `Agent::evaluate` (a default method over [`evaluate`]; GCSL commands its landing goal).
 
 use serde::{Deserialize, Serialize};
 
-use crate::agents::{Agent, AgentError};
 use crate::env::{self, Action, EnvError, LunarLander, Obs, Outcome};
 
 /// The score the task counts as solved (Gymnasium's `reward_threshold`).
@@ -26,6 +28,20 @@ pub struct Stats {
     /// Share of episodes that ended with both legs resting on the ground (`Outcome::Landed`).
     pub landed_share: f32,
     pub returns: Vec<f32>,
+    /// Goal-conditioned agents: the share of episodes that reached the commanded goal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_success: Option<f32>,
+}
+
+/// One periodic evaluation during training (SB3's `EvalCallback`), as a run reports it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Work done when it ran, in the run's unit (env steps; BC: updates).
+    pub at: u64,
+    pub env_steps: u64,
+    pub stats: Stats,
+    /// The best score of the run so far (its weights are the ones kept).
+    pub best: bool,
 }
 
 impl Stats {
@@ -47,6 +63,7 @@ impl Stats {
             mean_length: episodes.iter().map(|e| e.1 as f64).sum::<f64>() as f32 / n as f32,
             landed_share: episodes.iter().filter(|e| e.2 == Some(Outcome::Landed)).count() as f32 / n as f32,
             returns,
+            goal_success: None,
         }
     }
 }
@@ -84,10 +101,4 @@ where
         }
     }
     Ok(Stats::from_episodes(&episodes))
-}
-
-/// Evaluates an agent's greedy (or sampled) policy on its own env configuration.
-pub fn evaluate_agent(agent: &mut dyn Agent, seeds: &[u64], greedy: bool) -> Result<Stats, AgentError> {
-    let config = agent.env_config().clone();
-    evaluate(&mut |obs: &Obs| agent.act(obs, greedy), &config, seeds)
 }

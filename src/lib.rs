@@ -1,7 +1,8 @@
 //! Lunar Lab: Gymnasium's LunarLander-v3 re-made on rapier2d, with reinforcement- and
 //! imitation-learning agents on candle, built once for native and for wasm32.
 //!
-//! Data flows one way: `env` <- `nn` <- `agents` <- (`wasm` facade | `lunar` CLI) <- `www/`.
+//! Data flows one way: `env`, `eval` <- `nn` <- `agents` <- `session`, `pretrain` <- (`wasm` facade
+//! | `lunar` CLI) <- `www/`.
 
 pub mod agents;
 pub mod demos;
@@ -10,5 +11,6 @@ pub mod eval;
 pub mod nn;
 pub mod pretrain;
 pub mod rng;
+pub mod session;
 #[cfg(target_arch = "wasm32")]
 pub mod wasm;

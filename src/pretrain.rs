@@ -32,7 +32,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::agents::{self, Agent, AgentError, Gcsl, GcslConfig};
+use crate::agents::{self, AgentError};
 use crate::demos::{self, Demonstrations, DemosError};
 use crate::env;
 use crate::eval::{self, SOLVED_RETURN};
@@ -81,7 +81,7 @@ impl Bar {
 /// How one pretrained file is made.
 #[derive(Clone, Copy, Debug)]
 pub struct Plan {
-    /// `<file>.safetensors`: the name the page fetches (`www/train.js`, `PRETRAINED`).
+    /// `<file>.safetensors`: the name the page fetches (see [`offers`]).
     pub file: &'static str,
     /// The agent name given to `agents::build_agent`.
     pub agent: &'static str,
@@ -126,6 +126,24 @@ pub const PLANS: [Plan; 6] = [
     Plan { file: "gcsl", agent: "gcsl", seed: 1, continuous: false, overrides: "{}", validate_every: Some(25_000), bar: Bar::LandingSuccess(0.8) },
     Plan { file: "ppo_continuous", agent: "ppo", seed: 1, continuous: true, overrides: "{}", validate_every: Some(100_000), bar: Bar::MeanReturn(SOLVED_RETURN) },
 ];
+
+/// A pretrained file the page offers to fly: the plans for the discrete lander the page shows.
+#[derive(Clone, Debug, Serialize)]
+pub struct Offer {
+    /// `pretrained/<file>.safetensors`.
+    pub file: &'static str,
+    pub agent: &'static str,
+    /// The agent's label in the registry.
+    pub label: &'static str,
+}
+
+pub fn offers() -> Vec<Offer> {
+    PLANS
+        .iter()
+        .filter(|p| !p.continuous)
+        .filter_map(|p| agents::registry::info(p.agent).ok().map(|a| Offer { file: p.file, agent: p.agent, label: a.label }))
+        .collect()
+}
 
 /// The plan for a file or agent name (`dqn` and `ddqn` both name the Double DQN file).
 pub fn plan(name: &str) -> Option<&'static Plan> {
@@ -258,36 +276,21 @@ pub fn heuristic_demos(env_config: &env::Config, first_seed: u64, episodes: usiz
 }
 
 
-/// The GCSL agent of a checkpoint, for its landing-goal evaluation.
-fn load_gcsl(bytes: &[u8]) -> Result<Gcsl, PretrainError> {
-    let header = agents::read_checkpoint_header(bytes)?;
-    let config = agents::config_from_json(&GcslConfig::default(), &header.config_json)?;
-    let mut gcsl = Gcsl::new(config, header.env.clone(), 0)?;
-    gcsl.load(bytes)?;
-    Ok(gcsl)
-}
-
 /// Evaluates a checkpoint's greedy policy over `episodes` seeds from `first_seed` (GCSL: commanded
 /// to land, with its success rate).
 pub fn evaluate_bytes(bytes: &[u8], first_seed: u64, episodes: usize) -> Result<Evaluation, PretrainError> {
-    let seeds = eval::seeds(first_seed, episodes);
-    let header = agents::read_checkpoint_header(bytes)?;
-    if agents::kind_from_name(&header.agent)? == agents::AgentKind::Gcsl {
-        // One landing-goal episode per call, so every episode's success is on record.
-        let gcsl = load_gcsl(bytes)?;
-        let mut episodes = Vec::with_capacity(seeds.len());
-        let mut successes = Vec::with_capacity(seeds.len());
-        for &seed in &seeds {
-            let one = gcsl.evaluate_landing(&[seed])?;
-            let landed = (one.env.landed_share > 0.5).then_some(env::Outcome::Landed);
-            episodes.push((one.env.mean, one.env.mean_length as u32, landed));
-            successes.push(one.success_rate > 0.5);
-        }
-        return Ok(Evaluation::from_stats(&eval::Stats::from_episodes(&episodes), first_seed, Some(successes)));
-    }
     let mut agent = agents::load_agent(bytes, None)?;
-    let stats = eval::evaluate_agent(agent.as_mut(), &seeds, true)?;
-    Ok(Evaluation::from_stats(&stats, first_seed, None))
+    // One episode per call, so every episode's goal success (GCSL) is on record.
+    let mut runs = Vec::with_capacity(episodes);
+    let mut successes = Vec::new();
+    for seed in eval::seeds(first_seed, episodes) {
+        let one = agent.evaluate(&[seed], true)?;
+        let landed = (one.landed_share > 0.5).then_some(env::Outcome::Landed);
+        runs.push((one.mean, one.mean_length as u32, landed));
+        successes.extend(one.goal_success.map(|g| g > 0.5));
+    }
+    let successes = (!successes.is_empty()).then_some(successes);
+    Ok(Evaluation::from_stats(&eval::Stats::from_episodes(&runs), first_seed, successes))
 }
 
 /// Adds keys to a checkpoint's header, keeping its tensors and other keys.
@@ -441,6 +444,7 @@ mod driver {
 
     use super::*;
     use crate::agents::{AgentSetup, RecentReturns, WorkUnit};
+    use crate::session::{Score, Session, SessionConfig};
 
     pub struct Options {
         /// Plans to run (default: all of [`PLANS`]).
@@ -553,23 +557,12 @@ mod driver {
         Ok(files)
     }
 
-    /// The score a checkpoint is kept by: validation mean return, or GCSL's landing success.
-    fn validation_score(bytes: &[u8], plan: &Plan) -> Result<f32, PretrainError> {
-        let e = evaluate_bytes(bytes, VALIDATION_FIRST_SEED, VALIDATION_EPISODES)?;
-        Ok(match plan.bar {
-            Bar::MeanReturn(_) => e.mean,
-            Bar::LandingSuccess(_) => e.landing_success.unwrap_or(0.0),
-        })
-    }
-
     fn train_one(plan: &Plan, command: &str, log: &mut dyn FnMut(&str)) -> Result<(Vec<u8>, FileInfo), PretrainError> {
         let started = Instant::now();
         let env_config = env::Config { continuous: plan.continuous, ..env::Config::default() };
         let tag = plan.file;
 
-        let kind = agents::kind_from_name(plan.agent)?;
-        let needs_demos = matches!(kind, agents::AgentKind::Bc | agents::AgentKind::Gail);
-        let (demos_bytes, demos_record) = if needs_demos {
+        let (demos_bytes, demos_record) = if agents::registry::info(plan.agent)?.needs_demos {
             let demos = heuristic_demos(&env_config, DEMO_FIRST_SEED, DEMO_EPISODES)?;
             let record = DemosRecord {
                 expert: "heuristic".into(),
@@ -600,28 +593,33 @@ mod driver {
         log(&format!("[{tag}] {} seed {} {}", agent.name(), plan.seed, agent.config_json()));
 
         let total = agent.progress().total;
-        // About 50 progress lines per run, whatever the unit.
-        let chunk = (total / 50).max(1);
+        let score = match plan.bar {
+            Bar::MeanReturn(_) => Score::MeanReturn,
+            Bar::LandingSuccess(_) => Score::GoalSuccess,
+        };
+        let session_config = SessionConfig {
+            eval_every: plan.validate_every,
+            eval_episodes: VALIDATION_EPISODES,
+            eval_first_seed: VALIDATION_FIRST_SEED,
+            keep_best: plan.validate_every.is_some(),
+            keep_state: false,
+            score,
+            stop_at: None,
+        };
+        let clock = Instant::now();
+        let mut session = Session::new(agent.as_ref(), session_config, Box::new(move || clock.elapsed().as_secs_f64()));
         let mut recent = RecentReturns::new(100);
-        let mut best: Option<(f32, u64, Vec<u8>)> = None;
-        let mut next_validation = plan.validate_every;
-        let mut train_secs = 0.0f64;
-        loop {
-            let t = Instant::now();
-            let progress = agent.train_for(chunk)?;
-            train_secs += t.elapsed().as_secs_f64();
+        // About 50 progress lines per run, whatever the unit.
+        session.run(agent.as_mut(), (total / 50).max(1), &mut |progress| {
             for ep in &progress.episodes {
                 recent.push(ep.ret);
             }
-            let at = match progress.unit {
-                WorkUnit::EnvSteps => progress.env_steps,
-                WorkUnit::Updates => progress.updates,
-            };
             let mut line = format!(
-                "[{tag}] {at:>8}/{} {}  train {:>6.1}s  recent mean return {}",
+                "[{tag}] {:>8}/{} {}  train {:>6.1}s  recent mean return {}",
+                progress.done,
                 progress.total,
                 if progress.unit == WorkUnit::Updates { "updates" } else { "steps" },
-                train_secs,
+                progress.train_seconds.unwrap_or(0.0),
                 recent.mean().map(|m| format!("{m:>7.1}")).unwrap_or_else(|| "      -".into()),
             );
             for key in ["loss", "validation_loss", "landing_success"] {
@@ -629,38 +627,23 @@ mod driver {
                     line.push_str(&format!("  {key} {v:.4}"));
                 }
             }
-            let due = next_validation.is_some_and(|n| at >= n) || (plan.validate_every.is_some() && progress.finished);
-            if due {
-                let bytes = agent.save()?;
-                let score = validation_score(&bytes, plan)?;
-                line.push_str(&format!("  validation {score:.3}"));
-                if best.as_ref().is_none_or(|(b, _, _)| score > *b) {
-                    best = Some((score, at, bytes));
-                    line.push_str(" (best)");
-                }
-                next_validation = plan.validate_every.map(|every| at + every);
+            if let Some(point) = &progress.evaluation {
+                line.push_str(&format!("  validation {:.3}{}", score.of(&point.stats), if point.best { " (best)" } else { "" }));
             }
             log(&line);
-            if progress.finished {
-                break;
-            }
-        }
+        })?;
         let end = agent.progress();
-        let (bytes, selection) = match best {
-            Some((score, at, bytes)) => (
-                bytes,
-                Some(Selection {
-                    at,
-                    validation_first_seed: VALIDATION_FIRST_SEED,
-                    validation_episodes: VALIDATION_EPISODES,
-                    validation_score: score,
-                }),
-            ),
-            None => (agent.save()?, None),
-        };
+        let bytes = session.kept_weights(agent.as_ref())?;
+        let selection = session.best().map(|b| Selection {
+            at: b.at,
+            validation_first_seed: VALIDATION_FIRST_SEED,
+            validation_episodes: VALIDATION_EPISODES,
+            validation_score: b.score,
+        });
         if let Some(sel) = &selection {
             log(&format!("[{tag}] kept the checkpoint at {} (validation {:.3})", sel.at, sel.validation_score));
         }
+        let train_secs = session.train_seconds();
 
         let t = Instant::now();
         let evaluation = evaluate_bytes(&bytes, EVAL_FIRST_SEED, EVAL_EPISODES)?;

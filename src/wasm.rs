@@ -6,9 +6,10 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, BcConfig, ConfigError, DqnConfig, GailConfig, GcslConfig, PpoConfig};
+use crate::agents::{self, AgentError, AgentSetup, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
+use crate::session::{Session, SessionConfig};
 
 fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
     // Plain objects, not JS Maps, so the page can read fields directly.
@@ -220,34 +221,6 @@ impl Demos {
 // ---------------------------------------------------------------------------------------------
 // Agents
 
-/// The hyperparameter defaults an agent name starts from, as the JSON object the form edits.
-fn default_config(name: &str) -> Result<serde_json::Value, AgentError> {
-    let value = match name {
-        "dqn" | "ddqn" => serde_json::to_value(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }),
-        "ppo" => serde_json::to_value(PpoConfig::default()),
-        "bc" => serde_json::to_value(BcConfig::default()),
-        "gail" => serde_json::to_value(GailConfig::default()),
-        "gcsl" => serde_json::to_value(GcslConfig::default()),
-        other => return Err(agents::kind_from_name(other).err().unwrap_or_else(|| AgentError::Unsupported(format!("agent `{other}` is not available in this build")))),
-    };
-    Ok(value.expect("config structs serialise to JSON"))
-}
-
-/// The agent's own validation of a (partial) config over its defaults.
-fn validate_config(name: &str, json: &str) -> Result<(), AgentError> {
-    fn check<T: Serialize + serde::de::DeserializeOwned>(base: T, json: &str, validate: impl Fn(&T) -> Result<(), ConfigError>) -> Result<(), AgentError> {
-        Ok(validate(&agents::config_from_json(&base, json)?)?)
-    }
-    match name {
-        "dqn" | "ddqn" => check(DqnConfig { double_q: name == "ddqn", ..DqnConfig::default() }, json, DqnConfig::validate),
-        "ppo" => check(PpoConfig::default(), json, PpoConfig::validate),
-        "bc" => check(BcConfig::default(), json, BcConfig::validate),
-        "gail" => check(GailConfig::default(), json, GailConfig::validate),
-        "gcsl" => check(GcslConfig::default(), json, GcslConfig::validate),
-        _ => default_config(name).map(|_| ()),
-    }
-}
-
 #[derive(Serialize)]
 struct ValidationError {
     /// The hyperparameter at fault, when the agent named one.
@@ -266,10 +239,33 @@ struct CheckpointInfo {
     metadata: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
-/// A learning agent: in a worker it trains, on the page it flies and explains itself.
+/// A learning agent: in a worker it trains (through a `crate::session::Session`, so a run
+/// evaluates itself periodically), on the page it flies and explains itself.
 #[wasm_bindgen]
 pub struct Agent {
     inner: Box<dyn agents::Agent>,
+    session: Session,
+}
+
+/// Seconds on the JS clock (`performance.now()` where there is one: workers and pages).
+fn now_seconds() -> f64 {
+    use wasm_bindgen::JsCast;
+    let global = js_sys::global();
+    let performance = js_sys::Reflect::get(&global, &"performance".into()).ok().filter(|p| p.is_object());
+    let ms = performance.and_then(|p| {
+        let now: js_sys::Function = js_sys::Reflect::get(&p, &"now".into()).ok()?.dyn_into().ok()?;
+        now.call0(&p).ok()?.as_f64()
+    });
+    ms.unwrap_or_else(js_sys::Date::now) / 1000.0
+}
+
+fn session_for(agent: &dyn agents::Agent, config: SessionConfig) -> Session {
+    Session::new(agent, config, Box::new(now_seconds))
+}
+
+fn wrap(inner: Box<dyn agents::Agent>) -> Agent {
+    let session = session_for(inner.as_ref(), SessionConfig::default());
+    Agent { inner, session }
 }
 
 #[wasm_bindgen]
@@ -285,12 +281,24 @@ impl Agent {
         };
         let env: Config = if env.is_undefined() || env.is_null() { Config::default() } else { from_json(&env, "environment settings")? };
         let setup = AgentSetup { name: name.to_string(), config_json, env, seed: u64::from(seed), demos };
-        Ok(Agent { inner: agents::build_agent(&setup).map_err(err)? })
+        Ok(wrap(agents::build_agent(&setup).map_err(err)?))
+    }
+
+    /// Rebuilds an agent exactly where a training-state file (`save_state`) left it: weights,
+    /// optimiser, counters, ε and learning-rate schedules, RNGs, replay buffer, in-flight
+    /// episodes. A weights-only file is refused (say so with `has_state`).
+    pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
+        Ok(wrap(agents::resume(bytes, demos, None).map_err(err)?))
+    }
+
+    /// Whether a file holds a training state to resume from (else weights only).
+    pub fn has_state(bytes: &[u8]) -> bool {
+        crate::nn::checkpoint::Reader::new(bytes).is_ok_and(|r| r.metadata().contains_key(agents::state::STATE_KEY))
     }
 
     /// Rebuilds an agent from a checkpoint alone (name, hyperparameters and env from its header).
     pub fn from_checkpoint(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(Agent { inner: agents::load_agent(bytes, demos).map_err(err)? })
+        Ok(wrap(agents::load_agent(bytes, demos).map_err(err)?))
     }
 
     /// Agent names in menu order.
@@ -298,14 +306,28 @@ impl Agent {
         to_js(&agents::AGENT_NAMES)
     }
 
+    /// The agent table (`agents::registry`), in menu order: per agent `name`, `label`, `about`,
+    /// `needs_demos`, `defaults` and `params` (`name`, `doc`, `type`, `min`, `min_exclusive`,
+    /// `max`, `choices`), `pretrained`: the files the page offers to fly (`pretrain::PLANS`), and
+    /// `solved_return`, the score a greedy evaluation counts as solved.
+    pub fn registry() -> Result<JsValue, JsError> {
+        #[derive(Serialize)]
+        struct Table {
+            agents: Vec<registry::AgentView>,
+            pretrained: Vec<crate::pretrain::Offer>,
+            solved_return: f32,
+        }
+        to_js(&Table { agents: registry::views(), pretrained: crate::pretrain::offers(), solved_return: crate::eval::SOLVED_RETURN })
+    }
+
     pub fn default_config(name: &str) -> Result<JsValue, JsError> {
-        to_js(&default_config(name).map_err(err)?)
+        to_js(&(registry::info(name).map_err(err)?.defaults)())
     }
 
     /// `null` when `config` is acceptable, else `{field, message}`.
     pub fn validate(name: &str, config: JsValue) -> Result<JsValue, JsError> {
         let json = js_sys::JSON::stringify(&config).ok().and_then(|s| s.as_string()).unwrap_or_default();
-        match validate_config(name, &json) {
+        match registry::info(name).and_then(|a| (a.validate)(&json)) {
             Ok(()) => Ok(JsValue::NULL),
             Err(AgentError::Config(e)) => to_js(&ValidationError { field: Some(e.field), message: e.reason.clone() }),
             Err(e) => to_js(&ValidationError { field: None, message: e.to_string() }),
@@ -339,9 +361,20 @@ impl Agent {
         to_js(self.inner.env_config())
     }
 
-    /// One bounded chunk of training; returns the agent's `Progress`.
+    /// Evaluates the greedy policy every `every` units of work on `episodes` seeds (from
+    /// `session::DEFAULT_EVAL_FIRST_SEED`, disjoint from training) during `train_for`; `every`
+    /// undefined: a twentieth of the run's budget. `episodes` 0 switches evaluation off.
+    pub fn evaluate_every(&mut self, every: Option<f64>, episodes: u32) {
+        let total = self.inner.progress().total;
+        let every = every.map(|e| e.max(1.0) as u64).unwrap_or((total / 20).max(1));
+        let config = SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes as usize, ..SessionConfig::default() };
+        self.session = session_for(self.inner.as_ref(), config);
+    }
+
+    /// One bounded chunk of training; returns the agent's `Progress`, with the session's figures
+    /// (`train_seconds`, `steps_per_second`, and `evaluation` when one fell due).
     pub fn train_for(&mut self, budget: u32) -> Result<JsValue, JsError> {
-        to_js(&self.inner.train_for(u64::from(budget)).map_err(err)?)
+        to_js(&self.session.step(self.inner.as_mut(), u64::from(budget)).map_err(err)?)
     }
 
     pub fn progress(&self) -> Result<JsValue, JsError> {
@@ -360,16 +393,22 @@ impl Agent {
         self.inner.save().map_err(err)
     }
 
+    /// The training state with the weights (what `resume` continues from), or the weights alone
+    /// for an agent that cannot save its state yet. It flies and loads like weights.
+    pub fn save_state(&self) -> Result<Vec<u8>, JsError> {
+        agents::save_state_or_weights(self.inner.as_ref()).map_err(err)
+    }
+
     /// Replaces the weights; a file for another agent or other shapes changes nothing.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
         self.inner.load(bytes).map_err(err)
     }
 
-    /// `eval::evaluate_agent` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,
+    /// `Agent::evaluate` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,
     /// so the benchmark's wasm scores compare with the native ones.
     pub fn evaluate(&mut self, first_seed: u32, episodes: u32, greedy: bool) -> Result<JsValue, JsError> {
         let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
-        to_js(&crate::eval::evaluate_agent(self.inner.as_mut(), &seeds, greedy).map_err(err)?)
+        to_js(&self.inner.evaluate(&seeds, greedy).map_err(err)?)
     }
 }
 

@@ -328,7 +328,7 @@ fn ppo_short_run_beats_random_by_100() {
     };
     let mut ppo = Ppo::new(config, discrete(), 2).unwrap();
     while !ppo.train_for(10_000).unwrap().finished {}
-    let trained = eval::evaluate_agent(&mut ppo, &seeds, false).unwrap();
+    let trained = ppo.evaluate(&seeds, false).unwrap();
     println!("PPO 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
     assert!(trained.mean >= random.mean + 100.0, "PPO {:.1} vs random {:.1}", trained.mean, random.mean);
 }
@@ -352,7 +352,7 @@ fn dqn_short_run_beats_random_by_100() {
     };
     let mut dqn = Dqn::new(config, discrete(), 3).unwrap();
     while !dqn.train_for(10_000).unwrap().finished {}
-    let trained = eval::evaluate_agent(&mut dqn, &seeds, true).unwrap();
+    let trained = dqn.evaluate(&seeds, true).unwrap();
     println!("DQN 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
     assert!(trained.mean >= random.mean + 100.0, "DQN {:.1} vs random {:.1}", trained.mean, random.mean);
 }

@@ -3,7 +3,8 @@
 use lunar_lab::agents::bc::{Bc, BcConfig};
 use lunar_lab::demos::record_heuristic;
 use lunar_lab::env::{Action, Config, random_action};
-use lunar_lab::eval::{self, evaluate_agent};
+use lunar_lab::agents::Agent;
+use lunar_lab::eval;
 use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
 
@@ -26,11 +27,11 @@ fn bc_on_20_heuristic_episodes_beats_random_by_150() {
     let config = Config::default();
     let demos = record_heuristic(&config, &(0..20).collect::<Vec<_>>()).unwrap();
     let mut bc = Bc::new(BcConfig::default(), config.clone(), &demos, 0).unwrap();
-    let untrained = evaluate_agent(&mut bc, &eval_seeds(), true).unwrap().mean;
+    let untrained = bc.evaluate(&eval_seeds(), true).unwrap().mean;
     let progress = bc.train_to_end().unwrap();
     assert!(progress.finished && progress.updates > 0);
     eprintln!("BC stopped after {} updates", progress.updates);
-    let cloned = evaluate_agent(&mut bc, &eval_seeds(), true).unwrap().mean;
+    let cloned = bc.evaluate(&eval_seeds(), true).unwrap().mean;
     let random = random_mean(&config);
     assert!(cloned >= random + 150.0, "BC {cloned:.1} vs random {random:.1} (untrained {untrained:.1})");
 }

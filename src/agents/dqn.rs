@@ -24,6 +24,7 @@ use super::{
     checkpoint_metadata, check_checkpoint_agent, flatten_obs,
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
+use super::state::{StateReader, StateWriter};
 use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
@@ -233,6 +234,46 @@ impl ReplayBuffer {
         obs.copy_from_slice(&self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
         next.copy_from_slice(&self.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
         Some((obs, self.actions[i], self.rewards[i], next, self.terminated[i] > 0.5))
+    }
+
+    fn save(&self, w: &mut StateWriter) {
+        let n = self.len;
+        w.floats("replay.obs", &[n, OBS_DIM], &self.obs[..n * OBS_DIM]);
+        w.floats("replay.next_obs", &[n, OBS_DIM], &self.next_obs[..n * OBS_DIM]);
+        w.floats("replay.rewards", &[n], &self.rewards[..n]);
+        w.floats("replay.terminated", &[n], &self.terminated[..n]);
+        w.ints("replay.actions", &self.actions[..n].iter().map(|&a| i64::from(a)).collect::<Vec<_>>());
+        w.value("replay", &[self.cursor, self.len]);
+    }
+
+    /// The slots saved by `save`, into a buffer of the configured capacity.
+    fn restore(&mut self, r: &StateReader) -> Result<(), AgentError> {
+        let [cursor, len]: [usize; 2] = r.value("replay")?;
+        let consistent = len <= self.capacity && cursor < self.capacity && (len == self.capacity || cursor == len);
+        if !consistent {
+            return Err(AgentError::Unsupported(format!(
+                "the saved replay buffer (cursor {cursor}, {len} transitions) does not fit a capacity of {}",
+                self.capacity
+            )));
+        }
+        let obs = r.floats("replay.obs", &[len, OBS_DIM])?;
+        let next_obs = r.floats("replay.next_obs", &[len, OBS_DIM])?;
+        let rewards = r.floats("replay.rewards", &[len])?;
+        let terminated = r.floats("replay.terminated", &[len])?;
+        let actions = r.ints("replay.actions", len)?;
+        if let Some(bad) = actions.iter().find(|&&a| !(0..N_DISCRETE_ACTIONS as i64).contains(&a)) {
+            return Err(AgentError::Unsupported(format!("the saved replay buffer holds action {bad}")));
+        }
+        self.obs[..len * OBS_DIM].copy_from_slice(&obs);
+        self.next_obs[..len * OBS_DIM].copy_from_slice(&next_obs);
+        self.rewards[..len].copy_from_slice(&rewards);
+        self.terminated[..len].copy_from_slice(&terminated);
+        for (slot, a) in self.actions.iter_mut().zip(actions) {
+            *slot = a as u32;
+        }
+        self.cursor = cursor;
+        self.len = len;
+        Ok(())
     }
 
     /// `batch_size` transitions drawn uniformly with replacement (as SB3 does).
@@ -475,6 +516,7 @@ impl Agent for Dqn {
             entropy: None,
             learning_rate: self.learning_rate_now(),
             finished: self.finished(),
+            ..Progress::default()
         }
     }
 
@@ -506,6 +548,37 @@ impl Agent for Dqn {
         check_checkpoint_agent(self, bytes)?;
         load_params(self.q.params(), bytes)?;
         self.target.params().update_from(self.q.params(), 1.0)?;
+        Ok(())
+    }
+
+    /// State tensors: `state.target.q.*`, `state.adam.q.{m,v}.q.*`, and the replay buffer's
+    /// filled slots `state.replay.{obs,next_obs,rewards,terminated}` (f32) and
+    /// `state.replay.actions` (i64); JSON: `replay` (cursor, len), `rng`, `act_rng`, `counters`,
+    /// `diverged`, `envs`.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.params("target", self.target.params())?;
+        w.adam("q", &self.optimizer, self.q.params());
+        self.buffer.save(&mut w);
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        w.value("counters", &[self.env_steps, self.updates]);
+        w.value("diverged", &self.diverged);
+        w.envs("envs", &self.envs);
+        w.write(self, self.q.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(self.q.params())?;
+        r.params("target", self.target.params())?;
+        r.adam("q", &mut self.optimizer, self.q.params())?;
+        self.buffer.restore(&r)?;
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        [self.env_steps, self.updates] = r.value("counters")?;
+        self.diverged = r.value("diverged")?;
+        self.envs = r.envs("envs", &self.env_config)?;
         Ok(())
     }
 }

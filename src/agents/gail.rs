@@ -311,6 +311,11 @@ impl Gail {
         }
         let logits = self.discriminator.logits(rollout.obs.iter().zip(&rollout.actions))?;
         let policy_fooled = logits.iter().filter(|&&l| l > 0.0).count() as f32 / n as f32;
+        // Accuracy on as many demonstration pairs (the first ones: no draw from the training RNG).
+        let m = n.min(self.expert_obs.len());
+        let expert_logits = self.discriminator.logits(self.expert_obs[..m].iter().zip(&self.expert_actions[..m]))?;
+        let expert_right = expert_logits.iter().filter(|&&l| l > 0.0).count() as f32 / m.max(1) as f32;
+        metrics.add("disc_accuracy", 0.5 * (expert_right + 1.0 - policy_fooled));
         let rewards: Vec<f32> = logits.into_iter().map(|l| self.config.reward.of_logit(l)).collect();
         metrics.add("gail_reward", rewards.iter().sum::<f32>() / n as f32);
         metrics.add("disc_policy_as_expert", policy_fooled);
@@ -319,6 +324,8 @@ impl Gail {
         metrics.add("value_loss", stats.value_loss);
         metrics.add("entropy", stats.entropy);
         metrics.add("approx_kl", stats.approx_kl);
+        metrics.add("clip_fraction", stats.clip_fraction);
+        metrics.add("explained_variance", stats.explained_variance);
         Ok(())
     }
 }

@@ -445,6 +445,17 @@ impl Agent for Gcsl {
         Ok(Action::Discrete(a as u8))
     }
 
+    /// Greedy: commanded to land with the exact time left in each episode, the landing success
+    /// reported as `goal_success`.
+    fn evaluate(&mut self, seeds: &[u64], greedy: bool) -> Result<Stats, AgentError> {
+        if !greedy {
+            let config = self.env_config.clone();
+            return crate::eval::evaluate(&mut |obs: &Obs| self.act(obs, false), &config, seeds);
+        }
+        let landing = self.evaluate_landing(seeds)?;
+        Ok(Stats { goal_success: Some(landing.success_rate), ..landing.env })
+    }
+
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         let goal = self.config.goal_space.landing_goal();
         let logits = self.logits(obs, &goal, self.config.command_horizon)?;

@@ -8,10 +8,11 @@
 //! There is no clock in here: a chunk reports work done (env steps, updates); the caller divides
 //! by its own clock for steps/s.
 //!
-//! Agents by name (the CLI's `--agent`, the page's menu): `dqn`, `ddqn` (the DQN agent with
-//! `double_q = true`: Double DQN is a flag of one algorithm, not a second file), `ppo`, `bc`,
-//! `gail`, `gcsl`. [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`]
-//! rebuilds one from a checkpoint alone.
+//! Agents by name (the CLI's `--agent`, the page's menu) are the [`registry`]: `dqn`, `ddqn` (the
+//! DQN agent with `double_q = true`: Double DQN is a flag of one algorithm, not a second file),
+//! `ppo`, `bc`, `gail`, `gcsl`, each with its label, description, hyperparameter docs and bounds.
+//! [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`] rebuilds one
+//! from a checkpoint alone, [`resume`] from a training-state file exactly where it stopped.
 //!
 //! # Checkpoint format
 //! Safetensors bytes; tensor names are the networks' parameter names (e.g. `q.0.weight`,
@@ -22,19 +23,24 @@
 //! - `env`: the environment's `Config`
 //! - `progress`: `{"env_steps": n, "updates": n}` at the time of saving
 //!
-//! Only weights are saved (no optimiser moments, no replay buffer): a loaded agent acts exactly as
-//! saved and can continue training with a fresh optimiser.
+//! [`Agent::save`] writes weights only: a loaded agent acts exactly as saved and can continue
+//! training with a fresh optimiser. [`Agent::save_state`] adds the whole training state to the
+//! same file (tensors under `state.` and header keys `state`, `state_digest`; see [`state`]), so
+//! [`resume`] continues bit for bit; such a file also loads as weights. DQN, Double DQN and PPO
+//! (discrete and continuous) save their state; BC, GAIL and GCSL not yet (`Unsupported`).
 //!
 //! # Shared pieces
 //! [`Rollout`] and [`compute_gae`] (on-policy data, used by PPO and through it by GAIL),
 //! [`Metrics`] (per-chunk loss averages), [`RecentReturns`], the validation helpers, and
-//! `crate::eval` for evaluation.
+//! `crate::eval` for evaluation ([`Agent::evaluate`] runs it; `crate::session` drives training).
 
 pub mod bc;
 pub mod dqn;
 pub mod gail;
 pub mod gcsl;
 pub mod ppo;
+pub mod registry;
+pub mod state;
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -42,6 +48,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::env::{self, Action, EnvError, Obs, Outcome};
+use crate::eval::{self, EvalPoint, Stats};
 use crate::nn::NnError;
 use crate::nn::checkpoint::{CheckpointError, Metadata, Reader};
 
@@ -50,6 +57,7 @@ pub use dqn::{Dqn, DqnConfig};
 pub use gail::{Gail, GailConfig};
 pub use gcsl::{Gcsl, GcslConfig};
 pub use ppo::{Ppo, PpoConfig};
+pub use registry::{AGENT_NAMES, AgentInfo, REGISTRY};
 
 /// Checkpoint format tag, bumped when tensor names or metadata change incompatibly.
 pub const CHECKPOINT_FORMAT: &str = "lunar-lab/1";
@@ -79,19 +87,9 @@ impl AgentKind {
     }
 }
 
-/// Names accepted by [`build_agent`], in menu order.
-pub const AGENT_NAMES: [&str; 6] = ["dqn", "ddqn", "ppo", "bc", "gail", "gcsl"];
-
 /// Maps a user-facing name to its kind (`ddqn` is the DQN agent with `double_q` on).
 pub fn kind_from_name(name: &str) -> Result<AgentKind, AgentError> {
-    match name {
-        "dqn" | "ddqn" => Ok(AgentKind::Dqn),
-        "ppo" => Ok(AgentKind::Ppo),
-        "bc" => Ok(AgentKind::Bc),
-        "gail" => Ok(AgentKind::Gail),
-        "gcsl" => Ok(AgentKind::Gcsl),
-        other => Err(AgentError::UnknownAgent(other.to_string())),
-    }
+    Ok(registry::info(name)?.kind)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -120,7 +118,7 @@ pub enum AgentError {
     /// last update that was entirely finite.
     #[error("training diverged at update {update}: {what}; training stopped, the last good weights are kept")]
     Diverged { update: u64, what: String },
-    #[error("unknown agent `{0}` (expected one of dqn, ddqn, ppo, bc, gail, gcsl)")]
+    #[error("unknown agent `{0}` (expected one of {names})", names = AGENT_NAMES.join(", "))]
     UnknownAgent(String),
     #[error("config JSON: {0}")]
     ConfigJson(String),
@@ -133,7 +131,7 @@ pub enum AgentError {
 /// The NaN/inf guard's memory, shared by every agent: the first non-finite loss, gradient or
 /// reward stops training for good, so later `train_for` calls keep failing and the weights stay
 /// those of the last finite update.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct DivergenceGuard(Option<(u64, String)>);
 
 impl DivergenceGuard {
@@ -299,6 +297,16 @@ pub struct Progress {
     pub learning_rate: f64,
     /// `done >= total`: further calls do nothing.
     pub finished: bool,
+    /// Set by a training session (`crate::session`), never by an agent: the periodic greedy
+    /// evaluation that ran after this chunk, if one fell due.
+    #[serde(default)]
+    pub evaluation: Option<EvalPoint>,
+    /// Set by a training session: seconds spent in `train_for` so far (evaluations and pauses
+    /// excluded) and env steps per second over the last chunk.
+    #[serde(default)]
+    pub train_seconds: Option<f64>,
+    #[serde(default)]
+    pub steps_per_second: Option<f64>,
 }
 
 /// What the page's overlay shows about the policy at one observation.
@@ -341,12 +349,32 @@ pub trait Agent {
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError>;
 
+    /// One episode per seed on the agent's env configuration (see `crate::eval`), acting greedily
+    /// or by sampling. Goal-conditioned agents override it to command their goal and report its
+    /// success. Greedy evaluation leaves training's course unchanged.
+    fn evaluate(&mut self, seeds: &[u64], greedy: bool) -> Result<Stats, AgentError> {
+        let config = self.env_config().clone();
+        eval::evaluate(&mut |obs: &Obs| self.act(obs, greedy), &config, seeds)
+    }
+
     /// Weights and metadata as safetensors bytes (see the module docs for the format).
     fn save(&self) -> Result<Vec<u8>, AgentError>;
 
     /// Replaces the weights by a checkpoint's. The checkpoint must be for the same agent and
     /// network shapes; on any error the current weights are kept.
     fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError>;
+
+    /// Weights and the whole training state in one file (see [`state`]), for an exact resume.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet: save() keeps its weights", self.name())))
+    }
+
+    /// Restores a [`save_state`](Agent::save_state) file into this agent, freshly built from the
+    /// file's header. On an error the agent may be half restored: use [`resume`], which builds
+    /// the agent, restores it and hands it over only when all went well.
+    fn restore_state(&mut self, _bytes: &[u8]) -> Result<(), AgentError> {
+        Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet", self.name())))
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -371,42 +399,20 @@ impl AgentSetup {
     }
 }
 
-/// Builds any agent by name with a JSON config.
+/// Builds any agent by name with a JSON config (see [`registry`]).
 pub fn build_agent(setup: &AgentSetup) -> Result<Box<dyn Agent>, AgentError> {
-    let json = setup.config_json.as_deref().unwrap_or("{}");
-    match setup.name.as_str() {
-        "dqn" | "ddqn" => {
-            let base = DqnConfig { double_q: setup.name == "ddqn", ..DqnConfig::default() };
-            let config = config_from_json(&base, json)?;
-            Ok(Box::new(Dqn::new(config, setup.env.clone(), setup.seed)?))
-        }
-        "ppo" => {
-            let config = config_from_json(&PpoConfig::default(), json)?;
-            Ok(Box::new(Ppo::new(config, setup.env.clone(), setup.seed)?))
-        }
-        "bc" => {
-            let config = config_from_json(&BcConfig::default(), json)?;
-            Ok(Box::new(Bc::new(config, setup.env.clone(), &setup_demos(setup)?, setup.seed)?))
-        }
-        "gail" => {
-            let config = config_from_json(&GailConfig::default(), json)?;
-            Ok(Box::new(Gail::new(config, setup.env.clone(), &setup_demos(setup)?, setup.seed)?))
-        }
-        "gcsl" => {
-            let config = config_from_json(&GcslConfig::default(), json)?;
-            Ok(Box::new(Gcsl::new(config, setup.env.clone(), setup.seed)?))
-        }
-        other => Err(AgentError::UnknownAgent(other.to_string())),
-    }
+    (registry::info(&setup.name)?.build)(setup.config_json.as_deref().unwrap_or("{}"), setup)
 }
 
-/// The demonstrations an imitation agent is built from.
-fn setup_demos(setup: &AgentSetup) -> Result<crate::demos::Demonstrations, AgentError> {
-    let bytes = setup
-        .demos
-        .as_deref()
-        .ok_or_else(|| AgentError::Unsupported(format!("agent `{}` needs demonstrations", setup.name)))?;
-    crate::demos::Demonstrations::from_safetensors(bytes).map_err(|e| AgentError::Unsupported(format!("demonstrations: {e}")))
+impl AgentSetup {
+    /// The demonstrations an imitation agent is built from.
+    pub fn demonstrations(&self) -> Result<crate::demos::Demonstrations, AgentError> {
+        let bytes = self
+            .demos
+            .as_deref()
+            .ok_or_else(|| AgentError::Unsupported(format!("agent `{}` needs demonstrations", self.name)))?;
+        crate::demos::Demonstrations::from_safetensors(bytes).map_err(|e| AgentError::Unsupported(format!("demonstrations: {e}")))
+    }
 }
 
 /// The header of an agent checkpoint.
@@ -478,14 +484,55 @@ pub fn check_checkpoint_agent(agent: &dyn Agent, bytes: &[u8]) -> Result<Checkpo
     Ok(header)
 }
 
+/// The training state with the weights ([`Agent::save_state`], what [`resume`] continues from),
+/// or the weights alone for an agent that cannot save its state yet.
+pub fn save_state_or_weights(agent: &dyn Agent) -> Result<Vec<u8>, AgentError> {
+    match agent.save_state() {
+        Err(AgentError::Unsupported(_)) => agent.save(),
+        other => other,
+    }
+}
+
+/// Rebuilds an agent exactly as it was when [`Agent::save_state`] wrote `bytes`: same weights,
+/// optimiser moments, counters, RNG states, buffers and in-flight episodes, so training on gives
+/// what training straight through would have. `demos` as for [`load_agent`]. `budget`: a new
+/// total of env steps for the run (schedules that follow the budget, ε and learning-rate
+/// annealing, follow the new total from here on).
+pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>, budget: Option<u64>) -> Result<Box<dyn Agent>, AgentError> {
+    let mut header = read_checkpoint_header(bytes)?;
+    if let Some(total) = budget {
+        let mut config: serde_json::Value =
+            serde_json::from_str(&header.config_json).map_err(|e| AgentError::ConfigJson(e.to_string()))?;
+        registry::info(&header.agent)?.set_budget(&mut config, total)?;
+        header.config_json = config.to_string();
+    }
+    let reader = Reader::new(bytes)?;
+    if !reader.metadata().contains_key(state::STATE_KEY) {
+        return Err(AgentError::Unsupported(format!(
+            "this `{}` file holds weights only, no training state: it can be flown, evaluated or loaded as weights, not resumed",
+            header.agent
+        )));
+    }
+    let mut agent = build_from_header(&header, demos)?;
+    agent.restore_state(bytes)?;
+    Ok(agent)
+}
+
 /// Rebuilds an agent from a checkpoint alone: name, hyperparameters and env config come from the
 /// metadata, the weights from the tensors. BC and GAIL are built from a demonstrations set even to
 /// act, though their weights do not depend on it: without `demos`, two heuristic-expert episodes in
 /// the checkpoint's env stand in.
 pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
     let header = read_checkpoint_header(bytes)?;
+    let mut agent = build_from_header(&header, demos)?;
+    agent.load(bytes)?;
+    Ok(agent)
+}
+
+/// The agent a checkpoint header describes, freshly initialised.
+fn build_from_header(header: &CheckpointHeader, demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
     let demos = match demos {
-        None if matches!(kind_from_name(&header.agent)?, AgentKind::Bc | AgentKind::Gail) => {
+        None if registry::info(&header.agent)?.needs_demos => {
             let stand_in = crate::demos::record_heuristic(&header.env, &[0, 1])
                 .and_then(|d| d.to_safetensors())
                 .map_err(|e| AgentError::Unsupported(format!("stand-in demonstrations: {e}")))?;
@@ -500,9 +547,7 @@ pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>
         seed: 0,
         demos,
     };
-    let mut agent = build_agent(&setup)?;
-    agent.load(bytes)?;
-    Ok(agent)
+    build_agent(&setup)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ use super::{
     check, check_checkpoint_agent, checkpoint_metadata, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
+use super::state::{StateReader, StateWriter};
 use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, ParamSet, categorical, gaussian};
@@ -159,6 +160,9 @@ pub struct UpdateStats {
     pub approx_kl: f32,
     /// Share of samples whose ratio left [1 - eps, 1 + eps].
     pub clip_fraction: f32,
+    /// 1 - Var(returns - V_old) / Var(returns) over the rollout: how much of the return the
+    /// critic explained before this update (1 perfect, 0 no better than a constant, below 0 worse).
+    pub explained_variance: f32,
     pub grad_norm: f32,
     pub learning_rate: f64,
     pub minibatches: u32,
@@ -391,6 +395,7 @@ impl Ppo {
         let lr = super::learning_rate_at(c.learning_rate, c.anneal_lr, self.env_steps, c.total_steps);
         self.optimizer.set_lr(lr);
 
+        let explained_variance = explained_variance(&r.values, &returns);
         let mut metrics = Metrics::default();
         let len = r.len();
         for _ in 0..c.n_epochs {
@@ -412,6 +417,7 @@ impl Ppo {
             entropy: mean("entropy"),
             approx_kl: mean("approx_kl"),
             clip_fraction: mean("clip_fraction"),
+            explained_variance,
             grad_norm: mean("grad_norm"),
             learning_rate: lr,
             minibatches: (c.n_epochs * len.div_ceil(c.batch_size)) as u32,
@@ -546,6 +552,7 @@ impl Agent for Ppo {
                     ("entropy", stats.entropy),
                     ("approx_kl", stats.approx_kl),
                     ("clip_fraction", stats.clip_fraction),
+                    ("explained_variance", stats.explained_variance),
                     ("grad_norm", stats.grad_norm),
                 ] {
                     metrics.add(name, value);
@@ -568,6 +575,7 @@ impl Agent for Ppo {
             entropy: self.last_stats.map(|s| s.entropy),
             learning_rate: self.last_stats.map(|s| s.learning_rate).unwrap_or(self.config.learning_rate),
             finished: self.finished(),
+            ..Progress::default()
         }
     }
 
@@ -612,6 +620,38 @@ impl Agent for Ppo {
         load_params(&self.params, bytes)?;
         Ok(())
     }
+
+    /// State tensors: `state.adam.policy.{m,v}.*` and the rollout being collected,
+    /// `state.rollout.*` with its env rewards `state.env_rewards`; JSON: `rng`, `act_rng`,
+    /// `counters`, `last_stats`, `diverged`, `envs`.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.adam("policy", &self.optimizer, &self.params);
+        w.rollout("rollout", &self.rollout);
+        w.floats("env_rewards", &[self.env_rewards.len()], &self.env_rewards);
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        w.value("counters", &[self.env_steps, self.updates]);
+        w.value("last_stats", &self.last_stats);
+        w.value("diverged", &self.diverged);
+        w.envs("envs", &self.envs);
+        w.write(self, &self.params)
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(&self.params)?;
+        r.adam("policy", &mut self.optimizer, &self.params)?;
+        r.rollout("rollout", &mut self.rollout, self.env_config.continuous)?;
+        self.env_rewards = r.floats("env_rewards", &[self.rollout.len()])?;
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        [self.env_steps, self.updates] = r.value("counters")?;
+        self.last_stats = r.value("last_stats")?;
+        self.diverged = r.value("diverged")?;
+        self.envs = r.envs("envs", &self.env_config)?;
+        Ok(())
+    }
 }
 
 fn clip_action(a: Action) -> Action {
@@ -654,6 +694,21 @@ fn gaussian_log_prob(mean: &[f32], log_std: &[f32], a: &[f32]) -> f32 {
 
 /// (x - mean) / (std + 1e-8) with the sample standard deviation (n - 1), as torch's `std()`
 /// computes it in SB3.
+/// 1 - Var(y - pred) / Var(y), NaN when the returns do not vary (as CleanRL reports it).
+fn explained_variance(pred: &[f32], y: &[f32]) -> f32 {
+    let var = |xs: &mut dyn Iterator<Item = f64>| {
+        let v: Vec<f64> = xs.collect();
+        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64
+    };
+    let var_y = var(&mut y.iter().map(|&x| x as f64));
+    if var_y == 0.0 {
+        return f32::NAN;
+    }
+    let var_residual = var(&mut y.iter().zip(pred).map(|(&a, &b)| a as f64 - b as f64));
+    (1.0 - var_residual / var_y) as f32
+}
+
 fn normalize(values: &mut [f32]) {
     let n = values.len() as f64;
     let mean = values.iter().map(|&v| v as f64).sum::<f64>() / n;

@@ -1,9 +1,10 @@
 //! `lunar`: the native command line over the library.
 //!
 //! ```text
-//! lunar train --agent dqn|ddqn|ppo [--config f.json] [--steps N] [--seed S] [--continuous]
+//! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
+//! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
@@ -16,8 +17,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
-use lunar_lab::{demos, env};
 use lunar_lab::eval::{self, Stats};
+use lunar_lab::session::{self, Score, Session, SessionConfig};
+use lunar_lab::{demos, env};
 
 type CommandFn = fn(Args) -> Result<(), String>;
 
@@ -25,19 +27,15 @@ type CommandFn = fn(Args) -> Result<(), String>;
 const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
-        "train --agent dqn|ddqn|ppo|bc|gail [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
-         [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors",
+        "train --agent dqn|ddqn|ppo|bc|gail|gcsl [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
+         [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
+         lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors",
         train,
     ),
     (
         "demos record",
         "demos record --expert heuristic|w.safetensors [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
         demos_record,
-    ),
-    (
-        "train-gcsl",
-        "train --agent gcsl [--config f.json] [--steps N] [--seed S] [--report-every N] [--eval-episodes K] --out w.safetensors",
-        train_gcsl,
     ),
     ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
@@ -49,9 +47,6 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         soak,
     ),
 ];
-
-/// Evaluation seeds start here by default, far from anything a VecEnv derives for training.
-const DEFAULT_FIRST_EVAL_SEED: u64 = 1_000_000;
 
 fn main() -> ExitCode {
     // candle splits every matmul over all cores; for these tiny networks the threads cost more
@@ -69,12 +64,10 @@ fn main() -> ExitCode {
         print!("{}", usage());
         return ExitCode::SUCCESS;
     }
-    // Two-word commands (`demos record`) and `train --agent gcsl`, whose landing-goal report
-    // needs the concrete agent.
+    // Two-word commands (`demos record`).
     let mut argv: Vec<String> = argv.collect();
     let command = match command.as_str() {
         "demos" | "bench" if !argv.is_empty() => format!("{command} {}", argv.remove(0)),
-        "train" if argv.windows(2).any(|w| w[0] == "--agent" && w[1] == "gcsl") => "train-gcsl".to_string(),
         _ => command,
     };
     let argv = argv.into_iter();
@@ -100,6 +93,10 @@ fn usage() -> String {
     s
 }
 
+/// `--out` of `lunar train` holds the weights and, for the agents that can save it (DQN, Double
+/// DQN, PPO), the whole training state (`agents::state`): `--resume` continues from it exactly,
+/// `--steps` then being the run's new total. It flies and evaluates like a weights-only file.
+///
 /// `--name value` options and `--name` switches. Every option must be consumed by the command,
 /// so a misspelt flag is an error rather than silently ignored.
 pub struct Args {
@@ -209,7 +206,7 @@ fn write_bytes(path: &str, bytes: &[u8]) -> Result<(), String> {
 
 fn print_stats(label: &str, s: &Stats) {
     println!(
-        "{label}: {} episodes  mean {:.1}  std {:.1}  min {:.1}  max {:.1}  >=200 {:.0}%  landed {:.0}%  mean length {:.0}",
+        "{label}: {} episodes  mean {:.1}  std {:.1}  min {:.1}  max {:.1}  >=200 {:.0}%  landed {:.0}%  mean length {:.0}{}",
         s.episodes,
         s.mean,
         s.std,
@@ -217,24 +214,29 @@ fn print_stats(label: &str, s: &Stats) {
         s.max,
         100.0 * s.solved_share,
         100.0 * s.landed_share,
-        s.mean_length
+        s.mean_length,
+        s.goal_success.map(|g| format!("  goal success {:.0}%", 100.0 * g)).unwrap_or_default()
     );
 }
 
 // ---------------------------------------------------------------------------------------------
 
 fn train(mut args: Args) -> Result<(), String> {
-    let name = args.required("agent")?;
+    let resume = args.take("resume")?;
+    let name = match &resume {
+        Some(_) => args.take("agent")?,
+        None => Some(args.required("agent")?),
+    };
     let out = args.required("out")?;
     let config_path = args.take("config")?;
     let steps: Option<u64> = args.parsed("steps")?;
-    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let seed: Option<u64> = args.parsed("seed")?;
     let continuous = args.switch("continuous")?;
     let report_every: u64 = args.parsed("report-every")?.unwrap_or(20_000);
     let eval_every: Option<u64> = args.parsed("eval-every")?;
     let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
     let stop_at: Option<f32> = args.parsed("stop-at")?;
-    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let demos_path = args.take("demos")?;
     let keep_best = args.switch("keep-best")?;
     let json = args.switch("json")?;
@@ -242,67 +244,59 @@ fn train(mut args: Args) -> Result<(), String> {
     if keep_best && eval_every.is_none() {
         return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
     }
-
-    let mut config: serde_json::Value = match &config_path {
-        Some(path) => {
-            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
-            serde_json::from_str(&text).map_err(|e| format!("`{path}`: {e}"))?
-        }
-        None => serde_json::json!({}),
-    };
-    if let Some(n) = steps {
-        let object = config.as_object_mut().ok_or("the config file must hold a JSON object")?;
-        if name == "gail" {
-            // GAIL's env steps are its generator's: they sit in the nested PPO config.
-            let ppo = object.entry("ppo").or_insert_with(|| serde_json::json!({}));
-            ppo.as_object_mut().ok_or("gail's `ppo` config must be a JSON object")?.insert("total_steps".into(), n.into());
-        } else {
-            object.insert("total_steps".into(), n.into());
-        }
+    if stop_at.is_some() && eval_every.is_none() {
+        return Err("--stop-at is judged on the periodic evaluations: give --eval-every".into());
     }
-    let env_config = env::Config { continuous, ..env::Config::default() };
     let demos = demos_path.as_deref().map(read_bytes).transpose()?;
-    let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed) };
-    let mut agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
+    let mut agent = match &resume {
+        Some(path) => resume_agent(path, name.as_deref(), continuous, config_path.is_some() || seed.is_some(), steps, demos)?,
+        None => {
+            let name = name.expect("required without --resume");
+            let mut config: serde_json::Value = match &config_path {
+                Some(path) => {
+                    let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+                    serde_json::from_str(&text).map_err(|e| format!("`{path}`: {e}"))?
+                }
+                None => serde_json::json!({}),
+            };
+            if let Some(n) = steps {
+                agents::registry::info(&name).and_then(|a| a.set_budget(&mut config, n)).map_err(|e| e.to_string())?;
+            }
+            let env_config = env::Config { continuous, ..env::Config::default() };
+            let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed.unwrap_or(0)) };
+            agents::build_agent(&setup).map_err(|e| e.to_string())?
+        }
+    };
+    let name = agent.name();
     println!("{} {}", agent.name(), agent.config_json());
 
-    let eval_seeds = eval::seeds(first_seed, eval_episodes);
-    let mut recent = RecentReturns::new(100);
+    let score = if agent.kind() == agents::AgentKind::Gcsl { Score::GoalSuccess } else { Score::MeanReturn };
+    let session_config = SessionConfig { eval_every, eval_episodes, eval_first_seed: first_seed, keep_best, keep_state: true, score, stop_at };
     let started = Instant::now();
-    // Training time excludes the evaluations, which are timed apart.
-    let (mut training_secs, mut training_cpu_secs, mut eval_secs) = (0.0f64, 0.0f64, 0.0f64);
-    let mut next_eval = eval_every;
-    let mut last_report_steps = 0u64;
-    let mut last_report_secs = 0.0f64;
-    let mut reached: Option<(u64, f64, f64, f32)> = None;
-    let mut best: Option<(f32, u64, Vec<u8>)> = None;
-    let mut last_eval: Option<Stats> = None;
-    loop {
-        let chunk = Clock::start();
-        let result = agent.train_for(report_every);
-        let (wall, cpu) = chunk.elapsed();
-        training_secs += wall;
-        training_cpu_secs += cpu;
+    let mut session = Session::new(agent.as_ref(), session_config, Box::new(move || started.elapsed().as_secs_f64()));
+    let mut recent = RecentReturns::new(100);
+    let mut training_cpu_secs = 0.0f64;
+    while !session.done(agent.as_ref()) {
+        let cpu = Clock::start();
+        let result = session.train(agent.as_mut(), report_every);
+        training_cpu_secs += cpu.elapsed().1;
         let progress = match result {
             Ok(p) => p,
             Err(e) => {
                 // The guard kept the last good weights: save them so the run is not lost.
-                write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
+                write_bytes(&out, &agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?)?;
                 return Err(format!("{e} (last good weights saved to {out})"));
             }
         };
         for ep in &progress.episodes {
             recent.push(ep.ret);
         }
-        let rate = (progress.env_steps - last_report_steps) as f64 / (training_secs - last_report_secs).max(1e-9);
-        last_report_steps = progress.env_steps;
-        last_report_secs = training_secs;
         let mut line = format!(
             "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s (cpu {:>6.1}s)  recent mean return {}",
             progress.env_steps,
             progress.total,
-            rate,
-            training_secs,
+            progress.steps_per_second.unwrap_or(0.0),
+            session.train_seconds(),
             training_cpu_secs,
             recent.mean().map(|m| format!("{m:>7.1}")).unwrap_or_else(|| "      -".into())
         );
@@ -313,77 +307,95 @@ fn train(mut args: Args) -> Result<(), String> {
             line.push_str(&format!("  {k} {v:.4}"));
         }
         println!("{line}");
-
-        let mut stop = progress.finished;
-        if let Some(every) = eval_every {
-            let due = next_eval.is_some_and(|n| progress.env_steps >= n);
-            if due || progress.finished {
-                let eval_clock = Clock::start();
-                let stats = eval::evaluate_agent(agent.as_mut(), &eval_seeds, true).map_err(|e| e.to_string())?;
-                eval_secs += eval_clock.elapsed().0;
-                print_stats(&format!("eval at {} steps, {:.1}s of training", progress.env_steps, training_secs), &stats);
-                next_eval = Some(progress.env_steps + every);
-                if keep_best && best.as_ref().is_none_or(|b| stats.mean > b.0) {
-                    best = Some((stats.mean, progress.env_steps, agent.save().map_err(|e| e.to_string())?));
-                }
-                if let Some(target) = stop_at
-                    && stats.mean >= target
-                    && reached.is_none()
-                {
-                    reached = Some((progress.env_steps, training_secs, training_cpu_secs, stats.mean));
-                    println!(
-                        "reached mean {:.1} >= {target} after {} env steps, {:.1}s of training (cpu {:.1}s; {:.1}s wall with {:.1}s of evaluation)",
-                        stats.mean,
-                        progress.env_steps,
-                        training_secs,
-                        training_cpu_secs,
-                        started.elapsed().as_secs_f64(),
-                        eval_secs
-                    );
-                    stop = !keep_best;
-                }
-                last_eval = Some(stats);
+        if let Some(point) = session.evaluate_if_due(agent.as_mut(), &progress).map_err(|e| e.to_string())? {
+            let label = format!("eval at {} steps, {:.1}s of training{}", point.env_steps, session.train_seconds(), if point.best { " (best)" } else { "" });
+            print_stats(&label, &point.stats);
+            if let Some(r) = session.reached().filter(|r| r.env_steps == point.env_steps) {
+                println!(
+                    "reached mean {:.1} >= {} after {} env steps, {:.1}s of training (cpu {training_cpu_secs:.1}s; {:.1}s wall with {:.1}s of evaluation)",
+                    r.mean,
+                    stop_at.unwrap_or(f32::NAN),
+                    r.env_steps,
+                    r.train_seconds,
+                    started.elapsed().as_secs_f64(),
+                    session.eval_seconds()
+                );
             }
         }
-        if stop {
-            break;
-        }
     }
-    let (saved_from, bytes) = match best {
-        Some((mean, steps, bytes)) => (format!("best validation mean {mean:.1} at {steps} steps"), bytes),
-        None => ("the last weights".to_string(), agent.save().map_err(|e| e.to_string())?),
+    let saved_from = match session.best() {
+        Some(b) => format!("best evaluation score {:.3} at {} steps", b.score, b.at),
+        None => "the last weights".to_string(),
+    };
+    let bytes = match session.best() {
+        Some(b) => b.weights.clone(),
+        None => agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?,
     };
     write_bytes(&out, &bytes)?;
     println!(
-        "saved {out} ({saved_from}; {:.1}s training, cpu {:.1}s, {:.1}s evaluation, {:.1}s wall)",
-        training_secs,
-        training_cpu_secs,
-        eval_secs,
+        "saved {out} ({saved_from}; {:.1}s training, cpu {training_cpu_secs:.1}s, {:.1}s evaluation, {:.1}s wall)",
+        session.train_seconds(),
+        session.eval_seconds(),
         started.elapsed().as_secs_f64()
     );
     if json {
-        let (steps, secs, cpu, mean) = match reached {
-            Some((steps, secs, cpu, mean)) => (Some(steps), Some(secs), Some(cpu), Some(mean)),
-            None => (None, None, None, None),
-        };
+        let reached = session.reached();
         println!(
             "{}",
             serde_json::json!({
                 "learning": name, "engine": "native", "seed": seed, "target": stop_at,
-                "reached_at_env_steps": steps, "train_wall_s": secs, "train_cpu_s": cpu, "reached_mean": mean,
-                "eval_wall_s": eval_secs, "total_wall_s": started.elapsed().as_secs_f64(),
-                "last_eval_mean": last_eval.map(|s| s.mean),
+                "reached_at_env_steps": reached.map(|r| r.env_steps), "train_wall_s": reached.map(|r| r.train_seconds),
+                "train_cpu_s": reached.map(|_| training_cpu_secs), "reached_mean": reached.map(|r| r.mean),
+                "eval_wall_s": session.eval_seconds(), "total_wall_s": started.elapsed().as_secs_f64(),
+                "last_eval_mean": session.last_evaluation().map(|e| e.stats.mean),
             })
         );
     }
     Ok(())
 }
 
+/// The agent of a `--resume` file, checked against what the command line says.
+fn resume_agent(
+    path: &str,
+    agent: Option<&str>,
+    continuous: bool,
+    reconfigured: bool,
+    steps: Option<u64>,
+    demos: Option<Vec<u8>>,
+) -> Result<Box<dyn Agent>, String> {
+    let bytes = read_bytes(path)?;
+    let header = agents::read_checkpoint_header(&bytes).map_err(|e| format!("`{path}`: {e}"))?;
+    if let Some(name) = agent
+        && name != header.agent
+    {
+        return Err(format!("`{path}` holds a `{}` run, not `{name}`", header.agent));
+    }
+    if header.env.continuous != continuous {
+        let kind = |c: bool| if c { "continuous" } else { "discrete" };
+        return Err(format!(
+            "`{path}` was trained on the {} lander, this command asks for the {} one (--continuous)",
+            kind(header.env.continuous),
+            kind(continuous)
+        ));
+    }
+    if reconfigured {
+        return Err("--config and --seed cannot change a resumed run: its hyperparameters and RNG states come from the file".into());
+    }
+    if let Some(total) = steps
+        && total < header.env_steps
+    {
+        return Err(format!("--steps {total} is less than the {} env steps `{path}` has trained already", header.env_steps));
+    }
+    let agent = agents::resume(&bytes, demos, steps).map_err(|e| format!("`{path}`: {e}"))?;
+    println!("resumed `{path}` at {} env steps, {} updates", header.env_steps, header.updates);
+    Ok(agent)
+}
+
 fn evaluate(mut args: Args) -> Result<(), String> {
     let weights = args.required("weights")?;
     let expected = args.take("agent")?;
     let episodes: usize = args.parsed("episodes")?.unwrap_or(100);
-    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
+    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let sample = args.switch("sample")?;
     args.finish()?;
 
@@ -395,7 +407,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
         return Err(format!("`{weights}` holds a `{}` agent, not `{name}`", agent.name()));
     }
     let started = Instant::now();
-    let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
+    let stats = agent.evaluate(&eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
     Ok(())
@@ -442,57 +454,6 @@ fn demos_record(mut args: Args) -> Result<(), String> {
         demos.mean_return().unwrap_or(f32::NAN),
         started.elapsed().as_secs_f64()
     );
-    Ok(())
-}
-
-/// GCSL's training loop: like `train`, plus the landing-goal success rate at every report.
-fn train_gcsl(mut args: Args) -> Result<(), String> {
-    let _ = args.required("agent")?;
-    let out = args.required("out")?;
-    let config_path = args.take("config")?;
-    let steps: Option<u64> = args.parsed("steps")?;
-    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
-    let report_every: u64 = args.parsed("report-every")?.unwrap_or(20_000);
-    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
-    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(DEFAULT_FIRST_EVAL_SEED);
-    args.finish()?;
-    let base = agents::GcslConfig::default();
-    let mut config = match &config_path {
-        Some(path) => {
-            let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
-            agents::config_from_json(&base, &text).map_err(|e| e.to_string())?
-        }
-        None => base,
-    };
-    if let Some(n) = steps {
-        config.total_steps = n;
-    }
-    let mut agent = agents::Gcsl::new(config, env::Config::default(), seed).map_err(|e| e.to_string())?;
-    println!("gcsl {}", agent.config_json());
-    let eval_seeds = eval::seeds(first_seed, eval_episodes);
-    let mut training_secs = 0.0f64;
-    loop {
-        let chunk_start = Instant::now();
-        let progress = agent.train_for(report_every).map_err(|e| e.to_string())?;
-        training_secs += chunk_start.elapsed().as_secs_f64();
-        let landing = agent.evaluate_landing(&eval_seeds).map_err(|e| e.to_string())?;
-        let explore_success = progress.metrics.get("landing_success").copied().unwrap_or(f32::NAN);
-        println!(
-            "steps {:>8}/{}  train {:>6.1}s  explore success {:>5.1}%  landing-goal success {:>5.1}%  env return {:.1}  landed {:.0}%",
-            progress.env_steps,
-            progress.total,
-            training_secs,
-            100.0 * explore_success,
-            100.0 * landing.success_rate,
-            landing.env.mean,
-            100.0 * landing.env.landed_share
-        );
-        if progress.finished {
-            break;
-        }
-    }
-    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
-    println!("saved {out} ({training_secs:.1}s training)");
     Ok(())
 }
 

@@ -40,7 +40,7 @@ pub use physics::{ANGULAR_SLEEP_TOLERANCE, LINEAR_SLEEP_TOLERANCE, TIME_TO_SLEEP
 pub use soak::{RandomRun, random_run};
 pub use render::{EngineFiring, Engines, RenderState};
 pub use terrain::{CHUNKS, Terrain};
-pub use vec_env::{EpisodeEnd, VecEnv, VecStep, episode_seed};
+pub use vec_env::{EpisodeEnd, ReplayState, VecEnv, VecStep, episode_seed};
 
 use physics::World;
 
@@ -188,6 +188,8 @@ pub enum EnvError {
     NoEnvironments,
     #[error("expected one action per environment ({expected}), got {got}")]
     ActionCount { expected: usize, got: usize },
+    #[error("cannot rebuild the environments from a saved state: {0}")]
+    Replay(String),
 }
 
 // ---- Actions, steps, outcomes -------------------------------------------------------------------

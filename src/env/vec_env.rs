@@ -3,6 +3,8 @@
 //! Episode seeds come from `(seed, env index, episode index)` through [`episode_seed`], so a run
 //! is reproducible from its one seed and no two environments replay the same terrain.
 
+use serde::{Deserialize, Serialize};
+
 use super::{Action, Config, EnvError, LunarLander, Obs, Outcome, Step};
 
 /// One environment's result of a [`VecEnv`] step.
@@ -47,6 +49,18 @@ pub struct VecEnv {
     obs: Vec<Obs>,
     episodes: Vec<u64>,
     returns: Vec<f64>,
+    /// Each env's actions since its last reset: with the episode index, what rebuilds the env
+    /// exactly (it is deterministic), for training-state checkpoints.
+    actions: Vec<Vec<Action>>,
+}
+
+/// What rebuilds a [`VecEnv`] mid-episode: the seed, each env's episode index and its actions
+/// since that episode's reset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReplayState {
+    pub seed: u64,
+    pub episodes: Vec<u64>,
+    pub actions: Vec<Vec<Action>>,
 }
 
 impl VecEnv {
@@ -69,7 +83,38 @@ impl VecEnv {
             obs,
             episodes: vec![0; n],
             returns: vec![0.0; n],
+            actions: vec![Vec::new(); n],
         })
+    }
+
+    pub fn replay_state(&self) -> ReplayState {
+        ReplayState { seed: self.seed, episodes: self.episodes.clone(), actions: self.actions.clone() }
+    }
+
+    /// The envs of `state`, each reset to its episode and stepped through its recorded actions,
+    /// so observations, returns and the physics are exactly those of the saved envs.
+    pub fn from_replay(config: Config, state: &ReplayState) -> Result<Self, EnvError> {
+        let n = state.episodes.len();
+        if state.actions.len() != n {
+            return Err(EnvError::ActionCount { expected: n, got: state.actions.len() });
+        }
+        let mut envs = VecEnv::new(config, n, state.seed)?;
+        for (i, (&episode, actions)) in state.episodes.iter().zip(&state.actions).enumerate() {
+            let env = &mut envs.envs[i];
+            envs.obs[i] = env.reset(episode_seed(state.seed, i, episode));
+            envs.episodes[i] = episode;
+            for (t, action) in actions.iter().enumerate() {
+                let step = env.try_step(*action)?;
+                // A saved episode is always in flight: one that ended was reset and its actions cleared.
+                if step.terminated || step.truncated {
+                    return Err(EnvError::Replay(format!("env {i}: the episode ends after {} of its {} recorded actions", t + 1, actions.len())));
+                }
+                envs.returns[i] += step.reward as f64;
+                envs.obs[i] = step.obs;
+            }
+            envs.actions[i] = actions.clone();
+        }
+        Ok(envs)
     }
 
     pub fn len(&self) -> usize {
@@ -130,6 +175,7 @@ impl VecEnv {
         for (i, (env, action)) in self.envs.iter_mut().zip(actions).enumerate() {
             let step = env.try_step(*action)?;
             self.returns[i] += step.reward as f64;
+            self.actions[i].push(*action);
             let mut next_obs = step.obs;
             let mut episode = None;
             if step.terminated || step.truncated {
@@ -140,6 +186,7 @@ impl VecEnv {
                 });
                 self.episodes[i] += 1;
                 self.returns[i] = 0.0;
+                self.actions[i].clear();
                 next_obs = env.reset(episode_seed(self.seed, i, self.episodes[i]));
             }
             self.obs[i] = next_obs;

@@ -122,6 +122,10 @@ fn sorted_keys(value: serde_json::Value) -> serde_json::Value {
     }
 }
 
+/// Tensors under this prefix are an agent's training state (see `crate::agents::state`), beside
+/// its weights in the same file: weight loaders pass over them, so a state file also flies.
+pub const STATE_PREFIX: &str = "state.";
+
 /// A parsed safetensors buffer with typed, validating accessors.
 pub struct Reader<'a> {
     tensors: SafeTensors<'a>,
@@ -164,10 +168,11 @@ impl<'a> Reader<'a> {
         names
     }
 
-    /// Fails on the first name in the file that is not in `expected`, then on the first expected
-    /// name missing from the file (with its expected shape, for the message).
+    /// Fails on the first name in the file that is not in `expected` (training-state tensors,
+    /// under [`STATE_PREFIX`], aside), then on the first expected name missing from the file (with
+    /// its expected shape, for the message).
     pub fn expect_exactly(&self, expected: &[(String, Vec<usize>)]) -> Result<(), CheckpointError> {
-        for name in self.names() {
+        for name in self.names().into_iter().filter(|n| !n.starts_with(STATE_PREFIX)) {
             if !expected.iter().any(|(n, _)| *n == name) {
                 return Err(CheckpointError::Unexpected { name });
             }
@@ -208,6 +213,12 @@ impl<'a> Reader<'a> {
                 expected: expected_shape.to_vec(),
             });
         }
+        Ok(view.data())
+    }
+
+    /// A tensor's bytes as stored, whatever its dtype (for digests).
+    pub fn raw(&self, name: &str) -> Result<&'a [u8], CheckpointError> {
+        let view = self.tensors.tensor(name).map_err(|_| CheckpointError::Missing { name: name.into(), expected: vec![] })?;
         Ok(view.data())
     }
 

@@ -70,6 +70,25 @@ impl Adam {
         self.steps
     }
 
+    /// First and second moments per parameter (in the parameter set's order), for a training
+    /// state checkpoint.
+    pub fn moments(&self) -> (&[Vec<f32>], &[Vec<f32>]) {
+        (&self.first_moment, &self.second_moment)
+    }
+
+    /// Restores moments and the step count saved by [`moments`](Self::moments) and
+    /// [`steps`](Self::steps); refuses a count of moments or of values that does not fit.
+    pub fn restore(&mut self, first: Vec<Vec<f32>>, second: Vec<Vec<f32>>, steps: u64) -> Result<(), NnError> {
+        let fits = |m: &[Vec<f32>]| m.len() == self.first_moment.len() && m.iter().zip(&self.first_moment).all(|(a, b)| a.len() == b.len());
+        if !fits(&first) || !fits(&second) {
+            return Err(NnError::Shape("optimiser moments do not fit the parameters".into()));
+        }
+        self.first_moment = first;
+        self.second_moment = second;
+        self.steps = steps;
+        Ok(())
+    }
+
     /// Computes the gradients of `loss` and applies one step.
     pub fn backward_step(&mut self, loss: &Tensor) -> Result<StepInfo, NnError> {
         let loss_value = loss.to_scalar::<f32>()?;

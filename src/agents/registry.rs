@@ -1,0 +1,360 @@
+//! The one table of agents: what the CLI's `--agent`, the page's menu and form, the wasm facade and
+//! `lunar pretrain` know about each agent, in menu order.
+//!
+//! An entry holds the agent's name, label and one-line description, whether it learns from
+//! demonstrations, its hyperparameters (one line of doc, a type and bounds each; nested configs
+//! such as GAIL's `ppo` appear under dotted names) and three functions over its config type:
+//! the defaults, their validation, and the constructor. Adding an agent is one entry here.
+//!
+//! The bounds are a description for forms (input hints); the agent's own `validate` stays the
+//! judge, and `tests/registry.rs` checks the two agree at every bound.
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use super::{
+    Agent, AgentError, AgentKind, AgentSetup, Bc, BcConfig, ConfigError, Dqn, DqnConfig, Gail, GailConfig, Gcsl, GcslConfig,
+    Ppo, PpoConfig, config_from_json,
+};
+
+/// The value type of a hyperparameter, as a form shows it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParamType {
+    Int,
+    Float,
+    Bool,
+    /// Layer widths, e.g. `[64, 64]`.
+    Layers,
+    /// A number, or `null` for "off".
+    OptionalFloat,
+    /// One of `choices`.
+    Choice,
+}
+
+/// One hyperparameter: a name (dotted inside nested configs), a one-line doc, its type and bounds.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Param {
+    pub name: &'static str,
+    pub doc: &'static str,
+    #[serde(rename = "type")]
+    pub ty: ParamType,
+    /// Smallest accepted value (`min_exclusive`: values must be above it).
+    pub min: Option<f64>,
+    pub min_exclusive: bool,
+    /// Largest accepted value, inclusive.
+    pub max: Option<f64>,
+    /// The accepted values of a `Choice`.
+    pub choices: &'static [&'static str],
+}
+
+const fn p(name: &'static str, ty: ParamType, doc: &'static str) -> Param {
+    Param { name, doc, ty, min: None, min_exclusive: false, max: None, choices: &[] }
+}
+
+impl Param {
+    /// At least `v`.
+    const fn from(self, v: f64) -> Self {
+        Param { min: Some(v), min_exclusive: false, ..self }
+    }
+    /// Above `v`.
+    const fn above(self, v: f64) -> Self {
+        Param { min: Some(v), min_exclusive: true, ..self }
+    }
+    const fn to(self, v: f64) -> Self {
+        Param { max: Some(v), ..self }
+    }
+    const fn of(self, choices: &'static [&'static str]) -> Self {
+        Param { choices, ..self }
+    }
+}
+
+use ParamType::{Bool, Choice, Float, Int, Layers, OptionalFloat};
+
+const ACTIVATIONS: &[&str] = &["relu", "tanh"];
+const MAX_LAYER: f64 = 4096.0;
+
+pub const DQN_PARAMS: &[Param] = &[
+    p("total_steps", Int, "length of the whole run, in environment steps").from(1.0),
+    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0),
+    p("anneal_lr", Bool, "decay the learning rate linearly to 0 over the run"),
+    p("batch_size", Int, "transitions per gradient step").from(1.0),
+    p("buffer_size", Int, "replay buffer capacity (the oldest steps are forgotten)").from(1.0).to(super::dqn::MAX_BUFFER_SIZE as f64),
+    p("learning_starts", Int, "random steps before learning begins").from(0.0),
+    p("gamma", Float, "discount: how much future reward counts (0.99 ≈ a 100-step horizon)").from(0.0).to(1.0),
+    p("target_update_interval", Int, "env steps between updates of the target network").from(1.0),
+    p("tau", Float, "target update weight: 1 copies, below 1 averages (Polyak)").above(0.0).to(1.0),
+    p("train_freq", Int, "env steps between training phases").from(1.0),
+    p("gradient_steps", Int, "gradient steps per phase (-1: one per env step since the last)").from(-1.0),
+    p("exploration_fraction", Float, "share of the run over which ε falls to its final value").from(0.0).to(1.0),
+    p("exploration_initial_eps", Float, "ε at the start: the chance of a random action").from(0.0).to(1.0),
+    p("exploration_final_eps", Float, "ε at the end of its decay").from(0.0).to(1.0),
+    p("hidden", Layers, "hidden layer widths of the Q-network, e.g. 64, 64").from(1.0).to(MAX_LAYER),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("max_grad_norm", Float, "gradient norm clip").above(0.0),
+    p("double_q", Bool, "Double DQN target: the online network picks the next action, the target network values it"),
+];
+
+pub const PPO_PARAMS: &[Param] = &[
+    p("total_steps", Int, "length of the whole run, in environment steps (all landers together)").from(1.0),
+    p("n_envs", Int, "landers flown in parallel").from(1.0).to(256.0),
+    p("n_steps", Int, "steps per lander in each rollout").from(1.0),
+    p("batch_size", Int, "samples per minibatch (at least 2 when advantages are normalised)").from(2.0),
+    p("n_epochs", Int, "passes over each rollout").from(1.0),
+    p("gamma", Float, "discount: how much future reward counts (0.999 ≈ a 1000-step horizon)").from(0.0).to(1.0),
+    p("gae_lambda", Float, "GAE λ: bias/variance trade-off of the advantage").from(0.0).to(1.0),
+    p("clip_range", Float, "how far one update may move the policy (ratio clip ε)").above(0.0),
+    p("clip_range_vf", OptionalFloat, "clip of the value change per update (empty: off)").above(0.0),
+    p("normalize_advantage", Bool, "standardise advantages per minibatch"),
+    p("ent_coef", Float, "entropy bonus: rewards keeping options open").from(0.0),
+    p("vf_coef", Float, "weight of the value loss").from(0.0),
+    p("max_grad_norm", Float, "gradient norm clip").above(0.0),
+    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0),
+    p("anneal_lr", Bool, "decay the learning rate linearly to 0 over the run"),
+    p("hidden", Layers, "hidden layer widths of actor and critic, e.g. 64, 64").from(1.0).to(MAX_LAYER),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("log_std_init", Float, "initial log std of continuous actions").from(-20.0).to(2.0),
+];
+
+pub const BC_PARAMS: &[Param] = &[
+    p("hidden", Layers, "hidden layer widths of the policy, e.g. 64, 64").from(1.0).to(MAX_LAYER),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("learning_rate", Float, "size of each gradient step").above(0.0),
+    p("batch_size", Int, "demonstration steps per gradient step").from(1.0),
+    p("validation_fraction", Float, "share of episodes held out to detect over-fitting").from(0.0).to(0.95),
+    p("patience", Int, "epochs without a better validation loss before stopping").from(0.0),
+    p("max_epochs", Int, "upper limit on passes over the demonstrations").from(1.0),
+];
+
+pub const GAIL_PARAMS: &[Param] = &[
+    p("disc_hidden", Layers, "hidden layer widths of the discriminator").from(1.0).to(MAX_LAYER),
+    p("disc_learning_rate", Float, "the discriminator's step size").above(0.0),
+    p("disc_batch_size", Int, "agent steps per discriminator minibatch (with as many demonstration steps)").from(1.0),
+    p("disc_epochs", Int, "discriminator passes over each rollout").from(1.0),
+    p("reward", Choice, "what the generator is paid: the discriminator's logit, or -log(1 - D) (a bonus per step survived)")
+        .of(&["logit", "survival_bonus"]),
+    p("bc_init", Bool, "start the policy from Behavioural Cloning of the demonstrations"),
+];
+
+pub const GCSL_PARAMS: &[Param] = &[
+    p("total_steps", Int, "length of the whole run, in environment steps").from(1.0),
+    p("hidden", Layers, "hidden layer widths of the goal-conditioned policy").from(1.0).to(MAX_LAYER),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("learning_rate", Float, "size of each gradient step").above(0.0),
+    p("batch_size", Int, "relabelled examples per gradient step").from(1.0),
+    p("updates_per_step", Float, "gradient steps per env step collected (done after each episode)").from(0.0),
+    p("random_episodes", Int, "episodes of random actions before the policy takes over").from(0.0),
+    p("buffer_episodes", Int, "most recent episodes kept for relabelling").from(1.0),
+    p("final_goal_share", Float, "share of examples whose goal is the episode's final state (0: a uniform later state)")
+        .from(0.0)
+        .to(1.0),
+    p("goal_space", Choice, "which parts of the state a goal names").of(&["position", "position_angle_legs", "full"]),
+    p("horizon_conditioning", Bool, "tell the policy the time left to reach its goal"),
+    p("command_horizon", Int, "time allowed for the landing goal when it is commanded").from(1.0),
+    p("success_x", Float, "|x| below which a landing counts as on the pad").from(0.0).to(1.0),
+];
+
+/// A config struct the registry can parse and check.
+pub trait Hyperparameters: Serialize + DeserializeOwned {
+    fn check(&self) -> Result<(), ConfigError>;
+}
+
+macro_rules! hyperparameters {
+    ($($t:ty),*) => {$(
+        impl Hyperparameters for $t {
+            fn check(&self) -> Result<(), ConfigError> { self.validate() }
+        }
+    )*};
+}
+hyperparameters!(DqnConfig, PpoConfig, BcConfig, GailConfig, GcslConfig);
+
+/// `json` over `base`, validated.
+pub fn parse<C: Hyperparameters>(base: C, json: &str) -> Result<C, AgentError> {
+    let config = config_from_json(&base, json)?;
+    config.check()?;
+    Ok(config)
+}
+
+fn defaults_of<C: Hyperparameters>(base: C) -> serde_json::Value {
+    serde_json::to_value(base).expect("config structs serialise to JSON")
+}
+
+/// One agent of the table.
+#[derive(Clone, Copy)]
+pub struct AgentInfo {
+    /// The name it is built and saved under (`--agent`, checkpoint headers).
+    pub name: &'static str,
+    pub label: &'static str,
+    /// One line for the menu.
+    pub about: &'static str,
+    pub kind: AgentKind,
+    /// Learns from a demonstrations set (and is built from one).
+    pub needs_demos: bool,
+    /// Its own hyperparameters, then nested configs' under a prefix (`ppo.` for GAIL).
+    pub params: &'static [Param],
+    pub nested: &'static [(&'static str, &'static [Param])],
+    /// The dotted name of the run's budget in env steps (`None`: BC, whose budget is epochs).
+    pub budget: Option<&'static str>,
+    /// The documented defaults as a JSON object.
+    pub defaults: fn() -> serde_json::Value,
+    /// Validates a JSON object of hyperparameters over the defaults, without allocating the agent.
+    pub validate: fn(&str) -> Result<(), AgentError>,
+    /// Builds the agent from a JSON object of hyperparameters over the defaults.
+    pub build: fn(&str, &AgentSetup) -> Result<Box<dyn Agent>, AgentError>,
+}
+
+fn ddqn_defaults() -> DqnConfig {
+    DqnConfig { double_q: true, ..DqnConfig::default() }
+}
+
+/// The agents, in menu order.
+pub const REGISTRY: &[AgentInfo] = &[
+    AgentInfo {
+        name: "dqn",
+        label: "DQN",
+        about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily.",
+        kind: AgentKind::Dqn,
+        needs_demos: false,
+        params: DQN_PARAMS,
+        nested: &[],
+        budget: Some("total_steps"),
+        defaults: || defaults_of(DqnConfig::default()),
+        validate: |json| parse(DqnConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Dqn::new(parse(DqnConfig::default(), json)?, s.env.clone(), s.seed)?)),
+    },
+    AgentInfo {
+        name: "ddqn",
+        label: "Double DQN",
+        about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values.",
+        kind: AgentKind::Dqn,
+        needs_demos: false,
+        params: DQN_PARAMS,
+        nested: &[],
+        budget: Some("total_steps"),
+        defaults: || defaults_of(ddqn_defaults()),
+        validate: |json| parse(ddqn_defaults(), json).map(drop),
+        build: |json, s| Ok(Box::new(Dqn::new(parse(ddqn_defaults(), json)?, s.env.clone(), s.seed)?)),
+    },
+    AgentInfo {
+        name: "ppo",
+        label: "PPO",
+        about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps.",
+        kind: AgentKind::Ppo,
+        needs_demos: false,
+        params: PPO_PARAMS,
+        nested: &[],
+        budget: Some("total_steps"),
+        defaults: || defaults_of(PpoConfig::default()),
+        validate: |json| parse(PpoConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Ppo::new(parse(PpoConfig::default(), json)?, s.env.clone(), s.seed)?)),
+    },
+    AgentInfo {
+        name: "bc",
+        label: "Behavioural Cloning",
+        about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations.",
+        kind: AgentKind::Bc,
+        needs_demos: true,
+        params: BC_PARAMS,
+        nested: &[],
+        budget: None,
+        defaults: || defaults_of(BcConfig::default()),
+        validate: |json| parse(BcConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Bc::new(parse(BcConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
+    },
+    AgentInfo {
+        name: "gail",
+        label: "GAIL",
+        about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations.",
+        kind: AgentKind::Gail,
+        needs_demos: true,
+        params: GAIL_PARAMS,
+        nested: &[("ppo", PPO_PARAMS)],
+        budget: Some("ppo.total_steps"),
+        defaults: || defaults_of(GailConfig::default()),
+        validate: |json| parse(GailConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Gail::new(parse(GailConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
+    },
+    AgentInfo {
+        name: "gcsl",
+        label: "GCSL",
+        about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal.",
+        kind: AgentKind::Gcsl,
+        needs_demos: false,
+        params: GCSL_PARAMS,
+        nested: &[],
+        budget: Some("total_steps"),
+        defaults: || defaults_of(GcslConfig::default()),
+        validate: |json| parse(GcslConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Gcsl::new(parse(GcslConfig::default(), json)?, s.env.clone(), s.seed)?)),
+    },
+];
+
+/// Names accepted by `build_agent`, in menu order.
+pub const AGENT_NAMES: [&str; REGISTRY.len()] = {
+    let mut names = [""; REGISTRY.len()];
+    let mut i = 0;
+    while i < names.len() {
+        names[i] = REGISTRY[i].name;
+        i += 1;
+    }
+    names
+};
+
+/// The entry of an agent name.
+pub fn info(name: &str) -> Result<&'static AgentInfo, AgentError> {
+    REGISTRY.iter().find(|a| a.name == name).ok_or_else(|| AgentError::UnknownAgent(name.to_string()))
+}
+
+/// A hyperparameter as exported: its full (possibly dotted) name with the rest of its description.
+#[derive(Clone, Debug, Serialize)]
+pub struct ParamView {
+    pub name: String,
+    #[serde(flatten)]
+    pub param: Param,
+}
+
+/// An agent as exported to the page: everything in the table but the functions.
+#[derive(Clone, Debug, Serialize)]
+pub struct AgentView {
+    pub name: &'static str,
+    pub label: &'static str,
+    pub about: &'static str,
+    pub needs_demos: bool,
+    pub defaults: serde_json::Value,
+    pub params: Vec<ParamView>,
+}
+
+impl AgentInfo {
+    pub fn view(&self) -> AgentView {
+        let mut params: Vec<ParamView> = self.params.iter().map(|q| ParamView { name: q.name.to_string(), param: *q }).collect();
+        for (prefix, nested) in self.nested {
+            params.extend(nested.iter().map(|q| ParamView { name: format!("{prefix}.{}", q.name), param: *q }));
+        }
+        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params }
+    }
+}
+
+impl AgentInfo {
+    /// Sets the run's budget in a JSON object of hyperparameters (nested objects made as needed).
+    pub fn set_budget(&self, config: &mut serde_json::Value, env_steps: u64) -> Result<(), AgentError> {
+        let path = self.budget.ok_or_else(|| {
+            AgentError::Unsupported(format!("`{}` has no env-step budget (it trains for epochs: set max_epochs)", self.name))
+        })?;
+        let mut node = config;
+        let mut keys = path.split('.').peekable();
+        while let Some(key) = keys.next() {
+            let object = node.as_object_mut().ok_or_else(|| AgentError::ConfigJson(format!("`{path}` must sit in JSON objects")))?;
+            if keys.peek().is_none() {
+                object.insert(key.into(), env_steps.into());
+                return Ok(());
+            }
+            node = object.entry(key).or_insert_with(|| serde_json::json!({}));
+        }
+        Ok(())
+    }
+}
+
+/// The whole table as exported (menu order).
+pub fn views() -> Vec<AgentView> {
+    REGISTRY.iter().map(AgentInfo::view).collect()
+}
