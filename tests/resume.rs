@@ -115,3 +115,10 @@ fn ppo_resumes_exactly_mid_rollout() {
 fn continuous_ppo_resumes_exactly() {
     resumes_exactly("ppo", PPO, true, 522, 100);
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn gcsl_resumes_exactly() {
+    // A small buffer so that it has dropped old episodes by the split.
+    let config = r#"{"total_steps": 4000, "hidden": [16], "batch_size": 32, "random_episodes": 3, "buffer_episodes": 8, "updates_per_step": 0.05}"#;
+    resumes_exactly("gcsl", config, false, 2100, 500);
+}

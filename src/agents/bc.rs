@@ -10,13 +10,9 @@
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
-use super::{
-    Agent, AgentError, AgentKind, ConfigError, PolicyView, Progress, WorkUnit, check, check_checkpoint_agent,
-    checkpoint_metadata,
-};
+use super::{Agent, AgentError, AgentKind, ConfigError, PolicyView, Progress, WorkUnit, check};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
 use crate::rng::Rng;
@@ -379,13 +375,7 @@ impl Agent for Bc {
         })
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.policy.params(), &checkpoint_metadata(self))?)
-    }
-
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.policy.params(), bytes)?;
-        Ok(())
+    fn weights(&self) -> &crate::nn::ParamSet {
+        self.policy.params()
     }
 }

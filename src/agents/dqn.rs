@@ -21,11 +21,10 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
-    checkpoint_metadata, check_checkpoint_agent, flatten_obs,
+    flatten_obs,
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
 use super::state::{StateReader, StateWriter};
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
 use crate::rng::Rng;
@@ -540,13 +539,11 @@ impl Agent for Dqn {
         })
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.q.params(), &checkpoint_metadata(self))?)
+    fn weights(&self) -> &crate::nn::ParamSet {
+        self.q.params()
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.q.params(), bytes)?;
+    fn loaded(&mut self) -> Result<(), AgentError> {
         self.target.params().update_from(self.q.params(), 1.0)?;
         Ok(())
     }

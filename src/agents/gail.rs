@@ -54,13 +54,9 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
-use super::{
-    Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check, check_checkpoint_agent,
-    checkpoint_metadata,
-};
+use super::{Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, ParamSet};
 use crate::rng::Rng;
@@ -380,13 +376,11 @@ impl Agent for Gail {
         self.generator.policy_view(obs)
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(&self.params, &checkpoint_metadata(self))?)
+    fn weights(&self) -> &crate::nn::ParamSet {
+        &self.params
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(&self.params, bytes)?;
+    fn loaded(&mut self) -> Result<(), AgentError> {
         // The loaded actor already holds whatever pre-training its run did.
         self.pretrain = None;
         Ok(())

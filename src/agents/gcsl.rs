@@ -59,14 +59,13 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
-    check_checkpoint_agent, checkpoint_metadata,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
 use crate::env::{self, Action, LunarLander, N_DISCRETE_ACTIONS, OBS_DIM, Obs, Outcome, random_action};
 use crate::eval::Stats;
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, categorical};
+use super::state::{StateReader, StateWriter};
 use crate::rng::Rng;
 
 const AGENT: &str = "gcsl";
@@ -469,13 +468,34 @@ impl Agent for Gcsl {
         })
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.policy.params(), &checkpoint_metadata(self))?)
+    fn weights(&self) -> &crate::nn::ParamSet {
+        self.policy.params()
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.policy.params(), bytes)?;
+    /// State tensors: `state.adam.policy.{m,v}.*` and the relabelling buffer `state.buffer.*`;
+    /// JSON: `buffer`, `rng`, `act_rng`, `counters` (env steps, updates, episodes, act clock).
+    /// Training stops between episodes, so no episode is in flight.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.adam("policy", &self.optimizer, self.policy.params());
+        w.episodes("buffer", &self.buffer, &Source::Agent(AGENT.into()));
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        w.value("counters", &[self.env_steps, self.updates, self.episodes_done, self.act_clock as u64]);
+        w.write(self, self.policy.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(self.policy.params())?;
+        r.adam("policy", &mut self.optimizer, self.policy.params())?;
+        let source = Source::Agent(AGENT.into());
+        self.buffer = r.episodes("buffer", &source, false, self.config.buffer_episodes)?.into();
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        let [env_steps, updates, episodes, clock]: [u64; 4] = r.value("counters")?;
+        (self.env_steps, self.updates, self.episodes_done) = (env_steps, updates, episodes);
+        self.act_clock = (clock as usize) % self.config.command_horizon;
         Ok(())
     }
 }

@@ -50,7 +50,8 @@ use serde::{Deserialize, Serialize};
 use crate::env::{self, Action, EnvError, Obs, Outcome};
 use crate::eval::{self, EvalPoint, Stats};
 use crate::nn::NnError;
-use crate::nn::checkpoint::{CheckpointError, Metadata, Reader};
+use crate::nn::ParamSet;
+use crate::nn::checkpoint::{CheckpointError, Metadata, Reader, load_params, save_params};
 
 pub use bc::{Bc, BcConfig};
 pub use dqn::{Dqn, DqnConfig};
@@ -357,12 +358,27 @@ pub trait Agent {
         eval::evaluate(&mut |obs: &Obs| self.act(obs, greedy), &config, seeds)
     }
 
+    /// The parameters a checkpoint holds, under their tensor names (what `save` writes and `load`
+    /// replaces).
+    fn weights(&self) -> &ParamSet;
+
     /// Weights and metadata as safetensors bytes (see the module docs for the format).
-    fn save(&self) -> Result<Vec<u8>, AgentError>;
+    fn save(&self) -> Result<Vec<u8>, AgentError> {
+        Ok(save_params(self.weights(), &checkpoint_metadata(self))?)
+    }
 
     /// Replaces the weights by a checkpoint's. The checkpoint must be for the same agent and
     /// network shapes; on any error the current weights are kept.
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError>;
+    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        check_checkpoint_agent(self, bytes)?;
+        load_params(self.weights(), bytes)?;
+        self.loaded()
+    }
+
+    /// Runs after `load` replaced the weights, for what derives from them (DQN's target net).
+    fn loaded(&mut self) -> Result<(), AgentError> {
+        Ok(())
+    }
 
     /// Weights and the whole training state in one file (see [`state`]), for an exact resume.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
@@ -432,7 +448,7 @@ struct SavedProgress {
 }
 
 /// The metadata every agent checkpoint carries.
-pub fn checkpoint_metadata(agent: &dyn Agent) -> Metadata {
+pub fn checkpoint_metadata<A: Agent + ?Sized>(agent: &A) -> Metadata {
     let progress = agent.progress();
     let mut m = Metadata::new();
     m.insert("format".into(), json(&CHECKPOINT_FORMAT));
@@ -475,7 +491,7 @@ pub fn read_checkpoint_header(bytes: &[u8]) -> Result<CheckpointHeader, AgentErr
 }
 
 /// Checks that a checkpoint belongs to `agent` before its weights are read.
-pub fn check_checkpoint_agent(agent: &dyn Agent, bytes: &[u8]) -> Result<CheckpointHeader, AgentError> {
+pub fn check_checkpoint_agent<A: Agent + ?Sized>(agent: &A, bytes: &[u8]) -> Result<CheckpointHeader, AgentError> {
     let header = read_checkpoint_header(bytes)?;
     let same_family = kind_from_name(&header.agent).ok() == Some(agent.kind());
     if !same_family {

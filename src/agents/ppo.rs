@@ -30,11 +30,10 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
-    check, check_checkpoint_agent, checkpoint_metadata, compute_gae, flatten_obs, permutation,
+    check, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
 use super::state::{StateReader, StateWriter};
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, ParamSet, categorical, gaussian};
 use crate::rng::Rng;
@@ -611,14 +610,8 @@ impl Agent for Ppo {
         }
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(&self.params, &checkpoint_metadata(self))?)
-    }
-
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(&self.params, bytes)?;
-        Ok(())
+    fn weights(&self) -> &crate::nn::ParamSet {
+        &self.params
     }
 
     /// State tensors: `state.adam.policy.{m,v}.*` and the rollout being collected,

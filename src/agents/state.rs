@@ -22,6 +22,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::{Agent, AgentError, Rollout, checkpoint_metadata};
+use crate::demos::{Episode, Source};
 use crate::env::{Action, Config, Obs, ReplayState, VecEnv};
 use crate::nn::checkpoint::{self, CheckpointError, Reader, STATE_PREFIX, TensorData};
 use crate::nn::optim::Adam;
@@ -320,6 +321,72 @@ impl StateReader<'_> {
         r.last_values = self.floats(&format!("{key}.last_values"), &[r.n_envs])?;
         r.dones = self.ints(&format!("{key}.dones"), n)?.into_iter().map(|d| d != 0).collect();
         Ok(())
+    }
+}
+
+/// What an episode of a buffer keeps beside its steps.
+#[derive(Serialize, serde::Deserialize)]
+struct SavedEpisode {
+    seed: u64,
+    len: usize,
+    terminated: bool,
+    truncated: bool,
+    outcome: Option<crate::env::Outcome>,
+}
+
+impl StateWriter {
+    /// A buffer of recorded episodes (GCSL's), as `state.<key>.{obs,rewards,final_obs}` (f32),
+    /// `state.<key>.actions` rows, and JSON `<key>` (per episode: seed, length, how it ended).
+    pub fn episodes<'e>(&mut self, key: &str, episodes: impl IntoIterator<Item = &'e Episode>, source: &Source) {
+        let mut meta = Vec::new();
+        let (mut obs, mut rewards, mut finals, mut actions) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for e in episodes {
+            debug_assert_eq!(&e.source, source);
+            meta.push(SavedEpisode { seed: e.seed, len: e.len(), terminated: e.terminated, truncated: e.truncated, outcome: e.outcome });
+            obs.extend(obs_rows(&e.obs));
+            rewards.extend_from_slice(&e.rewards);
+            finals.extend_from_slice(&e.final_obs);
+            actions.extend_from_slice(&e.actions);
+        }
+        let steps = rewards.len();
+        self.floats(&format!("{key}.obs"), &[steps, crate::env::OBS_DIM], &obs);
+        self.floats(&format!("{key}.rewards"), &[steps], &rewards);
+        self.floats(&format!("{key}.final_obs"), &[meta.len(), crate::env::OBS_DIM], &finals);
+        self.actions(&format!("{key}.actions"), &actions);
+        self.value(key, &meta);
+    }
+}
+
+impl StateReader<'_> {
+    /// The episodes saved by [`StateWriter::episodes`], at most `max` of them.
+    pub fn episodes(&self, key: &str, source: &Source, continuous: bool, max: usize) -> Result<Vec<Episode>, AgentError> {
+        let meta: Vec<SavedEpisode> = self.value(key)?;
+        if meta.len() > max {
+            return Err(bad(key, format!("{} episodes, more than the buffer's {max}", meta.len())));
+        }
+        let steps = meta.iter().try_fold(0usize, |a, m| a.checked_add(m.len)).ok_or_else(|| bad(key, "episode lengths overflow"))?;
+        let obs = self.floats(&format!("{key}.obs"), &[steps, crate::env::OBS_DIM])?;
+        let rewards = self.floats(&format!("{key}.rewards"), &[steps])?;
+        let finals = self.floats(&format!("{key}.final_obs"), &[meta.len(), crate::env::OBS_DIM])?;
+        let actions = self.actions(&format!("{key}.actions"), steps, continuous)?;
+        let mut at = 0;
+        let mut out = Vec::with_capacity(meta.len());
+        for (i, m) in meta.into_iter().enumerate() {
+            let end = at + m.len;
+            out.push(Episode {
+                source: source.clone(),
+                seed: m.seed,
+                obs: rows_obs(&obs[at * crate::env::OBS_DIM..end * crate::env::OBS_DIM]),
+                actions: actions[at..end].to_vec(),
+                rewards: rewards[at..end].to_vec(),
+                final_obs: rows_obs(&finals[i * crate::env::OBS_DIM..(i + 1) * crate::env::OBS_DIM])[0],
+                terminated: m.terminated,
+                truncated: m.truncated,
+                outcome: m.outcome,
+            });
+            at = end;
+        }
+        Ok(out)
     }
 }
 
