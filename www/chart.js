@@ -1,5 +1,6 @@
 // Learning curves for several runs on one canvas: episode returns (dots), their moving mean (line),
-// the 200 "solved" line, and the training loss below on a log scale. Our own ~200 lines rather than
+// the periodic greedy evaluation (dashed line with a mean ± std band), the 200 "solved" line, and
+// the training loss below on a log scale. Our own ~200 lines rather than
 // a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
 // draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
 
@@ -32,7 +33,7 @@ export class Chart {
   }
 
   addSeries(id, label, colour) {
-    this.series.set(id, { label, colour, returns: [], means: [], losses: [], sum: [] });
+    this.series.set(id, { label, colour, returns: [], means: [], losses: [], evals: [] });
     this.renderLegend();
     this.requestDraw();
   }
@@ -62,6 +63,20 @@ export class Chart {
     }
     for (const [step, loss] of losses) if (Number.isFinite(loss) && loss > 0) s.losses.push([step, loss]);
     this.requestDraw(false);
+  }
+
+  // evals: [[step, mean, std], ...] of the run's periodic greedy evaluations.
+  addEvals(id, evals = []) {
+    const s = this.series.get(id);
+    if (!s) return;
+    for (const e of evals) if (Number.isFinite(e[1])) s.evals.push(e);
+    this.requestDraw(false);
+  }
+
+  evalCount() {
+    let n = 0;
+    for (const s of this.series.values()) n += s.evals.length;
+    return n;
   }
 
   // The latest moving mean of a run, or null before its first episode.
@@ -125,6 +140,7 @@ export class Chart {
     for (const s of all) {
       for (const [x, y] of s.returns) { maxStep = Math.max(maxStep, x); lo = Math.min(lo, y); hi = Math.max(hi, y); }
       for (const [x, l] of s.losses) { maxStep = Math.max(maxStep, x); lossLo = Math.min(lossLo, l); lossHi = Math.max(lossHi, l); }
+      for (const [x, m, sd] of s.evals) { maxStep = Math.max(maxStep, x); lo = Math.min(lo, m - sd); hi = Math.max(hi, m + sd); }
     }
     lo = Math.max(lo, -1000); hi = Math.min(hi, 400);
     const xOf = (x) => left + (x / maxStep) * plotW;
@@ -162,6 +178,7 @@ export class Chart {
       ctx.fillStyle = s.colour + '77';
       forEachDistinctPixel(s.returns, xOf, yOf, (px, py) => ctx.fillRect(px - 1.5, py - 1.5, 3, 3));
       line(ctx, s.means, xOf, yOf, s.colour, 2.2);
+      evalBand(ctx, s, xOf, yOf);
     }
 
     // Loss panel (log scale: losses of different agents differ by orders of magnitude).
@@ -257,6 +274,39 @@ function line(ctx, pts, xOf, yOf, colour, width) {
     if (started) ctx.lineTo(px, py); else { ctx.moveTo(px, py); started = true; }
   });
   ctx.stroke();
+}
+
+// The greedy evaluations: a translucent mean ± std band, a dashed line through the means and a
+// ring at each evaluation (a few dozen points per run, so no decimation is needed).
+function evalBand(ctx, s, xOf, yOf) {
+  const pts = s.evals;
+  if (!pts.length) return;
+  ctx.save();
+  if (pts.length > 1) {
+    ctx.fillStyle = s.colour + '33';
+    ctx.beginPath();
+    pts.forEach(([x, m, sd], i) => (i ? ctx.lineTo(xOf(x), yOf(m + sd)) : ctx.moveTo(xOf(x), yOf(m + sd))));
+    for (let i = pts.length - 1; i >= 0; i--) ctx.lineTo(xOf(pts[i][0]), yOf(pts[i][1] - pts[i][2]));
+    ctx.closePath();
+    ctx.fill();
+    ctx.setLineDash([5, 3]);
+    ctx.strokeStyle = s.colour;
+    ctx.lineWidth = 1.6;
+    ctx.beginPath();
+    pts.forEach(([x, m], i) => (i ? ctx.lineTo(xOf(x), yOf(m)) : ctx.moveTo(xOf(x), yOf(m))));
+    ctx.stroke();
+    ctx.setLineDash([]);
+  }
+  ctx.strokeStyle = '#ffffff';
+  ctx.fillStyle = s.colour;
+  ctx.lineWidth = 1.2;
+  for (const [x, m] of pts) {
+    ctx.beginPath();
+    ctx.arc(xOf(x), yOf(m), 3.2, 0, 2 * Math.PI);
+    ctx.fill();
+    ctx.stroke();
+  }
+  ctx.restore();
 }
 
 function niceTicks(lo, hi, count) {

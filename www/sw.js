@@ -5,10 +5,11 @@
 // makes no other requests.
 
 const CACHE = 'lunar-lab';
-// The weights the page offers (www/train.js, PRETRAINED); the e2e offline test checks the two agree.
+// The weights the page offers (the module's registry, `Agent.registry().pretrained`; the service
+// worker cannot ask the module before it is cached); the e2e offline test checks the two agree.
 const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
 const FILES = [
-  './', 'index.html', 'style.css', 'app.js', 'chart.js', 'play.js', 'render.js', 'storage.js', 'train.js', 'worker.js',
+  './', 'index.html', 'style.css', 'app.js', 'chart.js', 'play.js', 'render.js', 'storage.js', 'train.js', 'hparams-form.js', 'worker.js',
   'pkg/lunar_lab.js', 'pkg/lunar_lab_bg.wasm',
   ...PRETRAINED.map((name) => `pretrained/${name}.safetensors`),
 ];

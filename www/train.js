@@ -1,9 +1,10 @@
-// Training runs: the hyperparameter form (generated from each agent's config defaults), one Web
+// Training runs: the agent menu and hyperparameter form (from the module's agent registry), one Web
 // Worker per run, progress bars, the shared chart, flying a run's current policy, weights download
 // and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
 
 import { RUN_COLOURS } from './chart.js';
 import { download, readFile } from './app.js';
+import { buildForm, readForm } from './hparams-form.js';
 
 const $ = (id) => document.getElementById(id);
 const errorText = (err) => (err && err.message) || String(err);
@@ -16,53 +17,6 @@ const STATS_MS = 250;
 // reported like a crash and can be restarted from its last checkpoint.
 const SILENT_WORKER_MS = 60000;
 
-// Menu copy for each agent name the module offers.
-const AGENT_INFO = {
-  dqn: ['DQN', false, 'Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily.'],
-  ddqn: ['Double DQN', false, 'DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values.'],
-  ppo: ['PPO', false, 'Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps.'],
-  bc: ['Behavioural Cloning', true, 'Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations.'],
-  gail: ['GAIL', true, 'Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent\'s, and PPO learns to fool it. Needs demonstrations.'],
-  gcsl: ['GCSL', false, 'Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal.'],
-};
-export const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
-
-// One-line explanations for the form, and the settings a student is most likely to change first.
-const FIELD_DOCS = {
-  total_steps: 'length of the whole run, in environment steps',
-  learning_rate: 'size of each gradient step (too big diverges, too small crawls)',
-  gamma: 'discount: how much future reward counts (0.99 ≈ a 100-step horizon)',
-  batch_size: 'samples per gradient step',
-  hidden: 'hidden layer widths of the network, e.g. 64, 64',
-  activation: 'relu or tanh',
-  buffer_size: 'replay buffer capacity (oldest steps are forgotten)',
-  learning_starts: 'random steps before learning begins',
-  exploration_fraction: 'share of the run over which ε falls to its final value',
-  exploration_initial_eps: 'ε at the start: chance of a random action',
-  exploration_final_eps: 'ε at the end',
-  target_update_interval: 'steps between copies into the target network',
-  train_freq: 'env steps between training phases',
-  gradient_steps: 'gradient steps per phase (-1: one per env step)',
-  double_q: 'Double DQN target',
-  n_envs: 'landers flown in parallel',
-  n_steps: 'steps per lander in each rollout',
-  n_epochs: 'passes over each rollout',
-  gae_lambda: 'GAE λ: bias/variance trade-off of the advantage',
-  clip_range: 'how far one update may move the policy',
-  clip_range_vf: 'value clipping (empty: off)',
-  ent_coef: 'entropy bonus: rewards keeping options open',
-  vf_coef: 'weight of the value loss',
-  max_grad_norm: 'gradient norm clip',
-  anneal_lr: 'decay the learning rate to 0 over the run',
-  normalize_advantage: 'standardise advantages per minibatch',
-  log_std_init: 'initial log std of continuous actions',
-  validation_fraction: 'share of episodes held out to detect over-fitting',
-  patience: 'epochs without improvement before stopping',
-  max_epochs: 'upper limit on epochs',
-};
-const FIRST_FIELDS = ['total_steps', 'max_epochs', 'learning_rate', 'gamma', 'batch_size', 'hidden'];
-const fieldRank = (name) => { const i = FIRST_FIELDS.indexOf(name); return i < 0 ? FIRST_FIELDS.length : i; };
-
 export class Trainer {
   constructor({ wasm, module, chart, flight, notify, demos, envConfig, persist }) {
     Object.assign(this, { wasm, module, chart, flight, notify, demos, envConfig, persist });
@@ -74,18 +28,13 @@ export class Trainer {
     }, 1000);
     this.nextId = 1;
     this.flying = null;            // { key, agent } of the policy on the canvas
-    this.kinds = wasm.Agent.names().map((id) => {
-      const [label, needs_demos, about] = AGENT_INFO[id] || [id.toUpperCase(), false, ''];
-      let defaults = null;
-      try { defaults = wasm.Agent.default_config(id); } catch (_) { /* not in this build */ }
-      return { id, label, needs_demos, about, defaults };
-    });
+    // Everything about the agents (menu, copy, form, pretrained files) is the module's registry.
+    const registry = wasm.Agent.registry();
+    this.kinds = registry.agents.map((a) => ({ ...a, id: a.name }));
+    this.pretrained = registry.pretrained;
+    this.solvedReturn = registry.solved_return;
     const select = $('agent-kind');
-    select.replaceChildren(...this.kinds.map((k) => {
-      const option = new Option(k.defaults ? k.label : `${k.label} (not available yet)`, k.id);
-      option.disabled = !k.defaults;
-      return option;
-    }));
+    select.replaceChildren(...this.kinds.map((k) => new Option(k.label, k.id)));
     select.onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
@@ -105,7 +54,7 @@ export class Trainer {
       { kind: 'ppo', config: { n_steps: 32, total_steps: 1e9 } },
       { kind: 'dqn', config: { learning_starts: 64, total_steps: 1e9 } },
       { kind: 'gcsl', config: { random_episodes: 1, total_steps: 1e9 } },
-    ].filter((a) => this.kind(a.kind)?.defaults);
+    ].filter((a) => this.kind(a.kind));
     document.body.dataset.warm = 'warming';
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     this.warmWorker = worker;
@@ -133,91 +82,13 @@ export class Trainer {
   buildForm() {
     const kind = this.kind($('agent-kind').value);
     $('agent-about').textContent = kind.about;
-    const form = $('hparams');
-    const fields = flatten(kind.defaults || {})
-      .map(([name, value]) => ({ name, default: value, doc: FIELD_DOCS[name.split('.').pop()] }))
-      .sort((a, b) => fieldRank(a.name) - fieldRank(b.name) || a.name.localeCompare(b.name));
-    form.replaceChildren(...fields.map((f) => {
-      const row = document.createElement('div');
-      row.className = 'field';
-      row.dataset.name = f.name;
-      const label = document.createElement('label');
-      label.textContent = f.name;
-      label.htmlFor = `hp-${f.name}`;
-      let input;
-      if (typeof f.default === 'boolean') {
-        input = document.createElement('input');
-        input.type = 'checkbox';
-        input.checked = f.default;
-      } else {
-        input = document.createElement('input');
-        input.type = 'text';
-        input.inputMode = typeof f.default === 'number' ? 'decimal' : 'text';
-        const optional = f.default === undefined || f.default === null;
-        input.value = optional ? '' : Array.isArray(f.default) ? f.default.join(', ') : String(f.default);
-        if (optional) input.placeholder = 'off';
-      }
-      input.id = `hp-${f.name}`;
-      input.name = f.name;
-      // An optional setting (None by default) is a number when filled in, off when empty.
-      input.dataset.kind = f.default === undefined || f.default === null ? 'optional'
-        : Array.isArray(f.default) ? 'list' : typeof f.default;
-      input.oninput = input.onchange = () => this.validateForm();
-      const err = document.createElement('div');
-      err.className = 'error';
-      err.hidden = true;
-      row.append(label, input);
-      if (f.doc) {
-        const doc = document.createElement('div');
-        doc.className = 'doc';
-        doc.textContent = f.doc;
-        row.append(doc);
-      }
-      row.append(err);
-      return row;
-    }));
+    buildForm($('hparams'), kind, () => this.validateForm());
     this.validateForm();
-  }
-
-  // Reads the form into a config object; a value that is not even a number is flagged here, the
-  // rest is judged by the agent's own validation in wasm.
-  readForm() {
-    const flat = {};
-    const problems = [];
-    for (const input of $('hparams').querySelectorAll('input')) {
-      const name = input.name;
-      switch (input.dataset.kind) {
-        case 'boolean': flat[name] = input.checked; break;
-        case 'number': {
-          const text = input.value.trim();
-          const v = text === '' ? NaN : Number(text);
-          if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number`]);
-          flat[name] = v;
-          break;
-        }
-        case 'optional': {
-          const text = input.value.trim();
-          if (text === '') { flat[name] = null; break; }
-          const v = Number(text);
-          if (!Number.isFinite(v)) problems.push([name, `"${input.value}" is not a number (leave empty for off)`]);
-          flat[name] = v;
-          break;
-        }
-        case 'list': {
-          const parts = input.value.split(/[\s,]+/).filter(Boolean).map(Number);
-          if (parts.some((v) => !Number.isInteger(v))) problems.push([name, 'expected whole numbers separated by commas']);
-          flat[name] = parts;
-          break;
-        }
-        default: flat[name] = input.value;
-      }
-    }
-    return { config: unflatten(flat), problems };
   }
 
   validateForm() {
     const kind = $('agent-kind').value;
-    const { config, problems } = this.readForm();
+    const { config, problems } = readForm($('hparams'));
     for (const row of $('hparams').querySelectorAll('.field')) {
       row.classList.remove('invalid');
       row.querySelector('.error').hidden = true;
@@ -334,7 +205,7 @@ export class Trainer {
   demosForLoading(weights) {
     let name;
     try { name = this.wasm.Agent.checkpoint_info(weights).agent; } catch (_) { return undefined; }
-    if (!AGENT_INFO[name] || !AGENT_INFO[name][1]) return undefined;
+    if (!this.kind(name)?.needs_demos) return undefined;
     const panel = this.demos();
     return panel.demos.len() ? panel.bytes() : undefined;
   }
@@ -386,12 +257,13 @@ export class Trainer {
 
   setupPretrained(container, scoreBox) {
     this.scoreBox = scoreBox;
-    container.replaceChildren(...PRETRAINED.map((name) => {
+    container.replaceChildren(...this.pretrained.map(({ file, label }) => {
       const b = document.createElement('button');
       b.type = 'button';
-      b.textContent = name.toUpperCase();
-      b.dataset.agent = name;
-      b.onclick = () => this.flyPretrained(name);
+      b.textContent = label;
+      b.title = `pretrained/${file}.safetensors`;
+      b.dataset.agent = file;
+      b.onclick = () => this.flyPretrained(file);
       return b;
     }));
   }
@@ -432,7 +304,13 @@ class Run {
     this.state = 'starting';
     this.progress = null;
     this.checkpoint = null;        // last weights bytes the worker posted
-    this.curve = { returns: [], losses: [] };
+    // Work done before the current worker's agent started counting: a restart from weights alone
+    // (agents that cannot save their training state yet) continues the curve where the weights
+    // were taken; a training-state checkpoint restores the counters themselves.
+    this.base = 0;
+    this.checkpointAt = 0;
+    this.curve = { returns: [], losses: [], evals: [] };
+    this.metricRows = [];          // [at, {name: value}] per chunk that reported metrics (CSV)
     this.worker = null;
     trainer.chart.addSeries(id, label, colour);
     this.buildCard();
@@ -440,12 +318,15 @@ class Run {
 
   get total() { return this.progress ? this.progress.total : 0; }
 
+  // Position of a Progress on the run's axis (env steps; BC: updates).
+  at(p) { return this.base + (p ? p.done : 0); }
+
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     this.worker = worker;
-    this.spawnedAt = performance.now();
-    this.stepsAtSpawn = this.progress ? this.progress.steps : 0;
+    this.restarting = fromCheckpoint;
+    this.base = 0;
     this.heardAt = performance.now();
     worker.onmessage = (e) => { this.heardAt = performance.now(); this.onMessage(e.data); };
     // An uncaught exception in the worker, or a script that fails to load.
@@ -454,7 +335,6 @@ class Run {
     worker.postMessage({
       type: 'init', module: this.trainer.module, kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
       demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null,
-      stepsDone: fromCheckpoint ? this.checkpointSteps || 0 : 0,
     });
     this.setState('starting');
   }
@@ -462,6 +342,11 @@ class Run {
   onMessage(msg) {
     switch (msg.type) {
       case 'ready':
+        // A training-state checkpoint resumes its counters; weights alone start them at zero.
+        if (this.restarting && msg.progress.done === 0) this.base = this.checkpointAt;
+        // What was drawn after the checkpoint is trained again: it goes from the curve.
+        if (this.restarting) this.trimCurve(this.checkpointAt);
+        this.restarting = false;
         this.progress = msg.progress;
         this.worker.postMessage({ type: 'run' });
         this.setState('training');
@@ -471,7 +356,8 @@ class Run {
       case 'snapshot':
       case 'done':
         this.checkpoint = msg.weights;
-        this.checkpointSteps = msg.progress ? msg.progress.steps : 0;
+        this.checkpointAt = this.at(msg.progress);
+        this.checkpointProgress = msg.progress;
         this.onProgress(msg.progress, false);
         this.save();
         if (msg.type === 'done') { this.setState('finished'); this.stopWorker(); }
@@ -488,14 +374,38 @@ class Run {
   onProgress(p, addPoints = true) {
     if (!p) return;
     this.progress = p;
+    if (p.steps_per_second) this.rate = p.steps_per_second;
+    // A run restarted from weights alone counts its budget again from zero: it ends where the
+    // first worker would have.
+    if (this.base > 0 && this.at(p) >= p.total && this.worker && !p.finished) this.worker.postMessage({ type: 'stop' });
+    if (p.evaluation) this.evaluation = { ...p.evaluation, at: this.base + p.evaluation.at };
     if (addPoints) {
-      const returns = (p.episodes || []).map((e) => [e.step, e.ret]);
-      const losses = Number.isFinite(p.loss) ? [[p.steps, p.loss]] : [];
+      const at = this.at(p);
+      const byUpdates = p.unit === 'updates';
+      const returns = (p.episodes || []).map((e) => [byUpdates ? at : this.base + e.at_env_step, e.ret]);
+      const loss = p.metrics && p.metrics.loss;
+      const losses = Number.isFinite(loss) ? [[at, loss]] : [];
+      const evals = p.evaluation ? [[this.evaluation.at, p.evaluation.stats.mean, p.evaluation.stats.std]] : [];
       this.curve.returns.push(...returns);
       this.curve.losses.push(...losses);
+      this.curve.evals.push(...evals);
       this.trainer.chart.add(this.id, returns, losses);
+      this.trainer.chart.addEvals(this.id, evals);
+      if (p.metrics && Object.keys(p.metrics).length) this.metricRows.push([at, p]);
     }
     this.scheduleStats();
+  }
+
+  trimCurve(at) {
+    const keep = (rows) => rows.filter((r) => r[0] <= at);
+    this.curve = { returns: keep(this.curve.returns), losses: keep(this.curve.losses), evals: keep(this.curve.evals) };
+    this.metricRows = this.metricRows.filter((r) => r[0] <= at);
+    if (this.evaluation && this.evaluation.at > at) this.evaluation = null;
+    const { chart } = this.trainer;
+    chart.removeSeries(this.id);
+    chart.addSeries(this.id, this.label, this.colour);
+    chart.add(this.id, this.curve.returns, this.curve.losses);
+    chart.addEvals(this.id, this.curve.evals);
   }
 
   scheduleStats() {
@@ -527,18 +437,23 @@ class Run {
     if (this.removed) return;
     this.trainer.persist.saveRun(this.id, {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
-      seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointSteps: this.checkpointSteps,
-      progress: this.progress, curve: packCurve(this.curve),
+      seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointAt: this.checkpointAt, base: this.base,
+      progress: this.progress, evaluation: this.evaluation, curve: packCurve(this.curve),
       demos: this.demos,
     });
   }
 
   restored(record) {
     this.checkpoint = record.weights;
-    this.checkpointSteps = record.checkpointSteps || 0;
-    this.progress = record.progress;
+    // Records saved before the worker forwarded Progress unchanged held the page's own view of it.
+    const old = record.progress && record.progress.done === undefined;
+    this.progress = old ? { ...record.progress, done: record.progress.steps, unit: record.progress.unit === 'updates' ? 'updates' : 'env_steps' } : record.progress;
+    this.checkpointAt = record.checkpointAt ?? record.checkpointSteps ?? 0;
+    this.base = record.base || 0;
+    this.evaluation = record.evaluation || null;
     this.curve = unpackCurve(record.curve);
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
+    this.trainer.chart.addEvals(this.id, this.curve.evals);
     this.setState(this.progress && this.progress.finished ? 'finished' : 'stopped');
     this.renderStats();
   }
@@ -554,6 +469,8 @@ class Run {
       <div class="title"><span class="name"></span><span class="state"></span></div>
       <progress max="1" value="0"></progress>
       <div class="stats"></div>
+      <div class="stats eval"></div>
+      <div class="stats metrics"></div>
       <div class="err" hidden></div>
       <div class="buttons">
         <button type="button" class="small" data-act="pause">Pause</button>
@@ -561,6 +478,7 @@ class Run {
         <button type="button" class="small" data-act="restart" hidden>Restart from checkpoint</button>
         <button type="button" class="small" data-act="fly">Fly it</button>
         <button type="button" class="small" data-act="download">Download weights</button>
+        <button type="button" class="small" data-act="csv">Download metrics (CSV)</button>
         <label class="button small">Upload weights<input type="file" accept=".safetensors" data-act="upload" hidden></label>
         <button type="button" class="small danger" data-act="remove">Remove</button>
       </div>`;
@@ -574,6 +492,7 @@ class Run {
       if (!this.checkpoint) { this.trainer.notify(`${this.label} has no weights yet.`); return; }
       download(this.checkpoint, `lunar-${this.kindId}-run${this.id}.safetensors`);
     };
+    act('csv').onclick = () => download(new TextEncoder().encode(this.metricsCsv()), `lunar-${this.kindId}-run${this.id}-metrics.csv`);
     act('upload').onchange = (e) => this.upload(e.target);
     act('remove').onclick = () => this.remove();
     this.card = card;
@@ -622,25 +541,51 @@ class Run {
     const p = this.progress;
     if (!p) return;
     this.statsAt = performance.now();
+    const at = this.at(p);
+    const total = p.total || 1;
     const bar = this.card.querySelector('progress');
-    bar.max = p.total || 1;
-    bar.value = Math.min(p.steps, p.total || 1);
-    const elapsed = (performance.now() - (this.spawnedAt || performance.now())) / 1000;
-    const rate = elapsed > 0.5 ? (p.steps - this.stepsAtSpawn) / elapsed : 0;
-    const left = rate > 0 ? (p.total - p.steps) / rate : NaN;
+    bar.max = total;
+    bar.value = Math.min(at, total);
+    // The session's rate counts time spent training only (not pauses, not evaluations).
+    const rate = this.rate || 0;
+    const left = rate > 0 ? (p.total - at) / rate : NaN;
     const mean = this.trainer.chart.latestMean(this.id);
-    const parts = [`${p.steps.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${p.unit || 'steps'}`];
+    const unit = p.unit === 'updates' ? 'updates' : 'env steps';
+    const parts = [`${at.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${unit}`];
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
-    if (mean !== null) parts.push(`mean return ${mean.toFixed(1)}`);
-    if (Number.isFinite(p.loss)) parts.push(`loss ${p.loss.toPrecision(3)}`);
-    for (const [k, v] of Object.entries(p.extra || {})) parts.push(`${k} ${Number(v).toPrecision(3)}`);
-    const stats = this.card.querySelector('.stats');
-    const text = parts.join(' · ');
-    if (stats.textContent !== text) stats.textContent = text;
+    if (mean !== null) parts.push(`training mean ${mean.toFixed(1)}`);
+    setText(this.card.querySelector('.stats'), parts.join(' · '));
+
+    const e = this.evaluation;
+    const evalBox = this.card.querySelector('.eval');
+    const solved = !!e && e.stats.mean >= this.trainer.solvedReturn;
+    setText(evalBox, e ? `greedy evaluation at ${e.at.toLocaleString()}: ${e.stats.mean.toFixed(1)} ± ${e.stats.std.toFixed(1)} over ${e.stats.episodes} episodes`
+      + (e.stats.goal_success !== undefined && e.stats.goal_success !== null ? `, goal reached ${Math.round(100 * e.stats.goal_success)}%` : '')
+      + (solved ? ' · solved' : '') : 'greedy evaluation: not yet');
+    evalBox.classList.toggle('solved', solved);
+    this.card.dataset.solved = String(solved);
+    if (e) evalBox.dataset.mean = String(e.stats.mean);
+
+    const metrics = metricsOf(p, this.lastMetrics);
+    if (Object.keys(p.metrics || {}).length) this.lastMetrics = p.metrics;
+    setText(this.card.querySelector('.metrics'), Object.entries(metrics).map(([k, v]) => `${k} ${formatNumber(v)}`).join(' · '));
     if (this.checkpoint && !this.pilotRegistered) {
       this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);
       this.pilotRegistered = true;
     }
+  }
+
+  // Every figure the run reported, one row per chunk that updated, as CSV: episodes and
+  // evaluations too, each kind of row filling its own columns.
+  metricsCsv() {
+    const names = [...new Set(this.metricRows.flatMap(([, p]) => Object.keys(metricsOf(p))))].sort();
+    const header = ['kind', 'step', 'episode_return', 'eval_mean', 'eval_std', ...names];
+    const rows = [
+      ...this.curve.returns.map(([step, ret]) => ['episode', step, ret]),
+      ...this.curve.evals.map(([step, m, sd]) => ['evaluation', step, '', m, sd]),
+      ...this.metricRows.map(([step, p]) => { const m = metricsOf(p); return ['update', step, '', '', '', ...names.map((n) => m[n] ?? '')]; }),
+    ].sort((a, b) => a[1] - b[1]);
+    return [header, ...rows].map((r) => r.join(',')).join('\n') + '\n';
   }
 
   // Flies the newest weights: asks a live worker for a snapshot, else uses the last checkpoint.
@@ -691,20 +636,37 @@ class Run {
 // block of numbers much faster than thousands of two-element arrays, and the copy happens on the
 // main thread at every checkpoint.
 function packCurve(curve) {
-  const pack = (pairs) => Float64Array.from(pairs.flat());
-  return { returns: pack(curve.returns), losses: pack(curve.losses) };
+  const pack = (rows) => Float64Array.from(rows.flat());
+  return { returns: pack(curve.returns), losses: pack(curve.losses), evals: pack(curve.evals) };
 }
 
 function unpackCurve(stored) {
-  const unpack = (v) => {
+  const unpack = (v, width) => {
     if (!v) return [];
     if (Array.isArray(v)) return v;          // records saved before the curve was packed
-    const pairs = [];
-    for (let i = 0; i + 1 < v.length; i += 2) pairs.push([v[i], v[i + 1]]);
-    return pairs;
+    const rows = [];
+    for (let i = 0; i + width - 1 < v.length; i += width) rows.push(Array.from(v.subarray(i, i + width)));
+    return rows;
   };
-  return { returns: unpack(stored && stored.returns), losses: unpack(stored && stored.losses) };
+  return { returns: unpack(stored && stored.returns, 2), losses: unpack(stored && stored.losses, 2), evals: unpack(stored && stored.evals, 3) };
 }
+
+function setText(el, text) {
+  if (el.textContent !== text) el.textContent = text;
+}
+
+// The scalars of one Progress for the card and the CSV: the agent's metrics (the last ones
+// reported when this chunk ran no update), then ε, entropy and the learning rate where it has them.
+function metricsOf(p, previous = {}) {
+  const out = { ...(Object.keys(p.metrics || {}).length ? p.metrics : previous) };
+  if (p.epsilon !== null && p.epsilon !== undefined) out['ε'] = p.epsilon;
+  if (p.entropy !== null && p.entropy !== undefined && out.entropy === undefined) out.entropy = p.entropy;
+  if (Number.isFinite(p.learning_rate)) out.learning_rate = p.learning_rate;
+  if (Number.isFinite(p.steps_per_second)) out.steps_per_s = p.steps_per_second;
+  return out;
+}
+
+const formatNumber = (v) => (Number.isInteger(v) && Math.abs(v) < 1e6 ? String(v) : Number(v).toPrecision(3));
 
 function formatTime(s) {
   if (!Number.isFinite(s) || s < 0) return '–';
@@ -722,22 +684,4 @@ function recordedScore(metadata) {
     }
   }
   return null;
-}
-
-// Nested settings (GAIL's `ppo` block) appear in the form as dotted names, e.g. `ppo.gamma`.
-function flatten(obj, prefix = '') {
-  return Object.entries(obj).flatMap(([k, v]) => (v && typeof v === 'object' && !Array.isArray(v)
-    ? flatten(v, `${prefix}${k}.`)
-    : [[`${prefix}${k}`, v]]));
-}
-
-function unflatten(flat) {
-  const out = {};
-  for (const [name, value] of Object.entries(flat)) {
-    const parts = name.split('.');
-    let node = out;
-    for (const p of parts.slice(0, -1)) node = node[p] = node[p] || {};
-    node[parts[parts.length - 1]] = value;
-  }
-  return out;
 }

@@ -1,7 +1,8 @@
-// One training run: its own wasm instance and one agent, trained in bounded chunks (train_for) so
-// that pause / stop / snapshot messages are answered between chunks. Posts progress after every
-// chunk and a checkpoint (weights bytes) every few seconds, from which the page can restart a run
-// whose worker died.
+// One training run: its own wasm instance and one agent, trained in bounded chunks (train_for, the
+// library's training session: it evaluates the greedy policy periodically) so that pause / stop /
+// snapshot messages are answered between chunks. Posts the agent's Progress unchanged after every
+// chunk, and a checkpoint (weights bytes) every few seconds, from which the page can restart a
+// run whose worker died.
 
 import init, * as wasm from './pkg/lunar_lab.js';
 
@@ -14,31 +15,14 @@ let looping = false;
 let chunk = 256;
 let lastCheckpoint = 0;
 let crashRequested = false;
-// A run restarted from a checkpoint continues its step count where the checkpoint was taken
-// (the agent itself counts from zero again: checkpoints hold weights, not optimiser state).
-let offset = 0;
-
-// The agent's Progress, in the terms the page shows: steps of total, episodes on the x axis.
-function view(p) {
-  const byUpdates = p.unit === 'updates';
-  const steps = p.done + offset;
-  const extra = {};
-  if (p.epsilon !== null && p.epsilon !== undefined) extra['ε'] = p.epsilon;
-  if (p.entropy !== null && p.entropy !== undefined) extra.entropy = p.entropy;
-  return {
-    steps, total: p.total, unit: byUpdates ? 'updates' : 'env steps', finished: p.finished || steps >= p.total,
-    episodes: (p.episodes || []).map((e) => ({ step: (byUpdates ? p.done : e.at_env_step) + offset, ret: e.ret, outcome: e.outcome })),
-    loss: p.metrics ? p.metrics.loss : undefined,
-    extra,
-  };
-}
-
 const post = (msg, transfer) => self.postMessage(msg, transfer || []);
 const message = (err) => (err && err.message) || String(err);
 
+// The training state with the weights where the agent can save it (a restart then continues
+// exactly: counters, ε, optimiser, replay buffer), else the weights alone.
 function checkpoint(type = 'checkpoint') {
-  const weights = agent.save();
-  post({ type, weights, progress: view(agent.progress()) }, [weights.buffer]);
+  const weights = agent.save_state();
+  post({ type, weights, progress: agent.progress() }, [weights.buffer]);
   lastCheckpoint = performance.now();
 }
 
@@ -50,7 +34,7 @@ function loop() {
   const started = performance.now();
   let progress;
   try {
-    progress = view(agent.train_for(chunk));
+    progress = agent.train_for(chunk);
   } catch (err) {
     running = false;
     // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
@@ -84,11 +68,17 @@ self.onmessage = async (e) => {
     switch (msg.type) {
       case 'init': {
         await init({ module_or_path: msg.module });
-        agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed, msg.demos || undefined);
-        if (msg.weights) agent.load(msg.weights);
-        offset = msg.stepsDone || 0;
+        if (msg.weights && wasm.Agent.has_state(msg.weights)) {
+          agent = wasm.Agent.resume(msg.weights, msg.demos || undefined);
+        } else {
+          agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed, msg.demos || undefined);
+          if (msg.weights) agent.load(msg.weights);
+        }
+        // Periodic greedy evaluation on seeds disjoint from training (defaults: a twentieth of
+        // the budget, `evalEpisodes` episodes), reported in the Progress of the chunk it follows.
+        agent.evaluate_every(undefined, msg.evalEpisodes ?? 5);
         lastCheckpoint = performance.now();
-        post({ type: 'ready', progress: view(agent.progress()) });
+        post({ type: 'ready', progress: agent.progress() });
         break;
       }
       case 'warm': {

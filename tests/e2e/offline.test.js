@@ -24,8 +24,8 @@ test('with the server gone, the page reloads, flies pretrained PPO and trains', 
   const missing = await page.evaluate(async () => {
     const active = await Promise.race([navigator.serviceWorker.ready, new Promise((r) => setTimeout(() => r(null), 20000))]);
     if (!active) return ['(no service worker became active within 20 s)'];
-    const { PRETRAINED } = await import('./train.js');
-    const files = ['index.html', 'app.js', 'worker.js', 'pkg/lunar_lab.js', 'pkg/lunar_lab_bg.wasm', ...PRETRAINED.map((n) => `pretrained/${n}.safetensors`)];
+    const offered = window.lunarLab.wasm.Agent.registry().pretrained.map((p) => p.file);
+    const files = ['index.html', 'app.js', 'worker.js', 'hparams-form.js', 'pkg/lunar_lab.js', 'pkg/lunar_lab_bg.wasm', ...offered.map((n) => `pretrained/${n}.safetensors`)];
     const absent = [];
     for (const f of files) if (!(await caches.match(new URL(f, location.href).href))) absent.push(f);
     return absent;

@@ -53,7 +53,7 @@ const stored = (page) => page.evaluate(() => new Promise((resolve, reject) => {
             out.demos = JSON.stringify(set.summaries());
             set.free();
           }
-          else out.runs[key] = { weights: window.__hash(v.weights), steps: v.progress && v.progress.steps, checkpointSteps: v.checkpointSteps };
+          else out.runs[key] = { weights: window.__hash(v.weights), steps: v.progress && v.progress.done, checkpointAt: v.checkpointAt };
           if (--left === 0) { db.close(); resolve(out); }
         };
       }
@@ -65,8 +65,9 @@ const runView = (page, id) => page.evaluate((i) => {
   const run = window.lunarLab.trainer.runs.get(i);
   if (!run) return null;
   return {
-    state: run.state, weights: window.__hash(run.checkpoint), steps: run.progress && run.progress.steps,
-    checkpointSteps: run.checkpointSteps, points: window.lunarLab.chart.series.get(i).returns.length,
+    state: run.state, weights: window.__hash(run.checkpoint), steps: run.progress && run.at(run.progress),
+    checkpointAt: run.checkpointAt, epsilon: run.checkpointProgress ? run.checkpointProgress.epsilon : null,
+    points: window.lunarLab.chart.series.get(i).returns.length,
   };
 }, id);
 
@@ -83,7 +84,7 @@ test('a flight and a run\'s weights are still there after a reload', async () =>
   await page.selectOption('#agent-kind', 'dqn');
   await page.click('#start');
   // A checkpoint is posted every couple of seconds; wait for one with some training in it.
-  await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.checkpointSteps ?? 0) > 0, null, { timeout: 60000 });
+  await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.checkpointAt ?? 0) > 0, null, { timeout: 60000 });
   await page.click('.run[data-run="1"] [data-act="pause"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'paused');
   await sleep(500);
@@ -97,14 +98,14 @@ test('a flight and a run\'s weights are still there after a reload', async () =>
     if (db.runs['run:1'] && db.runs['run:1'].weights === before.weights && db.demos === demos) break;
     await sleep(200);
   } while (Date.now() < deadline);
-  assert.deepEqual(db.runs['run:1'], { weights: before.weights, steps: before.steps, checkpointSteps: before.checkpointSteps });
+  assert.deepEqual(db.runs['run:1'], { weights: before.weights, steps: before.steps, checkpointAt: before.checkpointAt });
   assert.equal(db.demos, demos, 'the stored demonstrations are the flight');
 
   await reloadPage(page, () => window.lunarLab.trainer.runs.size === 1);
   assert.equal(await page.textContent('#demo-list li[data-index="0"]'), row);
   assert.equal(await demoRows(page), demos);
   const after = await runView(page, 1);
-  assert.deepEqual({ ...after, state: undefined }, { ...before, state: undefined }, 'weights, steps and curve as before the reload');
+  assert.deepEqual({ ...after, state: undefined, epsilon: undefined }, { ...before, state: undefined, epsilon: undefined }, 'weights, steps and curve as before the reload');
   assert.equal(after.state, 'stopped');
   // The restored weights fly.
   await page.click('.run[data-run="1"] [data-act="fly"]');
@@ -117,19 +118,19 @@ test('a flight and a run\'s weights are still there after a reload', async () =>
 
 test('a worker that throws is reported and restarts from its last checkpoint', async () => {
   const { page } = session;
-  // Every init message a worker receives, as (weights hash, step offset).
+  // Every init message a worker receives, as (weights hash, whether it holds a training state).
   await page.evaluate(() => {
     window.__inits = [];
     const post = Worker.prototype.postMessage;
     Worker.prototype.postMessage = function (msg, ...rest) {
-      if (msg && msg.type === 'init') window.__inits.push({ weights: window.__hash(msg.weights), stepsDone: msg.stepsDone });
+      if (msg && msg.type === 'init') window.__inits.push({ weights: window.__hash(msg.weights), state: !!msg.weights && window.lunarLab.wasm.Agent.has_state(msg.weights) });
       return post.call(this, msg, ...rest);
     };
   });
   const restored = await runView(page, 1);
   await page.click('.run[data-run="1"] [data-act="restart"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'training', null, { timeout: 30000 });
-  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).checkpointSteps > s, restored.checkpointSteps, { timeout: 60000 });
+  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).checkpointAt > s, restored.checkpointAt, { timeout: 60000 });
 
   await page.evaluate(() => window.lunarLab.trainer.runs.get(1).worker.postMessage({ type: 'crash' }));
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'crashed', null, { timeout: 10000 });
@@ -137,16 +138,16 @@ test('a worker that throws is reported and restarts from its last checkpoint', a
   assert.match(await page.textContent('.message.error'), /worker died/);
   assert.equal(await page.isVisible('.run[data-run="1"] [data-act="restart"]'), true);
   const crashed = await runView(page, 1);
-  assert.ok(crashed.checkpointSteps > restored.checkpointSteps, JSON.stringify({ restored, crashed }));
+  assert.ok(crashed.checkpointAt > restored.checkpointAt, JSON.stringify({ restored, crashed }));
   await screenshot(page, 'persist-worker-crashed');
 
   await page.click('.run[data-run="1"] [data-act="restart"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'training', null, { timeout: 30000 });
   const inits = await page.evaluate(() => window.__inits);
-  assert.deepEqual(inits[inits.length - 1], { weights: crashed.weights, stepsDone: crashed.checkpointSteps }, 'the new worker starts from the last checkpoint');
+  assert.deepEqual(inits[inits.length - 1], { weights: crashed.weights, state: true }, 'the new worker starts from the last checkpoint, a training state');
   const resumedAt = (await runView(page, 1)).steps;
-  assert.ok(resumedAt >= crashed.checkpointSteps, `resumed at ${resumedAt}, checkpoint was at ${crashed.checkpointSteps}`);
-  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).progress.steps > s, resumedAt, { timeout: 60000 });
+  assert.ok(resumedAt >= crashed.checkpointAt, `resumed at ${resumedAt}, checkpoint was at ${crashed.checkpointAt}`);
+  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).progress.done > s, resumedAt, { timeout: 60000 });
   assert.ok((await runView(page, 1)).points >= crashed.points, 'the curve so far is kept');
   await screenshot(page, 'persist-worker-restarted');
   await page.click('.run[data-run="1"] [data-act="stop"]');
@@ -158,7 +159,7 @@ test('a worker killed without a word is reported and restarts from its last chec
   await page.selectOption('#agent-kind', 'dqn');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
-  await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.checkpointSteps ?? 0) > 0, id, { timeout: 60000 });
+  await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.checkpointAt ?? 0) > 0, id, { timeout: 60000 });
   // As when the browser reclaims a worker: no error event, no message, just silence.
   await page.evaluate((i) => {
     window.lunarLab.trainer.silentWorkerMs = 3000;
@@ -171,8 +172,16 @@ test('a worker killed without a word is reported and restarts from its last chec
   await page.click(`.run[data-run="${id}"] [data-act="restart"]`);
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'training', id, { timeout: 30000 });
   const inits = await page.evaluate(() => window.__inits);
-  assert.deepEqual(inits[inits.length - 1], { weights: killed.weights, stepsDone: killed.checkpointSteps });
-  await page.waitForFunction(([i, s]) => window.lunarLab.trainer.runs.get(i).progress.steps > s, [id, killed.checkpointSteps], { timeout: 60000 });
+  assert.deepEqual(inits[inits.length - 1], { weights: killed.weights, state: true });
+  // The agent itself resumed: its own step count and ε are those of the stored state (no offset
+  // added by the page), and they go on from there.
+  const resumed = await page.evaluate((i) => { const r = window.lunarLab.trainer.runs.get(i); return { base: r.base, done: r.progress.done, epsilon: r.progress.epsilon }; }, id);
+  assert.deepEqual(resumed, { base: 0, done: killed.checkpointAt, epsilon: killed.epsilon }, JSON.stringify({ killed, resumed }));
+  assert.ok(killed.epsilon < 1, `ε had decayed before the kill (${killed.epsilon})`);
+  await page.waitForFunction(([i, s]) => window.lunarLab.trainer.runs.get(i).progress.done > s, [id, killed.checkpointAt], { timeout: 60000 });
+  const later = await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).progress.epsilon, id);
+  assert.ok(later < killed.epsilon, `ε went on decaying from ${killed.epsilon} (now ${later})`);
+  console.log(`# DQN killed with its state at ${killed.checkpointAt} steps, ε ${killed.epsilon.toFixed(4)}; resumed at ${resumed.done}, ε ${resumed.epsilon.toFixed(4)}, then ${later.toFixed(4)}`);
   await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
 });

@@ -137,7 +137,7 @@ test('a run started while the page warms up its training code stops the warm-up 
     await page.selectOption('#agent-kind', 'ppo');
     await page.click('#start');
     await page.waitForFunction(() => document.body.dataset.warm === 'skipped');
-    await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.progress?.steps ?? 0) > 0, null, { timeout: 60000 });
+    await page.waitForFunction(() => (window.lunarLab.trainer.runs.get(1)?.progress?.done ?? 0) > 0, null, { timeout: 60000 });
     assert.equal(await page.evaluate(() => window.lunarLab.trainer.warmWorker), null);
     assert.deepEqual(errors, []);
   } finally {
@@ -251,11 +251,89 @@ test('GAIL (with the nested PPO settings) and GCSL start and report progress', a
     if (kind === 'gail') assert.ok(await page.$('#hparams .field[data-name="ppo.learning_rate"]'), 'nested PPO settings are in the form');
     const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
     await page.click('#start');
-    await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.progress?.steps ?? 0) > 0, id, { timeout: 120000 });
+    await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.progress?.done ?? 0) > 0, id, { timeout: 120000 });
     await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
     await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 60000 });
   }
   await screenshot(page, 'train-imitation-runs');
+  assert.deepEqual(errors, []);
+});
+
+test('the menu, form and pretrained buttons come from the module\'s agent registry', async () => {
+  const { page, errors } = session;
+  const seen = await page.evaluate(() => {
+    const registry = window.lunarLab.wasm.Agent.registry();
+    const menu = [...document.querySelectorAll('#agent-kind option')].map((o) => [o.value, o.textContent]);
+    const buttons = [...document.querySelectorAll('#pretrained button')].map((b) => b.dataset.agent);
+    return { registry, menu, buttons };
+  });
+  assert.deepEqual(seen.menu, seen.registry.agents.map((a) => [a.name, a.label]));
+  assert.deepEqual(seen.buttons, seen.registry.pretrained.map((p) => p.file));
+  for (const agent of seen.registry.agents) {
+    await page.selectOption('#agent-kind', agent.name);
+    const fields = await page.evaluate(() => [...document.querySelectorAll('#hparams .field')].map((f) => [f.dataset.name, f.querySelector('.doc').textContent, f.querySelector('input, select').title]));
+    assert.deepEqual(fields.map((f) => f[0]), agent.params.map((p) => p.name), `${agent.name}: one field per hyperparameter`);
+    for (const [name, doc, title] of fields) {
+      const p = agent.params.find((q) => q.name === name);
+      assert.ok(doc.startsWith(p.doc) && title.startsWith(p.doc), `${agent.name}.${name}: its doc is shown`);
+    }
+  }
+  assert.match(await page.textContent('#hparams .field[data-name="goal_space"]'), /which parts of the state/);
+  assert.equal(await page.evaluate(() => document.querySelector('#hparams .field[data-name="goal_space"] select').tagName), 'SELECT');
+  assert.deepEqual(errors, []);
+});
+
+test('the card shows the periodic greedy evaluation and every metric, the chart draws it, metrics download as CSV', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#agent-kind', 'dqn');
+  // A short run: an evaluation (5 greedy episodes) every twentieth of 6,000 steps.
+  for (const [name, value] of [['total_steps', '6000'], ['learning_starts', '500'], ['hidden', '64, 64'], ['buffer_size', '5000']]) {
+    await page.fill(`#hparams .field[data-name="${name}"] input`, value);
+  }
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 3, id, { timeout: 180000 });
+  await page.waitForFunction((i) => /greedy evaluation at/.test(document.querySelector(`.run[data-run="${i}"] .eval`).textContent)
+    && /loss/.test(document.querySelector(`.run[data-run="${i}"] .metrics`).textContent), id, { timeout: 30000 });
+  const card = await page.evaluate((i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    const el = document.querySelector(`.run[data-run="${i}"]`);
+    return { eval: el.querySelector('.eval').textContent, metrics: el.querySelector('.metrics').textContent, solved: el.dataset.solved,
+      last: run.evaluation, evals: run.curve.evals, drawn: window.lunarLab.chart.series.get(i).evals.length };
+  }, id);
+  console.log(`# card: ${card.eval} | ${card.metrics}`);
+  for (const name of ['loss', 'q_mean', 'grad_norm', 'ε', 'learning_rate', 'steps_per_s']) assert.match(card.metrics, new RegExp(`${name} `), `${name} on the card`);
+  assert.equal(card.drawn, card.evals.length, 'every evaluation is on the chart');
+  assert.ok(card.evals.every(([at], k) => k === 0 || at > card.evals[k - 1][0]), 'evaluations in step order');
+  assert.equal(card.last.stats.episodes, 5);
+  assert.match(card.eval, new RegExp(`${card.last.stats.mean.toFixed(1)} ± ${card.last.stats.std.toFixed(1)}`));
+  assert.equal(card.solved, String(card.last.stats.mean >= 200), 'solved is judged on the evaluation mean');
+  await screenshot(page, 'train-evaluation-band');
+
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click(`.run[data-run="${id}"] [data-act="csv"]`)]);
+  const csv = readFileSync(await download.path(), 'utf8').trim().split('\n');
+  const header = csv[0].split(',');
+  for (const column of ['kind', 'step', 'episode_return', 'eval_mean', 'eval_std', 'loss', 'q_mean', 'ε']) assert.ok(header.includes(column), `CSV column ${column}: ${csv[0]}`);
+  const kinds = new Set(csv.slice(1).map((r) => r.split(',')[0]));
+  assert.deepEqual([...kinds].sort(), ['episode', 'evaluation', 'update']);
+  assert.equal(csv.filter((r) => r.startsWith('evaluation,')).length, card.evals.length);
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  assert.deepEqual(errors, []);
+});
+
+test('PPO reports CleanRL\'s diagnostics on its card', async () => {
+  const { page, errors } = session;
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.fill('#hparams .field[data-name="n_steps"] input', '64');
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => /explained_variance/.test(document.querySelector(`.run[data-run="${i}"] .metrics`)?.textContent || ''), id, { timeout: 120000 });
+  const metrics = await page.textContent(`.run[data-run="${id}"] .metrics`);
+  console.log(`# PPO card: ${metrics}`);
+  for (const name of ['policy_loss', 'value_loss', 'entropy', 'approx_kl', 'clip_fraction', 'explained_variance', 'steps_per_s']) assert.match(metrics, new RegExp(`${name} `));
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
   assert.deepEqual(errors, []);
 });
 
