@@ -6,8 +6,8 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, PpoConfig, registry};
-use crate::demos::{self, ActionSpace, Demonstrations, EpisodeRecorder, Source};
+use crate::agents::{self, AgentError, AgentSetup, Dagger, DaggerConfig, PpoConfig, registry};
+use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 use crate::session::{Session, SessionConfig};
 
@@ -88,21 +88,24 @@ impl Env {
     }
 
     /// `action`: `{Discrete: 0..3}` or `{Continuous: [main, lateral]}`, matching the env's kind.
+    /// The step's actor is the source the flight is later pushed with (`Demos.push_flight`).
     pub fn step(&mut self, action: JsValue) -> Result<JsValue, JsError> {
-        let action: Action = from_js(action, "action")?;
-        check_action(&action, self.inner.config().continuous)?;
-        let step = self.inner.step(action);
-        if let Some(recorder) = &mut self.recorder {
-            // Steps after the episode's end (none from the page) are simply not recorded.
-            let _ = recorder.record(action, &step);
-        }
-        to_js(&StepView {
-            obs: step.obs,
-            reward: step.reward,
-            terminated: step.terminated,
-            truncated: step.truncated,
-            outcome: step.outcome,
-        })
+        self.step_as(action, None, None)
+    }
+
+    /// Like `step`, recording who chose `action` (`"human"`, `"policy"` or `"expert"`) and the
+    /// flying policy's action at this state (`null`/`undefined` where no policy flies). A human
+    /// step with a policy action is a take-over step.
+    pub fn step_by(&mut self, action: JsValue, actor: &str, policy_action: JsValue) -> Result<JsValue, JsError> {
+        let actor: Actor = actor.parse().map_err(|e: String| JsError::new(&e))?;
+        let policy_action = if policy_action.is_undefined() || policy_action.is_null() {
+            None
+        } else {
+            let a: Action = from_js(policy_action, "policy action")?;
+            check_action(&a, self.inner.config().continuous)?;
+            Some(a)
+        };
+        self.step_as(action, Some(actor), policy_action)
     }
 
     pub fn render_state(&self) -> Result<JsValue, JsError> {
@@ -112,6 +115,25 @@ impl Env {
     /// The built-in expert's action for `obs`, in this env's action kind.
     pub fn heuristic(&self, obs: &[f32]) -> Result<JsValue, JsError> {
         to_js(&env::heuristic(&obs_from(obs)?, self.inner.config().continuous))
+    }
+}
+
+impl Env {
+    fn step_as(&mut self, action: JsValue, actor: Option<Actor>, policy_action: Option<Action>) -> Result<JsValue, JsError> {
+        let action: Action = from_js(action, "action")?;
+        check_action(&action, self.inner.config().continuous)?;
+        let step = self.inner.step(action);
+        if let Some(recorder) = &mut self.recorder {
+            // Steps after the episode's end (none from the page) are simply not recorded.
+            let _ = recorder.record_by(action, &step, actor, policy_action);
+        }
+        to_js(&StepView {
+            obs: step.obs,
+            reward: step.reward,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            outcome: step.outcome,
+        })
     }
 }
 
@@ -139,6 +161,13 @@ struct EpisodeSummary {
     ret: f32,
     len: usize,
     outcome: Option<Outcome>,
+    speed: f32,
+    included: bool,
+    human_steps: usize,
+    expert_steps: usize,
+    policy_steps: usize,
+    /// Take-over segments.
+    interventions: usize,
 }
 
 fn space(continuous: bool) -> ActionSpace {
@@ -170,11 +199,17 @@ impl Demos {
     }
 
     /// Moves the episode `env` has flown since its last reset into the dataset. `source`:
-    /// "human", "heuristic" or "agent:<name>".
-    pub fn push_flight(&mut self, env: &mut Env, source: &str) -> Result<(), JsError> {
+    /// "human", "heuristic" or "agent:<name>" (the actor of steps taken with `Env.step`);
+    /// `speed`: the slow-motion factor it was flown at (undefined: 1).
+    pub fn push_flight(&mut self, env: &mut Env, source: &str, speed: Option<f64>) -> Result<(), JsError> {
+        let source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        let speed = speed.unwrap_or(1.0);
+        if !(speed.is_finite() && speed > 0.0 && speed <= f64::from(demos::MAX_SPEED)) {
+            return Err(JsError::new(&format!("speed must be a number in (0, {}], got {speed}", demos::MAX_SPEED)));
+        }
         let recorder = env.recorder.take().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
-        let mut episode = recorder.finish().map_err(err)?;
-        episode.source = source.parse::<Source>().map_err(|e| JsError::new(&e))?;
+        let mut episode = recorder.finish_as(source).map_err(err)?;
+        episode.speed = speed as f32;
         self.inner.push(episode).map_err(err)
     }
 
@@ -187,26 +222,46 @@ impl Demos {
 
     /// Drops episode `index` (0-based, in list order).
     pub fn remove(&mut self, index: usize) -> Result<(), JsError> {
-        if index >= self.inner.len() {
-            return Err(JsError::new(&format!("there is no episode {index}")));
-        }
-        let mut kept = Demonstrations::new(self.inner.action_space());
-        for (i, episode) in self.inner.episodes().iter().enumerate() {
-            if i != index {
-                kept.push(episode.clone()).map_err(err)?;
-            }
-        }
-        self.inner = kept;
-        Ok(())
+        self.inner.remove(index).map(drop).map_err(err)
     }
 
-    /// One line per episode for the list: source, seed, return, length, outcome.
+    /// Includes or excludes episode `index` from training (kept in the file's metadata).
+    pub fn set_included(&mut self, index: usize, included: bool) -> Result<(), JsError> {
+        self.inner.set_included(index, included).map_err(err)
+    }
+
+    /// A new dataset of the included flights that pass `filter` = `{landed_only?, source?:
+    /// "human" | "heuristic" | null, min_return?: number | null}` (undefined: every included one).
+    pub fn select(&self, filter: JsValue) -> Result<Demos, JsError> {
+        let selection: Selection =
+            if filter.is_undefined() || filter.is_null() { Selection::default() } else { from_json(&filter, "demonstration filter")? };
+        Ok(Demos { inner: self.inner.select(&selection) })
+    }
+
+    /// Human and expert steps of the included flights: what BC, GAIL and DAgger train on.
+    pub fn learnable_steps(&self) -> usize {
+        self.inner.learnable_steps()
+    }
+
+    /// One line per episode for the list.
     pub fn summaries(&self) -> Result<JsValue, JsError> {
         let rows: Vec<EpisodeSummary> = self
             .inner
             .episodes()
             .iter()
-            .map(|e| EpisodeSummary { source: e.source.to_string(), seed: e.seed, ret: e.ret(), len: e.len(), outcome: e.outcome })
+            .map(|e| EpisodeSummary {
+                source: e.source.to_string(),
+                seed: e.seed,
+                ret: e.ret(),
+                len: e.len(),
+                outcome: e.outcome,
+                speed: e.speed,
+                included: e.included,
+                human_steps: e.steps_by(Actor::Human),
+                expert_steps: e.steps_by(Actor::Expert),
+                policy_steps: e.steps_by(Actor::Policy),
+                interventions: e.intervention_segments(),
+            })
             .collect();
         to_js(&rows)
     }
@@ -243,7 +298,7 @@ struct CheckpointInfo {
 /// evaluates itself periodically), on the page it flies and explains itself.
 #[wasm_bindgen]
 pub struct Agent {
-    inner: Box<dyn agents::Agent>,
+    inner: Inner,
     session: Session,
 }
 
@@ -263,9 +318,48 @@ fn session_for(agent: &dyn agents::Agent, config: SessionConfig) -> Session {
     Session::new(agent, config, Box::new(now_seconds))
 }
 
-fn wrap(inner: Box<dyn agents::Agent>) -> Agent {
-    let session = session_for(inner.as_ref(), SessionConfig::default());
+fn wrap(inner: Inner) -> Agent {
+    let session = session_for(inner.get(), SessionConfig::default());
     Agent { inner, session }
+}
+
+/// DAgger is kept as itself, for the calls only it answers (`aggregate`, `set_expert`).
+enum Inner {
+    Any(Box<dyn agents::Agent>),
+    Dagger(Box<Dagger>),
+}
+
+impl Inner {
+    fn get(&self) -> &dyn agents::Agent {
+        match self {
+            Inner::Any(a) => a.as_ref(),
+            Inner::Dagger(d) => d.as_ref(),
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn agents::Agent {
+        match self {
+            Inner::Any(a) => a.as_mut(),
+            Inner::Dagger(d) => d.as_mut(),
+        }
+    }
+
+    fn dagger(&mut self) -> Result<&mut Dagger, JsError> {
+        match self {
+            Inner::Dagger(d) => Ok(d),
+            Inner::Any(a) => Err(JsError::new(&format!("only a dagger agent aggregates flights, this is `{}`", a.name()))),
+        }
+    }
+}
+
+/// Builds `setup`, keeping a DAgger agent concrete.
+fn build(setup: &AgentSetup) -> Result<Inner, AgentError> {
+    if setup.name == "dagger" {
+        let config = registry::parse(DaggerConfig::default(), setup.config_json.as_deref().unwrap_or("{}"))?;
+        let demos = setup.demonstrations()?;
+        return Ok(Inner::Dagger(Box::new(Dagger::new(config, setup.env.clone(), &demos, setup.seed)?)));
+    }
+    agents::build_agent(setup).map(Inner::Any)
 }
 
 #[wasm_bindgen]
@@ -281,14 +375,14 @@ impl Agent {
         };
         let env: Config = if env.is_undefined() || env.is_null() { Config::default() } else { from_json(&env, "environment settings")? };
         let setup = AgentSetup { name: name.to_string(), config_json, env, seed: u64::from(seed), demos };
-        Ok(wrap(agents::build_agent(&setup).map_err(err)?))
+        Ok(wrap(build(&setup).map_err(err)?))
     }
 
     /// Rebuilds an agent exactly where a training-state file (`save_state`) left it: weights,
     /// optimiser, counters, ε and learning-rate schedules, RNGs, replay buffer, in-flight
     /// episodes. A weights-only file is refused (say so with `has_state`).
     pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(wrap(agents::resume(bytes, demos, None).map_err(err)?))
+        Ok(wrap(Inner::Any(agents::resume(bytes, demos, None).map_err(err)?)))
     }
 
     /// Whether a file holds a training state to resume from (else weights only).
@@ -298,7 +392,10 @@ impl Agent {
 
     /// Rebuilds an agent from a checkpoint alone (name, hyperparameters and env from its header).
     pub fn from_checkpoint(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(wrap(agents::load_agent(bytes, demos).map_err(err)?))
+        let setup = agents::checkpoint_setup(bytes, demos).map_err(err)?;
+        let mut inner = build(&setup).map_err(err)?;
+        inner.get_mut().load(bytes).map_err(err)?;
+        Ok(wrap(inner))
     }
 
     /// Agent names in menu order.
@@ -354,61 +451,75 @@ impl Agent {
     }
 
     pub fn name(&self) -> String {
-        self.inner.name().to_string()
+        self.inner.get().name().to_string()
     }
 
     pub fn env_config(&self) -> Result<JsValue, JsError> {
-        to_js(self.inner.env_config())
+        to_js(self.inner.get().env_config())
     }
 
     /// Evaluates the greedy policy every `every` units of work on `episodes` seeds (from
     /// `session::DEFAULT_EVAL_FIRST_SEED`, disjoint from training) during `train_for`; `every`
     /// undefined: a twentieth of the run's budget. `episodes` 0 switches evaluation off.
     pub fn evaluate_every(&mut self, every: Option<f64>, episodes: u32) {
-        let total = self.inner.progress().total;
+        let total = self.inner.get().progress().total;
         let every = every.map(|e| e.max(1.0) as u64).unwrap_or((total / 20).max(1));
         let config = SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes as usize, ..SessionConfig::default() };
-        self.session = session_for(self.inner.as_ref(), config);
+        self.session = session_for(self.inner.get(), config);
     }
 
     /// One bounded chunk of training; returns the agent's `Progress`, with the session's figures
     /// (`train_seconds`, `steps_per_second`, and `evaluation` when one fell due).
     pub fn train_for(&mut self, budget: u32) -> Result<JsValue, JsError> {
-        to_js(&self.session.step(self.inner.as_mut(), u64::from(budget)).map_err(err)?)
+        to_js(&self.session.step(self.inner.get_mut(), u64::from(budget)).map_err(err)?)
     }
 
     pub fn progress(&self) -> Result<JsValue, JsError> {
-        to_js(&self.inner.progress())
+        to_js(&self.inner.get().progress())
     }
 
     pub fn act(&mut self, obs: &[f32], greedy: bool) -> Result<JsValue, JsError> {
-        to_js(&self.inner.act(&obs_from(obs)?, greedy).map_err(err)?)
+        to_js(&self.inner.get_mut().act(&obs_from(obs)?, greedy).map_err(err)?)
     }
 
     pub fn policy_view(&self, obs: &[f32]) -> Result<JsValue, JsError> {
-        to_js(&self.inner.policy_view(&obs_from(obs)?).map_err(err)?)
+        to_js(&self.inner.get().policy_view(&obs_from(obs)?).map_err(err)?)
     }
 
     pub fn save(&self) -> Result<Vec<u8>, JsError> {
-        self.inner.save().map_err(err)
+        self.inner.get().save().map_err(err)
     }
 
     /// The training state with the weights (what `resume` continues from), or the weights alone
     /// for an agent that cannot save its state yet. It flies and loads like weights.
     pub fn save_state(&self) -> Result<Vec<u8>, JsError> {
-        agents::save_state_or_weights(self.inner.as_ref()).map_err(err)
+        agents::save_state_or_weights(self.inner.get()).map_err(err)
     }
 
     /// Replaces the weights; a file for another agent or other shapes changes nothing.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), JsError> {
-        self.inner.load(bytes).map_err(err)
+        self.inner.get_mut().load(bytes).map_err(err)
+    }
+
+    /// HG-DAgger's round (dagger only): adds the human-flown steps of the included flights in
+    /// `demos_bytes` (a demonstrations file) to the aggregate dataset; the next `train_for` calls
+    /// retrain on it. Returns the number of steps added (0: nothing changes).
+    pub fn aggregate(&mut self, demos_bytes: &[u8]) -> Result<usize, JsError> {
+        let demos = Demonstrations::from_safetensors(demos_bytes).map_err(err)?;
+        self.inner.dagger()?.aggregate(&demos).map_err(err)
+    }
+
+    /// Makes a trained policy checkpoint the expert that labels the states DAgger flies (dagger
+    /// only).
+    pub fn set_expert(&mut self, weights_bytes: &[u8]) -> Result<(), JsError> {
+        self.inner.dagger()?.set_expert_checkpoint(weights_bytes).map_err(err)
     }
 
     /// `Agent::evaluate` on seeds `first_seed..first_seed + episodes`: the CLI's evaluation,
     /// so the benchmark's wasm scores compare with the native ones.
     pub fn evaluate(&mut self, first_seed: u32, episodes: u32, greedy: bool) -> Result<JsValue, JsError> {
         let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
-        to_js(&self.inner.evaluate(&seeds, greedy).map_err(err)?)
+        to_js(&self.inner.get_mut().evaluate(&seeds, greedy).map_err(err)?)
     }
 }
 

@@ -3,11 +3,10 @@
 // and upload, pretrained weights, and restarting a dead worker from its last checkpoint.
 
 import { RUN_COLOURS } from './chart.js';
-import { download, readFile } from './app.js';
+import { $, download, readFile, errorText } from './dom.js';
+import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
 import { buildForm, readForm } from './hparams-form.js';
 
-const $ = (id) => document.getElementById(id);
-const errorText = (err) => (err && err.message) || String(err);
 const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
 // each rewrite costs a style and layout pass on the main thread, which the animation needs.
@@ -123,17 +122,21 @@ export class Trainer {
     if (!config) return;
     const kind = this.kind($('agent-kind').value);
     let demos = null;
+    let trainingSet = null;
     if (kind.needs_demos) {
-      const panel = this.demos();
-      if (!panel.demos.len()) {
-        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first.`, 'error');
+      // Exactly the flights the demonstrations panel shows as selected (included, and passing
+      // its filter).
+      const set = this.demos().selection(true);
+      if (!set.flights) {
+        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first (or widen the filter: none of your flights is selected).`, 'error');
         return;
       }
-      demos = panel.bytes();
+      demos = set.bytes;
+      trainingSet = { flights: set.flights, steps: set.steps };
     }
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos,
+      id, kindId: kind.id, label: `${kind.label} #${id}`, config, envConfig: this.envConfig(), demos, trainingSet,
       seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
@@ -181,23 +184,35 @@ export class Trainer {
       this.flying.agent.free();
       this.flying = null;
       $('pilot').value = 'human';
-      this.flight.setPilot({ kind: 'human' });
+      this.flight.setPilot({ kind: 'human', source: 'human' });
     }
   }
 
-  // Builds a main-thread agent from weights bytes and puts it at the controls.
-  flyWeights(key, label, weights, demos, onEpisode) {
+  // Builds a main-thread agent from weights bytes and puts it at the controls. `pilot`: more
+  // of the pilot (onEpisode, learnsFromCorrections).
+  flyWeights(key, label, weights, demos, pilot = {}) {
     // The env on screen may differ from the one the agent trained on; the agent only needs
     // observations, so it is built from its own checkpoint header.
     const agent = this.wasm.Agent.from_checkpoint(weights, demos || this.demosForLoading(weights));
     if (this.flying) this.flying.agent.free();
-    this.flying = { key, agent, label };
+    const flying = { key, agent, label };
+    this.flying = flying;
     this.registerPilot(key, label);
     $('pilot').value = key;
     this.flight.setPilot({
-      kind: 'policy', name: label, onEpisode,
-      policy: { act: (obs) => agent.act(obs, true) },
+      kind: 'policy', name: label, source: `agent:${agent.name()}`, ...pilot,
+      policy: { act: (obs) => flying.agent.act(obs, true) },
     });
+  }
+
+  // New weights for the policy on the canvas, without cutting its flight short (a DAgger round
+  // that finished while the person watches).
+  swapWeights(key, weights, demos) {
+    if (!this.flying || this.flying.key !== key) return false;
+    const agent = this.wasm.Agent.from_checkpoint(weights, demos || this.demosForLoading(weights));
+    this.flying.agent.free();
+    this.flying.agent = agent;
+    return true;
   }
 
   // BC and GAIL are built from a demonstrations set even to act (their weights do not depend on
@@ -284,13 +299,13 @@ export class Trainer {
       const score = recordedScore(info.metadata);
       const recorded = score ? `recorded ${score}` : 'no recorded score';
       this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · flying…`;
-      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, bytes, null, (ep) => {
+      this.flyWeights(`pretrained:${name}`, `Pretrained ${name.toUpperCase()}`, bytes, null, { onEpisode: (ep) => {
         returns.push(ep.ret);
         const mean = returns.reduce((a, b) => a + b, 0) / returns.length;
         this.scoreBox.textContent = `${name.toUpperCase()}: ${recorded} · here: last ${ep.ret.toFixed(1)}, mean ${mean.toFixed(1)} over ${returns.length} episode${returns.length === 1 ? '' : 's'}`;
         this.scoreBox.dataset.lastReturn = String(ep.ret);
         this.scoreBox.dataset.episodes = String(returns.length);
-      });
+      } });
     } catch (err) {
       this.notify(`Pretrained ${name.toUpperCase()} could not be loaded: ${errorText(err)}`, 'error');
     }
@@ -299,8 +314,8 @@ export class Trainer {
 
 // One training run and its card in the panel.
 class Run {
-  constructor(trainer, { id, kindId, label, config, envConfig, demos, seed, colour }) {
-    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, seed, colour });
+  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour }) {
+    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour });
     this.state = 'starting';
     this.progress = null;
     this.checkpoint = null;        // last weights bytes the worker posted
@@ -312,6 +327,8 @@ class Run {
     this.curve = { returns: [], losses: [], evals: [] };
     this.metricRows = [];          // [at, {name: value}] per chunk that reported metrics (CSV)
     this.worker = null;
+    this.rounds = 0;               // HG-DAgger rounds: flights with take-overs learnt from
+    this.pendingCorrections = [];  // flights waiting for a worker
     trainer.chart.addSeries(id, label, colour);
     this.buildCard();
   }
@@ -320,6 +337,10 @@ class Run {
 
   // Position of a Progress on the run's axis (env steps; BC: updates).
   at(p) { return this.base + (p ? p.done : 0); }
+
+  // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
+  // flight of this policy the person took over is the next round.
+  get learnsFromCorrections() { return this.kindId === 'dagger' && !!this.config && this.config.expert === 'human'; }
 
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();
@@ -350,6 +371,12 @@ class Run {
         this.progress = msg.progress;
         this.worker.postMessage({ type: 'run' });
         this.setState('training');
+        for (const bytes of this.pendingCorrections.splice(0)) this.worker.postMessage({ type: 'aggregate', demos: bytes });
+        break;
+      case 'aggregated':
+        if (msg.added > 0) this.rounds++;
+        this.save();
+        this.renderStats();
         break;
       case 'progress': this.onProgress(msg.progress); break;
       case 'checkpoint':
@@ -360,7 +387,14 @@ class Run {
         this.checkpointProgress = msg.progress;
         this.onProgress(msg.progress, false);
         this.save();
-        if (msg.type === 'done') { this.setState('finished'); this.stopWorker(); }
+        if (msg.type === 'done') {
+          this.setState('finished');
+          // The aggregate lives in the worker's agent: a run that learns from the person's
+          // corrections keeps it for the next round.
+          if (!this.learnsFromCorrections) this.stopWorker();
+          if (this.trainer.swapWeights(`run:${this.id}`, this.checkpoint, this.demos)) this.trainer.notify(`${this.label}: now flying the policy of round ${this.rounds}.`, 'ok', 2500);
+          this.compareWithYou();
+        }
         if (msg.type === 'snapshot' && this.pendingFly) { this.pendingFly = false; this.flyCheckpoint(); }
         break;
       case 'loaded': this.trainer.notify(`${this.label}: uploaded weights loaded.`, 'ok'); break;
@@ -439,7 +473,7 @@ class Run {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointAt: this.checkpointAt, base: this.base,
       progress: this.progress, evaluation: this.evaluation, curve: packCurve(this.curve),
-      demos: this.demos,
+      demos: this.demos, trainingSet: this.trainingSet, rounds: this.rounds,
     });
   }
 
@@ -451,6 +485,7 @@ class Run {
     this.checkpointAt = record.checkpointAt ?? record.checkpointSteps ?? 0;
     this.base = record.base || 0;
     this.evaluation = record.evaluation || null;
+    this.rounds = record.rounds || 0;
     this.curve = unpackCurve(record.curve);
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
     this.trainer.chart.addEvals(this.id, this.curve.evals);
@@ -472,17 +507,23 @@ class Run {
       <div class="stats eval"></div>
       <div class="stats metrics"></div>
       <div class="err" hidden></div>
+      <div class="clone" hidden></div>
       <div class="buttons">
         <button type="button" class="small" data-act="pause">Pause</button>
         <button type="button" class="small" data-act="stop">Stop</button>
         <button type="button" class="small" data-act="restart" hidden>Restart from checkpoint</button>
         <button type="button" class="small" data-act="fly">Fly it</button>
+        <button type="button" class="small" data-act="clone" hidden>Clone vs you</button>
         <button type="button" class="small" data-act="download">Download weights</button>
         <button type="button" class="small" data-act="csv">Download metrics (CSV)</button>
         <label class="button small">Upload weights<input type="file" accept=".safetensors" data-act="upload" hidden></label>
         <button type="button" class="small danger" data-act="remove">Remove</button>
       </div>`;
     card.querySelector('.name').textContent = this.label;
+    if (this.trainingSet) {
+      card.dataset.flights = String(this.trainingSet.flights);
+      card.dataset.steps = String(this.trainingSet.steps);
+    }
     const act = (name) => card.querySelector(`[data-act="${name}"]`);
     act('pause').onclick = () => this.togglePause();
     act('stop').onclick = () => { if (this.worker) this.worker.postMessage({ type: 'stop' }); };
@@ -494,6 +535,8 @@ class Run {
     };
     act('csv').onclick = () => download(new TextEncoder().encode(this.metricsCsv()), `lunar-${this.kindId}-run${this.id}-metrics.csv`);
     act('upload').onchange = (e) => this.upload(e.target);
+    act('clone').onclick = () => this.compareWithYou();
+    act('clone').hidden = !this.yourFlights().length;
     act('remove').onclick = () => this.remove();
     this.card = card;
     $('runs').prepend(card);
@@ -552,6 +595,8 @@ class Run {
     const mean = this.trainer.chart.latestMean(this.id);
     const unit = p.unit === 'updates' ? 'updates' : 'env steps';
     const parts = [`${at.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${unit}`];
+    if (this.trainingSet) parts.push(`learns from ${this.trainingSet.flights} flights, ${this.trainingSet.steps} steps`);
+    if (this.learnsFromCorrections) parts.push(`round ${this.rounds} (fly it and take over where it goes wrong: each flight with take-overs is a round)`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`training mean ${mean.toFixed(1)}`);
     setText(this.card.querySelector('.stats'), parts.join(' · '));
@@ -588,6 +633,29 @@ class Run {
     return [header, ...rows].map((r) => r.join(',')).join('\n') + '\n';
   }
 
+  // The person's own flights in this run's training set (none for agents without demonstrations).
+  yourFlights() {
+    try { return yourFlights(this.trainer.wasm, this.demos); } catch (_) { return []; }
+  }
+
+  // "Your clone vs you": the latest weights fly the seeds of the person's flights it learnt from.
+  async compareWithYou() {
+    const flights = this.yourFlights();
+    if (!flights.length || !this.checkpoint) return;
+    const box = this.card.querySelector('.clone');
+    box.hidden = false;
+    box.dataset.state = 'flying';
+    box.textContent = `Flying your ${flights.length} seeds with ${this.label}…`;
+    try {
+      const episodes = await flySeeds(this.trainer.module, this.checkpoint, this.demos, flights.map((f) => f.seed));
+      renderCloneTable(box, flights, episodes);
+      box.dataset.state = 'done';
+    } catch (err) {
+      box.textContent = `Your clone could not fly: ${errorText(err)}`;
+      box.dataset.state = 'failed';
+    }
+  }
+
   // Flies the newest weights: asks a live worker for a snapshot, else uses the last checkpoint.
   fly() {
     if (this.worker && this.state !== 'crashed') {
@@ -602,9 +670,26 @@ class Run {
 
   flyCheckpoint() {
     try {
-      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.checkpoint, this.demos);
+      this.trainer.flyWeights(`run:${this.id}`, `${this.label} (current policy)`, this.checkpoint, this.demos, {
+        learnsFromCorrections: this.learnsFromCorrections,
+        onEpisode: (episode) => this.flown(episode),
+      });
     } catch (err) {
       this.trainer.notify(`${this.label}: could not fly these weights: ${errorText(err)}`, 'error');
+    }
+  }
+
+  // A flight of this policy ended. One the person took over is an HG-DAgger round.
+  flown(episode) {
+    if (!this.learnsFromCorrections || !episode.takeovers || !episode.flightBytes) return;
+    if (this.worker && this.state !== 'crashed') {
+      this.worker.postMessage({ type: 'aggregate', demos: episode.flightBytes });
+      this.setState('training');
+    } else if (this.checkpoint) {
+      // The worker is gone (finished before a reload, crashed): a new one starts from the last
+      // weights and the flight follows. Corrections of earlier rounds live in those weights only.
+      this.pendingCorrections.push(episode.flightBytes);
+      if (!this.worker) this.spawn(true);
     }
   }
 

@@ -10,7 +10,7 @@
 //!
 //! Agents by name (the CLI's `--agent`, the page's menu) are the [`registry`]: `dqn`, `ddqn` (the
 //! DQN agent with `double_q = true`: Double DQN is a flag of one algorithm, not a second file),
-//! `ppo`, `bc`, `gail`, `gcsl`, each with its label, description, hyperparameter docs and bounds.
+//! `ppo`, `bc`, `gail`, `gcsl`, `dagger`, each with its label, description, hyperparameter docs and bounds.
 //! [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`] rebuilds one
 //! from a checkpoint alone, [`resume`] from a training-state file exactly where it stopped.
 //!
@@ -35,6 +35,7 @@
 //! `crate::eval` for evaluation ([`Agent::evaluate`] runs it; `crate::session` drives training).
 
 pub mod bc;
+pub mod dagger;
 pub mod dqn;
 pub mod gail;
 pub mod gcsl;
@@ -54,6 +55,7 @@ use crate::nn::ParamSet;
 use crate::nn::checkpoint::{CheckpointError, Metadata, Reader, load_params, save_params};
 
 pub use bc::{Bc, BcConfig};
+pub use dagger::{Dagger, DaggerConfig};
 pub use dqn::{Dqn, DqnConfig};
 pub use gail::{Gail, GailConfig};
 pub use gcsl::{Gcsl, GcslConfig};
@@ -72,10 +74,12 @@ pub enum AgentKind {
     Bc,
     Gail,
     Gcsl,
+    Dagger,
 }
 
 impl AgentKind {
-    pub const ALL: [AgentKind; 5] = [AgentKind::Dqn, AgentKind::Ppo, AgentKind::Bc, AgentKind::Gail, AgentKind::Gcsl];
+    pub const ALL: [AgentKind; 6] =
+        [AgentKind::Dqn, AgentKind::Ppo, AgentKind::Bc, AgentKind::Gail, AgentKind::Gcsl, AgentKind::Dagger];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -84,6 +88,7 @@ impl AgentKind {
             AgentKind::Bc => "bc",
             AgentKind::Gail => "gail",
             AgentKind::Gcsl => "gcsl",
+            AgentKind::Dagger => "dagger",
         }
     }
 }
@@ -535,18 +540,26 @@ pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>, budget: Option<u64>) -> Resu
 }
 
 /// Rebuilds an agent from a checkpoint alone: name, hyperparameters and env config come from the
-/// metadata, the weights from the tensors. BC and GAIL are built from a demonstrations set even to
+/// metadata, the weights from the tensors. BC, GAIL and DAgger are built from a demonstrations set even to
 /// act, though their weights do not depend on it: without `demos`, two heuristic-expert episodes in
 /// the checkpoint's env stand in.
 pub fn load_agent(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
-    let header = read_checkpoint_header(bytes)?;
-    let mut agent = build_from_header(&header, demos)?;
+    let mut agent = build_agent(&checkpoint_setup(bytes, demos)?)?;
     agent.load(bytes)?;
     Ok(agent)
 }
 
 /// The agent a checkpoint header describes, freshly initialised.
 fn build_from_header(header: &CheckpointHeader, demos: Option<Vec<u8>>) -> Result<Box<dyn Agent>, AgentError> {
+    build_agent(&header_setup(header, demos)?)
+}
+
+/// What [`load_agent`] builds a checkpoint's agent from, before loading its weights.
+pub fn checkpoint_setup(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<AgentSetup, AgentError> {
+    header_setup(&read_checkpoint_header(bytes)?, demos)
+}
+
+fn header_setup(header: &CheckpointHeader, demos: Option<Vec<u8>>) -> Result<AgentSetup, AgentError> {
     let demos = match demos {
         None if registry::info(&header.agent)?.needs_demos => {
             let stand_in = crate::demos::record_heuristic(&header.env, &[0, 1])
@@ -556,14 +569,7 @@ fn build_from_header(header: &CheckpointHeader, demos: Option<Vec<u8>>) -> Resul
         }
         given => given,
     };
-    let setup = AgentSetup {
-        name: header.agent.clone(),
-        config_json: Some(header.config_json.clone()),
-        env: header.env.clone(),
-        seed: 0,
-        demos,
-    };
-    build_agent(&setup)
+    Ok(AgentSetup { name: header.agent.clone(), config_json: Some(header.config_json.clone()), env: header.env.clone(), seed: 0, demos })
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -13,8 +13,8 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::{
-    Agent, AgentError, AgentKind, AgentSetup, Bc, BcConfig, ConfigError, Dqn, DqnConfig, Gail, GailConfig, Gcsl, GcslConfig,
-    Ppo, PpoConfig, config_from_json,
+    Agent, AgentError, AgentKind, AgentSetup, Bc, BcConfig, ConfigError, Dagger, DaggerConfig, Dqn, DqnConfig, Gail, GailConfig,
+    Gcsl, GcslConfig, Ppo, PpoConfig, config_from_json,
 };
 
 /// The value type of a hyperparameter, as a form shows it.
@@ -154,6 +154,22 @@ pub const GCSL_PARAMS: &[Param] = &[
     p("success_x", Float, "|x| below which a landing counts as on the pad").from(0.0).to(1.0),
 ];
 
+pub const DAGGER_PARAMS: &[Param] = &[
+    p("expert", Choice, "who labels the states the policy visits: the heuristic, a loaded policy, or you (take over when it goes wrong)")
+        .of(&["heuristic", "policy", "human"]),
+    p("iterations", Int, "rounds of fly, label, aggregate and retrain after the Behavioural Cloning start").from(0.0).to(10_000.0),
+    p("episodes_per_iteration", Int, "flights of the policy per round").from(1.0).to(10_000.0),
+    p("updates_per_iteration", Int, "gradient steps per round (the start included)").from(1.0).to(10_000_000.0),
+    p("beta", Float, "chance of flying the expert's action in round 1 (it decays each round)").from(0.0).to(1.0),
+    p("beta_decay", Float, "factor on beta after each round").from(0.0).to(1.0),
+    p("sample_actions", Bool, "fly sampled rather than greedy actions"),
+    p("hidden", Layers, "hidden layer widths of the policy, e.g. 64, 64").from(1.0).to(MAX_LAYER),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("learning_rate", Float, "size of each gradient step").above(0.0),
+    p("batch_size", Int, "labelled steps per gradient step").from(1.0),
+    p("max_aggregate_steps", Int, "cap on the aggregated dataset, in labelled steps").from(1.0).to(10_000_000.0),
+];
+
 /// A config struct the registry can parse and check.
 pub trait Hyperparameters: Serialize + DeserializeOwned {
     fn check(&self) -> Result<(), ConfigError>;
@@ -166,7 +182,7 @@ macro_rules! hyperparameters {
         }
     )*};
 }
-hyperparameters!(DqnConfig, PpoConfig, BcConfig, GailConfig, GcslConfig);
+hyperparameters!(DqnConfig, PpoConfig, BcConfig, GailConfig, GcslConfig, DaggerConfig);
 
 /// `json` over `base`, validated.
 pub fn parse<C: Hyperparameters>(base: C, json: &str) -> Result<C, AgentError> {
@@ -286,6 +302,19 @@ pub const REGISTRY: &[AgentInfo] = &[
         defaults: || defaults_of(GcslConfig::default()),
         validate: |json| parse(GcslConfig::default(), json).map(drop),
         build: |json, s| Ok(Box::new(Gcsl::new(parse(GcslConfig::default(), json)?, s.env.clone(), s.seed)?)),
+    },
+    AgentInfo {
+        name: "dagger",
+        label: "DAgger",
+        about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations.",
+        kind: AgentKind::Dagger,
+        needs_demos: true,
+        params: DAGGER_PARAMS,
+        nested: &[],
+        budget: None,
+        defaults: || defaults_of(DaggerConfig::default()),
+        validate: |json| parse(DaggerConfig::default(), json).map(drop),
+        build: |json, s| Ok(Box::new(Dagger::new(parse(DaggerConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
     },
 ];
 

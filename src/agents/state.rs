@@ -373,17 +373,17 @@ impl StateReader<'_> {
         let mut out = Vec::with_capacity(meta.len());
         for (i, m) in meta.into_iter().enumerate() {
             let end = at + m.len;
-            out.push(Episode {
-                source: source.clone(),
-                seed: m.seed,
-                obs: rows_obs(&obs[at * crate::env::OBS_DIM..end * crate::env::OBS_DIM]),
-                actions: actions[at..end].to_vec(),
-                rewards: rewards[at..end].to_vec(),
-                final_obs: rows_obs(&finals[i * crate::env::OBS_DIM..(i + 1) * crate::env::OBS_DIM])[0],
-                terminated: m.terminated,
-                truncated: m.truncated,
-                outcome: m.outcome,
-            });
+            out.push(Episode::from_source(
+                source.clone(),
+                m.seed,
+                rows_obs(&obs[at * crate::env::OBS_DIM..end * crate::env::OBS_DIM]),
+                actions[at..end].to_vec(),
+                rewards[at..end].to_vec(),
+                rows_obs(&finals[i * crate::env::OBS_DIM..(i + 1) * crate::env::OBS_DIM])[0],
+                m.terminated,
+                m.truncated,
+                m.outcome,
+            ));
             at = end;
         }
         Ok(out)
