@@ -121,6 +121,14 @@ fn the_shown_bounds_are_the_validated_ones() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
+fn the_exported_table_names_nested_settings_with_their_prefix() {
+    let view = serde_json::to_value(registry::info("gail").unwrap().view()).unwrap();
+    let names: Vec<&str> = view["params"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"ppo.learning_rate") && names.contains(&"disc_learning_rate"), "{names:?}");
+    assert!(!names.contains(&"learning_rate"), "{names:?}");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
 fn names_build_through_the_table() {
     let ddqn = build_agent(&AgentSetup::new("ddqn", env::Config::default(), 0)).unwrap();
     assert_eq!(ddqn.name(), "ddqn", "ddqn is DQN with double_q on");

@@ -107,14 +107,21 @@ export class Chart {
   }
 
   renderLegend() {
-    this.legend.replaceChildren(...[...this.series.values()].map((s) => {
+    const items = [...this.series.values()].map((s) => {
       const el = document.createElement('span');
       const sw = document.createElement('span');
       sw.className = 'swatch';
       sw.style.background = s.colour;
       el.append(sw, s.label);
       return el;
-    }));
+    });
+    if (this.series.size) {
+      const key = document.createElement('span');
+      key.className = 'key';
+      key.textContent = 'dots: training episodes · line: their moving mean · dashed with band: greedy evaluation, mean ± std';
+      items.push(key);
+    }
+    this.legend.replaceChildren(...items);
   }
 
   draw() {

@@ -612,6 +612,8 @@ class Run {
     if (e) evalBox.dataset.mean = String(e.stats.mean);
 
     const metrics = metricsOf(p, this.lastMetrics);
+    // Checkpoint messages carry the agent's own Progress, without the session's clock figures.
+    if (metrics.steps_per_s === undefined && rate > 0) metrics.steps_per_s = rate;
     if (Object.keys(p.metrics || {}).length) this.lastMetrics = p.metrics;
     setText(this.card.querySelector('.metrics'), Object.entries(metrics).map(([k, v]) => `${k} ${formatNumber(v)}`).join(' · '));
     if (this.checkpoint && !this.pilotRegistered) {

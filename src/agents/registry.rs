@@ -35,6 +35,8 @@ pub enum ParamType {
 /// One hyperparameter: a name (dotted inside nested configs), a one-line doc, its type and bounds.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Param {
+    /// Exported as [`ParamView::name`], with its prefix inside nested configs.
+    #[serde(skip)]
     pub name: &'static str,
     pub doc: &'static str,
     #[serde(rename = "type")]

@@ -278,6 +278,7 @@ test('the menu, form and pretrained buttons come from the module\'s agent regist
       assert.ok(doc.startsWith(p.doc) && title.startsWith(p.doc), `${agent.name}.${name}: its doc is shown`);
     }
   }
+  await page.selectOption('#agent-kind', 'gcsl');
   assert.match(await page.textContent('#hparams .field[data-name="goal_space"]'), /which parts of the state/);
   assert.equal(await page.evaluate(() => document.querySelector('#hparams .field[data-name="goal_space"] select').tagName), 'SELECT');
   assert.deepEqual(errors, []);
@@ -286,6 +287,7 @@ test('the menu, form and pretrained buttons come from the module\'s agent regist
 test('the card shows the periodic greedy evaluation and every metric, the chart draws it, metrics download as CSV', async () => {
   const { page, errors } = session;
   await page.selectOption('#agent-kind', 'dqn');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   // A short run: an evaluation (5 greedy episodes) every twentieth of 6,000 steps.
   for (const [name, value] of [['total_steps', '6000'], ['learning_starts', '500'], ['hidden', '64, 64'], ['buffer_size', '5000']]) {
     await page.fill(`#hparams .field[data-name="${name}"] input`, value);
@@ -293,8 +295,16 @@ test('the card shows the periodic greedy evaluation and every metric, the chart 
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 3, id, { timeout: 180000 });
-  await page.waitForFunction((i) => /greedy evaluation at/.test(document.querySelector(`.run[data-run="${i}"] .eval`).textContent)
-    && /loss/.test(document.querySelector(`.run[data-run="${i}"] .metrics`).textContent), id, { timeout: 30000 });
+  // Stopped first, so that nothing arrives between reading the card and the download.
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  // The card is redrawn at most 4x a second: wait until it shows the last evaluation.
+  await page.waitForFunction((i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    const el = document.querySelector(`.run[data-run="${i}"]`);
+    return run.evaluation && el.querySelector('.eval').textContent.includes(run.evaluation.stats.mean.toFixed(1))
+      && /loss/.test(el.querySelector('.metrics').textContent);
+  }, id, { timeout: 30000 });
   const card = await page.evaluate((i) => {
     const run = window.lunarLab.trainer.runs.get(i);
     const el = document.querySelector(`.run[data-run="${i}"]`);
@@ -317,14 +327,13 @@ test('the card shows the periodic greedy evaluation and every metric, the chart 
   const kinds = new Set(csv.slice(1).map((r) => r.split(',')[0]));
   assert.deepEqual([...kinds].sort(), ['episode', 'evaluation', 'update']);
   assert.equal(csv.filter((r) => r.startsWith('evaluation,')).length, card.evals.length);
-  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
   assert.deepEqual(errors, []);
 });
 
 test('PPO reports CleanRL\'s diagnostics on its card', async () => {
   const { page, errors } = session;
   await page.selectOption('#agent-kind', 'ppo');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="n_steps"] input', '64');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
