@@ -8,7 +8,7 @@ use wasm_bindgen_test::wasm_bindgen_test;
 
 fn build(name: &str, config: &str, continuous: bool) -> Box<dyn Agent> {
     let env = env::Config { continuous, ..env::Config::default() };
-    let demos = matches!(name, "bc" | "gail").then(|| lunar_lab::demos::record_heuristic(&env, &[0, 1, 2]).unwrap().to_safetensors().unwrap());
+    let demos = matches!(name, "bc" | "gail").then(|| lunar_lab::demos::record_heuristic(&env, &(0..10).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap());
     build_agent(&AgentSetup { config_json: Some(config.into()), demos, ..AgentSetup::new(name, env, 7) }).unwrap()
 }
 
@@ -32,7 +32,7 @@ fn resumes_exactly(name: &str, config: &str, continuous: bool, split: u64, chunk
     drop(first);
     let demos = matches!(name, "bc" | "gail").then(|| {
         let env = env::Config { continuous, ..env::Config::default() };
-        lunar_lab::demos::record_heuristic(&env, &[0, 1, 2]).unwrap().to_safetensors().unwrap()
+        lunar_lab::demos::record_heuristic(&env, &(0..10).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap()
     });
     let mut resumed = agents::resume(&state, demos, None).unwrap();
     assert_eq!(resumed.progress(), at_save, "{name}: counters, ε and learning rate continue from the state");
@@ -121,4 +121,11 @@ fn gcsl_resumes_exactly() {
     // A small buffer so that it has dropped old episodes by the split.
     let config = r#"{"total_steps": 4000, "hidden": [16], "batch_size": 32, "random_episodes": 3, "buffer_episodes": 8, "updates_per_step": 0.05}"#;
     resumes_exactly("gcsl", config, false, 2100, 500);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn bc_resumes_exactly_mid_epoch() {
+    // Counted in updates; the split falls inside an epoch, after the best weights were first kept.
+    let config = r#"{"hidden": [16], "batch_size": 64, "max_epochs": 12, "patience": 4}"#;
+    resumes_exactly("bc", config, false, 37, 10);
 }

@@ -20,6 +20,7 @@ use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
+use super::state::{self, StateReader, StateWriter};
 use crate::rng::Rng;
 
 const AGENT: &str = "bc";
@@ -115,6 +116,26 @@ impl Labelled {
 
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+}
+
+impl Labelled {
+    /// As `state.<key>.obs` rows and `state.<key>.actions` (see `StateWriter::actions`).
+    fn save(&self, w: &mut StateWriter, key: &str, space: ActionSpace) -> Result<(), AgentError> {
+        let obs: Vec<f32> = self.obs.flatten_all()?.to_vec1()?;
+        let actions: Vec<Action> = match space {
+            ActionSpace::Discrete => self.target.to_vec1::<u32>()?.into_iter().map(|a| Action::Discrete(a as u8)).collect(),
+            ActionSpace::Continuous => self.target.to_vec2::<f32>()?.into_iter().map(|a| Action::Continuous([a[0], a[1]])).collect(),
+        };
+        w.floats(&format!("{key}.obs"), &[self.len, OBS_DIM], &obs);
+        w.action_rows(&format!("{key}.actions"), &actions);
+        Ok(())
+    }
+
+    fn restore(r: &StateReader, key: &str, space: ActionSpace) -> Result<Self, AgentError> {
+        let actions = r.action_rows(&format!("{key}.actions"), space.is_continuous())?;
+        let obs = state::rows_obs(&r.floats(&format!("{key}.obs"), &[actions.len(), OBS_DIM])?);
+        Labelled::new(space, obs.iter().zip(&actions))
     }
 }
 
@@ -479,5 +500,71 @@ impl Agent for Bc {
 
     fn weights(&self) -> &crate::nn::ParamSet {
         self.cloner.params()
+    }
+
+    /// State tensors: `state.adam.policy.*`, the training and validation steps
+    /// `state.{train,validation}.{obs,actions}`, the epoch order `state.order`, the best weights so
+    /// far `state.best.*`; JSON: `rng`, `counters`, `losses` (f32/f64 bit patterns: early stopping
+    /// compares them), `flags`, `diverged`. The demonstrations themselves are not needed again.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        let c = &self.cloner;
+        w.adam("policy", &c.optimizer, c.params());
+        c.data.save(&mut w, "train", c.space)?;
+        if let Some(v) = &self.validation {
+            v.save(&mut w, "validation", c.space)?;
+        }
+        w.ints("order", &c.order.iter().map(|&i| i64::from(i)).collect::<Vec<_>>());
+        if let Some((_, weights)) = &self.best {
+            for (p, t) in c.params().iter().zip(weights) {
+                w.floats(&format!("best.{}", p.name), p.var.dims(), &t.flatten_all()?.to_vec1::<f32>()?);
+            }
+        }
+        w.value("rng", &self.rng);
+        w.value("counters", &[c.cursor as u64, self.epoch as u64, self.updates, self.epoch_batches as u64, self.epochs_since_best as u64]);
+        let bits = |v: Option<f32>| v.map(f32::to_bits);
+        w.value("losses", &(self.epoch_loss_sum.to_bits(), bits(self.last_train_loss), bits(self.last_validation_loss), bits(self.best.as_ref().map(|b| b.0))));
+        w.value("flags", &[self.validation.is_some(), self.finished]);
+        w.value("diverged", &self.diverged);
+        w.write(self, c.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        let space = self.cloner.space;
+        let [has_validation, finished]: [bool; 2] = r.value("flags")?;
+        let data = Labelled::restore(&r, "train", space)?;
+        self.validation = if has_validation { Some(Labelled::restore(&r, "validation", space)?) } else { None };
+        let order = r.ints("order", data.len)?;
+        if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
+            return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
+        }
+        let [cursor, epoch, updates, batches, since_best]: [u64; 5] = r.value("counters")?;
+        let (sum, train_loss, validation_loss, best): (u64, Option<u32>, Option<u32>, Option<u32>) = r.value("losses")?;
+        let c = &mut self.cloner;
+        r.weights(c.params())?;
+        r.adam("policy", &mut c.optimizer, c.policy.params())?;
+        c.set_data(data);
+        c.order = order.into_iter().map(|i| i as u32).collect();
+        c.cursor = (cursor as usize).min(c.data.len);
+        self.best = match best {
+            Some(b) => {
+                let weights = c
+                    .params()
+                    .iter()
+                    .map(|p| Ok(Tensor::from_vec(r.floats(&format!("best.{}", p.name), p.var.dims())?, p.var.dims(), &DEVICE)?))
+                    .collect::<Result<Vec<_>, AgentError>>()?;
+                Some((f32::from_bits(b), weights))
+            }
+            None => None,
+        };
+        self.rng = r.value("rng")?;
+        (self.epoch, self.updates, self.epoch_batches, self.epochs_since_best) = (epoch as usize, updates, batches as usize, since_best as usize);
+        self.epoch_loss_sum = f64::from_bits(sum);
+        self.last_train_loss = train_loss.map(f32::from_bits);
+        self.last_validation_loss = validation_loss.map(f32::from_bits);
+        self.finished = finished;
+        self.diverged = r.value("diverged")?;
+        Ok(())
     }
 }

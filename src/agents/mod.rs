@@ -27,7 +27,7 @@
 //! training with a fresh optimiser. [`Agent::save_state`] adds the whole training state to the
 //! same file (tensors under `state.` and header keys `state`, `state_digest`; see [`state`]), so
 //! [`resume`] continues bit for bit; such a file also loads as weights. DQN, Double DQN, PPO
-//! (discrete and continuous) and GCSL save their state; BC, GAIL and DAgger not yet (`Unsupported`).
+//! (discrete and continuous), GCSL and BC save their state; GAIL and DAgger not yet (`Unsupported`).
 //!
 //! # Shared pieces
 //! [`Rollout`] and [`compute_gae`] (on-policy data, used by PPO and through it by GAIL),

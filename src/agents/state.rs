@@ -129,6 +129,10 @@ impl StateWriter {
     }
 
     /// Actions as `[len, 2]` f32 rows, a discrete action in the first column.
+    pub fn action_rows(&mut self, name: &str, actions: &[Action]) {
+        self.actions(name, actions);
+    }
+
     fn actions(&mut self, name: &str, actions: &[Action]) {
         let rows: Vec<f32> = actions
             .iter()
@@ -271,6 +275,12 @@ impl<'a> StateReader<'a> {
         let mut rows = self.actions(&format!("{key}.actions"), total, config.continuous)?.into_iter();
         let actions = saved.lengths.iter().map(|&n| rows.by_ref().take(n).collect()).collect();
         Ok(VecEnv::from_replay(config.clone(), &ReplayState { seed: saved.seed, episodes: saved.episodes, actions })?)
+    }
+
+    /// The rows saved by [`StateWriter::action_rows`].
+    pub fn action_rows(&self, name: &str, continuous: bool) -> Result<Vec<Action>, AgentError> {
+        let shape = self.reader.shape(&format!("{STATE_PREFIX}{name}"))?;
+        self.actions(name, shape.first().copied().unwrap_or(0), continuous)
     }
 
     fn actions(&self, name: &str, len: usize, continuous: bool) -> Result<Vec<Action>, AgentError> {

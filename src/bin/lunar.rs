@@ -112,7 +112,7 @@ fn usage() -> String {
 }
 
 /// `--out` of `lunar train` holds the weights and, for the agents that can save it (DQN, Double
-/// DQN, PPO, GCSL), the whole training state (`agents::state`): `--resume` continues from it exactly,
+/// DQN, PPO, GCSL, BC), the whole training state (`agents::state`): `--resume` continues from it exactly,
 /// `--steps` then being the run's new total. It flies and evaluates like a weights-only file.
 ///
 /// `--name value` options and `--name` switches. Every option must be consumed by the command,
