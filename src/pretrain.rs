@@ -137,11 +137,11 @@ pub struct Offer {
     pub label: &'static str,
 }
 
+/// In the registry's menu order.
 pub fn offers() -> Vec<Offer> {
-    PLANS
+    agents::REGISTRY
         .iter()
-        .filter(|p| !p.continuous)
-        .filter_map(|p| agents::registry::info(p.agent).ok().map(|a| Offer { file: p.file, agent: p.agent, label: a.label }))
+        .flat_map(|a| PLANS.iter().filter(move |p| !p.continuous && p.agent == a.name).map(move |p| Offer { file: p.file, agent: p.agent, label: a.label }))
         .collect()
 }
 

@@ -60,6 +60,8 @@ test('the pretrained PPO button flies a whole episode', async () => {
 test('every pretrained button loads its file and flies it', async () => {
   const { page, errors } = session;
   const agents = await page.evaluate(() => [...document.querySelectorAll('#pretrained button[data-agent]')].map((b) => b.dataset.agent));
+  // The buttons are the module's registry of pretrained files, in its menu order.
+  assert.deepEqual(agents, await page.evaluate(() => window.lunarLab.wasm.Agent.registry().pretrained.map((p) => p.file)));
   assert.deepEqual(agents, ['dqn', 'ppo', 'bc', 'gail', 'gcsl']);
   for (const name of agents) {
     await page.click(`#pretrained button[data-agent="${name}"]`);
