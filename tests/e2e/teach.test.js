@@ -226,6 +226,7 @@ test('curation: excluding flights and the filter change what the next run trains
 
   const startBc = async () => {
     await page.selectOption('#agent-kind', 'bc');
+    await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
     await page.fill('#hparams .field[data-name="max_epochs"] input', '3');
     const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
     await page.click('#start');
@@ -286,6 +287,7 @@ test('your clone vs you: a BC run on your flights flies their seeds, returns sid
   const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
   assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
   await page.selectOption('#agent-kind', 'bc');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="max_epochs"] input', '20');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
@@ -320,7 +322,9 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
     demoPanel.changed();
   });
   await page.selectOption('#agent-kind', 'dagger');
-  await page.fill('#hparams .field[data-name="expert"] input', 'human');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  // A choice from the registry: a select, not a text field.
+  await page.selectOption('#hparams .field[data-name="expert"] select', 'human');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
