@@ -119,7 +119,9 @@ fn continuous_ppo_resumes_exactly() {
 #[wasm_bindgen_test(unsupported = test)]
 fn gcsl_resumes_exactly() {
     // A small buffer so that it has dropped old episodes by the split.
-    let config = r#"{"total_steps": 4000, "hidden": [16], "batch_size": 32, "random_episodes": 3, "buffer_episodes": 8, "updates_per_step": 0.05}"#;
+    // Two expert demonstrations (kept for good, at rest) so that examples are drawn from resting
+    // episodes too.
+    let config = r#"{"total_steps": 4000, "hidden": [16], "batch_size": 32, "random_episodes": 3, "buffer_episodes": 8, "updates_per_step": 0.05, "demo_episodes": 2}"#;
     resumes_exactly("gcsl", config, false, 2100, 500);
 }
 

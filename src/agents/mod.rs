@@ -397,6 +397,11 @@ pub trait Agent {
     fn restore_state(&mut self, _bytes: &[u8]) -> Result<(), AgentError> {
         Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet", self.name())))
     }
+
+    /// The GCSL agent behind this one, for its goal commands (the page's click on the terrain).
+    fn as_gcsl_mut(&mut self) -> Option<&mut gcsl::Gcsl> {
+        None
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -146,14 +146,24 @@ pub const GCSL_PARAMS: &[Param] = &[
     p("batch_size", Int, "relabelled examples per gradient step").from(1.0),
     p("updates_per_step", Float, "gradient steps per env step collected (done after each episode)").from(0.0),
     p("random_episodes", Int, "episodes of random actions before the policy takes over").from(0.0),
-    p("buffer_episodes", Int, "most recent episodes kept for relabelling").from(1.0),
+    p("buffer_episodes", Int, "most recent episodes kept for relabelling (and as many that came to rest)").from(1.0).to(100_000.0),
     p("final_goal_share", Float, "share of examples whose goal is the episode's final state (0: a uniform later state)")
         .from(0.0)
         .to(1.0),
-    p("goal_space", Choice, "which parts of the state a goal names").of(&["position", "position_angle_legs", "full"]),
+    p("rest_share", Float, "share of examples drawn from episodes that came to rest, their final state the goal").from(0.0).to(1.0),
+    p("goal_space", Choice, "which parts of the state a goal names").of(&["position", "position_angle_legs", "full", "position_rest"]),
+    p("rest_speed", Float, "a state on both legs slower than this also counts as at rest (0: only a landing the env ended)")
+        .from(0.0)
+        .to(10.0),
+    p("random_goal_share", Float, "share of exploration flights commanded to a random flat spot rather than the pad").from(0.0).to(1.0),
+    p("off_pad_share", Float, "share of those random goals drawn off the pad").from(0.0).to(1.0),
+    p("curriculum_steps", Int, "env steps over which the random-goal share grows from 0 (0: at once)").from(0.0),
+    p("demo_episodes", Int, "heuristic-expert flights added to the buffer for good before training (0: pure GCSL)")
+        .from(0.0)
+        .to(super::gcsl::MAX_DEMO_EPISODES as f64),
     p("horizon_conditioning", Bool, "tell the policy the time left to reach its goal"),
     p("command_horizon", Int, "time allowed for the landing goal when it is commanded").from(1.0),
-    p("success_x", Float, "|x| below which a landing counts as on the pad").from(0.0).to(1.0),
+    p("success_x", Float, "distance (observation x) from the goal within which a landing counts as on it").from(0.0).to(1.0),
 ];
 
 pub const DAGGER_PARAMS: &[Param] = &[

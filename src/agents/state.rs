@@ -337,6 +337,7 @@ impl StateReader<'_> {
 /// What an episode of a buffer keeps beside its steps.
 #[derive(Serialize, serde::Deserialize)]
 struct SavedEpisode {
+    source: String,
     seed: u64,
     len: usize,
     terminated: bool,
@@ -347,12 +348,11 @@ struct SavedEpisode {
 impl StateWriter {
     /// A buffer of recorded episodes (GCSL's), as `state.<key>.{obs,rewards,final_obs}` (f32),
     /// `state.<key>.actions` rows, and JSON `<key>` (per episode: seed, length, how it ended).
-    pub fn episodes<'e>(&mut self, key: &str, episodes: impl IntoIterator<Item = &'e Episode>, source: &Source) {
+    pub fn episodes<'e>(&mut self, key: &str, episodes: impl IntoIterator<Item = &'e Episode>) {
         let mut meta = Vec::new();
         let (mut obs, mut rewards, mut finals, mut actions) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for e in episodes {
-            debug_assert_eq!(&e.source, source);
-            meta.push(SavedEpisode { seed: e.seed, len: e.len(), terminated: e.terminated, truncated: e.truncated, outcome: e.outcome });
+            meta.push(SavedEpisode { source: e.source.to_string(), seed: e.seed, len: e.len(), terminated: e.terminated, truncated: e.truncated, outcome: e.outcome });
             obs.extend(obs_rows(&e.obs));
             rewards.extend_from_slice(&e.rewards);
             finals.extend_from_slice(&e.final_obs);
@@ -369,7 +369,7 @@ impl StateWriter {
 
 impl StateReader<'_> {
     /// The episodes saved by [`StateWriter::episodes`], at most `max` of them.
-    pub fn episodes(&self, key: &str, source: &Source, continuous: bool, max: usize) -> Result<Vec<Episode>, AgentError> {
+    pub fn episodes(&self, key: &str, continuous: bool, max: usize) -> Result<Vec<Episode>, AgentError> {
         let meta: Vec<SavedEpisode> = self.value(key)?;
         if meta.len() > max {
             return Err(bad(key, format!("{} episodes, more than the buffer's {max}", meta.len())));
@@ -383,8 +383,9 @@ impl StateReader<'_> {
         let mut out = Vec::with_capacity(meta.len());
         for (i, m) in meta.into_iter().enumerate() {
             let end = at + m.len;
+            let source: Source = m.source.parse().map_err(|e: String| bad(key, e))?;
             out.push(Episode::from_source(
-                source.clone(),
+                source,
                 m.seed,
                 rows_obs(&obs[at * crate::env::OBS_DIM..end * crate::env::OBS_DIM]),
                 actions[at..end].to_vec(),

@@ -5,12 +5,13 @@
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
-//! lunar train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors]
+//! lunar train --agent dagger --expert heuristic|w.safetensors|model.zip [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [--config f.json] [--seed S] [--continuous] [--eval-episodes K] --out d.safetensors
 //! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
-//! lunar demos record --expert heuristic|w.safetensors [--episodes 50] --out d.safetensors
+//! lunar demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] --out d.safetensors
 //! lunar demos info --demos d.safetensors
-//! lunar eval  --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! lunar eval  --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//! lunar export --weights w.safetensors --sb3 out.zip
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
 //!
@@ -22,9 +23,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
+use lunar_lab::agents::gcsl::GoalChoice;
+use lunar_lab::{demos, env, sb3};
 use lunar_lab::eval::{self, Stats};
 use lunar_lab::session::{self, Score, Session, SessionConfig};
-use lunar_lab::{demos, env};
 
 type CommandFn = fn(Args) -> Result<(), String>;
 
@@ -41,7 +43,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     (
         "demos record",
-        "demos record --expert heuristic|w.safetensors [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
+        "demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
         demos_record,
     ),
     (
@@ -49,7 +51,17 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         "demos info --demos d.safetensors   (one line per flight: who flew it, take-overs, speed, included)",
         demos_info,
     ),
-    ("eval", "eval --weights w.safetensors [--agent NAME] [--episodes 100] [--first-seed S] [--sample]", evaluate),
+    (
+        "eval",
+        "eval --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]   (model.zip: a Stable-Baselines3 save)",
+        evaluate,
+    ),
+    ("export", "export --weights w.safetensors --sb3 out.zip   (a PPO or DQN checkpoint as a zip for SB3's PPO.load / DQN.load)", export),
+    (
+        "forward",
+        "forward --weights w.safetensors|model.zip --obs obs.json   (raw network outputs on {\"observations\": [[8 floats], ...]}, as JSON)",
+        forward,
+    ),
     ("bench env", "bench env [--steps 200000] [--repeats 5] [--json]", bench_env),
     (
         "bench dagger",
@@ -216,6 +228,11 @@ impl Clock {
 
 fn read_bytes(path: &str) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))
+}
+
+/// A weights file: one of our checkpoints, or a Stable-Baselines3 zip converted into one.
+fn read_weights(path: &str) -> Result<Vec<u8>, String> {
+    sb3::checkpoint_bytes(read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))
 }
 
 fn write_bytes(path: &str, bytes: &[u8]) -> Result<(), String> {
@@ -421,7 +438,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let sample = args.switch("sample")?;
     args.finish()?;
 
-    let bytes = read_bytes(&weights)?;
+    let bytes = read_weights(&weights)?;
     let mut agent: Box<dyn Agent> = agents::load_agent(&bytes, None).map_err(|e| format!("`{weights}`: {e}"))?;
     if let Some(name) = expected
         && name != agent.name()
@@ -432,6 +449,40 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let stats = agent.evaluate(&eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
+    if let Some(gcsl) = agent.as_gcsl_mut() {
+        print_goal_stats(gcsl, first_seed, episodes)?;
+    }
+    Ok(())
+}
+
+fn export(mut args: Args) -> Result<(), String> {
+    let weights = args.required("weights")?;
+    let out = args.required("sb3")?;
+    args.finish()?;
+    let zip = sb3::export(&read_bytes(&weights)?).map_err(|e| format!("`{weights}`: {e}"))?;
+    write_bytes(&out, &zip)?;
+    println!("{weights} -> {out} ({} bytes; load it with PPO.load / DQN.load)", zip.len());
+    Ok(())
+}
+
+fn forward(mut args: Args) -> Result<(), String> {
+    #[derive(serde::Deserialize)]
+    struct ObsFile {
+        observations: Vec<env::Obs>,
+    }
+    let weights = args.required("weights")?;
+    let obs_path = args.required("obs")?;
+    args.finish()?;
+    let obs: ObsFile = serde_json::from_slice(&read_bytes(&obs_path)?).map_err(|e| format!("`{obs_path}`: {e}"))?;
+    let out = sb3::forward(&read_bytes(&weights)?, &obs.observations).map_err(|e| format!("`{weights}`: {e}"))?;
+    let mut json = serde_json::json!({ out.kind: out.head, "actions": out.actions });
+    if let Some(values) = out.values {
+        json["values"] = values.into();
+    }
+    if let Some(log_std) = out.log_std {
+        json["log_std"] = log_std.into();
+    }
+    println!("{json}");
     Ok(())
 }
 
@@ -492,7 +543,7 @@ fn expert_demos(expert: &str, seeds: &[u64], continuous: bool) -> Result<demos::
     if expert == "heuristic" {
         return demos::record_heuristic(&env::Config { continuous, ..env::Config::default() }, seeds).map_err(|e| e.to_string());
     }
-    let mut agent = agents::load_agent(&read_bytes(expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
+    let mut agent = agents::load_agent(&read_weights(expert)?, None).map_err(|e| format!("`{expert}`: {e}"))?;
     let config = agent.env_config().clone();
     let source = demos::Source::Agent(agent.name().to_string());
     let mut failure = None;
@@ -584,7 +635,7 @@ fn train_dagger(mut args: Args) -> Result<(), String> {
     let env_config = env::Config { continuous: demos.action_space().is_continuous(), ..env::Config::default() };
     let mut agent = agents::Dagger::new(config, env_config, &demos, seed).map_err(|e| e.to_string())?;
     if expert != "heuristic" {
-        agent.set_expert_checkpoint(&read_bytes(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
+        agent.set_expert_checkpoint(&read_weights(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
     }
     println!("dagger {}", agent.config_json());
     println!("starting from {} flights, {} learnable steps", demos.len(), demos.learnable_steps());
@@ -598,6 +649,23 @@ fn train_dagger(mut args: Args) -> Result<(), String> {
     })?;
     write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
     println!("saved {out} ({:.1}s)", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// GCSL's goal-reaching report of `lunar eval`: at rest on the commanded goal, for the pad and
+/// for random flat spots (seeds from `first_seed`, the goals drawn from each episode's seed).
+fn print_goal_stats(gcsl: &agents::Gcsl, first_seed: u64, episodes: usize) -> Result<(), String> {
+    for (choice, label) in [(GoalChoice::Pad, "pad"), (GoalChoice::Random, "random flat spots"), (GoalChoice::OffPad, "flat spots off the pad")] {
+        let s = gcsl.evaluate_goals(choice, first_seed, episodes).map_err(|e| e.to_string())?;
+        println!(
+            "goal {label:<22} at rest on the goal (|x - goal| < {}) {:>5.1}% of {}  mean distance {:.3}  env return {:.1}",
+            gcsl.config().success_x,
+            100.0 * s.success_rate,
+            s.env.episodes,
+            s.mean_distance,
+            s.env.mean
+        );
+    }
     Ok(())
 }
 
