@@ -92,12 +92,13 @@ test('a GCSL run in a worker reports how often it comes to rest on its goals', a
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
   await page.waitForFunction(
-    (i) => Number.isFinite(window.lunarLab.trainer.runs.get(i)?.progress?.extra?.['at rest on goal']),
+    (i) => Number.isFinite(window.lunarLab.trainer.runs.get(i)?.progress?.metrics?.goal_success),
     id, { timeout: 120000 },
   );
-  const share = await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).progress.extra['at rest on goal'], id);
+  // The worker forwards the agent's Progress: GCSL's share of exploration flights at rest on goal.
+  const share = await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).progress.metrics.goal_success, id);
   assert.ok(share >= 0 && share <= 1, `goal success ${share}`);
-  await page.waitForFunction((i) => /at rest on goal/.test(document.querySelector(`.run[data-run="${i}"]`)?.textContent || ''), id);
+  await page.waitForFunction((i) => /goal_success/.test(document.querySelector(`.run[data-run="${i}"] .metrics`)?.textContent || ''), id);
   await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 60000 });
   await screenshot(page, 'gcsl-run');
