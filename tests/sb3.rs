@@ -184,7 +184,7 @@ fn trained_sb3_ppo_scores_at_least_90_percent_of_its_gymnasium_mean() {
     let gym_mean = expected["gymnasium"]["mean"].as_f64().unwrap() as f32;
     let episodes = if cfg!(target_arch = "wasm32") { 20 } else { 100 };
     let mut agent = agents::load_agent(&sb3::import(zip).unwrap(), None).unwrap();
-    let stats = eval::evaluate_agent(agent.as_mut(), &eval::seeds(1_000_000, episodes), true).unwrap();
+    let stats = agent.evaluate(&eval::seeds(1_000_000, episodes), true).unwrap();
     println!("SB3 PPO fixture: {:.1} here over {episodes} episodes, {gym_mean:.1} in Gymnasium", stats.mean);
     assert!(stats.mean >= 0.9 * gym_mean, "{:.1} here vs {gym_mean:.1} in Gymnasium", stats.mean);
 }
@@ -198,13 +198,13 @@ fn a_run_fine_tuned_from_the_sb3_fixture_keeps_its_score() {
     let header = agents::read_checkpoint_header(&checkpoint).unwrap();
     let seeds = eval::seeds(2_000_000, 30);
     let mut before = agents::load_agent(&checkpoint, None).unwrap();
-    let before = eval::evaluate_agent(before.as_mut(), &seeds, true).unwrap().mean;
+    let before = before.evaluate(&seeds, true).unwrap().mean;
     let setup = agents::AgentSetup { config_json: Some(header.config_json), ..agents::AgentSetup::new("ppo", header.env, 7) };
     let mut run = agents::build_agent(&setup).unwrap();
     run.load(&checkpoint).unwrap();
     run.train_for(16 * 1024).unwrap();
     assert!(run.progress().updates > 0);
-    let after = eval::evaluate_agent(run.as_mut(), &seeds, true).unwrap().mean;
+    let after = run.evaluate(&seeds, true).unwrap().mean;
     println!("fine-tuning from the SB3 fixture: {before:.1} before, {after:.1} after one rollout");
     assert!(after >= before - 0.1 * before.abs().max(200.0), "{before:.1} before, {after:.1} after");
 }

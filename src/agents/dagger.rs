@@ -478,12 +478,8 @@ impl Agent for Dagger {
         }
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        self.cloner.checkpoint(self)
-    }
-
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        self.cloner.load_checkpoint(self, bytes)
+    fn weights(&self) -> &crate::nn::ParamSet {
+        self.cloner.params()
     }
 
     /// The learner's own action, sampled with an RNG apart from training's.

@@ -46,16 +46,15 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
-    check_checkpoint_agent, checkpoint_metadata,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
 use crate::env::{
     self, Action, H, LEG_AWAY, LunarLander, N_DISCRETE_ACTIONS, OBS_DIM, Obs, Outcome, SCALE, Terrain, W, random_action,
 };
 use crate::eval::Stats;
-use crate::nn::checkpoint::{load_params, save_params};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, categorical};
+use super::state::{StateReader, StateWriter};
 use crate::rng::Rng;
 
 const AGENT: &str = "gcsl";
@@ -380,7 +379,7 @@ impl Default for GcslConfig {
 }
 
 /// More would take minutes to record before training starts (and memory in the page's worker).
-const MAX_DEMO_EPISODES: u64 = 5000;
+pub const MAX_DEMO_EPISODES: u64 = 5000;
 
 impl GcslConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -822,6 +821,17 @@ impl Agent for Gcsl {
         Ok(Action::Discrete(a as u8))
     }
 
+    /// Greedy: commanded to land with the exact time left in each episode, the landing success
+    /// reported as `goal_success`.
+    fn evaluate(&mut self, seeds: &[u64], greedy: bool) -> Result<Stats, AgentError> {
+        if !greedy {
+            let config = self.env_config.clone();
+            return crate::eval::evaluate(&mut |obs: &Obs| self.act(obs, false), &config, seeds);
+        }
+        let landing = self.evaluate_landing(seeds)?;
+        Ok(Stats { goal_success: Some(landing.success_rate), ..landing.env })
+    }
+
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         let logits = self.logits(obs, &self.command_now(), self.config.command_horizon)?;
         Ok(PolicyView {
@@ -834,13 +844,57 @@ impl Agent for Gcsl {
         })
     }
 
-    fn save(&self) -> Result<Vec<u8>, AgentError> {
-        Ok(save_params(self.policy.params(), &checkpoint_metadata(self))?)
+    fn weights(&self) -> &crate::nn::ParamSet {
+        self.policy.params()
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        check_checkpoint_agent(self, bytes)?;
-        load_params(self.policy.params(), bytes)?;
+    /// State tensors: `state.adam.policy.{m,v}.*` and the episode sets `state.{buffer,resting,
+    /// demos}.*`; JSON: the same keys (per episode its source, seed, length, ending),
+    /// `resting_at`, `demos_resting`, `demos_recorded`, `commanded` (f32 bits), `rng`, `act_rng`,
+    /// `counters` (env steps, updates, episodes, act clock). Training stops between episodes, so
+    /// no episode is in flight.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.adam("policy", &self.optimizer, self.policy.params());
+        w.episodes("buffer", &self.buffer);
+        w.episodes("resting", self.resting.iter().map(|(e, _)| e));
+        w.value("resting_at", &self.resting.iter().map(|(_, t)| *t).collect::<Vec<_>>());
+        w.episodes("demos", &self.demos);
+        w.value("demos_resting", &self.demos_resting);
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        w.value("counters", &[self.env_steps, self.updates, self.episodes_done, self.act_clock as u64]);
+        // f32 bit patterns: a JSON round trip of floats is not exact.
+        w.value("commanded", &self.commanded.map(|(x, y)| (x.to_bits(), y.to_bits())));
+        w.value("demos_recorded", &self.demos_recorded);
+        w.write(self, self.policy.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(self.policy.params())?;
+        r.adam("policy", &mut self.optimizer, self.policy.params())?;
+        let max = self.config.buffer_episodes;
+        self.buffer = r.episodes("buffer", false, max)?.into();
+        let resting = r.episodes("resting", false, max)?;
+        let resting_at: Vec<usize> = r.value("resting_at")?;
+        if resting_at.len() != resting.len() || resting.iter().zip(&resting_at).any(|(e, &t)| t > e.len()) {
+            return Err(AgentError::Unsupported("the saved resting episodes and their states at rest do not match".into()));
+        }
+        self.resting = resting.into_iter().zip(resting_at).collect();
+        self.demos = r.episodes("demos", false, MAX_DEMO_EPISODES as usize)?;
+        self.demos_resting = r.value("demos_resting")?;
+        if self.demos_resting.iter().any(|&(d, t)| self.demos.get(d).is_none_or(|e| t > e.len())) {
+            return Err(AgentError::Unsupported("the saved demonstrations at rest do not match the demonstrations".into()));
+        }
+        self.demos_recorded = r.value("demos_recorded")?;
+        let commanded: Option<(u32, u32)> = r.value("commanded")?;
+        self.commanded = commanded.map(|(x, y)| (f32::from_bits(x), f32::from_bits(y)));
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        let [env_steps, updates, episodes, clock]: [u64; 4] = r.value("counters")?;
+        (self.env_steps, self.updates, self.episodes_done) = (env_steps, updates, episodes);
+        self.act_clock = (clock as usize) % self.config.command_horizon;
         Ok(())
     }
 

@@ -358,7 +358,8 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
   });
   await page.selectOption('#agent-kind', 'dagger');
   await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
-  await page.fill('#hparams .field[data-name="expert"] input', 'human');
+  // A choice from the registry: a select, not a text field.
+  await page.selectOption('#hparams .field[data-name="expert"] select', 'human');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
