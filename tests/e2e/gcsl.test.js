@@ -3,22 +3,12 @@
 // on ground too steep for both legs is refused with the reason and keeps the goal, and a GCSL run
 // in a worker reports how often its flights come to rest on their goals.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, clearMessages } from './harness.js';
+import { sharedPage, screenshot, clearMessages } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 // Clicks the lander canvas at observation x (-1 left edge .. 1 right edge), half-way up.
 async function clickAtX(page, x) {
@@ -27,7 +17,7 @@ async function clickAtX(page, x) {
 }
 
 test('a click on the ground sets the goal the GCSL pilot flies to; bad spots are refused', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.click('#pretrained button[data-agent="gcsl"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy' && document.getElementById('pilot').value === 'pretrained:gcsl');
   await page.check('#show-insight');
@@ -77,7 +67,7 @@ test('a click on the ground sets the goal the GCSL pilot flies to; bad spots are
 });
 
 test('a click with a pilot that takes no goals explains itself and changes nothing', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#pilot', 'heuristic');
   await clearMessages(page);
   await clickAtX(page, 0.1);
@@ -87,7 +77,7 @@ test('a click with a pilot that takes no goals explains itself and changes nothi
 });
 
 test('a GCSL run in a worker reports how often it comes to rest on its goals', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#agent-kind', 'gcsl');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');

@@ -7,6 +7,7 @@ import { createServer } from 'node:net';
 import { availableParallelism, tmpdir } from 'node:os';
 import { dirname, join } from 'node:path';
 import { fileURLToPath } from 'node:url';
+import { before, after } from 'node:test';
 import { chromium } from 'playwright-core';
 
 const HERE = dirname(fileURLToPath(import.meta.url));
@@ -108,6 +109,21 @@ export async function openPage(server, { path = '', device = {}, serviceWorkers 
 
 // The page has loaded its wasm module and wired itself up; `also` (a function run in the page) adds
 // a condition, e.g. that restored runs are back.
+// One server and one page for a whole test file, opened before its first test and closed after
+// its last, so the file's tests share the page and its one start-up.
+export function sharedPage(options) {
+  const shared = { server: null, session: null };
+  before(async () => {
+    shared.server = await startServer();
+    shared.session = await openPage(shared.server, options);
+  });
+  after(async () => {
+    if (shared.session) await shared.session.close();
+    if (shared.server) shared.server.stop();
+  });
+  return shared;
+}
+
 export async function waitUntilReady(page, also) {
   await page.waitForFunction(() => document.body.dataset.ready === 'true', null, { timeout: 30000 });
   if (also) await page.waitForFunction(also, null, { timeout: 30000 });

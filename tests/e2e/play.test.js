@@ -1,26 +1,16 @@
 // The page loads cleanly, draws the scene, responds to the keyboard, and keeps human flights as
 // demonstrations that survive a download/upload round trip.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { join } from 'node:path';
-import { startServer, openPage, screenshot, sleep, clearMessages, ARTIFACTS } from './harness.js';
+import { sharedPage, openPage, screenshot, sleep, clearMessages, ARTIFACTS } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 test('the page loads with no console error and no foreign request', async () => {
-  const { page, errors, foreign } = session;
+  const { page, errors, foreign } = shared.session;
   await sleep(500);
   await screenshot(page, 'play-loaded');
   assert.deepEqual(errors, []);
@@ -29,7 +19,7 @@ test('the page loads with no console error and no foreign request', async () => 
 });
 
 test('the canvas shows a scene, not a blank rectangle', async () => {
-  const { page } = session;
+  const { page } = shared.session;
   const stats = await page.evaluate(() => {
     const c = document.getElementById('view');
     const ctx = c.getContext('2d');
@@ -55,7 +45,7 @@ test('the canvas shows a scene, not a blank rectangle', async () => {
 });
 
 test('holding the up arrow fires the main engine: vertical speed rises', async () => {
-  const { page } = session;
+  const { page } = shared.session;
   await page.evaluate(() => window.lunarLab.flight.reset(7));
   const before = await page.evaluate(() => ({ vy: window.lunarLab.flight.obs[3], steps: window.lunarLab.flight.stepsDone }));
   await page.keyboard.down('ArrowUp');
@@ -73,7 +63,7 @@ test('holding the up arrow fires the main engine: vertical speed rises', async (
 });
 
 test('a human flight appears in the list and survives a download/upload round trip', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
   await page.evaluate(() => window.lunarLab.flight.reset(3));
   // A short burst starts the flight; then the lander falls until the episode ends.
@@ -99,7 +89,7 @@ test('a human flight appears in the list and survives a download/upload round tr
 });
 
 test('an upload that is not a demonstrations file is refused and the list is kept', async () => {
-  const { page } = session;
+  const { page } = shared.session;
   const before = await page.textContent('#demo-list');
   await page.setInputFiles('#demos-upload', { name: 'broken.safetensors', mimeType: 'application/octet-stream', buffer: Buffer.from('this is not safetensors') });
   await page.waitForSelector('.message.error');
@@ -107,13 +97,13 @@ test('an upload that is not a demonstrations file is refused and the list is kep
   assert.equal(await page.textContent('#demo-list'), before);
   await screenshot(page, 'play-bad-demos-upload');
   await clearMessages(page);
-  session.errors.length = 0;
+  shared.session.errors.length = 0;
 });
 
 // How well the heuristic lands is the env's fidelity test (tests/env.rs); here: the button records
 // ten complete heuristic episodes with consistent summaries, and the heuristic pilot records too.
 test('the heuristic expert records ten flights into the list', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   const before = await page.evaluate(() => window.lunarLab.demoPanel.demos.len());
   await page.click('#record-heuristic');
   await page.waitForFunction((n) => window.lunarLab.demoPanel.demos.len() === n + 10, before);
@@ -128,7 +118,7 @@ test('the heuristic expert records ten flights into the list', async () => {
 });
 
 test('continuous mode: the settings apply, and up is full throttle', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#pilot', 'human');
   await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
   await page.check('#continuous');
@@ -152,7 +142,7 @@ test('continuous mode: the settings apply, and up is full throttle', async () =>
 });
 
 test('on a phone: crisp canvases, no sideways scrolling, the HUD under the scene, touch buttons fly', async () => {
-  const phone = await openPage(server, { device: { viewport: { width: 390, height: 844 }, deviceScaleFactor: 2, isMobile: true, hasTouch: true } });
+  const phone = await openPage(shared.server, { device: { viewport: { width: 390, height: 844 }, deviceScaleFactor: 2, isMobile: true, hasTouch: true } });
   try {
     const { page, errors } = phone;
     const layout = await page.evaluate(() => {

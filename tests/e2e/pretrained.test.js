@@ -3,26 +3,16 @@
 // pretrained weights exist), a PPO checkpoint trained in this test stands in for the file, which
 // checks the loading and flying path but cannot check the score.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { existsSync } from 'node:fs';
 import { join } from 'node:path';
-import { startServer, openPage, screenshot, ROOT } from './harness.js';
+import { sharedPage, screenshot, ROOT } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 // Once the repository has the file, the page must serve it (a packaging gap fails the test).
 const served = ['www/pretrained/ppo.safetensors', 'pretrained/ppo.safetensors'].some((p) => existsSync(join(ROOT, p)));
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 async function trainedInPage(page) {
   await page.selectOption('#agent-kind', 'ppo');
@@ -35,7 +25,7 @@ async function trainedInPage(page) {
 }
 
 test('the pretrained PPO button flies a whole episode', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   if (!served) {
     const body = await trainedInPage(page);
     await page.route('**/pretrained/ppo.safetensors', (route) => route.fulfill({ status: 200, contentType: 'application/octet-stream', body }));
@@ -58,7 +48,7 @@ test('the pretrained PPO button flies a whole episode', async () => {
 });
 
 test('every pretrained button loads its file and flies it', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   const agents = await page.evaluate(() => [...document.querySelectorAll('#pretrained button[data-agent]')].map((b) => b.dataset.agent));
   // The buttons are the module's registry of pretrained files, in its menu order.
   assert.deepEqual(agents, await page.evaluate(() => window.lunarLab.wasm.Agent.registry().pretrained.map((p) => p.file)));
@@ -75,7 +65,7 @@ test('every pretrained button loads its file and flies it', async () => {
 });
 
 test('a missing or corrupt pretrained file is reported and the current pilot keeps flying', async () => {
-  const { page } = session;
+  const { page } = shared.session;
   await page.route('**/pretrained/dqn.safetensors', (route) => route.fulfill({ status: 200, body: Buffer.from('not weights') }));
   const before = await page.inputValue('#pilot');
   await page.click('#pretrained button[data-agent="dqn"]');

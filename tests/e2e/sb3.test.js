@@ -2,24 +2,14 @@
 // made by tools/sb3/make_fixtures.py) on the panel flies it and lands, shows its evaluation in
 // this env, and a bad file is refused with a message while the loaded model keeps flying.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
 import { join } from 'node:path';
-import { startServer, openPage, screenshot, ROOT } from './harness.js';
+import { sharedPage, screenshot, ROOT } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 async function drop(page, name, bytes) {
   const dataTransfer = await page.evaluateHandle(({ name, data }) => {
@@ -31,7 +21,7 @@ async function drop(page, name, bytes) {
 }
 
 test('a dropped SB3 PPO zip flies, lands and shows its evaluation', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   const zip = readFileSync(join(ROOT, 'tests/fixtures/sb3/ppo_trained.zip'));
   // Seed 1: the model lands there (264.3 with `lunar eval --first-seed 1 --episodes 1`); on seed 0
   // it crashes (36.4, here and in the CLI alike).
@@ -58,7 +48,7 @@ test('a dropped SB3 PPO zip flies, lands and shows its evaluation', async () => 
 });
 
 test('a file that is not an SB3 model is refused and the model keeps flying', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await drop(page, 'notes.zip', Buffer.from('not a zip at all'));
   await page.waitForFunction(() => /notes\.zip could not be loaded/.test(document.getElementById('messages').textContent));
   assert.match(await page.textContent('#messages'), /not a zip archive/);
@@ -67,7 +57,7 @@ test('a file that is not an SB3 model is refused and the model keeps flying', as
 });
 
 test('keep training it starts a PPO run from the imported weights', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.click('[data-sb3="finetune"]');
   const id = await page.evaluate(() => Math.max(...window.lunarLab.trainer.runs.keys()));
   await page.waitForFunction((i) => ['training', 'finished'].includes(window.lunarLab.trainer.runs.get(i).state), id, { timeout: 60000 });

@@ -1,22 +1,12 @@
 // The person as the expert: slow motion, taking over a flying policy, the demonstrations a run
 // learns from, HG-DAgger rounds in a worker and the clone-vs-you table.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { startServer, openPage, screenshot, sleep, clearMessages } from './harness.js';
+import { sharedPage, screenshot, sleep, clearMessages } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 const flightState = (page) => page.evaluate(() => {
   const f = window.lunarLab.flight;
@@ -96,7 +86,7 @@ async function prepare(page, { continuous = false } = {}) {
 const resume = (page) => page.evaluate(() => { const f = window.lunarLab.flight; f.paused = false; f.autoNextSeed = true; });
 
 test('slow motion: 0.25x takes a quarter of the steps per second, and the flight is the same step for step', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   // The page warms its training code in a worker for a few seconds after load; measured during
   // that, the pace says more about the CPUs than about the page.
   await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 60000 });
@@ -128,7 +118,7 @@ test('slow motion: 0.25x takes a quarter of the steps per second, and the flight
 });
 
 test('take-over: a key hands the heuristic\'s flight to the person, the HUD says so, control comes back', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page);
   await page.selectOption('#pilot', 'heuristic');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(5); });
@@ -188,7 +178,7 @@ test('take-over: a key hands the heuristic\'s flight to the person, the HUD says
 });
 
 test('take-over does nothing while paused or after the episode ended; a policy\'s own flights are not kept', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page);
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
@@ -232,7 +222,7 @@ test('take-over does nothing while paused or after the episode ended; a policy\'
 });
 
 test('continuous mode: the throttle keys take over the same way', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page, { continuous: true });
   await page.selectOption('#pilot', 'heuristic');
   await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = false; window.lunarLab.flight.reset(3); });
@@ -258,7 +248,7 @@ test('continuous mode: the throttle keys take over the same way', async () => {
 });
 
 test('curation: excluding flights and the filter change what the next run trains on', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page);
   await page.click('#record-heuristic');
   await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 10);
@@ -314,7 +304,7 @@ test('curation: excluding flights and the filter change what the next run trains
 });
 
 test('your clone vs you: a BC run on your flights flies their seeds, returns side by side', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page);
   // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
   const seeds = [21, 22, 23];
@@ -348,7 +338,7 @@ const landings = (page, weights, seeds) => page.evaluate(async ({ weights, seeds
 }, { weights, seeds });
 
 test('HG-DAgger: five flights with scripted take-overs, each a round in the worker, and the policy lands more often', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await prepare(page);
   // The BC start: one heuristic flight, too little to land reliably.
   await page.evaluate(() => {

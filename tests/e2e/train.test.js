@@ -1,30 +1,20 @@
 // Training in Web Workers: the form, progress, the live chart, a smooth main thread, flying the
 // current policy, and error handling for bad hyperparameters and corrupt weights.
 
-import { test, before, after } from 'node:test';
+import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
 import { join } from 'node:path';
-import { startServer, openPage, screenshot, sleep, cpuMeter, stallProbe, clearMessages, ROOT } from './harness.js';
+import { sharedPage, openPage, screenshot, sleep, cpuMeter, stallProbe, clearMessages, ROOT } from './harness.js';
 
-let server;
-let session;
+const shared = sharedPage();
 
-before(async () => {
-  server = await startServer();
-  session = await openPage(server);
-});
-
-after(async () => {
-  if (session) await session.close();
-  if (server) server.stop();
-});
 
 const pct = (share) => (share === null || share === undefined ? '?' : `${Math.round(share * 100)}%`);
 const runState = (page, id) => page.getAttribute(`.run[data-run="${id}"]`, 'data-state');
 
 test('a bad hyperparameter is shown next to its field and blocks the start', async () => {
-  const { page } = session;
+  const { page } = shared.session;
   await page.selectOption('#agent-kind', 'ppo');
   await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   const lrName = await page.evaluate(() => [...document.querySelectorAll('#hparams .field')]
@@ -48,7 +38,7 @@ test('a bad hyperparameter is shown next to its field and blocks the start', asy
 });
 
 test('PPO trains in a worker: the progress bar and the chart grow while frames keep coming', async (t) => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.evaluate(() => {
     window.__frames = [];
     const tick = (t) => { window.__frames.push(t); requestAnimationFrame(tick); };
@@ -64,7 +54,7 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   await page.selectOption('#agent-kind', 'ppo');
   await page.click('#start');
   await page.waitForFunction(() => document.querySelector('.run[data-run="1"]')?.dataset.state === 'training', null, { timeout: 30000 });
-  const meter = cpuMeter(session, server);
+  const meter = cpuMeter(shared.session, shared.server);
   const probe = stallProbe();
   const t0 = await page.evaluate(() => performance.now());
   // The chart takes points as each message arrives; the run card is redrawn at the next animation
@@ -130,7 +120,7 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
 });
 
 test('a run started while the page warms up its training code stops the warm-up and trains', async () => {
-  const fresh = await openPage(server);
+  const fresh = await openPage(shared.server);
   try {
     const { page, errors } = fresh;
     assert.equal(await page.evaluate(() => document.body.dataset.warm), 'warming');
@@ -146,7 +136,7 @@ test('a run started while the page warms up its training code stops the warm-up 
 });
 
 test('the current policy flies on the canvas, and a corrupt weights upload leaves it flying', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.click('.run[data-run="1"] [data-act="fly"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy', null, { timeout: 30000 });
   assert.equal(await page.inputValue('#pilot'), 'run:1');
@@ -172,7 +162,7 @@ test('the current policy flies on the canvas, and a corrupt weights upload leave
 });
 
 test('trained weights download as safetensors and upload back; another agent\'s weights are refused', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   // Paused, once the worker's pause checkpoint is in, the run's weights change only by upload.
   await page.evaluate(() => { window.__checkpoint = window.lunarLab.trainer.runs.get(1).checkpoint; });
   await page.click('.run[data-run="1"] [data-act="pause"]');
@@ -205,7 +195,7 @@ test('trained weights download as safetensors and upload back; another agent\'s 
 });
 
 test('several runs train at once, each with its own curve', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#agent-kind', 'dqn');
   await page.click('#start');
   await page.waitForFunction(() => document.querySelector('.run[data-run="2"]')?.dataset.state === 'training', null, { timeout: 30000 });
@@ -220,7 +210,7 @@ test('several runs train at once, each with its own curve', async () => {
 });
 
 test('BC asks for demonstrations, then learns from recorded heuristic flights and flies', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.evaluate(() => window.lunarLab.demoPanel.replace(new window.lunarLab.wasm.Demos(false)));
   await clearMessages(page);
   await page.selectOption('#agent-kind', 'bc');
@@ -245,7 +235,7 @@ test('BC asks for demonstrations, then learns from recorded heuristic flights an
 });
 
 test('GAIL (with the nested PPO settings) and GCSL start and report progress', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   for (const kind of ['gail', 'gcsl']) {
     await page.selectOption('#agent-kind', kind);
     if (kind === 'gail') assert.ok(await page.$('#hparams .field[data-name="ppo.learning_rate"]'), 'nested PPO settings are in the form');
@@ -260,7 +250,7 @@ test('GAIL (with the nested PPO settings) and GCSL start and report progress', a
 });
 
 test('the menu, form and pretrained buttons come from the module\'s agent registry', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   const seen = await page.evaluate(() => {
     const registry = window.lunarLab.wasm.Agent.registry();
     const menu = [...document.querySelectorAll('#agent-kind option')].map((o) => [o.value, o.textContent]);
@@ -285,7 +275,7 @@ test('the menu, form and pretrained buttons come from the module\'s agent regist
 });
 
 test('the card shows the periodic greedy evaluation and every metric, the chart draws it, metrics download as CSV', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#agent-kind', 'dqn');
   await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   // A short run: an evaluation (5 greedy episodes) every twentieth of 6,000 steps.
@@ -331,7 +321,7 @@ test('the card shows the periodic greedy evaluation and every metric, the chart 
 });
 
 test('PPO reports CleanRL\'s diagnostics on its card', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   await page.selectOption('#agent-kind', 'ppo');
   await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="n_steps"] input', '64');
@@ -347,7 +337,7 @@ test('PPO reports CleanRL\'s diagnostics on its card', async () => {
 });
 
 test('a long run is drawn through a number of canvas calls bounded by the plot, not by its episodes', async () => {
-  const { page, errors } = session;
+  const { page, errors } = shared.session;
   const counts = await page.evaluate(() => {
     const chart = window.lunarLab.chart;
     const ctx = chart.ctx;
