@@ -462,6 +462,36 @@ fn same_seed_and_actions_give_bit_identical_observations() {
     }
 }
 
+/// Far from the ground a step runs one solver substep instead of eight (see
+/// `physics::World::flight_step`); replaying the heuristic's actions on both paths, the
+/// observations while the lander is high up agree to well within what a policy could notice
+/// (one substep without the path's corrections is off by 0.02 in vy and 0.5 in vx at reset).
+#[wasm_bindgen_test(unsupported = test)]
+fn free_flight_steps_follow_the_full_solver() {
+    for config in [discrete(), continuous()] {
+        let mut largest = [0.0f32; OBS_DIM];
+        for seed in 0..10 {
+            let mut full = LunarLander::new(config.clone()).unwrap();
+            full.set_flight_steps_for_test(false);
+            let mut fast = LunarLander::new(config.clone()).unwrap();
+            let (mut a, mut b) = (full.reset(seed), fast.reset(seed));
+            // High up: more than 0.3 (2 world units) above the pad, where no contact is possible.
+            while a[1] > 0.3 {
+                for i in 0..OBS_DIM {
+                    largest[i] = largest[i].max((a[i] - b[i]).abs());
+                }
+                let action = heuristic(&a, config.continuous);
+                a = full.step(action).obs;
+                b = fast.step(action).obs;
+            }
+        }
+        assert!(
+            largest.iter().all(|&d| d < 0.006),
+            "largest observation differences in flight: {largest:?}"
+        );
+    }
+}
+
 /// Heuristic returns of seeds 0..19 as f32 bit patterns, written by the native build
 /// (`write_env_returns_fixture`) and compared bit for bit by both builds.
 const FIXTURE: &str = include_str!("fixtures/env_returns.json");

@@ -344,6 +344,8 @@ pub struct LunarLander {
     rng: Rng,
     terrain: Terrain,
     world: World,
+    /// Whether far-from-ground steps take the single-substep path (see `physics::World::step`).
+    flight_steps: bool,
     prev_shaping: Option<f64>,
     wind_idx: i64,
     torque_idx: i64,
@@ -375,6 +377,7 @@ impl LunarLander {
             rng,
             terrain,
             world,
+            flight_steps: true,
             prev_shaping: None,
             wind_idx: 0,
             torque_idx: 0,
@@ -398,6 +401,7 @@ impl LunarLander {
         self.rng = Rng::new(seed);
         self.terrain = Terrain::generate(&mut self.rng);
         self.world = World::new(&self.terrain, self.config.gravity);
+        self.world.set_flight_steps(self.flight_steps);
         let fx = self.rng.uniform_f64(-INITIAL_RANDOM, INITIAL_RANDOM);
         let fy = self.rng.uniform_f64(-INITIAL_RANDOM, INITIAL_RANDOM);
         self.world.apply_force_to_center([fx as f32, fy as f32]);
@@ -574,6 +578,8 @@ impl LunarLander {
         )
     }
 
+
+
     /// The latest observation (of the last reset or step).
     pub fn obs(&self) -> Obs {
         self.obs
@@ -626,6 +632,14 @@ impl LunarLander {
         self.done = false;
         self.obs = to_obs(&state);
         self.obs
+    }
+
+    /// Runs every step with the full substepped solver from the next reset on when `enabled` is
+    /// false, instead of the single-substep path far from the ground. For tests and tools that
+    /// measure what that path changes; not part of the Gymnasium API.
+    #[doc(hidden)]
+    pub fn set_flight_steps_for_test(&mut self, enabled: bool) {
+        self.flight_steps = enabled;
     }
 
     /// A serialisable snapshot of the scene for the canvas.

@@ -9,7 +9,7 @@ use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use rapier2d::prelude::*;
 
-use super::terrain::Terrain;
+use super::terrain::{CHUNKS, Terrain};
 use super::{
     FPS, LANDER_POLY, LEG_AWAY, LEG_DOWN, LEG_H, LEG_SPRING_TORQUE, LEG_W, SCALE, VIEWPORT_H,
     VIEWPORT_W,
@@ -32,6 +32,19 @@ const POLYGON_SKIN: f32 = 0.01;
 /// tolerances (see the README for the measurements behind these values).
 const SOLVER_SUBSTEPS: usize = 8;
 const PGS_ITERATIONS: usize = 2;
+
+/// Position share of a step's constant acceleration under `SOLVER_SUBSTEPS` substeps of
+/// semi-implicit Euler: the position advances by v dt + (n + 1) / (2n) a dt², 9/16 for n = 8.
+const POSITION_SHARE: f32 = (SOLVER_SUBSTEPS as f32 + 1.0) / (2.0 * SOLVER_SUBSTEPS as f32);
+
+/// Distance bound from the hull's centre of mass to any point of the lander (the legs' far
+/// corners lie about 1.1 away).
+const LANDER_RADIUS: f32 = 1.5;
+/// Bound on the velocity one step's engine impulses, wind and the reset push can add (the push
+/// adds up to 4 units/s, the main engine 0.5).
+const MAX_KICK: f32 = 6.0;
+/// Clearance kept on top of the motion bound before the flight substeps are used.
+const CONTACT_MARGIN: f32 = 0.5;
 
 /// Damping ratio of rapier's soft contacts (see `World::new`).
 const CONTACT_DAMPING_RATIO: f32 = 1.0;
@@ -146,6 +159,10 @@ pub struct World {
     ccd: CCDSolver,
     hull: RigidBodyHandle,
     legs: [RigidBodyHandle; 2],
+    /// The lander's colliders: hull, legs[0], legs[1].
+    lander_colliders: [ColliderHandle; 3],
+    /// The terrain polyline's vertices.
+    ground: [[f32; 2]; CHUNKS],
     leg_joints: [MultibodyJointHandle; 2],
     listener: ContactListener,
     /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
@@ -153,6 +170,19 @@ pub struct World {
     asleep: bool,
     /// Whether a step has run, so the multibody's Jacobians and mass matrix exist.
     dynamics_ready: bool,
+    /// Force and torque on the hull's centre of mass for the next step only.
+    pending_force: Option<Vector>,
+    pending_torque: Option<f32>,
+    /// The multibody link index of hull, legs[0], legs[1].
+    links: [usize; 3],
+    /// Velocities (linear, angular) of hull, legs[0], legs[1] after a free-flight step, as the
+    /// substepped solver reports them (see `flight_step`); `None` after a full step, whose
+    /// rigid-body velocities are read directly.
+    flight_velocities: Option<[(Vector, f32); 3]>,
+    /// Whether steps far from the ground may run as `flight_step` (off only to compare).
+    flight_steps: bool,
+    /// Reused workspace: the generalized acceleration of a free-flight step.
+    flight_acceleration: rapier2d::na::DVector<Real>,
     /// Reused workspace for `apply_impulse_at` (no allocation per step).
     generalized_impulse: rapier2d::na::DVector<Real>,
     /// The hull angle, unwrapped like Box2D's integrated angle (rapier keeps a unit complex).
@@ -299,6 +329,17 @@ impl World {
             }
             multibody.apply_displacements(&displacement);
         }
+        let links = {
+            let (multibody, _) = multibody_joints
+                .get(leg_joints[0])
+                .expect("the leg joint was just inserted");
+            [hull, legs[0], legs[1]].map(|body| {
+                multibody
+                    .links()
+                    .position(|link| link.rigid_body_handle() == body)
+                    .expect("hull and legs are links")
+            })
+        };
 
         let mut params = IntegrationParameters {
             dt: (1.0 / FPS) as f32,
@@ -327,6 +368,8 @@ impl World {
             ccd: CCDSolver::new(),
             hull,
             legs,
+            lander_colliders: [hull_collider, leg_colliders[0], leg_colliders[1]],
+            ground: core::array::from_fn(|i| [terrain.chunk_x[i] as f32, terrain.smooth_y[i] as f32]),
             listener: ContactListener {
                 hull: hull_collider,
                 legs: leg_colliders,
@@ -336,6 +379,12 @@ impl World {
             sleep_time: [0.0; 3],
             asleep: false,
             dynamics_ready: false,
+            pending_force: None,
+            pending_torque: None,
+            links,
+            flight_velocities: None,
+            flight_steps: true,
+            flight_acceleration: rapier2d::na::DVector::zeros(5),
             generalized_impulse: rapier2d::na::DVector::zeros(5),
             hull_angle: 0.0,
             hull_angle_wrapped: 0.0,
@@ -343,16 +392,18 @@ impl World {
     }
 
     /// A force on the hull's centre of mass during the next step only (Box2D clears forces
-    /// after every step; rapier keeps them until reset, which `step` does). Rapier applies 7/8 of
-    /// a multibody's force in its step and the last 1/8 in the next (see `apply_impulse_at`);
-    /// for the reset push and the slowly varying wind that delay is immaterial.
+    /// after every step; rapier keeps them until reset, which `full_step` does). The force acts
+    /// within its step, but rapier reports velocities as they were before the last substep, so
+    /// the observation shows 7/8 of its effect at once and the rest a step later; for the
+    /// reset push and the slowly varying wind that is immaterial.
     pub fn apply_force_to_center(&mut self, force: [f32; 2]) {
-        self.bodies[self.hull].add_force(Vector::new(force[0], force[1]), true);
+        let force = Vector::new(force[0], force[1]);
+        self.pending_force = Some(self.pending_force.map_or(force, |f| f + force));
     }
 
     /// A torque on the hull during the next step only.
     pub fn apply_torque(&mut self, torque: f32) {
-        self.bodies[self.hull].add_torque(torque, true);
+        self.pending_torque = Some(self.pending_torque.map_or(torque, |t| t + torque));
     }
 
     /// An instantaneous impulse on the hull at a world point (Box2D's `ApplyLinearImpulse`).
@@ -372,10 +423,24 @@ impl World {
             self.bodies[self.hull].add_force_at_point(j * inv_dt, com + r, true);
             return;
         }
-        let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) else {
-            return;
+        if self.generalized_response(j, angular) {
+            let response = core::mem::take(&mut self.generalized_impulse);
+            self.add_generalized_velocity(&response, 1.0);
+            self.generalized_impulse = response;
+        }
+    }
+
+    /// Writes into `generalized_impulse` the generalized velocity change M⁻¹ Jᵀ (j, τ) of a linear
+    /// impulse `j` on the hull's centre of mass and an angular impulse `τ`; false (and nothing
+    /// written) before the first step has built M.
+    fn generalized_response(&mut self, j: Vector, angular: f32) -> bool {
+        if !self.dynamics_ready {
+            return false;
+        }
+        let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) else {
+            return false;
         };
-        let jacobian = multibody.body_jacobian(0);
+        let jacobian = multibody.body_jacobian(self.links[0]);
         let ndofs = multibody.ndofs();
         self.generalized_impulse.resize_vertically_mut(ndofs, 0.0);
         for c in 0..ndofs {
@@ -385,34 +450,33 @@ impl World {
         multibody
             .inv_augmented_mass()
             .solve_mut(&mut self.generalized_impulse);
-        let mut velocities = multibody.generalized_velocity_mut();
-        for c in 0..ndofs {
-            velocities[c] += self.generalized_impulse[c];
+        true
+    }
+
+    /// Adds `scale × change` to the multibody's generalized velocities.
+    fn add_generalized_velocity(&mut self, change: &rapier2d::na::DVector<Real>, scale: f32) {
+        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
+            let mut velocities = multibody.generalized_velocity_mut();
+            for c in 0..change.len() {
+                velocities[c] += scale * change[c];
+            }
         }
     }
 
     /// Advances the world by 1/50 s, then clears the one-step forces and applies the sleep rule.
+    ///
+    /// Far from the ground nothing but gravity, the hull's forces, the engines' impulses and the
+    /// legs' joints act, and the substeps buy no accuracy the solver needs: such a step runs
+    /// as one `flight_step`, a fraction of the cost (see `flight_step` for how it keeps the
+    /// substepped trajectory). Every step that could meet the ground runs the full solver.
     pub fn step(&mut self) {
-        self.pipeline.step(
-            self.gravity,
-            &self.params,
-            &mut self.islands,
-            &mut self.broad_phase,
-            &mut self.narrow_phase,
-            &mut self.bodies,
-            &mut self.colliders,
-            &mut self.impulse_joints,
-            &mut self.multibody_joints,
-            &mut self.soft_bodies,
-            &mut self.ccd,
-            &(),
-            &self.listener,
-        );
+        if self.flight_steps && self.dynamics_ready && !self.contact_possible() {
+            self.flight_step();
+        } else {
+            self.full_step();
+        }
         self.dynamics_ready = true;
         let hull = &mut self.bodies[self.hull];
-        hull.reset_forces(false);
-        hull.reset_torques(false);
-
         let wrapped = angle_of(hull.rotation());
         let mut delta = (wrapped - self.hull_angle_wrapped) as f64;
         if delta > core::f64::consts::PI {
@@ -426,6 +490,126 @@ impl World {
         self.update_sleep();
     }
 
+    fn run_pipeline(&mut self, gravity: Vector) {
+        self.pipeline.step(
+            gravity,
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &self.listener,
+        );
+    }
+
+    /// One step of the full solver (`SOLVER_SUBSTEPS` substeps), forces applied through rapier.
+    fn full_step(&mut self) {
+        let hull = &mut self.bodies[self.hull];
+        if let Some(force) = self.pending_force.take() {
+            hull.add_force(force, true);
+        }
+        if let Some(torque) = self.pending_torque.take() {
+            hull.add_torque(torque, true);
+        }
+        self.params.num_solver_iterations = SOLVER_SUBSTEPS;
+        self.run_pipeline(self.gravity);
+        let hull = &mut self.bodies[self.hull];
+        hull.reset_forces(false);
+        hull.reset_torques(false);
+        self.flight_velocities = None;
+    }
+
+    /// One free-flight step: a single solver substep that reproduces the substepped one.
+    ///
+    /// With no contact, the step's accelerations (gravity, wind and turbulence) are known
+    /// beforehand: a = (0, g, 0, …) for gravity (it moves every link alike) plus M⁻¹ Jᵀ (F, τ).
+    /// `SOLVER_SUBSTEPS` substeps of semi-implicit Euler move the bodies by v dt + 9/16 a dt² and
+    /// end at v + a dt; one substep would move them by v dt + a dt². So the step runs without
+    /// gravity or forces on 9/16 of the velocity change and the remaining 7/16 is added after
+    /// it. Rapier reports rigid-body velocities as they were before its last substep, i.e. with
+    /// 7/8 of the change; the velocities reported here are the same, so observations and the
+    /// sleep rule see what the full solver would show. The joints (motors and limits) are
+    /// solved by rapier as in every step.
+    fn flight_step(&mut self) {
+        let dt = self.params.dt;
+        let force = self.pending_force.take().unwrap_or(Vector::ZERO);
+        let torque = self.pending_torque.take().unwrap_or(0.0);
+        let ndofs = self
+            .multibody_joints
+            .get(self.leg_joints[0])
+            .map_or(0, |(multibody, _)| multibody.ndofs());
+        self.flight_acceleration.resize_vertically_mut(ndofs, 0.0);
+        self.flight_acceleration.fill(0.0);
+        if force != Vector::ZERO || torque != 0.0 {
+            if self.generalized_response(force, torque) {
+                self.flight_acceleration.copy_from(&self.generalized_impulse);
+            }
+        }
+        self.flight_acceleration[1] += self.gravity.y;
+        self.flight_acceleration[0] += self.gravity.x;
+        let acceleration = core::mem::replace(&mut self.flight_acceleration, rapier2d::na::DVector::zeros(0));
+        self.add_generalized_velocity(&acceleration, POSITION_SHARE * dt);
+        self.params.num_solver_iterations = 1;
+        self.run_pipeline(Vector::ZERO);
+        self.add_generalized_velocity(&acceleration, (1.0 - POSITION_SHARE) * dt);
+
+        let reported_lag = dt / SOLVER_SUBSTEPS as f32;
+        let mut velocities = [(Vector::ZERO, 0.0); 3];
+        if let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) {
+            let q_dot = multibody.generalized_velocity();
+            for (out, &link) in velocities.iter_mut().zip(&self.links) {
+                let jacobian = multibody.body_jacobian(link);
+                let mut v = [0.0f32; 3];
+                for (r, value) in v.iter_mut().enumerate() {
+                    for c in 0..q_dot.len() {
+                        *value += jacobian[(r, c)] * (q_dot[c] - reported_lag * acceleration[c]);
+                    }
+                }
+                *out = (Vector::new(v[0], v[1]), v[2]);
+            }
+        }
+        self.flight_acceleration = acceleration;
+        self.flight_velocities = Some(velocities);
+    }
+
+    /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed.
+    fn velocity(&self, index: usize) -> (Vector, f32) {
+        match &self.flight_velocities {
+            Some(velocities) => velocities[index],
+            None => {
+                let body = &self.bodies[[self.hull, self.legs[0], self.legs[1]][index]];
+                (body.linvel(), body.angvel())
+            }
+        }
+    }
+
+    /// Whether any part of the lander could touch the ground during the next step: its bounding
+    /// box, grown by how far it can move in one step and a safety margin, reaches below the
+    /// highest terrain vertex of the edges beneath it.
+    fn contact_possible(&self) -> bool {
+        let mut min = [f32::MAX; 2];
+        let mut max = [f32::MIN; 2];
+        let mut speed: f32 = 0.0;
+        for (index, collider) in self.lander_colliders.iter().enumerate() {
+            let aabb = self.colliders[*collider].compute_aabb();
+            min = [min[0].min(aabb.mins.x), min[1].min(aabb.mins.y)];
+            max = [max[0].max(aabb.maxs.x), max[1].max(aabb.maxs.y)];
+            let (linvel, angvel) = self.velocity(index);
+            speed = speed.max(linvel.length() + angvel.abs() * LANDER_RADIUS);
+        }
+        let reach = (speed + MAX_KICK - self.gravity.y) * self.params.dt * 2.0 + CONTACT_MARGIN;
+        let (x0, x1, y0) = (min[0] - reach, max[0] + reach, min[1] - reach);
+        self.ground.windows(2).any(|edge| {
+            edge[1][0] >= x0 && edge[0][0] <= x1 && (edge[0][1] >= y0 || edge[1][1] >= y0)
+        }) || y0 <= 0.0
+    }
+
     /// Box2D 2.3's island-sleep rule (`b2Island::Solve`) on the lander's island (hull and legs;
     /// the static moon is not part of islands): every body's timer grows by dt while it is
     /// below both tolerances and restarts otherwise; when the smallest timer reaches
@@ -433,11 +617,9 @@ impl World {
     fn update_sleep(&mut self) {
         let dt = self.params.dt;
         let mut min_sleep_time = f32::MAX;
-        let handles = [self.hull, self.legs[0], self.legs[1]];
-        for (timer, handle) in self.sleep_time.iter_mut().zip(handles) {
-            let body = &self.bodies[handle];
-            let linvel = body.linvel();
-            let angvel = body.angvel();
+        for index in 0..3 {
+            let (linvel, angvel) = self.velocity(index);
+            let timer = &mut self.sleep_time[index];
             if angvel * angvel > ANGULAR_SLEEP_TOLERANCE * ANGULAR_SLEEP_TOLERANCE
                 || linvel.dot(linvel) > LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE
             {
@@ -451,6 +633,11 @@ impl World {
         if min_sleep_time >= TIME_TO_SLEEP {
             self.asleep = true;
         }
+    }
+
+    /// Runs every step with the full solver when false (to measure what `flight_step` changes).
+    pub fn set_flight_steps(&mut self, enabled: bool) {
+        self.flight_steps = enabled;
     }
 
     /// Whether the lander's island is still awake (false once it came to rest).
@@ -470,18 +657,18 @@ impl World {
 
     /// The hull's body-origin position, unwrapped angle, and velocities.
     pub fn hull_state(&self) -> (BodyState, f64) {
-        (self.body_state(self.hull), self.hull_angle)
+        (self.body_state(0), self.hull_angle)
     }
 
-    fn body_state(&self, handle: RigidBodyHandle) -> BodyState {
-        let body = &self.bodies[handle];
+    fn body_state(&self, index: usize) -> BodyState {
+        let body = &self.bodies[[self.hull, self.legs[0], self.legs[1]][index]];
         let p = body.translation();
-        let lv = body.linvel();
+        let (lv, angvel) = self.velocity(index);
         BodyState {
             position: [p.x, p.y],
             angle: angle_of(body.rotation()),
             linvel: [lv.x, lv.y],
-            angvel: body.angvel(),
+            angvel,
         }
     }
 
@@ -537,6 +724,7 @@ impl World {
         self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
         self.sleep_time = [0.0; 3];
         self.asleep = false;
+        self.flight_velocities = None;
     }
 
     /// World-space vertices of the hull polygon (in `LANDER_POLY` order).
