@@ -334,25 +334,39 @@ fn ppo_short_run_beats_random_by_100() {
 }
 
 #[wasm_bindgen_test(unsupported = test)]
-fn dqn_short_run_beats_random_by_100() {
+fn dqn_short_runs_beat_random_by_100_in_the_median() {
     let seeds = eval::seeds(1_000_000, 20);
     let random = random_baseline(&seeds);
-    // A 64x64 network, one gradient step per 4 env steps and a short exploration phase: the
-    // zoo's 256x256 net with a step per env step would cost too much time for a test.
+    // A 64x64 network and a short exploration phase: the zoo's 256x256 net with a gradient step
+    // per env step would cost too much time for a test. Why 100k steps, two gradient steps per 4
+    // env steps after 1000 random ones, and three training seeds: after 50k steps with one
+    // gradient step per 4 from the first, the greedy gain over random of training seeds 1..6
+    // spread from 26 to 105 (and from 25 to 193 on a physics change that kept every fidelity bar),
+    // so one seed tested its luck, not the learner. With these settings the gains of seeds 1..4
+    // were 103..267 in both of those envs.
     let config = DqnConfig {
-        total_steps: 50_000,
+        total_steps: 100_000,
         hidden: vec![64, 64],
         batch_size: 64,
         learning_rate: 1e-3,
-        gradient_steps: 1,
+        learning_starts: 1_000,
+        gradient_steps: 2,
         exploration_fraction: 0.1,
         exploration_final_eps: 0.05,
         double_q: true,
         ..DqnConfig::default()
     };
-    let mut dqn = Dqn::new(config, discrete(), 3).unwrap();
-    while !dqn.train_for(10_000).unwrap().finished {}
-    let trained = dqn.evaluate(&seeds, true).unwrap();
-    println!("DQN 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
-    assert!(trained.mean >= random.mean + 100.0, "DQN {:.1} vs random {:.1}", trained.mean, random.mean);
+    // The median of three training seeds: the learner, not one draw, must beat random by 100.
+    let mut gains: Vec<f32> = [1, 2, 3]
+        .into_iter()
+        .map(|seed| {
+            let mut dqn = Dqn::new(config.clone(), discrete(), seed).unwrap();
+            while !dqn.train_for(10_000).unwrap().finished {}
+            let trained = dqn.evaluate(&seeds, true).unwrap();
+            println!("DQN 100k steps, seed {seed}: {:.1} vs random {:.1}", trained.mean, random.mean);
+            trained.mean - random.mean
+        })
+        .collect();
+    gains.sort_by(f32::total_cmp);
+    assert!(gains[1] >= 100.0, "DQN's gains over random {gains:?}: median below 100");
 }
