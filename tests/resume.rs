@@ -6,10 +6,21 @@ use lunar_lab::agents::{self, Agent, AgentError, AgentSetup, build_agent};
 use lunar_lab::env;
 use wasm_bindgen_test::wasm_bindgen_test;
 
-fn build(name: &str, config: &str, continuous: bool) -> Box<dyn Agent> {
-    let env = env::Config { continuous, ..env::Config::default() };
-    let demos = matches!(name, "bc" | "gail").then(|| lunar_lab::demos::record_heuristic(&env, &(0..10).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap());
+/// Ten heuristic flights, for the agents that learn from demonstrations.
+fn demos_for(name: &str, env: &env::Config) -> Option<Vec<u8>> {
+    agents::registry::info(name)
+        .unwrap()
+        .needs_demos
+        .then(|| lunar_lab::demos::record_heuristic(env, &(0..10).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap())
+}
+
+fn build_on(name: &str, config: &str, env: env::Config) -> Box<dyn Agent> {
+    let demos = demos_for(name, &env);
     build_agent(&AgentSetup { config_json: Some(config.into()), demos, ..AgentSetup::new(name, env, 7) }).unwrap()
+}
+
+fn build(name: &str, config: &str, continuous: bool) -> Box<dyn Agent> {
+    build_on(name, config, env::Config { continuous, ..env::Config::default() })
 }
 
 /// Trains in chunks of `chunk` until `at` units are done or training finishes.
@@ -21,20 +32,26 @@ fn train_until(agent: &mut dyn Agent, at: u64, chunk: u64) {
 
 /// Straight to the end, and with a save + resume after `split` units: the same final bytes.
 fn resumes_exactly(name: &str, config: &str, continuous: bool, split: u64, chunk: u64) {
+    resumes_exactly_after(name, config, continuous, chunk, &|agent, _| agent.progress().done >= split);
+}
+
+/// As [`resumes_exactly`], saving once `split(agent, chunks trained)` holds; without demonstrations
+/// on resume, so a demonstration learner must carry in its state what it learns from.
+fn resumes_exactly_after(name: &str, config: &str, continuous: bool, chunk: u64, split: &dyn Fn(&dyn Agent, usize) -> bool) {
     let mut straight = build(name, config, continuous);
     train_until(straight.as_mut(), u64::MAX, chunk);
 
     let mut first = build(name, config, continuous);
-    train_until(first.as_mut(), split, chunk);
+    let mut chunks = 0;
+    while !split(first.as_ref(), chunks) && !first.progress().finished {
+        first.train_for(chunk).unwrap();
+        chunks += 1;
+    }
     assert!(!first.progress().finished, "{name}: the split must fall inside the run");
     let state = first.save_state().unwrap();
     let at_save = first.progress();
     drop(first);
-    let demos = matches!(name, "bc" | "gail").then(|| {
-        let env = env::Config { continuous, ..env::Config::default() };
-        lunar_lab::demos::record_heuristic(&env, &(0..10).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap()
-    });
-    let mut resumed = agents::resume(&state, demos, None).unwrap();
+    let mut resumed = agents::resume(&state, None, None).unwrap();
     assert_eq!(resumed.progress(), at_save, "{name}: counters, ε and learning rate continue from the state");
     train_until(resumed.as_mut(), u64::MAX, chunk);
 
@@ -130,4 +147,91 @@ fn bc_resumes_exactly_mid_epoch() {
     // Counted in updates; the split falls inside an epoch, after the best weights were first kept.
     let config = r#"{"hidden": [16], "batch_size": 64, "max_epochs": 12, "patience": 4}"#;
     resumes_exactly("bc", config, false, 37, 10);
+}
+
+/// GAIL over a short PPO, its BC start cut short.
+const GAIL: &str = r#"{"ppo": {"total_steps": 512, "n_envs": 2, "n_steps": 64, "batch_size": 32, "n_epochs": 2, "hidden": [16]}, "disc_hidden": [16], "disc_batch_size": 32}"#;
+
+#[wasm_bindgen_test(unsupported = test)]
+fn gail_resumes_exactly_mid_rollout() {
+    // 300 env steps after the BC start: two adversarial updates done, the third rollout under way.
+    resumes_exactly("gail", GAIL, false, 300, 100);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn continuous_gail_resumes_exactly_during_its_bc_start() {
+    // Chunks of 40 BC updates: the third falls inside the BC start's first epochs.
+    resumes_exactly_after("gail", GAIL, true, 40, &|_, chunks| chunks == 3);
+}
+
+const DAGGER: &str = r#"{"iterations": 3, "episodes_per_iteration": 2, "updates_per_iteration": 50, "hidden": [16], "batch_size": 64}"#;
+
+#[wasm_bindgen_test(unsupported = test)]
+fn dagger_resumes_exactly_mid_fit() {
+    // 80 updates: round 1's flights flown and aggregated, its fit under way.
+    resumes_exactly("dagger", DAGGER, false, 70, 30);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn dagger_resumes_exactly_between_flights() {
+    // After round 1's first flight, before its second.
+    resumes_exactly_after("dagger", DAGGER, false, 30, &|agent, _| agent.progress().env_steps > 0);
+}
+
+/// `bytes` with one byte flipped inside the data of its first `state.` tensor.
+fn with_state_tensor_edited(bytes: &[u8]) -> Vec<u8> {
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + header_len]).unwrap();
+    let (_, tensor) = header.as_object().unwrap().iter().find(|(k, _)| k.starts_with("state.")).unwrap();
+    let start = tensor["data_offsets"][0].as_u64().unwrap() as usize;
+    let mut edited = bytes.to_vec();
+    edited[8 + header_len + start] ^= 0x40;
+    edited
+}
+
+/// A demonstration learner's state cannot be resumed from a weights-only, truncated or edited
+/// file, nor restored into another agent, another env configuration or other hyperparameters;
+/// an agent that refuses keeps its weights.
+fn refuses_bad_state_files(name: &str, config: &str, other_config: &str, chunks: usize) {
+    let mut agent = build(name, config, false);
+    for _ in 0..chunks {
+        agent.train_for(100).unwrap();
+    }
+    let state = agent.save_state().unwrap();
+    let message = |r: Result<Box<dyn Agent>, AgentError>| r.err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(agents::resume(&state, None, None).is_ok(), "{name}: the good file resumes");
+
+    let weights = agent.save().unwrap();
+    assert!(message(agents::resume(&weights, None, None)).contains("weights only"), "{name}: {}", message(agents::resume(&weights, None, None)));
+    assert!(message(agents::resume(&state[..state.len() - 100], None, None)).contains("checkpoint"), "{name}: truncated");
+    let edited = with_state_tensor_edited(&state);
+    assert!(message(agents::resume(&edited, None, None)).contains("digest"), "{name}: {}", message(agents::resume(&edited, None, None)));
+
+    let obs = env::LunarLander::new(env::Config::default()).unwrap().reset(3);
+    let mut refuse = |target: &mut dyn Agent, bytes: &[u8], expected: &str| {
+        let before = target.save().unwrap();
+        let err = target.restore_state(bytes).unwrap_err().to_string();
+        assert!(err.contains(expected), "{name}: expected `{expected}`, got: {err}");
+        assert!(target.save().unwrap() == before, "{name}: a refused state changed the weights");
+        target.policy_view(&obs).unwrap();
+    };
+    let ppo_state = state_of("ppo", r#"{"total_steps": 512, "n_envs": 2, "n_steps": 16, "batch_size": 16}"#, 100);
+    refuse(build(name, config, false).as_mut(), &ppo_state, "checkpoint is for agent `ppo`");
+    refuse(build("ppo", r#"{"n_envs": 2, "n_steps": 16, "batch_size": 16}"#, false).as_mut(), &state, &format!("checkpoint is for agent `{name}`"));
+    refuse(build(name, other_config, false).as_mut(), &state, "hyperparameters");
+    let windy = env::Config { enable_wind: true, ..env::Config::default() };
+    refuse(build_on(name, config, windy).as_mut(), &state, "environment");
+    refuse(build(name, config, false).as_mut(), &edited, "digest");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn gail_refuses_bad_state_files() {
+    let other = GAIL.replace(r#""disc_batch_size": 32"#, r#""disc_batch_size": 16"#);
+    refuses_bad_state_files("gail", GAIL, &other, 3);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn dagger_refuses_bad_state_files() {
+    let other = DAGGER.replace(r#""batch_size": 64"#, r#""batch_size": 32"#);
+    refuses_bad_state_files("dagger", DAGGER, &other, 2);
 }

@@ -192,6 +192,11 @@ impl Cloner {
         self.data.len
     }
 
+    /// Steps of the current epoch already trained on.
+    pub fn cursor(&self) -> usize {
+        self.cursor
+    }
+
     pub fn params(&self) -> &crate::nn::ParamSet {
         self.policy.params()
     }
@@ -508,13 +513,27 @@ impl Agent for Bc {
     /// compares them), `flags`, `diverged`. The demonstrations themselves are not needed again.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
+        self.write_state(&mut w)?;
+        w.write(self, self.cloner.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(self.cloner.params())?;
+        self.read_state(&r)
+    }
+}
+
+impl Bc {
+    /// Everything of [`Agent::save_state`] but the weights, for an agent that starts from a BC
+    /// fit (GAIL's `bc_init`).
+    pub(crate) fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         let c = &self.cloner;
-        w.adam("policy", &c.optimizer, c.params());
-        c.data.save(&mut w, "train", c.space)?;
+        c.write_state(w);
+        c.data.save(w, "train", c.space)?;
         if let Some(v) = &self.validation {
-            v.save(&mut w, "validation", c.space)?;
+            v.save(w, "validation", c.space)?;
         }
-        w.ints("order", &c.order.iter().map(|&i| i64::from(i)).collect::<Vec<_>>());
         if let Some((_, weights)) = &self.best {
             for (p, t) in c.params().iter().zip(weights) {
                 w.floats(&format!("best.{}", p.name), p.var.dims(), &t.flatten_all()?.to_vec1::<f32>()?);
@@ -526,27 +545,19 @@ impl Agent for Bc {
         w.value("losses", &(self.epoch_loss_sum.to_bits(), bits(self.last_train_loss), bits(self.last_validation_loss), bits(self.best.as_ref().map(|b| b.0))));
         w.value("flags", &[self.validation.is_some(), self.finished]);
         w.value("diverged", &self.diverged);
-        w.write(self, c.params())
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
+    /// What [`write_state`](Self::write_state) wrote, into this BC (its weights apart).
+    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         let space = self.cloner.space;
         let [has_validation, finished]: [bool; 2] = r.value("flags")?;
-        let data = Labelled::restore(&r, "train", space)?;
-        self.validation = if has_validation { Some(Labelled::restore(&r, "validation", space)?) } else { None };
-        let order = r.ints("order", data.len)?;
-        if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
-            return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
-        }
+        let data = Labelled::restore(r, "train", space)?;
+        self.validation = if has_validation { Some(Labelled::restore(r, "validation", space)?) } else { None };
         let [cursor, epoch, updates, batches, since_best]: [u64; 5] = r.value("counters")?;
         let (sum, train_loss, validation_loss, best): (u64, Option<u32>, Option<u32>, Option<u32>) = r.value("losses")?;
         let c = &mut self.cloner;
-        r.weights(c.params())?;
-        r.adam("policy", &mut c.optimizer, c.policy.params())?;
-        c.set_data(data);
-        c.order = order.into_iter().map(|i| i as u32).collect();
-        c.cursor = (cursor as usize).min(c.data.len);
+        c.read_state(r, data, cursor)?;
         self.best = match best {
             Some(b) => {
                 let weights = c
@@ -565,6 +576,28 @@ impl Agent for Bc {
         self.last_validation_loss = validation_loss.map(f32::from_bits);
         self.finished = finished;
         self.diverged = r.value("diverged")?;
+        Ok(())
+    }
+}
+
+impl Cloner {
+    /// Adam's moments (`state.adam.policy.*`) and the epoch's order (`state.order`); the data and
+    /// the position in the epoch are the owner's to save.
+    pub(crate) fn write_state(&self, w: &mut StateWriter) {
+        w.adam("policy", &self.optimizer, self.params());
+        w.ints("order", &self.order.iter().map(|&i| i64::from(i)).collect::<Vec<_>>());
+    }
+
+    /// Trains on `data` again from `cursor` in the saved epoch order, with the saved moments.
+    pub(crate) fn read_state(&mut self, r: &StateReader, data: Labelled, cursor: u64) -> Result<(), AgentError> {
+        let order = r.ints("order", data.len)?;
+        if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
+            return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
+        }
+        r.adam("policy", &mut self.optimizer, self.policy.params())?;
+        self.set_data(data);
+        self.order = order.into_iter().map(|i| i as u32).collect();
+        self.cursor = (cursor as usize).min(self.data.len);
         Ok(())
     }
 }

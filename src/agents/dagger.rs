@@ -52,6 +52,7 @@ use super::bc::{Cloner, Labelled};
 use super::{
     Agent, AgentError, AgentKind, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
 };
+use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Actor, Demonstrations};
 use crate::env::{self, Action, LunarLander, Obs};
 use crate::nn::Activation;
@@ -489,5 +490,73 @@ impl Agent for Dagger {
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         self.cloner.policy_view(obs)
+    }
+
+    /// State tensors: the aggregate `state.aggregate.{obs,actions}`, the fit's
+    /// `state.adam.policy.*` and epoch order `state.order`, and a policy expert's checkpoint
+    /// `state.expert` (see `StateWriter::bytes`); JSON: `policy_expert`, `rng`, `act_rng`, `counters` (round,
+    /// rounds planned, updates left in the round's fit, flights flown in the round, updates, env
+    /// steps, labelled steps, demonstration steps, steps the fit trains on, position in its
+    /// epoch), `finished`, `diverged`. A flight is flown whole inside one chunk, so no episode is
+    /// in flight between chunks.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.floats("aggregate.obs", &[self.obs.len(), crate::env::OBS_DIM], &state::obs_rows(&self.obs));
+        w.action_rows("aggregate.actions", &self.labels);
+        self.cloner.write_state(&mut w);
+        if let Expert::Policy(expert) = &self.expert {
+            w.bytes("expert", &expert.save()?);
+        }
+        w.value("policy_expert", &matches!(self.expert, Expert::Policy(_)));
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        let c = [
+            self.round as u64,
+            self.planned_rounds as u64,
+            self.fit_left,
+            self.flown as u64,
+            self.updates,
+            self.env_steps,
+            self.labelled_steps,
+            self.demo_steps,
+            self.cloner.data_len() as u64,
+            self.cloner.cursor() as u64,
+        ];
+        w.value("counters", &c);
+        w.value("finished", &self.finished);
+        w.value("diverged", &self.diverged);
+        w.write(self, self.cloner.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        let labels = r.action_rows("aggregate.actions", self.space.is_continuous())?;
+        let obs = state::rows_obs(&r.floats("aggregate.obs", &[labels.len(), crate::env::OBS_DIM])?);
+        let [round, planned, fit_left, flown, updates, env_steps, labelled, demo, fitted_on, cursor]: [u64; 10] = r.value("counters")?;
+        if fitted_on as usize > obs.len() || obs.len() > self.config.max_aggregate_steps {
+            return Err(AgentError::Unsupported(format!(
+                "the saved fit trains on {fitted_on} of {} aggregate steps (max_aggregate_steps {})",
+                obs.len(),
+                self.config.max_aggregate_steps
+            )));
+        }
+        // The fit's data is the aggregate as it stood when the round began.
+        let n = fitted_on as usize;
+        let data = Labelled::new(self.space, obs[..n].iter().zip(&labels[..n]))?;
+        r.weights(self.cloner.params())?;
+        self.cloner.read_state(&r, data, cursor)?;
+        let policy_expert: bool = r.value("policy_expert")?;
+        if policy_expert {
+            let expert = super::load_agent(&r.bytes("expert")?, None)?;
+            self.expert = Expert::Policy(expert);
+        }
+        (self.obs, self.labels) = (obs, labels);
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        (self.round, self.planned_rounds, self.fit_left, self.flown) = (round as usize, planned as usize, fit_left, flown as usize);
+        (self.updates, self.env_steps, self.labelled_steps, self.demo_steps) = (updates, env_steps, labelled, demo);
+        self.finished = r.value("finished")?;
+        self.diverged = r.value("diverged")?;
+        Ok(())
     }
 }

@@ -55,6 +55,7 @@ use serde::{Deserialize, Serialize};
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
 use super::{Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check};
+use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -387,6 +388,52 @@ impl Agent for Gail {
     fn loaded(&mut self) -> Result<(), AgentError> {
         // The loaded actor already holds whatever pre-training its run did.
         self.pretrain = None;
+        Ok(())
+    }
+
+    /// State tensors: the generator's PPO state under `state.generator.` (see `agents::ppo`),
+    /// `state.adam.discriminator.{m,v}.*`, the expert pairs `state.expert.{obs,actions}` (so the
+    /// demonstrations are not needed again), and while the BC start runs its state under
+    /// `state.bc_init.` with its weights as `state.bc_init.weights.policy.*`; JSON: `rng`,
+    /// `bc_init` (whether the BC start is still running), and the nested learners' keys.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.nested("generator", |w| self.generator.write_state(w));
+        w.adam("discriminator", &self.discriminator.optimizer, self.discriminator.params());
+        w.floats("expert.obs", &[self.expert_obs.len(), OBS_DIM], &state::obs_rows(&self.expert_obs));
+        w.action_rows("expert.actions", &self.expert_actions);
+        w.value("rng", &self.rng);
+        w.value("bc_init", &self.pretrain.is_some());
+        if let Some(bc) = &self.pretrain {
+            w.nested("bc_init", |w| {
+                w.params("weights", bc.policy_params())?;
+                bc.write_state(w)
+            })?;
+        }
+        w.write(self, &self.params)
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let mut r = StateReader::new(bytes, self)?;
+        r.weights(&self.params)?;
+        r.nested("generator", |r| self.generator.read_state(r))?;
+        r.adam("discriminator", &mut self.discriminator.optimizer, self.discriminator.net.params())?;
+        let actions = r.action_rows("expert.actions", self.discriminator.space.is_continuous())?;
+        if actions.is_empty() {
+            return Err(AgentError::Unsupported("the saved state holds no expert pairs".into()));
+        }
+        self.expert_obs = state::rows_obs(&r.floats("expert.obs", &[actions.len(), OBS_DIM])?);
+        self.expert_actions = actions;
+        self.rng = r.value("rng")?;
+        let pretraining: bool = r.value("bc_init")?;
+        match (pretraining, self.pretrain.as_mut()) {
+            (false, _) => self.pretrain = None,
+            (true, Some(bc)) => r.nested("bc_init", |r| {
+                r.params("weights", bc.policy_params())?;
+                bc.read_state(r)
+            })?,
+            (true, None) => return Err(AgentError::Unsupported("the state is mid BC start, but bc_init is off".into())),
+        }
         Ok(())
     }
 }

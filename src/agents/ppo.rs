@@ -634,6 +634,20 @@ impl Agent for Ppo {
     /// `counters`, `last_stats`, `diverged`, `envs`.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
+        self.write_state(&mut w);
+        w.write(self, &self.params)
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(&self.params)?;
+        self.read_state(&r)
+    }
+}
+
+impl Ppo {
+    /// Everything of [`Agent::save_state`] but the weights, for an agent that drives a PPO (GAIL).
+    pub(crate) fn write_state(&self, w: &mut StateWriter) {
         w.adam("policy", &self.optimizer, &self.params);
         w.rollout("rollout", &self.rollout);
         w.floats("env_rewards", &[self.env_rewards.len()], &self.env_rewards);
@@ -643,12 +657,10 @@ impl Agent for Ppo {
         w.value("last_stats", &self.last_stats);
         w.value("diverged", &self.diverged);
         w.envs("envs", &self.envs);
-        w.write(self, &self.params)
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(&self.params)?;
+    /// What [`write_state`](Self::write_state) wrote, into this PPO (its weights apart).
+    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.adam("policy", &mut self.optimizer, &self.params)?;
         r.rollout("rollout", &mut self.rollout, self.env_config.continuous)?;
         self.env_rewards = r.floats("env_rewards", &[self.rollout.len()])?;

@@ -73,6 +73,8 @@ fn param_values(params: &ParamSet) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>
 pub struct StateWriter {
     tensors: Vec<(String, TensorData)>,
     json: serde_json::Map<String, serde_json::Value>,
+    /// Put before every name written (see [`nested`](Self::nested)).
+    prefix: String,
 }
 
 impl Default for StateWriter {
@@ -83,20 +85,45 @@ impl Default for StateWriter {
 
 impl StateWriter {
     pub fn new() -> Self {
-        Self { tensors: Vec::new(), json: serde_json::Map::new() }
+        Self { tensors: Vec::new(), json: serde_json::Map::new(), prefix: String::new() }
+    }
+
+    /// Writes what `f` writes under `<scope>.`: the state of a learner inside another (GAIL's
+    /// generator and BC start), whose own names would clash with the outer agent's.
+    pub fn nested<T>(&mut self, scope: &str, f: impl FnOnce(&mut Self) -> T) -> T {
+        let inner = format!("{}{scope}.", self.prefix);
+        let outer = std::mem::replace(&mut self.prefix, inner);
+        let out = f(self);
+        self.prefix = outer;
+        out
     }
 
     /// A value of the state JSON.
     pub fn value<T: Serialize + ?Sized>(&mut self, key: &str, value: &T) {
-        self.json.insert(key.into(), serde_json::to_value(value).expect("plain data serialises to JSON"));
+        self.json.insert(format!("{}{key}", self.prefix), serde_json::to_value(value).expect("plain data serialises to JSON"));
     }
 
     pub fn floats(&mut self, name: &str, shape: &[usize], values: &[f32]) {
-        self.tensors.push((format!("{STATE_PREFIX}{name}"), TensorData::f32(shape, values)));
+        self.tensors.push((format!("{STATE_PREFIX}{}{name}", self.prefix), TensorData::f32(shape, values)));
     }
 
     pub fn ints(&mut self, name: &str, values: &[i64]) {
-        self.tensors.push((format!("{STATE_PREFIX}{name}"), TensorData::i64(&[values.len()], values)));
+        self.tensors.push((format!("{STATE_PREFIX}{}{name}", self.prefix), TensorData::i64(&[values.len()], values)));
+    }
+
+    /// Raw bytes (a checkpoint inside the state, DAgger's policy expert) as `state.<name>`, i64
+    /// words of 8 little-endian bytes, and their length as JSON `<name>.len`.
+    pub fn bytes(&mut self, name: &str, bytes: &[u8]) {
+        let words: Vec<i64> = bytes
+            .chunks(8)
+            .map(|c| {
+                let mut w = [0u8; 8];
+                w[..c.len()].copy_from_slice(c);
+                i64::from_le_bytes(w)
+            })
+            .collect();
+        self.ints(name, &words);
+        self.value(&format!("{name}.len"), &bytes.len());
     }
 
     /// Another network's parameters (DQN's target net), as `state.<group>.<param>`.
@@ -171,6 +198,8 @@ impl StateWriter {
 pub struct StateReader<'a> {
     reader: Reader<'a>,
     json: serde_json::Map<String, serde_json::Value>,
+    /// Put before every name read (see [`nested`](Self::nested)).
+    prefix: String,
 }
 
 impl<'a> StateReader<'a> {
@@ -216,26 +245,50 @@ impl<'a> StateReader<'a> {
             return Err(bad(STATE_KEY, "the training state does not match its digest: the file was edited or damaged"));
         }
         let json: serde_json::Map<String, serde_json::Value> = reader.metadata_json(STATE_KEY)?;
-        Ok(Self { reader, json })
+        Ok(Self { reader, json, prefix: String::new() })
+    }
+
+    /// Reads under `<scope>.` what [`StateWriter::nested`] wrote there.
+    pub fn nested<T>(&mut self, scope: &str, f: impl FnOnce(&Self) -> T) -> T {
+        let inner = format!("{}{scope}.", self.prefix);
+        let outer = std::mem::replace(&mut self.prefix, inner);
+        let out = f(self);
+        self.prefix = outer;
+        out
+    }
+
+    /// The full name of a state tensor.
+    fn tensor(&self, name: &str) -> String {
+        format!("{STATE_PREFIX}{}{name}", self.prefix)
     }
 
     pub fn value<T: DeserializeOwned>(&self, key: &str) -> Result<T, AgentError> {
-        let v = self.json.get(key).ok_or_else(|| bad(STATE_KEY, format!("`{key}` is missing")))?;
+        let key = format!("{}{key}", self.prefix);
+        let v = self.json.get(&key).ok_or_else(|| bad(STATE_KEY, format!("`{key}` is missing")))?;
         serde_json::from_value(v.clone()).map_err(|e| bad(STATE_KEY, format!("`{key}`: {e}")))
     }
 
     pub fn floats(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, AgentError> {
-        Ok(self.reader.f32(&format!("{STATE_PREFIX}{name}"), shape)?)
+        Ok(self.reader.f32(&self.tensor(name), shape)?)
     }
 
     /// The length of a 1-d state tensor (to size a buffer before reading it).
     pub fn len(&self, name: &str) -> Result<usize, AgentError> {
-        let shape = self.reader.shape(&format!("{STATE_PREFIX}{name}"))?;
+        let shape = self.reader.shape(&self.tensor(name))?;
         shape.first().copied().ok_or_else(|| bad(name, "expected a 1-d tensor"))
     }
 
     pub fn ints(&self, name: &str, len: usize) -> Result<Vec<i64>, AgentError> {
-        Ok(self.reader.i64(&format!("{STATE_PREFIX}{name}"), &[len])?)
+        Ok(self.reader.i64(&self.tensor(name), &[len])?)
+    }
+
+    /// The bytes saved by [`StateWriter::bytes`].
+    pub fn bytes(&self, name: &str) -> Result<Vec<u8>, AgentError> {
+        let len: usize = self.value(&format!("{name}.len"))?;
+        let words = self.ints(name, len.div_ceil(8))?;
+        let mut bytes: Vec<u8> = words.into_iter().flat_map(i64::to_le_bytes).collect();
+        bytes.truncate(len);
+        Ok(bytes)
     }
 
     /// The weights (the file's main tensors) into `params`.
@@ -245,7 +298,7 @@ impl<'a> StateReader<'a> {
 
     /// Another network's parameters saved by [`StateWriter::params`].
     pub fn params(&self, group: &str, params: &ParamSet) -> Result<(), AgentError> {
-        self.set(params, |name| format!("{STATE_PREFIX}{group}.{name}"))
+        self.set(params, |name| self.tensor(&format!("{group}.{name}")))
     }
 
     fn set(&self, params: &ParamSet, name_of: impl Fn(&str) -> String) -> Result<(), AgentError> {
@@ -279,7 +332,7 @@ impl<'a> StateReader<'a> {
 
     /// The rows saved by [`StateWriter::action_rows`].
     pub fn action_rows(&self, name: &str, continuous: bool) -> Result<Vec<Action>, AgentError> {
-        let shape = self.reader.shape(&format!("{STATE_PREFIX}{name}"))?;
+        let shape = self.reader.shape(&self.tensor(name))?;
         self.actions(name, shape.first().copied().unwrap_or(0), continuous)
     }
 
