@@ -208,7 +208,7 @@ fn refuses_bad_state_files(name: &str, config: &str, other_config: &str, chunks:
     assert!(message(agents::resume(&edited, None, None)).contains("digest"), "{name}: {}", message(agents::resume(&edited, None, None)));
 
     let obs = env::LunarLander::new(env::Config::default()).unwrap().reset(3);
-    let mut refuse = |target: &mut dyn Agent, bytes: &[u8], expected: &str| {
+    let refuse = |target: &mut dyn Agent, bytes: &[u8], expected: &str| {
         let before = target.save().unwrap();
         let err = target.restore_state(bytes).unwrap_err().to_string();
         assert!(err.contains(expected), "{name}: expected `{expected}`, got: {err}");

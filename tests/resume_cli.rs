@@ -71,3 +71,26 @@ fn files_that_cannot_be_resumed_are_refused_and_nothing_is_written() {
     assert!(!ok);
     assert_eq!(std::fs::read(dir.join("a.safetensors")).unwrap(), state);
 }
+
+#[test]
+fn dagger_trains_in_the_session_evaluated_after_every_round_and_its_file_resumes() {
+    let dir = scratch("dagger");
+    std::fs::write(dir.join("d.json"), r#"{"updates_per_iteration": 100, "episodes_per_iteration": 2, "hidden": [16]}"#).unwrap();
+    let (ok, log) = lunar(
+        &dir,
+        &["train", "--agent", "dagger", "--expert", "heuristic", "--expert-episodes", "2", "--iterations", "2", "--config", "d.json", "--eval-episodes", "3", "--out", "d.safetensors"],
+    );
+    assert!(ok, "{log}");
+    assert!(log.contains("starting from 2 flights"), "{log}");
+    for round in 0..=2 {
+        assert!(log.contains(&format!("round  {round} (")), "no evaluation after round {round}: {log}");
+    }
+    assert!(!log.contains("round  3 ("), "{log}");
+    let header = read_checkpoint_header(&std::fs::read(dir.join("d.safetensors")).unwrap()).unwrap();
+    assert_eq!((header.agent.as_str(), header.updates), ("dagger", 300));
+    let (ok, log) = lunar(&dir, &["train", "--resume", "d.safetensors", "--out", "e.safetensors"]);
+    assert!(ok && log.contains("resumed `d.safetensors` at"), "{log}");
+    // DAgger's own options belong to a new DAgger run.
+    let (ok, log) = lunar(&dir, &["train", "--agent", "ppo", "--iterations", "3", "--out", "x.safetensors"]);
+    assert!(!ok && log.contains("configure a new `--agent dagger` run") && !dir.join("x.safetensors").exists(), "{log}");
+}

@@ -1,12 +1,12 @@
 //! `lunar`: the native command line over the library.
 //!
 //! ```text
-//! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl [--config f.json] [--steps N] [--seed S] [--continuous]
+//! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
-//! lunar train --agent dagger --expert heuristic|w.safetensors|model.zip [--expert-episodes 5 | --demos d.safetensors]
-//!             [--iterations 10] [--config f.json] [--seed S] [--continuous] [--eval-episodes K] --out d.safetensors
+//! lunar train --agent dagger [--expert heuristic|w.safetensors|model.zip] [--expert-episodes 5 | --demos d.safetensors]
+//!             [--iterations 10] [...] --out d.safetensors   (evaluated after every round unless --eval-every)
 //! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
 //! lunar demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] --out d.safetensors
 //! lunar demos info --demos d.safetensors
@@ -22,7 +22,7 @@ use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns};
+use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns, WorkUnit};
 use lunar_lab::agents::gcsl::GoalChoice;
 use lunar_lab::{demos, env, sb3};
 use lunar_lab::eval::{self, Stats};
@@ -34,11 +34,11 @@ type CommandFn = fn(Args) -> Result<(), String>;
 const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
-        "train --agent dqn|ddqn|ppo|bc|gail|gcsl [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
+        "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
          [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
-         lunar train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
-         [--config f.json] [--seed S] [--continuous] [--eval-episodes K] [--first-seed S] --out d.safetensors",
+         lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
+         [...as above] --out d.safetensors   (evaluated after every round unless --eval-every)",
         train,
     ),
     (
@@ -257,10 +257,6 @@ fn print_stats(label: &str, s: &Stats) {
 // ---------------------------------------------------------------------------------------------
 
 fn train(mut args: Args) -> Result<(), String> {
-    // DAgger trains in rounds, each labelled by its expert and evaluated (its own options).
-    if args.values.get("agent").is_some_and(|v| v.as_deref() == Some("dagger")) {
-        return train_dagger(args);
-    }
     let resume = args.take("resume")?;
     let name = match &resume {
         Some(_) => args.take("agent")?,
@@ -279,12 +275,16 @@ fn train(mut args: Args) -> Result<(), String> {
     let demos_path = args.take("demos")?;
     let keep_best = args.switch("keep-best")?;
     let json = args.switch("json")?;
+    let dagger = DaggerArgs::take(&mut args)?;
     args.finish()?;
     if keep_best && eval_every.is_none() {
         return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
     }
     if stop_at.is_some() && eval_every.is_none() {
         return Err("--stop-at is judged on the periodic evaluations: give --eval-every".into());
+    }
+    if !dagger.is_empty() && (resume.is_some() || name.as_deref() != Some("dagger")) {
+        return Err("--expert, --expert-episodes and --iterations configure a new `--agent dagger` run".into());
     }
     let demos = demos_path.as_deref().map(read_bytes).transpose()?;
     let mut agent = match &resume {
@@ -303,13 +303,15 @@ fn train(mut args: Args) -> Result<(), String> {
             }
             let env_config = env::Config { continuous, ..env::Config::default() };
             let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed.unwrap_or(0)) };
-            agents::build_agent(&setup).map_err(|e| e.to_string())?
+            if name == "dagger" { dagger.build(setup, demos_path.is_some())? } else { agents::build_agent(&setup).map_err(|e| e.to_string())? }
         }
     };
     let name = agent.name();
     println!("{} {}", agent.name(), agent.config_json());
 
     let score = if agent.kind() == agents::AgentKind::Gcsl { Score::GoalSuccess } else { Score::MeanReturn };
+    // DAgger is evaluated after every round's fit unless told otherwise.
+    let eval_every = eval_every.or_else(|| dagger_round_updates(agent.as_ref()));
     let session_config = SessionConfig { eval_every, eval_episodes, eval_first_seed: first_seed, keep_best, keep_state: true, score, stop_at };
     let started = Instant::now();
     let mut session = Session::new(agent.as_ref(), session_config, Box::new(move || started.elapsed().as_secs_f64()));
@@ -331,8 +333,9 @@ fn train(mut args: Args) -> Result<(), String> {
             recent.push(ep.ret);
         }
         let mut line = format!(
-            "steps {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s (cpu {:>6.1}s)  recent mean return {}",
-            progress.env_steps,
+            "{} {:>8}/{}  {:>6.0} steps/s  train {:>6.1}s (cpu {:>6.1}s)  recent mean return {}",
+            if progress.unit == WorkUnit::Updates { "updates" } else { "steps" },
+            progress.done,
             progress.total,
             progress.steps_per_second.unwrap_or(0.0),
             session.train_seconds(),
@@ -347,7 +350,11 @@ fn train(mut args: Args) -> Result<(), String> {
         }
         println!("{line}");
         if let Some(point) = session.evaluate_if_due(agent.as_mut(), &progress).map_err(|e| e.to_string())? {
-            let label = format!("eval at {} steps, {:.1}s of training{}", point.env_steps, session.train_seconds(), if point.best { " (best)" } else { "" });
+            let best = if point.best { " (best)" } else { "" };
+            let label = match (progress.metrics.get("round"), progress.metrics.get("expert_labelled_steps")) {
+                (Some(round), Some(labelled)) => format!("round {round:>2} ({labelled} expert-labelled steps, {:.1}s of training){best}", session.train_seconds()),
+                _ => format!("eval at {} steps, {:.1}s of training{best}", point.env_steps, session.train_seconds()),
+            };
             print_stats(&label, &point.stats);
             if let Some(r) = session.reached().filter(|r| r.env_steps == point.env_steps) {
                 println!(
@@ -562,13 +569,6 @@ fn expert_demos(expert: &str, seeds: &[u64], continuous: bool) -> Result<demos::
     Ok(demos)
 }
 
-/// Hyperparameters from a `--config` JSON file over `base` (unknown keys are errors).
-fn read_config<T: serde::Serialize + serde::de::DeserializeOwned>(path: Option<&str>, base: T) -> Result<T, String> {
-    let Some(path) = path else { return Ok(base) };
-    let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
-    agents::config_from_json(&base, &text).map_err(|e| e.to_string())
-}
-
 /// One evaluated point of a DAgger or BC learning curve.
 #[derive(Clone, Copy, serde::Serialize)]
 struct CurvePoint {
@@ -578,78 +578,85 @@ struct CurvePoint {
     landed_share: f32,
 }
 
-/// Runs DAgger round by round, evaluating greedily on `eval_seeds` after the BC start and after
-/// every round; `report` sees each point as it is measured.
-fn dagger_curve(
-    agent: &mut agents::Dagger,
-    eval_seeds: &[u64],
-    report: &mut dyn FnMut(usize, &CurvePoint, &Stats),
-) -> Result<Vec<CurvePoint>, String> {
-    let mut curve = Vec::new();
-    let mut evaluated_round = None;
-    loop {
-        let progress = agent.train_for(1000).map_err(|e| e.to_string())?;
-        let fitted = progress.finished || agent.fitted();
-        if fitted && evaluated_round != Some(agent.round()) {
-            evaluated_round = Some(agent.round());
-            let stats = agent.evaluate(eval_seeds, true).map_err(|e| e.to_string())?;
-            let labelled = progress.metrics.get("expert_labelled_steps").copied().unwrap_or(0.0) as u64;
-            let point = CurvePoint { labelled_steps: labelled, mean: stats.mean, landed_share: stats.landed_share };
-            report(agent.round(), &point, &stats);
-            curve.push(point);
-        }
-        if progress.finished {
-            return Ok(curve);
-        }
-    }
+/// DAgger's updates per round, for an evaluation after each round's fit (its `train_for` ends a
+/// chunk there); `None` for other agents.
+fn dagger_round_updates(agent: &dyn Agent) -> Option<u64> {
+    (agent.kind() == agents::AgentKind::Dagger)
+        .then(|| serde_json::from_str::<agents::DaggerConfig>(&agent.config_json()).ok())
+        .flatten()
+        .map(|c| c.updates_per_iteration)
 }
 
-/// DAgger's training loop: the BC start and every round evaluated on held-out seeds.
-fn train_dagger(mut args: Args) -> Result<(), String> {
-    let _ = args.required("agent")?;
-    let out = args.required("out")?;
-    let expert = args.take("expert")?.unwrap_or_else(|| "heuristic".into());
-    let expert_episodes: Option<usize> = args.parsed("expert-episodes")?;
-    let demos_path = args.take("demos")?;
-    let iterations: Option<usize> = args.parsed("iterations")?;
-    let config_path = args.take("config")?;
-    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
-    let continuous = args.switch("continuous")?;
-    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
-    let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
-    args.finish()?;
-    if demos_path.is_some() && expert_episodes.is_some() {
-        return Err("give --demos (recorded flights) or --expert-episodes (fresh expert flights), not both".into());
+/// DAgger through a training session that evaluates greedily on `eval_episodes` seeds from
+/// `first_seed` after the BC start and after every round; `report` sees each point as it is
+/// measured, with its round.
+fn dagger_curve(
+    agent: &mut dyn Agent,
+    first_seed: u64,
+    eval_episodes: usize,
+    report: &mut dyn FnMut(f32, &CurvePoint, &Stats),
+) -> Result<Vec<CurvePoint>, String> {
+    let config = SessionConfig { eval_every: dagger_round_updates(agent), eval_episodes, eval_first_seed: first_seed, ..SessionConfig::default() };
+    let clock = Instant::now();
+    let mut session = Session::new(agent, config, Box::new(move || clock.elapsed().as_secs_f64()));
+    let mut curve = Vec::new();
+    session
+        .run(agent, 1000, &mut |progress| {
+            if let Some(point) = &progress.evaluation {
+                let metric = |k: &str| progress.metrics.get(k).copied().unwrap_or(0.0);
+                let stats = &point.stats;
+                let point = CurvePoint { labelled_steps: metric("expert_labelled_steps") as u64, mean: stats.mean, landed_share: stats.landed_share };
+                report(metric("round"), &point, stats);
+                curve.push(point);
+            }
+        })
+        .map_err(|e| e.to_string())?;
+    Ok(curve)
+}
+
+/// `lunar train --agent dagger`'s own options: who labels, and what it starts from.
+struct DaggerArgs {
+    expert: Option<String>,
+    expert_episodes: Option<usize>,
+    iterations: Option<usize>,
+}
+
+impl DaggerArgs {
+    fn take(args: &mut Args) -> Result<Self, String> {
+        Ok(Self { expert: args.take("expert")?, expert_episodes: args.parsed("expert-episodes")?, iterations: args.parsed("iterations")? })
     }
-    let mut config = read_config(config_path.as_deref(), agents::DaggerConfig::default())?;
-    if let Some(n) = iterations {
-        config.iterations = n;
+
+    fn is_empty(&self) -> bool {
+        self.expert.is_none() && self.expert_episodes.is_none() && self.iterations.is_none()
     }
-    if expert != "heuristic" {
-        config.expert = agents::dagger::ExpertKind::Policy;
+
+    /// The DAgger agent of `setup` (whose `demos`, if any, came from `--demos`): its expert's
+    /// flights to start from unless demonstrations were given, and a checkpoint expert loaded.
+    fn build(self, mut setup: AgentSetup, demos_given: bool) -> Result<Box<dyn Agent>, String> {
+        let expert = self.expert.unwrap_or_else(|| "heuristic".into());
+        if demos_given && self.expert_episodes.is_some() {
+            return Err("give --demos (recorded flights) or --expert-episodes (fresh expert flights), not both".into());
+        }
+        let mut config: serde_json::Value = serde_json::from_str(setup.config_json.as_deref().unwrap_or("{}")).map_err(|e| e.to_string())?;
+        if let Some(n) = self.iterations {
+            config["iterations"] = n.into();
+        }
+        if expert != "heuristic" {
+            config["expert"] = "policy".into();
+        }
+        let demos = match setup.demos.take() {
+            Some(bytes) => demos::Demonstrations::from_safetensors(&bytes).map_err(|e| format!("--demos: {e}"))?,
+            None => expert_demos(&expert, &eval::seeds(0, self.expert_episodes.unwrap_or(5)), setup.env.continuous)?,
+        };
+        println!("starting from {} flights, {} learnable steps", demos.len(), demos.learnable_steps());
+        let env_config = env::Config { continuous: demos.action_space().is_continuous(), ..setup.env };
+        let config = agents::registry::parse(agents::DaggerConfig::default(), &config.to_string()).map_err(|e| e.to_string())?;
+        let mut agent = agents::Dagger::new(config, env_config, &demos, setup.seed).map_err(|e| e.to_string())?;
+        if expert != "heuristic" {
+            agent.set_expert_checkpoint(&read_weights(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
+        }
+        Ok(Box::new(agent))
     }
-    let demos = match &demos_path {
-        Some(path) => demos::Demonstrations::from_safetensors(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
-        None => expert_demos(&expert, &eval::seeds(0, expert_episodes.unwrap_or(5)), continuous)?,
-    };
-    let env_config = env::Config { continuous: demos.action_space().is_continuous(), ..env::Config::default() };
-    let mut agent = agents::Dagger::new(config, env_config, &demos, seed).map_err(|e| e.to_string())?;
-    if expert != "heuristic" {
-        agent.set_expert_checkpoint(&read_weights(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
-    }
-    println!("dagger {}", agent.config_json());
-    println!("starting from {} flights, {} learnable steps", demos.len(), demos.learnable_steps());
-    let started = Instant::now();
-    let eval_seeds = eval::seeds(first_seed, eval_episodes);
-    dagger_curve(&mut agent, &eval_seeds, &mut |round, point, stats| {
-        print_stats(
-            &format!("round {round:>2} ({} expert-labelled steps, {:.1}s)", point.labelled_steps, started.elapsed().as_secs_f64()),
-            stats,
-        );
-    })?;
-    write_bytes(&out, &agent.save().map_err(|e| e.to_string())?)?;
-    println!("saved {out} ({:.1}s)", started.elapsed().as_secs_f64());
-    Ok(())
 }
 
 /// GCSL's goal-reaching report of `lunar eval`: at rest on the commanded goal, for the pad and
@@ -693,15 +700,15 @@ fn bench_dagger(mut args: Args) -> Result<(), String> {
     let demos = expert_demos("heuristic", &eval::seeds(0, expert_episodes), false)?;
     let dagger_config = agents::DaggerConfig { iterations, ..agents::DaggerConfig::default() };
     println!("dagger {}", serde_json::to_string(&dagger_config).unwrap_or_default());
+    let updates_per_round = dagger_config.updates_per_iteration;
     let mut agent = agents::Dagger::new(dagger_config, config.clone(), &demos, seed).map_err(|e| e.to_string())?;
-    let dagger = dagger_curve(&mut agent, &eval_seeds, &mut |round, point, stats| {
+    let dagger = dagger_curve(&mut agent, session::DEFAULT_EVAL_FIRST_SEED, eval_episodes, &mut |round, point, stats| {
         print_stats(&format!("dagger round {round:>2}, {:>6} expert-labelled steps", point.labelled_steps), stats);
     })?;
 
     // BC fits every flight (no held-out episode) for at least as many updates as one DAgger round
     // and at least its default 100 epochs, so that at 5 flights it is trained as DAgger's BC start
     // is. BC's defaults (one of 5 flights held out for early stopping) are measured once beside.
-    let updates_per_round = agent.config().updates_per_iteration;
     let every_flight = |n_steps: usize| {
         let batches = n_steps.div_ceil(agents::BcConfig::default().batch_size) as u64;
         let epochs = updates_per_round.div_ceil(batches.max(1)).max(100) as usize;
