@@ -15,7 +15,7 @@
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
-use super::{Agent, AgentError, AgentKind, ConfigError, PolicyView, Progress, WorkUnit, check};
+use super::{Agent, AgentError, Identity, ConfigError, PolicyView, Progress, check};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -25,17 +25,8 @@ use crate::rng::Rng;
 
 const AGENT: &str = "bc";
 
-/// Hyperparameters. Measured natively (release, one thread) on 50 heuristic episodes, 100
-/// evaluation episodes, expert mean 223.3: these defaults reach 218.4 (98%) after 13.4 s of
-/// training; with `patience: 10` training stops at 7.4 s but at 194.3 (87%), the validation loss
-/// still being noisy when it stops.
-///
-/// In wasm (`tests/bench/bc_wasm.mjs`, Node, release build, the page's chunks of 200 updates, the
-/// 50 demonstration episodes' mean 220.9): 8100 updates (the 100-epoch cap; early stopping did
-/// not trigger), 8.8 s of CPU time, 218.4 (99%). Its wall time was 32.6 s, on a 2-core machine
-/// running about 14 busy processes; on an idle core wall time is about CPU time. Cheaper, with less
-/// margin: `learning_rate: 0.002, max_epochs: 60` (60% of the updates) reached 209.0 (95%)
-/// natively; `batch_size: 512, learning_rate: 0.003` 197.7 (89%), below the 90% bar.
+/// Hyperparameters; what the defaults and cheaper settings score, natively and in wasm, is in the
+/// README ("Benchmark").
 ///
 /// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -256,14 +247,7 @@ impl Cloner {
     pub fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         let out = self.policy.forward_rows(obs)?.remove(0);
         Ok(match self.space {
-            ActionSpace::Discrete => PolicyView {
-                action: Action::Discrete(categorical::argmax(&out) as u8),
-                q_values: None,
-                action_probs: Some(categorical::probs(&out)),
-                action_mean: None,
-                action_std: None,
-                value: None,
-            },
+            ActionSpace::Discrete => PolicyView::of_logits(&out, None),
             ActionSpace::Continuous => {
                 let mean: Vec<f32> = out.iter().map(|v| v.tanh()).collect();
                 PolicyView {
@@ -317,18 +301,7 @@ impl Bc {
     pub fn new(config: BcConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
         env_config.validate()?;
-        if ActionSpace::of(&env_config) != demos.action_space() {
-            return Err(AgentError::Unsupported(format!(
-                "the demonstrations are {:?} but the environment is {:?}",
-                demos.action_space(),
-                ActionSpace::of(&env_config)
-            )));
-        }
-        if demos.learnable_steps() == 0 {
-            return Err(AgentError::Unsupported(
-                "BC needs demonstrations with at least one human or expert step in an included flight".into(),
-            ));
-        }
+        super::check_demonstrations("BC", &env_config, demos)?;
         let mut rng = Rng::new(seed);
         let mut init_rng = rng.split();
         let (train, validation) = demos
@@ -438,20 +411,8 @@ impl Bc {
 }
 
 impl Agent for Bc {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Bc
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     /// `budget` counts gradient updates: BC never steps the environment while training.
@@ -481,16 +442,7 @@ impl Agent for Bc {
     }
 
     fn progress(&self) -> Progress {
-        Progress {
-            done: self.updates,
-            total: self.total_updates(),
-            unit: WorkUnit::Updates,
-            env_steps: 0,
-            updates: self.updates,
-            learning_rate: self.config.learning_rate,
-            finished: self.finished,
-            ..Progress::default()
-        }
+        Progress { learning_rate: self.config.learning_rate, finished: self.finished, ..Progress::of_updates(self.updates, self.total_updates(), 0) }
     }
 
     /// Greedy: the most likely action (discrete) or the predicted action (continuous). BC's policy

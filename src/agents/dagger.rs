@@ -39,10 +39,7 @@
 //! policy) and after flying one training episode (up to the env's time limit, 1000 steps by
 //! default; reported in `env_steps` and as an episode of the learning curve), so chunks stay short in a browser worker.
 //!
-//! Measured (`lunar bench dagger`, defaults, heuristic expert, 5 heuristic flights to start, 100
-//! greedy evaluation episodes on seeds 1,000,000..; the expert's mean there is 223.3): agent seeds
-//! 0 / 1 / 2 start at 188.3 / 171.2 / 158.9 after the BC start, first reach 95 % of the expert at
-//! round 2 / 3 / 2 and end round 10 at 219.9 / 234.6 / 226.3, with 12.8k-15.2k labelled steps.
+//! How far it gets against BC, from 5 heuristic flights: the README, "DAgger vs BC".
 //!
 //! Tensor names of the checkpoint: BC's, `policy.{i}.weight|bias`.
 
@@ -50,7 +47,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Cloner, Labelled};
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
+    Agent, AgentError, Identity, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, check,
 };
 use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Actor, Demonstrations};
@@ -181,19 +178,9 @@ impl Dagger {
     pub fn new(config: DaggerConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
         env_config.validate()?;
+        // DAgger starts from BC on them.
+        super::check_demonstrations("DAgger", &env_config, demos)?;
         let space = ActionSpace::of(&env_config);
-        if space != demos.action_space() {
-            return Err(AgentError::Unsupported(format!(
-                "the demonstrations are {:?} but the environment is {:?}",
-                demos.action_space(),
-                space
-            )));
-        }
-        if demos.learnable_steps() == 0 {
-            return Err(AgentError::Unsupported(
-                "DAgger starts from BC: it needs demonstrations with a human or expert step in an included flight".into(),
-            ));
-        }
         let mut rng = Rng::new(seed);
         let mut init_rng = rng.split();
         let act_rng = rng.split();
@@ -409,20 +396,8 @@ fn same_action(a: &Action, b: &Action) -> bool {
 }
 
 impl Agent for Dagger {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Dagger
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     /// `budget` counts gradient updates; a chunk also ends after flying one training episode.
@@ -468,14 +443,9 @@ impl Agent for Dagger {
     fn progress(&self) -> Progress {
         let total = (1 + self.planned_rounds as u64) * self.config.updates_per_iteration;
         Progress {
-            done: self.updates,
-            total: total.max(self.updates),
-            unit: WorkUnit::Updates,
-            env_steps: self.env_steps,
-            updates: self.updates,
             learning_rate: self.config.learning_rate,
             finished: self.finished,
-            ..Progress::default()
+            ..Progress::of_updates(self.updates, total.max(self.updates), self.env_steps)
         }
     }
 

@@ -20,7 +20,7 @@ use candle_core::{D, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
+    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, check,
     flatten_obs,
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
@@ -369,13 +369,14 @@ impl Dqn {
             AdamConfig { lr: config.learning_rate, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
         );
         let envs = VecEnv::new(env_config.clone(), 1, env_seed)?;
+        let buffer = ReplayBuffer::new(config.buffer_size);
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size),
             config,
             env_config,
             q,
             target,
             optimizer,
+            buffer,
             envs,
             rng,
             act_rng,
@@ -448,20 +449,8 @@ impl Dqn {
 }
 
 impl Agent for Dqn {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Dqn
-    }
-
-    fn name(&self) -> &'static str {
-        if self.config.double_q { "ddqn" } else { "dqn" }
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: if self.config.double_q { "ddqn" } else { "dqn" }, config: &self.config, env: &self.env_config }
     }
 
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
@@ -504,18 +493,10 @@ impl Agent for Dqn {
 
     fn progress(&self) -> Progress {
         Progress {
-            done: self.env_steps,
-            total: self.config.total_steps,
-            unit: WorkUnit::EnvSteps,
-            env_steps: self.env_steps,
-            updates: self.updates,
-            episodes: Vec::new(),
-            metrics: Default::default(),
             epsilon: Some(self.epsilon() as f32),
-            entropy: None,
             learning_rate: self.learning_rate_now(),
             finished: self.finished(),
-            ..Progress::default()
+            ..Progress::of_env_steps(self.env_steps, self.config.total_steps, self.updates)
         }
     }
 

@@ -30,22 +30,12 @@
 //! LunarLander, where the expert's own episodes end on a landing, both biases point away from
 //! imitation; the logit's does not.
 //!
-//! From a random policy neither reward reached 200 in 1.5M steps (see below): the policy has to
-//! stumble on landings before the discriminator can tell it what a good one looks like. So by
-//! default (`bc_init: true`) the generator's actor starts from BC on the same demonstrations
-//! (the critic starts fresh), a common way to cut GAIL's sample cost; GAIL's part is then to keep and refine a policy that already flies.
-//!
-//! Measured on the faithful env (50 heuristic episodes, mean 220.9; seed 0; 100 greedy evaluation
-//! episodes on seeds 1,000,000..; native release):
-//! - defaults (`bc_init`, `logit`): 189.9 / 198.4 / 243.6 / 239.1 / 208.9 / 191.7 at 0.25M /
-//!   0.49M / 0.74M / 0.98M / 1.23M / 1.47M env steps, 205.9 at 1.5M (83% >= 200, mean length
-//!   254). The figure swings by +-25 between checkpoints, so train with `--eval-every` and
-//!   `--stop-at 200` (or keep the best checkpoint).
-//! - BC start, reward compared over 0.41M steps: `logit` 187.2 / 213.4 / 185.9 / 206.1 / 230.3,
-//!   `-log(1 - D)` 195.7 / 205.8 / 219.5 / 220.6 / 227.8 at 0.1M / 0.2M / 0.29M / 0.39M / 0.41M:
-//!   from the BC start the reward's form matters little over this span; the start is the lever.
-//! - from a random policy (`bc_init: false`): `-log(1 - D)` 61.0 at 1.5M (29% >= 200, mean
-//!   length 595: the survival bias at work), `logit` 29.9 (mean length 430).
+//! From a random policy neither reward reached 200 in 1.5M steps (the measurements are in the
+//! README, "Benchmark"): the policy has to stumble on landings before the discriminator can tell
+//! it what a good one looks like. So by default (`bc_init: true`) the generator's actor starts
+//! from BC on the same demonstrations (the critic starts fresh), a common way to cut GAIL's
+//! sample cost; GAIL's part is then to keep and refine a policy that already flies. Its score
+//! swings between checkpoints, so train with `--eval-every` and `--keep-best` or `--stop-at 200`.
 //!
 //! Tensor names: PPO's (`actor.*`, `critic.*`, `actor.log_std`) and `discriminator.{i}.weight|bias`.
 
@@ -54,7 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
-use super::{Agent, AgentError, AgentKind, ConfigError, Metrics, PolicyView, Progress, check};
+use super::{Agent, AgentError, Identity, ConfigError, Metrics, PolicyView, Progress, check};
 use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
@@ -228,20 +218,9 @@ const PRETRAIN_UPDATES_PER_CALL: u64 = 400;
 impl Gail {
     pub fn new(config: GailConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
-        if ActionSpace::of(&env_config) != demos.action_space() {
-            return Err(AgentError::Unsupported(format!(
-                "the demonstrations are {:?} but the environment is {:?}",
-                demos.action_space(),
-                ActionSpace::of(&env_config)
-            )));
-        }
         // The expert pairs are the human and expert steps of included flights: a policy's own
         // steps in the set are not what the discriminator should call "expert".
-        if demos.learnable_steps() == 0 {
-            return Err(AgentError::Unsupported(
-                "GAIL needs demonstrations with at least one human or expert step in an included flight".into(),
-            ));
-        }
+        super::check_demonstrations("GAIL", &env_config, demos)?;
         let mut rng = Rng::new(seed);
         let generator = Ppo::new(config.ppo.clone(), env_config.clone(), rng.next_u64())?;
         let mut init_rng = rng.split();
@@ -332,20 +311,8 @@ impl Gail {
 }
 
 impl Agent for Gail {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Gail
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        self.generator.env_config()
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: self.generator.env_config() }
     }
 
     /// `budget` counts env steps; a rollout that fills up is followed by its whole update. While

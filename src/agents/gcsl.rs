@@ -45,7 +45,7 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
+    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, check,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
 use crate::env::{
@@ -736,20 +736,8 @@ impl Gcsl {
 }
 
 impl Agent for Gcsl {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Gcsl
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     /// `budget` counts env steps, rounded up to whole episodes. The first call records the
@@ -795,14 +783,9 @@ impl Agent for Gcsl {
 
     fn progress(&self) -> Progress {
         Progress {
-            done: self.env_steps,
-            total: self.config.total_steps,
-            unit: WorkUnit::EnvSteps,
-            env_steps: self.env_steps,
-            updates: self.updates,
             learning_rate: self.config.learning_rate,
             finished: self.finished(),
-            ..Progress::default()
+            ..Progress::of_env_steps(self.env_steps, self.config.total_steps, self.updates)
         }
     }
 
@@ -834,14 +817,7 @@ impl Agent for Gcsl {
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         let logits = self.logits(obs, &self.command_now(), self.config.command_horizon)?;
-        Ok(PolicyView {
-            action: Action::Discrete(categorical::argmax(&logits) as u8),
-            q_values: None,
-            action_probs: Some(categorical::probs(&logits)),
-            action_mean: None,
-            action_std: None,
-            value: None,
-        })
+        Ok(PolicyView::of_logits(&logits, None))
     }
 
     fn weights(&self) -> &crate::nn::ParamSet {

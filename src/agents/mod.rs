@@ -1,6 +1,8 @@
-//! The one shape shared by all five agents, and the pieces they share.
+//! The one shape shared by all the agents, and the pieces they share.
 //!
-//! Every agent is an [`Agent`]: built from a hyperparameter struct (serde, documented defaults,
+//! Every agent is an [`Agent`]: it says once who it is ([`Agent::identity`]: its registry name,
+//! hyperparameters and env; the rest of what the trait asks about it are default methods over
+//! that), is built from a hyperparameter struct (serde, documented defaults,
 //! [`validate`](DqnConfig::validate) before anything is allocated), trained in bounded chunks by
 //! [`Agent::train_for`] so a Web Worker can report, pause, resume and stop between chunks, queried
 //! by [`Agent::act`] and [`Agent::policy_view`], and checkpointed to safetensors bytes.
@@ -26,8 +28,7 @@
 //! [`Agent::save`] writes weights only: a loaded agent acts exactly as saved and can continue
 //! training with a fresh optimiser. [`Agent::save_state`] adds the whole training state to the
 //! same file (tensors under `state.` and header keys `state`, `state_digest`; see [`state`]), so
-//! [`resume`] continues bit for bit; such a file also loads as weights. DQN, Double DQN, PPO
-//! (discrete and continuous), GCSL and BC save their state; GAIL and DAgger not yet (`Unsupported`).
+//! [`resume`] continues bit for bit, for every agent; such a file also loads as weights.
 //!
 //! # Shared pieces
 //! [`Rollout`] and [`compute_gae`] (on-policy data, used by PPO and through it by GAIL),
@@ -316,6 +317,18 @@ pub struct Progress {
     pub steps_per_second: Option<f64>,
 }
 
+impl Progress {
+    /// The counters of an agent whose work is env steps, the rest to be filled in.
+    pub fn of_env_steps(env_steps: u64, total: u64, updates: u64) -> Self {
+        Progress { done: env_steps, total, unit: WorkUnit::EnvSteps, env_steps, updates, ..Progress::default() }
+    }
+
+    /// The counters of an agent whose work is gradient updates (BC, DAgger).
+    pub fn of_updates(updates: u64, total: u64, env_steps: u64) -> Self {
+        Progress { done: updates, total, unit: WorkUnit::Updates, env_steps, updates, ..Progress::default() }
+    }
+}
+
 /// What the page's overlay shows about the policy at one observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyView {
@@ -330,16 +343,63 @@ pub struct PolicyView {
     pub value: Option<f32>,
 }
 
+impl PolicyView {
+    /// A discrete policy's view from its logits: the most likely action and the probabilities.
+    pub fn of_logits(logits: &[f32], value: Option<f32>) -> Self {
+        PolicyView {
+            action: Action::Discrete(crate::nn::categorical::argmax(logits) as u8),
+            q_values: None,
+            action_probs: Some(crate::nn::categorical::probs(logits)),
+            action_mean: None,
+            action_std: None,
+            value,
+        }
+    }
+}
+
+
+/// Who an agent is: what [`Agent::name`], [`Agent::kind`], [`Agent::config_json`] and
+/// [`Agent::env_config`] answer, given once by each agent.
+pub struct Identity<'a> {
+    /// The name it is built and saved under, a [`registry`] entry (`dqn`, `ddqn`, `ppo`, ...).
+    pub name: &'static str,
+    /// Its hyperparameters (its config struct).
+    pub config: &'a dyn ConfigJson,
+    pub env: &'a env::Config,
+}
+
+/// A config struct as the JSON that `build_agent` accepts back.
+pub trait ConfigJson {
+    fn to_json(&self) -> String;
+}
+
+impl<T: Serialize> ConfigJson for T {
+    fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("config structs serialise to JSON")
+    }
+}
+
 pub trait Agent {
-    fn kind(&self) -> AgentKind;
+    /// Its name, hyperparameters and environment (see [`Identity`]).
+    fn identity(&self) -> Identity<'_>;
 
     /// The name this agent is built and saved under (`dqn`, `ddqn`, `ppo`, ...).
-    fn name(&self) -> &'static str;
+    fn name(&self) -> &'static str {
+        self.identity().name
+    }
+
+    fn kind(&self) -> AgentKind {
+        registry::info(self.name()).map(|info| info.kind).expect("every agent is built under a registry name")
+    }
 
     /// The hyperparameters as JSON (what `build_agent` accepts back).
-    fn config_json(&self) -> String;
+    fn config_json(&self) -> String {
+        self.identity().config.to_json()
+    }
 
-    fn env_config(&self) -> &env::Config;
+    fn env_config(&self) -> &env::Config {
+        self.identity().env
+    }
 
     /// Does at most about `budget` units of work (see [`Progress::unit`]; an agent may round up to
     /// its natural step, e.g. one step of all its envs, and an update that falls due runs whole),
@@ -440,6 +500,20 @@ impl AgentSetup {
             .ok_or_else(|| AgentError::Unsupported(format!("agent `{}` needs demonstrations", self.name)))?;
         crate::demos::Demonstrations::from_safetensors(bytes).map_err(|e| AgentError::Unsupported(format!("demonstrations: {e}")))
     }
+}
+
+/// Checks that `demos` can teach an imitation learner (`who`, e.g. "BC") on `env`: the same kind of
+/// actions, and at least one human or expert step in an included flight (a policy's own steps
+/// are never imitated).
+pub fn check_demonstrations(who: &str, env: &env::Config, demos: &crate::demos::Demonstrations) -> Result<(), AgentError> {
+    let space = crate::demos::ActionSpace::of(env);
+    if space != demos.action_space() {
+        return Err(AgentError::Unsupported(format!("the demonstrations are {:?} but the environment is {space:?}", demos.action_space())));
+    }
+    if demos.learnable_steps() == 0 {
+        return Err(AgentError::Unsupported(format!("{who} needs demonstrations with at least one human or expert step in an included flight")));
+    }
+    Ok(())
 }
 
 /// The header of an agent checkpoint.

@@ -29,7 +29,7 @@ use candle_core::{D, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
+    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
     check, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
@@ -530,20 +530,8 @@ impl Ppo {
 }
 
 impl Agent for Ppo {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Ppo
-    }
-
-    fn name(&self) -> &'static str {
-        "ppo"
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
