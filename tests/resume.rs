@@ -235,3 +235,27 @@ fn dagger_refuses_bad_state_files() {
     let other = DAGGER.replace(r#""batch_size": 64"#, r#""batch_size": 32"#);
     refuses_bad_state_files("dagger", DAGGER, &other, 2);
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn dagger_with_a_policy_expert_resumes_exactly_without_the_experts_file() {
+    // The expert is another agent's checkpoint (an untrained DQN: any fixed policy labels); the
+    // state carries it, so the resumed run labels as the straight one does.
+    let expert = build("dqn", DQN, false).save().unwrap();
+    let config = DAGGER.replace('{', r#"{"expert": "policy", "#);
+    let start = || {
+        let mut agent = build("dagger", &config, false);
+        agent.as_dagger_mut().unwrap().set_expert_checkpoint(&expert).unwrap();
+        agent
+    };
+    let mut straight = start();
+    train_until(straight.as_mut(), u64::MAX, 30);
+    let mut first = start();
+    train_until(first.as_mut(), 70, 30);
+    let mut resumed = agents::resume(&first.save_state().unwrap(), None, None).unwrap();
+    train_until(resumed.as_mut(), u64::MAX, 30);
+    assert_eq!(resumed.progress(), straight.progress());
+    assert!(resumed.save().unwrap() == straight.save().unwrap(), "the weights differ from the straight run's");
+    // Without the expert in the state, the resumed run could not label at all.
+    let mut unlabelled = build("dagger", &config, false);
+    assert!(unlabelled.train_for(10_000).and_then(|_| unlabelled.train_for(10_000)).is_err());
+}

@@ -462,6 +462,10 @@ impl Agent for Dagger {
         self.cloner.policy_view(obs)
     }
 
+    fn as_dagger_mut(&mut self) -> Option<&mut Dagger> {
+        Some(self)
+    }
+
     /// State tensors: the aggregate `state.aggregate.{obs,actions}`, the fit's
     /// `state.adam.policy.*` and epoch order `state.order`, and a policy expert's checkpoint
     /// `state.expert` (see `StateWriter::bytes`); JSON: `policy_expert`, `rng`, `act_rng`, `counters` (round,

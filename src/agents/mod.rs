@@ -462,6 +462,12 @@ pub trait Agent {
     fn as_gcsl_mut(&mut self) -> Option<&mut gcsl::Gcsl> {
         None
     }
+
+    /// The DAgger agent behind this one, for a person's rounds (`Dagger::aggregate`) and its expert
+    /// (`Dagger::set_expert_checkpoint`), also after [`resume`].
+    fn as_dagger_mut(&mut self) -> Option<&mut dagger::Dagger> {
+        None
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

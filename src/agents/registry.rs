@@ -221,7 +221,7 @@ pub struct AgentInfo {
     /// Its own hyperparameters, then nested configs' under a prefix (`ppo.` for GAIL).
     pub params: &'static [Param],
     pub nested: &'static [(&'static str, &'static [Param])],
-    /// The dotted name of the run's budget in env steps (`None`: BC, whose budget is epochs).
+    /// The dotted name of the run's budget in env steps (`None`: BC and DAgger, which count updates).
     pub budget: Option<&'static str>,
     /// The documented defaults as a JSON object.
     pub defaults: fn() -> serde_json::Value,
@@ -333,7 +333,10 @@ impl AgentInfo {
     /// Sets the run's budget in a JSON object of hyperparameters (nested objects made as needed).
     pub fn set_budget(&self, config: &mut serde_json::Value, env_steps: u64) -> Result<(), AgentError> {
         let path = self.budget.ok_or_else(|| {
-            AgentError::Unsupported(format!("`{}` has no env-step budget (it trains for epochs: set max_epochs)", self.name))
+            AgentError::Unsupported(format!(
+                "`{}` has no env-step budget: its length is in its hyperparameters (BC: max_epochs; DAgger: iterations, updates_per_iteration)",
+                self.name
+            ))
         })?;
         let mut node = config;
         let mut keys = path.split('.').peekable();
