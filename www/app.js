@@ -65,7 +65,7 @@ async function main() {
   demoPanel = new DemoPanel(wasm, (panel) => persist.saveDemos(panel), flight.continuous);
   demoPanel.continuousEnv = () => flight.continuous;
 
-  const chart = new Chart($('chart'), $('chart-legend'));
+  const chart = new Chart($('chart'), $('chart-legend'), wasm.Agent.registry().solved_return);
   const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });
   const goals = new GoalControl({ canvas: $('view'), renderer, flight, trainer, notify });
   demoPanel.agentLabels = trainer.kinds.filter((k) => k.needs_demos && k.defaults).map((k) => k.label);

@@ -1,5 +1,5 @@
 // Learning curves for several runs on one canvas: episode returns (dots), their moving mean (line),
-// the periodic greedy evaluation (dashed line with a mean ± std band), the 200 "solved" line, and
+// the periodic greedy evaluation (dashed line with a mean ± std band), the "solved" line (the module's `solved_return`), and
 // the training loss below on a log scale. Our own ~200 lines rather than
 // a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
 // draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
@@ -7,7 +7,6 @@
 import { observePixelSize } from './render.js';
 
 const MEAN_WINDOW = 20;
-const SOLVED = 200;
 // New points are drawn at most this often: a full redraw per progress message (several a second
 // per run, several runs) is main-thread time the animation needs more than the curve does.
 const DATA_REDRAW_MS = 250;
@@ -15,8 +14,10 @@ const DATA_REDRAW_MS = 250;
 export const RUN_COLOURS = ['#8a74f0', '#3ccf8e', '#f2a541', '#4cc3ff', '#ff6b9a', '#d4e157', '#b388ff', '#ff8a65'];
 
 export class Chart {
-  constructor(canvas, legend) {
+  // `solvedReturn`: the score a greedy evaluation counts as solved (`Agent.registry()`).
+  constructor(canvas, legend, solvedReturn) {
     this.canvas = canvas;
+    this.solved = solvedReturn;
     this.legend = legend;
     // Opaque: the compositor then copies the chart instead of blending it over the page, which is
     // half of its per-frame cost where compositing is done in software. The fill colour is the
@@ -171,14 +172,15 @@ export class Chart {
     ctx.restore();
 
     // The "solved" threshold.
-    if (SOLVED >= lo && SOLVED <= hi) {
+    const solved = this.solved;
+    if (Number.isFinite(solved) && solved >= lo && solved <= hi) {
       ctx.save();
       ctx.setLineDash([6, 4]);
       ctx.strokeStyle = '#3ccf8e';
-      ctx.beginPath(); ctx.moveTo(left, yOf(SOLVED)); ctx.lineTo(left + plotW, yOf(SOLVED)); ctx.stroke();
+      ctx.beginPath(); ctx.moveTo(left, yOf(solved)); ctx.lineTo(left + plotW, yOf(solved)); ctx.stroke();
       ctx.restore();
       ctx.fillStyle = '#3ccf8e'; ctx.textAlign = 'left';
-      ctx.fillText('200 = solved', left + 4, yOf(SOLVED) - 8);
+      ctx.fillText(`${solved} = solved`, left + 4, yOf(solved) - 8);
     }
 
     for (const s of all) {

@@ -3,6 +3,7 @@
 // and the table shows the person's return and the clone's side by side.
 
 import { plural } from './dom.js';
+import { FromWorker, toWorker } from './protocol.js';
 
 // The newest flights compared; each is one greedy episode in the worker.
 const MAX_FLIGHTS = 20;
@@ -23,17 +24,18 @@ export function flySeeds(module, weights, demos, seeds) {
   const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
   const done = new Promise((resolve, reject) => {
     worker.onmessage = (e) => {
-      if (e.data.type === 'evaluated') resolve(e.data.episodes);
-      else if (e.data.type === 'error') reject(new Error(e.data.message));
+      if (e.data.type === FromWorker.EVALUATED) resolve(e.data.episodes);
+      else if (e.data.type === FromWorker.ERROR) reject(new Error(e.data.message));
     };
     worker.onerror = (e) => { e.preventDefault(); reject(new Error(e.message || 'the worker failed')); };
   });
-  worker.postMessage({ type: 'evaluate', module, weights, demos, seeds });
+  worker.postMessage(toWorker.evaluate({ module, weights, demos, seeds }));
   return done.finally(() => worker.terminate());
 }
 
-// `flights`: the person's summaries; `episodes`: the clone's, seed for seed.
-export function renderCloneTable(box, flights, episodes) {
+// `flights`: the person's summaries; `episodes`: the clone's, seed for seed; a return of
+// `solvedReturn` or more is marked good.
+export function renderCloneTable(box, flights, episodes, solvedReturn) {
   const table = document.createElement('table');
   table.className = 'clone-table';
   const caption = document.createElement('caption');
@@ -48,7 +50,7 @@ export function renderCloneTable(box, flights, episodes) {
     }
     return tr;
   };
-  const ret = (value, landed) => [`${value.toFixed(1)}${landed ? ' ✓' : ''}`, value >= 200 ? 'good' : value < 0 ? 'bad' : ''];
+  const ret = (value, landed) => [`${value.toFixed(1)}${landed ? ' ✓' : ''}`, value >= solvedReturn ? 'good' : value < 0 ? 'bad' : ''];
   const head = document.createElement('thead');
   head.append(row([['seed'], ['you'], ['clone']], 'th'));
   const body = document.createElement('tbody');

@@ -13,6 +13,7 @@ export class DemoPanel {
     this.demos = new wasm.Demos(continuous);
     this.onChange = onChange;
     this.agentLabels = [];           // the agents that learn from demonstrations, for the line
+    this.solvedReturn = wasm.Agent.registry().solved_return;   // a flight this good is marked good
     $('demos-download').onclick = () => this.download();
     $('demos-upload').onchange = (e) => this.upload(e.target);
     $('demos-clear').onclick = () => {
@@ -187,7 +188,7 @@ export class DemoPanel {
     what.textContent = parts.join(' · ');
     what.title = `${what.textContent}${r.outcome ? ` · ${r.outcome}` : ''}`;
     const ret = document.createElement('span');
-    ret.className = `ret ${r.ret >= 200 ? 'good' : r.ret < 0 ? 'bad' : ''}`;
+    ret.className = `ret ${r.ret >= this.solvedReturn ? 'good' : r.ret < 0 ? 'bad' : ''}`;
     ret.textContent = r.ret.toFixed(1);
     const drop = document.createElement('button');
     drop.className = 'small'; drop.textContent = 'drop'; drop.setAttribute('aria-label', `drop flight ${i + 1}`);

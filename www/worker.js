@@ -5,6 +5,7 @@
 // run whose worker died.
 
 import init, * as wasm from './pkg/lunar_lab.js';
+import { ToWorker, FromWorker, fromWorker } from './protocol.js';
 
 const TARGET_CHUNK_MS = 120;     // long enough to amortise messaging, short enough to stay responsive
 const CHECKPOINT_MS = 2000;
@@ -20,9 +21,9 @@ const message = (err) => (err && err.message) || String(err);
 
 // The training state with the weights where the agent can save it (a restart then continues
 // exactly: counters, ε, optimiser, replay buffer), else the weights alone.
-function checkpoint(type = 'checkpoint') {
+function checkpoint(kind = FromWorker.CHECKPOINT) {
   const weights = agent.save_state();
-  post({ type, weights, progress: agent.progress() }, [weights.buffer]);
+  post(fromWorker.checkpoint(kind, weights, agent.progress()), [weights.buffer]);
   lastCheckpoint = performance.now();
 }
 
@@ -40,16 +41,16 @@ function loop() {
     // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
     // a bad setting) keeps the last good weights, which we hand back.
     const fatal = err instanceof WebAssembly.RuntimeError;
-    post({ type: 'error', message: message(err), fatal });
+    post(fromWorker.error(message(err), fatal));
     if (!fatal) { try { checkpoint(); } catch (_) { /* nothing better to offer */ } }
     return;
   }
   const took = performance.now() - started;
   chunk = Math.max(16, Math.min(65536, Math.round(chunk * (took > 0 ? Math.min(2, TARGET_CHUNK_MS / took) : 2))));
-  post({ type: 'progress', progress });
+  post(fromWorker.progress(progress));
   if (progress.finished) {
     running = false;
-    checkpoint('done');
+    checkpoint(FromWorker.DONE);
     return;
   }
   if (performance.now() - lastCheckpoint > CHECKPOINT_MS) checkpoint();
@@ -66,7 +67,7 @@ self.onmessage = async (e) => {
   const msg = e.data;
   try {
     switch (msg.type) {
-      case 'init': {
+      case ToWorker.INIT: {
         await init({ module_or_path: msg.module });
         if (msg.weights && wasm.Agent.has_state(msg.weights)) {
           agent = wasm.Agent.resume(msg.weights, msg.demos || undefined);
@@ -78,10 +79,10 @@ self.onmessage = async (e) => {
         // the budget, `evalEpisodes` episodes), reported in the Progress of the chunk it follows.
         agent.evaluate_every(undefined, msg.evalEpisodes ?? 5);
         lastCheckpoint = performance.now();
-        post({ type: 'ready', progress: agent.progress() });
+        post(fromWorker.ready(agent.progress()));
         break;
       }
-      case 'warm': {
+      case ToWorker.WARM: {
         // Runs each agent's training code briefly and is then dropped (see Trainer.warmUp): the
         // module is shared with every worker, so the code the browser optimises here is the code
         // the real runs use.
@@ -92,10 +93,10 @@ self.onmessage = async (e) => {
           while (performance.now() < until && !warm.progress().finished) warm.train_for(64);
           warm.free();
         }
-        post({ type: 'warmed' });
+        post(fromWorker.warmed());
         break;
       }
-      case 'evaluate': {
+      case ToWorker.EVALUATE: {
         // A throwaway worker flies a checkpoint greedily, one episode per seed (the clone-vs-you
         // table), so that whole episodes never hold up the page's frames.
         await init({ module_or_path: msg.module });
@@ -105,27 +106,27 @@ self.onmessage = async (e) => {
           return { seed, ret: stats.mean, landed: stats.landed_share > 0 };
         });
         flier.free();
-        post({ type: 'evaluated', episodes });
+        post(fromWorker.evaluated(episodes));
         break;
       }
-      case 'aggregate': {
+      case ToWorker.AGGREGATE: {
         // HG-DAgger: the person's take-over steps of one flight join the aggregate and the agent
         // trains a round on it.
         const added = agent.aggregate(msg.demos);
-        post({ type: 'aggregated', added });
+        post(fromWorker.aggregated(added));
         running = true;
         schedule();
         break;
       }
-      case 'run': running = true; schedule(); break;
-      case 'pause': running = false; checkpoint(); break;
-      case 'stop': running = false; checkpoint('done'); break;
-      case 'snapshot': checkpoint('snapshot'); break;
-      case 'load': agent.load(msg.weights); post({ type: 'loaded' }); break;
-      case 'crash': crashRequested = true; schedule(); break;
+      case ToWorker.RUN: running = true; schedule(); break;
+      case ToWorker.PAUSE: running = false; checkpoint(); break;
+      case ToWorker.STOP: running = false; checkpoint(FromWorker.DONE); break;
+      case ToWorker.SNAPSHOT: checkpoint(FromWorker.SNAPSHOT); break;
+      case ToWorker.LOAD: agent.load(msg.weights); post(fromWorker.loaded()); break;
+      case ToWorker.CRASH: crashRequested = true; schedule(); break;
       default: throw new Error(`unknown message ${msg.type}`);
     }
   } catch (err) {
-    post({ type: 'error', message: message(err), fatal: msg.type === 'init' || err instanceof WebAssembly.RuntimeError, during: msg.type });
+    post(fromWorker.error(message(err), msg.type === ToWorker.INIT || err instanceof WebAssembly.RuntimeError, msg.type));
   }
 };

@@ -1,0 +1,70 @@
+// The messages between the page and a training worker (www/worker.js), in one place: their type
+// names and the constructors that give each its shape. The page and the worker both import this
+// file and never write a type name themselves, so the two sides cannot drift apart. It imports
+// nothing (and so can join no import cycle); whoever starts a worker does so with
+// `new Worker(new URL('./worker.js', import.meta.url), { type: 'module' })` itself, since this file
+// naming worker.js would make it depend on the module that depends on it.
+
+// Page → worker.
+export const ToWorker = Object.freeze({
+  INIT: 'init',           // build the agent (or resume it from a training-state checkpoint)
+  WARM: 'warm',           // run each agent's training code briefly, then report WARMED
+  EVALUATE: 'evaluate',   // fly a checkpoint greedily, one episode per seed
+  AGGREGATE: 'aggregate', // HG-DAgger: one flight's take-over steps join the aggregate
+  RUN: 'run',
+  PAUSE: 'pause',         // answered with CHECKPOINT
+  STOP: 'stop',           // answered with DONE
+  SNAPSHOT: 'snapshot',   // answered with SNAPSHOT
+  LOAD: 'load',           // replace the weights, answered with LOADED
+  CRASH: 'crash',         // test hook: the worker throws an uncaught exception
+});
+
+// Worker → page.
+export const FromWorker = Object.freeze({
+  READY: 'ready',
+  WARMED: 'warmed',
+  EVALUATED: 'evaluated',
+  AGGREGATED: 'aggregated',
+  PROGRESS: 'progress',
+  CHECKPOINT: 'checkpoint',
+  SNAPSHOT: 'snapshot',
+  DONE: 'done',
+  LOADED: 'loaded',
+  ERROR: 'error',
+});
+
+// The page's messages. `module`: the compiled WebAssembly.Module, shared by every worker.
+export const toWorker = Object.freeze({
+  // `weights`: a checkpoint to start from (training state or weights alone), or null.
+  init: ({ module, kind, config, envConfig, seed, demos = null, weights = null, evalEpisodes }) =>
+    ({ type: ToWorker.INIT, module, kind, config, envConfig, seed, demos, weights, evalEpisodes }),
+  // `agents`: [{ kind, config }] trained for about `msPerAgent` ms each.
+  warm: ({ module, agents, envConfig, msPerAgent }) => ({ type: ToWorker.WARM, module, agents, envConfig, msPerAgent }),
+  evaluate: ({ module, weights, demos = null, seeds }) => ({ type: ToWorker.EVALUATE, module, weights, demos, seeds }),
+  aggregate: (demos) => ({ type: ToWorker.AGGREGATE, demos }),
+  run: () => ({ type: ToWorker.RUN }),
+  pause: () => ({ type: ToWorker.PAUSE }),
+  stop: () => ({ type: ToWorker.STOP }),
+  snapshot: () => ({ type: ToWorker.SNAPSHOT }),
+  load: (weights) => ({ type: ToWorker.LOAD, weights }),
+  crash: () => ({ type: ToWorker.CRASH }),
+});
+
+// The worker's messages. `progress`: the agent's Progress as the wasm facade returns it,
+// forwarded unchanged.
+export const fromWorker = Object.freeze({
+  ready: (progress) => ({ type: FromWorker.READY, progress }),
+  warmed: () => ({ type: FromWorker.WARMED }),
+  // `episodes`: [{ seed, ret, landed }], seed for seed.
+  evaluated: (episodes) => ({ type: FromWorker.EVALUATED, episodes }),
+  aggregated: (added) => ({ type: FromWorker.AGGREGATED, added }),
+  progress: (progress) => ({ type: FromWorker.PROGRESS, progress }),
+  // `kind`: CHECKPOINT, SNAPSHOT or DONE; `weights`: the bytes `Agent.save_state` wrote.
+  checkpoint: (kind, weights, progress) => {
+    if (![FromWorker.CHECKPOINT, FromWorker.SNAPSHOT, FromWorker.DONE].includes(kind)) throw new Error(`${kind} is not a checkpoint message`);
+    return { type: kind, weights, progress };
+  },
+  loaded: () => ({ type: FromWorker.LOADED }),
+  // `fatal`: the worker's agent is gone (a trap, a failed init); `during`: the message it answered.
+  error: (message, fatal, during = null) => ({ type: FromWorker.ERROR, message, fatal, during }),
+});
