@@ -1,0 +1,626 @@
+//! Modules import downward only: no import cycle between the modules of `src/`, nor between the
+//! page's modules in `www/`. The test reads the sources (it needs no parser crate: a small lexer
+//! skips comments and string contents, which is all it takes to find paths and specifiers) and
+//! prints the cycle it finds with the line each edge comes from.
+//!
+//! - `src/`: a node is a top-level module of the library, its submodules included (`agents` is
+//!   `src/agents/*`); an edge is a `crate::x` path (in `use` or in code, `use crate::{x, y}` too)
+//!   or a `super::` path that leaves the module. The binary (`src/bin`) sees the library as
+//!   `lunar_lab::` from outside and is no node.
+//! - `www/`: a node is a `www/*.js` file; an edge is a static `import … from './x.js'` (or
+//!   `export … from`), a side-effect `import './x.js'`, a dynamic `import('./x.js')`, a
+//!   `new URL('./x.js', …)` (how a Worker is started) or a `serviceWorker.register('x.js')`.
+//!   The generated `www/pkg/` is no node.
+#![cfg(not(target_arch = "wasm32"))]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// node -> (node it imports -> where the first such import is, "file:line").
+type Graph = BTreeMap<String, BTreeMap<String, String>>;
+
+fn add_edge(graph: &mut Graph, from: &str, to: &str, at: String) {
+    graph.entry(to.to_string()).or_default();
+    if from != to {
+        graph.entry(from.to_string()).or_default().entry(to.to_string()).or_insert(at);
+    }
+}
+
+/// The first cycle found, as its nodes with the first one repeated at the end.
+fn find_cycle(graph: &Graph) -> Option<Vec<String>> {
+    #[derive(Clone, Copy, PartialEq)]
+    enum Mark {
+        New,
+        OnPath,
+        Done,
+    }
+    fn visit<'a>(node: &'a str, graph: &'a Graph, marks: &mut BTreeMap<&'a str, Mark>, path: &mut Vec<&'a str>) -> Option<Vec<String>> {
+        marks.insert(node, Mark::OnPath);
+        path.push(node);
+        for next in graph.get(node).into_iter().flat_map(|e| e.keys()) {
+            match marks.get(next.as_str()).copied().unwrap_or(Mark::New) {
+                Mark::OnPath => {
+                    let start = path.iter().position(|n| n == next).expect("a node on the path");
+                    let mut cycle: Vec<String> = path[start..].iter().map(|n| n.to_string()).collect();
+                    cycle.push(next.clone());
+                    return Some(cycle);
+                }
+                Mark::New => {
+                    if let Some(cycle) = visit(next, graph, marks, path) {
+                        return Some(cycle);
+                    }
+                }
+                Mark::Done => {}
+            }
+        }
+        path.pop();
+        marks.insert(node, Mark::Done);
+        None
+    }
+    let mut marks = BTreeMap::new();
+    for node in graph.keys() {
+        if marks.get(node.as_str()).copied().unwrap_or(Mark::New) == Mark::New {
+            if let Some(cycle) = visit(node, graph, &mut marks, &mut Vec::new()) {
+                return Some(cycle);
+            }
+        }
+    }
+    None
+}
+
+/// "a -> b (a.rs:3) -> a (b.rs:9)".
+fn describe(graph: &Graph, cycle: &[String]) -> String {
+    let mut text = cycle[0].clone();
+    for pair in cycle.windows(2) {
+        text.push_str(&format!(" -> {} ({})", pair[1], graph[&pair[0]][&pair[1]]));
+    }
+    text
+}
+
+fn assert_acyclic(what: &str, graph: &Graph) {
+    if let Some(cycle) = find_cycle(graph) {
+        panic!("import cycle in {what}: {}", describe(graph, &cycle));
+    }
+}
+
+// ---- a lexer for the little of Rust and JavaScript that matters here --------------------------
+
+#[derive(Debug, Clone, PartialEq)]
+enum Tok {
+    Ident(String),
+    /// A string literal's contents (JavaScript: also a template without interpolation).
+    Str(String),
+    /// A template literal with `${…}` in it: a specifier nobody can read statically.
+    Template,
+    Punct(char),
+}
+
+/// Tokens with their 1-based line. Comments vanish; string contents become one token, so an
+/// import written in a comment or inside a string is no edge.
+fn lex(src: &str, javascript: bool) -> Vec<(Tok, usize)> {
+    let chars: Vec<char> = src.chars().collect();
+    let mut out: Vec<(Tok, usize)> = Vec::new();
+    let mut line = 1;
+    let mut i = 0;
+    let count_lines = |from: usize, to: usize, line: &mut usize| *line += chars[from..to].iter().filter(|&&c| c == '\n').count();
+    while i < chars.len() {
+        let c = chars[i];
+        let next = chars.get(i + 1).copied();
+        let start = i;
+        if c == '\n' {
+            line += 1;
+            i += 1;
+        } else if c.is_whitespace() {
+            i += 1;
+        } else if c == '/' && next == Some('/') {
+            while i < chars.len() && chars[i] != '\n' {
+                i += 1;
+            }
+        } else if c == '/' && next == Some('*') {
+            // Rust block comments nest; JavaScript's do not.
+            let mut depth = 0;
+            while i < chars.len() {
+                if chars[i] == '/' && chars.get(i + 1) == Some(&'*') && (depth == 0 || !javascript) {
+                    depth += 1;
+                    i += 2;
+                } else if chars[i] == '*' && chars.get(i + 1) == Some(&'/') {
+                    depth -= 1;
+                    i += 2;
+                    if depth == 0 {
+                        break;
+                    }
+                } else {
+                    i += 1;
+                }
+            }
+            count_lines(start, i.min(chars.len()), &mut line);
+        } else if c == '"' || (javascript && c == '\'') {
+            let (text, end) = quoted(&chars, i + 1, c);
+            out.push((Tok::Str(text), line));
+            count_lines(start, end, &mut line);
+            i = end;
+        } else if javascript && c == '`' {
+            let (tok, end) = template(&chars, i + 1);
+            out.push((tok, line));
+            count_lines(start, end, &mut line);
+            i = end;
+        } else if javascript && c == '/' && regex_may_start(out.last().map(|t| &t.0)) {
+            i = regex_end(&chars, i + 1);
+            out.push((Tok::Str(String::new()), line));
+        } else if !javascript && c == 'r' && matches!(next, Some('"') | Some('#')) && raw_string_end(&chars, i + 1).is_some() {
+            let end = raw_string_end(&chars, i + 1).expect("checked");
+            out.push((Tok::Str(String::new()), line));
+            count_lines(start, end, &mut line);
+            i = end;
+        } else if !javascript && c == 'b' && next == Some('"') {
+            let (text, end) = quoted(&chars, i + 2, '"');
+            out.push((Tok::Str(text), line));
+            count_lines(start, end, &mut line);
+            i = end;
+        } else if !javascript && c == '\'' {
+            // A char literal ('x', '\n', '\u{..}') or a lifetime ('a): only the first is skipped.
+            if next == Some('\\') {
+                let mut j = i + 2;
+                while j < chars.len() && chars[j] != '\'' {
+                    j += 1;
+                }
+                i = j + 1;
+            } else if chars.get(i + 2) == Some(&'\'') {
+                i += 3;
+            } else {
+                i += 1;
+            }
+        } else if c.is_alphanumeric() || c == '_' || (javascript && c == '$') {
+            while i < chars.len() && (chars[i].is_alphanumeric() || chars[i] == '_' || (javascript && chars[i] == '$')) {
+                i += 1;
+            }
+            out.push((Tok::Ident(chars[start..i].iter().collect()), line));
+        } else {
+            out.push((Tok::Punct(c), line));
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Contents of a string opened before `from` by `quote`, and the index past its end.
+fn quoted(chars: &[char], from: usize, quote: char) -> (String, usize) {
+    let mut text = String::new();
+    let mut i = from;
+    while i < chars.len() && chars[i] != quote {
+        if chars[i] == '\\' {
+            i += 1;
+        }
+        if let Some(&c) = chars.get(i) {
+            text.push(c);
+        }
+        i += 1;
+    }
+    (text, i + 1)
+}
+
+/// A template literal opened before `from`; `${…}` parts are skipped by brace count.
+fn template(chars: &[char], from: usize) -> (Tok, usize) {
+    let mut text = String::new();
+    let mut interpolated = false;
+    let mut i = from;
+    while i < chars.len() && chars[i] != '`' {
+        if chars[i] == '\\' {
+            i += 2;
+            continue;
+        }
+        if chars[i] == '$' && chars.get(i + 1) == Some(&'{') {
+            interpolated = true;
+            let mut depth = 0;
+            while i < chars.len() {
+                match chars[i] {
+                    '{' => depth += 1,
+                    '}' => {
+                        depth -= 1;
+                        if depth == 0 {
+                            break;
+                        }
+                    }
+                    _ => {}
+                }
+                i += 1;
+            }
+            i += 1;
+            continue;
+        }
+        text.push(chars[i]);
+        i += 1;
+    }
+    (if interpolated { Tok::Template } else { Tok::Str(text) }, i + 1)
+}
+
+/// Whether a `/` after this token starts a regular expression rather than dividing.
+fn regex_may_start(prev: Option<&Tok>) -> bool {
+    match prev {
+        None => true,
+        Some(Tok::Punct(c)) => !matches!(c, ')' | ']' | '}'),
+        Some(Tok::Ident(word)) => matches!(word.as_str(), "return" | "typeof" | "case" | "do" | "else" | "in" | "of" | "new" | "delete" | "void" | "throw"),
+        Some(_) => false,
+    }
+}
+
+fn regex_end(chars: &[char], from: usize) -> usize {
+    let mut i = from;
+    let mut class = false;
+    while i < chars.len() && chars[i] != '\n' {
+        match chars[i] {
+            '\\' => i += 1,
+            '[' => class = true,
+            ']' => class = false,
+            '/' if !class => break,
+            _ => {}
+        }
+        i += 1;
+    }
+    i + 1
+}
+
+/// `r"…"`, `r#"…"#`: the index past the end, if a raw string starts at `from` (after the `r`).
+fn raw_string_end(chars: &[char], from: usize) -> Option<usize> {
+    let hashes = chars[from..].iter().take_while(|&&c| c == '#').count();
+    if chars.get(from + hashes) != Some(&'"') {
+        return None;
+    }
+    let mut i = from + hashes + 1;
+    while i < chars.len() {
+        if chars[i] == '"' && chars[i + 1..].iter().take(hashes).filter(|&&c| c == '#').count() == hashes {
+            return Some(i + 1 + hashes);
+        }
+        i += 1;
+    }
+    Some(chars.len())
+}
+
+// ---- src/ -------------------------------------------------------------------------------------
+
+/// The module path a file under `src/` defines: `agents/dqn.rs` -> [agents, dqn],
+/// `agents/mod.rs` -> [agents], `eval.rs` -> [eval]; `lib.rs` and `bin/*` -> None.
+fn module_path(rel: &str) -> Option<Vec<String>> {
+    let rel = rel.strip_suffix(".rs")?;
+    let mut parts: Vec<String> = rel.split('/').map(str::to_string).collect();
+    if parts[0] == "bin" || parts == ["lib"] || parts == ["main"] {
+        return None;
+    }
+    if parts.last().map(String::as_str) == Some("mod") {
+        parts.pop();
+    }
+    Some(parts)
+}
+
+/// The first names of the items of a `{a, b::c, self}` group starting at `toks[open]`.
+fn group_heads(toks: &[(Tok, usize)], open: usize) -> Vec<String> {
+    let mut heads = Vec::new();
+    let mut depth = 0;
+    let mut expect_head = true;
+    for (tok, _) in &toks[open..] {
+        match tok {
+            Tok::Punct('{') => {
+                depth += 1;
+                expect_head = depth == 1;
+            }
+            Tok::Punct('}') => {
+                depth -= 1;
+                if depth == 0 {
+                    break;
+                }
+            }
+            Tok::Punct(',') if depth == 1 => expect_head = true,
+            Tok::Ident(name) if depth == 1 && expect_head => {
+                heads.push(name.clone());
+                expect_head = false;
+            }
+            _ => {}
+        }
+    }
+    heads
+}
+
+/// Whether `::` follows the token at `i`.
+fn path_sep_follows(toks: &[(Tok, usize)], i: usize) -> bool {
+    toks.get(i + 1).map(|t| &t.0) == Some(&Tok::Punct(':')) && toks.get(i + 2).map(|t| &t.0) == Some(&Tok::Punct(':'))
+}
+
+/// The top-level modules one file's code refers to, with the line of each reference.
+fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(String, usize)> {
+    let toks = lex(src, false);
+    let mut refs = Vec::new();
+    // Inline `mod x { … }` blocks: `super::` inside one goes up from there.
+    let mut inline: Vec<(String, i32)> = Vec::new();
+    let mut depth = 0;
+    let mut i = 0;
+    let ident = |i: usize| match toks.get(i) {
+        Some((Tok::Ident(s), _)) => Some(s.as_str()),
+        _ => None,
+    };
+    while i < toks.len() {
+        let line = toks[i].1;
+        match &toks[i].0 {
+            Tok::Punct('{') => depth += 1,
+            Tok::Punct('}') => {
+                depth -= 1;
+                if inline.last().is_some_and(|(_, d)| *d > depth) {
+                    inline.pop();
+                }
+            }
+            Tok::Ident(word) if word == "mod" => {
+                if let (Some(name), Some((Tok::Punct('{'), _))) = (ident(i + 1), toks.get(i + 2)) {
+                    inline.push((name.to_string(), depth + 1));
+                }
+            }
+            Tok::Ident(word) if (word == "crate" || word == "super") && path_sep_follows(&toks, i) => {
+                // `$crate::` is a macro's own crate, whatever crate expands it.
+                let in_macro = i > 0 && toks[i - 1].0 == Tok::Punct('$');
+                // The module the path starts from, then its remaining segments.
+                let mut base: Vec<String> = Vec::new();
+                let mut j = i;
+                if word == "super" {
+                    base = path.iter().cloned().chain(inline.iter().map(|(n, _)| n.clone())).collect();
+                    while ident(j) == Some("super") && path_sep_follows(&toks, j) {
+                        base.pop();
+                        j += 3;
+                    }
+                } else {
+                    j += 3;
+                }
+                let heads = match &toks.get(j).map(|t| &t.0) {
+                    Some(Tok::Ident(name)) => vec![name.clone()],
+                    Some(Tok::Punct('{')) => group_heads(&toks, j),
+                    _ => Vec::new(),
+                };
+                if !in_macro {
+                    let targets: Vec<String> = match base.first() {
+                        Some(top) => vec![top.clone()],
+                        None => heads.into_iter().filter(|h| modules.contains(h)).collect(),
+                    };
+                    refs.extend(targets.into_iter().map(|t| (t, line)));
+                }
+                i = j;
+                continue;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    refs
+}
+
+/// The module graph of a source tree given as (path under `src/`, contents).
+fn rust_graph(files: &[(String, String)]) -> Graph {
+    let modules: Vec<String> = files.iter().filter_map(|(rel, _)| module_path(rel)).map(|p| p[0].clone()).collect();
+    let mut graph = Graph::new();
+    for (rel, src) in files {
+        let Some(path) = module_path(rel) else { continue };
+        graph.entry(path[0].clone()).or_default();
+        for (to, line) in rust_references(&path, src, &modules) {
+            add_edge(&mut graph, &path[0], &to, format!("src/{rel}:{line}"));
+        }
+    }
+    graph
+}
+
+// ---- www/ -------------------------------------------------------------------------------------
+
+/// The specifier `spec` of a module in `dir` names, as a path relative to www/ (None: a URL or
+/// a bare package name).
+fn resolve(dir: &str, spec: &str) -> Option<String> {
+    if spec.contains(':') || spec.starts_with('/') {
+        return None;
+    }
+    let mut parts: Vec<&str> = dir.split('/').filter(|p| !p.is_empty()).collect();
+    for part in spec.split(['?', '#']).next().unwrap_or("").split('/') {
+        match part {
+            "" | "." => {}
+            ".." => {
+                parts.pop();
+            }
+            p => parts.push(p),
+        }
+    }
+    Some(parts.join("/"))
+}
+
+/// The specifiers one JavaScript file refers to, with their lines.
+fn js_references(src: &str) -> Vec<(String, usize)> {
+    let toks = lex(src, true);
+    let at = |i: usize| toks.get(i).map(|t| &t.0);
+    let word = |i: usize, w: &str| matches!(at(i), Some(Tok::Ident(s)) if s == w);
+    let string = |i: usize| match at(i) {
+        Some(Tok::Str(s)) => Some(s.clone()),
+        _ => None,
+    };
+    let member = |i: usize| i > 0 && at(i - 1) == Some(&Tok::Punct('.'));
+    let mut refs = Vec::new();
+    for i in 0..toks.len() {
+        let line = toks[i].1;
+        let spec = if word(i, "from") && !member(i) {
+            string(i + 1) // import … from 'x' / export … from 'x'
+        } else if word(i, "import") && !member(i) {
+            // import 'x' (side effect) / import('x') (dynamic)
+            string(i + 1).or_else(|| if at(i + 1) == Some(&Tok::Punct('(')) { string(i + 2) } else { None })
+        } else if word(i, "new") && word(i + 1, "URL") && at(i + 2) == Some(&Tok::Punct('(')) {
+            string(i + 3) // new Worker(new URL('./worker.js', import.meta.url))
+        } else if word(i, "register") && member(i) && at(i + 1) == Some(&Tok::Punct('(')) {
+            string(i + 2) // navigator.serviceWorker.register('sw.js')
+        } else {
+            None
+        };
+        if let Some(spec) = spec {
+            refs.push((spec, line));
+        }
+    }
+    refs
+}
+
+/// The module graph of a page given as (path under www/, contents); only edges between the
+/// files given count.
+fn js_graph(files: &[(String, String)]) -> Graph {
+    let mut graph = Graph::new();
+    for (rel, _) in files {
+        graph.entry(rel.clone()).or_default();
+    }
+    for (rel, src) in files {
+        let dir = rel.rsplit_once('/').map_or("", |(d, _)| d);
+        for (spec, line) in js_references(src) {
+            if let Some(to) = resolve(dir, &spec).filter(|t| graph.contains_key(t)) {
+                add_edge(&mut graph, rel, &to, format!("www/{rel}:{line}"));
+            }
+        }
+    }
+    graph
+}
+
+// ---- the real trees ---------------------------------------------------------------------------
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Every file under `dir` ending in `ext`, as (path relative to `dir`, contents), skipping `skip`.
+fn read_tree(dir: &Path, ext: &str, recurse: bool, skip: &[&str]) -> Vec<(String, String)> {
+    fn walk(dir: &Path, base: &Path, ext: &str, recurse: bool, skip: &[&str], out: &mut Vec<(String, String)>) {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir).expect("a readable directory").map(|e| e.expect("an entry").path()).collect();
+        entries.sort();
+        for path in entries {
+            let rel = path.strip_prefix(base).expect("under base").to_string_lossy().replace('\\', "/");
+            if skip.contains(&rel.as_str()) {
+                continue;
+            }
+            if path.is_dir() {
+                if recurse {
+                    walk(&path, base, ext, recurse, skip, out);
+                }
+            } else if rel.ends_with(ext) {
+                out.push((rel, std::fs::read_to_string(&path).expect("a readable source file")));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, ext, recurse, skip, &mut out);
+    out
+}
+
+fn edge_count(graph: &Graph) -> usize {
+    graph.values().map(BTreeMap::len).sum()
+}
+
+/// Prints the graph, checks the reader saw the edges `expected` (a reader that sees nothing
+/// finds no cycle), then that there is none.
+fn check_tree(what: &str, graph: &Graph, expected: &[(&str, &str)]) {
+    for (from, edges) in graph {
+        for (to, at) in edges {
+            println!("{what}: {from} -> {to} ({at})");
+        }
+    }
+    println!("{what}: {} modules, {} edges", graph.len(), edge_count(graph));
+    for (from, to) in expected {
+        assert!(graph.get(*from).is_some_and(|e| e.contains_key(*to)), "no edge {from} -> {to} found in {what}: the reader is broken");
+    }
+    assert_acyclic(what, graph);
+}
+
+#[test]
+fn the_modules_of_src_import_downward_only() {
+    let graph = rust_graph(&read_tree(&root().join("src"), ".rs", true, &["bin"]));
+    // The agents are built on the network layer; the facade binds the agents.
+    check_tree("src/", &graph, &[("agents", "nn"), ("wasm", "agents")]);
+}
+
+#[test]
+fn the_modules_of_www_import_downward_only() {
+    let graph = js_graph(&read_tree(&root().join("www"), ".js", false, &["pkg"]));
+    // The app starts the training panel, and a run starts its worker.
+    check_tree("www/", &graph, &[("app.js", "train.js"), ("run.js", "worker.js")]);
+}
+
+// ---- the checker on made-up trees: it finds what it is for, and only that ----------------------
+
+fn files(list: &[(&str, &str)]) -> Vec<(String, String)> {
+    list.iter().map(|(p, s)| (p.to_string(), s.to_string())).collect()
+}
+
+/// The message a test failing on this graph prints.
+fn cycle_of(graph: &Graph) -> String {
+    describe(graph, &find_cycle(graph).expect("the made-up tree has a cycle"))
+}
+
+#[test]
+fn a_cycle_through_three_rust_modules_is_found_and_named() {
+    let tree = files(&[
+        ("lib.rs", "pub mod env; pub mod eval; pub mod agents;"),
+        ("env/mod.rs", "mod physics;\nuse crate::agents::Agent;\n"),
+        ("env/physics.rs", "use super::Config;\n"),
+        ("agents/mod.rs", "pub mod dqn;\n\nuse super::{eval::Stats, rng};\n"),
+        ("agents/dqn.rs", "use super::Agent;\n#[cfg(test)]\nmod tests { use super::*; use super::super::Agent; }\n"),
+        ("eval.rs", "pub fn evaluate() { let c = crate::env::Config::default(); }\n"),
+    ]);
+    let graph = rust_graph(&tree);
+    assert_eq!(cycle_of(&graph), "agents -> eval (src/agents/mod.rs:3) -> env (src/eval.rs:1) -> agents (src/env/mod.rs:2)");
+    // A module's submodules are the module: dqn's and physics' `super::` are no edges.
+    assert_eq!(graph["agents"].keys().collect::<Vec<_>>(), ["eval"]);
+    assert_eq!(graph["env"].keys().collect::<Vec<_>>(), ["agents"]);
+}
+
+#[test]
+fn rust_references_in_comments_strings_and_macros_are_no_edges() {
+    let tree = files(&[
+        ("env/mod.rs", concat!(
+            "//! Uses crate::agents in a doc comment.\n",
+            "/* crate::agents /* nested */ crate::agents */\n",
+            "const S: &str = \"crate::agents::x\";\n",
+            "const R: &str = r#\"use crate::agents;\"#;\n",
+            "fn f<'a>(x: &'a str) -> char { '\"' }\n",
+            "macro_rules! m { () => { $crate::agents::x() }; }\n",
+            "pub(crate) fn g() {}\n",
+            "use crate::{self as root, nn::{dense, optim}};\n",
+        )),
+        ("agents/mod.rs", "use crate::env;\n"),
+        ("nn/mod.rs", ""),
+    ]);
+    let graph = rust_graph(&tree);
+    assert_eq!(graph["env"].keys().collect::<Vec<_>>(), ["nn"], "only the grouped import is a reference");
+    assert!(find_cycle(&graph).is_none());
+}
+
+#[test]
+fn a_cycle_through_three_js_modules_is_found_by_every_kind_of_import() {
+    let tree = files(&[
+        ("a.js", "// import { x } from './c.js';\nimport { Run } from './b.js';\nconst s = \"import('./c.js')\";\n"),
+        ("b.js", "export function spawn() {\n  return new Worker(new URL('./c.js', import.meta.url), { type: 'module' });\n}\n"),
+        ("c.js", "const re = /from '.\\/a.js'/;\nasync function later() { return import(`./a.js`); }\n"),
+    ]);
+    assert_eq!(cycle_of(&js_graph(&tree)), "a.js -> b.js (www/a.js:2) -> c.js (www/b.js:2) -> a.js (www/c.js:2)");
+}
+
+#[test]
+fn js_edges_come_from_static_dynamic_worker_and_reexport_specifiers_only() {
+    let tree = files(&[
+        ("app.js", concat!(
+            "import init, * as wasm from './pkg/lunar_lab.js';\n",
+            "import './side.js';\n",
+            "export { x } from \"./re.js\";\n",
+            "const later = () => import('./lazy.js');\n",
+            "navigator.serviceWorker.register('sw.js');\n",
+            "const rows = Array.from(list); const t = `${a}/b.js`;\n",
+            "/* import { y } from './never.js'; */\n",
+        )),
+        ("side.js", ""),
+        ("re.js", ""),
+        ("lazy.js", "import { a } from '../www/app.js';\n"),
+        ("sw.js", ""),
+        ("never.js", ""),
+    ]);
+    let graph = js_graph(&tree);
+    assert_eq!(graph["app.js"].keys().collect::<Vec<_>>(), ["lazy.js", "re.js", "side.js", "sw.js"]);
+    // lazy.js -> app.js only if '../www/app.js' resolved to www/app.js: it does not (it names a
+    // www/ inside www/), so the only cycle candidate is absent.
+    assert!(graph["lazy.js"].is_empty());
+    assert!(find_cycle(&graph).is_none());
+    let with_back_edge = files(&[("app.js", "import('./lazy.js')"), ("lazy.js", "import { a } from './app.js';")]);
+    let graph = js_graph(&with_back_edge);
+    assert_eq!(cycle_of(&graph), "app.js -> lazy.js (www/app.js:1) -> app.js (www/lazy.js:1)");
+}
