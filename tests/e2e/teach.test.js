@@ -140,6 +140,13 @@ test('take-over: a key hands the heuristic\'s flight to the person, the HUD says
   s = await flightState(page);
   await screenshot(page, 'teach-takeover-countdown');
   assert.equal(s.actor, 'human');
+  // The long take-over banner sits beside the HUD, not over its figures.
+  const [who, hud] = await page.evaluate(() => ['who', 'hud'].map((id) => {
+    const r = document.getElementById(id).getBoundingClientRect();
+    return { left: r.left, right: r.right, top: r.top, bottom: r.bottom };
+  }));
+  const overlap = who.left < hud.right && hud.left < who.right && who.top < hud.bottom && hud.top < who.bottom;
+  assert.ok(!overlap, `the banner ${JSON.stringify(who)} covers the HUD ${JSON.stringify(hud)}`);
   // About one second of flight without input gives the controls back, and the watching speed.
   await page.waitForFunction(() => document.getElementById('who').dataset.actor === 'expert', null, { timeout: 5000 });
   const back = await page.evaluate(() => ({ len: window.lunarLab.flight.len, outcome: window.lunarLab.flight.outcome, speed: window.lunarLab.flight.effectiveSpeed }));
