@@ -4,8 +4,6 @@
 // policy is given are decided in wasm (`Agent.set_goal`); this file turns clicks into that call,
 // keeps the goal across episodes (each has a new terrain: the spot is checked again), and draws.
 
-const WORLD_W = 20;          // world units across the canvas (render.js draws the same viewport)
-
 export class GoalControl {
   constructor({ canvas, renderer, flight, trainer, notify }) {
     this.canvas = canvas;
@@ -32,9 +30,11 @@ export class GoalControl {
       this.notify('Landing goals are for a GCSL pilot: fly a GCSL run or the pretrained GCSL, then click the ground.', 'info');
       return;
     }
+    // The canvas shows the whole world's width (the RenderState's `world_size`); the observation's
+    // x runs from -1 at its left edge to 1 at its right.
     const rect = this.canvas.getBoundingClientRect();
-    const worldX = ((e.clientX - rect.left) / rect.width) * WORLD_W;
-    this.command(agent, worldX / (WORLD_W / 2) - 1, true);
+    const share = (e.clientX - rect.left) / rect.width;
+    this.command(agent, 2 * share - 1, true);
   }
 
   // Sets the goal on the agent; a refused spot keeps the previous goal and says why.

@@ -1,9 +1,6 @@
 // Draws the environment's RenderState on a canvas. Pure drawing: the physics lives in the wasm
 // module; the only state kept here is decorative (stars, exhaust particles), which never feeds back.
 
-const WORLD_W = 20;            // world units across the 600 px Gymnasium viewport (SCALE = 30)
-const WORLD_H = 400 / 30;
-
 const HULL_FILL = 'rgb(128,102,230)';
 const HULL_EDGE = 'rgb(77,77,128)';
 const FLAG = 'rgb(204,204,0)';
@@ -15,10 +12,14 @@ export class Renderer {
     // of blending it, which halves its per-frame cost where compositing is done in software.
     this.ctx = canvas.getContext('2d', { alpha: false });
     this.particles = [];
-    // Fixed star field (seeded so it does not jump on resize); it is scenery, not simulation.
+    // The world's width and height (the RenderState's `world_size`); pixels per world unit.
+    this.world = null;
+    this.scale = 1;
+    // Fixed star field (seeded so it does not jump on resize), as shares of the world's width and
+    // height; it is scenery, not simulation.
     let s = 12345;
     const rand = () => ((s = (s * 1103515245 + 12345) >>> 0) / 4294967296);
-    this.stars = Array.from({ length: 90 }, () => ({ x: rand() * WORLD_W, y: WORLD_H * (0.25 + 0.75 * rand()), r: rand() }));
+    this.stars = Array.from({ length: 90 }, () => ({ x: rand(), y: 0.25 + 0.75 * rand(), r: rand() }));
     const rect = canvas.getBoundingClientRect();
     const dpr = window.devicePixelRatio || 1;
     this.resize({ width: Math.round(rect.width * dpr), height: Math.round(rect.height * dpr) });
@@ -33,7 +34,6 @@ export class Renderer {
       this.canvas.width = w;
       this.canvas.height = h;
     }
-    this.scale = w / WORLD_W;
     this.backdropKey = null;
     if (this.last) this.draw(this.last, false);
   }
@@ -54,6 +54,8 @@ export class Renderer {
   draw(raw, advance = true) {
     const st = readState(raw);
     this.last = raw;
+    this.world = st.world;
+    this.scale = this.canvas.width / st.world[0];
     this.ctx.drawImage(this.backdrop(st), 0, 0);
     if (advance) this.emitExhaust(st);
     this.drawParticles(advance);
@@ -91,7 +93,7 @@ export class Renderer {
       ctx.fillRect(0, 0, bg.width, bg.height);
 
       for (const star of this.stars) {
-        const [px, py] = this.toPx([star.x, star.y]);
+        const [px, py] = this.toPx([star.x * st.world[0], star.y * st.world[1]]);
         const size = Math.max(1, Math.round(this.scale / 30 * (1 + star.r * 1.5)));
         ctx.fillStyle = `rgba(255,255,255,${0.35 + 0.5 * star.r})`;
         ctx.fillRect(Math.round(px), Math.round(py), size, size);
@@ -139,7 +141,7 @@ export class Renderer {
   // A wind sock in the top-right corner: direction and strength of the last step's wind force.
   drawWind(force) {
     const ctx = this.ctx;
-    const [x, y] = this.toPx([WORLD_W - 1.6, WORLD_H - 0.7]);
+    const [x, y] = this.toPx([this.world[0] - 1.6, this.world[1] - 0.7]);
     const len = Math.max(-1, Math.min(1, force / 20)) * this.scale * 1.2;
     ctx.strokeStyle = '#4cc3ff';
     ctx.fillStyle = '#4cc3ff';
@@ -299,7 +301,8 @@ export function readState(rs) {
   // An engine that fired reports its impulse; the exhaust leaves along its negation.
   const firing = (f) => (f ? { power: f.power, dir: unit([-f.impulse[0], -f.impulse[1]]) } : { power: 0, dir: null });
   const engines = { main: firing(e.main), left: firing(e.left), right: firing(e.right) };
-  let pose = { cx: WORLD_W / 2, cy: WORLD_H, angle: 0 };
+  const world = rs.world_size;
+  let pose = { cx: world[0] / 2, cy: world[1], angle: 0 };
   if (hull.length >= 4) {
     // LANDER_POLY's third and fourth vertices are the bottom corners: their mid-point sits
     // 10 px below the body origin, and their direction gives the hull angle.
@@ -308,7 +311,7 @@ export function readState(rs) {
     const mx = (a[0] + b[0]) / 2, my = (a[1] + b[1]) / 2;
     pose = { cx: mx - Math.sin(angle) * (10 / 30), cy: my + Math.cos(angle) * (10 / 30), angle };
   }
-  return { hull, legs, legContact: rs.leg_contact || [false, false], terrain, flags, engines, pose, wind: rs.wind };
+  return { world, hull, legs, legContact: rs.leg_contact || [false, false], terrain, flags, engines, pose, wind: rs.wind };
 }
 
 function unit([x, y]) {
