@@ -17,11 +17,12 @@ export class GoalControl {
     flight.onSeed = (seed) => { if (onSeed) onSeed(seed); this.episodeStarted(); };
   }
 
-  // The GCSL agent at the controls, if it is one.
+  // The agent at the controls, if it takes landing goals (the module's `goal()` is null for
+  // one that does not).
   agent() {
     const flying = this.trainer.flying;
     if (this.flight.pilot.kind !== 'policy' || !flying) return null;
-    return flying.agent.name() === 'gcsl' ? flying.agent : null;
+    return flying.agent.goal() !== null ? flying.agent : null;
   }
 
   click(e) {
@@ -73,7 +74,7 @@ export class GoalControl {
   draw(ctx, st, r) {
     const goal = this.x === null ? null : this.goal();
     if (!goal || st.terrain.length < 2) return;
-    const wx = (goal.x + 1) * (WORLD_W / 2);
+    const wx = (goal.x + 1) * (st.world[0] / 2);
     const i = Math.max(0, Math.min(st.terrain.length - 2, st.terrain.findIndex((p) => p[0] > wx) - 1));
     const [[x0, y0], [x1, y1]] = [st.terrain[i], st.terrain[i + 1]];
     const ground = y0 + ((wx - x0) / ((x1 - x0) || 1)) * (y1 - y0);
@@ -89,8 +90,8 @@ export class GoalControl {
 
 // Lines for the insight overlay: the goal the agent commands and the lander's distance to it.
 export function goalRows(agent, obs) {
-  if (!agent || agent.name() !== 'gcsl') return [];
-  const goal = agent.goal();
+  const goal = agent ? agent.goal() : null;
+  if (!goal) return [];
   const row = document.createElement('div');
   row.className = 'goal';
   row.dataset.goalX = goal.x.toFixed(3);
