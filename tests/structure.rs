@@ -59,10 +59,10 @@ fn find_cycle(graph: &Graph) -> Option<Vec<String>> {
     }
     let mut marks = BTreeMap::new();
     for node in graph.keys() {
-        if marks.get(node.as_str()).copied().unwrap_or(Mark::New) == Mark::New {
-            if let Some(cycle) = visit(node, graph, &mut marks, &mut Vec::new()) {
-                return Some(cycle);
-            }
+        if marks.get(node.as_str()).copied().unwrap_or(Mark::New) == Mark::New
+            && let Some(cycle) = visit(node, graph, &mut marks, &mut Vec::new())
+        {
+            return Some(cycle);
         }
     }
     None
@@ -435,8 +435,7 @@ fn js_references(src: &str) -> Vec<(String, usize)> {
     };
     let member = |i: usize| i > 0 && at(i - 1) == Some(&Tok::Punct('.'));
     let mut refs = Vec::new();
-    for i in 0..toks.len() {
-        let line = toks[i].1;
+    for (i, (_, line)) in toks.iter().enumerate() {
         let spec = if word(i, "from") && !member(i) {
             string(i + 1) // import … from 'x' / export … from 'x'
         } else if word(i, "import") && !member(i) {
@@ -450,7 +449,7 @@ fn js_references(src: &str) -> Vec<(String, usize)> {
             None
         };
         if let Some(spec) = spec {
-            refs.push((spec, line));
+            refs.push((spec, *line));
         }
     }
     refs
