@@ -29,7 +29,7 @@ use candle_core::{D, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
+    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
     check, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
@@ -530,20 +530,8 @@ impl Ppo {
 }
 
 impl Agent for Ppo {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Ppo
-    }
-
-    fn name(&self) -> &'static str {
-        "ppo"
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
@@ -634,6 +622,20 @@ impl Agent for Ppo {
     /// `counters`, `last_stats`, `diverged`, `envs`.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
+        self.write_state(&mut w);
+        w.write(self, &self.params)
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(&self.params)?;
+        self.read_state(&r)
+    }
+}
+
+impl Ppo {
+    /// Everything of [`Agent::save_state`] but the weights, for an agent that drives a PPO (GAIL).
+    pub(crate) fn write_state(&self, w: &mut StateWriter) {
         w.adam("policy", &self.optimizer, &self.params);
         w.rollout("rollout", &self.rollout);
         w.floats("env_rewards", &[self.env_rewards.len()], &self.env_rewards);
@@ -643,12 +645,10 @@ impl Agent for Ppo {
         w.value("last_stats", &self.last_stats);
         w.value("diverged", &self.diverged);
         w.envs("envs", &self.envs);
-        w.write(self, &self.params)
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(&self.params)?;
+    /// What [`write_state`](Self::write_state) wrote, into this PPO (its weights apart).
+    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.adam("policy", &mut self.optimizer, &self.params)?;
         r.rollout("rollout", &mut self.rollout, self.env_config.continuous)?;
         self.env_rewards = r.floats("env_rewards", &[self.rollout.len()])?;

@@ -221,7 +221,7 @@ pub struct AgentInfo {
     /// Its own hyperparameters, then nested configs' under a prefix (`ppo.` for GAIL).
     pub params: &'static [Param],
     pub nested: &'static [(&'static str, &'static [Param])],
-    /// The dotted name of the run's budget in env steps (`None`: BC, whose budget is epochs).
+    /// The dotted name of the run's budget in env steps (`None`: BC and DAgger, which count updates).
     pub budget: Option<&'static str>,
     /// The documented defaults as a JSON object.
     pub defaults: fn() -> serde_json::Value,
@@ -235,99 +235,53 @@ fn ddqn_defaults() -> DqnConfig {
     DqnConfig { double_q: true, ..DqnConfig::default() }
 }
 
+/// One entry of [`REGISTRY`]: its three functions read JSON over `base` (the documented defaults)
+/// and build with `new`, given the parsed config `c` and the setup `s`.
+macro_rules! entry {
+    ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, $params:expr, nested: $nested:expr, budget: $budget:expr,
+     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, about: $about:literal $(,)?) => {
+        AgentInfo {
+            name: $name,
+            label: $label,
+            about: $about,
+            kind: AgentKind::$kind,
+            needs_demos: $demos,
+            params: $params,
+            nested: $nested,
+            budget: $budget,
+            defaults: || defaults_of($base),
+            validate: |json| parse($base, json).map(drop),
+            build: |json, $s| {
+                let $c = parse($base, json)?;
+                Ok(Box::new($new?))
+            },
+        }
+    };
+}
+
 /// The agents, in menu order.
 pub const REGISTRY: &[AgentInfo] = &[
-    AgentInfo {
-        name: "dqn",
-        label: "DQN",
-        about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily.",
-        kind: AgentKind::Dqn,
-        needs_demos: false,
-        params: DQN_PARAMS,
-        nested: &[],
-        budget: Some("total_steps"),
-        defaults: || defaults_of(DqnConfig::default()),
-        validate: |json| parse(DqnConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Dqn::new(parse(DqnConfig::default(), json)?, s.env.clone(), s.seed)?)),
-    },
-    AgentInfo {
-        name: "ddqn",
-        label: "Double DQN",
-        about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values.",
-        kind: AgentKind::Dqn,
-        needs_demos: false,
-        params: DQN_PARAMS,
-        nested: &[],
-        budget: Some("total_steps"),
-        defaults: || defaults_of(ddqn_defaults()),
-        validate: |json| parse(ddqn_defaults(), json).map(drop),
-        build: |json, s| Ok(Box::new(Dqn::new(parse(ddqn_defaults(), json)?, s.env.clone(), s.seed)?)),
-    },
-    AgentInfo {
-        name: "ppo",
-        label: "PPO",
-        about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps.",
-        kind: AgentKind::Ppo,
-        needs_demos: false,
-        params: PPO_PARAMS,
-        nested: &[],
-        budget: Some("total_steps"),
-        defaults: || defaults_of(PpoConfig::default()),
-        validate: |json| parse(PpoConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Ppo::new(parse(PpoConfig::default(), json)?, s.env.clone(), s.seed)?)),
-    },
-    AgentInfo {
-        name: "bc",
-        label: "Behavioural Cloning",
-        about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations.",
-        kind: AgentKind::Bc,
-        needs_demos: true,
-        params: BC_PARAMS,
-        nested: &[],
-        budget: None,
-        defaults: || defaults_of(BcConfig::default()),
-        validate: |json| parse(BcConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Bc::new(parse(BcConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
-    },
-    AgentInfo {
-        name: "gail",
-        label: "GAIL",
-        about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations.",
-        kind: AgentKind::Gail,
-        needs_demos: true,
-        params: GAIL_PARAMS,
-        nested: &[("ppo", PPO_PARAMS)],
-        budget: Some("ppo.total_steps"),
-        defaults: || defaults_of(GailConfig::default()),
-        validate: |json| parse(GailConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Gail::new(parse(GailConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
-    },
-    AgentInfo {
-        name: "gcsl",
-        label: "GCSL",
-        about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal.",
-        kind: AgentKind::Gcsl,
-        needs_demos: false,
-        params: GCSL_PARAMS,
-        nested: &[],
-        budget: Some("total_steps"),
-        defaults: || defaults_of(GcslConfig::default()),
-        validate: |json| parse(GcslConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Gcsl::new(parse(GcslConfig::default(), json)?, s.env.clone(), s.seed)?)),
-    },
-    AgentInfo {
-        name: "dagger",
-        label: "DAgger",
-        about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations.",
-        kind: AgentKind::Dagger,
-        needs_demos: true,
-        params: DAGGER_PARAMS,
-        nested: &[],
-        budget: None,
-        defaults: || defaults_of(DaggerConfig::default()),
-        validate: |json| parse(DaggerConfig::default(), json).map(drop),
-        build: |json, s| Ok(Box::new(Dagger::new(parse(DaggerConfig::default(), json)?, s.env.clone(), &s.demonstrations()?, s.seed)?)),
-    },
+    entry!("dqn", "DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
+        base: DqnConfig::default(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
+        about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily."),
+    entry!("ddqn", "Double DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
+        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
+        about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
+    entry!("ppo", "PPO", Ppo, demos: false, PPO_PARAMS, nested: &[], budget: Some("total_steps"),
+        base: PpoConfig::default(), new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
+        about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
+    entry!("bc", "Behavioural Cloning", Bc, demos: true, BC_PARAMS, nested: &[], budget: None,
+        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
+    entry!("gail", "GAIL", Gail, demos: true, GAIL_PARAMS, nested: &[("ppo", PPO_PARAMS)], budget: Some("ppo.total_steps"),
+        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations."),
+    entry!("gcsl", "GCSL", Gcsl, demos: false, GCSL_PARAMS, nested: &[], budget: Some("total_steps"),
+        base: GcslConfig::default(), new: |c, s| Gcsl::new(c, s.env.clone(), s.seed),
+        about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal."),
+    entry!("dagger", "DAgger", Dagger, demos: true, DAGGER_PARAMS, nested: &[], budget: None,
+        base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations."),
 ];
 
 /// Names accepted by `build_agent`, in menu order.
@@ -379,7 +333,10 @@ impl AgentInfo {
     /// Sets the run's budget in a JSON object of hyperparameters (nested objects made as needed).
     pub fn set_budget(&self, config: &mut serde_json::Value, env_steps: u64) -> Result<(), AgentError> {
         let path = self.budget.ok_or_else(|| {
-            AgentError::Unsupported(format!("`{}` has no env-step budget (it trains for epochs: set max_epochs)", self.name))
+            AgentError::Unsupported(format!(
+                "`{}` has no env-step budget: its length is in its hyperparameters (BC: max_epochs; DAgger: iterations, updates_per_iteration)",
+                self.name
+            ))
         })?;
         let mut node = config;
         let mut keys = path.split('.').peekable();
