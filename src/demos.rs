@@ -1151,12 +1151,23 @@ pub fn record<P: FnMut(&Obs) -> Action>(
     source: Source,
     mut policy: P,
 ) -> Result<Demonstrations, DemosError> {
-    let mut env = LunarLander::new(config.clone())?;
+    try_record(config, seeds, source, |obs| Ok::<_, DemosError>(policy(obs)))
+}
+
+/// [`record`] for a policy that can fail (a trained agent): its first error ends the recording
+/// and is returned, so that no flight goes on with a made-up action.
+pub fn try_record<E: From<DemosError>, P: FnMut(&Obs) -> Result<Action, E>>(
+    config: &Config,
+    seeds: &[u64],
+    source: Source,
+    mut policy: P,
+) -> Result<Demonstrations, E> {
+    let mut env = LunarLander::new(config.clone()).map_err(DemosError::from)?;
     let mut demos = Demonstrations::new(ActionSpace::of(config));
     for &seed in seeds {
         let mut recorder = EpisodeRecorder::new(source.clone(), seed, env.reset(seed));
         while !recorder.is_done() {
-            let action = policy(recorder.current_obs());
+            let action = policy(recorder.current_obs())?;
             let step = env.step(action);
             recorder.record(action, &step)?;
         }

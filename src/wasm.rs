@@ -628,3 +628,57 @@ pub fn sb3_summary(bytes: &[u8]) -> Result<JsValue, JsError> {
 pub fn sb3_export(checkpoint: &[u8]) -> Result<Vec<u8>, JsError> {
     crate::sb3::export(checkpoint).map_err(err)
 }
+
+// ---- What the page shows of the env and of experts (so www/ keeps no copy) ---------------------
+
+/// Names of the observation's entries, the discrete actions and the continuous action's axes,
+/// as the page labels them; sized by the env's own dimensions, so a change there fails to build
+/// here instead of mislabelling the page.
+const OBS_LABELS: [&str; OBS_DIM] = ["x", "y", "vx", "vy", "angle", "ang. vel", "right leg", "left leg"];
+const DISCRETE_ACTION_LABELS: [&str; N_DISCRETE_ACTIONS] = ["nothing", "left engine", "main engine", "right engine"];
+const CONTINUOUS_ACTION_LABELS: [&str; env::CONT_ACTION_DIM] = ["main", "lateral"];
+
+#[derive(Serialize)]
+struct EnvInfo {
+    /// Env steps per second of flight (`env::FPS`).
+    fps: f64,
+    /// Pixels of Gymnasium's 600 x 400 viewport per world unit (`env::SCALE`).
+    scale: f64,
+    /// The hull polygon in pixels (`env::LANDER_POLY`), in the order of the RenderState's `hull`.
+    lander_poly: [(f64, f64); 6],
+    obs_labels: [&'static str; OBS_DIM],
+    discrete_action_labels: [&'static str; N_DISCRETE_ACTIONS],
+    continuous_action_labels: [&'static str; env::CONT_ACTION_DIM],
+}
+
+/// The env's constants the page draws and labels with.
+#[wasm_bindgen]
+pub fn env_info() -> Result<JsValue, JsError> {
+    to_js(&EnvInfo {
+        fps: env::FPS,
+        scale: env::SCALE,
+        lander_poly: env::LANDER_POLY,
+        obs_labels: OBS_LABELS,
+        discrete_action_labels: DISCRETE_ACTION_LABELS,
+        continuous_action_labels: CONTINUOUS_ACTION_LABELS,
+    })
+}
+
+#[wasm_bindgen]
+impl Demos {
+    /// Records `expert` (a trained agent, e.g. an imported SB3 model, acting greedily) for
+    /// `episodes` seeds from `first_seed` in the env `config`, every step's actor the expert (what
+    /// `lunar demos record --expert` writes); source `agent:<name>`. Nothing is added on error.
+    pub fn record_expert(&mut self, expert: &mut Agent, config: JsValue, episodes: u32, first_seed: u32) -> Result<(), JsError> {
+        let config: Config = from_json(&config, "environment settings")?;
+        let agent = expert.inner.get_mut();
+        if agent.env_config().continuous != config.continuous {
+            return Err(JsError::new("the expert's action kind differs from this environment's"));
+        }
+        let source = Source::Agent(agent.name().to_string());
+        let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
+        let mut flights = demos::try_record(&config, &seeds, source, |obs| agent.act(obs, true).map_err(err))?;
+        flights.set_actor(Actor::Expert);
+        self.inner.merge(flights).map_err(err)
+    }
+}

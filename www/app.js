@@ -34,7 +34,7 @@ async function main() {
   await init({ module_or_path: module });
   $('loading').remove();
 
-  const renderer = new Renderer($('view'));
+  const renderer = new Renderer($('view'), wasm.env_info());
   let demoPanel;
   const flight = new Flight({
     wasm,
@@ -109,17 +109,11 @@ async function main() {
       notify(`Those environment settings are not valid: ${errorText(err)}`, 'error');
     }
   };
-  $('record-heuristic').onclick = () => {
-    try {
-      if (!demoPanel.matches(flight.continuous)) return;
-      const before = demoPanel.demos.len();
-      demoPanel.demos.record_heuristic(flight.envConfig, 10, (Number($('seed').value) >>> 0) + 1000);
-      demoPanel.changed();
-      notify(`Recorded ${demoPanel.demos.len() - before} heuristic flights.`, 'ok');
-    } catch (err) {
-      notify(`Recording failed: ${errorText(err)}`, 'error');
-    }
-  };
+  // An automatic expert's flights are flown in the module, in the env on screen, on seeds apart
+  // from the one on screen. `record(demos, envConfig, firstSeed)` records them.
+  const recordExpert = (label, record) => demoPanel.recordFlights(label, flight.continuous,
+    (demos) => record(demos, flight.envConfig, (Number($('seed').value) >>> 0) + 1000));
+  $('record-heuristic').onclick = () => recordExpert('heuristic', (demos, env, seed) => demos.record_heuristic(env, 10, seed));
 
   const updateInsight = () => {
     const on = $('show-insight').checked && flight.pilot.kind === 'policy';
@@ -151,7 +145,7 @@ async function main() {
   window.addEventListener('pagehide', () => persist.flushPendingDemos());
 
   // For the browser tests and the curious: read-only handles on the live objects.
-  const sb3 = new Sb3Panel({ wasm, trainer, notify, root: $('sb3-panel') });
+  const sb3 = new Sb3Panel({ wasm, trainer, notify, recordExpert, root: $('sb3-panel') });
   window.lunarLab = { wasm, flight, demoPanel, trainer, chart, goals, sb3, ready: true };
   document.body.dataset.ready = 'true';
 }

@@ -64,6 +64,24 @@ export class DemoPanel {
     }
   }
 
+  // Flights an automatic expert flies in the module (the heuristic, an imported model):
+  // `record(demos)` adds them to this set; `label` names the expert in the message. Returns the
+  // number of flights added.
+  recordFlights(label, continuous, record) {
+    try {
+      if (!this.matches(continuous)) return 0;
+      const before = this.demos.len();
+      record(this.demos);
+      this.changed();
+      const added = this.demos.len() - before;
+      notify(`Recorded ${plural(added, `${label} flight`)}.`, 'ok');
+      return added;
+    } catch (err) {
+      notify(`Recording failed: ${errorText(err)}`, 'error');
+      return 0;
+    }
+  }
+
   // One dataset holds one kind of action; an empty one simply switches kind.
   matches(continuous) {
     if (this.demos.continuous() === continuous) return true;
@@ -182,6 +200,9 @@ export class DemoPanel {
     const what = document.createElement('span');
     what.className = 'what';
     const parts = [r.source, `seed ${r.seed}`, `${r.len} steps`];
+    // A trained policy recorded as the expert: its steps are imitated, unlike a policy's own.
+    li.dataset.expertSteps = String(r.expert_steps);
+    if (r.source !== 'heuristic' && r.expert_steps > 0) parts.splice(1, 0, r.expert_steps === r.len ? 'as expert' : `expert ${r.expert_steps} steps`);
     if (r.speed !== 1) parts.push(`${r.speed}×`);
     // A flight the person took over: how much of it was theirs.
     if (r.source !== 'human' && r.human_steps > 0) parts.push(`you ${r.human_steps} steps in ${plural(r.interventions, 'take-over')}`);

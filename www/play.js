@@ -1,12 +1,11 @@
-// The flight loop on the main thread: input (keyboard, touch) -> action -> env.step_by at 50
-// steps/s times the chosen speed, the HUD, who is flying, and the end-of-episode banner. The env
+// The flight loop on the main thread: input (keyboard, touch) -> action -> env.step_by at the
+// env's steps/s (its FPS, from the module's `env_info`) times the chosen speed, the HUD, who is flying, and the end-of-episode banner. The env
 // records each flight as it goes (in wasm), with who acted at every step; a finished flight is
 // handed to the demonstrations panel. While a policy flies, a thruster key hands the controls to
 // the person; they go back after HANDBACK_STEPS without input, or on Space.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
 
-const STEP_MS = 20;              // one env step is 1/50 s of flight, whatever the speed
-// Wall-clock pacing only: the env steps 1/50 s each time, so a flight is the same at any speed.
+// Wall-clock pacing only: the env steps 1/FPS s each time, so a flight is the same at any speed.
 export const SPEEDS = [0.25, 0.5, 1, 2, 4];
 // Nobody reacts fast enough to fly faster than real time: 2x and 4x are for watching policies,
 // and a person who takes the controls flies at 1x at most until they hand back.
@@ -27,8 +26,6 @@ const OUTCOME_TEXT = {
   TimeLimit: ['Time limit', 'time_limit'],
 };
 
-const OBS_LABELS = ['x', 'y', 'vx', 'vy', 'angle', 'ang. vel', 'right leg', 'left leg'];
-
 // Keys -> engines. Gymnasium's action 1 ("left orientation engine") pushes the craft left and
 // turns it counter-clockwise, so the left arrow maps to it; 3 is its mirror.
 const KEYMAP = {
@@ -39,6 +36,10 @@ const DISCRETE = { none: 0, left: 1, up: 2, right: 3 };
 export class Flight {
   constructor({ wasm, renderer, hud, who, outcomeBox, onEpisode, onStep, onError }) {
     this.wasm = wasm;
+    // The env's constants: its FPS (one env step is 1/FPS s of flight, whatever the speed) and
+    // the observation's labels.
+    this.envInfo = wasm.env_info();
+    this.stepMs = 1000 / this.envInfo.fps;
     this.renderer = renderer;
     this.hud = hud;
     this.outcomeBox = outcomeBox;
@@ -136,13 +137,13 @@ export class Flight {
       if (!this.paused) acc += dt;
       try {
         const before = this.stepsDone;
-        // A step costs STEP_MS of wall time divided by the speed, asked again after every step:
+        // A step costs stepMs of wall time divided by the speed, asked again after every step:
         // a take-over in the middle of a 4x frame slows the rest of that frame down at once.
-        for (let cost = STEP_MS / this.effectiveSpeed; acc >= cost; cost = STEP_MS / this.effectiveSpeed) {
+        for (let cost = this.stepMs / this.effectiveSpeed; acc >= cost; cost = this.stepMs / this.effectiveSpeed) {
           acc -= cost;
           this.tick(now);
         }
-        // The scene moves with the env's 50 steps/s, so a frame without a step is not drawn again
+        // The scene moves with the env's steps, so a frame without a step is not drawn again
         // (each canvas frame costs the compositor a full-size copy, and on a 60 Hz screen one frame
         // in six has no step); the exhaust ages per step too. Between episodes, when no steps
         // come, it still fades frame by frame.
@@ -275,7 +276,8 @@ export class Flight {
 
   // The HUD's nodes are made once; updates only change the text of the values that moved.
   buildHud() {
-    const labels = [...OBS_LABELS, null, 'step reward', 'return', 'step', 'outcome'];
+    const obsLabels = this.envInfo.obs_labels;
+    const labels = [...obsLabels, null, 'step reward', 'return', 'step', 'outcome'];
     this.hudValues = [];
     const nodes = [];
     for (const label of labels) {
@@ -294,7 +296,7 @@ export class Flight {
       nodes.push(k, v);
       this.hudValues.push(v);
     }
-    this.hudValues.slice(0, OBS_LABELS.length).forEach((v, i) => { v.dataset.obs = String(i); });
+    this.hudValues.slice(0, obsLabels.length).forEach((v, i) => { v.dataset.obs = String(i); });
     this.hud.replaceChildren(...nodes);
   }
 
@@ -322,7 +324,7 @@ export class Flight {
     if (kind === 'human') {
       text = 'YOU flying';
     } else if (this.takenOver) {
-      const left = ((HANDBACK_STEPS - this.idleSteps) * STEP_MS) / this.effectiveSpeed / 1000;
+      const left = ((HANDBACK_STEPS - this.idleSteps) * this.stepMs) / this.effectiveSpeed / 1000;
       text = `YOU flying — returns to ${pilotName} in ${left.toFixed(1)} s`;
       hint = 'Space hands back now';
     } else {

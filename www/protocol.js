@@ -36,8 +36,9 @@ export const FromWorker = Object.freeze({
 // The page's messages. `module`: the compiled WebAssembly.Module, shared by every worker.
 export const toWorker = Object.freeze({
   // `weights`: a checkpoint to start from (training state or weights alone), or null.
-  init: ({ module, kind, config, envConfig, seed, demos = null, weights = null, evalEpisodes }) =>
-    ({ type: ToWorker.INIT, module, kind, config, envConfig, seed, demos, weights, evalEpisodes }),
+  // `expert`: a policy checkpoint that labels for a DAgger run (its config's expert `policy`), or null.
+  init: ({ module, kind, config, envConfig, seed, demos = null, weights = null, expert = null, evalEpisodes }) =>
+    ({ type: ToWorker.INIT, module, kind, config, envConfig, seed, demos, weights, expert, evalEpisodes }),
   // `agents`: [{ kind, config }] trained for about `msPerAgent` ms each.
   warm: ({ module, agents, envConfig, msPerAgent }) => ({ type: ToWorker.WARM, module, agents, envConfig, msPerAgent }),
   evaluate: ({ module, weights, demos = null, seeds }) => ({ type: ToWorker.EVALUATE, module, weights, demos, seeds }),

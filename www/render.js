@@ -5,9 +5,24 @@ const HULL_FILL = 'rgb(128,102,230)';
 const HULL_EDGE = 'rgb(77,77,128)';
 const FLAG = 'rgb(204,204,0)';
 
+// Gymnasium draws its flags in viewport pixels: a 50 px pole, a flag 25 px long and 10 px high.
+// Decoration only (not the env's): turned into world units with the env's pixels per unit.
+const FLAG_PX = { pole: 50, length: 25, height: 10 };
+
+// The drawing's sizes in world units, from the env's constants (the module's `env_info`): one
+// Gymnasium pixel, and how far below the hull's origin its bottom edge (LANDER_POLY's third and
+// fourth vertices, where the main engine's exhaust comes out) and how far out its sides are.
+export function geometry(envInfo) {
+  const px = 1 / envInfo.scale;
+  const [bottomLeft, bottomRight] = envInfo.lander_poly.slice(2, 4);
+  return { px, hullBottom: -bottomLeft[1] * px, hullSide: bottomRight[0] * px };
+}
+
 export class Renderer {
-  constructor(canvas) {
+  // `envInfo`: the module's `env_info()`.
+  constructor(canvas, envInfo) {
     this.canvas = canvas;
+    this.geo = geometry(envInfo);
     // Opaque (every frame starts from the full backdrop): the compositor copies the canvas instead
     // of blending it, which halves its per-frame cost where compositing is done in software.
     this.ctx = canvas.getContext('2d', { alpha: false });
@@ -52,7 +67,7 @@ export class Renderer {
 
   // `advance` is false for a redraw of the same frame (resize), so particles do not age twice.
   draw(raw, advance = true) {
-    const st = readState(raw);
+    const st = readState(raw, this.geo);
     this.last = raw;
     this.world = st.world;
     this.scale = this.canvas.width / st.world[0];
@@ -94,7 +109,7 @@ export class Renderer {
 
       for (const star of this.stars) {
         const [px, py] = this.toPx([star.x * st.world[0], star.y * st.world[1]]);
-        const size = Math.max(1, Math.round(this.scale / 30 * (1 + star.r * 1.5)));
+        const size = Math.max(1, Math.round(this.scale * this.geo.px * (1 + star.r * 1.5)));
         ctx.fillStyle = `rgba(255,255,255,${0.35 + 0.5 * star.r})`;
         ctx.fillRect(Math.round(px), Math.round(py), size, size);
       }
@@ -127,7 +142,8 @@ export class Renderer {
         ctx.strokeStyle = '#fff';
         ctx.lineWidth = Math.max(1, this.scale * 0.035);
         ctx.stroke();
-        this.path([[f.x, f.top], [f.x, f.top - 10 / 30], [f.x + 25 / 30, f.top - 5 / 30]]);
+        const { px } = this.geo;
+        this.path([[f.x, f.top], [f.x, f.top - FLAG_PX.height * px], [f.x + FLAG_PX.length * px, f.top - FLAG_PX.height / 2 * px]]);
         ctx.fillStyle = FLAG;
         ctx.fill();
       }
@@ -169,10 +185,13 @@ export class Renderer {
     const tip = [-Math.sin(angle), Math.cos(angle)];      // the hull's "up", counter-clockwise angle
     const side = [Math.cos(angle), Math.sin(angle)];      // the hull's "right"
     const at = (along, up) => [cx + side[0] * along + tip[0] * up, cy + side[1] * along + tip[1] * up];
+    // The side flames leave the hull's flanks a little below half its height (a drawing choice).
+    const { hullBottom, hullSide, px } = this.geo;
+    const flank = 7 * px;
     return {
-      main: { p: at(0, -10 / 30), dir: [-tip[0], -tip[1]] },
-      left: { p: at(-17 / 30, 7 / 30), dir: [-side[0], -side[1]] },
-      right: { p: at(17 / 30, 7 / 30), dir: [side[0], side[1]] },
+      main: { p: at(0, -hullBottom), dir: [-tip[0], -tip[1]] },
+      left: { p: at(-hullSide, flank), dir: [-side[0], -side[1]] },
+      right: { p: at(hullSide, flank), dir: [side[0], side[1]] },
     };
   }
 
@@ -290,12 +309,12 @@ export function observePixelSize(canvas, onSize) {
 }
 
 // The one place that knows the RenderState's field names (serialised from src/env/render.rs).
-// Points arrive as [x, y] pairs in world units.
-export function readState(rs) {
+// Points arrive as [x, y] pairs in world units. `geo`: `geometry(envInfo)`.
+export function readState(rs, geo) {
   const hull = rs.hull || [];
   const legs = rs.legs || [];
   const terrain = rs.terrain || [];
-  const top = rs.pad_y + 50 / 30;
+  const top = rs.pad_y + FLAG_PX.pole * geo.px;
   const flags = (rs.pad_x || []).map((x) => ({ x, y: rs.pad_y, top }));
   const e = rs.engines || {};
   // An engine that fired reports its impulse; the exhaust leaves along its negation.
@@ -305,11 +324,11 @@ export function readState(rs) {
   let pose = { cx: world[0] / 2, cy: world[1], angle: 0 };
   if (hull.length >= 4) {
     // LANDER_POLY's third and fourth vertices are the bottom corners: their mid-point sits
-    // 10 px below the body origin, and their direction gives the hull angle.
+    // `hullBottom` below the body origin, and their direction gives the hull angle.
     const [a, b] = [hull[2], hull[3]];
     const angle = Math.atan2(b[1] - a[1], b[0] - a[0]);
     const mx = (a[0] + b[0]) / 2, my = (a[1] + b[1]) / 2;
-    pose = { cx: mx - Math.sin(angle) * (10 / 30), cy: my + Math.cos(angle) * (10 / 30), angle };
+    pose = { cx: mx - Math.sin(angle) * geo.hullBottom, cy: my + Math.cos(angle) * geo.hullBottom, angle };
   }
   return { world, hull, legs, legContact: rs.leg_contact || [false, false], terrain, flags, engines, pose, wind: rs.wind };
 }

@@ -13,8 +13,9 @@ const STATS_MS = 250;
 
 // One training run and its card in the panel.
 export class Run {
-  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour }) {
-    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour });
+  // `expert`: the policy checkpoint that labels for a DAgger run, or null.
+  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert = null }) {
+    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert });
     this.state = 'starting';
     this.progress = null;
     this.checkpoint = null;        // last weights bytes the worker posted
@@ -54,7 +55,7 @@ export class Run {
     worker.onmessageerror = () => this.died('the worker sent a message that could not be read');
     worker.postMessage(toWorker.init({
       module: this.trainer.module, kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
-      demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null,
+      demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null, expert: this.expert,
     }));
     this.setState('starting');
   }
@@ -172,7 +173,7 @@ export class Run {
       id: this.id, kindId: this.kindId, label: this.label, config: this.config, envConfig: this.envConfig,
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointAt: this.checkpointAt, base: this.base,
       progress: this.progress, evaluation: this.evaluation, curve: packCurve(this.curve),
-      demos: this.demos, trainingSet: this.trainingSet, rounds: this.rounds,
+      demos: this.demos, trainingSet: this.trainingSet, rounds: this.rounds, expert: this.expert,
     });
   }
 

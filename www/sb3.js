@@ -1,16 +1,22 @@
 // Bring your own Stable-Baselines3 model: a `model.save()` zip dropped on the panel (or picked) is
 // converted by the module, flown at the controls, evaluated in this env, and offered as the start
-// of a new PPO or DQN run (its weights initial, the optimiser fresh). Conversion, acting and
-// evaluation are the module's (src/sb3); this file only moves bytes and writes the panel.
+// of a new PPO or DQN run (its weights initial, the optimiser fresh), as the expert of a new
+// DAgger run, and as an expert whose flights are recorded as demonstrations. Conversion, acting,
+// evaluation and recording are the module's (src/sb3, src/demos); this file only moves bytes and
+// writes the panel.
 
 const errorText = (err) => (err && err.message) || String(err);
 // Far from the seeds a training run derives, like the CLI's default evaluation seeds.
 const FIRST_EVAL_SEED = 1000000;
+// The agent that learns from an expert labelling the states it visits.
+const DAGGER = 'dagger';
 
 export class Sb3Panel {
-  // root: the panel element, holding [data-sb3="file"|"drop"|"episodes"|"status"|"flights"|"eval"|"finetune"].
-  constructor({ wasm, trainer, notify, root }) {
-    Object.assign(this, { wasm, trainer, notify, root });
+  // root: the panel element, holding [data-sb3="file"|"drop"|"episodes"|"status"|"flights"|"eval"|
+  // "finetune"|"dagger"|"record"|"record-episodes"]. `recordExpert(label, record)`: records an
+  // automatic expert's flights into the demonstrations (app.js).
+  constructor({ wasm, trainer, notify, recordExpert, root }) {
+    Object.assign(this, { wasm, trainer, notify, recordExpert, root });
     this.model = null;
     this.evalToken = 0;
     const el = (name) => root.querySelector(`[data-sb3="${name}"]`);
@@ -30,6 +36,8 @@ export class Sb3Panel {
       if (file) this.load(file.name, new Uint8Array(await file.arrayBuffer()));
     });
     el('finetune').onclick = () => this.fineTune();
+    el('dagger').onclick = () => this.teachDagger();
+    el('record').onclick = () => this.recordFlights();
   }
 
   // A bad file changes nothing: the previous model (if any) stays loaded and flying.
@@ -61,6 +69,8 @@ export class Sb3Panel {
     } });
     this.el('finetune').disabled = false;
     this.el('finetune').textContent = `Keep training it (${s.agent.toUpperCase()})`;
+    this.el('dagger').disabled = !this.trainer.kind(DAGGER);
+    this.el('record').disabled = false;
     this.evaluate();
   }
 
@@ -103,5 +113,35 @@ export class Sb3Panel {
       kindId: info.agent, label: `SB3 ${summary.algorithm} fine-tuned`, config: info.config, envConfig: info.env, weights: checkpoint,
     });
     this.notify(`${run.label}: a new ${info.agent.toUpperCase()} run starts from ${this.model.name}'s weights.`, 'ok');
+  }
+
+  // A new DAgger run (the form's settings when it shows DAgger, else the defaults) with this model
+  // as its expert: BC on the selected demonstrations, then rounds this model labels.
+  teachDagger() {
+    if (!this.model) return;
+    const kind = this.trainer.kind(DAGGER);
+    const config = this.trainer.configFor(DAGGER);
+    if (!kind || !config) return;
+    const { summary, checkpoint, name } = this.model;
+    const run = this.trainer.launch(kind, { ...config, expert: 'policy' }, { label: `DAgger, SB3 ${summary.algorithm} expert`, expert: checkpoint });
+    if (run) this.notify(`${run.label}: ${name} labels the states the learner flies.`, 'ok');
+  }
+
+  // Flights of this model recorded as an expert's (imitation learns from them), in the env on screen.
+  recordFlights() {
+    if (!this.model) return;
+    const episodes = Math.max(1, Math.min(100, Math.round(Number(this.el('record-episodes').value)) || 10));
+    let agent;
+    try {
+      agent = this.wasm.Agent.from_checkpoint(this.model.checkpoint);
+    } catch (err) {
+      this.notify(`${this.model.name} could not fly: ${errorText(err)}`, 'error');
+      return;
+    }
+    try {
+      this.recordExpert(`SB3 ${this.model.summary.algorithm} expert`, (demos, env, seed) => demos.record_expert(agent, env, episodes, seed));
+    } finally {
+      agent.free();
+    }
   }
 }

@@ -9,7 +9,6 @@ import { goalRows } from './goal.js';
 import { FromWorker, toWorker } from './protocol.js';
 import { Run } from './run.js';
 
-const INSIGHT_LABELS = ['nothing', 'left engine', 'main engine', 'right engine'];
 // A training worker posts after every chunk (~0.1 s) and checkpoints every 2 s. One that has said
 // nothing for this long was killed (out of memory, the browser reclaiming it) or is stuck: it is
 // reported like a crash and can be restarted from its last checkpoint.
@@ -31,6 +30,8 @@ export class Trainer {
     this.kinds = registry.agents.map((a) => ({ ...a, id: a.name }));
     this.pretrained = registry.pretrained;
     this.solvedReturn = registry.solved_return;
+    // The insight bars' labels: the discrete actions, or the continuous action's axes.
+    this.envInfo = wasm.env_info();
     const select = $('agent-kind');
     select.replaceChildren(...this.kinds.map((k) => new Option(k.label, k.id)));
     select.onchange = () => this.buildForm();
@@ -119,7 +120,19 @@ export class Trainer {
   start() {
     const config = this.validateForm();
     if (!config) return;
-    const kind = this.kind($('agent-kind').value);
+    return this.launch(this.kind($('agent-kind').value), config);
+  }
+
+  // The form's hyperparameters when it shows agent `id` (null: they are not valid), else its
+  // defaults.
+  configFor(id) {
+    return $('agent-kind').value === id ? this.validateForm() : { ...this.kind(id).defaults };
+  }
+
+  // Starts a run of `kind` with `config`, on the flights the demonstrations panel selects when it
+  // learns from demonstrations (null: there are none); `expert`: a policy checkpoint that labels
+  // for it (DAgger).
+  launch(kind, config, { label = kind.label, expert = null } = {}) {
     let demos = null;
     let trainingSet = null;
     if (kind.needs_demos) {
@@ -133,15 +146,15 @@ export class Trainer {
       demos = set.bytes;
       trainingSet = { flights: set.flights, steps: set.steps };
     }
-    const run = this.newRun(kind.id, kind.label, config, this.envConfig(), demos, trainingSet);
+    const run = this.newRun(kind.id, label, config, this.envConfig(), demos, trainingSet, expert);
     run.spawn();
     return run;
   }
 
-  newRun(kindId, label, config, envConfig, demos, trainingSet = null) {
+  newRun(kindId, label, config, envConfig, demos, trainingSet = null, expert = null) {
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId, label: `${label} #${id}`, config, envConfig, demos, trainingSet,
+      id, kindId, label: `${label} #${id}`, config, envConfig, demos, trainingSet, expert,
       seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
@@ -271,7 +284,8 @@ export class Trainer {
     };
     const h = document.createElement('h3');
     h.textContent = `${this.flying.label}: ${title}`;
-    const rows = values.map((v, i) => bar(view.mean ? ['main', 'lateral'][i] : INSIGHT_LABELS[i],
+    const labels = view.mean ? this.envInfo.continuous_action_labels : this.envInfo.discrete_action_labels;
+    const rows = values.map((v, i) => bar(labels[i],
       v.toFixed(isProb ? 2 : 1), (v - lo) / ((hi - lo) || 1), i === best && !view.mean ? 'best' : ''));
     if (Number.isFinite(view.value)) {
       const row = bar('value', view.value.toFixed(1), 0, 'value');

@@ -74,6 +74,8 @@ self.onmessage = async (e) => {
         } else {
           agent = new wasm.Agent(msg.kind, msg.config, msg.envConfig, msg.seed, msg.demos || undefined);
           if (msg.weights) agent.load(msg.weights);
+          // A policy expert's weights are not in a DAgger run's own checkpoint.
+          if (msg.expert) agent.set_expert(msg.expert);
         }
         // Periodic greedy evaluation on seeds disjoint from training (defaults: a twentieth of
         // the budget, `evalEpisodes` episodes), reported in the Progress of the chunk it follows.

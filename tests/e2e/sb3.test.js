@@ -1,6 +1,8 @@
 // Bring your own SB3 model: dropping the trained Stable-Baselines3 fixture (tests/fixtures/sb3,
 // made by tools/sb3/make_fixtures.py) on the panel flies it and lands, shows its evaluation in
-// this env, and a bad file is refused with a message while the loaded model keeps flying.
+// this env, and a bad file is refused with a message while the loaded model keeps flying. The
+// model's flights are then recorded as an expert's demonstrations, and it is the expert of a new
+// DAgger run that starts from them.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -63,5 +65,64 @@ test('keep training it starts a PPO run from the imported weights', async () => 
   await page.waitForFunction((i) => ['training', 'finished'].includes(window.lunarLab.trainer.runs.get(i).state), id, { timeout: 60000 });
   assert.match(await page.textContent(`.run[data-run="${id}"] .name`), /SB3 PPO fine-tuned/);
   await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  assert.deepEqual(errors, []);
+});
+
+test('the SB3 model records flights as the expert, listed as expert flights', async () => {
+  const { page, errors } = shared.session;
+  const before = await page.evaluate(() => window.lunarLab.demoPanel.demos.len());
+  await page.fill('[data-sb3="record-episodes"]', '2');
+  await page.click('[data-sb3="record"]');
+  await page.waitForFunction((n) => window.lunarLab.demoPanel.demos.len() === n + 2, before);
+  assert.match(await page.textContent('#messages'), /Recorded 2 SB3 PPO expert flights/);
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries().slice(-2));
+  for (const r of rows) {
+    // Every step the model's, as the expert (imitation learns from them), none as a policy's.
+    assert.equal(r.source, 'agent:ppo');
+    assert.equal(r.expert_steps, r.len);
+    assert.equal(r.policy_steps, 0);
+    assert.ok(r.len > 0);
+  }
+  console.log(`# SB3 PPO expert flights: ${rows.map((r) => `seed ${r.seed} return ${r.ret.toFixed(1)} (${r.outcome})`).join(', ')}`);
+  // The list (newest first) shows them as expert flights, and the selection learns from all of their steps.
+  const listed = await page.$$eval('#demo-list li', (lis) => lis.slice(0, 2).map((li) => ({ text: li.querySelector('.what').textContent, expert: li.dataset.expertSteps })));
+  for (const [i, row] of listed.entries()) {
+    const r = rows[rows.length - 1 - i];
+    assert.match(row.text, /^agent:ppo · as expert · seed \d+ · \d+ steps/);
+    assert.equal(Number(row.expert), r.len);
+  }
+  const steps = Number(await page.getAttribute('#demo-selection', 'data-steps'));
+  assert.ok(steps >= rows[0].len + rows[1].len, `selection ${steps} steps`);
+  assert.deepEqual(errors, []);
+});
+
+test('teach DAgger with it: a DAgger run with the SB3 model as expert trains rounds and is evaluated', async () => {
+  const { page, errors } = shared.session;
+  const known = await page.evaluate(() => [...window.lunarLab.trainer.runs.keys()]);
+  await page.click('[data-sb3="dagger"]');
+  const id = await page.evaluate((ids) => [...window.lunarLab.trainer.runs.keys()].find((k) => !ids.includes(k)), known);
+  assert.ok(id, 'a new run');
+  const run = `.run[data-run="${id}"]`;
+  assert.match(await page.textContent(`${run} .name`), /DAgger, SB3 PPO expert/);
+  assert.equal(await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).config.expert, id), 'policy');
+  // Past the BC start: a round the model labelled (its flights are the run's episodes), and a
+  // greedy evaluation on the card.
+  await page.waitForFunction((i) => {
+    const r = window.lunarLab.trainer.runs.get(i);
+    return r.lastMetrics && r.lastMetrics.round >= 1 && r.curve.returns.length >= 1 && r.evaluation;
+  }, id, { timeout: 180000 });
+  const state = await page.evaluate((i) => {
+    const r = window.lunarLab.trainer.runs.get(i);
+    return { round: r.lastMetrics.round, agreement: r.lastMetrics.expert_agreement, labelled: r.lastMetrics.expert_labelled_steps, error: r.error, state: r.state };
+  }, id);
+  console.log(`# DAgger with the SB3 expert: ${JSON.stringify(state)}`);
+  assert.ok(!state.error, state.error);
+  const evalText = await page.textContent(`${run} .eval`);
+  console.log(`# ${evalText}`);
+  assert.match(evalText, /greedy evaluation at [\d,]+: -?\d+\.\d ± \d+\.\d over \d+ episodes/);
+  assert.match(await page.textContent(`${run} .metrics`), /round [1-9]/);
+  await page.locator(run).scrollIntoViewIfNeeded();
+  await screenshot(page, 'sb3-dagger-expert');
+  await page.click(`${run} [data-act="stop"]`);
   assert.deepEqual(errors, []);
 });
