@@ -664,6 +664,16 @@ pub fn env_info() -> Result<JsValue, JsError> {
     })
 }
 
+/// The first seed of the evaluation episodes the library flies by default
+/// (`session::DEFAULT_EVAL_FIRST_SEED`: far from the seeds training derives), for the page's own
+/// evaluations.
+#[wasm_bindgen]
+pub fn eval_first_seed() -> u32 {
+    const SEED: u64 = crate::session::DEFAULT_EVAL_FIRST_SEED;
+    const _: () = assert!(SEED <= u32::MAX as u64, "the page passes seeds as u32");
+    SEED as u32
+}
+
 #[wasm_bindgen]
 impl Demos {
     /// Records `expert` (a trained agent, e.g. an imported SB3 model, acting greedily) for

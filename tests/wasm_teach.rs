@@ -1,6 +1,7 @@
 //! The page's teaching calls (`src/wasm.rs`): `Env.step_by`, `Demos.push_flight` with a speed,
-//! the per-flight counts, inclusion, `select`, `learnable_steps`, and the DAgger agent with
-//! `aggregate`. The facade only exists on wasm32: `wasm-pack test --node -- --test wasm_teach`.
+//! the per-flight counts, inclusion, `select`, `learnable_steps`, the DAgger agent with
+//! `aggregate`, `Demos.record_expert` and `env_info`. The facade only exists on wasm32:
+//! `wasm-pack test --node -- --test wasm_teach`.
 #![cfg(target_arch = "wasm32")]
 
 use lunar_lab::demos::{Actor, Demonstrations};
@@ -156,4 +157,36 @@ fn a_dagger_agent_aggregates_human_steps_and_retrains() {
     copy.set_expert(&bc.save().unwrap()).unwrap();
     assert!(copy.set_expert(b"junk").is_err());
     let _ = Demonstrations::from_safetensors(&flight.to_bytes().unwrap()).unwrap();
+}
+
+#[wasm_bindgen_test]
+fn a_trained_policy_records_flights_as_the_expert() {
+    // The page's path: an SB3 zip converted, flown by the module, every step the expert's.
+    let checkpoint = lunar_lab::wasm::sb3_import(include_bytes!("fixtures/sb3/ppo_trained.zip")).unwrap();
+    let mut expert = Agent::from_checkpoint(&checkpoint, None).unwrap();
+    let mut demos = Demos::new(false);
+    demos.record_expert(&mut expert, JsValue::from(js_sys::Object::new()), 2, 1).unwrap();
+    let set = demos.dataset();
+    assert_eq!(set.len(), 2);
+    for (e, seed) in set.episodes().iter().zip([1, 2]) {
+        assert_eq!((e.source.to_string(), e.seed), ("agent:ppo".to_string(), seed));
+        assert_eq!(e.steps_by(Actor::Expert), e.len(), "every step the expert's");
+    }
+    assert_eq!(demos.learnable_steps(), set.n_steps());
+    // Another action kind is refused, and nothing is added.
+    let continuous = object(&[("continuous", JsValue::TRUE)]);
+    let mut other = Demos::new(true);
+    assert!(other.record_expert(&mut expert, continuous, 1, 0).is_err());
+    assert_eq!(other.len(), 0);
+}
+
+#[wasm_bindgen_test]
+fn env_info_gives_the_env_constants_and_labels_its_sizes() {
+    let info = lunar_lab::wasm::env_info().unwrap();
+    assert_eq!(field(&info, "fps").as_f64(), Some(env::FPS));
+    assert_eq!(field(&info, "scale").as_f64(), Some(env::SCALE));
+    assert_eq!(js_sys::Array::from(&field(&info, "obs_labels")).length() as usize, env::OBS_DIM);
+    assert_eq!(js_sys::Array::from(&field(&info, "discrete_action_labels")).length() as usize, env::N_DISCRETE_ACTIONS);
+    assert_eq!(js_sys::Array::from(&field(&info, "lander_poly")).length() as usize, env::LANDER_POLY.len());
+    assert_eq!(u64::from(lunar_lab::wasm::eval_first_seed()), lunar_lab::session::DEFAULT_EVAL_FIRST_SEED);
 }

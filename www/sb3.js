@@ -6,8 +6,6 @@
 // writes the panel.
 
 const errorText = (err) => (err && err.message) || String(err);
-// Far from the seeds a training run derives, like the CLI's default evaluation seeds.
-const FIRST_EVAL_SEED = 1000000;
 // The agent that learns from an expert labelling the states it visits.
 const DAGGER = 'dagger';
 
@@ -87,7 +85,8 @@ export class Sb3Panel {
     const step = () => {
       if (token !== this.evalToken) { agent.free(); return; }
       try {
-        const stats = agent.evaluate(FIRST_EVAL_SEED + returns.length, 1, true);
+        // The library's default evaluation seeds, far from the ones training derives (as in the CLI).
+        const stats = agent.evaluate(this.wasm.eval_first_seed() + returns.length, 1, true);
         returns.push(stats.mean);
         landed += stats.landed_share;
       } catch (err) {
