@@ -123,6 +123,20 @@ test('teach DAgger with it: a DAgger run with the SB3 model as expert trains rou
   assert.match(await page.textContent(`${run} .metrics`), /round [1-9]/);
   await page.locator(run).scrollIntoViewIfNeeded();
   await screenshot(page, 'sb3-dagger-expert');
+
+  // A restart after the worker died gives the new worker the expert again (a DAgger checkpoint
+  // holds the learner's weights only): it flies and labels rounds once more, without an error.
+  await page.waitForFunction((i) => !!window.lunarLab.trainer.runs.get(i).checkpoint, id, { timeout: 30000 });
+  await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).worker.postMessage({ type: 'crash' }), id);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'crashed', id, { timeout: 15000 });
+  const episodesBefore = await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).curve.returns.length, id);
+  await page.click(`${run} [data-act="restart"]`);
+  await page.waitForFunction(({ i, n }) => {
+    const r = window.lunarLab.trainer.runs.get(i);
+    return r.error || (r.state === 'training' && r.curve.returns.length > n);
+  }, { i: id, n: episodesBefore }, { timeout: 180000 });
+  assert.equal(await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).error || null, id), null);
   await page.click(`${run} [data-act="stop"]`);
+  errors.splice(0, errors.length, ...errors.filter((e) => !/crashed on request/.test(e)));
   assert.deepEqual(errors, []);
 });
