@@ -6,7 +6,7 @@
 use lunar_lab::agents;
 use lunar_lab::env::Obs;
 use lunar_lab::eval;
-use lunar_lab::sb3::archive::{Archive, write_stored};
+use lunar_lab::sb3::archive::{self, Archive, write_stored};
 use lunar_lab::sb3::torch::{self, PickleWriter, StateTensor};
 use lunar_lab::sb3::{self, Algorithm, Sb3Error, Sb3Model};
 use serde_json::Value;
@@ -27,6 +27,9 @@ const FIXTURES: [(&str, &[u8], &str); 6] = [
     ("a2c", include_bytes!("fixtures/sb3/a2c.zip"), include_str!("fixtures/sb3/a2c.json")),
     ("ppo_arch", include_bytes!("fixtures/sb3/ppo_arch.zip"), include_str!("fixtures/sb3/ppo_arch.json")),
 ];
+
+/// ppo_untrained.zip re-zipped with deflate (see the test that reads it).
+const REZIPPED: &[u8] = include_bytes!("fixtures/sb3/ppo_untrained_rezipped.zip");
 
 const PRETRAINED: [(&str, &[u8]); 3] = [
     ("ppo", include_bytes!("../pretrained/ppo.safetensors")),
@@ -212,11 +215,51 @@ fn a_run_fine_tuned_from_the_sb3_fixture_keeps_its_score() {
 // ---------------------------------------------------------------------------------------------
 // Bad input: a clear message, nothing loaded
 
+/// Every entry of a zip, in its order.
+fn entries(zip: &[u8]) -> Vec<(String, Vec<u8>)> {
+    let mut a = Archive::open(zip, "test").unwrap();
+    let names = a.names().to_vec();
+    names.into_iter().map(|n| { let b = a.read(&n).unwrap().unwrap(); (n, b) }).collect()
+}
+
 /// The fixture without entry `name`.
 fn without_entry(zip: &[u8], name: &str) -> Vec<u8> {
-    let mut a = Archive::open(zip, "test").unwrap();
-    let names: Vec<String> = a.names().iter().filter(|n| *n != name).cloned().collect();
-    write_stored(&names.into_iter().map(|n| { let b = a.read(&n).unwrap().unwrap(); (n, b) }).collect::<Vec<_>>()).unwrap()
+    write_stored(&entries(zip).into_iter().filter(|(n, _)| n != name).collect::<Vec<_>>()).unwrap()
+}
+
+/// `entries` in a zip of deflated entries (the zip crate's writer), as a re-zipping tool writes.
+fn write_deflated(entries: &[(String, Vec<u8>)]) -> Vec<u8> {
+    use std::io::Write;
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let options = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    for (name, bytes) in entries {
+        zip.start_file(name.as_str(), options).unwrap();
+        zip.write_all(bytes).unwrap();
+    }
+    zip.finish().unwrap().into_inner()
+}
+
+/// Offsets of the one-entry zip's local header, the entry's data and its central directory header.
+fn layout(zip: &[u8]) -> (usize, usize, usize) {
+    let local = zip.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
+    let field = |at: usize| u16::from_le_bytes([zip[at], zip[at + 1]]) as usize;
+    let data = local + 30 + field(local + 26) + field(local + 28);
+    let central = zip.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
+    (local, data, central)
+}
+
+/// Rewrites the uncompressed size both headers of a one-entry zip declare, as a zip bomb's may.
+fn declare_size(zip: &mut [u8], size: u32) {
+    let (local, _, central) = layout(zip);
+    zip[local + 22..local + 26].copy_from_slice(&size.to_le_bytes());
+    zip[central + 24..central + 28].copy_from_slice(&size.to_le_bytes());
+}
+
+/// A one-entry zip whose `data` is `len` zeros, deflated: about a thousandth of that on disk.
+fn zeros_deflated(len: usize) -> Vec<u8> {
+    let zip = write_deflated(&[("data".to_string(), vec![0u8; len])]);
+    assert!(zip.len() < len / 500, "{} bytes", zip.len());
+    zip
 }
 
 fn with_data(zip: &[u8], edit: impl FnOnce(&mut Value)) -> Vec<u8> {
@@ -252,25 +295,83 @@ fn not_a_zip_is_refused() {
 #[wasm_bindgen_test(unsupported = test)]
 fn a_zip_bomb_is_refused_before_inflating() {
     let mut bomb = write_stored(&[("data".to_string(), vec![0u8; 64])]).unwrap();
-    let huge = (3u32 << 30).to_le_bytes();
-    let local = bomb.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
-    bomb[local + 22..local + 26].copy_from_slice(&huge);
-    let central = bomb.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
-    bomb[central + 24..central + 28].copy_from_slice(&huge);
+    declare_size(&mut bomb, 3 << 30);
     let e = refused(&bomb);
     assert!(e.contains("entries above") && e.contains("`data`") && e.contains("3221225472"), "{e}");
 }
 
-/// A re-compressed (deflated) zip: refused with a hint, nothing inflated.
+/// A small deflate stream that truly expands past the entry cap, and says so in its headers:
+/// refused on the declared size. With its stream destroyed the message is the same, so nothing
+/// was inflated before the refusal.
 #[wasm_bindgen_test(unsupported = test)]
-fn a_compressed_zip_is_refused_with_a_hint() {
-    let mut zip = write_stored(&[("data".to_string(), b"{}".to_vec())]).unwrap();
-    let local = zip.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
-    zip[local + 8] = 8;
-    let central = zip.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
-    zip[central + 10] = 8;
+fn an_honest_deflate_bomb_is_refused_before_inflating() {
+    let len = archive::MAX_ENTRY_BYTES as usize + (1 << 20);
+    let mut bomb = zeros_deflated(len);
+    let e = refused(&bomb);
+    assert!(e.contains("`data`") && e.contains(&format!("declares {len} bytes")) && e.contains("refused before inflating"), "{e}");
+    let (_, data, central) = layout(&bomb);
+    bomb[data..central].fill(0xff);
+    assert_eq!(refused(&bomb), e);
+}
+
+/// The same stream under headers that lie: it declares 1000 bytes, or exactly the cap, and
+/// inflates past that. The inflater stops one byte past the declared size (so never past the cap)
+/// and the entry is refused as a bomb.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_deflate_bomb_with_lying_headers_stops_at_its_declared_size() {
+    let len = archive::MAX_ENTRY_BYTES as usize + (1 << 20);
+    for declared in [1000, archive::MAX_ENTRY_BYTES as u32] {
+        let mut bomb = zeros_deflated(len);
+        declare_size(&mut bomb, declared);
+        let e = refused(&bomb);
+        assert!(e.contains("`data`") && e.contains(&format!("the {declared} bytes its header declares")) && e.contains("zip bomb"), "{e}");
+    }
+    // Declaring more than the stream holds is refused too.
+    let mut short = zeros_deflated(1 << 20);
+    declare_size(&mut short, 2 << 20);
+    let e = refused(&short);
+    assert!(e.contains("declares 2097152 bytes but holds only 1048576"), "{e}");
+}
+
+/// A model re-zipped by hand reads as the original. The fixture is Info-ZIP's `zip -9 -r` over
+/// the unpacked ppo_untrained.zip (five entries deflated, the 5-byte version stored, as zip
+/// chose); the copy made here deflates every entry of the model zip and of its policy.pth.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_rezipped_model_with_deflated_entries_imports_as_the_original() {
+    let original = fixture("ppo_untrained").0;
+    let original_model = Sb3Model::from_zip(original).unwrap();
+    assert_ne!(REZIPPED, original);
+    assert_eq!(Sb3Model::from_zip(REZIPPED).unwrap(), original_model);
+    let obs = observations();
+    assert_eq!(sb3::forward(REZIPPED, &obs).unwrap().head, sb3::forward(original, &obs).unwrap().head);
+
+    let pth = write_deflated(&entries(&entry(original, "policy.pth")));
+    let all = entries(original).into_iter().map(|(n, b)| if n == "policy.pth" { (n, pth.clone()) } else { (n, b) });
+    let deflated = write_deflated(&all.collect::<Vec<_>>());
+    assert!(deflated.len() < original.len() * 9 / 10, "{} of {} bytes", deflated.len(), original.len());
+    assert_eq!(Sb3Model::from_zip(&deflated).unwrap(), original_model);
+}
+
+/// A deflated entry whose CRC-32 does not match its bytes: refused, not returned.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_damaged_deflated_entry_is_refused() {
+    let mut zip = write_deflated(&[("data".to_string(), entry(fixture("dqn").0, "data"))]);
+    let (local, _, central) = layout(&zip);
+    zip[local + 14] ^= 1;
+    zip[central + 16] ^= 1;
     let e = refused(&zip);
-    assert!(e.contains("`data`") && e.contains("only stored entries") && e.contains("zip -0"), "{e}");
+    assert!(e.contains("`data`") && e.contains("damaged archive"), "{e}");
+}
+
+/// Another compression method (bzip2 here): refused with a hint, nothing decompressed.
+#[wasm_bindgen_test(unsupported = test)]
+fn another_compression_method_is_refused_with_a_hint() {
+    let mut zip = write_stored(&[("data".to_string(), b"{}".to_vec())]).unwrap();
+    let (local, _, central) = layout(&zip);
+    zip[local + 8] = 12;
+    zip[central + 10] = 12;
+    let e = refused(&zip);
+    assert!(e.contains("`data`") && e.contains("compressed with Bzip2") && e.contains("zip -0"), "{e}");
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -421,6 +522,7 @@ fn mutation_fuzz_of_the_sb3_reader() {
         seeds.push([&[1u8][..], &pkl].concat());
         seeds.push([&[2u8][..], &entry(zip, "data")].concat());
     }
+    seeds.push([&[0u8][..], REZIPPED].concat());
     let mut rng = Rng::new(16);
     let started = std::time::Instant::now();
     let mut runs = 0u64;

@@ -24,6 +24,9 @@ fuzz_target!(
                 out.push((format!("{name}-pickle"), [&[1u8][..], &pkl].concat()));
                 out.push((format!("{name}-data"), [&[2u8][..], &fuzz_inputs::entry(zip, "data")].concat()));
             }
+            // Deflated entries (a model re-zipped by hand), so mutations reach the inflater.
+            let rezipped = include_bytes!("../../tests/fixtures/sb3/ppo_untrained_rezipped.zip");
+            out.push(("ppo-rezipped-zip".into(), [&[0u8][..], rezipped].concat()));
             out
         });
     },

@@ -1,6 +1,8 @@
 //! Zip archives from untrusted bytes, with caps checked before any entry is read, and the plain
-//! stored-entry archives the export writes. Only stored entries are read: SB3's `model.save()`
-//! and `torch.save` write nothing else, and without a decompressor no entry can inflate.
+//! stored-entry archives the export writes. SB3's `model.save()` and `torch.save` store their
+//! entries; a model re-zipped by hand (`zip`, a file manager) has them deflated, so deflate is read
+//! too, and nothing else. An entry is inflated only if its declared size is under the cap, and
+//! never past what it declared, so a header that lies cannot make it inflate further.
 //!
 //! An SB3 model is a zip (`data`, `policy.pth`, ...) and `policy.pth` is itself a zip (PyTorch's
 //! format), so both readers go through here.
@@ -68,28 +70,41 @@ impl<'a> Archive<'a> {
         let what = self.what;
         let bad = |reason: String| Sb3Error::Archive(format!("{what}, entry `{name}`: {reason}"));
         let index = self.zip.index_for_name(name).ok_or_else(|| bad("not found".into()))?;
-        // Looked at without decompressing: SB3's model.save() and torch.save store their
-        // entries, and no decompressor is built in.
-        let method = self.zip.by_index_raw(index).map_err(|e| bad(e.to_string()))?.compression();
-        if method != CompressionMethod::Stored {
+        // Method and declared size come from the raw entry, before a decompressor exists.
+        let (method, declared) = {
+            let raw = self.zip.by_index_raw(index).map_err(|e| bad(e.to_string()))?;
+            (raw.compression(), raw.size())
+        };
+        if !matches!(method, CompressionMethod::Stored | CompressionMethod::Deflated) {
             return Err(bad(format!(
-                "compressed with {method:?}; only stored entries (as SB3's model.save() writes them) are read: re-zip with `zip -0`"
+                "compressed with {method}; only stored entries (as SB3's model.save() writes them) and deflated ones are read: re-zip with `zip -0` or plain `zip`"
             )));
         }
-        let mut file = self.zip.by_index(index).map_err(|e| bad(e.to_string()))?;
-        let declared = file.size();
         if declared > MAX_ENTRY_BYTES {
-            return Err(bad(format!("{declared} bytes uncompressed; entries above {MAX_ENTRY_BYTES} bytes are refused")));
+            return Err(bad(format!(
+                "declares {declared} bytes uncompressed; entries above {MAX_ENTRY_BYTES} bytes are refused before inflating (a zip bomb?)"
+            )));
         }
         if self.read_so_far + declared > MAX_TOTAL_BYTES {
             return Err(bad(format!("the entries read add up to more than {MAX_TOTAL_BYTES} bytes")));
         }
+        let mut file = self.zip.by_index(index).map_err(|e| bad(e.to_string()))?;
         let mut out = Vec::with_capacity(declared as usize);
-        // One byte past the declared size: an entry that inflates to more than it declared is
-        // caught here instead of being read to the end.
-        (&mut file).take(declared + 1).read_to_end(&mut out).map_err(|e| bad(e.to_string()))?;
-        if out.len() as u64 != declared {
-            return Err(bad(format!("declares {declared} bytes but holds {} or more", out.len())));
+        // Exactly the declared size, which is under the cap, then a probe for one byte more: a
+        // header that lies stops the inflater there instead of at the stream's end. (The zip
+        // crate's reader also fails past the declared size, and checks the CRC-32 at the end.)
+        (&mut file).take(declared).read_to_end(&mut out).map_err(|e| bad(format!("unreadable: {e}")))?;
+        if (out.len() as u64) < declared {
+            return Err(bad(format!("declares {declared} bytes but holds only {}", out.len())));
+        }
+        match file.read(&mut [0u8; 1]) {
+            Ok(0) => {}
+            Ok(_) => return Err(bad(format!("inflates past the {declared} bytes its header declares (a zip bomb); refused there"))),
+            Err(e) => {
+                return Err(bad(format!(
+                    "does not end at the {declared} bytes its header declares ({e}): a zip bomb or a damaged archive; refused there"
+                )));
+            }
         }
         self.read_so_far += declared;
         Ok(Some(out))
