@@ -10,7 +10,8 @@
 #   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
 #   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step sb3), SECONDS
-#                             each (default 600), one after the other; needs a nightly toolchain
+#                             each (default 600), one after the other; nightly if rustup has it, else
+#                             the stable toolchain with RUSTC_BOOTSTRAP=1 (LUNAR_FUZZ_TOOLCHAIN=stable forces that)
 #   ./build.sh soak           10M random env steps natively + 1M in wasm (Node), and DQN memory
 #
 # Tools the project installs itself live in $LUNAR_TOOLS (default ~/.cache/lunar-lab), so that a
@@ -268,14 +269,25 @@ cmd_fuzz() {
     local targets=("$@")
     [ ${#targets[@]} -gt 0 ] || targets=("${FUZZ_TARGETS[@]}")
     case "$seconds" in *[!0-9]* | '') die "fuzz: SECONDS must be a whole number, got '$seconds'" ;; esac
-    command -v rustup >/dev/null 2>&1 && rustup toolchain list 2>/dev/null | grep -q '^nightly' \
-        || die "step 'fuzz' needs a nightly Rust toolchain (cargo-fuzz builds with -Z flags): rustup toolchain install nightly"
-    if cargo +nightly fuzz --version >/dev/null 2>&1; then
-        skip "$(cargo +nightly fuzz --version)"
+    # cargo-fuzz passes -Z flags to rustc (and -Cpasses=sancov-module for coverage). A nightly
+    # accepts them; a stable rustc does with RUSTC_BOOTSTRAP=1, which makes it take unstable flags
+    # (what Rust's own build does). Neither route needs a sanitizer runtime: see below.
+    local cargo=(cargo) route
+    if [ "${LUNAR_FUZZ_TOOLCHAIN:-auto}" != stable ] && command -v rustup >/dev/null 2>&1 \
+        && rustc +nightly --version 2>/dev/null | grep -q nightly; then
+        cargo=(cargo +nightly)
+        route="$(rustc +nightly --version)"
+    else
+        export RUSTC_BOOTSTRAP=1
+        route="$(rustc --version) with RUSTC_BOOTSTRAP=1"
+    fi
+    if cargo fuzz --version >/dev/null 2>&1; then
+        skip "$(cargo fuzz --version)"
     else
         say "cargo install cargo-fuzz (a few minutes, once)"
-        logged cargo-fuzz cargo install cargo-fuzz
+        logged cargo-fuzz nice -n 10 cargo install cargo-fuzz
     fi
+    say "fuzzing with $route"
     local failed=() t log
     for t in "${targets[@]}"; do
         # The corpus grows under fuzz/corpus (ignored by git); each target writes its own valid
@@ -288,14 +300,17 @@ cmd_fuzz() {
         # reach in its time; each crashing input lands in fuzz/artifacts/<target>/.
         rm -rf "$ROOT/fuzz/artifacts/$t"
         mkdir -p "$ROOT/fuzz/artifacts/$t"
-        (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 cargo +nightly fuzz run -s none -a "$t" \
+        (cd "$ROOT" && LUNAR_FUZZ_SEED_DIR="$ROOT/fuzz/corpus/$t" nice -n 10 "${cargo[@]}" fuzz run -s none -a "$t" \
             "$ROOT/fuzz/corpus/$t" -- -fork=1 -ignore_crashes=1 -ignore_ooms=1 -ignore_timeouts=1 \
             -max_total_time="$seconds" -timeout=30 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
             -artifact_prefix="$ROOT/fuzz/artifacts/$t/") >"$log" 2>&1 || true
-        local execs crashes
-        execs="$(grep -oE '^#[0-9]+' "$log" | tail -n 1 | tr -d '#')"
+        local last execs cov crashes
+        # Fork mode's status lines: "#<executions>: cov: <edges> ft: <features> corp: <inputs> ...".
+        last="$(grep -E '^#[0-9]+:? .*cov: ' "$log" | tail -n 1)"
+        execs="$(sed -nE 's/^#([0-9]+).*/\1/p' <<<"$last")"
+        cov="$(sed -nE 's/.*(cov: [0-9]+ ft: [0-9]+ corp: [0-9]+).*/\1/p' <<<"$last")"
         crashes="$(find "$ROOT/fuzz/artifacts/$t" -type f | wc -l)"
-        printf '    %s: %s executions in %ss, %s crashing inputs\n' "$t" "${execs:-?}" "$seconds" "$crashes"
+        printf '    %s: %s executions in %ss (%s), %s crashing inputs\n' "$t" "${execs:-?}" "$seconds" "${cov:-no coverage line}" "$crashes"
         if [ "$crashes" -gt 0 ]; then
             find "$ROOT/fuzz/artifacts/$t" -type f -printf '      %p\n'
             failed+=("$t")

@@ -506,7 +506,7 @@ fn a_shared_trunk_is_copied_into_actor_and_critic() {
 }
 
 /// A mutation fuzzer over the same checks as the cargo-fuzz target `sb3` (tests/fuzz_inputs),
-/// for machines without nightly Rust: random byte edits of the fixture zips, their pickles and
+/// for machines without cargo-fuzz: random byte edits of the fixture zips, their pickles and
 /// their `data` JSON, for `LUNAR_SB3_FUZZ_SECS` seconds (default 600). Prints the executions run;
 /// a failing input is written to the temporary directory and the test fails.
 #[cfg(not(target_arch = "wasm32"))]
