@@ -725,8 +725,9 @@ impl Demonstrations {
             if !stored.is_finite() {
                 return Err(DemosError::NonFinite { field: "episode_return", row: i });
             }
-            // Rounding differs between writers (f32 vs f64 sums), not by more than this.
-            if (stored - summed).abs() > 1e-3 * summed.abs().max(1.0) {
+            // Rounding differs between writers (f32 vs f64 sums), not by more than this. Finite
+            // rewards can sum past f32's range; that return could not be saved again, so refuse.
+            if !summed.is_finite() || (stored - summed).abs() > 1e-3 * summed.abs().max(1.0) {
                 return Err(DemosError::ReturnMismatch { episode: i, stored, summed });
             }
             demos.episodes.push(episode);

@@ -67,3 +67,19 @@ fn ppo_rollout_size_that_overflows_32_bits_is_a_config_error() {
     fuzz_inputs::config(INPUT);
     assert_config_field(config_error(INPUT), "n_steps");
 }
+
+/// Rewards each finite but summing past f32's range: the file loaded (its stored return compared
+/// equal to an infinite sum), then saved an infinite `episode_return` that did not load again.
+#[wasm_bindgen_test(unsupported = test)]
+fn demo_rewards_that_sum_past_f32_are_refused_on_load() {
+    const INPUT: &[u8] = include_bytes!("fixtures/fuzz/demos-return-overflows-f32");
+    fuzz_inputs::demos(INPUT);
+    match lunar_lab::demos::Demonstrations::from_safetensors(INPUT) {
+        Err(e @ lunar_lab::demos::DemosError::ReturnMismatch { summed, .. }) => {
+            assert!(summed.is_infinite(), "{e}");
+            assert!(e.to_string().contains("`episode_return`"), "{e}");
+        }
+        Err(other) => panic!("expected a return mismatch, got {other}"),
+        Ok(_) => panic!("loaded"),
+    }
+}
