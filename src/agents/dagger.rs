@@ -39,10 +39,7 @@
 //! policy) and after flying one training episode (up to the env's time limit, 1000 steps by
 //! default; reported in `env_steps` and as an episode of the learning curve), so chunks stay short in a browser worker.
 //!
-//! Measured (`lunar bench dagger`, defaults, heuristic expert, 5 heuristic flights to start, 100
-//! greedy evaluation episodes on seeds 1,000,000..; the expert's mean there is 223.3): agent seeds
-//! 0 / 1 / 2 start at 188.3 / 171.2 / 158.9 after the BC start, first reach 95 % of the expert at
-//! round 2 / 3 / 2 and end round 10 at 219.9 / 234.6 / 226.3, with 12.8k-15.2k labelled steps.
+//! How far it gets against BC, from 5 heuristic flights: the README, "DAgger vs BC".
 //!
 //! Tensor names of the checkpoint: BC's, `policy.{i}.weight|bias`.
 
@@ -50,8 +47,9 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Cloner, Labelled};
 use super::{
-    Agent, AgentError, AgentKind, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, WorkUnit, check,
+    Agent, AgentError, Identity, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, check,
 };
+use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Actor, Demonstrations};
 use crate::env::{self, Action, LunarLander, Obs};
 use crate::nn::Activation;
@@ -180,19 +178,9 @@ impl Dagger {
     pub fn new(config: DaggerConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
         env_config.validate()?;
+        // DAgger starts from BC on them.
+        super::check_demonstrations("DAgger", &env_config, demos)?;
         let space = ActionSpace::of(&env_config);
-        if space != demos.action_space() {
-            return Err(AgentError::Unsupported(format!(
-                "the demonstrations are {:?} but the environment is {:?}",
-                demos.action_space(),
-                space
-            )));
-        }
-        if demos.learnable_steps() == 0 {
-            return Err(AgentError::Unsupported(
-                "DAgger starts from BC: it needs demonstrations with a human or expert step in an included flight".into(),
-            ));
-        }
         let mut rng = Rng::new(seed);
         let mut init_rng = rng.split();
         let act_rng = rng.split();
@@ -408,20 +396,8 @@ fn same_action(a: &Action, b: &Action) -> bool {
 }
 
 impl Agent for Dagger {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Dagger
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     /// `budget` counts gradient updates; a chunk also ends after flying one training episode.
@@ -467,14 +443,9 @@ impl Agent for Dagger {
     fn progress(&self) -> Progress {
         let total = (1 + self.planned_rounds as u64) * self.config.updates_per_iteration;
         Progress {
-            done: self.updates,
-            total: total.max(self.updates),
-            unit: WorkUnit::Updates,
-            env_steps: self.env_steps,
-            updates: self.updates,
             learning_rate: self.config.learning_rate,
             finished: self.finished,
-            ..Progress::default()
+            ..Progress::of_updates(self.updates, total.max(self.updates), self.env_steps)
         }
     }
 
@@ -489,5 +460,77 @@ impl Agent for Dagger {
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         self.cloner.policy_view(obs)
+    }
+
+    fn as_dagger_mut(&mut self) -> Option<&mut Dagger> {
+        Some(self)
+    }
+
+    /// State tensors: the aggregate `state.aggregate.{obs,actions}`, the fit's
+    /// `state.adam.policy.*` and epoch order `state.order`, and a policy expert's checkpoint
+    /// `state.expert` (see `StateWriter::bytes`); JSON: `policy_expert`, `rng`, `act_rng`, `counters` (round,
+    /// rounds planned, updates left in the round's fit, flights flown in the round, updates, env
+    /// steps, labelled steps, demonstration steps, steps the fit trains on, position in its
+    /// epoch), `finished`, `diverged`. A flight is flown whole inside one chunk, so no episode is
+    /// in flight between chunks.
+    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
+        let mut w = StateWriter::new();
+        w.floats("aggregate.obs", &[self.obs.len(), crate::env::OBS_DIM], &state::obs_rows(&self.obs));
+        w.action_rows("aggregate.actions", &self.labels);
+        self.cloner.write_state(&mut w);
+        if let Expert::Policy(expert) = &self.expert {
+            w.bytes("expert", &expert.save()?);
+        }
+        w.value("policy_expert", &matches!(self.expert, Expert::Policy(_)));
+        w.value("rng", &self.rng);
+        w.value("act_rng", &self.act_rng);
+        let c = [
+            self.round as u64,
+            self.planned_rounds as u64,
+            self.fit_left,
+            self.flown as u64,
+            self.updates,
+            self.env_steps,
+            self.labelled_steps,
+            self.demo_steps,
+            self.cloner.data_len() as u64,
+            self.cloner.cursor() as u64,
+        ];
+        w.value("counters", &c);
+        w.value("finished", &self.finished);
+        w.value("diverged", &self.diverged);
+        w.write(self, self.cloner.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        let labels = r.action_rows("aggregate.actions", self.space.is_continuous())?;
+        let obs = state::rows_obs(&r.floats("aggregate.obs", &[labels.len(), crate::env::OBS_DIM])?);
+        let [round, planned, fit_left, flown, updates, env_steps, labelled, demo, fitted_on, cursor]: [u64; 10] = r.value("counters")?;
+        if fitted_on as usize > obs.len() || obs.len() > self.config.max_aggregate_steps {
+            return Err(AgentError::Unsupported(format!(
+                "the saved fit trains on {fitted_on} of {} aggregate steps (max_aggregate_steps {})",
+                obs.len(),
+                self.config.max_aggregate_steps
+            )));
+        }
+        // The fit's data is the aggregate as it stood when the round began.
+        let n = fitted_on as usize;
+        let data = Labelled::new(self.space, obs[..n].iter().zip(&labels[..n]))?;
+        r.weights(self.cloner.params())?;
+        self.cloner.read_state(&r, data, cursor)?;
+        let policy_expert: bool = r.value("policy_expert")?;
+        if policy_expert {
+            let expert = super::load_agent(&r.bytes("expert")?, None)?;
+            self.expert = Expert::Policy(expert);
+        }
+        (self.obs, self.labels) = (obs, labels);
+        self.rng = r.value("rng")?;
+        self.act_rng = r.value("act_rng")?;
+        (self.round, self.planned_rounds, self.fit_left, self.flown) = (round as usize, planned as usize, fit_left, flown as usize);
+        (self.updates, self.env_steps, self.labelled_steps, self.demo_steps) = (updates, env_steps, labelled, demo);
+        self.finished = r.value("finished")?;
+        self.diverged = r.value("diverged")?;
+        Ok(())
     }
 }
