@@ -6,7 +6,7 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, Dagger, DaggerConfig, PpoConfig, registry};
+use crate::agents::{self, AgentError, AgentSetup, Dagger, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 use crate::session::{Session, SessionConfig};
@@ -329,43 +329,29 @@ fn wrap(inner: Inner) -> Agent {
     Agent { inner, session }
 }
 
-/// DAgger is kept as itself, for the calls only it answers (`aggregate`, `set_expert`).
-enum Inner {
-    Any(Box<dyn agents::Agent>),
-    Dagger(Box<Dagger>),
-}
+/// Any agent; the calls only DAgger answers (`aggregate`, `set_expert`) reach it through
+/// `as_dagger_mut`, so a DAgger built fresh and one resumed from a state file are alike.
+struct Inner(Box<dyn agents::Agent>);
 
 impl Inner {
     fn get(&self) -> &dyn agents::Agent {
-        match self {
-            Inner::Any(a) => a.as_ref(),
-            Inner::Dagger(d) => d.as_ref(),
-        }
+        self.0.as_ref()
     }
 
     fn get_mut(&mut self) -> &mut dyn agents::Agent {
-        match self {
-            Inner::Any(a) => a.as_mut(),
-            Inner::Dagger(d) => d.as_mut(),
-        }
+        self.0.as_mut()
     }
 
     fn dagger(&mut self) -> Result<&mut Dagger, JsError> {
-        match self {
-            Inner::Dagger(d) => Ok(d),
-            Inner::Any(a) => Err(JsError::new(&format!("only a dagger agent aggregates flights, this is `{}`", a.name()))),
-        }
+        let name = self.0.name();
+        self.0
+            .as_dagger_mut()
+            .ok_or_else(|| JsError::new(&format!("only a dagger agent aggregates flights, this is `{name}`")))
     }
 }
 
-/// Builds `setup`, keeping a DAgger agent concrete.
 fn build(setup: &AgentSetup) -> Result<Inner, AgentError> {
-    if setup.name == "dagger" {
-        let config = registry::parse(DaggerConfig::default(), setup.config_json.as_deref().unwrap_or("{}"))?;
-        let demos = setup.demonstrations()?;
-        return Ok(Inner::Dagger(Box::new(Dagger::new(config, setup.env.clone(), &demos, setup.seed)?)));
-    }
-    agents::build_agent(setup).map(Inner::Any)
+    agents::build_agent(setup).map(Inner)
 }
 
 #[wasm_bindgen]
@@ -388,7 +374,7 @@ impl Agent {
     /// optimiser, counters, ε and learning-rate schedules, RNGs, replay buffer, in-flight
     /// episodes. A weights-only file is refused (say so with `has_state`).
     pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(wrap(Inner::Any(agents::resume(bytes, demos, None).map_err(err)?)))
+        Ok(wrap(Inner(agents::resume(bytes, demos, None).map_err(err)?)))
     }
 
     /// Whether a file holds a training state to resume from (else weights only).

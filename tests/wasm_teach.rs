@@ -150,6 +150,10 @@ fn a_dagger_agent_aggregates_human_steps_and_retrains() {
     let mut copy = Agent::from_checkpoint(&saved, None).unwrap();
     assert_eq!(copy.name(), "dagger");
     assert_eq!(copy.aggregate(&flight.to_bytes().unwrap()).unwrap(), 20);
+    // So does one resumed from its training state (a page reloaded mid-run): HG-DAgger goes on.
+    let mut resumed = Agent::resume(&agent.save_state().unwrap(), None).unwrap();
+    assert_eq!(resumed.name(), "dagger");
+    assert_eq!(resumed.aggregate(&flight.to_bytes().unwrap()).unwrap(), 20);
     let mut bc = Agent::new("bc", JsValue::UNDEFINED, JsValue::UNDEFINED, 0, Some(demos.to_bytes().unwrap())).unwrap();
     assert!(bc.aggregate(&flight.to_bytes().unwrap()).is_err());
     // A loaded policy can become the expert.
