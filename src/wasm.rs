@@ -6,7 +6,7 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, Dagger, DaggerConfig, PpoConfig, registry};
+use crate::agents::{self, AgentError, AgentSetup, Dagger, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
 use crate::session::{Session, SessionConfig};
@@ -329,43 +329,29 @@ fn wrap(inner: Inner) -> Agent {
     Agent { inner, session }
 }
 
-/// DAgger is kept as itself, for the calls only it answers (`aggregate`, `set_expert`).
-enum Inner {
-    Any(Box<dyn agents::Agent>),
-    Dagger(Box<Dagger>),
-}
+/// Any agent; the calls only DAgger answers (`aggregate`, `set_expert`) reach it through
+/// `as_dagger_mut`, so a DAgger built fresh and one resumed from a state file are alike.
+struct Inner(Box<dyn agents::Agent>);
 
 impl Inner {
     fn get(&self) -> &dyn agents::Agent {
-        match self {
-            Inner::Any(a) => a.as_ref(),
-            Inner::Dagger(d) => d.as_ref(),
-        }
+        self.0.as_ref()
     }
 
     fn get_mut(&mut self) -> &mut dyn agents::Agent {
-        match self {
-            Inner::Any(a) => a.as_mut(),
-            Inner::Dagger(d) => d.as_mut(),
-        }
+        self.0.as_mut()
     }
 
     fn dagger(&mut self) -> Result<&mut Dagger, JsError> {
-        match self {
-            Inner::Dagger(d) => Ok(d),
-            Inner::Any(a) => Err(JsError::new(&format!("only a dagger agent aggregates flights, this is `{}`", a.name()))),
-        }
+        let name = self.0.name();
+        self.0
+            .as_dagger_mut()
+            .ok_or_else(|| JsError::new(&format!("only a dagger agent aggregates flights, this is `{name}`")))
     }
 }
 
-/// Builds `setup`, keeping a DAgger agent concrete.
 fn build(setup: &AgentSetup) -> Result<Inner, AgentError> {
-    if setup.name == "dagger" {
-        let config = registry::parse(DaggerConfig::default(), setup.config_json.as_deref().unwrap_or("{}"))?;
-        let demos = setup.demonstrations()?;
-        return Ok(Inner::Dagger(Box::new(Dagger::new(config, setup.env.clone(), &demos, setup.seed)?)));
-    }
-    agents::build_agent(setup).map(Inner::Any)
+    agents::build_agent(setup).map(Inner)
 }
 
 #[wasm_bindgen]
@@ -388,7 +374,7 @@ impl Agent {
     /// optimiser, counters, ε and learning-rate schedules, RNGs, replay buffer, in-flight
     /// episodes. A weights-only file is refused (say so with `has_state`).
     pub fn resume(bytes: &[u8], demos: Option<Vec<u8>>) -> Result<Agent, JsError> {
-        Ok(wrap(Inner::Any(agents::resume(bytes, demos, None).map_err(err)?)))
+        Ok(wrap(Inner(agents::resume(bytes, demos, None).map_err(err)?)))
     }
 
     /// Whether a file holds a training state to resume from (else weights only).
@@ -627,4 +613,68 @@ pub fn sb3_summary(bytes: &[u8]) -> Result<JsValue, JsError> {
 #[wasm_bindgen]
 pub fn sb3_export(checkpoint: &[u8]) -> Result<Vec<u8>, JsError> {
     crate::sb3::export(checkpoint).map_err(err)
+}
+
+// ---- What the page shows of the env and of experts (so www/ keeps no copy) ---------------------
+
+/// Names of the observation's entries, the discrete actions and the continuous action's axes,
+/// as the page labels them; sized by the env's own dimensions, so a change there fails to build
+/// here instead of mislabelling the page.
+const OBS_LABELS: [&str; OBS_DIM] = ["x", "y", "vx", "vy", "angle", "ang. vel", "right leg", "left leg"];
+const DISCRETE_ACTION_LABELS: [&str; N_DISCRETE_ACTIONS] = ["nothing", "left engine", "main engine", "right engine"];
+const CONTINUOUS_ACTION_LABELS: [&str; env::CONT_ACTION_DIM] = ["main", "lateral"];
+
+#[derive(Serialize)]
+struct EnvInfo {
+    /// Env steps per second of flight (`env::FPS`).
+    fps: f64,
+    /// Pixels of Gymnasium's 600 x 400 viewport per world unit (`env::SCALE`).
+    scale: f64,
+    /// The hull polygon in pixels (`env::LANDER_POLY`), in the order of the RenderState's `hull`.
+    lander_poly: [(f64, f64); 6],
+    obs_labels: [&'static str; OBS_DIM],
+    discrete_action_labels: [&'static str; N_DISCRETE_ACTIONS],
+    continuous_action_labels: [&'static str; env::CONT_ACTION_DIM],
+}
+
+/// The env's constants the page draws and labels with.
+#[wasm_bindgen]
+pub fn env_info() -> Result<JsValue, JsError> {
+    to_js(&EnvInfo {
+        fps: env::FPS,
+        scale: env::SCALE,
+        lander_poly: env::LANDER_POLY,
+        obs_labels: OBS_LABELS,
+        discrete_action_labels: DISCRETE_ACTION_LABELS,
+        continuous_action_labels: CONTINUOUS_ACTION_LABELS,
+    })
+}
+
+/// The first seed of the evaluation episodes the library flies by default
+/// (`session::DEFAULT_EVAL_FIRST_SEED`: far from the seeds training derives), for the page's own
+/// evaluations.
+#[wasm_bindgen]
+pub fn eval_first_seed() -> u32 {
+    const SEED: u64 = crate::session::DEFAULT_EVAL_FIRST_SEED;
+    const _: () = assert!(SEED <= u32::MAX as u64, "the page passes seeds as u32");
+    SEED as u32
+}
+
+#[wasm_bindgen]
+impl Demos {
+    /// Records `expert` (a trained agent, e.g. an imported SB3 model, acting greedily) for
+    /// `episodes` seeds from `first_seed` in the env `config`, every step's actor the expert (what
+    /// `lunar demos record --expert` writes); source `agent:<name>`. Nothing is added on error.
+    pub fn record_expert(&mut self, expert: &mut Agent, config: JsValue, episodes: u32, first_seed: u32) -> Result<(), JsError> {
+        let config: Config = from_json(&config, "environment settings")?;
+        let agent = expert.inner.get_mut();
+        if agent.env_config().continuous != config.continuous {
+            return Err(JsError::new("the expert's action kind differs from this environment's"));
+        }
+        let source = Source::Agent(agent.name().to_string());
+        let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
+        let mut flights = demos::try_record(&config, &seeds, source, |obs| agent.act(obs, true).map_err(err))?;
+        flights.set_actor(Actor::Expert);
+        self.inner.merge(flights).map_err(err)
+    }
 }
