@@ -40,6 +40,7 @@ pub mod dqn;
 pub mod gail;
 pub mod gcsl;
 pub mod ppo;
+pub mod shard;
 pub mod registry;
 pub mod state;
 

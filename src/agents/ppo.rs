@@ -24,16 +24,22 @@
 //!
 //! For GAIL the loop is split: [`Ppo::collect`] fills the rollout, [`Ppo::rollout`] exposes it
 //! (without rewards), and [`Ppo::update`] takes the rewards to learn from as an argument.
+//!
+//! The rollout can be collected in `rollout_shards` shards (see `agents::shard`): natively on
+//! threads, in the page by several Web Workers ([`Ppo::supply_segments`], [`RemoteShard`]). One
+//! shard (the default) is the plain loop above.
 
 use candle_core::{D, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
+use super::shard::{self, Acting, Decisions, Segment, Shard, ShardEnvs, ShardState, clip_action, collect_segment};
 use super::{
     Agent, AgentError, AgentKind, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, Rollout, WorkUnit,
     check, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
 use super::state::{StateReader, StateWriter};
+use crate::nn::checkpoint::{self, CheckpointError, Metadata, Reader};
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, ParamSet, categorical, gaussian};
 use crate::rng::Rng;
@@ -87,6 +93,15 @@ pub struct PpoConfig {
     pub activation: Activation,
     /// Initial log std of the Gaussian policy (continuous only). SB3 default: 0.
     pub log_std_init: f64,
+    /// Shards the envs are split into to collect a rollout, each with its own envs and action
+    /// RNG, so they can run in parallel (threads natively, Web Workers in the page). The result
+    /// is deterministic for a given count; 1 (the default) is the unsharded loop.
+    #[serde(skip_serializing_if = "is_one")]
+    pub rollout_shards: usize,
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 impl Default for PpoConfig {
@@ -111,6 +126,7 @@ impl Default for PpoConfig {
             critic_hidden: None,
             activation: Activation::Tanh,
             log_std_init: 0.0,
+            rollout_shards: 1,
         }
     }
 }
@@ -152,6 +168,10 @@ impl PpoConfig {
             check::hidden(AGENT, "critic_hidden", critic)?;
         }
         check::in_range(AGENT, "log_std_init", self.log_std_init, -20.0, 2.0)?;
+        check::non_zero(AGENT, "rollout_shards", self.rollout_shards as u64)?;
+        check::that(AGENT, "rollout_shards", self.rollout_shards <= self.n_envs, || {
+            format!("at most n_envs = {} (one env per shard), got {}", self.n_envs, self.rollout_shards)
+        })?;
         Ok(())
     }
 }
@@ -175,23 +195,107 @@ pub struct UpdateStats {
     pub minibatches: u32,
 }
 
-/// The policy's decision for a batch of observations.
-struct Decisions {
-    actions: Vec<Action>,
-    log_probs: Vec<f32>,
-    values: Vec<f32>,
+/// The networks that act: what every shard of a rollout reads, and a remote one is sent.
+struct Policy {
+    actor: Mlp,
+    critic: Mlp,
+    /// Continuous lander only.
+    log_std: Option<Var>,
+}
+
+impl Policy {
+    /// The actor, critic and (continuous) log std, initialised from `init_rng`, and their params.
+    fn new(config: &PpoConfig, env_config: &env::Config, init_rng: &mut Rng) -> Result<(Self, ParamSet), AgentError> {
+        let action_dim = if env_config.continuous { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
+        let sizes = |hidden: &[usize], out: usize| {
+            let mut s = vec![OBS_DIM];
+            s.extend(hidden);
+            s.push(out);
+            s
+        };
+        let critic_hidden = config.critic_hidden.as_deref().unwrap_or(&config.hidden);
+        // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
+        let actor = Mlp::new("actor", &sizes(&config.hidden, action_dim), config.activation, 0.01, init_rng)?;
+        let critic = Mlp::new("critic", &sizes(critic_hidden, 1), config.activation, 1.0, init_rng)?;
+        let mut params = ParamSet::new();
+        params.extend(actor.params());
+        params.extend(critic.params());
+        let log_std = if env_config.continuous {
+            let v = Var::from_vec(vec![config.log_std_init as f32; CONT_ACTION_DIM], CONT_ACTION_DIM, &DEVICE)?;
+            params.push("actor.log_std", v.clone());
+            Some(v)
+        } else {
+            None
+        };
+        Ok((Self { actor, critic, log_std }, params))
+    }
+
+    fn log_std_values(&self) -> Result<Vec<f32>, AgentError> {
+        match &self.log_std {
+            Some(v) => Ok(v.as_tensor().to_vec1::<f32>()?),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+impl Acting for Policy {
+    fn values(&self, obs: &[Obs]) -> Result<Vec<f32>, AgentError> {
+        Ok(self.critic.forward_rows(&flatten_obs(obs))?.into_iter().map(|row| row[0]).collect())
+    }
+
+    /// Actions for a batch of observations: sampled with `rng`, or greedy when `rng` is `None`.
+    fn decide(&self, obs: &[Obs], rng: Option<&mut Rng>) -> Result<Decisions, AgentError> {
+        let heads = self.actor.forward_rows(&flatten_obs(obs))?;
+        let values = self.values(obs)?;
+        let mut actions = Vec::with_capacity(obs.len());
+        let mut log_probs = Vec::with_capacity(obs.len());
+        let mut rng = rng;
+        if self.log_std.is_some() {
+            let log_std = self.log_std_values()?;
+            for mean in &heads {
+                let a = match rng.as_deref_mut() {
+                    Some(r) => gaussian::sample(mean, &log_std, r),
+                    None => mean.clone(),
+                };
+                log_probs.push(gaussian_log_prob(mean, &log_std, &a));
+                actions.push(Action::Continuous([a[0], a[1]]));
+            }
+        } else {
+            for logits in &heads {
+                let probs = categorical::probs(logits);
+                let a = match rng.as_deref_mut() {
+                    Some(r) => categorical::sample(&probs, r),
+                    None => categorical::argmax(logits),
+                };
+                log_probs.push(categorical_log_prob(logits, a));
+                actions.push(Action::Discrete(a as u8));
+            }
+        }
+        Ok(Decisions { actions, log_probs, values })
+    }
+}
+
+/// The next piece of a rollout to collect elsewhere: `steps` steps of every shard's envs, the
+/// last of the rollout when `finish`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct RolloutJob {
+    pub steps: usize,
+    pub finish: bool,
+    pub shards: usize,
 }
 
 pub struct Ppo {
     config: PpoConfig,
     env_config: env::Config,
-    actor: Mlp,
-    critic: Mlp,
-    /// Continuous lander only.
-    log_std: Option<Var>,
+    policy: Policy,
     params: ParamSet,
     optimizer: Adam,
-    envs: VecEnv,
+    /// `rollout_shards` shards of the envs, in env order.
+    shards: Vec<Shard>,
+    /// Threads the shards are collected on (natively; 1 in wasm).
+    threads: usize,
+    /// Segments collected elsewhere for the next [`Ppo::collect`], one per shard.
+    supplied: Option<Vec<Segment>>,
     rng: Rng,
     act_rng: Rng,
     rollout: Rollout,
@@ -210,44 +314,34 @@ impl Ppo {
         let mut init_rng = rng.split();
         let act_rng = rng.split();
         let env_seed = rng.next_u64();
-        let action_dim = if env_config.continuous { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
-        let sizes = |hidden: &[usize], out: usize| {
-            let mut s = vec![OBS_DIM];
-            s.extend(hidden);
-            s.push(out);
-            s
-        };
-        let critic_hidden = config.critic_hidden.as_deref().unwrap_or(&config.hidden);
-        // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
-        let actor = Mlp::new("actor", &sizes(&config.hidden, action_dim), config.activation, 0.01, &mut init_rng)?;
-        let critic = Mlp::new("critic", &sizes(critic_hidden, 1), config.activation, 1.0, &mut init_rng)?;
-        let mut params = ParamSet::new();
-        params.extend(actor.params());
-        params.extend(critic.params());
-        let log_std = if env_config.continuous {
-            let v = Var::from_vec(vec![config.log_std_init as f32; CONT_ACTION_DIM], CONT_ACTION_DIM, &DEVICE)?;
-            params.push("actor.log_std", v.clone());
-            Some(v)
-        } else {
-            None
-        };
+        let (policy, params) = Policy::new(&config, &env_config, &mut init_rng)?;
         let optimizer = Adam::new(
             params.clone(),
             // SB3 builds PPO's Adam with eps = 1e-5.
             AdamConfig { lr: config.learning_rate, eps: 1e-5, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
         );
-        let envs = VecEnv::new(env_config.clone(), config.n_envs, env_seed)?;
+        let shards = if config.rollout_shards == 1 {
+            vec![Shard { envs: ShardEnvs::Here(VecEnv::new(env_config.clone(), config.n_envs, env_seed)?), rng: None }]
+        } else {
+            let mut shards = Vec::with_capacity(config.rollout_shards);
+            for m in shard::shard_sizes(config.n_envs, config.rollout_shards) {
+                let mut shard_rng = rng.split();
+                let seed = shard_rng.next_u64();
+                shards.push(Shard { envs: ShardEnvs::Here(VecEnv::new(env_config.clone(), m, seed)?), rng: Some(shard_rng) });
+            }
+            shards
+        };
         Ok(Self {
             rollout: Rollout::new(config.n_envs, config.n_steps),
             env_rewards: Vec::with_capacity(config.n_envs * config.n_steps),
             config,
             env_config,
-            actor,
-            critic,
-            log_std,
+            policy,
             params,
             optimizer,
-            envs,
+            threads: default_threads(shards.len()),
+            shards,
+            supplied: None,
             rng,
             act_rng,
             env_steps: 0,
@@ -285,96 +379,141 @@ impl Ppo {
     /// The actor's raw outputs (logits, or action means) and the critic's values for a batch:
     /// what an imported policy is compared on against the network it came from.
     pub fn heads_and_values(&self, obs: &[Obs]) -> Result<(Vec<Vec<f32>>, Vec<f32>), AgentError> {
-        Ok((self.actor.forward_rows(&flatten_obs(obs))?, self.values(obs)?))
-    }
-
-    fn log_std_values(&self) -> Result<Vec<f32>, AgentError> {
-        match &self.log_std {
-            Some(v) => Ok(v.as_tensor().to_vec1::<f32>()?),
-            None => Ok(Vec::new()),
-        }
-    }
-
-    fn values(&self, obs: &[Obs]) -> Result<Vec<f32>, AgentError> {
-        Ok(self.critic.forward_rows(&flatten_obs(obs))?.into_iter().map(|row| row[0]).collect())
-    }
-
-    /// Actions for a batch of observations: sampled with `rng`, or greedy when `rng` is `None`.
-    fn decide(&self, obs: &[Obs], rng: Option<&mut Rng>) -> Result<Decisions, AgentError> {
-        let heads = self.actor.forward_rows(&flatten_obs(obs))?;
-        let values = self.values(obs)?;
-        let mut actions = Vec::with_capacity(obs.len());
-        let mut log_probs = Vec::with_capacity(obs.len());
-        let mut rng = rng;
-        if self.env_config.continuous {
-            let log_std = self.log_std_values()?;
-            for mean in &heads {
-                let a = match rng.as_deref_mut() {
-                    Some(r) => gaussian::sample(mean, &log_std, r),
-                    None => mean.clone(),
-                };
-                log_probs.push(gaussian_log_prob(mean, &log_std, &a));
-                actions.push(Action::Continuous([a[0], a[1]]));
-            }
-        } else {
-            for logits in &heads {
-                let probs = categorical::probs(logits);
-                let a = match rng.as_deref_mut() {
-                    Some(r) => categorical::sample(&probs, r),
-                    None => categorical::argmax(logits),
-                };
-                log_probs.push(categorical_log_prob(logits, a));
-                actions.push(Action::Discrete(a as u8));
-            }
-        }
-        Ok(Decisions { actions, log_probs, values })
+        Ok((self.policy.actor.forward_rows(&flatten_obs(obs))?, self.policy.values(obs)?))
     }
 
     /// Steps all envs with the current policy until the rollout is full or about `max_env_steps`
     /// env steps were taken (at least one step of every env). Returns the episodes that ended.
+    /// Segments given by [`Ppo::supply_segments`] are taken in instead of stepping here.
     pub fn collect(&mut self, max_env_steps: u64) -> Result<Vec<EpisodeSummary>, AgentError> {
         self.diverged.check()?;
-        let n = self.config.n_envs;
-        let mut taken = 0u64;
-        let mut episodes = Vec::new();
-        while !self.rollout.is_full() && (taken == 0 || taken < max_env_steps) {
-            let obs: Vec<Obs> = self.envs.obs().to_vec();
-            let mut rng = std::mem::replace(&mut self.rng, Rng::new(0));
-            let decided = self.decide(&obs, Some(&mut rng));
-            self.rng = rng;
-            let decided = decided?;
-            let env_actions: Vec<Action> = decided.actions.iter().map(|a| clip_action(*a)).collect();
-            let steps = self.envs.step(&env_actions);
-            self.env_steps += n as u64;
-            taken += n as u64;
+        let segments = match self.supplied.take() {
+            Some(segments) => segments,
+            None => {
+                let Some(job) = self.next_job(max_env_steps) else { return Ok(Vec::new()) };
+                self.collect_here(job)?
+            }
+        };
+        Ok(self.absorb(segments))
+    }
 
-            // Time-limit cuts: bootstrap V(final observation), which needs one more critic pass.
-            let cut: Vec<usize> = (0..n).filter(|&e| steps[e].step.truncated && !steps[e].step.terminated).collect();
-            let mut timeout_values = vec![0.0f32; n];
-            if !cut.is_empty() {
-                let final_obs: Vec<Obs> = cut.iter().map(|&e| steps[e].step.obs).collect();
-                for (&e, v) in cut.iter().zip(self.values(&final_obs)?) {
-                    timeout_values[e] = v;
-                }
+    /// The steps per env the next collection takes for about `max_env_steps` env steps; `None`
+    /// when the rollout is full.
+    fn next_job(&self, max_env_steps: u64) -> Option<RolloutJob> {
+        let n = self.config.n_envs as u64;
+        let left = (self.config.n_steps - self.rollout.len() / self.config.n_envs) as u64;
+        if left == 0 {
+            return None;
+        }
+        let steps = max_env_steps.div_ceil(n).clamp(1, left);
+        Some(RolloutJob { steps: steps as usize, finish: steps == left, shards: self.shards.len() })
+    }
+
+    fn collect_here(&mut self, job: RolloutJob) -> Result<Vec<Segment>, AgentError> {
+        let RolloutJob { steps, finish, .. } = job;
+        if let [Shard { rng: None, .. }] = self.shards.as_slice() {
+            let envs = self.shards[0].here(&self.env_config)?;
+            return Ok(vec![collect_segment(&self.policy, envs, &mut self.rng, steps, finish)?]);
+        }
+        shard::collect_all(&self.policy, &mut self.shards, &self.env_config, steps, finish, self.threads)
+    }
+
+    /// Appends one segment per shard to the rollout: step by step, the shards' envs in order.
+    fn absorb(&mut self, segments: Vec<Segment>) -> Vec<EpisodeSummary> {
+        let n = self.config.n_envs as u64;
+        let steps = segments[0].steps;
+        let start = self.env_steps;
+        let mut episodes = Vec::new();
+        let mut ended = vec![0usize; segments.len()];
+        let r = &mut self.rollout;
+        for t in 0..steps {
+            for seg in &segments {
+                let at = t * seg.n_envs..(t + 1) * seg.n_envs;
+                r.obs.extend_from_slice(&seg.obs[at.clone()]);
+                r.actions.extend_from_slice(&seg.actions[at.clone()]);
+                r.log_probs.extend_from_slice(&seg.log_probs[at.clone()]);
+                r.values.extend_from_slice(&seg.values[at.clone()]);
+                r.dones.extend_from_slice(&seg.dones[at.clone()]);
+                r.timeout_values.extend_from_slice(&seg.timeout_values[at.clone()]);
+                self.env_rewards.extend_from_slice(&seg.rewards[at]);
             }
-            for (e, s) in steps.iter().enumerate() {
-                self.rollout.obs.push(obs[e]);
-                self.rollout.actions.push(decided.actions[e]);
-                self.rollout.log_probs.push(decided.log_probs[e]);
-                self.rollout.values.push(decided.values[e]);
-                self.rollout.dones.push(s.step.terminated || s.step.truncated);
-                self.rollout.timeout_values.push(timeout_values[e]);
-                self.env_rewards.push(s.step.reward);
-                if let Some(end) = &s.episode {
-                    episodes.push(EpisodeSummary { ret: end.ret, len: end.len, outcome: end.outcome, at_env_step: self.env_steps });
+            let at_env_step = start + (t as u64 + 1) * n;
+            for (seg, next) in segments.iter().zip(&mut ended) {
+                while let Some(e) = seg.episodes.get(*next).filter(|e| e.t == t) {
+                    episodes.push(EpisodeSummary { ret: e.ret, len: e.len, outcome: e.outcome, at_env_step });
+                    *next += 1;
                 }
             }
         }
-        if self.rollout.is_full() {
-            let next_obs = self.envs.obs().to_vec();
-            self.rollout.last_values = self.values(&next_obs)?;
+        if !segments[0].last_values.is_empty() {
+            r.last_values = segments.iter().flat_map(|s| s.last_values.iter().copied()).collect();
         }
-        Ok(episodes)
+        self.env_steps += steps as u64 * n;
+        for (shard, seg) in self.shards.iter_mut().zip(segments) {
+            if let Some(end) = seg.end {
+                shard.moved_on(end);
+            }
+        }
+        episodes
+    }
+
+    /// Sets the threads the shards are collected on natively (default: one per shard, at most
+    /// one per core); the rollout does not depend on it. Ignored in wasm.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    pub fn shard_count(&self) -> usize {
+        self.shards.len()
+    }
+
+    /// The next piece of the rollout for shards collected elsewhere (for about `max_env_steps`
+    /// env steps): `None` with a single shard, which is collected here, or a full rollout.
+    pub fn rollout_job(&self, max_env_steps: u64) -> Option<RolloutJob> {
+        if self.shards.len() < 2 || self.supplied.is_some() {
+            return None;
+        }
+        self.next_job(max_env_steps)
+    }
+
+    /// The acting weights for a [`RemoteShard`] (safetensors, the checkpoint's tensor names).
+    pub fn policy_bytes(&self) -> Result<Vec<u8>, AgentError> {
+        Ok(checkpoint::save_params(&self.params, &Metadata::new())?)
+    }
+
+    /// What builds shard `k` elsewhere ([`RemoteShard::new`]): its state ([`ShardState::to_bytes`])
+    /// with the header keys `ppo` (hyperparameters) and `env` (env config).
+    pub fn shard_spec(&self, k: usize) -> Result<Vec<u8>, AgentError> {
+        let shard = self.shards.get(k).ok_or_else(|| AgentError::Unsupported(format!("no shard {k} of {}", self.shards.len())))?;
+        let rng = shard.rng.clone().ok_or_else(|| AgentError::Unsupported("a single shard is collected by the learner".into()))?;
+        let mut meta = Metadata::new();
+        meta.insert("ppo".into(), serde_json::to_string(&self.config).expect("config serialises"));
+        meta.insert("env".into(), serde_json::to_string(&self.env_config).expect("config serialises"));
+        ShardState { rng, envs: shard.replay_state() }.to_bytes_with(meta)
+    }
+
+    /// Hands in one segment per shard, collected elsewhere for `steps` steps (the `steps` of
+    /// [`Ppo::rollout_job`]); the next [`Ppo::collect`] appends them. All are checked first: on
+    /// any error nothing is kept.
+    pub fn supply_segments(&mut self, steps: usize, segments: &[&[u8]]) -> Result<(), AgentError> {
+        let job = self.next_job(steps as u64 * self.config.n_envs as u64);
+        let job = job.filter(|j| j.steps == steps && self.shards.len() > 1).ok_or_else(|| {
+            AgentError::Unsupported(format!("no rollout piece of {steps} steps to take in"))
+        })?;
+        if segments.len() != self.shards.len() {
+            return Err(AgentError::Unsupported(format!("{} segments for {} shards", segments.len(), self.shards.len())));
+        }
+        let mut parsed = Vec::with_capacity(segments.len());
+        for (k, (bytes, shard)) in segments.iter().zip(&self.shards).enumerate() {
+            let seg = Segment::from_bytes(bytes, shard.len(), steps, self.env_config.continuous)
+                .map_err(|e| AgentError::Unsupported(format!("segment of shard {k}: {e}")))?;
+            if (!seg.last_values.is_empty()) != job.finish || seg.end.is_none() {
+                return Err(AgentError::Unsupported(format!("segment of shard {k} does not end where the rollout does")));
+            }
+            parsed.push(seg);
+        }
+        self.supplied = Some(parsed);
+        Ok(())
     }
 
     /// Learns from the full rollout with the given per-step rewards (same order as the rollout),
@@ -460,8 +599,8 @@ impl Ppo {
         let returns = Tensor::from_vec(idx.iter().map(|&i| returns[i]).collect::<Vec<_>>(), b, &DEVICE)?;
 
         // log pi(a|s) and entropy under the current policy.
-        let head = self.actor.forward(&obs)?;
-        let (log_probs, entropy) = match &self.log_std {
+        let head = self.policy.actor.forward(&obs)?;
+        let (log_probs, entropy) = match &self.policy.log_std {
             None => {
                 let actions: Vec<u32> = idx.iter().map(|&i| discrete_index(r.actions[i])).collect();
                 let actions = Tensor::from_vec(actions, (b, 1), &DEVICE)?;
@@ -486,7 +625,7 @@ impl Ppo {
         let policy_loss = surrogate.minimum(&clipped)?.mean_all()?.neg()?;
 
         // Value loss, optionally clipped around the value at collection time.
-        let values = self.critic.forward(&obs)?.squeeze(1)?;
+        let values = self.policy.critic.forward(&obs)?.squeeze(1)?;
         let values = match c.clip_range_vf {
             None => values,
             Some(clip) => {
@@ -595,16 +734,16 @@ impl Agent for Ppo {
 
     fn act(&mut self, obs: &Obs, greedy: bool) -> Result<Action, AgentError> {
         let mut rng = std::mem::replace(&mut self.act_rng, Rng::new(0));
-        let decided = self.decide(std::slice::from_ref(obs), if greedy { None } else { Some(&mut rng) });
+        let decided = self.policy.decide(std::slice::from_ref(obs), if greedy { None } else { Some(&mut rng) });
         self.act_rng = rng;
         Ok(clip_action(decided?.actions[0]))
     }
 
     fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
-        let head = self.actor.forward_rows(obs)?.remove(0);
-        let value = self.values(std::slice::from_ref(obs))?[0];
+        let head = self.policy.actor.forward_rows(obs)?.remove(0);
+        let value = self.policy.values(std::slice::from_ref(obs))?[0];
         if self.env_config.continuous {
-            let std: Vec<f32> = self.log_std_values()?.iter().map(|l| l.exp()).collect();
+            let std: Vec<f32> = self.policy.log_std_values()?.iter().map(|l| l.exp()).collect();
             Ok(PolicyView {
                 action: clip_action(Action::Continuous([head[0], head[1]])),
                 q_values: None,
@@ -631,7 +770,8 @@ impl Agent for Ppo {
 
     /// State tensors: `state.adam.policy.{m,v}.*` and the rollout being collected,
     /// `state.rollout.*` with its env rewards `state.env_rewards`; JSON: `rng`, `act_rng`,
-    /// `counters`, `last_stats`, `diverged`, `envs`.
+    /// `counters`, `last_stats`, `diverged`, `envs`; with several shards `shard_rngs` and
+    /// `shards.{k}.envs` instead of `envs`.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
         w.adam("policy", &self.optimizer, &self.params);
@@ -642,7 +782,15 @@ impl Agent for Ppo {
         w.value("counters", &[self.env_steps, self.updates]);
         w.value("last_stats", &self.last_stats);
         w.value("diverged", &self.diverged);
-        w.envs("envs", &self.envs);
+        if let [shard] = self.shards.as_slice() {
+            w.replay("envs", &shard.replay_state());
+        } else {
+            let rngs: Vec<Option<Rng>> = self.shards.iter().map(|s| s.rng.clone()).collect();
+            w.value("shard_rngs", &rngs);
+            for (k, shard) in self.shards.iter().enumerate() {
+                w.replay(&format!("shards.{k}.envs"), &shard.replay_state());
+            }
+        }
         w.write(self, &self.params)
     }
 
@@ -657,15 +805,34 @@ impl Agent for Ppo {
         [self.env_steps, self.updates] = r.value("counters")?;
         self.last_stats = r.value("last_stats")?;
         self.diverged = r.value("diverged")?;
-        self.envs = r.envs("envs", &self.env_config)?;
+        if self.shards.len() == 1 {
+            self.shards[0].envs = ShardEnvs::Here(r.envs("envs", &self.env_config)?);
+        } else {
+            let rngs: Vec<Option<Rng>> = r.value("shard_rngs")?;
+            if rngs.len() != self.shards.len() || rngs.iter().any(Option::is_none) {
+                return Err(AgentError::Checkpoint(CheckpointError::Metadata {
+                    key: "state.shard_rngs".into(),
+                    reason: format!("{} RNGs for {} shards", rngs.iter().flatten().count(), self.shards.len()),
+                }));
+            }
+            let sizes = shard::shard_sizes(self.config.n_envs, self.shards.len());
+            let mut shards = Vec::with_capacity(sizes.len());
+            for (k, (rng, m)) in rngs.into_iter().zip(sizes).enumerate() {
+                let key = format!("shards.{k}.envs");
+                let envs = r.envs(&key, &self.env_config)?;
+                if envs.len() != m {
+                    return Err(AgentError::Checkpoint(CheckpointError::Metadata {
+                        key: format!("state.{key}"),
+                        reason: format!("{} envs, shard {k} has {m}", envs.len()),
+                    }));
+                }
+                shards.push(Shard { envs: ShardEnvs::Here(envs), rng });
+            }
+            self.shards = shards;
+        }
+        self.supplied = None;
         Ok(())
-    }
-}
 
-fn clip_action(a: Action) -> Action {
-    match a {
-        Action::Continuous([x, y]) => Action::Continuous([x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0)]),
-        discrete => discrete,
     }
 }
 
@@ -724,5 +891,56 @@ fn normalize(values: &mut [f32]) {
     let std = var.sqrt();
     for v in values.iter_mut() {
         *v = ((*v as f64 - mean) / (std + 1e-8)) as f32;
+    }
+}
+
+/// One thread per shard, at most one per core (natively).
+fn default_threads(shards: usize) -> usize {
+    #[cfg(not(target_arch = "wasm32"))]
+    return shards.min(std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    #[cfg(target_arch = "wasm32")]
+    return shards.min(1);
+}
+
+/// One shard of a PPO rollout collected away from its learner (a Web Worker in the page): built
+/// from [`Ppo::shard_spec`], it is sent the current weights ([`Ppo::policy_bytes`]) each time and
+/// returns its segment, which [`Ppo::supply_segments`] takes in.
+pub struct RemoteShard {
+    policy: Policy,
+    params: ParamSet,
+    envs: VecEnv,
+    rng: Rng,
+    n_steps: usize,
+    continuous: bool,
+}
+
+impl RemoteShard {
+    pub fn new(spec: &[u8]) -> Result<Self, AgentError> {
+        let reader = Reader::new(spec)?;
+        let config: PpoConfig = reader.metadata_json("ppo")?;
+        config.validate()?;
+        let env_config: env::Config = reader.metadata_json("env")?;
+        env_config.validate()?;
+        let state = ShardState::from_bytes(spec, env_config.continuous)?;
+        let envs = VecEnv::from_replay(env_config.clone(), &state.envs)?;
+        // The weights come with every segment; these initial ones are never acted on.
+        let (policy, params) = Policy::new(&config, &env_config, &mut Rng::new(0))?;
+        Ok(Self { policy, params, envs, rng: state.rng, n_steps: config.n_steps, continuous: env_config.continuous })
+    }
+
+    pub fn continuous(&self) -> bool {
+        self.continuous
+    }
+
+    /// `steps` steps of the shard's envs with `weights` (see [`Ppo::policy_bytes`]), as the bytes
+    /// of its segment ([`Segment::to_bytes`]) with the shard's state after it.
+    pub fn collect(&mut self, weights: &[u8], steps: usize, finish: bool) -> Result<Vec<u8>, AgentError> {
+        if steps == 0 || steps > self.n_steps {
+            return Err(AgentError::Unsupported(format!("a segment has 1 to n_steps = {} steps, asked for {steps}", self.n_steps)));
+        }
+        checkpoint::load_params(&self.params, weights)?;
+        let mut seg = collect_segment(&self.policy, &mut self.envs, &mut self.rng, steps, finish)?;
+        seg.end = Some(ShardState { rng: self.rng.clone(), envs: self.envs.replay_state() });
+        seg.to_bytes()
     }
 }

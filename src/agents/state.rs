@@ -121,7 +121,12 @@ impl StateWriter {
     /// actions each env took since its reset) and the actions as `state.<key>.actions` rows (f32
     /// bits are kept exactly, which a JSON round trip does not promise).
     pub fn envs(&mut self, key: &str, envs: &VecEnv) {
-        let replay = envs.replay_state();
+        self.replay(key, &envs.replay_state());
+    }
+
+    /// Like [`StateWriter::envs`], from the envs' replay state (envs that are stepping elsewhere).
+    pub fn replay(&mut self, key: &str, replay: &ReplayState) {
+        let replay = replay.clone();
         let lengths: Vec<usize> = replay.actions.iter().map(Vec::len).collect();
         let rows: Vec<Action> = replay.actions.into_iter().flatten().collect();
         self.actions(&format!("{key}.actions"), &rows);
