@@ -555,6 +555,74 @@ impl Agent {
         let seeds = crate::eval::seeds(u64::from(first_seed), episodes as usize);
         to_js(&self.inner.get_mut().evaluate(&seeds, greedy).map_err(err)?)
     }
+
+    /// The hyperparameters `config` of agent `name` with its PPO rollout split into `shards`
+    /// (one per rollout worker; 1: the learner collects alone). An agent without a PPO rollout is
+    /// an error saying so.
+    pub fn with_rollout_shards(name: &str, config: JsValue, shards: u32) -> Result<JsValue, JsError> {
+        let mut json: serde_json::Value =
+            if config.is_undefined() || config.is_null() { serde_json::json!({}) } else { from_json(&config, "hyperparameters")? };
+        registry::info(name).and_then(|a| a.set_rollout_shards(&mut json, shards as usize)).map_err(err)?;
+        to_js(&json)
+    }
+
+    /// The next piece of the rollout for the rollout workers, for about `budget` env steps:
+    /// `{steps, finish, shards}`; `null` when this agent collects alone (one shard, no PPO
+    /// rollout, GAIL's BC pre-training): then `train_for` as usual.
+    pub fn rollout_job(&mut self, budget: u32) -> Result<JsValue, JsError> {
+        match self.inner.get_mut().rollout_ppo().and_then(|p| p.rollout_job(u64::from(budget))) {
+            Some(job) => to_js(&job),
+            None => Ok(JsValue::NULL),
+        }
+    }
+
+    fn ppo(&mut self) -> Result<&mut agents::Ppo, JsError> {
+        self.inner.get_mut().rollout_ppo().ok_or_else(|| JsError::new("this agent collects no PPO rollout now"))
+    }
+
+    /// What builds rollout shard `k` in a worker (`RolloutShard`): sent when the run starts or
+    /// resumes; afterwards each segment carries the shard's state back.
+    pub fn shard_spec(&mut self, k: u32) -> Result<Vec<u8>, JsError> {
+        self.ppo()?.shard_spec(k as usize).map_err(err)
+    }
+
+    /// The acting weights the rollout workers are sent for each piece of the rollout.
+    pub fn policy_bytes(&mut self) -> Result<Vec<u8>, JsError> {
+        self.ppo()?.policy_bytes().map_err(err)
+    }
+
+    /// Takes in the rollout workers' segments of a `rollout_job` of `steps` steps (an array of
+    /// bytes in shard order), then trains on like `train_for` over that piece. A segment that
+    /// does not fit is an error naming it, and nothing is taken in.
+    pub fn train_with_segments(&mut self, steps: u32, segments: js_sys::Array) -> Result<JsValue, JsError> {
+        let bytes: Vec<Vec<u8>> = segments.iter().map(|v| js_sys::Uint8Array::new(&v).to_vec()).collect();
+        let refs: Vec<&[u8]> = bytes.iter().map(Vec::as_slice).collect();
+        let ppo = self.ppo()?;
+        ppo.supply_segments(steps as usize, &refs).map_err(err)?;
+        let budget = steps as u64 * ppo.config().n_envs as u64;
+        to_js(&self.session.step(self.inner.get_mut(), budget).map_err(err)?)
+    }
+}
+
+/// One shard of a PPO rollout in a rollout worker: built from the learner's `shard_spec`, it
+/// steps its envs with the weights it is sent and returns its segment of the rollout.
+#[wasm_bindgen]
+pub struct RolloutShard {
+    inner: agents::ppo::RemoteShard,
+}
+
+#[wasm_bindgen]
+impl RolloutShard {
+    #[wasm_bindgen(constructor)]
+    pub fn new(spec: &[u8]) -> Result<RolloutShard, JsError> {
+        Ok(RolloutShard { inner: agents::ppo::RemoteShard::new(spec).map_err(err)? })
+    }
+
+    /// `steps` steps with `weights` (the learner's `policy_bytes`); `finish`: the last piece of
+    /// the rollout. Returns the segment's bytes for the learner's `train_with_segments`.
+    pub fn collect(&mut self, weights: &[u8], steps: u32, finish: bool) -> Result<Vec<u8>, JsError> {
+        self.inner.collect(weights, steps as usize, finish).map_err(err)
+    }
 }
 
 /// The throughput benchmark's loop (`env::random_run`), for `./build.sh bench` under Node: the

@@ -384,6 +384,11 @@ impl Agent for Gail {
         &self.params
     }
 
+    /// The generator, once the BC pre-training (which takes no env step) is over.
+    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
+        if self.pretrain.is_some() { None } else { Some(&mut self.generator) }
+    }
+
     fn loaded(&mut self) -> Result<(), AgentError> {
         // The loaded actor already holds whatever pre-training its run did.
         self.pretrain = None;

@@ -387,6 +387,12 @@ pub trait Agent {
         Ok(())
     }
 
+    /// The PPO whose rollout this agent is collecting, for rollout shards collected elsewhere
+    /// (see [`shard`]): PPO itself, GAIL's generator; `None` for the others.
+    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
+        None
+    }
+
     /// Weights and the whole training state in one file (see [`state`]), for an exact resume.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet: save() keeps its weights", self.name())))

@@ -768,6 +768,10 @@ impl Agent for Ppo {
         &self.params
     }
 
+    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
+        Some(self)
+    }
+
     /// State tensors: `state.adam.policy.{m,v}.*` and the rollout being collected,
     /// `state.rollout.*` with its env rewards `state.env_rewards`; JSON: `rng`, `act_rng`,
     /// `counters`, `last_stats`, `diverged`, `envs`; with several shards `shard_rngs` and

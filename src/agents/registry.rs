@@ -381,18 +381,34 @@ impl AgentInfo {
         let path = self.budget.ok_or_else(|| {
             AgentError::Unsupported(format!("`{}` has no env-step budget (it trains for epochs: set max_epochs)", self.name))
         })?;
-        let mut node = config;
-        let mut keys = path.split('.').peekable();
-        while let Some(key) = keys.next() {
-            let object = node.as_object_mut().ok_or_else(|| AgentError::ConfigJson(format!("`{path}` must sit in JSON objects")))?;
-            if keys.peek().is_none() {
-                object.insert(key.into(), env_steps.into());
-                return Ok(());
-            }
-            node = object.entry(key).or_insert_with(|| serde_json::json!({}));
-        }
-        Ok(())
+        set_path(config, path, env_steps.into())
     }
+
+    /// Sets the shard count of the run's PPO rollout (`rollout_shards`: PPO's own, GAIL's under
+    /// `ppo.`) in a JSON object of hyperparameters: what `--threads` and the page's worker count do.
+    pub fn set_rollout_shards(&self, config: &mut serde_json::Value, shards: usize) -> Result<(), AgentError> {
+        let path = match (self.kind, self.nested.iter().any(|(prefix, _)| *prefix == "ppo")) {
+            (AgentKind::Ppo, _) => "rollout_shards",
+            (_, true) => "ppo.rollout_shards",
+            _ => return Err(AgentError::Unsupported(format!("`{}` has no PPO rollout to split over threads or workers", self.name))),
+        };
+        set_path(config, path, shards.into())
+    }
+}
+
+/// Sets `value` at a dotted path in a JSON object (nested objects made as needed).
+fn set_path(config: &mut serde_json::Value, path: &str, value: serde_json::Value) -> Result<(), AgentError> {
+    let mut node = config;
+    let mut keys = path.split('.').peekable();
+    while let Some(key) = keys.next() {
+        let object = node.as_object_mut().ok_or_else(|| AgentError::ConfigJson(format!("`{path}` must sit in JSON objects")))?;
+        if keys.peek().is_none() {
+            object.insert(key.into(), value);
+            return Ok(());
+        }
+        node = object.entry(key).or_insert_with(|| serde_json::json!({}));
+    }
+    Ok(())
 }
 
 /// The whole table as exported (menu order).

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl [--config f.json] [--steps N] [--seed S] [--continuous]
-//!             [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
+//!             [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar train --agent dagger --expert heuristic|w.safetensors|model.zip [--expert-episodes 5 | --demos d.safetensors]
@@ -35,7 +35,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
         "train --agent dqn|ddqn|ppo|bc|gail|gcsl [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
-         [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
+         [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
          lunar train --agent dagger --expert heuristic|w.safetensors [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
          [--config f.json] [--seed S] [--continuous] [--eval-episodes K] [--first-seed S] --out d.safetensors",
@@ -271,6 +271,7 @@ fn train(mut args: Args) -> Result<(), String> {
     let steps: Option<u64> = args.parsed("steps")?;
     let seed: Option<u64> = args.parsed("seed")?;
     let continuous = args.switch("continuous")?;
+    let threads: Option<usize> = args.parsed("threads")?;
     let report_every: u64 = args.parsed("report-every")?.unwrap_or(20_000);
     let eval_every: Option<u64> = args.parsed("eval-every")?;
     let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
@@ -301,11 +302,19 @@ fn train(mut args: Args) -> Result<(), String> {
             if let Some(n) = steps {
                 agents::registry::info(&name).and_then(|a| a.set_budget(&mut config, n)).map_err(|e| e.to_string())?;
             }
+            // One rollout shard per thread: the run is deterministic for its shard count.
+            if let Some(n) = threads {
+                agents::registry::info(&name).and_then(|a| a.set_rollout_shards(&mut config, n)).map_err(|e| format!("--threads: {e}"))?;
+            }
             let env_config = env::Config { continuous, ..env::Config::default() };
             let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed.unwrap_or(0)) };
             agents::build_agent(&setup).map_err(|e| e.to_string())?
         }
     };
+    if let (Some(n), Some(ppo)) = (threads, agent.rollout_ppo()) {
+        // A resumed run keeps its shards (they decide its results); the threads only run them.
+        ppo.set_threads(n);
+    }
     let name = agent.name();
     println!("{} {}", agent.name(), agent.config_json());
 

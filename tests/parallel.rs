@@ -1,0 +1,197 @@
+//! A rollout in shards (`rollout_shards`, see `agents::shard`): one shard trains exactly as the
+//! unsharded loop always did; for K shards the run is the same whether they are collected one
+//! after another, on threads, in chunks of any size, or elsewhere (the page's Web Workers, here
+//! `RemoteShard`s) and handed in; a sharded run resumes exactly; a bad segment is refused and
+//! changes nothing; and GAIL's generator shards the same way.
+
+use lunar_lab::agents::ppo::RemoteShard;
+use lunar_lab::agents::{self, Agent, AgentSetup, Ppo, PpoConfig, build_agent};
+use lunar_lab::env;
+use wasm_bindgen_test::wasm_bindgen_test;
+
+fn config(shards: usize) -> PpoConfig {
+    PpoConfig {
+        total_steps: 1200,
+        n_envs: 5,
+        n_steps: 48,
+        batch_size: 40,
+        n_epochs: 2,
+        hidden: vec![16],
+        rollout_shards: shards,
+        ..PpoConfig::default()
+    }
+}
+
+fn ppo(shards: usize, continuous: bool) -> Ppo {
+    Ppo::new(config(shards), env::Config { continuous, ..env::Config::default() }, 11).unwrap()
+}
+
+/// FNV-1a over the bits of every weight.
+fn digest(agent: &dyn Agent) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for v in agent.weights().flat_values().unwrap() {
+        for b in v.to_bits().to_le_bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// Trains to the end in chunks of `chunk` env steps; returns every episode's (return bits, end step).
+fn run(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
+    let mut episodes = Vec::new();
+    loop {
+        let p = agent.train_for(chunk).unwrap();
+        episodes.extend(p.episodes.iter().map(|e| (e.ret.to_bits(), e.at_env_step)));
+        if p.finished {
+            return episodes;
+        }
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
+    // Digests of the same runs before rollouts had shards (commit c61009c, native and wasm).
+    for (continuous, expected) in [(false, 0x595b_f021_c73e_14ceu64), (true, 0x2355_4737_c965_fd3du64)] {
+        let mut agent = ppo(1, continuous);
+        let episodes = run(&mut agent, 70);
+        println!("continuous {continuous}: digest {:#x}, {} episodes", digest(&agent), episodes.len());
+        assert_eq!(digest(&agent), expected, "continuous {continuous}");
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn shards_on_threads_train_as_shards_in_turn() {
+    for (shards, continuous) in [(2, false), (3, true)] {
+        let mut in_turn = ppo(shards, continuous);
+        in_turn.set_threads(1);
+        let a = run(&mut in_turn, 70);
+        let mut threaded = ppo(shards, continuous);
+        threaded.set_threads(shards);
+        let b = run(&mut threaded, 70);
+        assert_eq!(a, b, "{shards} shards: episodes");
+        assert_eq!(digest(&in_turn), digest(&threaded), "{shards} shards: weights");
+        // One chunk per call or the whole run at once: the same rollouts.
+        let mut whole = ppo(shards, continuous);
+        let c = run(&mut whole, u64::MAX);
+        assert_eq!(a, c, "{shards} shards, one call: episodes");
+        assert_eq!(digest(&in_turn), digest(&whole), "{shards} shards, one call: weights");
+        // And a sharded run is a run of its own, not the unsharded one.
+        assert_ne!(digest(&in_turn), digest(&ppo_run(1, continuous)), "{shards} shards vs 1");
+    }
+}
+
+fn ppo_run(shards: usize, continuous: bool) -> Ppo {
+    let mut agent = ppo(shards, continuous);
+    run(&mut agent, 1000);
+    agent
+}
+
+/// Trains `agent` to the end with its shards collected by `RemoteShard`s (as the page's rollout
+/// workers do), in chunks of `chunk` env steps.
+fn run_remote(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
+    let mut remotes: Vec<RemoteShard> = Vec::new();
+    let mut episodes = Vec::new();
+    loop {
+        let job = agent.rollout_ppo().and_then(|p| p.rollout_job(chunk));
+        let budget = match job {
+            Some(job) => {
+                let ppo = agent.rollout_ppo().unwrap();
+                if remotes.is_empty() {
+                    remotes = (0..job.shards).map(|k| RemoteShard::new(&ppo.shard_spec(k).unwrap()).unwrap()).collect();
+                }
+                let weights = ppo.policy_bytes().unwrap();
+                let segments: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
+                let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
+                ppo.supply_segments(job.steps, &refs).unwrap();
+                (job.steps * ppo.config().n_envs) as u64
+            }
+            None => chunk,
+        };
+        let p = agent.train_for(budget).unwrap();
+        episodes.extend(p.episodes.iter().map(|e| (e.ret.to_bits(), e.at_env_step)));
+        if p.finished {
+            return episodes;
+        }
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn shards_collected_elsewhere_train_as_shards_here() {
+    for continuous in [false, true] {
+        let mut here = ppo(2, continuous);
+        let a = run(&mut here, 70);
+        let mut away = ppo(2, continuous);
+        let b = run_remote(&mut away, 70);
+        assert_eq!(a, b, "continuous {continuous}: episodes");
+        assert_eq!(digest(&here), digest(&away), "continuous {continuous}: weights");
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_sharded_run_resumes_exactly_also_after_its_shards_ran_elsewhere() {
+    let straight = ppo_run(2, false);
+    for remote_first in [false, true] {
+        let mut first = ppo(2, false);
+        // 400 steps: one update done, the second rollout partly collected.
+        while first.env_steps() < 400 {
+            if remote_first {
+                let job = first.rollout_job(70).unwrap();
+                let weights = first.policy_bytes().unwrap();
+                let segments: Vec<Vec<u8>> = (0..2)
+                    .map(|k| RemoteShard::new(&first.shard_spec(k).unwrap()).unwrap().collect(&weights, job.steps, job.finish).unwrap())
+                    .collect();
+                let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
+                first.supply_segments(job.steps, &refs).unwrap();
+                first.train_for(job.steps as u64 * 5).unwrap();
+            } else {
+                first.train_for(70).unwrap();
+            }
+        }
+        let state = first.save_state().unwrap();
+        let mut resumed = agents::resume(&state, None, None).unwrap();
+        run(resumed.as_mut(), 1000);
+        assert_eq!(resumed.progress(), straight.progress(), "remote first {remote_first}: counters");
+        assert!(resumed.save().unwrap() == straight.save().unwrap(), "remote first {remote_first}: weights");
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_bad_segment_is_refused_and_nothing_is_taken_in() {
+    let mut agent = ppo(2, false);
+    let job = agent.rollout_job(70).unwrap();
+    let weights = agent.policy_bytes().unwrap();
+    let mut remotes: Vec<RemoteShard> = (0..2).map(|k| RemoteShard::new(&agent.shard_spec(k).unwrap()).unwrap()).collect();
+    let good: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
+    let short = remotes[1].collect(&weights, job.steps - 1, false).unwrap();
+    let cases: [(&str, Vec<&[u8]>); 4] = [
+        ("1 segments for 2 shards", vec![&good[0]]),
+        ("segment of shard 1", vec![&good[0], &short]),
+        ("segment of shard 0", vec![&good[0][..good[0].len() / 2], &good[1]]),
+        ("segment of shard 0", vec![&good[1], &good[0]]),
+    ];
+    for (what, segments) in cases {
+        let err = agent.supply_segments(job.steps, &segments).unwrap_err().to_string();
+        assert!(err.contains(what), "expected `{what}` in: {err}");
+        assert_eq!(agent.rollout_job(70), Some(job), "nothing was taken in");
+    }
+    assert!(RemoteShard::new(b"not a shard").is_err());
+    assert!(remotes[0].collect(b"no weights", 3, false).is_err());
+    assert!(remotes[0].collect(&weights, 0, false).is_err());
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn gail_generator_collects_in_shards_too() {
+    let env = env::Config::default();
+    let demos = lunar_lab::demos::record_heuristic(&env, &(0..4).collect::<Vec<u64>>()).unwrap().to_safetensors().unwrap();
+    let json = r#"{"bc_init": false, "ppo": {"total_steps": 600, "n_envs": 4, "n_steps": 48, "batch_size": 48, "n_epochs": 1, "hidden": [16], "rollout_shards": 2}}"#;
+    let build = || build_agent(&AgentSetup { config_json: Some(json.into()), demos: Some(demos.clone()), ..AgentSetup::new("gail", env.clone(), 3) }).unwrap();
+    let mut here = build();
+    assert_eq!(here.rollout_ppo().unwrap().shard_count(), 2);
+    let a = run(here.as_mut(), 70);
+    let mut away = build();
+    let b = run_remote(away.as_mut(), 70);
+    assert_eq!(a, b, "episodes");
+    assert_eq!(digest(here.as_ref()), digest(away.as_ref()), "weights");
+}
