@@ -306,6 +306,9 @@ struct GoalView {
 pub struct Agent {
     inner: Inner,
     session: Session,
+    /// When the piece of the rollout out with the rollout workers was handed out (`rollout_job`):
+    /// its steps per second count the wait for them, not only the learner's own time.
+    piece_started: Option<f64>,
 }
 
 /// Seconds on the JS clock (`performance.now()` where there is one: workers and pages).
@@ -326,7 +329,7 @@ fn session_for(agent: &dyn agents::Agent, config: SessionConfig) -> Session {
 
 fn wrap(inner: Inner) -> Agent {
     let session = session_for(inner.get(), SessionConfig::default());
-    Agent { inner, session }
+    Agent { inner, session, piece_started: None }
 }
 
 /// DAgger is kept as itself, for the calls only it answers (`aggregate`, `set_expert`).
@@ -557,13 +560,15 @@ impl Agent {
     }
 
     /// The hyperparameters `config` of agent `name` with its PPO rollout split into `shards`
-    /// (one per rollout worker; 1: the learner collects alone). An agent without a PPO rollout is
-    /// an error saying so.
+    /// (one per rollout worker; 1: the training worker collects alone); unchanged for an agent
+    /// without a PPO rollout (DQN, BC, GCSL, DAgger).
     pub fn with_rollout_shards(name: &str, config: JsValue, shards: u32) -> Result<JsValue, JsError> {
         let mut json: serde_json::Value =
             if config.is_undefined() || config.is_null() { serde_json::json!({}) } else { from_json(&config, "hyperparameters")? };
-        registry::info(name).and_then(|a| a.set_rollout_shards(&mut json, shards as usize)).map_err(err)?;
-        to_js(&json)
+        match registry::info(name).map_err(err)?.set_rollout_shards(&mut json, shards as usize) {
+            Ok(()) | Err(AgentError::Unsupported(_)) => to_js(&json),
+            Err(e) => Err(err(e)),
+        }
     }
 
     /// The next piece of the rollout for the rollout workers, for about `budget` env steps:
@@ -571,7 +576,10 @@ impl Agent {
     /// rollout, GAIL's BC pre-training): then `train_for` as usual.
     pub fn rollout_job(&mut self, budget: u32) -> Result<JsValue, JsError> {
         match self.inner.get_mut().rollout_ppo().and_then(|p| p.rollout_job(u64::from(budget))) {
-            Some(job) => to_js(&job),
+            Some(job) => {
+                self.piece_started = Some(now_seconds());
+                to_js(&job)
+            }
             None => Ok(JsValue::NULL),
         }
     }
@@ -600,7 +608,13 @@ impl Agent {
         let ppo = self.ppo()?;
         ppo.supply_segments(steps as usize, &refs).map_err(err)?;
         let budget = steps as u64 * ppo.config().n_envs as u64;
-        to_js(&self.session.step(self.inner.get_mut(), budget).map_err(err)?)
+        let before = ppo.env_steps();
+        let mut progress = self.session.step(self.inner.get_mut(), budget).map_err(err)?;
+        if let Some(t0) = self.piece_started.take() {
+            let secs = now_seconds() - t0;
+            progress.steps_per_second = (secs > 0.0).then(|| (progress.env_steps - before) as f64 / secs);
+        }
+        to_js(&progress)
     }
 }
 

@@ -421,20 +421,21 @@ impl Ppo {
     /// Appends one segment per shard to the rollout: step by step, the shards' envs in order.
     fn absorb(&mut self, segments: Vec<Segment>) -> Vec<EpisodeSummary> {
         let n = self.config.n_envs as u64;
-        let steps = segments[0].steps;
+        let steps = segments[0].part.n_steps;
         let start = self.env_steps;
         let mut episodes = Vec::new();
         let mut ended = vec![0usize; segments.len()];
         let r = &mut self.rollout;
         for t in 0..steps {
             for seg in &segments {
-                let at = t * seg.n_envs..(t + 1) * seg.n_envs;
-                r.obs.extend_from_slice(&seg.obs[at.clone()]);
-                r.actions.extend_from_slice(&seg.actions[at.clone()]);
-                r.log_probs.extend_from_slice(&seg.log_probs[at.clone()]);
-                r.values.extend_from_slice(&seg.values[at.clone()]);
-                r.dones.extend_from_slice(&seg.dones[at.clone()]);
-                r.timeout_values.extend_from_slice(&seg.timeout_values[at.clone()]);
+                let (p, m) = (&seg.part, seg.part.n_envs);
+                let at = t * m..(t + 1) * m;
+                r.obs.extend_from_slice(&p.obs[at.clone()]);
+                r.actions.extend_from_slice(&p.actions[at.clone()]);
+                r.log_probs.extend_from_slice(&p.log_probs[at.clone()]);
+                r.values.extend_from_slice(&p.values[at.clone()]);
+                r.dones.extend_from_slice(&p.dones[at.clone()]);
+                r.timeout_values.extend_from_slice(&p.timeout_values[at.clone()]);
                 self.env_rewards.extend_from_slice(&seg.rewards[at]);
             }
             let at_env_step = start + (t as u64 + 1) * n;
@@ -445,8 +446,8 @@ impl Ppo {
                 }
             }
         }
-        if !segments[0].last_values.is_empty() {
-            r.last_values = segments.iter().flat_map(|s| s.last_values.iter().copied()).collect();
+        if segments[0].finish {
+            r.last_values = segments.iter().flat_map(|s| s.part.last_values.iter().copied()).collect();
         }
         self.env_steps += steps as u64 * n;
         for (shard, seg) in self.shards.iter_mut().zip(segments) {
@@ -507,7 +508,7 @@ impl Ppo {
         for (k, (bytes, shard)) in segments.iter().zip(&self.shards).enumerate() {
             let seg = Segment::from_bytes(bytes, shard.len(), steps, self.env_config.continuous)
                 .map_err(|e| AgentError::Unsupported(format!("segment of shard {k}: {e}")))?;
-            if (!seg.last_values.is_empty()) != job.finish || seg.end.is_none() {
+            if seg.finish != job.finish || seg.end.is_none() {
                 return Err(AgentError::Unsupported(format!("segment of shard {k} does not end where the rollout does")));
             }
             parsed.push(seg);

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::AgentError;
+use super::{AgentError, Rollout};
 use crate::env::{self, Action, OBS_DIM, Obs, Outcome, ReplayState, VecEnv};
 use crate::nn::checkpoint::{self, CheckpointError, Reader, TensorData};
 use crate::rng::Rng;
@@ -65,23 +65,15 @@ pub struct ShardState {
     pub envs: ReplayState,
 }
 
-/// One shard's part of a rollout: `steps` steps of its `n_envs` envs, step-major (all envs of
-/// step 0, then of step 1, ...), as the rollout stores them.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// One shard's part of a rollout.
+#[derive(Clone, Debug)]
 pub struct Segment {
-    pub n_envs: usize,
-    pub steps: usize,
-    pub obs: Vec<Obs>,
-    /// As sampled (unclipped); the env was given [`clip_action`] of it.
-    pub actions: Vec<Action>,
-    pub log_probs: Vec<f32>,
-    pub values: Vec<f32>,
-    pub dones: Vec<bool>,
-    pub timeout_values: Vec<f32>,
-    /// The env's rewards.
+    /// `n_steps` steps of the shard's `n_envs` envs, step-major as the rollout stores them;
+    /// `last_values` are those after its last step when it `finish`es the rollout.
+    pub part: Rollout,
+    pub finish: bool,
+    /// The env's rewards, in the same order.
     pub rewards: Vec<f32>,
-    /// V(s) after the last step, when the segment completes the rollout; else empty.
-    pub last_values: Vec<f32>,
     pub episodes: Vec<SegmentEpisode>,
     /// The shard's state after the segment, when it ran away from the learner.
     pub end: Option<ShardState>,
@@ -97,19 +89,8 @@ pub fn collect_segment(
     finish: bool,
 ) -> Result<Segment, AgentError> {
     let n = envs.len();
-    let cap = n * steps;
-    let mut seg = Segment {
-        n_envs: n,
-        steps,
-        obs: Vec::with_capacity(cap),
-        actions: Vec::with_capacity(cap),
-        log_probs: Vec::with_capacity(cap),
-        values: Vec::with_capacity(cap),
-        dones: Vec::with_capacity(cap),
-        timeout_values: Vec::with_capacity(cap),
-        rewards: Vec::with_capacity(cap),
-        ..Segment::default()
-    };
+    let mut seg = Segment { part: Rollout::new(n, steps), finish, rewards: Vec::with_capacity(n * steps), episodes: Vec::new(), end: None };
+    let r = &mut seg.part;
     for t in 0..steps {
         let obs: Vec<Obs> = envs.obs().to_vec();
         let decided = policy.decide(&obs, Some(rng))?;
@@ -126,12 +107,12 @@ pub fn collect_segment(
             }
         }
         for (e, s) in stepped.iter().enumerate() {
-            seg.obs.push(obs[e]);
-            seg.actions.push(decided.actions[e]);
-            seg.log_probs.push(decided.log_probs[e]);
-            seg.values.push(decided.values[e]);
-            seg.dones.push(s.step.terminated || s.step.truncated);
-            seg.timeout_values.push(timeout_values[e]);
+            r.obs.push(obs[e]);
+            r.actions.push(decided.actions[e]);
+            r.log_probs.push(decided.log_probs[e]);
+            r.values.push(decided.values[e]);
+            r.dones.push(s.step.terminated || s.step.truncated);
+            r.timeout_values.push(timeout_values[e]);
             seg.rewards.push(s.step.reward);
             if let Some(end) = &s.episode {
                 seg.episodes.push(SegmentEpisode { t, env: e, ret: end.ret, len: end.len, outcome: end.outcome });
@@ -139,7 +120,7 @@ pub fn collect_segment(
         }
     }
     if finish {
-        seg.last_values = policy.values(envs.obs())?;
+        r.last_values = policy.values(envs.obs())?;
     }
     Ok(seg)
 }
@@ -237,7 +218,7 @@ fn bad(key: &str, reason: impl Into<String>) -> AgentError {
 }
 
 /// Actions as `[len, 2]` f32 rows, a discrete action in the first column.
-fn action_rows(actions: &[Action]) -> TensorData {
+pub fn action_rows(actions: &[Action]) -> TensorData {
     let rows: Vec<f32> = actions
         .iter()
         .flat_map(|a| match *a {
@@ -248,20 +229,23 @@ fn action_rows(actions: &[Action]) -> TensorData {
     TensorData::f32(&[actions.len(), 2], &rows)
 }
 
-fn read_actions(reader: &Reader, name: &str, len: usize, continuous: bool) -> Result<Vec<Action>, AgentError> {
-    let rows = reader.f32(name, &[len, 2])?;
-    rows.chunks(2)
-        .enumerate()
-        .map(|(i, r)| {
+/// The actions of rows written by [`action_rows`]; `name` is the tensor's, for errors.
+pub fn actions_from_rows(name: &str, rows: &[f32], continuous: bool) -> Result<Vec<Action>, AgentError> {
+    rows.chunks_exact(2)
+        .map(|a| {
             if continuous {
-                Ok(Action::Continuous([r[0], r[1]]))
-            } else if r[0].fract() == 0.0 && (0.0..env::N_DISCRETE_ACTIONS as f32).contains(&r[0]) && r[1] == 0.0 {
-                Ok(Action::Discrete(r[0] as u8))
+                Ok(Action::Continuous([a[0], a[1]]))
+            } else if a[0] >= 0.0 && (a[0] as usize) < env::N_DISCRETE_ACTIONS && a[0].fract() == 0.0 && a[1] == 0.0 {
+                Ok(Action::Discrete(a[0] as u8))
             } else {
-                Err(bad(name, format!("row {i} is not a discrete action: {r:?}")))
+                Err(bad(name, format!("[{}, {}] is not a discrete action", a[0], a[1])))
             }
         })
         .collect()
+}
+
+fn read_actions(reader: &Reader, name: &str, len: usize, continuous: bool) -> Result<Vec<Action>, AgentError> {
+    actions_from_rows(name, &reader.f32(name, &[len, 2])?, continuous)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -334,23 +318,24 @@ impl Segment {
     /// segment finishes the rollout, the shard's state after it (see [`ShardState::to_bytes`]),
     /// and the header key `segment` (sizes and the episodes that ended).
     pub fn to_bytes(&self) -> Result<Vec<u8>, AgentError> {
-        let len = self.obs.len();
-        let flat: Vec<f32> = self.obs.iter().flatten().copied().collect();
-        let dones: Vec<f32> = self.dones.iter().map(|&d| f32::from(u8::from(d))).collect();
+        let r = &self.part;
+        let len = r.len();
+        let flat: Vec<f32> = r.obs.iter().flatten().copied().collect();
+        let dones: Vec<f32> = r.dones.iter().map(|&d| f32::from(u8::from(d))).collect();
         let mut tensors = vec![
             ("obs".to_string(), TensorData::f32(&[len, OBS_DIM], &flat)),
-            ("actions".to_string(), action_rows(&self.actions)),
-            ("log_probs".to_string(), TensorData::f32(&[len], &self.log_probs)),
-            ("values".to_string(), TensorData::f32(&[len], &self.values)),
-            ("timeout_values".to_string(), TensorData::f32(&[len], &self.timeout_values)),
+            ("actions".to_string(), action_rows(&r.actions)),
+            ("log_probs".to_string(), TensorData::f32(&[len], &r.log_probs)),
+            ("values".to_string(), TensorData::f32(&[len], &r.values)),
+            ("timeout_values".to_string(), TensorData::f32(&[len], &r.timeout_values)),
             ("rewards".to_string(), TensorData::f32(&[len], &self.rewards)),
             ("dones".to_string(), TensorData::f32(&[len], &dones)),
         ];
-        if !self.last_values.is_empty() {
-            tensors.push(("last_values".to_string(), TensorData::f32(&[self.n_envs], &self.last_values)));
+        if self.finish {
+            tensors.push(("last_values".to_string(), TensorData::f32(&[r.n_envs], &r.last_values)));
         }
         let mut metadata = BTreeMap::new();
-        let header = SegmentHeader { n_envs: self.n_envs, steps: self.steps, finish: !self.last_values.is_empty(), episodes: self.episodes.clone() };
+        let header = SegmentHeader { n_envs: r.n_envs, steps: r.n_steps, finish: self.finish, episodes: self.episodes.clone() };
         metadata.insert(SEGMENT_KEY.to_string(), serde_json::to_string(&header).expect("plain data serialises"));
         if let Some(end) = &self.end {
             tensors.push(shard_tensors(end, &mut metadata));
@@ -381,19 +366,17 @@ impl Segment {
             return Err(bad("dones", format!("entry {i} is {}, not 0 or 1", dones[i])));
         }
         let end = if reader.metadata().contains_key(SHARD_KEY) { Some(read_shard(&reader, continuous)?) } else { None };
-        Ok(Segment {
+        let part = Rollout {
             n_envs,
-            steps,
+            n_steps: steps,
             obs,
             actions: read_actions(&reader, "actions", len, continuous)?,
             log_probs: reader.f32("log_probs", &[len])?,
             values: reader.f32("values", &[len])?,
-            timeout_values: reader.f32("timeout_values", &[len])?,
-            rewards: reader.f32("rewards", &[len])?,
             dones: dones.into_iter().map(|d| d == 1.0).collect(),
-            last_values: if header.finish { reader.f32("last_values", &[n_envs])? } else { Vec::new() },
-            episodes: header.episodes,
-            end,
-        })
+            timeout_values: reader.f32("timeout_values", &[len])?,
+            last_values: if header.finish { reader.f32("last_values", &[n_envs])? } else { vec![0.0; n_envs] },
+        };
+        Ok(Segment { part, finish: header.finish, rewards: reader.f32("rewards", &[len])?, episodes: header.episodes, end })
     }
 }

@@ -139,14 +139,7 @@ impl StateWriter {
     }
 
     fn actions(&mut self, name: &str, actions: &[Action]) {
-        let rows: Vec<f32> = actions
-            .iter()
-            .flat_map(|a| match *a {
-                Action::Discrete(d) => [f32::from(d), 0.0],
-                Action::Continuous(c) => c,
-            })
-            .collect();
-        self.floats(name, &[actions.len(), 2], &rows);
+        self.tensors.push((format!("{STATE_PREFIX}{name}"), super::shard::action_rows(actions)));
     }
 
     /// The file: `agent`'s weights (`weights`) and header, and the state.
@@ -289,18 +282,7 @@ impl<'a> StateReader<'a> {
     }
 
     fn actions(&self, name: &str, len: usize, continuous: bool) -> Result<Vec<Action>, AgentError> {
-        let rows = self.floats(name, &[len, 2])?;
-        rows.chunks_exact(2)
-            .map(|a| {
-                if continuous {
-                    Ok(Action::Continuous([a[0], a[1]]))
-                } else if a[0] >= 0.0 && (a[0] as usize) < crate::env::N_DISCRETE_ACTIONS && a[0].fract() == 0.0 && a[1] == 0.0 {
-                    Ok(Action::Discrete(a[0] as u8))
-                } else {
-                    Err(bad(name, format!("[{}, {}] is not a discrete action", a[0], a[1])))
-                }
-            })
-            .collect()
+        super::shard::actions_from_rows(name, &self.floats(name, &[len, 2])?, continuous)
     }
 }
 
