@@ -68,3 +68,30 @@ export const fromWorker = Object.freeze({
   // `fatal`: the worker's agent is gone (a trap, a failed init); `during`: the message it answered.
   error: (message, fatal, during = null) => ({ type: FromWorker.ERROR, message, fatal, during }),
 });
+
+// The training worker ↔ its rollout workers (www/rollout-worker.js), for a run whose PPO rollout
+// is split into shards: one request at a time per rollout worker, each answered by one message.
+export const ToRollout = Object.freeze({
+  START: 'start',         // build the shard from its spec (Agent.shard_spec), answered with STARTED
+  COLLECT: 'collect',     // one piece of the rollout with the current weights, answered with SEGMENT
+});
+
+export const FromRollout = Object.freeze({
+  STARTED: 'started',
+  SEGMENT: 'segment',
+  ERROR: 'error',
+});
+
+export const toRollout = Object.freeze({
+  // `module`: the compiled WebAssembly.Module; `spec`: the bytes Agent.shard_spec wrote.
+  start: (module, spec) => ({ type: ToRollout.START, module, spec }),
+  // `weights`: Agent.policy_bytes; `steps`, `finish`: the piece (Agent.rollout_job).
+  collect: (weights, steps, finish) => ({ type: ToRollout.COLLECT, weights, steps, finish }),
+});
+
+export const fromRollout = Object.freeze({
+  started: () => ({ type: FromRollout.STARTED }),
+  // `segment`: the bytes RolloutShard.collect wrote, for Agent.train_with_segments.
+  segment: (segment) => ({ type: FromRollout.SEGMENT, segment }),
+  error: (message) => ({ type: FromRollout.ERROR, message }),
+});

@@ -36,6 +36,8 @@ export class Trainer {
     select.onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
+    // One rollout worker per core the page does not need for itself.
+    $('rollout-workers').value = String(Math.max(1, (navigator.hardwareConcurrency || 2) - 1));
     this.buildForm();
     this.warmUp();
   }
@@ -117,9 +119,17 @@ export class Trainer {
   // ---- runs -------------------------------------------------------------------------------------
 
   start() {
-    const config = this.validateForm();
-    if (!config) return;
+    const form = this.validateForm();
+    if (!form) return;
     const kind = this.kind($('agent-kind').value);
+    // The module puts the worker count where the agent has a PPO rollout (PPO, GAIL's generator).
+    const workers = Math.max(1, Math.round(Number($('rollout-workers').value)) || 1);
+    const config = workers > 1 ? this.wasm.Agent.with_rollout_shards(kind.id, form, workers) : form;
+    const verdict = this.wasm.Agent.validate(kind.id, config);
+    if (verdict) {
+      this.notify(`Rollout workers: ${verdict.message}`, 'error');
+      return;
+    }
     let demos = null;
     let trainingSet = null;
     if (kind.needs_demos) {

@@ -3,9 +3,15 @@
 // snapshot messages are answered between chunks. Posts the agent's Progress unchanged after every
 // chunk, and a checkpoint (weights bytes) every few seconds, from which the page can restart a
 // run whose worker died.
+//
+// A PPO or GAIL run whose rollout is split into shards (`rollout_shards`, the run form's rollout
+// workers) has each shard collected by a rollout worker of its own (www/rollout-worker.js): for
+// each piece of the rollout this worker sends them the current weights, waits for their segments
+// and hands them to the agent, which learns as if it had collected them itself. Should a rollout
+// worker fail, the agent collects its shards here from then on: the same run, only slower.
 
 import init, * as wasm from './pkg/lunar_lab.js';
-import { ToWorker, FromWorker, fromWorker } from './protocol.js';
+import { ToWorker, FromWorker, fromWorker, FromRollout, toRollout } from './protocol.js';
 
 const TARGET_CHUNK_MS = 120;     // long enough to amortise messaging, short enough to stay responsive
 const CHECKPOINT_MS = 2000;
@@ -16,6 +22,13 @@ let looping = false;
 let chunk = 256;
 let lastCheckpoint = 0;
 let crashRequested = false;
+let busy = false;               // a piece of the rollout is out with the rollout workers
+let wasmModule = null;
+let rollout = null;             // the rollout workers, one per shard, once the first piece is due
+let collectHere = false;        // a rollout worker failed: the agent collects its shards itself
+// A piece of the rollout for the rollout workers is all of what remains of it: one round trip
+// per rollout, and the most work per worker between two updates.
+const WHOLE_ROLLOUT = 0xffffffff;
 const post = (msg, transfer) => self.postMessage(msg, transfer || []);
 const message = (err) => (err && err.message) || String(err);
 
@@ -27,15 +40,59 @@ function checkpoint(kind = FromWorker.CHECKPOINT) {
   lastCheckpoint = performance.now();
 }
 
+// One request to a rollout worker, answered by its next message.
+function ask(worker, msg, transfer) {
+  return new Promise((resolve, reject) => {
+    worker.onmessage = (e) => (e.data.type === FromRollout.ERROR ? reject(new Error(e.data.message)) : resolve(e.data));
+    worker.onerror = (e) => { e.preventDefault(); reject(new Error(e.message || 'a rollout worker failed')); };
+    worker.postMessage(msg, transfer || []);
+  });
+}
+
+function stopRollout() {
+  if (rollout) for (const w of rollout) w.terminate();
+  rollout = null;
+}
+
+// One piece of the rollout collected by the rollout workers, then trained on; null when a rollout
+// worker failed (the caller trains here instead).
+async function trainElsewhere(job) {
+  try {
+    if (!rollout) {
+      rollout = Array.from({ length: job.shards }, () => new Worker(new URL('./rollout-worker.js', import.meta.url), { type: 'module' }));
+      await Promise.all(rollout.map((w, k) => ask(w, toRollout.start(wasmModule, agent.shard_spec(k)))));
+    }
+    const weights = agent.policy_bytes();
+    const answers = await Promise.all(rollout.map((w) => ask(w, toRollout.collect(weights, job.steps, job.finish))));
+    return agent.train_with_segments(job.steps, answers.map((a) => a.segment));
+  } catch (err) {
+    if (err instanceof WebAssembly.RuntimeError) throw err;
+    console.warn(`rollout workers: ${message(err)}; collecting here from now on`);
+    stopRollout();
+    collectHere = true;
+    return null;
+  }
+}
+
 function loop() {
   looping = false;
-  // Test hook: an uncaught exception, exactly like a bug in this file would raise.
+  // Test hook: an uncaught exception, exactly like a bug in this file would raise (thrown here,
+  // outside the async step, where the page's onerror sees it).
   if (crashRequested) throw new Error('worker crashed on request');
-  if (!running || !agent) return;
+  if (!running || !agent || busy) return;
+  step();
+}
+
+async function step() {
   const started = performance.now();
-  let progress;
+  let progress = null;
   try {
-    progress = agent.train_for(chunk);
+    const job = collectHere ? null : agent.rollout_job(WHOLE_ROLLOUT);
+    if (job) {
+      busy = true;
+      try { progress = await trainElsewhere(job); } finally { busy = false; }
+    }
+    if (!progress) progress = agent.train_for(chunk);
   } catch (err) {
     running = false;
     // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
@@ -46,7 +103,7 @@ function loop() {
     return;
   }
   const took = performance.now() - started;
-  chunk = Math.max(16, Math.min(65536, Math.round(chunk * (took > 0 ? Math.min(2, TARGET_CHUNK_MS / took) : 2))));
+  if (!rollout) chunk = Math.max(16, Math.min(65536, Math.round(chunk * (took > 0 ? Math.min(2, TARGET_CHUNK_MS / took) : 2))));
   post(fromWorker.progress(progress));
   if (progress.finished) {
     running = false;
@@ -69,6 +126,7 @@ self.onmessage = async (e) => {
     switch (msg.type) {
       case ToWorker.INIT: {
         await init({ module_or_path: msg.module });
+        wasmModule = msg.module;
         if (msg.weights && wasm.Agent.has_state(msg.weights)) {
           agent = wasm.Agent.resume(msg.weights, msg.demos || undefined);
         } else {
