@@ -471,7 +471,7 @@ impl Ppo {
     /// The next piece of the rollout for shards collected elsewhere (for about `max_env_steps`
     /// env steps): `None` with a single shard, which is collected here, or a full rollout.
     pub fn rollout_job(&self, max_env_steps: u64) -> Option<RolloutJob> {
-        if self.shards.len() < 2 || self.supplied.is_some() {
+        if self.shards.len() < 2 || self.supplied.is_some() || self.finished() {
             return None;
         }
         self.next_job(max_env_steps)
