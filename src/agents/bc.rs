@@ -15,7 +15,7 @@
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
-use super::{Agent, AgentError, AgentKind, ConfigError, PolicyView, Progress, WorkUnit, check};
+use super::{Agent, AgentError, Identity, ConfigError, PolicyView, Progress, check};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -25,17 +25,8 @@ use crate::rng::Rng;
 
 const AGENT: &str = "bc";
 
-/// Hyperparameters. Measured natively (release, one thread) on 50 heuristic episodes, 100
-/// evaluation episodes, expert mean 223.3: these defaults reach 218.4 (98%) after 13.4 s of
-/// training; with `patience: 10` training stops at 7.4 s but at 194.3 (87%), the validation loss
-/// still being noisy when it stops.
-///
-/// In wasm (`tests/bench/bc_wasm.mjs`, Node, release build, the page's chunks of 200 updates, the
-/// 50 demonstration episodes' mean 220.9): 8100 updates (the 100-epoch cap; early stopping did
-/// not trigger), 8.8 s of CPU time, 218.4 (99%). Its wall time was 32.6 s, on a 2-core machine
-/// running about 14 busy processes; on an idle core wall time is about CPU time. Cheaper, with less
-/// margin: `learning_rate: 0.002, max_epochs: 60` (60% of the updates) reached 209.0 (95%)
-/// natively; `batch_size: 512, learning_rate: 0.003` 197.7 (89%), below the 90% bar.
+/// Hyperparameters; what the defaults and cheaper settings score, natively and in wasm, is in the
+/// README ("Benchmark").
 ///
 /// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -192,6 +183,11 @@ impl Cloner {
         self.data.len
     }
 
+    /// Steps of the current epoch already trained on.
+    pub fn cursor(&self) -> usize {
+        self.cursor
+    }
+
     pub fn params(&self) -> &crate::nn::ParamSet {
         self.policy.params()
     }
@@ -251,14 +247,7 @@ impl Cloner {
     pub fn policy_view(&self, obs: &Obs) -> Result<PolicyView, AgentError> {
         let out = self.policy.forward_rows(obs)?.remove(0);
         Ok(match self.space {
-            ActionSpace::Discrete => PolicyView {
-                action: Action::Discrete(categorical::argmax(&out) as u8),
-                q_values: None,
-                action_probs: Some(categorical::probs(&out)),
-                action_mean: None,
-                action_std: None,
-                value: None,
-            },
+            ActionSpace::Discrete => PolicyView::of_logits(&out, None),
             ActionSpace::Continuous => {
                 let mean: Vec<f32> = out.iter().map(|v| v.tanh()).collect();
                 PolicyView {
@@ -312,18 +301,7 @@ impl Bc {
     pub fn new(config: BcConfig, env_config: env::Config, demos: &Demonstrations, seed: u64) -> Result<Self, AgentError> {
         config.validate()?;
         env_config.validate()?;
-        if ActionSpace::of(&env_config) != demos.action_space() {
-            return Err(AgentError::Unsupported(format!(
-                "the demonstrations are {:?} but the environment is {:?}",
-                demos.action_space(),
-                ActionSpace::of(&env_config)
-            )));
-        }
-        if demos.learnable_steps() == 0 {
-            return Err(AgentError::Unsupported(
-                "BC needs demonstrations with at least one human or expert step in an included flight".into(),
-            ));
-        }
+        super::check_demonstrations("BC", &env_config, demos)?;
         let mut rng = Rng::new(seed);
         let mut init_rng = rng.split();
         let (train, validation) = demos
@@ -433,20 +411,8 @@ impl Bc {
 }
 
 impl Agent for Bc {
-    fn kind(&self) -> AgentKind {
-        AgentKind::Bc
-    }
-
-    fn name(&self) -> &'static str {
-        AGENT
-    }
-
-    fn config_json(&self) -> String {
-        serde_json::to_string(&self.config).expect("config serialises")
-    }
-
-    fn env_config(&self) -> &env::Config {
-        &self.env_config
+    fn identity(&self) -> Identity<'_> {
+        Identity { name: AGENT, config: &self.config, env: &self.env_config }
     }
 
     /// `budget` counts gradient updates: BC never steps the environment while training.
@@ -476,16 +442,7 @@ impl Agent for Bc {
     }
 
     fn progress(&self) -> Progress {
-        Progress {
-            done: self.updates,
-            total: self.total_updates(),
-            unit: WorkUnit::Updates,
-            env_steps: 0,
-            updates: self.updates,
-            learning_rate: self.config.learning_rate,
-            finished: self.finished,
-            ..Progress::default()
-        }
+        Progress { learning_rate: self.config.learning_rate, finished: self.finished, ..Progress::of_updates(self.updates, self.total_updates(), 0) }
     }
 
     /// Greedy: the most likely action (discrete) or the predicted action (continuous). BC's policy
@@ -508,13 +465,27 @@ impl Agent for Bc {
     /// compares them), `flags`, `diverged`. The demonstrations themselves are not needed again.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
+        self.write_state(&mut w)?;
+        w.write(self, self.cloner.params())
+    }
+
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        let r = StateReader::new(bytes, self)?;
+        r.weights(self.cloner.params())?;
+        self.read_state(&r)
+    }
+}
+
+impl Bc {
+    /// Everything of [`Agent::save_state`] but the weights, for an agent that starts from a BC
+    /// fit (GAIL's `bc_init`).
+    pub(crate) fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         let c = &self.cloner;
-        w.adam("policy", &c.optimizer, c.params());
-        c.data.save(&mut w, "train", c.space)?;
+        c.write_state(w);
+        c.data.save(w, "train", c.space)?;
         if let Some(v) = &self.validation {
-            v.save(&mut w, "validation", c.space)?;
+            v.save(w, "validation", c.space)?;
         }
-        w.ints("order", &c.order.iter().map(|&i| i64::from(i)).collect::<Vec<_>>());
         if let Some((_, weights)) = &self.best {
             for (p, t) in c.params().iter().zip(weights) {
                 w.floats(&format!("best.{}", p.name), p.var.dims(), &t.flatten_all()?.to_vec1::<f32>()?);
@@ -526,27 +497,19 @@ impl Agent for Bc {
         w.value("losses", &(self.epoch_loss_sum.to_bits(), bits(self.last_train_loss), bits(self.last_validation_loss), bits(self.best.as_ref().map(|b| b.0))));
         w.value("flags", &[self.validation.is_some(), self.finished]);
         w.value("diverged", &self.diverged);
-        w.write(self, c.params())
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
+    /// What [`write_state`](Self::write_state) wrote, into this BC (its weights apart).
+    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         let space = self.cloner.space;
         let [has_validation, finished]: [bool; 2] = r.value("flags")?;
-        let data = Labelled::restore(&r, "train", space)?;
-        self.validation = if has_validation { Some(Labelled::restore(&r, "validation", space)?) } else { None };
-        let order = r.ints("order", data.len)?;
-        if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
-            return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
-        }
+        let data = Labelled::restore(r, "train", space)?;
+        self.validation = if has_validation { Some(Labelled::restore(r, "validation", space)?) } else { None };
         let [cursor, epoch, updates, batches, since_best]: [u64; 5] = r.value("counters")?;
         let (sum, train_loss, validation_loss, best): (u64, Option<u32>, Option<u32>, Option<u32>) = r.value("losses")?;
         let c = &mut self.cloner;
-        r.weights(c.params())?;
-        r.adam("policy", &mut c.optimizer, c.policy.params())?;
-        c.set_data(data);
-        c.order = order.into_iter().map(|i| i as u32).collect();
-        c.cursor = (cursor as usize).min(c.data.len);
+        c.read_state(r, data, cursor)?;
         self.best = match best {
             Some(b) => {
                 let weights = c
@@ -565,6 +528,28 @@ impl Agent for Bc {
         self.last_validation_loss = validation_loss.map(f32::from_bits);
         self.finished = finished;
         self.diverged = r.value("diverged")?;
+        Ok(())
+    }
+}
+
+impl Cloner {
+    /// Adam's moments (`state.adam.policy.*`) and the epoch's order (`state.order`); the data and
+    /// the position in the epoch are the owner's to save.
+    pub(crate) fn write_state(&self, w: &mut StateWriter) {
+        w.adam("policy", &self.optimizer, self.params());
+        w.ints("order", &self.order.iter().map(|&i| i64::from(i)).collect::<Vec<_>>());
+    }
+
+    /// Trains on `data` again from `cursor` in the saved epoch order, with the saved moments.
+    pub(crate) fn read_state(&mut self, r: &StateReader, data: Labelled, cursor: u64) -> Result<(), AgentError> {
+        let order = r.ints("order", data.len)?;
+        if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
+            return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
+        }
+        r.adam("policy", &mut self.optimizer, self.policy.params())?;
+        self.set_data(data);
+        self.order = order.into_iter().map(|i| i as u32).collect();
+        self.cursor = (cursor as usize).min(self.data.len);
         Ok(())
     }
 }
