@@ -52,8 +52,13 @@ fn run(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
 
 #[wasm_bindgen_test(unsupported = test)]
 fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
-    // Digests of the same runs before rollouts had shards (commit c61009c, native and wasm).
-    for (continuous, expected) in [(false, 0x595b_f021_c73e_14ceu64), (true, 0x2355_4737_c965_fd3du64)] {
+    // Digests of the same runs before rollouts had shards (commit c61009c). Native and wasm
+    // differ in the last bits (candle's matmul sums in another order natively), so each has its own.
+    #[cfg(not(target_arch = "wasm32"))]
+    let digests = [(false, 0x595b_f021_c73e_14ceu64), (true, 0x2355_4737_c965_fd3du64)];
+    #[cfg(target_arch = "wasm32")]
+    let digests = [(false, 0x36b5_5063_24d9_c57du64), (true, 0x859e_4cf2_c934_1fc0u64)];
+    for (continuous, expected) in digests {
         let mut agent = ppo(1, continuous);
         let episodes = run(&mut agent, 70);
         println!("continuous {continuous}: digest {:#x}, {} episodes", digest(&agent), episodes.len());
@@ -88,33 +93,36 @@ fn ppo_run(shards: usize, continuous: bool) -> Ppo {
     agent
 }
 
-/// Trains `agent` to the end with its shards collected by `RemoteShard`s (as the page's rollout
-/// workers do), in chunks of `chunk` env steps.
-fn run_remote(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
-    let mut remotes: Vec<RemoteShard> = Vec::new();
-    let mut episodes = Vec::new();
-    loop {
-        let job = agent.rollout_ppo().and_then(|p| p.rollout_job(chunk));
-        let budget = match job {
-            Some(job) => {
-                let ppo = agent.rollout_ppo().unwrap();
-                if remotes.is_empty() {
-                    remotes = (0..job.shards).map(|k| RemoteShard::new(&ppo.shard_spec(k).unwrap()).unwrap()).collect();
-                }
-                let weights = ppo.policy_bytes().unwrap();
-                let segments: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
-                let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
-                ppo.supply_segments(job.steps, &refs).unwrap();
-                (job.steps * ppo.config().n_envs) as u64
+/// One chunk of about `chunk` env steps with the shards collected by `remotes` (as by the page's
+/// rollout workers: built from the shards' specs when empty, then kept), or here when there is
+/// no piece for them.
+fn run_piece_remote(agent: &mut dyn Agent, remotes: &mut Vec<RemoteShard>, chunk: u64) -> Vec<(u32, u64)> {
+    let job = agent.rollout_ppo().and_then(|p| p.rollout_job(chunk));
+    let budget = match job {
+        Some(job) => {
+            let ppo = agent.rollout_ppo().unwrap();
+            if remotes.is_empty() {
+                *remotes = (0..job.shards).map(|k| RemoteShard::new(&ppo.shard_spec(k).unwrap()).unwrap()).collect();
             }
-            None => chunk,
-        };
-        let p = agent.train_for(budget).unwrap();
-        episodes.extend(p.episodes.iter().map(|e| (e.ret.to_bits(), e.at_env_step)));
-        if p.finished {
-            return episodes;
+            let weights = ppo.policy_bytes().unwrap();
+            let segments: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
+            let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
+            ppo.supply_segments(job.steps, &refs).unwrap();
+            (job.steps * ppo.config().n_envs) as u64
         }
+        None => chunk,
+    };
+    let p = agent.train_for(budget).unwrap();
+    p.episodes.iter().map(|e| (e.ret.to_bits(), e.at_env_step)).collect()
+}
+
+/// Trains `agent` to the end with its shards collected elsewhere, in chunks of `chunk` env steps.
+fn run_remote(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
+    let (mut episodes, mut remotes) = (Vec::new(), Vec::new());
+    while !agent.progress().finished {
+        episodes.extend(run_piece_remote(agent, &mut remotes, chunk));
     }
+    episodes
 }
 
 #[wasm_bindgen_test(unsupported = test)]
@@ -133,18 +141,11 @@ fn shards_collected_elsewhere_train_as_shards_here() {
 fn a_sharded_run_resumes_exactly_also_after_its_shards_ran_elsewhere() {
     let straight = ppo_run(2, false);
     for remote_first in [false, true] {
-        let mut first = ppo(2, false);
+        let (mut first, mut remotes) = (ppo(2, false), Vec::new());
         // 400 steps: one update done, the second rollout partly collected.
         while first.env_steps() < 400 {
             if remote_first {
-                let job = first.rollout_job(70).unwrap();
-                let weights = first.policy_bytes().unwrap();
-                let segments: Vec<Vec<u8>> = (0..2)
-                    .map(|k| RemoteShard::new(&first.shard_spec(k).unwrap()).unwrap().collect(&weights, job.steps, job.finish).unwrap())
-                    .collect();
-                let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
-                first.supply_segments(job.steps, &refs).unwrap();
-                first.train_for(job.steps as u64 * 5).unwrap();
+                run_piece_remote(&mut first, &mut remotes, 70);
             } else {
                 first.train_for(70).unwrap();
             }
@@ -194,4 +195,12 @@ fn gail_generator_collects_in_shards_too() {
     let b = run_remote(away.as_mut(), 70);
     assert_eq!(a, b, "episodes");
     assert_eq!(digest(here.as_ref()), digest(away.as_ref()), "weights");
+    // Saved mid-rollout with its shards away, resumed, and trained on here: the same run.
+    let (mut first, mut remotes) = (build(), Vec::new());
+    while first.progress().done < 250 {
+        run_piece_remote(first.as_mut(), &mut remotes, 70);
+    }
+    let mut resumed = agents::resume(&first.save_state().unwrap(), Some(demos.clone()), None).unwrap();
+    run(resumed.as_mut(), 70);
+    assert_eq!(digest(resumed.as_ref()), digest(here.as_ref()), "resumed weights");
 }
