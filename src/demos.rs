@@ -725,8 +725,9 @@ impl Demonstrations {
             if !stored.is_finite() {
                 return Err(DemosError::NonFinite { field: "episode_return", row: i });
             }
-            // Rounding differs between writers (f32 vs f64 sums), not by more than this.
-            if (stored - summed).abs() > 1e-3 * summed.abs().max(1.0) {
+            // Rounding differs between writers (f32 vs f64 sums), not by more than this. Finite
+            // rewards can sum past f32's range; that return could not be saved again, so refuse.
+            if !summed.is_finite() || (stored - summed).abs() > 1e-3 * summed.abs().max(1.0) {
                 return Err(DemosError::ReturnMismatch { episode: i, stored, summed });
             }
             demos.episodes.push(episode);
@@ -1151,12 +1152,23 @@ pub fn record<P: FnMut(&Obs) -> Action>(
     source: Source,
     mut policy: P,
 ) -> Result<Demonstrations, DemosError> {
-    let mut env = LunarLander::new(config.clone())?;
+    try_record(config, seeds, source, |obs| Ok::<_, DemosError>(policy(obs)))
+}
+
+/// [`record`] for a policy that can fail (a trained agent): its first error ends the recording
+/// and is returned, so that no flight goes on with a made-up action.
+pub fn try_record<E: From<DemosError>, P: FnMut(&Obs) -> Result<Action, E>>(
+    config: &Config,
+    seeds: &[u64],
+    source: Source,
+    mut policy: P,
+) -> Result<Demonstrations, E> {
+    let mut env = LunarLander::new(config.clone()).map_err(DemosError::from)?;
     let mut demos = Demonstrations::new(ActionSpace::of(config));
     for &seed in seeds {
         let mut recorder = EpisodeRecorder::new(source.clone(), seed, env.reset(seed));
         while !recorder.is_done() {
-            let action = policy(recorder.current_obs());
+            let action = policy(recorder.current_obs())?;
             let step = env.step(action);
             recorder.record(action, &step)?;
         }
