@@ -37,6 +37,8 @@ export class Trainer {
     select.onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
+    // One rollout worker per core the page does not need for itself.
+    $('rollout-workers').value = String(Math.max(1, (navigator.hardwareConcurrency || 2) - 1));
     this.buildForm();
     this.warmUp();
   }
@@ -129,10 +131,19 @@ export class Trainer {
     return $('agent-kind').value === id ? this.validateForm() : { ...this.kind(id).defaults };
   }
 
-  // Starts a run of `kind` with `config`, on the flights the demonstrations panel selects when it
+  // Starts a run of `kind` with hyperparameters `form`, on the flights the demonstrations panel selects when it
   // learns from demonstrations (null: there are none); `expert`: a policy checkpoint that labels
   // for it (DAgger).
-  launch(kind, config, { label = kind.label, expert = null } = {}) {
+  launch(kind, form, { label = kind.label, expert = null } = {}) {
+    // The module puts the rollout worker count where the agent has a PPO rollout (PPO, GAIL's
+    // generator); other agents' hyperparameters come back unchanged.
+    const workers = Math.max(1, Math.round(Number($('rollout-workers').value)) || 1);
+    const config = workers > 1 ? this.wasm.Agent.with_rollout_shards(kind.id, form, workers) : form;
+    const verdict = this.wasm.Agent.validate(kind.id, config);
+    if (verdict) {
+      this.notify(`Rollout workers: ${verdict.message}`, 'error');
+      return;
+    }
     let demos = null;
     let trainingSet = null;
     if (kind.needs_demos) {

@@ -41,6 +41,7 @@ pub mod dqn;
 pub mod gail;
 pub mod gcsl;
 pub mod ppo;
+pub mod shard;
 pub mod registry;
 pub mod state;
 
@@ -444,6 +445,12 @@ pub trait Agent {
     /// Runs after `load` replaced the weights, for what derives from them (DQN's target net).
     fn loaded(&mut self) -> Result<(), AgentError> {
         Ok(())
+    }
+
+    /// The PPO whose rollout this agent is collecting, for rollout shards collected elsewhere
+    /// (see [`shard`]): PPO itself, GAIL's generator; `None` for the others.
+    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
+        None
     }
 
     /// Weights and the whole training state in one file (see [`state`]), for an exact resume.

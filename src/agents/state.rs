@@ -148,7 +148,12 @@ impl StateWriter {
     /// actions each env took since its reset) and the actions as `state.<key>.actions` rows (f32
     /// bits are kept exactly, which a JSON round trip does not promise).
     pub fn envs(&mut self, key: &str, envs: &VecEnv) {
-        let replay = envs.replay_state();
+        self.replay(key, &envs.replay_state());
+    }
+
+    /// Like [`StateWriter::envs`], from the envs' replay state (envs that are stepping elsewhere).
+    pub fn replay(&mut self, key: &str, replay: &ReplayState) {
+        let replay = replay.clone();
         let lengths: Vec<usize> = replay.actions.iter().map(Vec::len).collect();
         let rows: Vec<Action> = replay.actions.into_iter().flatten().collect();
         self.actions(&format!("{key}.actions"), &rows);
@@ -161,14 +166,7 @@ impl StateWriter {
     }
 
     fn actions(&mut self, name: &str, actions: &[Action]) {
-        let rows: Vec<f32> = actions
-            .iter()
-            .flat_map(|a| match *a {
-                Action::Discrete(d) => [f32::from(d), 0.0],
-                Action::Continuous(c) => c,
-            })
-            .collect();
-        self.floats(name, &[actions.len(), 2], &rows);
+        self.tensors.push((format!("{STATE_PREFIX}{}{name}", self.prefix), super::shard::action_rows(actions)));
     }
 
     /// The file: `agent`'s weights (`weights`) and header, and the state.
@@ -337,18 +335,7 @@ impl<'a> StateReader<'a> {
     }
 
     fn actions(&self, name: &str, len: usize, continuous: bool) -> Result<Vec<Action>, AgentError> {
-        let rows = self.floats(name, &[len, 2])?;
-        rows.chunks_exact(2)
-            .map(|a| {
-                if continuous {
-                    Ok(Action::Continuous([a[0], a[1]]))
-                } else if a[0] >= 0.0 && (a[0] as usize) < crate::env::N_DISCRETE_ACTIONS && a[0].fract() == 0.0 && a[1] == 0.0 {
-                    Ok(Action::Discrete(a[0] as u8))
-                } else {
-                    Err(bad(name, format!("[{}, {}] is not a discrete action", a[0], a[1])))
-                }
-            })
-            .collect()
+        super::shard::actions_from_rows(name, &self.floats(name, &[len, 2])?, continuous)
     }
 }
 
