@@ -52,10 +52,10 @@ fn run(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
 
 #[wasm_bindgen_test(unsupported = test)]
 fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
-    // Digests of the same runs before rollouts had shards (commit c61009c). Native and wasm
+    // Digests of the same runs before rollouts had shards (commit 7b55d28, the free-flight env). Native and wasm
     // differ in the last bits (candle's matmul sums in another order natively), so each has its own.
     #[cfg(not(target_arch = "wasm32"))]
-    let digests = [(false, 0x595b_f021_c73e_14ceu64), (true, 0x2355_4737_c965_fd3du64)];
+    let digests = [(false, 0xa130_af22_b143_4e0du64), (true, 0xc1f8_01ab_acd5_edcau64)];
     #[cfg(target_arch = "wasm32")]
     let digests = [(false, 0x36b5_5063_24d9_c57du64), (true, 0x859e_4cf2_c934_1fc0u64)];
     for (continuous, expected) in digests {
