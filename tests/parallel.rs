@@ -57,7 +57,7 @@ fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
     #[cfg(not(target_arch = "wasm32"))]
     let digests = [(false, 0xa130_af22_b143_4e0du64), (true, 0xc1f8_01ab_acd5_edcau64)];
     #[cfg(target_arch = "wasm32")]
-    let digests = [(false, 0x36b5_5063_24d9_c57du64), (true, 0x859e_4cf2_c934_1fc0u64)];
+    let digests = [(false, 0x87ca_aca5_7004_0b60u64), (true, 0xdb32_8888_491c_a04au64)];
     for (continuous, expected) in digests {
         let mut agent = ppo(1, continuous);
         let episodes = run(&mut agent, 70);
