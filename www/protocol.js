@@ -17,6 +17,7 @@ export const ToWorker = Object.freeze({
   SNAPSHOT: 'snapshot',   // answered with SNAPSHOT
   LOAD: 'load',           // replace the weights, answered with LOADED
   CRASH: 'crash',         // test hook: the worker throws an uncaught exception
+  CRASH_ROLLOUT: 'crash-rollout', // test hook: a rollout worker throws one at its next piece
 });
 
 // Worker → page.
@@ -30,6 +31,7 @@ export const FromWorker = Object.freeze({
   SNAPSHOT: 'snapshot',
   DONE: 'done',
   LOADED: 'loaded',
+  ROLLOUT: 'rollout',     // who collects the rollout: rollout workers, or the training worker after one failed
   ERROR: 'error',
 });
 
@@ -49,6 +51,7 @@ export const toWorker = Object.freeze({
   snapshot: () => ({ type: ToWorker.SNAPSHOT }),
   load: (weights) => ({ type: ToWorker.LOAD, weights }),
   crash: () => ({ type: ToWorker.CRASH }),
+  crashRollout: () => ({ type: ToWorker.CRASH_ROLLOUT }),
 });
 
 // The worker's messages. `progress`: the agent's Progress as the wasm facade returns it,
@@ -66,6 +69,9 @@ export const fromWorker = Object.freeze({
     return { type: kind, weights, progress };
   },
   loaded: () => ({ type: FromWorker.LOADED }),
+  // `workers`: how many rollout workers collect the rollout (0: the training worker itself);
+  // `failure`: why they stopped, when one failed.
+  rollout: (workers, failure = null) => ({ type: FromWorker.ROLLOUT, workers, failure }),
   // `fatal`: the worker's agent is gone (a trap, a failed init); `during`: the message it answered.
   error: (message, fatal, during = null) => ({ type: FromWorker.ERROR, message, fatal, during }),
 });
@@ -75,6 +81,7 @@ export const fromWorker = Object.freeze({
 export const ToRollout = Object.freeze({
   START: 'start',         // build the shard from its spec (Agent.shard_spec), answered with STARTED
   COLLECT: 'collect',     // one piece of the rollout with the current weights, answered with SEGMENT
+  CRASH: 'crash',         // test hook: throw an uncaught exception at the next COLLECT (no answer)
 });
 
 export const FromRollout = Object.freeze({
@@ -88,6 +95,7 @@ export const toRollout = Object.freeze({
   start: (module, spec) => ({ type: ToRollout.START, module, spec }),
   // `weights`: Agent.policy_bytes; `steps`, `finish`: the piece (Agent.rollout_job).
   collect: (weights, steps, finish) => ({ type: ToRollout.COLLECT, weights, steps, finish }),
+  crash: () => ({ type: ToRollout.CRASH }),
 });
 
 export const fromRollout = Object.freeze({

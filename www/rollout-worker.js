@@ -7,6 +7,7 @@ import init, * as wasm from './pkg/lunar_lab.js';
 import { ToRollout, fromRollout } from './protocol.js';
 
 let shard = null;
+let crashRequested = false;
 const post = (msg, transfer) => self.postMessage(msg, transfer || []);
 
 self.onmessage = async (e) => {
@@ -19,7 +20,11 @@ self.onmessage = async (e) => {
         shard = new wasm.RolloutShard(msg.spec);
         post(fromRollout.started());
         break;
+      case ToRollout.CRASH: crashRequested = true; break;
       case ToRollout.COLLECT: {
+        // Test hook: thrown outside this handler, as a bug in the module's glue would be, so the
+        // training worker sees the worker fail (onerror) rather than an answer.
+        if (crashRequested) { setTimeout(() => { throw new Error('rollout worker crashed on request'); }); break; }
         const segment = shard.collect(msg.weights, msg.steps, msg.finish);
         post(fromRollout.segment(segment), [segment.buffer]);
         break;

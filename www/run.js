@@ -98,6 +98,11 @@ export class Run {
         if (msg.type === FromWorker.SNAPSHOT && this.pendingFly) { this.pendingFly = false; this.flyCheckpoint(); }
         break;
       case FromWorker.LOADED: this.trainer.notify(`${this.label}: uploaded weights loaded.`, 'ok'); break;
+      case FromWorker.ROLLOUT:
+        this.rolloutWorkers = msg.workers;
+        if (msg.failure) this.trainer.notify(`${this.label}: a rollout worker failed (${msg.failure}); the training worker collects the rollout itself from now on: the same run, only slower.`, 'error');
+        this.renderStats();
+        break;
       case FromWorker.ERROR:
         if (msg.fatal) this.died(msg.message);
         else { this.error = msg.message; this.setState('stopped'); this.trainer.notify(`${this.label} stopped: ${msg.message}. Its last good weights are kept.`, 'error'); }
@@ -296,6 +301,7 @@ export class Run {
     const unit = p.unit === 'updates' ? 'updates' : 'env steps';
     const parts = [`${at.toLocaleString()} / ${(p.total || 0).toLocaleString()} ${unit}`];
     if (this.trainingSet) parts.push(`learns from ${plural(this.trainingSet.flights, 'flight')}, ${plural(this.trainingSet.steps, 'step')}`);
+    if (this.rolloutWorkers !== undefined) parts.push(this.rolloutWorkers > 0 ? `rollout on ${plural(this.rolloutWorkers, 'worker')}` : 'rollout collected by the training worker');
     if (this.learnsFromCorrections) parts.push(`round ${this.rounds} (fly it and take over where it goes wrong: each flight with take-overs is a round)`);
     if (this.state === 'training' && rate > 0) parts.push(`${Math.round(rate).toLocaleString()}/s`, `${formatTime(left)} left`);
     if (mean !== null) parts.push(`training mean ${mean.toFixed(1)}`);

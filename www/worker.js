@@ -26,6 +26,7 @@ let busy = false;               // a piece of the rollout is out with the rollou
 let wasmModule = null;
 let rollout = null;             // the rollout workers, one per shard, once the first piece is due
 let collectHere = false;        // a rollout worker failed: the agent collects its shards itself
+let crashRolloutRequested = false;
 // A piece of the rollout for the rollout workers is all of what remains of it: one round trip
 // per rollout, and the most work per worker between two updates.
 const WHOLE_ROLLOUT = 0xffffffff;
@@ -61,15 +62,17 @@ async function trainElsewhere(job) {
     if (!rollout) {
       rollout = Array.from({ length: job.shards }, () => new Worker(new URL('./rollout-worker.js', import.meta.url), { type: 'module' }));
       await Promise.all(rollout.map((w, k) => ask(w, toRollout.start(wasmModule, agent.shard_spec(k)))));
+      post(fromWorker.rollout(rollout.length));
     }
+    if (crashRolloutRequested) { crashRolloutRequested = false; rollout[0].postMessage(toRollout.crash()); }
     const weights = agent.policy_bytes();
     const answers = await Promise.all(rollout.map((w) => ask(w, toRollout.collect(weights, job.steps, job.finish))));
     return agent.train_with_segments(job.steps, answers.map((a) => a.segment));
   } catch (err) {
     if (err instanceof WebAssembly.RuntimeError) throw err;
-    console.warn(`rollout workers: ${message(err)}; collecting here from now on`);
     stopRollout();
     collectHere = true;
+    post(fromWorker.rollout(0, message(err)));
     return null;
   }
 }
@@ -184,6 +187,7 @@ self.onmessage = async (e) => {
       case ToWorker.SNAPSHOT: checkpoint(FromWorker.SNAPSHOT); break;
       case ToWorker.LOAD: agent.load(msg.weights); post(fromWorker.loaded()); break;
       case ToWorker.CRASH: crashRequested = true; schedule(); break;
+      case ToWorker.CRASH_ROLLOUT: crashRolloutRequested = true; break;
       default: throw new Error(`unknown message ${msg.type}`);
     }
   } catch (err) {

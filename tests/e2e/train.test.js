@@ -367,3 +367,62 @@ test('a long run is drawn through a number of canvas calls bounded by the plot, 
   assert.ok(counts.small.fillRect >= 1900, `${counts.small.fillRect} dots for 2,000 spread-out returns: each should be drawn`);
   assert.deepEqual(errors, []);
 });
+
+// The tensors of a safetensors file, name → bytes, to compare two runs' weights.
+function tensors(bytes) {
+  const buf = Buffer.from(bytes);
+  const headerLen = Number(buf.readBigUInt64LE(0));
+  const header = JSON.parse(buf.subarray(8, 8 + headerLen).toString('utf8'));
+  const data = buf.subarray(8 + headerLen);
+  return Object.fromEntries(Object.entries(header).filter(([name]) => name !== '__metadata__')
+    .map(([name, t]) => [name, data.subarray(t.data_offsets[0], t.data_offsets[1])]));
+}
+
+test('a PPO run collects its rollout in 2 rollout workers; when one fails the training worker goes on with the same run', async () => {
+  // Each run in a page of its own, so both are run 1 with the same seed. Three rollouts of 16
+  // landers x 64 steps, in two shards of 8 landers.
+  const run = async (crashARolloutWorker) => {
+    const fresh = await openPage(shared.server);
+    try {
+      const { page, errors } = fresh;
+      await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
+      await page.selectOption('#agent-kind', 'ppo');
+      await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+      await page.fill('#hparams .field[data-name="total_steps"] input', '3072');
+      await page.fill('#hparams .field[data-name="n_steps"] input', '64');
+      await page.fill('#rollout-workers', '2');
+      const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+      await page.click('#start');
+      // The hook fails a rollout worker at its first piece, before any segment came back.
+      if (crashARolloutWorker) await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).worker.postMessage({ type: 'crash-rollout' }), id);
+      await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 180000 });
+      const view = await page.evaluate((i) => {
+        const r = window.lunarLab.trainer.runs.get(i);
+        const error = document.querySelector('.message.error');
+        return {
+          seed: r.seed, done: r.progress.done, checkpoint: Array.from(r.checkpoint),
+          stats: document.querySelector(`.run[data-run="${i}"] .stats`).textContent, error: error && error.textContent,
+        };
+      }, id);
+      await screenshot(page, crashARolloutWorker ? 'train-rollout-worker-failed' : 'train-rollout-workers');
+      return { ...view, errors: errors.filter((e) => !/crashed on request/.test(e)) };
+    } finally {
+      await fresh.close();
+    }
+  };
+  const parallel = await run(false);
+  assert.match(parallel.stats, /rollout on 2 workers/);
+  assert.equal(parallel.done, 3072);
+  assert.equal(parallel.error, null);
+  const fallback = await run(true);
+  assert.match(fallback.stats, /rollout collected by the training worker/);
+  assert.match(fallback.error || '', /a rollout worker failed \(.*crashed on request\)/);
+  assert.equal(fallback.done, 3072);
+  assert.equal(fallback.seed, parallel.seed);
+  // The shards are the agent's: collected elsewhere or here, the run learns the same weights.
+  const [a, b] = [tensors(parallel.checkpoint), tensors(fallback.checkpoint)];
+  const weights = Object.keys(a).filter((name) => /^(actor|critic)\./.test(name));
+  assert.ok(weights.length >= 4, `tensors: ${Object.keys(a).join(', ')}`);
+  for (const name of weights) assert.ok(a[name].equals(b[name]), `${name} differs between the two runs`);
+  assert.deepEqual([...parallel.errors, ...fallback.errors], []);
+});
