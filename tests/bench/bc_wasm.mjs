@@ -3,6 +3,7 @@
 // page's chunked way, times the training alone from JS (wall and CPU), and evaluates greedily on the CLI's
 // evaluation seeds. Prints one JSON line for the benchmark summary.
 import { createRequire } from 'node:module';
+import { resolve } from 'node:path';
 import { performance } from 'node:perf_hooks';
 
 const require = createRequire(import.meta.url);
@@ -10,7 +11,7 @@ const pkgDir = process.argv[2];
 const demoEpisodes = Number(process.argv[3] ?? 50);
 const evalEpisodes = Number(process.argv[4] ?? 100);
 const configJson = process.argv[5];
-const lunar = require(`${pkgDir}/lunar_lab.js`);
+const lunar = require(resolve(pkgDir, 'lunar_lab.js'));
 
 // The CLI's defaults: demonstrations on seeds 0.., evaluation on seeds 1,000,000..
 const FIRST_EVAL_SEED = 1_000_000;

@@ -5,11 +5,12 @@
 //   node wasm_learning.mjs PKG_DIR update [ppo_updates=3] [dqn_steps=300]
 //   node wasm_learning.mjs PKG_DIR learn AGENT SEED CONFIG_JSON MAX_STEPS [EVAL_EVERY=50000]
 import { createRequire } from 'node:module';
+import { resolve } from 'node:path';
 import { performance } from 'node:perf_hooks';
 
 const require = createRequire(import.meta.url);
 const [pkgDir, mode, ...rest] = process.argv.slice(2);
-const lunar = require(`${pkgDir}/lunar_lab.js`);
+const lunar = require(resolve(pkgDir, 'lunar_lab.js'));
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 // Process CPU time in seconds: Node runs the module on one thread, so this is its CPU time.
 const cpu = () => { const u = process.cpuUsage(); return (u.user + u.system) / 1e6; };
