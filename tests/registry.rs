@@ -142,3 +142,22 @@ fn names_build_through_the_table() {
     // Validation does not allocate: a 2M-transition buffer is checked, not built.
     assert!((registry::info("dqn").unwrap().validate)(r#"{"buffer_size": 2000000}"#).is_ok());
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn each_warm_up_setting_updates_within_its_first_thousand_steps_and_runs_on() {
+    // The page's warm-up (www/train.js) trains each of these for about a second and a half: the
+    // point is the update code, so an update must come at once and the run must not end.
+    let warmed: Vec<&str> = REGISTRY.iter().filter(|a| a.warm_up.is_some()).map(|a| a.name).collect();
+    assert_eq!(warmed, ["dqn", "ppo", "gcsl"], "one agent per training code, none that needs demonstrations");
+    for agent in REGISTRY.iter().filter(|a| a.warm_up.is_some()) {
+        let config = agent.warm_up.unwrap();
+        let mut built = build_agent(&AgentSetup { config_json: Some(config.into()), ..AgentSetup::new(agent.name, env::Config::default(), 0) })
+            .unwrap_or_else(|e| panic!("{}: {e}", agent.name));
+        let mut progress = built.train_for(1000).unwrap();
+        while progress.done < 1000 && !progress.finished {
+            progress = built.train_for(1000 - progress.done).unwrap();
+        }
+        assert!(progress.updates > 0, "{}: no update in {} steps", agent.name, progress.done);
+        assert!(!progress.finished, "{}", agent.name);
+    }
+}

@@ -49,13 +49,9 @@ export class Trainer {
   // with the animation for the CPUs exactly when the student starts watching. So once the page is
   // up, a throwaway worker runs each agent's update a few hundred times (tiny rollouts, so updates
   // come at once) and is dropped; a run started meanwhile stops it, since a run warms its own code.
-  // Only agents that train without demonstrations: BC and GAIL share the same network code.
+  // The registry names the agents to warm and their tiny-rollout settings (`warm_up`).
   warmUp() {
-    const agents = [
-      { kind: 'ppo', config: { n_steps: 32, total_steps: 1e9 } },
-      { kind: 'dqn', config: { learning_starts: 64, total_steps: 1e9 } },
-      { kind: 'gcsl', config: { random_episodes: 1, total_steps: 1e9 } },
-    ].filter((a) => this.kind(a.kind));
+    const agents = this.kinds.filter((k) => k.warm_up).map((k) => ({ kind: k.id, config: k.warm_up }));
     document.body.dataset.warm = 'warming';
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     this.warmWorker = worker;

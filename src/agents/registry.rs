@@ -229,6 +229,10 @@ pub struct AgentInfo {
     pub validate: fn(&str) -> Result<(), AgentError>,
     /// Builds the agent from a JSON object of hyperparameters over the defaults.
     pub build: fn(&str, &AgentSetup) -> Result<Box<dyn Agent>, AgentError>,
+    /// Hyperparameters (JSON over the defaults) under which the agent's update code runs at once
+    /// and keeps running, for the page's warm-up of the browser's optimising compiler. `None`:
+    /// the agent needs demonstrations, or its code is another entry's (Double DQN is DQN's).
+    pub warm_up: Option<&'static str>,
 }
 
 fn ddqn_defaults() -> DqnConfig {
@@ -239,7 +243,7 @@ fn ddqn_defaults() -> DqnConfig {
 /// and build with `new`, given the parsed config `c` and the setup `s`.
 macro_rules! entry {
     ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, $params:expr, nested: $nested:expr, budget: $budget:expr,
-     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, about: $about:literal $(,)?) => {
+     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, warm_up: $warm_up:expr, about: $about:literal $(,)?) => {
         AgentInfo {
             name: $name,
             label: $label,
@@ -255,6 +259,7 @@ macro_rules! entry {
                 let $c = parse($base, json)?;
                 Ok(Box::new($new?))
             },
+            warm_up: $warm_up,
         }
     };
 }
@@ -263,24 +268,27 @@ macro_rules! entry {
 pub const REGISTRY: &[AgentInfo] = &[
     entry!("dqn", "DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
         base: DqnConfig::default(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
+        warm_up: Some(r#"{"learning_starts": 64, "total_steps": 1000000000}"#),
         about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily."),
     entry!("ddqn", "Double DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
-        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
+        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), warm_up: None,
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, PPO_PARAMS, nested: &[], budget: Some("total_steps"),
         base: PpoConfig::default(), new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
+        warm_up: Some(r#"{"n_steps": 32, "total_steps": 1000000000}"#),
         about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
     entry!("bc", "Behavioural Cloning", Bc, demos: true, BC_PARAMS, nested: &[], budget: None,
-        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
         about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
     entry!("gail", "GAIL", Gail, demos: true, GAIL_PARAMS, nested: &[("ppo", PPO_PARAMS)], budget: Some("ppo.total_steps"),
-        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
         about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations."),
     entry!("gcsl", "GCSL", Gcsl, demos: false, GCSL_PARAMS, nested: &[], budget: Some("total_steps"),
         base: GcslConfig::default(), new: |c, s| Gcsl::new(c, s.env.clone(), s.seed),
+        warm_up: Some(r#"{"random_episodes": 1, "total_steps": 1000000000}"#),
         about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal."),
     entry!("dagger", "DAgger", Dagger, demos: true, DAGGER_PARAMS, nested: &[], budget: None,
-        base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
+        base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
         about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations."),
 ];
 
@@ -317,6 +325,7 @@ pub struct AgentView {
     pub needs_demos: bool,
     pub defaults: serde_json::Value,
     pub params: Vec<ParamView>,
+    pub warm_up: Option<serde_json::Value>,
 }
 
 impl AgentInfo {
@@ -325,7 +334,8 @@ impl AgentInfo {
         for (prefix, nested) in self.nested {
             params.extend(nested.iter().map(|q| ParamView { name: format!("{prefix}.{}", q.name), param: *q }));
         }
-        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params }
+        let warm_up = self.warm_up.map(|json| serde_json::from_str(json).expect("the table's warm-up configs are JSON"));
+        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params, warm_up }
     }
 }
 
