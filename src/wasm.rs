@@ -703,6 +703,8 @@ pub fn sb3_export(checkpoint: &[u8]) -> Result<Vec<u8>, JsError> {
 /// as the page labels them; sized by the env's own dimensions, so a change there fails to build
 /// here instead of mislabelling the page.
 const OBS_LABELS: [&str; OBS_DIM] = ["x", "y", "vx", "vy", "angle", "ang. vel", "right leg", "left leg"];
+/// The leg contact flags (0 or 1) among the observation's entries.
+const OBS_IS_CONTACT: [bool; OBS_DIM] = [false, false, false, false, false, false, true, true];
 const DISCRETE_ACTION_LABELS: [&str; N_DISCRETE_ACTIONS] = ["nothing", "left engine", "main engine", "right engine"];
 const CONTINUOUS_ACTION_LABELS: [&str; env::CONT_ACTION_DIM] = ["main", "lateral"];
 
@@ -715,6 +717,7 @@ struct EnvInfo {
     /// The hull polygon in pixels (`env::LANDER_POLY`), in the order of the RenderState's `hull`.
     lander_poly: [(f64, f64); 6],
     obs_labels: [&'static str; OBS_DIM],
+    obs_is_contact: [bool; OBS_DIM],
     discrete_action_labels: [&'static str; N_DISCRETE_ACTIONS],
     continuous_action_labels: [&'static str; env::CONT_ACTION_DIM],
 }
@@ -727,6 +730,7 @@ pub fn env_info() -> Result<JsValue, JsError> {
         scale: env::SCALE,
         lander_poly: env::LANDER_POLY,
         obs_labels: OBS_LABELS,
+        obs_is_contact: OBS_IS_CONTACT,
         discrete_action_labels: DISCRETE_ACTION_LABELS,
         continuous_action_labels: CONTINUOUS_ACTION_LABELS,
     })

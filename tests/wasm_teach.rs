@@ -193,4 +193,24 @@ fn env_info_gives_the_env_constants_and_labels_its_sizes() {
     assert_eq!(js_sys::Array::from(&field(&info, "discrete_action_labels")).length() as usize, env::N_DISCRETE_ACTIONS);
     assert_eq!(js_sys::Array::from(&field(&info, "lander_poly")).length() as usize, env::LANDER_POLY.len());
     assert_eq!(u64::from(lunar_lab::wasm::eval_first_seed()), lunar_lab::session::DEFAULT_EVAL_FIRST_SEED);
+    // The entries the HUD shows as contact / – are exactly those a landing flight only ever sets
+    // to 0 or 1, and sets to 1.
+    let flags = js_sys::Array::from(&field(&info, "obs_is_contact"));
+    let is_contact: Vec<bool> = flags.iter().map(|v| v.as_bool().unwrap()).collect();
+    let mut lander = env::LunarLander::new(env::Config::default()).unwrap();
+    let mut obs = lander.reset(3);
+    let (mut binary, mut set) = ([true; env::OBS_DIM], [false; env::OBS_DIM]);
+    loop {
+        for (i, v) in obs.iter().enumerate() {
+            binary[i] &= *v == 0.0 || *v == 1.0;
+            set[i] |= *v == 1.0;
+        }
+        let step = lander.step(env::heuristic(&obs, false));
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    let flagged: Vec<bool> = (0..env::OBS_DIM).map(|i| binary[i] && set[i]).collect();
+    assert_eq!(is_contact, flagged);
 }

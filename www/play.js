@@ -304,7 +304,8 @@ export class Flight {
     const now = performance.now();
     if (!force && now - this.hudAt < HUD_MS) return;
     this.hudAt = now;
-    const texts = this.obs.map((v, i) => (i >= 6 ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
+    const contact = this.envInfo.obs_is_contact;
+    const texts = this.obs.map((v, i) => (contact[i] ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
     texts.push(this.lastReward.toFixed(2), this.ret.toFixed(1), String(this.len),
       this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : 'flying');
     texts.forEach((text, i) => {
