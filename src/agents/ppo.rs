@@ -872,8 +872,6 @@ fn gaussian_log_prob(mean: &[f32], log_std: &[f32], a: &[f32]) -> f32 {
     sum as f32
 }
 
-/// (x - mean) / (std + 1e-8) with the sample standard deviation (n - 1), as torch's `std()`
-/// computes it in SB3.
 /// 1 - Var(y - pred) / Var(y), NaN when the returns do not vary (as CleanRL reports it).
 fn explained_variance(pred: &[f32], y: &[f32]) -> f32 {
     let var = |xs: &mut dyn Iterator<Item = f64>| {
@@ -889,6 +887,8 @@ fn explained_variance(pred: &[f32], y: &[f32]) -> f32 {
     (1.0 - var_residual / var_y) as f32
 }
 
+/// (x - mean) / (std + 1e-8) with the sample standard deviation (n - 1), as torch's `std()`
+/// computes it in SB3.
 fn normalize(values: &mut [f32]) {
     let n = values.len() as f64;
     let mean = values.iter().map(|&v| v as f64).sum::<f64>() / n;
