@@ -545,6 +545,14 @@ impl Agent {
         to_js(&self.inner.get_mut().evaluate(&seeds, greedy).map_err(err)?)
     }
 
+    /// Whether a run of agent `name` with hyperparameters `config` learns from the person's
+    /// take-overs (HG-DAgger), so the page sends it the flights in which the person took over.
+    pub fn learns_from_corrections(name: &str, config: JsValue) -> Result<bool, JsError> {
+        let json: serde_json::Value =
+            if config.is_undefined() || config.is_null() { serde_json::json!({}) } else { from_json(&config, "hyperparameters")? };
+        Ok((registry::info(name).map_err(err)?.learns_from_corrections)(&json.to_string()))
+    }
+
     /// The hyperparameters `config` of agent `name` with its PPO rollout split into `shards`
     /// (one per rollout worker; 1: the training worker collects alone); unchanged for an agent
     /// without a PPO rollout (DQN, BC, GCSL, DAgger).

@@ -161,3 +161,15 @@ fn each_warm_up_setting_updates_within_its_first_thousand_steps_and_runs_on() {
         assert!(!progress.finished, "{}", agent.name);
     }
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn only_dagger_with_a_human_expert_learns_from_corrections() {
+    let learns = |name: &str, json: &str| (registry::info(name).unwrap().learns_from_corrections)(json);
+    assert!(learns("dagger", r#"{"expert": "human"}"#));
+    assert!(!learns("dagger", r#"{"expert": "heuristic"}"#) && !learns("dagger", r#"{"expert": "policy"}"#));
+    assert!(!learns("dagger", "{}"), "DAgger's default expert is the heuristic");
+    assert!(!learns("dagger", r#"{"expert": "nobody"}"#), "hyperparameters that do not parse");
+    for agent in REGISTRY.iter().filter(|a| a.name != "dagger") {
+        assert!(!(agent.learns_from_corrections)("{}"), "{}", agent.name);
+    }
+}

@@ -40,7 +40,10 @@ export class Run {
 
   // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
   // flight of this policy the person took over is the next round.
-  get learnsFromCorrections() { return this.kindId === 'dagger' && !!this.config && this.config.expert === 'human'; }
+  get learnsFromCorrections() {
+    if (this.correctionsKnown === undefined) this.correctionsKnown = this.trainer.wasm.Agent.learns_from_corrections(this.kindId, this.config || {});
+    return this.correctionsKnown;
+  }
 
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();

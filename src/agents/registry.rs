@@ -16,6 +16,7 @@ use super::{
     Agent, AgentError, AgentKind, AgentSetup, Bc, BcConfig, ConfigError, Dagger, DaggerConfig, Dqn, DqnConfig, Gail, GailConfig,
     Gcsl, GcslConfig, Ppo, PpoConfig, config_from_json,
 };
+use super::dagger::ExpertKind;
 
 /// The value type of a hyperparameter, as a form shows it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -233,6 +234,9 @@ pub struct AgentInfo {
     /// and keeps running, for the page's warm-up of the browser's optimising compiler. `None`:
     /// the agent needs demonstrations, or its code is another entry's (Double DQN is DQN's).
     pub warm_up: Option<&'static str>,
+    /// Whether a run with these hyperparameters (JSON over the defaults) learns from a person's
+    /// take-overs (HG-DAgger: DAgger with a `human` expert); false for hyperparameters that do not parse.
+    pub learns_from_corrections: fn(&str) -> bool,
 }
 
 fn ddqn_defaults() -> DqnConfig {
@@ -243,7 +247,8 @@ fn ddqn_defaults() -> DqnConfig {
 /// and build with `new`, given the parsed config `c` and the setup `s`.
 macro_rules! entry {
     ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, $params:expr, nested: $nested:expr, budget: $budget:expr,
-     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, warm_up: $warm_up:expr, about: $about:literal $(,)?) => {
+     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, warm_up: $warm_up:expr,
+     corrections: |$cc:pat_param| $corrections:expr, about: $about:literal $(,)?) => {
         AgentInfo {
             name: $name,
             label: $label,
@@ -260,6 +265,7 @@ macro_rules! entry {
                 Ok(Box::new($new?))
             },
             warm_up: $warm_up,
+            learns_from_corrections: |json| parse($base, json).map(|$cc| $corrections).unwrap_or(false),
         }
     };
 }
@@ -269,26 +275,30 @@ pub const REGISTRY: &[AgentInfo] = &[
     entry!("dqn", "DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
         base: DqnConfig::default(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
         warm_up: Some(r#"{"learning_starts": 64, "total_steps": 1000000000}"#),
+        corrections: |_| false,
         about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily."),
     entry!("ddqn", "Double DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
-        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), warm_up: None,
+        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), warm_up: None, corrections: |_| false,
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, PPO_PARAMS, nested: &[], budget: Some("total_steps"),
         base: PpoConfig::default(), new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
         warm_up: Some(r#"{"n_steps": 32, "total_steps": 1000000000}"#),
+        corrections: |_| false,
         about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
     entry!("bc", "Behavioural Cloning", Bc, demos: true, BC_PARAMS, nested: &[], budget: None,
-        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
+        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None, corrections: |_| false,
         about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
     entry!("gail", "GAIL", Gail, demos: true, GAIL_PARAMS, nested: &[("ppo", PPO_PARAMS)], budget: Some("ppo.total_steps"),
-        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
+        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None, corrections: |_| false,
         about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations."),
     entry!("gcsl", "GCSL", Gcsl, demos: false, GCSL_PARAMS, nested: &[], budget: Some("total_steps"),
         base: GcslConfig::default(), new: |c, s| Gcsl::new(c, s.env.clone(), s.seed),
         warm_up: Some(r#"{"random_episodes": 1, "total_steps": 1000000000}"#),
+        corrections: |_| false,
         about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal."),
     entry!("dagger", "DAgger", Dagger, demos: true, DAGGER_PARAMS, nested: &[], budget: None,
         base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
+        corrections: |c| c.expert == ExpertKind::Human,
         about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations."),
 ];
 
