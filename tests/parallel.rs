@@ -98,6 +98,7 @@ fn ppo_run(shards: usize, continuous: bool) -> Ppo {
 /// no piece for them.
 fn run_piece_remote(agent: &mut dyn Agent, remotes: &mut Vec<RemoteShard>, chunk: u64) -> Vec<(u32, u64)> {
     let job = agent.rollout_ppo().and_then(|p| p.rollout_job(chunk));
+    let finishes = job.as_ref().is_some_and(|j| j.finish);
     let budget = match job {
         Some(job) => {
             let ppo = agent.rollout_ppo().unwrap();
@@ -113,6 +114,10 @@ fn run_piece_remote(agent: &mut dyn Agent, remotes: &mut Vec<RemoteShard>, chunk
         None => chunk,
     };
     let p = agent.train_for(budget).unwrap();
+    // A piece that completes the rollout is followed by the update, which the card shows.
+    if finishes {
+        assert!(p.updates > 0 && p.metrics.contains_key("policy_loss"), "metrics after the update: {:?}", p.metrics);
+    }
     p.episodes.iter().map(|e| (e.ret.to_bits(), e.at_env_step)).collect()
 }
 

@@ -117,6 +117,9 @@ export class Run {
     if (!p) return;
     this.progress = p;
     if (p.steps_per_second) this.rate = p.steps_per_second;
+    // Kept as they arrive: the card is drawn at most 4 times a second, and the Progress it then
+    // shows may be a later one without an update (a checkpoint's, a chunk between updates).
+    if (Object.keys(p.metrics || {}).length) this.lastMetrics = p.metrics;
     // A run restarted from weights alone counts its budget again from zero: it ends where the
     // first worker would have.
     if (this.base > 0 && this.at(p) >= p.total && this.worker && !p.finished) this.worker.postMessage(toWorker.stop());
@@ -323,7 +326,6 @@ export class Run {
     const metrics = metricsOf(p, this.lastMetrics);
     // Checkpoint messages carry the agent's own Progress, without the session's clock figures.
     if (metrics.steps_per_s === undefined && rate > 0) metrics.steps_per_s = rate;
-    if (Object.keys(p.metrics || {}).length) this.lastMetrics = p.metrics;
     setText(this.card.querySelector('.metrics'), Object.entries(metrics).map(([k, v]) => `${k} ${formatNumber(v)}`).join(' · '));
     if (this.checkpoint && !this.pilotRegistered) {
       this.trainer.registerPilot(`run:${this.id}`, `${this.label} (current policy)`);

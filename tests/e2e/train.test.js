@@ -402,6 +402,7 @@ test('a PPO run collects its rollout in 2 rollout workers; when one fails the tr
         return {
           seed: r.seed, done: r.progress.done, checkpoint: Array.from(r.checkpoint),
           stats: document.querySelector(`.run[data-run="${i}"] .stats`).textContent, error: error && error.textContent,
+          metrics: document.querySelector(`.run[data-run="${i}"] .metrics`).textContent,
         };
       }, id);
       await screenshot(page, crashARolloutWorker ? 'train-rollout-worker-failed' : 'train-rollout-workers');
@@ -414,11 +415,14 @@ test('a PPO run collects its rollout in 2 rollout workers; when one fails the tr
   assert.match(parallel.stats, /rollout on 2 workers/);
   assert.equal(parallel.done, 3072);
   assert.equal(parallel.error, null);
+  // The card shows the last update's diagnostics, however few messages the run sent.
+  assert.match(parallel.metrics, /policy_loss .*value_loss/);
   const fallback = await run(true);
   assert.match(fallback.stats, /rollout collected by the training worker/);
   assert.match(fallback.error || '', /a rollout worker failed \(.*crashed on request\)/);
   assert.equal(fallback.done, 3072);
   assert.equal(fallback.seed, parallel.seed);
+  assert.match(fallback.metrics, /policy_loss .*value_loss/);
   // The shards are the agent's: collected elsewhere or here, the run learns the same weights.
   const [a, b] = [tensors(parallel.checkpoint), tensors(fallback.checkpoint)];
   const weights = Object.keys(a).filter((name) => /^(actor|critic)\./.test(name));
