@@ -16,6 +16,9 @@ export class Run {
   // `expert`: the policy checkpoint that labels for a DAgger run, or null.
   constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert = null }) {
     Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert });
+    // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
+    // flight of this policy the person took over is the next round.
+    this.learnsFromCorrections = trainer.wasm.Agent.learns_from_corrections(kindId, config || {});
     this.state = 'starting';
     this.progress = null;
     this.checkpoint = null;        // last weights bytes the worker posted
@@ -38,12 +41,6 @@ export class Run {
   // Position of a Progress on the run's axis (env steps; BC: updates).
   at(p) { return this.base + (p ? p.done : 0); }
 
-  // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
-  // flight of this policy the person took over is the next round.
-  get learnsFromCorrections() {
-    if (this.correctionsKnown === undefined) this.correctionsKnown = this.trainer.wasm.Agent.learns_from_corrections(this.kindId, this.config || {});
-    return this.correctionsKnown;
-  }
 
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();

@@ -243,12 +243,16 @@ fn ddqn_defaults() -> DqnConfig {
     DqnConfig { double_q: true, ..DqnConfig::default() }
 }
 
-/// One entry of [`REGISTRY`]: its three functions read JSON over `base` (the documented defaults)
-/// and build with `new`, given the parsed config `c` and the setup `s`.
+/// One entry of [`REGISTRY`]: its functions read JSON over `base` (the documented defaults) and
+/// build with `new`, given the parsed config `c` and the setup `s`. `warm_up` (default: none) and
+/// `corrections` (whether the parsed config learns from take-overs; default: never) are given
+/// only by the agents that have them.
 macro_rules! entry {
+    (@some) => { None };
+    (@some $value:expr) => { Some($value) };
     ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, $params:expr, nested: $nested:expr, budget: $budget:expr,
-     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, warm_up: $warm_up:expr,
-     corrections: |$cc:pat_param| $corrections:expr, about: $about:literal $(,)?) => {
+     base: $base:expr, new: |$c:ident, $s:ident| $new:expr, $(warm_up: $warm_up:expr,)?
+     $(corrections: |$cc:pat_param| $corrections:expr,)? about: $about:literal $(,)?) => {
         AgentInfo {
             name: $name,
             label: $label,
@@ -264,8 +268,8 @@ macro_rules! entry {
                 let $c = parse($base, json)?;
                 Ok(Box::new($new?))
             },
-            warm_up: $warm_up,
-            learns_from_corrections: |json| parse($base, json).map(|$cc| $corrections).unwrap_or(false),
+            warm_up: entry!(@some $($warm_up)?),
+            learns_from_corrections: |_json| false $(|| parse($base, _json).is_ok_and(|$cc| $corrections))?,
         }
     };
 }
@@ -274,30 +278,27 @@ macro_rules! entry {
 pub const REGISTRY: &[AgentInfo] = &[
     entry!("dqn", "DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
         base: DqnConfig::default(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
-        warm_up: Some(r#"{"learning_starts": 64, "total_steps": 1000000000}"#),
-        corrections: |_| false,
+        warm_up: r#"{"learning_starts": 64, "total_steps": 1000000000}"#,
         about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily."),
     entry!("ddqn", "Double DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
-        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), warm_up: None, corrections: |_| false,
+        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, PPO_PARAMS, nested: &[], budget: Some("total_steps"),
         base: PpoConfig::default(), new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
-        warm_up: Some(r#"{"n_steps": 32, "total_steps": 1000000000}"#),
-        corrections: |_| false,
+        warm_up: r#"{"n_steps": 32, "total_steps": 1000000000}"#,
         about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
     entry!("bc", "Behavioural Cloning", Bc, demos: true, BC_PARAMS, nested: &[], budget: None,
-        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None, corrections: |_| false,
+        base: BcConfig::default(), new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
     entry!("gail", "GAIL", Gail, demos: true, GAIL_PARAMS, nested: &[("ppo", PPO_PARAMS)], budget: Some("ppo.total_steps"),
-        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None, corrections: |_| false,
+        base: GailConfig::default(), new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations."),
     entry!("gcsl", "GCSL", Gcsl, demos: false, GCSL_PARAMS, nested: &[], budget: Some("total_steps"),
         base: GcslConfig::default(), new: |c, s| Gcsl::new(c, s.env.clone(), s.seed),
-        warm_up: Some(r#"{"random_episodes": 1, "total_steps": 1000000000}"#),
-        corrections: |_| false,
+        warm_up: r#"{"random_episodes": 1, "total_steps": 1000000000}"#,
         about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal."),
     entry!("dagger", "DAgger", Dagger, demos: true, DAGGER_PARAMS, nested: &[], budget: None,
-        base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed), warm_up: None,
+        base: DaggerConfig::default(), new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         corrections: |c| c.expert == ExpertKind::Human,
         about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations."),
 ];

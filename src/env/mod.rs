@@ -578,8 +578,6 @@ impl LunarLander {
         )
     }
 
-
-
     /// The latest observation (of the last reset or step).
     pub fn obs(&self) -> Obs {
         self.obs

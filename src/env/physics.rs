@@ -578,12 +578,17 @@ impl World {
         self.flight_velocities = Some(velocities);
     }
 
+    /// The rigid body of hull (0), legs[0] (1) or legs[1] (2).
+    fn lander_body(&self, index: usize) -> RigidBodyHandle {
+        [self.hull, self.legs[0], self.legs[1]][index]
+    }
+
     /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed.
     fn velocity(&self, index: usize) -> (Vector, f32) {
         match &self.flight_velocities {
             Some(velocities) => velocities[index],
             None => {
-                let body = &self.bodies[[self.hull, self.legs[0], self.legs[1]][index]];
+                let body = &self.bodies[self.lander_body(index)];
                 (body.linvel(), body.angvel())
             }
         }
@@ -661,7 +666,7 @@ impl World {
     }
 
     fn body_state(&self, index: usize) -> BodyState {
-        let body = &self.bodies[[self.hull, self.legs[0], self.legs[1]][index]];
+        let body = &self.bodies[self.lander_body(index)];
         let p = body.translation();
         let (lv, angvel) = self.velocity(index);
         BodyState {
