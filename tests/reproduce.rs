@@ -1,7 +1,7 @@
 //! A pretrained file is reproducible: `lunar pretrain` run again makes the same weights, bit for bit,
 //! and the same header apart from what a clock or a command line says. Checked here for BC, the one
 //! plan short enough for the test suite (the heuristic demonstrations are recorded by the same
-//! run); the longer plans are checked by hand the same way (README, "Pretrained weights").
+//! run); the longer plans are checked by hand the same way (docs/pretrained.md).
 //! Native only: training uses candle's matmul, whose summation order (and use of fused
 //! multiply-add) differs in wasm, so a wasm run trains to other last bits.
 #![cfg(not(target_arch = "wasm32"))]

@@ -52,8 +52,8 @@ fn soak_1m_random_steps() {
     assert_eq!(run.steps, STEPS);
     assert_eq!(run.non_finite, 0);
     // The legs' flags are 0 or 1 and the angle of a random flight never comes near 2 pi before the
-    // episode ends: those bounds always hold. (x, y and the velocities may leave theirs; see the
-    // README's Reliability section.)
+    // episode ends: those bounds always hold. (x, y and the velocities may leave theirs; see
+    // docs/reliability.md.)
     assert_eq!(run.outside_by_component[6] + run.outside_by_component[7], 0);
 }
 
