@@ -1,8 +1,10 @@
 //! Lunar Lab: Gymnasium's LunarLander-v3 re-made on rapier2d, with reinforcement- and
 //! imitation-learning agents on candle, built once for native and for wasm32.
 //!
-//! Data flows one way: `env`, `eval` <- `nn` <- `agents` <- `session`, `pretrain`, `sb3` <- (`wasm`
-//! facade | `lunar` CLI) <- `www/`.
+//! Modules import downward only (`tests/structure.rs` prints the edges and fails on a cycle):
+//! `rng` at the bottom; `env` on it, `eval` and `demos` on `env`, `nn` beside them on `rng`;
+//! `agents` on all of those; `session` and `sb3` on `agents`; `pretrain` on `session`; the `wasm`
+//! facade and the `lunar` CLI on top, and `www/` over the facade.
 
 pub mod agents;
 pub mod demos;
