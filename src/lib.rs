@@ -8,10 +8,12 @@ pub mod agents;
 pub mod demos;
 pub mod env;
 pub mod eval;
+pub mod experiment;
 pub mod nn;
 pub mod pretrain;
 pub mod rng;
 pub mod sb3;
 pub mod session;
+pub mod stats;
 #[cfg(target_arch = "wasm32")]
 pub mod wasm;

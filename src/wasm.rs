@@ -772,3 +772,13 @@ impl Demos {
         self.inner.merge(flights).map_err(err)
     }
 }
+
+/// The aggregate of an experiment's runs (`experiment::summarize`: IQM of the final means with
+/// its seeded bootstrap interval, median, share solved, work to a mean of 200 with the unreached
+/// runs counted), the same figures `lunar experiment` prints. `runs`: the record's `runs` array
+/// (each run's `seed` and `evaluations`; its last evaluation is its final one).
+#[wasm_bindgen]
+pub fn experiment_summary(runs: JsValue) -> Result<JsValue, JsError> {
+    let runs: Vec<crate::experiment::RunRecord> = from_json(&runs, "experiment runs")?;
+    to_js(&crate::experiment::summarize(&runs).map_err(err)?)
+}

@@ -7,6 +7,8 @@
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar train --agent dagger [--expert heuristic|w.safetensors|model.zip] [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [...] --out d.safetensors   (evaluated after every round unless --eval-every)
+//! lunar experiment --agent NAME --seeds 1..5 [--steps N] --eval-every N --out-dir DIR [--threads 2] [--config f.json]
+//!             [--eval-episodes 100] [--first-seed S] [--continuous] [--demos d.safetensors]
 //! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
 //! lunar demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] --out d.safetensors
 //! lunar demos info --demos d.safetensors
@@ -40,6 +42,13 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
          lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
          [...as above] --out d.safetensors   (evaluated after every round unless --eval-every)",
         train,
+    ),
+    (
+        "experiment",
+        "experiment --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger --seeds 1..5|1,3,7|5 [--steps N] --eval-every N --out-dir DIR [--threads N] \
+         [--config f.json] [--eval-episodes 100] [--first-seed S] [--continuous] [--demos d.safetensors]   \
+         (one run per seed, resumed where it stopped when rerun; see docs/experiments.md)",
+        experiment,
     ),
     (
         "demos record",
@@ -406,6 +415,74 @@ fn train(mut args: Args) -> Result<(), String> {
             })
         );
     }
+    Ok(())
+}
+
+/// `lunar experiment`: one configuration over several training seeds (`lunar_lab::experiment`).
+/// Rerun with the same command, it resumes every unfinished run from its state file.
+fn experiment(mut args: Args) -> Result<(), String> {
+    use lunar_lab::experiment::{self, Options, Plan};
+    let agent = args.required("agent")?;
+    let seeds = experiment::parse_seeds(&args.required("seeds")?).map_err(|e| e.to_string())?;
+    let steps: Option<u64> = args.parsed("steps")?;
+    let eval_every: u64 = args.parsed("eval-every")?.ok_or("--eval-every is required")?;
+    let out_dir = args.required("out-dir")?;
+    let threads: Option<usize> = args.parsed("threads")?;
+    let config_path = args.take("config")?;
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
+    let eval_first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
+    let continuous = args.switch("continuous")?;
+    let demos_path = args.take("demos")?;
+    args.finish()?;
+    let config: serde_json::Value = match &config_path {
+        Some(path) => serde_json::from_slice(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
+        None => serde_json::json!({}),
+    };
+    let demos = demos_path.as_deref().map(read_bytes).transpose()?;
+    let plan = Plan {
+        agent,
+        config,
+        env: env::Config { continuous, ..env::Config::default() },
+        steps,
+        eval_every,
+        eval_episodes,
+        eval_first_seed,
+        demos_digest: demos.as_deref().map(experiment::digest),
+        seeds,
+    };
+    let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()).min(plan.seeds.len()));
+    let options = Options { plan, out_dir: out_dir.clone().into(), threads, demos, stop_after_evaluations: None };
+    println!("experiment: {} over seeds {:?} on {threads} thread(s) -> {out_dir}", options.plan.agent, options.plan.seeds);
+    let started = Instant::now();
+    let record = experiment::run(&options, &|line| println!("{line}")).map_err(|e| e.to_string())?;
+    for run in &record.runs {
+        let reached = match &run.reached_200 {
+            Some(r) => format!("mean >= 200 first at {} ({:.1}s of training)", r.at, r.train_wall_seconds),
+            None => "never reached mean 200".to_string(),
+        };
+        println!("seed {:>4}: final mean {:>7.1}  {reached}", run.seed, run.final_mean.unwrap_or(f32::NAN));
+    }
+    let summary = record.summary.as_ref().ok_or("the experiment is not finished")?;
+    let threshold = |t: &lunar_lab::stats::ToThreshold, unit: &str| match t.median {
+        Some(m) => format!("{m:.0} {unit} ({}/{} runs reached it)", t.reached, t.runs),
+        None => format!("not reached ({}/{} runs reached it)", t.reached, t.runs),
+    };
+    let unit = if record.unit == WorkUnit::Updates { "updates" } else { "env steps" };
+    println!(
+        "IQM of the final means {:.1} [{:.1}, {:.1}] (95% stratified bootstrap, {} resamples)  median {:.1}  mean {:.1}  share >= 200 {:.0}%",
+        summary.iqm.estimate,
+        summary.iqm.lo,
+        summary.iqm.hi,
+        summary.bootstrap.resamples,
+        summary.median,
+        summary.mean,
+        100.0 * summary.solved_share
+    );
+    println!("median {unit} to a mean >= 200: {}", threshold(&summary.to_200, unit));
+    if let Some(cpu) = &summary.cpu_seconds_to_200 {
+        println!("median training CPU seconds to a mean >= 200: {}", threshold(cpu, "s"));
+    }
+    println!("({:.1}s wall in this call; record {out_dir}/experiment.json)", started.elapsed().as_secs_f64());
     Ok(())
 }
 
