@@ -104,11 +104,13 @@ fn work(p: &Progress) -> u64 {
 }
 
 impl Session {
-    /// A session for `agent` from where it stands now (a resumed agent evaluates on from its count).
+    /// A session for `agent` from where it stands now. A resumed agent evaluates at the multiples
+    /// of `eval_every` the run would have reached had it not stopped (from 0: at `eval_every`,
+    /// twice that, ...), so an interrupted run evaluates where the same run left alone does.
     pub fn new(agent: &dyn Agent, config: SessionConfig, clock: Box<dyn FnMut() -> f64>) -> Self {
         let seeds = eval::seeds(config.eval_first_seed, config.eval_episodes);
         let done = work(&agent.progress());
-        let next_eval = config.eval_every.map(|every| done + every.max(1));
+        let next_eval = config.eval_every.map(|every| (done / every.max(1) + 1) * every.max(1));
         Self {
             config,
             clock,

@@ -3,7 +3,7 @@
 //! ```text
 //! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
-//!             [--keep-best] [--json] --out w.safetensors
+//!             [--keep-best] [--json] [--checkpoint-every N] [--checkpoint c.safetensors] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar train --agent dagger [--expert heuristic|w.safetensors|model.zip] [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [...] --out d.safetensors   (evaluated after every round unless --eval-every)
@@ -35,8 +35,10 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
         "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
-         [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
+         [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] \
+         [--checkpoint-every N] [--checkpoint c.safetensors] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
+         (the training state is saved to --checkpoint, default --out, every N units or 60 s of training and on SIGINT/SIGTERM: docs/checkpoints.md)\n  \
          lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
          [...as above] --out d.safetensors   (evaluated after every round unless --eval-every)",
         train,
@@ -276,8 +278,20 @@ fn train(mut args: Args) -> Result<(), String> {
     let demos_path = args.take("demos")?;
     let keep_best = args.switch("keep-best")?;
     let json = args.switch("json")?;
+    let checkpoint_every: Option<u64> = args.parsed("checkpoint-every")?;
+    let checkpoint_path = args.take("checkpoint")?.unwrap_or_else(|| out.clone());
     let dagger = DaggerArgs::take(&mut args)?;
     args.finish()?;
+    if checkpoint_every == Some(0) {
+        return Err("--checkpoint-every must be at least 1 (the run's unit: env steps, updates for BC and DAgger); \
+                    leave it out for a checkpoint every 60 s of training"
+            .into());
+    }
+    // Before any training: a run that cannot save its result must not run for hours first.
+    check_writable("--out", &out)?;
+    if checkpoint_path != out {
+        check_writable("--checkpoint", &checkpoint_path)?;
+    }
     if keep_best && eval_every.is_none() {
         return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
     }
@@ -326,15 +340,18 @@ fn train(mut args: Args) -> Result<(), String> {
     let mut session = Session::new(agent.as_ref(), session_config, Box::new(move || started.elapsed().as_secs_f64()));
     let mut recent = RecentReturns::new(100);
     let mut training_cpu_secs = 0.0f64;
+    let mut checkpoints = Checkpoints::new(checkpoint_path, checkpoint_every, agent.progress().done);
+    let interrupts = Interrupts::install()?;
     while !session.done(agent.as_ref()) {
         let cpu = Clock::start();
-        let result = session.train(agent.as_mut(), report_every);
+        let budget = checkpoints.chunk(agent.progress().done, report_every);
+        let result = session.train(agent.as_mut(), budget);
         training_cpu_secs += cpu.elapsed().1;
         let progress = match result {
             Ok(p) => p,
             Err(e) => {
                 // The guard kept the last good weights: save them so the run is not lost.
-                write_bytes(&out, &agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?)?;
+                write_atomically(&out, &agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?)?;
                 return Err(format!("{e} (last good weights saved to {out})"));
             }
         };
@@ -377,6 +394,22 @@ fn train(mut args: Args) -> Result<(), String> {
                 );
             }
         }
+        if session.done(agent.as_ref()) {
+            break;
+        }
+        if let Some((signal, code)) = interrupts.received() {
+            let path = checkpoints.write(agent.as_ref())?;
+            println!(
+                "interrupted by {signal}: training state at {}/{} saved to {path}; go on with `lunar train --resume {path} --out ...`",
+                progress.done, progress.total
+            );
+            // The exit status a shell gives a process ended by that signal (128 + its number).
+            std::process::exit(code);
+        }
+        if checkpoints.due(progress.done) {
+            let path = checkpoints.write(agent.as_ref())?;
+            println!("checkpoint at {}/{} saved to {path}", progress.done, progress.total);
+        }
     }
     let saved_from = match session.best() {
         Some(b) => format!("best evaluation score {:.3} at {} steps", b.score, b.at),
@@ -386,7 +419,7 @@ fn train(mut args: Args) -> Result<(), String> {
         Some(b) => b.weights.clone(),
         None => agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?,
     };
-    write_bytes(&out, &bytes)?;
+    write_atomically(&out, &bytes)?;
     println!(
         "saved {out} ({saved_from}; {:.1}s training, cpu {training_cpu_secs:.1}s, {:.1}s evaluation, {:.1}s wall)",
         session.train_seconds(),
@@ -443,7 +476,182 @@ fn resume_agent(
     }
     let agent = agents::resume(&bytes, demos, steps).map_err(|e| format!("`{path}`: {e}"))?;
     println!("resumed `{path}` at {} env steps, {} updates", header.env_steps, header.updates);
+    let started_total = stored_total(&header);
+    if let (Some(total), Some(before)) = (steps, started_total)
+        && total != before
+    {
+        println!(
+            "the run's total changes from {before} to {total} env steps: its schedules (exploration, learning-rate annealing) \
+             are re-laid over the new total from here on, so the result differs from a straight {total}-step run"
+        );
+    }
     Ok(agent)
+}
+
+/// The total a run was started with: its budget hyperparameter, which the state file keeps
+/// (`None` for the learners whose length is in other hyperparameters, BC and DAgger).
+fn stored_total(header: &agents::CheckpointHeader) -> Option<u64> {
+    let path = agents::registry::info(&header.agent).ok()?.budget?;
+    let config: serde_json::Value = serde_json::from_str(&header.config_json).ok()?;
+    path.split('.').try_fold(&config, |node, key| node.get(key))?.as_u64()
+}
+
+/// Fails unless a file can be made at `path`: its folder exists and takes a new file (`what`
+/// names the option in the message). Leaves nothing behind.
+fn check_writable(what: &str, path: &str) -> Result<(), String> {
+    let target = std::path::Path::new(path);
+    if target.is_dir() {
+        return Err(format!("{what} `{path}` is a folder, not a file"));
+    }
+    let folder = folder_of(target);
+    if !folder.is_dir() {
+        return Err(format!("{what} `{path}`: the folder `{}` does not exist", folder.display()));
+    }
+    let probe = partial_path(target);
+    std::fs::write(&probe, b"").map_err(|e| format!("{what} `{path}`: cannot write in the folder `{}`: {e}", folder.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+fn folder_of(path: &std::path::Path) -> &std::path::Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    }
+}
+
+/// Where a file is written before it is renamed over `path`: beside it, as renames are atomic
+/// only within one file system. A kill mid-write leaves it behind; the next write replaces it.
+fn partial_path(path: &std::path::Path) -> std::path::PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
+}
+
+/// Writes `bytes` to `path` so that a kill or a power cut at any moment leaves either the old
+/// file or the new one, whole: into the partial file beside it, flushed to the disk, renamed over
+/// `path` (atomic on POSIX), and the folder flushed so the rename itself is on the disk.
+fn write_atomically(path: &str, bytes: &[u8]) -> Result<(), String> {
+    use std::io::Write;
+    let target = std::path::Path::new(path);
+    let partial = partial_path(target);
+    let written = (|| {
+        let mut file = std::fs::File::create(&partial)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&partial, target)?;
+        // Not every file system lets a folder be opened and flushed; the rename is done anyway.
+        if let Ok(folder) = std::fs::File::open(folder_of(target)) {
+            let _ = folder.sync_all();
+        }
+        Ok::<(), std::io::Error>(())
+    })();
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&partial);
+        format!("cannot write `{path}`: {e} (any earlier file there is unchanged)")
+    })
+}
+
+/// When `lunar train` saves its training state during the run: every `every` units (chunks end
+/// on the multiples, so the checkpoint lands there exactly) or, without `every`, at the first
+/// chunk boundary a minute of wall time after the last one; and on SIGINT/SIGTERM.
+struct Checkpoints {
+    path: String,
+    every: Option<u64>,
+    next: u64,
+    last: Instant,
+}
+
+/// Wall time between checkpoints when `--checkpoint-every` is not given.
+const CHECKPOINT_SECONDS: u64 = 60;
+
+impl Checkpoints {
+    fn new(path: String, every: Option<u64>, done: u64) -> Self {
+        let next = every.map_or(u64::MAX, |n| (done / n + 1) * n);
+        Self { path, every, next, last: Instant::now() }
+    }
+
+    /// The next chunk's budget: up to the next multiple of `report_every` or of the checkpoint
+    /// interval, whichever comes first. Counted from 0, not from where a resumed run started, so
+    /// a resumed run reports (and evaluates) at the points the run left alone does.
+    fn chunk(&self, done: u64, report_every: u64) -> u64 {
+        let report = report_every.max(1);
+        let next_report = (done / report + 1) * report;
+        next_report.min(self.next).saturating_sub(done).max(1)
+    }
+
+    fn due(&self, done: u64) -> bool {
+        match self.every {
+            Some(_) => done >= self.next,
+            None => self.last.elapsed().as_secs() >= CHECKPOINT_SECONDS,
+        }
+    }
+
+    /// Saves what `--out` would hold now; returns the path.
+    fn write(&mut self, agent: &dyn Agent) -> Result<&str, String> {
+        let bytes = agents::save_state_or_weights(agent).map_err(|e| e.to_string())?;
+        write_atomically(&self.path, &bytes)?;
+        let done = agent.progress().done;
+        if let Some(n) = self.every {
+            self.next = (done / n + 1) * n;
+        }
+        self.last = Instant::now();
+        Ok(&self.path)
+    }
+}
+
+/// SIGINT and SIGTERM, noted for the training loop to save and stop at its next chunk boundary.
+/// A second one of the same signal ends the process at once; the last checkpoint stays whole, as
+/// every write goes through a partial file.
+#[cfg(not(target_arch = "wasm32"))]
+struct Interrupts {
+    int: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    term: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+#[cfg(not(target_arch = "wasm32"))]
+impl Interrupts {
+    fn install() -> Result<Self, String> {
+        use signal_hook::consts::{SIGINT, SIGTERM};
+        use std::sync::Arc;
+        let int = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let term = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        for (signal, flag, code) in [(SIGINT, &int, 130), (SIGTERM, &term, 143)] {
+            // Registered first, so it sees the flag as the previous signal left it.
+            signal_hook::flag::register_conditional_shutdown(signal, code, Arc::clone(flag))
+                .and_then(|_| signal_hook::flag::register(signal, Arc::clone(flag)))
+                .map_err(|e| format!("cannot watch for signal {signal}: {e}"))?;
+        }
+        Ok(Self { int, term })
+    }
+
+    /// The signal received, and the exit status that reports it.
+    fn received(&self) -> Option<(&'static str, i32)> {
+        use std::sync::atomic::Ordering;
+        if self.int.load(Ordering::Relaxed) {
+            Some(("SIGINT", 130))
+        } else if self.term.load(Ordering::Relaxed) {
+            Some(("SIGTERM", 143))
+        } else {
+            None
+        }
+    }
+}
+
+/// wasm32 builds the binary only for `wasm-pack test`: no signals there.
+#[cfg(target_arch = "wasm32")]
+struct Interrupts;
+
+#[cfg(target_arch = "wasm32")]
+impl Interrupts {
+    fn install() -> Result<Self, String> {
+        Ok(Self)
+    }
+
+    fn received(&self) -> Option<(&'static str, i32)> {
+        None
+    }
 }
 
 fn evaluate(mut args: Args) -> Result<(), String> {
