@@ -1,13 +1,18 @@
 //! A rollout in shards (`rollout_shards`, see `agents::shard`): one shard trains exactly as the
-//! unsharded loop always did; for K shards the run is the same whether they are collected one
+//! plain unsharded loop written out in this file; for K shards the run is the same whether they are collected one
 //! after another, on threads, in chunks of any size, or elsewhere (the page's Web Workers, here
 //! `RemoteShard`s) and handed in; a sharded run resumes exactly; a bad segment is refused and
 //! changes nothing; and GAIL's generator shards the same way.
 
 use lunar_lab::agents::ppo::RemoteShard;
-use lunar_lab::agents::{self, Agent, AgentSetup, Ppo, PpoConfig, build_agent};
-use lunar_lab::env;
+use lunar_lab::agents::shard::clip_action;
+use lunar_lab::agents::{self, Agent, AgentSetup, Ppo, PpoConfig, Rollout, build_agent};
+use lunar_lab::env::{self, Action, VecEnv};
+use lunar_lab::nn::{categorical, gaussian};
+use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
+
+const SEED: u64 = 11;
 
 fn config(shards: usize) -> PpoConfig {
     PpoConfig {
@@ -23,19 +28,82 @@ fn config(shards: usize) -> PpoConfig {
 }
 
 fn ppo(shards: usize, continuous: bool) -> Ppo {
-    Ppo::new(config(shards), env::Config { continuous, ..env::Config::default() }, 11).unwrap()
+    Ppo::new(config(shards), env::Config { continuous, ..env::Config::default() }, SEED).unwrap()
 }
 
-/// FNV-1a over the bits of every weight.
-fn digest(agent: &dyn Agent) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for v in agent.weights().flat_values().unwrap() {
-        for b in v.to_bits().to_le_bytes() {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+/// The bits of every weight.
+fn weight_bits(agent: &dyn Agent) -> Vec<u32> {
+    agent.weights().flat_values().unwrap().into_iter().map(f32::to_bits).collect()
+}
+
+fn bits(xs: &[f32]) -> Vec<u32> {
+    xs.iter().map(|x| x.to_bits()).collect()
+}
+
+/// The plain unsharded PPO loop, written out: the envs and the action stream seeded as `Ppo::new`
+/// seeds them (init and acting RNGs split off the seed's stream, then the envs' seed drawn from
+/// it; the rest of the stream samples the actions), every env stepped with an action sampled
+/// from the policy's outputs, each full rollout handed to the learner's update, whose epochs then
+/// draw their minibatch order from the same stream. Checks at every rollout that the learner's
+/// own collection (one shard) saw the same steps; returns the learner at the end of the run.
+fn unsharded_reference(continuous: bool) -> Ppo {
+    let c = config(1);
+    let mut agent = ppo(1, continuous);
+    let mut rng = Rng::new(SEED);
+    let (_init, _act) = (rng.split(), rng.split());
+    let mut envs = VecEnv::new(env::Config { continuous, ..env::Config::default() }, c.n_envs, rng.next_u64()).unwrap();
+    while agent.env_steps() < c.total_steps {
+        let log_std: Vec<f32> =
+            agent.params().iter().find(|p| p.name == "actor.log_std").map(|p| p.var.as_tensor().to_vec1().unwrap()).unwrap_or_default();
+        let (mut expected, mut rewards) = (Rollout::new(c.n_envs, c.n_steps), Vec::new());
+        for _ in 0..c.n_steps {
+            let obs = envs.obs().to_vec();
+            let (heads, values) = agent.heads_and_values(&obs).unwrap();
+            let actions: Vec<Action> = heads
+                .iter()
+                .map(|h| match continuous {
+                    true => Action::Continuous(gaussian::sample(h, &log_std, &mut rng).try_into().unwrap()),
+                    false => Action::Discrete(categorical::sample(&categorical::probs(h), &mut rng) as u8),
+                })
+                .collect();
+            let stepped = envs.try_step(&actions.iter().map(|&a| clip_action(a)).collect::<Vec<_>>()).unwrap();
+            // An episode cut by the time limit bootstraps V(final observation) (one batch per step).
+            let cut: Vec<usize> = (0..c.n_envs).filter(|&e| stepped[e].step.truncated && !stepped[e].step.terminated).collect();
+            let mut timeout_values = vec![0.0; c.n_envs];
+            if !cut.is_empty() {
+                let finals: Vec<_> = cut.iter().map(|&e| stepped[e].step.obs).collect();
+                for (&e, v) in cut.iter().zip(agent.heads_and_values(&finals).unwrap().1) {
+                    timeout_values[e] = v;
+                }
+            }
+            for (e, s) in stepped.iter().enumerate() {
+                expected.obs.push(obs[e]);
+                expected.actions.push(actions[e]);
+                expected.values.push(values[e]);
+                expected.dones.push(s.step.terminated || s.step.truncated);
+                expected.timeout_values.push(timeout_values[e]);
+                rewards.push(s.step.reward);
+            }
+        }
+        expected.last_values = agent.heads_and_values(envs.obs()).unwrap().1;
+
+        agent.collect(u64::MAX).unwrap();
+        let (r, at) = (agent.rollout(), agent.env_steps());
+        // Compared whole (a mismatch names the rollout, not its thousands of numbers).
+        let obs_bits = |r: &Rollout| r.obs.iter().map(|o| bits(o)).collect::<Vec<_>>();
+        assert!(obs_bits(r) == obs_bits(&expected), "observations of the rollout ending at {at}");
+        assert!(r.actions == expected.actions, "actions of the rollout ending at {at}");
+        assert!(bits(&r.values) == bits(&expected.values), "values of the rollout ending at {at}");
+        assert!(r.dones == expected.dones, "dones of the rollout ending at {at}");
+        assert!(bits(&r.timeout_values) == bits(&expected.timeout_values), "timeout values of the rollout ending at {at}");
+        assert!(bits(&r.last_values) == bits(&expected.last_values), "last values of the rollout ending at {at}");
+        let len = r.len();
+        agent.update(&rewards).unwrap();
+        for _ in 0..c.n_epochs {
+            agents::permutation(len, &mut rng);
         }
     }
-    h
+    agent
 }
 
 /// Trains to the end in chunks of `chunk` env steps; returns every episode's (return bits, end step).
@@ -52,17 +120,15 @@ fn run(agent: &mut dyn Agent, chunk: u64) -> Vec<(u32, u64)> {
 
 #[wasm_bindgen_test(unsupported = test)]
 fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
-    // Digests of the same runs before rollouts had shards (commit 7b55d28, the free-flight env). Native and wasm
-    // differ in the last bits (candle's matmul sums in another order natively), so each has its own.
-    #[cfg(not(target_arch = "wasm32"))]
-    let digests = [(false, 0xa130_af22_b143_4e0du64), (true, 0xc1f8_01ab_acd5_edcau64)];
-    #[cfg(target_arch = "wasm32")]
-    let digests = [(false, 0x87ca_aca5_7004_0b60u64), (true, 0xdb32_8888_491c_a04au64)];
-    for (continuous, expected) in digests {
-        let mut agent = ppo(1, continuous);
-        let episodes = run(&mut agent, 70);
-        println!("continuous {continuous}: digest {:#x}, {} episodes", digest(&agent), episodes.len());
-        assert_eq!(digest(&agent), expected, "continuous {continuous}");
+    // Both computations run in the same build: native and wasm32 each compare with themselves
+    // (their weights differ in the last bits: candle's matmul sums in another order natively).
+    for continuous in [false, true] {
+        let reference = unsharded_reference(continuous);
+        let mut one_shard = ppo(1, continuous);
+        let episodes = run(&mut one_shard, 70);
+        assert!(!episodes.is_empty(), "continuous {continuous}: the run saw episodes end");
+        assert_eq!(one_shard.progress(), reference.progress(), "continuous {continuous}: counters");
+        assert_eq!(weight_bits(&one_shard), weight_bits(&reference), "continuous {continuous}: weights");
     }
 }
 
@@ -76,14 +142,14 @@ fn shards_on_threads_train_as_shards_in_turn() {
         threaded.set_threads(shards);
         let b = run(&mut threaded, 70);
         assert_eq!(a, b, "{shards} shards: episodes");
-        assert_eq!(digest(&in_turn), digest(&threaded), "{shards} shards: weights");
+        assert_eq!(weight_bits(&in_turn), weight_bits(&threaded), "{shards} shards: weights");
         // One chunk per call or the whole run at once: the same rollouts.
         let mut whole = ppo(shards, continuous);
         let c = run(&mut whole, u64::MAX);
         assert_eq!(a, c, "{shards} shards, one call: episodes");
-        assert_eq!(digest(&in_turn), digest(&whole), "{shards} shards, one call: weights");
+        assert_eq!(weight_bits(&in_turn), weight_bits(&whole), "{shards} shards, one call: weights");
         // And a sharded run is a run of its own, not the unsharded one.
-        assert_ne!(digest(&in_turn), digest(&ppo_run(1, continuous)), "{shards} shards vs 1");
+        assert_ne!(weight_bits(&in_turn), weight_bits(&ppo_run(1, continuous)), "{shards} shards vs 1");
     }
 }
 
@@ -138,7 +204,7 @@ fn shards_collected_elsewhere_train_as_shards_here() {
         let mut away = ppo(2, continuous);
         let b = run_remote(&mut away, 70);
         assert_eq!(a, b, "continuous {continuous}: episodes");
-        assert_eq!(digest(&here), digest(&away), "continuous {continuous}: weights");
+        assert_eq!(weight_bits(&here), weight_bits(&away), "continuous {continuous}: weights");
     }
 }
 
@@ -199,7 +265,7 @@ fn gail_generator_collects_in_shards_too() {
     let mut away = build();
     let b = run_remote(away.as_mut(), 70);
     assert_eq!(a, b, "episodes");
-    assert_eq!(digest(here.as_ref()), digest(away.as_ref()), "weights");
+    assert_eq!(weight_bits(here.as_ref()), weight_bits(away.as_ref()), "weights");
     // Saved mid-rollout with its shards away, resumed, and trained on here: the same run.
     let (mut first, mut remotes) = (build(), Vec::new());
     while first.progress().done < 250 {
@@ -207,5 +273,5 @@ fn gail_generator_collects_in_shards_too() {
     }
     let mut resumed = agents::resume(&first.save_state().unwrap(), Some(demos.clone()), None).unwrap();
     run(resumed.as_mut(), 70);
-    assert_eq!(digest(resumed.as_ref()), digest(here.as_ref()), "resumed weights");
+    assert_eq!(weight_bits(resumed.as_ref()), weight_bits(here.as_ref()), "resumed weights");
 }
