@@ -616,17 +616,24 @@ fn soak_200k_random_steps_without_nan_or_panic() {
 }
 
 struct Figures {
+    n: f64,
     mean: f64,
     std: f64,
     share_200: f64,
     mean_len: f64,
+    len_std: f64,
     outcomes: [u32; 3],
 }
 
 fn figures(episodes: &[Episode]) -> Figures {
     let n = episodes.len() as f64;
-    let mean = episodes.iter().map(|e| e.ret).sum::<f64>() / n;
-    let var = episodes.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n;
+    let mean_sd = |xs: &dyn Fn(&Episode) -> f64| {
+        let mean = episodes.iter().map(xs).sum::<f64>() / n;
+        let var = episodes.iter().map(|e| (xs(e) - mean).powi(2)).sum::<f64>() / n;
+        (mean, var.sqrt())
+    };
+    let (mean, std) = mean_sd(&|e| e.ret);
+    let (mean_len, len_std) = mean_sd(&|e| e.len as f64);
     let mut outcomes = [0; 3];
     for e in episodes {
         outcomes[match e.outcome {
@@ -635,23 +642,18 @@ fn figures(episodes: &[Episode]) -> Figures {
             Outcome::TimeLimit => 2,
         }] += 1;
     }
-    Figures {
-        mean,
-        std: var.sqrt(),
-        share_200: episodes.iter().filter(|e| e.ret >= 200.0).count() as f64 / n,
-        mean_len: episodes.iter().map(|e| e.len as f64).sum::<f64>() / n,
-        outcomes,
-    }
+    Figures { n, mean, std, share_200: episodes.iter().filter(|e| e.ret >= 200.0).count() as f64 / n, mean_len, len_std, outcomes }
 }
 
 fn report(label: &str, f: &Figures) {
     let line = format!(
-        "{label}: mean {:.1} ± {:.1}, ≥200: {:.0}%, outcomes (rest/crash-or-out/truncated) {:?}, mean length {:.1}",
+        "{label}: mean {:.1} ± {:.1}, ≥200: {:.0}%, outcomes (rest/crash-or-out/truncated) {:?}, mean length {:.1} ± {:.1}",
         f.mean,
         f.std,
         f.share_200 * 100.0,
         f.outcomes,
-        f.mean_len
+        f.mean_len,
+        f.len_std
     );
     #[cfg(target_arch = "wasm32")]
     wasm_bindgen_test::console_log!("{line}");
@@ -659,43 +661,138 @@ fn report(label: &str, f: &Figures) {
     println!("{line}");
 }
 
-/// The acceptance bar: the spec's heuristic on seeds 0..99 scores within 10 % of Gymnasium's
-/// figures with at least 85 % of episodes ≥ 200, and random actions end like Gymnasium's.
-#[wasm_bindgen_test(unsupported = test)]
-fn fidelity_heuristic_and_random_match_gymnasium() {
-    for (config, reference) in [(discrete(), 252.8), (continuous(), 280.3)] {
-        let mut env = LunarLander::new(config.clone()).unwrap();
-        let episodes: Vec<Episode> = (0..100).map(|s| heuristic_episode(&mut env, s)).collect();
-        let f = figures(&episodes);
-        report(
-            if config.continuous { "heuristic continuous" } else { "heuristic discrete" },
-            &f,
-        );
-        assert!(
-            (f.mean - reference).abs() <= 0.1 * reference,
-            "heuristic mean {:.1} not within 10% of {reference}",
-            f.mean
-        );
-        assert!(f.share_200 >= 0.85, "only {:.0}% of episodes ≥ 200", f.share_200 * 100.0);
-    }
+/// Gymnasium's own figures (tests/fixtures/gymnasium_lunar.json, written by
+/// tools/fidelity/make_fixtures.py with Gymnasium pinned): 1000 episodes per policy.
+const GYMNASIUM: &str = include_str!("fixtures/gymnasium_lunar.json");
 
+#[derive(serde::Deserialize)]
+struct GymOutcomes {
+    landed: u32,
+    crashed_or_out: u32,
+    time_limit: u32,
+}
+
+#[derive(serde::Deserialize)]
+struct GymFigures {
+    episodes: u32,
+    return_mean: f64,
+    return_std: f64,
+    length_mean: f64,
+    length_std: f64,
+    outcomes: GymOutcomes,
+}
+
+fn gymnasium(policy: &str) -> GymFigures {
+    let all: serde_json::Value = serde_json::from_str(GYMNASIUM).unwrap();
+    serde_json::from_value(all[policy].clone()).unwrap_or_else(|e| panic!("{policy}: {e}"))
+}
+
+// How the bars are sized. Here and in Gymnasium the same seed numbers start different flights
+// (each engine draws its own terrain and push), so the two sets of episodes are independent
+// samples of the two envs. For a mean over n₁ episodes here (sd s₁) and n₂ there (sd s₂), the
+// difference of the means has the standard error SE = sqrt(s₁²/n₁ + s₂²/n₂); for a share (rest,
+// crash, time limit) with the pooled share p, SE = sqrt(p (1 - p) (1/n₁ + 1/n₂)). With n ≥ 100
+// the differences are close to normal, so if the envs fly alike |difference| ≤ 3 SE holds with
+// probability 99.7 % per comparison; a failure says the envs differ. The standard deviations are
+// the samples' own (population formula, as the fixture's); the episode counts here (200 discrete
+// heuristic, 100 continuous, 300 random) make every bar tighter than the fixed one it replaced
+// (random return within 20 % of Gymnasium's, random length within 25 %, heuristic within 10 %).
+const SE_BAR: f64 = 3.0;
+
+fn mean_bar(label: &str, here: (f64, f64, f64), there: (f64, f64, f64)) {
+    let ((m1, s1, n1), (m2, s2, n2)) = (here, there);
+    let se = (s1 * s1 / n1 + s2 * s2 / n2).sqrt();
+    let line = format!("{label}: {m1:.1} here vs {m2:.1} in Gymnasium, difference {:.1}, bar ±{:.1} (3 SE)", m1 - m2, SE_BAR * se);
+    #[cfg(not(target_arch = "wasm32"))]
+    println!("{line}");
+    assert!((m1 - m2).abs() <= SE_BAR * se, "{line}");
+}
+
+fn share_bars(label: &str, here: &Figures, there: &GymFigures) {
+    let (n1, n2) = (here.n, there.episodes as f64);
+    let theirs = [there.outcomes.landed, there.outcomes.crashed_or_out, there.outcomes.time_limit];
+    for (k, name) in ["came to rest", "crashed or left", "cut at the time limit"].into_iter().enumerate() {
+        let (p1, p2) = (here.outcomes[k] as f64 / n1, theirs[k] as f64 / n2);
+        let pooled = (here.outcomes[k] + theirs[k]) as f64 / (n1 + n2);
+        let se = (pooled * (1.0 - pooled) * (1.0 / n1 + 1.0 / n2)).sqrt();
+        let line = format!("{label}, {name}: {:.1}% here vs {:.1}% in Gymnasium, bar ±{:.1} points (3 SE)", 100.0 * p1, 100.0 * p2, 100.0 * SE_BAR * se);
+        #[cfg(not(target_arch = "wasm32"))]
+        println!("{line}");
+        assert!((p1 - p2).abs() <= SE_BAR * se + 1e-12, "{line}");
+    }
+}
+
+/// The heuristic on seeds 0..n: 200 episodes of the discrete lander (sd ≈ 91: 3 SE ≈ 21) and
+/// 100 of the continuous one (sd ≈ 25: 3 SE ≈ 5); with Gymnasium's figures.
+fn heuristic_figures(name: &str) -> (Figures, GymFigures) {
+    let (config, n) = match name {
+        "heuristic_discrete" => (discrete(), 200),
+        _ => (continuous(), 100),
+    };
+    let mut env = LunarLander::new(config).unwrap();
+    let episodes: Vec<Episode> = (0..n).map(|s| heuristic_episode(&mut env, s)).collect();
+    let f = figures(&episodes);
+    report(name, &f);
+    (f, gymnasium(name))
+}
+
+const HEURISTICS: [&str; 2] = ["heuristic_discrete", "heuristic_continuous"];
+
+/// Uniform random discrete actions on seeds 0..300 (sd ≈ 109: 3 SE ≈ 21, inside the old 20 % of 191).
+fn random_figures() -> Figures {
     let mut env = LunarLander::new(discrete()).unwrap();
     let mut rng = Rng::new(12345);
-    let episodes: Vec<Episode> = (0..100)
-        .map(|s| run_episode(&mut env, s, |_| random_action(&mut rng, false)))
-        .collect();
+    let episodes: Vec<Episode> = (0..300).map(|s| run_episode(&mut env, s, |_| random_action(&mut rng, false))).collect();
     let f = figures(&episodes);
     report("random discrete", &f);
-    assert!(
-        (f.mean - -191.0).abs() <= 0.2 * 191.0,
-        "random mean {:.1} not within 20% of -191",
-        f.mean
-    );
-    assert!(
-        (f.mean_len - 90.5).abs() <= 0.25 * 90.5,
-        "random mean length {:.1} not within 25% of 90.5",
-        f.mean_len
-    );
+    f
+}
+
+fn return_bar(name: &str, f: &Figures, gym: &GymFigures) {
+    mean_bar(&format!("{name} return"), (f.mean, f.std, f.n), (gym.return_mean, gym.return_std, gym.episodes as f64));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn fidelity_heuristic_and_random_returns_match_gymnasium() {
+    let (discrete, gym) = heuristic_figures("heuristic_discrete");
+    return_bar("heuristic_discrete", &discrete, &gym);
+    // The bars from before they were sized from standard errors (within 10 % of Gymnasium's means
+    // over its seeds 0..99), kept: the continuous heuristic's 3 SE bar is a known gap (below).
+    let (continuous, _) = heuristic_figures("heuristic_continuous");
+    for (name, f, reference) in [("heuristic_discrete", &discrete, 252.8), ("heuristic_continuous", &continuous, 280.3)] {
+        assert!((f.mean - reference).abs() <= 0.1 * reference, "{name}: mean {:.1} not within 10% of {reference}", f.mean);
+        assert!(f.share_200 >= 0.85, "{name}: only {:.0}% of episodes ≥ 200", f.share_200 * 100.0);
+    }
+    return_bar("random_discrete", &random_figures(), &gymnasium("random_discrete"));
+}
+
+/// Measured: 276.1 ± 13.8 here (100 episodes) against Gymnasium's 282.8 ± 25.0 (1000): a
+/// difference of −6.7 for a bar of ±4.8.
+#[wasm_bindgen_test(unsupported = test)]
+#[ignore = "known gap: the continuous heuristic scores 276.1 here vs 282.8 in Gymnasium, outside 3 SE (±4.8); see issue 26 (flights as long as Gymnasium's)"]
+fn fidelity_continuous_heuristic_return_matches_gymnasium() {
+    let (f, gym) = heuristic_figures("heuristic_continuous");
+    return_bar("heuristic_continuous", &f, &gym);
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn fidelity_heuristic_and_random_episode_lengths_match_gymnasium() {
+    for name in HEURISTICS {
+        let (f, gym) = heuristic_figures(name);
+        mean_bar(&format!("{name} length"), (f.mean_len, f.len_std, f.n), (gym.length_mean, gym.length_std, gym.episodes as f64));
+    }
+    let f = random_figures();
+    let gym = gymnasium("random_discrete");
+    mean_bar("random length", (f.mean_len, f.len_std, f.n), (gym.length_mean, gym.length_std, gym.episodes as f64));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn fidelity_heuristic_and_random_outcome_shares_match_gymnasium() {
+    for name in HEURISTICS {
+        let (f, gym) = heuristic_figures(name);
+        share_bars(name, &f, &gym);
+    }
+    share_bars("random_discrete", &random_figures(), &gymnasium("random_discrete"));
 }
 
 #[wasm_bindgen_test(unsupported = test)]
