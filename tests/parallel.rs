@@ -1,8 +1,8 @@
 //! A rollout in shards (`rollout_shards`, see `agents::shard`): one shard trains exactly as the
-//! plain unsharded loop written out in this file; for K shards the run is the same whether they are collected one
-//! after another, on threads, in chunks of any size, or elsewhere (the page's Web Workers, here
-//! `RemoteShard`s) and handed in; a sharded run resumes exactly; a bad segment is refused and
-//! changes nothing; and GAIL's generator shards the same way.
+//! plain unsharded loop written out in this file; for K shards the run is the same whether they
+//! are collected one after another, on threads, in chunks of any size, or elsewhere (the page's
+//! Web Workers, here `RemoteShard`s) and handed in; a sharded run resumes exactly; a bad segment
+//! is refused and changes nothing; and GAIL's generator shards the same way.
 
 use lunar_lab::agents::ppo::RemoteShard;
 use lunar_lab::agents::shard::clip_action;
