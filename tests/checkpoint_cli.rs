@@ -71,10 +71,10 @@ fn weights(file: &Path) -> Vec<u8> {
 /// checkpoint holds `kill_at` units and resumed without `--steps`, against the same run left
 /// alone (without checkpoints): the same weights and training state. `resume` are the resumed
 /// run's options beside `--resume` (the session's, which the state file does not hold). Returns
-/// the resumed run's output.
-fn killed_and_resumed_equals_left_alone(dir: &Path, run: &[&str], every: &str, kill_at: u64, resume: &[&str]) -> String {
-    let (ok, log) = lunar(dir, &[run, &["--out", "straight.safetensors"]].concat());
-    assert!(ok, "{log}");
+/// the outputs of the run left alone and of the resumed run.
+fn killed_and_resumed_equals_left_alone(dir: &Path, run: &[&str], every: &str, kill_at: u64, resume: &[&str]) -> (String, String) {
+    let (ok, straight_log) = lunar(dir, &[run, &["--out", "straight.safetensors"]].concat());
+    assert!(ok, "{straight_log}");
 
     let mut child = spawn(dir, &[run, &["--checkpoint-every", every, "--out", "a.safetensors"]].concat());
     let (done, total) = wait_for_checkpoint(&mut child, &dir.join("a.safetensors"), kill_at);
@@ -96,7 +96,7 @@ fn killed_and_resumed_equals_left_alone(dir: &Path, run: &[&str], every: &str, k
         std::fs::read(dir.join("b.safetensors")).unwrap() == std::fs::read(dir.join("straight.safetensors")).unwrap(),
         "resumed at {done_after_kill}/{total}: the state files differ"
     );
-    log
+    (straight_log, log)
 }
 
 const DQN: &str = r#"{"hidden": [32], "batch_size": 32, "buffer_size": 4000, "learning_starts": 200, "target_update_interval": 250}"#;
@@ -106,10 +106,18 @@ fn double_dqn_killed_after_a_checkpoint_finishes_its_run_exactly() {
     let dir = scratch("ddqn");
     std::fs::write(dir.join("c.json"), DQN).unwrap();
     let run = ["train", "--agent", "ddqn", "--config", "c.json", "--steps", "12000", "--seed", "3", "--report-every", "1000", "--eval-every", "2000", "--eval-episodes", "2"];
-    let log = killed_and_resumed_equals_left_alone(&dir, &run, "1000", 3000, &run[9..]);
-    // The resumed run evaluates where the run left alone does: on the multiples of 2000.
-    let evals: Vec<u64> = log.lines().filter_map(|l| l.strip_prefix("eval at ")?.split(' ').next()?.parse().ok()).collect();
-    assert!(!evals.is_empty() && evals.iter().all(|at| at % 2000 == 0) && evals.last() == Some(&12000), "{evals:?}\n{log}");
+    let (straight, resumed) = killed_and_resumed_equals_left_alone(&dir, &run, "1000", 3000, &run[9..]);
+    // The resumed run evaluates where the run left alone does, on the multiples of 2000, with
+    // the same figures (the line's text after its label, which holds the seconds).
+    let evals = |log: &str| -> Vec<(u64, String)> {
+        log.lines()
+            .filter_map(|l| Some((l.strip_prefix("eval at ")?.split(' ').next()?.parse().ok()?, l.split_once(": ")?.1.to_string())))
+            .collect()
+    };
+    let (straight, resumed) = (evals(&straight), evals(&resumed));
+    assert_eq!(straight.iter().map(|e| e.0).collect::<Vec<_>>(), (1..=6).map(|k| 2000 * k).collect::<Vec<u64>>());
+    assert!(!resumed.is_empty() && resumed.last().unwrap().0 == 12000, "{resumed:?}");
+    assert_eq!(resumed[..], straight[straight.len() - resumed.len()..], "the resumed run's evaluations");
 }
 
 #[test]
