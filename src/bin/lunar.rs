@@ -38,7 +38,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
          [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] \
          [--checkpoint-every N] [--checkpoint c.safetensors] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
-         (the training state is saved to --checkpoint, default --out, every N units or 60 s of training and on SIGINT/SIGTERM: docs/checkpoints.md)\n  \
+         (the training state is saved to --checkpoint, default --out, every --checkpoint-every N units, else once a minute, and on SIGINT/SIGTERM: docs/checkpoints.md)\n  \
          lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
          [...as above] --out d.safetensors   (evaluated after every round unless --eval-every)",
         train,
@@ -284,7 +284,7 @@ fn train(mut args: Args) -> Result<(), String> {
     args.finish()?;
     if checkpoint_every == Some(0) {
         return Err("--checkpoint-every must be at least 1 (the run's unit: env steps, updates for BC and DAgger); \
-                    leave it out for a checkpoint every 60 s of training"
+                    leave it out for a checkpoint once a minute"
             .into());
     }
     // Before any training: a run that cannot save its result must not run for hours first.
