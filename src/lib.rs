@@ -2,7 +2,8 @@
 //! imitation-learning agents on candle, built once for native and for wasm32.
 //!
 //! Data flows one way: `env`, `eval` <- `nn` <- `agents` <- `session`, `pretrain`, `sb3` <- (`wasm`
-//! facade | `lunar` CLI) <- `www/`.
+//! facade | `lunar` CLI) <- `www/`; `tune` (samplers and pruners, a leaf) and `agents`, `session`
+//! <- `study` (hyperparameter searches).
 
 pub mod agents;
 pub mod demos;
@@ -13,5 +14,7 @@ pub mod pretrain;
 pub mod rng;
 pub mod sb3;
 pub mod session;
+pub mod study;
+pub mod tune;
 #[cfg(target_arch = "wasm32")]
 pub mod wasm;

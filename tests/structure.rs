@@ -530,6 +530,17 @@ fn the_modules_of_src_import_downward_only() {
 }
 
 #[test]
+fn the_search_is_a_leaf_and_its_study_sits_above_the_agents_and_the_session() {
+    let graph = rust_graph(&read_tree(&root().join("src"), ".rs", true, &["bin"]));
+    check_tree("src/", &graph, &[("study", "tune"), ("study", "agents"), ("study", "session")]);
+    // The samplers and pruners get the space as plain data: they draw from the RNG, nothing else.
+    assert_eq!(graph["tune"].keys().collect::<Vec<_>>(), ["rng"], "tune imports more than the RNG");
+    for (from, to) in &graph {
+        assert!(!to.contains_key("study") || from == "wasm", "`{from}` imports `study`, which sits above it ({})", to.get("study").map_or("", |s| s.as_str()));
+    }
+}
+
+#[test]
 fn the_modules_of_www_import_downward_only() {
     let graph = js_graph(&read_tree(&root().join("www"), ".js", false, &["pkg"]));
     // The app starts the training panel, and a run starts its worker.

@@ -8,6 +8,10 @@
 //!
 //! The bounds are a description for forms (input hints); the agent's own `validate` stays the
 //! judge, and `tests/registry.rs` checks the two agree at every bound.
+//!
+//! A tunable hyperparameter also carries its default search range ([`SearchRange`]), what
+//! `lunar tune` and the page search when the user does not narrow, widen or fix it
+//! (`crate::study`); `tests/tune.rs` checks every range lies within the bounds.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -49,10 +53,25 @@ pub struct Param {
     pub max: Option<f64>,
     /// The accepted values of a `Choice`.
     pub choices: &'static [&'static str],
+    /// Where a hyperparameter search looks by default (`None`: not searched unless asked).
+    pub search: Option<SearchRange>,
+}
+
+/// A default search range: how `crate::study` builds the search space of an agent.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SearchRange {
+    /// A real in `low..=high`, uniform in the logarithm when `log` (learning rates).
+    Float { low: f64, high: f64, log: bool },
+    /// An integer in `low..=high`.
+    Int { low: i64, high: i64, log: bool },
+    /// One of these values, each written as JSON (`"64"`, `"[256, 256]"`); an empty list means
+    /// every value of the type: a `Choice`'s choices, or both booleans.
+    Values { values: &'static [&'static str] },
 }
 
 const fn p(name: &'static str, ty: ParamType, doc: &'static str) -> Param {
-    Param { name, doc, ty, min: None, min_exclusive: false, max: None, choices: &[] }
+    Param { name, doc, ty, min: None, min_exclusive: false, max: None, choices: &[], search: None }
 }
 
 impl Param {
@@ -70,6 +89,22 @@ impl Param {
     const fn of(self, choices: &'static [&'static str]) -> Self {
         Param { choices, ..self }
     }
+    /// Searched uniformly in `low..=high`.
+    const fn tune(self, low: f64, high: f64) -> Self {
+        Param { search: Some(SearchRange::Float { low, high, log: false }), ..self }
+    }
+    /// Searched log-uniformly in `low..=high`.
+    const fn tune_log(self, low: f64, high: f64) -> Self {
+        Param { search: Some(SearchRange::Float { low, high, log: true }), ..self }
+    }
+    /// Searched over the integers `low..=high`.
+    const fn tune_int(self, low: i64, high: i64) -> Self {
+        Param { search: Some(SearchRange::Int { low, high, log: false }), ..self }
+    }
+    /// Searched among `values` (JSON texts; `&[]`: every choice, or both booleans).
+    const fn tune_among(self, values: &'static [&'static str]) -> Self {
+        Param { search: Some(SearchRange::Values { values }), ..self }
+    }
 }
 
 use ParamType::{Bool, Choice, Float, Int, Layers, OptionalFloat};
@@ -79,21 +114,21 @@ const MAX_LAYER: f64 = 4096.0;
 
 pub const DQN_PARAMS: &[Param] = &[
     p("total_steps", Int, "length of the whole run, in environment steps").from(1.0),
-    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0),
+    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0).tune_log(1e-5, 1e-2),
     p("anneal_lr", Bool, "decay the learning rate linearly to 0 over the run"),
-    p("batch_size", Int, "transitions per gradient step").from(1.0),
-    p("buffer_size", Int, "replay buffer capacity (the oldest steps are forgotten)").from(1.0).to(super::dqn::MAX_BUFFER_SIZE as f64),
-    p("learning_starts", Int, "random steps before learning begins").from(0.0),
-    p("gamma", Float, "discount: how much future reward counts (0.99 ≈ a 100-step horizon)").from(0.0).to(1.0),
-    p("target_update_interval", Int, "env steps between updates of the target network").from(1.0),
+    p("batch_size", Int, "transitions per gradient step").from(1.0).tune_among(&["32", "64", "128", "256"]),
+    p("buffer_size", Int, "replay buffer capacity (the oldest steps are forgotten)").from(1.0).to(super::dqn::MAX_BUFFER_SIZE as f64).tune_among(&["10000", "50000", "100000", "1000000"]),
+    p("learning_starts", Int, "random steps before learning begins").from(0.0).tune_among(&["0", "1000", "10000"]),
+    p("gamma", Float, "discount: how much future reward counts (0.99 ≈ a 100-step horizon)").from(0.0).to(1.0).tune_among(&["0.95", "0.98", "0.99", "0.995", "0.999"]),
+    p("target_update_interval", Int, "env steps between updates of the target network").from(1.0).tune_among(&["1", "250", "1000", "5000"]),
     p("tau", Float, "target update weight: 1 copies, below 1 averages (Polyak)").above(0.0).to(1.0),
-    p("train_freq", Int, "env steps between training phases").from(1.0),
+    p("train_freq", Int, "env steps between training phases").from(1.0).tune_among(&["1", "4", "8", "16"]),
     p("gradient_steps", Int, "gradient steps per phase (-1: one per env step since the last)").from(-1.0),
-    p("exploration_fraction", Float, "share of the run over which ε falls to its final value").from(0.0).to(1.0),
+    p("exploration_fraction", Float, "share of the run over which ε falls to its final value").from(0.0).to(1.0).tune(0.0, 0.5),
     p("exploration_initial_eps", Float, "ε at the start: the chance of a random action").from(0.0).to(1.0),
-    p("exploration_final_eps", Float, "ε at the end of its decay").from(0.0).to(1.0),
-    p("hidden", Layers, "hidden layer widths of the Q-network, e.g. 64, 64").from(1.0).to(MAX_LAYER),
-    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("exploration_final_eps", Float, "ε at the end of its decay").from(0.0).to(1.0).tune(0.0, 0.2),
+    p("hidden", Layers, "hidden layer widths of the Q-network, e.g. 64, 64").from(1.0).to(MAX_LAYER).tune_among(&["[64, 64]", "[256, 256]"]),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS).tune_among(&[]),
     p("max_grad_norm", Float, "gradient norm clip").above(0.0),
     p("double_q", Bool, "Double DQN target: the online network picks the next action, the target network values it"),
 ];
@@ -101,29 +136,29 @@ pub const DQN_PARAMS: &[Param] = &[
 pub const PPO_PARAMS: &[Param] = &[
     p("total_steps", Int, "length of the whole run, in environment steps (all landers together)").from(1.0),
     p("n_envs", Int, "landers flown in parallel").from(1.0).to(256.0),
-    p("n_steps", Int, "steps per lander in each rollout").from(1.0),
-    p("batch_size", Int, "samples per minibatch (at least 2 when advantages are normalised)").from(2.0),
-    p("n_epochs", Int, "passes over each rollout").from(1.0),
-    p("gamma", Float, "discount: how much future reward counts (0.999 ≈ a 1000-step horizon)").from(0.0).to(1.0),
-    p("gae_lambda", Float, "GAE λ: bias/variance trade-off of the advantage").from(0.0).to(1.0),
-    p("clip_range", Float, "how far one update may move the policy (ratio clip ε)").above(0.0),
+    p("n_steps", Int, "steps per lander in each rollout").from(1.0).tune_among(&["64", "128", "256", "512", "1024"]),
+    p("batch_size", Int, "samples per minibatch (at least 2 when advantages are normalised)").from(2.0).tune_among(&["32", "64", "128", "256"]),
+    p("n_epochs", Int, "passes over each rollout").from(1.0).tune_int(1, 10),
+    p("gamma", Float, "discount: how much future reward counts (0.999 ≈ a 1000-step horizon)").from(0.0).to(1.0).tune_among(&["0.98", "0.99", "0.995", "0.999", "0.9999"]),
+    p("gae_lambda", Float, "GAE λ: bias/variance trade-off of the advantage").from(0.0).to(1.0).tune_among(&["0.9", "0.95", "0.98", "0.99"]),
+    p("clip_range", Float, "how far one update may move the policy (ratio clip ε)").above(0.0).tune_among(&["0.1", "0.2", "0.3"]),
     p("clip_range_vf", OptionalFloat, "clip of the value change per update (empty: off)").above(0.0),
     p("normalize_advantage", Bool, "standardise advantages per minibatch"),
-    p("ent_coef", Float, "entropy bonus: rewards keeping options open").from(0.0),
-    p("vf_coef", Float, "weight of the value loss").from(0.0),
-    p("max_grad_norm", Float, "gradient norm clip").above(0.0),
-    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0),
+    p("ent_coef", Float, "entropy bonus: rewards keeping options open").from(0.0).tune_log(1e-8, 0.1),
+    p("vf_coef", Float, "weight of the value loss").from(0.0).tune(0.0, 1.0),
+    p("max_grad_norm", Float, "gradient norm clip").above(0.0).tune_log(0.3, 5.0),
+    p("learning_rate", Float, "size of each gradient step (too big diverges, too small crawls)").above(0.0).tune_log(1e-5, 1e-2),
     p("anneal_lr", Bool, "decay the learning rate linearly to 0 over the run"),
-    p("hidden", Layers, "hidden layer widths of actor and critic, e.g. 64, 64").from(1.0).to(MAX_LAYER),
-    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
+    p("hidden", Layers, "hidden layer widths of actor and critic, e.g. 64, 64").from(1.0).to(MAX_LAYER).tune_among(&["[64, 64]", "[256, 256]"]),
+    p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS).tune_among(&[]),
     p("log_std_init", Float, "initial log std of continuous actions").from(-20.0).to(2.0),
 ];
 
 pub const BC_PARAMS: &[Param] = &[
-    p("hidden", Layers, "hidden layer widths of the policy, e.g. 64, 64").from(1.0).to(MAX_LAYER),
+    p("hidden", Layers, "hidden layer widths of the policy, e.g. 64, 64").from(1.0).to(MAX_LAYER).tune_among(&["[64, 64]", "[256, 256]"]),
     p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
-    p("learning_rate", Float, "size of each gradient step").above(0.0),
-    p("batch_size", Int, "demonstration steps per gradient step").from(1.0),
+    p("learning_rate", Float, "size of each gradient step").above(0.0).tune_log(1e-5, 1e-2),
+    p("batch_size", Int, "demonstration steps per gradient step").from(1.0).tune_among(&["32", "64", "128", "256"]),
     p("validation_fraction", Float, "share of episodes held out to detect over-fitting").from(0.0).to(0.95),
     p("patience", Int, "epochs without a better validation loss before stopping").from(0.0),
     p("max_epochs", Int, "upper limit on passes over the demonstrations").from(1.0),
@@ -131,9 +166,9 @@ pub const BC_PARAMS: &[Param] = &[
 
 pub const GAIL_PARAMS: &[Param] = &[
     p("disc_hidden", Layers, "hidden layer widths of the discriminator").from(1.0).to(MAX_LAYER),
-    p("disc_learning_rate", Float, "the discriminator's step size").above(0.0),
-    p("disc_batch_size", Int, "agent steps per discriminator minibatch (with as many demonstration steps)").from(1.0),
-    p("disc_epochs", Int, "discriminator passes over each rollout").from(1.0),
+    p("disc_learning_rate", Float, "the discriminator's step size").above(0.0).tune_log(1e-5, 1e-2),
+    p("disc_batch_size", Int, "agent steps per discriminator minibatch (with as many demonstration steps)").from(1.0).tune_among(&["32", "64", "128", "256"]),
+    p("disc_epochs", Int, "discriminator passes over each rollout").from(1.0).tune_int(1, 10),
     p("reward", Choice, "what the generator is paid: the discriminator's logit, or -log(1 - D) (a bonus per step survived)")
         .of(&["logit", "survival_bonus"]),
     p("bc_init", Bool, "start the policy from Behavioural Cloning of the demonstrations"),
@@ -141,10 +176,10 @@ pub const GAIL_PARAMS: &[Param] = &[
 
 pub const GCSL_PARAMS: &[Param] = &[
     p("total_steps", Int, "length of the whole run, in environment steps").from(1.0),
-    p("hidden", Layers, "hidden layer widths of the goal-conditioned policy").from(1.0).to(MAX_LAYER),
+    p("hidden", Layers, "hidden layer widths of the goal-conditioned policy").from(1.0).to(MAX_LAYER).tune_among(&["[64, 64]", "[256, 256]"]),
     p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
-    p("learning_rate", Float, "size of each gradient step").above(0.0),
-    p("batch_size", Int, "relabelled examples per gradient step").from(1.0),
+    p("learning_rate", Float, "size of each gradient step").above(0.0).tune_log(1e-5, 1e-2),
+    p("batch_size", Int, "relabelled examples per gradient step").from(1.0).tune_among(&["64", "128", "256", "512"]),
     p("updates_per_step", Float, "gradient steps per env step collected (done after each episode)").from(0.0),
     p("random_episodes", Int, "episodes of random actions before the policy takes over").from(0.0),
     p("buffer_episodes", Int, "most recent episodes kept for relabelling (and as many that came to rest)").from(1.0).to(100_000.0),
@@ -173,13 +208,13 @@ pub const DAGGER_PARAMS: &[Param] = &[
     p("iterations", Int, "rounds of fly, label, aggregate and retrain after the Behavioural Cloning start").from(0.0).to(10_000.0),
     p("episodes_per_iteration", Int, "flights of the policy per round").from(1.0).to(10_000.0),
     p("updates_per_iteration", Int, "gradient steps per round (the start included)").from(1.0).to(10_000_000.0),
-    p("beta", Float, "chance of flying the expert's action in round 1 (it decays each round)").from(0.0).to(1.0),
-    p("beta_decay", Float, "factor on beta after each round").from(0.0).to(1.0),
+    p("beta", Float, "chance of flying the expert's action in round 1 (it decays each round)").from(0.0).to(1.0).tune(0.0, 1.0),
+    p("beta_decay", Float, "factor on beta after each round").from(0.0).to(1.0).tune(0.5, 1.0),
     p("sample_actions", Bool, "fly sampled rather than greedy actions"),
     p("hidden", Layers, "hidden layer widths of the policy, e.g. 64, 64").from(1.0).to(MAX_LAYER),
     p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
-    p("learning_rate", Float, "size of each gradient step").above(0.0),
-    p("batch_size", Int, "labelled steps per gradient step").from(1.0),
+    p("learning_rate", Float, "size of each gradient step").above(0.0).tune_log(1e-5, 1e-2),
+    p("batch_size", Int, "labelled steps per gradient step").from(1.0).tune_among(&["32", "64", "128", "256"]),
     p("max_aggregate_steps", Int, "cap on the aggregated dataset, in labelled steps").from(1.0).to(10_000_000.0),
 ];
 
@@ -375,7 +410,7 @@ impl AgentInfo {
 }
 
 /// Sets `value` at a dotted path in a JSON object (nested objects made as needed).
-fn set_path(config: &mut serde_json::Value, path: &str, value: serde_json::Value) -> Result<(), AgentError> {
+pub fn set_path(config: &mut serde_json::Value, path: &str, value: serde_json::Value) -> Result<(), AgentError> {
     let mut node = config;
     let mut keys = path.split('.').peekable();
     while let Some(key) = keys.next() {

@@ -13,6 +13,8 @@
 //! lunar eval  --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
 //! lunar export --weights w.safetensors --sb3 out.zip
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
+//! lunar tune --agent ppo --trials 40 --steps 300000 --eval-every 50000 [--sampler tpe|random] [--pruner median|asha|none]
+//!            [--threads 2] [--space space.json] [--seed S] --out-dir tune/ppo   (see docs/tuning.md)
 //! ```
 //!
 //! Each subcommand is one function taking the parsed [`Args`]; adding one is a line in
@@ -71,6 +73,13 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
     ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
+    (
+        "tune",
+        "tune --agent NAME --trials 40 --steps 300000 --eval-every 50000 [--sampler tpe|random] [--pruner median|asha|none] \
+         [--threads 2] [--space space.json] [--seed S] [--eval-episodes 10] [--demos d.safetensors] --out-dir tune/NAME\n  \
+         lunar tune --agent NAME [--space space.json] --print-space   (the search space as JSON; see docs/tuning.md)",
+        tune,
+    ),
     (
         "soak",
         "soak [--steps 10000000] [--seed 0] [--dqn-steps 50000] [--buffer 5000]   (random flights checked step by step; DQN memory)",
@@ -1098,6 +1107,182 @@ fn soak_dqn_memory(steps: u64, buffer: usize, seed: u64) -> Result<(), String> {
     // one tensor per step would grow by tens of MiB over these runs.
     if growth > 16 * 1024 {
         return Err(format!("resident memory grew by {growth} KiB after the replay buffer filled"));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+
+/// `lunar tune`: a hyperparameter study (`lunar_lab::study`) with its trials on `--threads` std
+/// threads. `--out-dir` holds `study.json`, rewritten (through a temporary file and a rename)
+/// after every trial event, so an interrupted study resumes from it: complete, pruned and failed
+/// trials are kept and running ones run again from scratch. `best.json` is the best trial's
+/// hyperparameters, a `--config` file for `lunar train`.
+fn tune(mut args: Args) -> Result<(), String> {
+    use lunar_lab::study::{self, Study};
+    use lunar_lab::tune::{Pruner, Sampler, TrialState};
+    use std::sync::Mutex;
+
+    let agent = args.required("agent")?;
+    let space_path = args.take("space")?;
+    let space_text = space_path
+        .as_deref()
+        .map(|path| {
+            let bytes = read_bytes(path)?;
+            if bytes.len() > study::MAX_FILE_BYTES {
+                return Err(format!("`{path}` is over {} bytes", study::MAX_FILE_BYTES));
+            }
+            String::from_utf8(bytes).map_err(|_| format!("`{path}` is not UTF-8"))
+        })
+        .transpose()?;
+    let space_error = |e: study::StudyError| match &space_path {
+        Some(path) => format!("`{path}`: {e}"),
+        None => e.to_string(),
+    };
+    if args.switch("print-space")? {
+        args.finish()?;
+        let info = agents::registry::info(&agent).map_err(|e| e.to_string())?;
+        let (space, fixed) = study::resolve_space(info, space_text.as_deref()).map_err(space_error)?;
+        println!("{}", serde_json::json!({"agent": agent, "budget": info.budget, "space": space, "fixed": fixed, "defaults": (info.defaults)()}));
+        return Ok(());
+    }
+    let trials: usize = args.parsed("trials")?.unwrap_or(40);
+    let steps: u64 = args.parsed("steps")?.ok_or("--steps is required")?;
+    let eval_every: u64 = args.parsed("eval-every")?.ok_or("--eval-every is required")?;
+    let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(10);
+    let sampler = match args.take("sampler")?.as_deref().unwrap_or("tpe") {
+        "tpe" => Sampler::tpe(),
+        "random" => Sampler::Random,
+        other => return Err(format!("--sampler `{other}`: expected tpe or random")),
+    };
+    let pruner = match args.take("pruner")?.as_deref().unwrap_or("median") {
+        "median" => Pruner::median(),
+        "asha" => Pruner::asha(eval_every),
+        "none" => Pruner::None,
+        other => return Err(format!("--pruner `{other}`: expected median, asha or none")),
+    };
+    let threads: usize = args.parsed("threads")?.unwrap_or(1);
+    let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let demos = args.take("demos")?.map(|path| read_bytes(&path)).transpose()?;
+    let out_dir = args.required("out-dir")?;
+    args.finish()?;
+    if threads == 0 {
+        return Err("--threads must be at least 1".into());
+    }
+    let settings = study::Settings { agent: agent.clone(), steps, eval_every, eval_episodes, last_k: lunar_lab::tune::DEFAULT_LAST_K, seed, sampler, pruner };
+
+    let dir = std::path::Path::new(&out_dir);
+    let study_path = dir.join("study.json");
+    let shown = study_path.display().to_string();
+    let study = if study_path.exists() {
+        let text = String::from_utf8(read_bytes(&shown)?).map_err(|_| format!("`{shown}` is not UTF-8 (the file is left as it is)"))?;
+        let study = Study::from_json(&text, &agent).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
+        study.check_same(&settings, space_text.as_deref()).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
+        let (complete, pruned, failed, running) = study.counts();
+        println!("resuming `{shown}`: {complete} complete, {pruned} pruned, {failed} failed, {running} interrupted (run again from scratch)");
+        study
+    } else {
+        Study::new(settings, space_text.as_deref()).map_err(space_error)?
+    };
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create `{out_dir}`: {e}"))?;
+    let save = |study: &Study| -> Result<(), String> {
+        let tmp = dir.join("study.json.tmp");
+        write_bytes(&tmp.display().to_string(), study.to_json().as_bytes())?;
+        std::fs::rename(&tmp, &study_path).map_err(|e| format!("cannot write `{shown}`: {e}"))
+    };
+    save(&study)?;
+    let settings = study.settings.clone();
+    println!(
+        "tuning {agent}: {trials} trials of {steps} steps, evaluated every {eval_every} on {eval_episodes} episodes, {} sampler, {} pruner, {threads} threads",
+        settings.sampler.name(),
+        settings.pruner.name()
+    );
+    for d in &study.space {
+        println!("  {} {}", d.name, serde_json::to_string(&d.dist).unwrap_or_default());
+    }
+    let started = Instant::now();
+    let shared = Mutex::new(study);
+    let failure: Mutex<Option<String>> = Mutex::new(None);
+    let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
+    let worker = || -> Result<(), String> {
+        loop {
+            if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                return Ok(());
+            }
+            let ask = {
+                let mut st = lock();
+                let Some(ask) = st.ask(trials).map_err(|e| e.to_string())? else { return Ok(()) };
+                save(&st)?;
+                ask
+            };
+            let trial_started = Instant::now();
+            let mut write_error = None;
+            let mut report = |step: u64, value: f64| {
+                let mut st = lock();
+                let prune = st.report(ask.number, step, value);
+                if let Err(e) = save(&st) {
+                    write_error = Some(e);
+                    return true;
+                }
+                prune
+            };
+            let result = study::run_trial(&settings, &ask.config, ask.seed, demos.clone(), Box::new(move || trial_started.elapsed().as_secs_f64()), &mut report);
+            if let Some(e) = write_error {
+                return Err(e);
+            }
+            let mut st = lock();
+            st.finish(ask.number, result);
+            save(&st)?;
+            let t = &st.trials[ask.number];
+            let outcome = match t.state {
+                TrialState::Complete => format!("complete  value {:>7.1}", t.value.unwrap_or(f64::NAN)),
+                TrialState::Pruned => format!(
+                    "pruned at {} steps ({:.1})",
+                    t.intermediate.last().map(|p| p.step).unwrap_or(0),
+                    t.intermediate.last().map(|p| p.value).unwrap_or(f64::NAN)
+                ),
+                _ => format!("failed: {}", t.error.as_deref().unwrap_or("?")),
+            };
+            let best = st.best().map(|b| format!("best {:.1} (trial {})", b.value.unwrap_or(f64::NAN), b.number)).unwrap_or_else(|| "no best yet".into());
+            let params: Vec<String> = t.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            println!(
+                "trial {:>3}/{trials} {outcome}  {:.0}s  {best}  [{}]  ({:.0}s elapsed)",
+                t.number,
+                trial_started.elapsed().as_secs_f64(),
+                params.join(" "),
+                started.elapsed().as_secs_f64()
+            );
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 0..threads.min(trials.max(1)) {
+            s.spawn(|| {
+                if let Err(e) = worker() {
+                    let mut f = failure.lock().unwrap_or_else(|e| e.into_inner());
+                    f.get_or_insert(e);
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        return Err(e);
+    }
+    let study = shared.into_inner().unwrap_or_else(|e| e.into_inner());
+    let (complete, pruned, failed, running) = study.counts();
+    println!("study `{shown}`: {complete} complete, {pruned} pruned, {failed} failed, {running} running ({:.0}s)", started.elapsed().as_secs_f64());
+    match study.best_config() {
+        Some(config) => {
+            let config = config.map_err(|e| e.to_string())?;
+            let best = study.best().expect("a best config has a best trial");
+            let path = dir.join("best.json").display().to_string();
+            write_bytes(&path, serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
+            println!(
+                "best: trial {} with value {:.1} -> {path}\n  train it: lunar train --agent {agent} --config {path} --eval-every {eval_every} --out {agent}.safetensors",
+                best.number,
+                best.value.unwrap_or(f64::NAN)
+            );
+        }
+        None => println!("no trial completed: no best.json"),
     }
     Ok(())
 }
