@@ -350,7 +350,8 @@ fn a_study_file_of_another_agent_or_edited_into_nonsense_is_refused() {
             Err(e) => e.to_string(),
         }
     };
-    let cases: Vec<(&dyn Fn(&mut Value), &str)> = vec![
+    type Edit<'a> = &'a dyn Fn(&mut Value);
+    let cases: Vec<(Edit, &str)> = vec![
         (&|v| v["trials"][0]["params"]["learning_rate"] = json!(5.0), "outside the space"),
         (&|v| v["trials"][0]["params"]["gamma"] = json!("high"), "outside the space"),
         (&|v| v["trials"][0]["state"] = json!("finished"), "does not read"),
