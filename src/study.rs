@@ -205,7 +205,7 @@ fn check_dimension(name: &str, param: &Param, dist: &Dist) -> Result<(), SpaceEr
     }
 }
 
-fn lookup<'a>(params: &'a [(String, &'static Param)], info: &AgentInfo, name: &str) -> Result<&'static Param, SpaceError> {
+fn lookup(params: &[(String, &'static Param)], info: &AgentInfo, name: &str) -> Result<&'static Param, SpaceError> {
     if info.budget == Some(name) {
         return Err(SpaceError::new(name, "is the trial's length: set it with the study's steps (--steps), not in the space"));
     }
@@ -498,13 +498,14 @@ impl Study {
         Ok(config)
     }
 
-    /// Records trial `number`'s evaluation at `step` and says whether the pruner stops it.
+    /// Records trial `number`'s evaluation at `step` (to 10 significant digits: [`tune::short`])
+    /// and says whether the pruner stops it.
     pub fn report(&mut self, number: usize, step: u64, value: f64) -> bool {
         let Some(trial) = self.trials.get_mut(number).filter(|t| t.state == TrialState::Running) else { return false };
         if trial.intermediate.last().is_some_and(|p| p.step >= step) {
             return false;
         }
-        trial.intermediate.push(Intermediate { step, value });
+        trial.intermediate.push(Intermediate { step, value: tune::short(value) });
         let trial = &self.trials[number];
         self.settings.pruner.should_prune(trial, &self.trials)
     }
@@ -517,7 +518,7 @@ impl Study {
             Ok(Ended::Complete) => match tune::objective(&trial.intermediate, last_k) {
                 Some(v) => {
                     trial.state = TrialState::Complete;
-                    trial.value = Some(v);
+                    trial.value = Some(tune::short(v));
                 }
                 None => {
                     trial.state = TrialState::Failed;

@@ -303,12 +303,14 @@ fn a_study_file_round_trips_and_resumes_its_interrupted_trials() {
     study.finish(0, Ok(Ended::Complete));
     study.report(1, 200, -5.0);
     study.finish(1, Ok(Ended::Pruned));
-    study.report(2, 200, 3.0);
+    // An f32 mean as the session gives it, with more digits than a JSON reader may parse exactly.
+    study.report(2, 200, -192.70743f32 as f64);
     assert_eq!(study.trials[0].value, Some(15.0), "the mean of the last (up to 3) evaluations");
 
     let text = study.to_json();
     let mut back = Study::from_json(&text, "ppo").unwrap();
     assert_eq!(back.to_json(), text);
+    assert_eq!(back.trials, study.trials, "the values read back are the ones written");
     assert_eq!(back.trials[1].state, TrialState::Pruned);
     // The interrupted trial runs again first, same number and parameters, curve cleared.
     assert_eq!(back.pending_reruns(), 1);

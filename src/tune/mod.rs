@@ -124,7 +124,7 @@ impl Dist {
     }
 
     /// A parameter value in the sampler's coordinates (`None`: not numeric, or not this dist's).
-    fn to_internal(&self, value: &Value) -> Option<f64> {
+    fn coordinate_of(&self, value: &Value) -> Option<f64> {
         let x = value.as_f64()?;
         let (a, b) = self.internal_range()?;
         let u = if self.is_log() { libm::log(x) } else { x };
@@ -134,13 +134,10 @@ impl Dist {
     /// The parameter value at sampler coordinate `u`: integers rounded, reals to 10 significant
     /// digits (what a study file writes then reads back exactly, whatever the JSON reader's
     /// float parsing), both kept in range.
-    fn from_internal(&self, u: f64) -> Value {
+    fn value_at_coordinate(&self, u: f64) -> Value {
         let x = if self.is_log() { libm::exp(u) } else { u };
         match *self {
-            Dist::Float { low, high, .. } => {
-                let short: f64 = format!("{x:.9e}").parse().unwrap_or(x);
-                Value::from(short.clamp(low, high))
-            }
+            Dist::Float { low, high, .. } => Value::from(short(x).clamp(low, high)),
             Dist::Int { low, high, .. } => Value::from((libm::round(x) as i64).clamp(low, high)),
             Dist::Categorical { .. } => Value::Null,
         }
@@ -205,6 +202,13 @@ impl Trial {
     pub fn value_at(&self, step: u64) -> Option<f64> {
         self.intermediate.iter().find(|i| i.step == step).map(|i| i.value)
     }
+}
+
+/// `x` to 10 significant digits: a number a study file writes and reads back exactly (a short
+/// decimal parses to the nearest double under any JSON reader's float parsing), so a resumed
+/// study holds the very values it wrote.
+pub fn short(x: f64) -> f64 {
+    if x.is_finite() { format!("{x:.9e}").parse().unwrap_or(x) } else { x }
 }
 
 /// The objective of a finished curve: the mean of its last `last_k` intermediate values (all of

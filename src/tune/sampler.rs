@@ -76,7 +76,7 @@ fn sample_uniform(dist: &Dist, rng: &mut Rng) -> serde_json::Value {
         Dist::Int { low, high, log: false } => rng.range_i64(*low, high.saturating_add(1)).into(),
         _ => {
             let (a, b) = dist.internal_range().expect("numeric");
-            dist.from_internal(rng.uniform_f64(a, b))
+            dist.value_at_coordinate(rng.uniform_f64(a, b))
         }
     }
 }
@@ -164,7 +164,7 @@ fn sample_dimension(config: &TpeConfig, dim: &Dimension, good: &[&Trial], bad: &
         return values[best.0].clone();
     }
     let (a, b) = dim.dist.internal_range().expect("numeric");
-    let coords = |obs: &[serde_json::Value]| -> Vec<f64> { obs.iter().filter_map(|v| dim.dist.to_internal(v)).collect() };
+    let coords = |obs: &[serde_json::Value]| -> Vec<f64> { obs.iter().filter_map(|v| dim.dist.coordinate_of(v)).collect() };
     let l = Parzen::fit(&coords(&good), a, b, config.prior_weight);
     let g = Parzen::fit(&coords(&bad), a, b, config.prior_weight);
     let best = (0..n_candidates)
@@ -172,7 +172,7 @@ fn sample_dimension(config: &TpeConfig, dim: &Dimension, good: &[&Trial], bad: &
         .map(|x| (x, l.log_pdf(x) - g.log_pdf(x)))
         .fold(None::<(f64, f64)>, |best, c| if best.is_none_or(|b| c.1 > b.1) { Some(c) } else { best })
         .expect("at least one candidate");
-    dim.dist.from_internal(best.0)
+    dim.dist.value_at_coordinate(best.0)
 }
 
 /// An index drawn with probabilities `p` (summing to 1).
