@@ -31,6 +31,36 @@ pub struct Stats {
     /// Goal-conditioned agents: the share of episodes that reached the commanded goal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal_success: Option<f32>,
+    /// On an env with reshaped rewards (non-standard `Config::reward_weights`), the same episodes
+    /// scored with Gymnasium's reward, so a reshaped run is never compared on its own terms only.
+    /// `None` on the standard reward, where it would repeat `mean` and `returns`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub standard: Option<StandardReturns>,
+}
+
+/// The standard (Gymnasium) returns of the episodes a [`Stats`] summarises.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StandardReturns {
+    pub mean: f32,
+    /// Population standard deviation.
+    pub std: f32,
+    /// Share of episodes with a standard return >= 200.
+    pub solved_share: f32,
+    pub returns: Vec<f32>,
+}
+
+impl StandardReturns {
+    pub fn from_returns(returns: Vec<f32>) -> Self {
+        let n = returns.len().max(1) as f64;
+        let mean = returns.iter().map(|&r| r as f64).sum::<f64>() / n;
+        let var = returns.iter().map(|&r| (r as f64 - mean).powi(2)).sum::<f64>() / n;
+        StandardReturns {
+            mean: mean as f32,
+            std: var.sqrt() as f32,
+            solved_share: returns.iter().filter(|&&r| r >= SOLVED_RETURN).count() as f32 / n as f32,
+            returns,
+        }
+    }
 }
 
 /// One periodic evaluation during training (SB3's `EvalCallback`), as a run reports it.
@@ -64,6 +94,7 @@ impl Stats {
             landed_share: episodes.iter().filter(|e| e.2 == Some(Outcome::Landed)).count() as f32 / n as f32,
             returns,
             goal_success: None,
+            standard: None,
         }
     }
 }
@@ -74,7 +105,8 @@ pub fn seeds(first: u64, count: usize) -> Vec<u64> {
     (0..count as u64).map(|i| first + i).collect()
 }
 
-/// Runs `policy` for one episode per seed.
+/// Runs `policy` for one episode per seed. On reshaped rewards the episodes' standard returns are
+/// reported beside (`Stats::standard`).
 pub fn evaluate<E>(
     policy: &mut dyn FnMut(&Obs) -> Result<Action, E>,
     config: &env::Config,
@@ -85,20 +117,28 @@ where
 {
     let mut env = LunarLander::new(config.clone())?;
     let mut episodes = Vec::with_capacity(seeds.len());
+    let mut standard_returns = Vec::with_capacity(seeds.len());
     for &seed in seeds {
         let mut obs = env.reset(seed);
         let mut ret = 0.0f64;
+        let mut standard = 0.0f64;
         let mut len = 0u32;
         loop {
             let step = env.step(policy(&obs)?);
             ret += step.reward as f64;
+            standard += step.standard_reward as f64;
             len += 1;
             obs = step.obs;
             if step.terminated || step.truncated {
                 episodes.push((ret as f32, len, step.outcome));
+                standard_returns.push(standard as f32);
                 break;
             }
         }
     }
-    Ok(Stats::from_episodes(&episodes))
+    let mut stats = Stats::from_episodes(&episodes);
+    if !config.reward_weights.is_standard() {
+        stats.standard = Some(StandardReturns::from_returns(standard_returns));
+    }
+    Ok(stats)
 }

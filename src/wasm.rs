@@ -8,7 +8,7 @@ use wasm_bindgen::prelude::*;
 
 use crate::agents::{self, AgentError, AgentSetup, Dagger, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
-use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, N_DISCRETE_ACTIONS, OBS_DIM};
+use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, RewardTerms, Step, Timeline, N_DISCRETE_ACTIONS, OBS_DIM};
 use crate::session::{Session, SessionConfig};
 
 fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
@@ -49,18 +49,54 @@ pub fn start() {
 #[derive(Serialize)]
 struct StepView {
     obs: Obs,
+    /// The env's reward (reshaped under non-standard reward weights).
     reward: f32,
+    /// Gymnasium's reward, whatever the weights.
+    standard_reward: f32,
+    /// Gymnasium's reward term by term (`env_info().reward_terms` names them); they sum to
+    /// `standard_reward`.
+    terms: RewardTerms,
     terminated: bool,
     truncated: bool,
     outcome: Option<Outcome>,
 }
 
+impl From<&Step> for StepView {
+    fn from(step: &Step) -> Self {
+        StepView {
+            obs: step.obs,
+            reward: step.reward,
+            standard_reward: step.standard_reward,
+            terms: step.terms,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            outcome: step.outcome,
+        }
+    }
+}
+
+/// One step of the flight on the timeline: what `step` returned, and who chose the action.
+#[derive(Serialize)]
+struct FlightStepView {
+    #[serde(flatten)]
+    step: StepView,
+    /// `"human"`, `"policy"` or `"expert"` where the page named one (`step_by`), else null: the
+    /// flight's source, named when it is pushed.
+    actor: Option<Actor>,
+    /// A person flying while a policy was in charge.
+    take_over: bool,
+}
+
 /// One LunarLander, for the page's own flight (play, heuristic, policies). Every episode since the
-/// last reset is recorded as it is flown, so a finished flight can become a demonstration.
+/// last reset is recorded as it is flown (a [`Timeline`]), so it can be put back to any of its
+/// steps (`seek`), flown on from there, and become a demonstration.
 #[wasm_bindgen]
 pub struct Env {
-    inner: LunarLander,
-    recorder: Option<EpisodeRecorder>,
+    timeline: Timeline,
+    /// Per step of the timeline: who chose the action, and the flying policy's action.
+    actors: Vec<(Option<Actor>, Option<Action>)>,
+    /// Whether the flight since the last reset is still to be pushed (`Demos.push_flight`).
+    recording: bool,
 }
 
 #[wasm_bindgen]
@@ -73,18 +109,84 @@ impl Env {
         } else {
             from_json(&config, "environment settings")?
         };
-        let inner = LunarLander::new(config).map_err(err)?;
-        Ok(Env { inner, recorder: None })
+        let timeline = Timeline::new(config, 0).map_err(err)?;
+        Ok(Env { timeline, actors: Vec::new(), recording: false })
     }
 
     pub fn config(&self) -> Result<JsValue, JsError> {
-        to_js(self.inner.config())
+        to_js(self.inner().config())
     }
 
     pub fn reset(&mut self, seed: u32) -> Vec<f32> {
-        let obs = self.inner.reset(u64::from(seed));
-        self.recorder = Some(EpisodeRecorder::new(Source::Human, u64::from(seed), obs));
-        obs.to_vec()
+        let config = self.inner().config().clone();
+        self.timeline = Timeline::new(config, u64::from(seed)).expect("the config was validated when the env was made");
+        self.actors.clear();
+        self.recording = true;
+        self.timeline.reset_obs().to_vec()
+    }
+
+    /// Puts the env back to just after step `k` of the flight since the last reset (0: the
+    /// reset), exactly as it was then; returns that step's observation. Stepping on from there
+    /// replaces the steps after `k` (a retry from here). `k` past the flight's end is an error.
+    pub fn seek(&mut self, k: u32) -> Result<Vec<f32>, JsError> {
+        Ok(self.timeline.seek(k as usize).map_err(err)?.obs().to_vec())
+    }
+
+    /// Steps of the flight the env is at (what `seek` went to, or the last step flown).
+    pub fn position(&self) -> u32 {
+        self.timeline.position() as u32
+    }
+
+    /// Steps in the flight since the last reset.
+    pub fn flight_len(&self) -> u32 {
+        self.timeline.len() as u32
+    }
+
+    /// The seed of the flight's reset.
+    pub fn flight_seed(&self) -> f64 {
+        self.timeline.seed() as f64
+    }
+
+    /// Every step of the flight since the last reset: `[{obs, reward, standard_reward, terms,
+    /// terminated, truncated, outcome, actor, take_over}, ...]`, for the timeline strip.
+    pub fn flight_steps(&self) -> Result<JsValue, JsError> {
+        let views: Vec<FlightStepView> = self
+            .timeline
+            .steps()
+            .iter()
+            .zip(&self.actors)
+            .map(|(step, (actor, policy_action))| FlightStepView {
+                step: StepView::from(step),
+                actor: *actor,
+                take_over: *actor == Some(Actor::Human) && policy_action.is_some(),
+            })
+            .collect();
+        to_js(&views)
+    }
+
+    /// Loads flight `index` of `demos` as this env's flight (seed, actions and actors), positioned
+    /// at its end, to scrub or fly on from. The flight is replayed in this env's settings: when it
+    /// does not reproduce the recorded rewards and final observation (other settings, or another
+    /// version of the env), it is an error and the env keeps its flight.
+    pub fn load_demo(&mut self, demos: &Demos, index: usize) -> Result<Vec<f32>, JsError> {
+        let episode = demos
+            .dataset()
+            .episodes()
+            .get(index)
+            .ok_or_else(|| JsError::new(&format!("there is no flight {index} ({} in the list)", demos.dataset().len())))?;
+        let config = self.inner().config().clone();
+        let timeline = Timeline::record(config, episode.seed, &episode.actions).map_err(err)?;
+        let rewards_match = timeline.steps().len() == episode.rewards.len()
+            && timeline.steps().iter().zip(&episode.rewards).all(|(s, r)| s.reward.to_bits() == r.to_bits());
+        if !rewards_match || timeline.env().obs() != episode.final_obs {
+            return Err(JsError::new(
+                "this flight does not replay in this environment (it was flown with other settings or another version of the env)",
+            ));
+        }
+        self.actors = episode.actors.iter().zip(&episode.policy_actions).map(|(a, p)| (Some(*a), *p)).collect();
+        self.timeline = timeline;
+        self.recording = false;
+        Ok(self.inner().obs().to_vec())
     }
 
     /// `action`: `{Discrete: 0..3}` or `{Continuous: [main, lateral]}`, matching the env's kind.
@@ -102,38 +204,53 @@ impl Env {
             None
         } else {
             let a: Action = from_js(policy_action, "policy action")?;
-            check_action(&a, self.inner.config().continuous)?;
+            check_action(&a, self.inner().config().continuous)?;
             Some(a)
         };
         self.step_as(action, Some(actor), policy_action)
     }
 
     pub fn render_state(&self) -> Result<JsValue, JsError> {
-        to_js(&self.inner.render_state())
+        to_js(&self.inner().render_state())
     }
 
     /// The built-in expert's action for `obs`, in this env's action kind.
     pub fn heuristic(&self, obs: &[f32]) -> Result<JsValue, JsError> {
-        to_js(&env::heuristic(&obs_from(obs)?, self.inner.config().continuous))
+        to_js(&env::heuristic(&obs_from(obs)?, self.inner().config().continuous))
     }
 }
 
 impl Env {
+    /// The env at the flight's current position.
+    fn inner(&self) -> &LunarLander {
+        self.timeline.env()
+    }
+
     fn step_as(&mut self, action: JsValue, actor: Option<Actor>, policy_action: Option<Action>) -> Result<JsValue, JsError> {
         let action: Action = from_js(action, "action")?;
-        check_action(&action, self.inner.config().continuous)?;
-        let step = self.inner.step(action);
-        if let Some(recorder) = &mut self.recorder {
-            // Steps after the episode's end (none from the page) are simply not recorded.
-            let _ = recorder.record_by(action, &step, actor, policy_action);
+        check_action(&action, self.inner().config().continuous)?;
+        let position = self.timeline.position();
+        let branching = position < self.timeline.len();
+        let step = self.timeline.step(action).map_err(err)?;
+        self.actors.truncate(position);
+        self.actors.push((actor, policy_action));
+        // Flying on from an earlier step makes a new flight, to be pushed like any other.
+        self.recording |= branching;
+        to_js(&StepView::from(&step))
+    }
+
+    /// The flight since the last reset as a demonstration being recorded, once: `None` before a
+    /// reset and after the flight was taken.
+    fn take_recording(&mut self) -> Option<EpisodeRecorder> {
+        if !std::mem::take(&mut self.recording) {
+            return None;
         }
-        to_js(&StepView {
-            obs: step.obs,
-            reward: step.reward,
-            terminated: step.terminated,
-            truncated: step.truncated,
-            outcome: step.outcome,
-        })
+        let mut recorder = EpisodeRecorder::new(Source::Human, self.timeline.seed(), self.timeline.reset_obs());
+        for ((action, step), (actor, policy_action)) in self.timeline.actions().iter().zip(self.timeline.steps()).zip(&self.actors) {
+            // Steps after the episode's end (none from the page) are simply not recorded.
+            let _ = recorder.record_by(*action, step, *actor, *policy_action);
+        }
+        Some(recorder)
     }
 }
 
@@ -207,7 +324,7 @@ impl Demos {
         if !(speed.is_finite() && speed > 0.0 && speed <= f64::from(demos::MAX_SPEED)) {
             return Err(JsError::new(&format!("speed must be a number in (0, {}], got {speed}", demos::MAX_SPEED)));
         }
-        let recorder = env.recorder.take().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
+        let recorder = env.take_recording().ok_or_else(|| JsError::new("no flight to record: the env was not reset"))?;
         let mut episode = recorder.finish_as(source).map_err(err)?;
         episode.speed = speed as f32;
         self.inner.push(episode).map_err(err)
@@ -515,7 +632,7 @@ impl Agent {
     /// for both legs, or an agent that takes no goals, is an error saying so; the goal stays.
     pub fn set_goal(&mut self, env: &Env, x: f32) -> Result<JsValue, JsError> {
         let gcsl = self.inner.get_mut().as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
-        let (x, y) = gcsl.set_goal(env.inner.terrain(), x).map_err(err)?;
+        let (x, y) = gcsl.set_goal(env.inner().terrain(), x).map_err(err)?;
         to_js(&GoalView { x, y })
     }
 
@@ -728,6 +845,13 @@ struct EnvInfo {
     obs_is_contact: [bool; OBS_DIM],
     discrete_action_labels: [&'static str; N_DISCRETE_ACTIONS],
     continuous_action_labels: [&'static str; env::CONT_ACTION_DIM],
+    /// The reward's terms, in the order the page lists them: `{name, about}`, `name` being the
+    /// key in a step's `terms` and in the config's `reward_weights`.
+    reward_terms: [env::RewardTermInfo; 8],
+    /// Gymnasium's weights (1 each), the default of `Config.reward_weights`.
+    standard_reward_weights: env::RewardWeights,
+    /// The largest weight magnitude a config accepts.
+    max_reward_weight: f32,
 }
 
 /// The env's constants the page draws and labels with.
@@ -741,6 +865,9 @@ pub fn env_info() -> Result<JsValue, JsError> {
         obs_is_contact: OBS_IS_CONTACT,
         discrete_action_labels: DISCRETE_ACTION_LABELS,
         continuous_action_labels: CONTINUOUS_ACTION_LABELS,
+        reward_terms: env::REWARD_TERMS,
+        standard_reward_weights: env::RewardWeights::STANDARD,
+        max_reward_weight: env::MAX_REWARD_WEIGHT,
     })
 }
 

@@ -3,7 +3,7 @@
 //! ```text
 //! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
-//!             [--keep-best] [--json] --out w.safetensors
+//!             [--keep-best] [--json] [--reward-weights weights.json] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar train --agent dagger [--expert heuristic|w.safetensors|model.zip] [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [...] --out d.safetensors   (evaluated after every round unless --eval-every)
@@ -11,6 +11,7 @@
 //! lunar demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] --out d.safetensors
 //! lunar demos info --demos d.safetensors
 //! lunar eval  --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]
+//!             [--reward-weights weights.json]
 //! lunar export --weights w.safetensors --sb3 out.zip
 //! lunar pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]
 //! ```
@@ -34,7 +35,7 @@ type CommandFn = fn(Args) -> Result<(), String>;
 const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
-        "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
+        "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] [--reward-weights w.json] \
          [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
          lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
@@ -53,7 +54,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     (
         "eval",
-        "eval --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample]   (model.zip: a Stable-Baselines3 save)",
+        "eval --weights w.safetensors|model.zip [--agent NAME] [--episodes 100] [--first-seed S] [--sample] [--reward-weights w.json]   (model.zip: a Stable-Baselines3 save)",
         evaluate,
     ),
     ("export", "export --weights w.safetensors --sb3 out.zip   (a PPO or DQN checkpoint as a zip for SB3's PPO.load / DQN.load)", export),
@@ -235,6 +236,17 @@ fn read_weights(path: &str) -> Result<Vec<u8>, String> {
     sb3::checkpoint_bytes(read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))
 }
 
+/// `--reward-weights`: a JSON object of reward-term weights (see `env::RewardWeights`).
+fn read_reward_weights(path: &str) -> Result<env::RewardWeights, String> {
+    const MAX_BYTES: u64 = 64 * 1024;
+    let size = std::fs::metadata(path).map_err(|e| format!("cannot read `{path}`: {e}"))?.len();
+    if size > MAX_BYTES {
+        return Err(format!("`{path}` has {size} bytes; reward weights are a small JSON object (at most {MAX_BYTES} bytes)"));
+    }
+    let text = String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))?;
+    env::RewardWeights::from_json(&text).map_err(|e| format!("`{path}`: {e}"))
+}
+
 fn write_bytes(path: &str, bytes: &[u8]) -> Result<(), String> {
     std::fs::write(path, bytes).map_err(|e| format!("cannot write `{path}`: {e}"))
 }
@@ -252,6 +264,14 @@ fn print_stats(label: &str, s: &Stats) {
         s.mean_length,
         s.goal_success.map(|g| format!("  goal success {:.0}%", 100.0 * g)).unwrap_or_default()
     );
+    if let Some(standard) = &s.standard {
+        println!(
+            "{label}: standard (Gymnasium) return: mean {:.1}  std {:.1}  >=200 {:.0}%   (the mean above is the reshaped reward's)",
+            standard.mean,
+            standard.std,
+            100.0 * standard.solved_share
+        );
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -276,8 +296,12 @@ fn train(mut args: Args) -> Result<(), String> {
     let demos_path = args.take("demos")?;
     let keep_best = args.switch("keep-best")?;
     let json = args.switch("json")?;
+    let reward_weights = args.take("reward-weights")?.as_deref().map(read_reward_weights).transpose()?;
     let dagger = DaggerArgs::take(&mut args)?;
     args.finish()?;
+    if resume.is_some() && reward_weights.is_some() {
+        return Err("--reward-weights cannot change a resumed run: its reward is the one in the file".into());
+    }
     if keep_best && eval_every.is_none() {
         return Err("--keep-best selects among the periodic evaluations: give --eval-every".into());
     }
@@ -306,7 +330,7 @@ fn train(mut args: Args) -> Result<(), String> {
             if let Some(n) = threads {
                 agents::registry::info(&name).and_then(|a| a.set_rollout_shards(&mut config, n)).map_err(|e| format!("--threads: {e}"))?;
             }
-            let env_config = env::Config { continuous, ..env::Config::default() };
+            let env_config = env::Config { continuous, reward_weights: reward_weights.unwrap_or_default(), ..env::Config::default() };
             let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed.unwrap_or(0)) };
             if name == "dagger" { dagger.build(setup, demos_path.is_some())? } else { agents::build_agent(&setup).map_err(|e| e.to_string())? }
         }
@@ -452,6 +476,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let episodes: usize = args.parsed("episodes")?.unwrap_or(100);
     let first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let sample = args.switch("sample")?;
+    let reward_weights = args.take("reward-weights")?.as_deref().map(read_reward_weights).transpose()?;
     args.finish()?;
 
     let bytes = read_weights(&weights)?;
@@ -462,7 +487,16 @@ fn evaluate(mut args: Args) -> Result<(), String> {
         return Err(format!("`{weights}` holds a `{}` agent, not `{name}`", agent.name()));
     }
     let started = Instant::now();
-    let stats = agent.evaluate(&eval::seeds(first_seed, episodes), !sample).map_err(|e| e.to_string())?;
+    let seeds = eval::seeds(first_seed, episodes);
+    let stats = match reward_weights {
+        // The agent flies its own env with these weights (its file's weights otherwise).
+        Some(reward_weights) if agent.as_gcsl_mut().is_none() => {
+            let config = env::Config { reward_weights, ..agent.env_config().clone() };
+            eval::evaluate(&mut |obs: &env::Obs| agent.act(obs, !sample), &config, &seeds).map_err(|e| e.to_string())?
+        }
+        Some(_) => return Err("--reward-weights: a goal-conditioned agent is evaluated on its goals, not on a reshaped reward".into()),
+        None => agent.evaluate(&seeds, !sample).map_err(|e| e.to_string())?,
+    };
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
     if let Some(gcsl) = agent.as_gcsl_mut() {

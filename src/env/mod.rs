@@ -28,6 +28,8 @@
 mod heuristic;
 mod physics;
 mod render;
+mod reward;
+mod snapshot;
 mod soak;
 mod terrain;
 mod vec_env;
@@ -39,6 +41,8 @@ pub use heuristic::heuristic;
 pub use physics::{ANGULAR_SLEEP_TOLERANCE, LINEAR_SLEEP_TOLERANCE, TIME_TO_SLEEP};
 pub use soak::{RandomRun, random_run};
 pub use render::{EngineFiring, Engines, RenderState};
+pub use reward::{MAX_REWARD_WEIGHT, REWARD_TERMS, RewardTermInfo, RewardTerms, RewardWeights, ShapingParts};
+pub use snapshot::{CHECKPOINT_EVERY, Snapshot, Timeline};
 pub use terrain::{CHUNKS, Terrain};
 pub use vec_env::{EpisodeEnd, ReplayState, VecEnv, VecStep, episode_seed};
 
@@ -109,6 +113,10 @@ pub struct Config {
     pub turbulence_power: f32,
     /// Episodes are truncated after this many steps (the reset's own step not counted).
     pub max_episode_steps: u32,
+    /// A multiplier per reward term (all 1: Gymnasium's reward). Left out of the serialised form
+    /// while standard, so configs and files written before the weights existed read the same.
+    #[serde(skip_serializing_if = "RewardWeights::is_standard")]
+    pub reward_weights: RewardWeights,
 }
 
 impl Default for Config {
@@ -120,6 +128,7 @@ impl Default for Config {
             wind_power: 15.0,
             turbulence_power: 1.5,
             max_episode_steps: 1000,
+            reward_weights: RewardWeights::default(),
         }
     }
 }
@@ -164,7 +173,7 @@ impl Config {
                 expected: "at least 1",
             });
         }
-        Ok(())
+        self.reward_weights.validate()
     }
 }
 
@@ -190,6 +199,10 @@ pub enum EnvError {
     ActionCount { expected: usize, got: usize },
     #[error("cannot rebuild the environments from a saved state: {0}")]
     Replay(String),
+    #[error("reward weights: {0} (the terms are distance, speed, angle, legs, main_engine, side_engine, crash, rest)")]
+    RewardWeights(String),
+    #[error("cannot restore a snapshot: {0}")]
+    Snapshot(String),
 }
 
 // ---- Actions, steps, outcomes -------------------------------------------------------------------
@@ -227,11 +240,18 @@ pub enum Outcome {
 }
 
 /// The result of one `step`, as Gymnasium's `(obs, reward, terminated, truncated)` plus why the
-/// episode ended when it did.
+/// episode ended when it did and what the reward is made of.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step {
     pub obs: Obs,
+    /// The reward the env gives: Gymnasium's, or the reshaped one under non-standard
+    /// `Config::reward_weights` (the weighted sum of `terms`).
     pub reward: f32,
+    /// Gymnasium's reward for this step whatever the weights (equal to `reward` under the
+    /// standard weights), so a reshaped run is still scored on the standard task.
+    pub standard_reward: f32,
+    /// Gymnasium's reward split into its terms (unweighted): they sum to `standard_reward`.
+    pub terms: RewardTerms,
     pub terminated: bool,
     pub truncated: bool,
     pub outcome: Option<Outcome>,
@@ -338,7 +358,9 @@ fn decode_action(action: Action, continuous: bool) -> Result<Throttle, EnvError>
 
 // ---- The environment ----------------------------------------------------------------------------
 
-/// One LunarLander environment.
+/// One LunarLander environment. A clone is an independent copy of it at this moment (see
+/// [`Snapshot`]).
+#[derive(Clone)]
 pub struct LunarLander {
     config: Config,
     rng: Rng,
@@ -347,6 +369,8 @@ pub struct LunarLander {
     /// Whether far-from-ground steps take the single-substep path (see `physics::World::step`).
     flight_steps: bool,
     prev_shaping: Option<f64>,
+    /// The potential's parts at the previous step, whose differences are the shaping terms.
+    prev_parts: Option<ShapingParts>,
     wind_idx: i64,
     torque_idx: i64,
     /// Steps since reset, the reset's own step not counted (Gymnasium's TimeLimit count).
@@ -361,6 +385,8 @@ pub struct LunarLander {
 struct CoreStep {
     obs: Obs,
     reward: f64,
+    standard_reward: f64,
+    terms: RewardTerms,
     terminated: bool,
     outcome: Option<Outcome>,
 }
@@ -379,6 +405,7 @@ impl LunarLander {
             world,
             flight_steps: true,
             prev_shaping: None,
+            prev_parts: None,
             wind_idx: 0,
             torque_idx: 0,
             steps: 0,
@@ -410,6 +437,7 @@ impl LunarLander {
             self.torque_idx = self.rng.range_i64(-9999, 9999);
         }
         self.prev_shaping = None;
+        self.prev_parts = None;
         self.steps = 0;
         self.done = false;
         let noop = if self.config.continuous {
@@ -448,6 +476,8 @@ impl LunarLander {
         Ok(Step {
             obs: core.obs,
             reward: core.reward as f32,
+            standard_reward: core.standard_reward as f32,
+            terms: core.terms,
             terminated: core.terminated,
             truncated,
             outcome,
@@ -531,14 +561,22 @@ impl LunarLander {
         // 4. Physics.
         self.world.step();
 
-        // 5.–6. Observation and shaped reward.
+        // 5.–6. Observation and shaped reward. The reward is Gymnasium's formula as written (the
+        // potential's difference); its terms are the differences of the potential's parts, whose
+        // sum differs from it by f64 rounding only (tests/reward_terms.rs).
         let state = self.state_f64();
         let shaping_now = shaping(&state);
+        let parts_now = ShapingParts::of(&state);
         let mut reward = match self.prev_shaping {
             Some(prev) => shaping_now - prev,
             None => 0.0,
         };
+        let mut terms = RewardTerms::fuel(main_power, side_power);
+        if let Some(prev) = self.prev_parts {
+            terms.set_shaping(&parts_now, &prev);
+        }
         self.prev_shaping = Some(shaping_now);
+        self.prev_parts = Some(parts_now);
         reward -= fuel_cost(main_power, side_power);
 
         // 7. Termination; coming to rest overrides a crash in the same step, as in the original.
@@ -558,9 +596,16 @@ impl LunarLander {
             reward = 100.0;
             outcome = Some(Outcome::Landed);
         }
+        if let Some(outcome) = outcome {
+            terms = RewardTerms::terminal(outcome);
+        }
+        let weights = &self.config.reward_weights;
+        let shaped = if weights.is_standard() { reward } else { terms.weighted_sum(weights) };
         Ok(CoreStep {
             obs: to_obs(&state),
-            reward,
+            reward: shaped,
+            standard_reward: reward,
+            terms,
             terminated,
             outcome,
         })
@@ -627,6 +672,7 @@ impl LunarLander {
         self.world.set_hull_state(position, angle, linvel, angvel);
         let state = self.state_f64();
         self.prev_shaping = Some(shaping(&state));
+        self.prev_parts = Some(ShapingParts::of(&state));
         self.done = false;
         self.obs = to_obs(&state);
         self.obs

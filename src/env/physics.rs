@@ -190,6 +190,56 @@ pub struct World {
     hull_angle_wrapped: f32,
 }
 
+/// A copy of the episode's physics at this moment, for the env's snapshots (`LunarLander::snapshot`).
+///
+/// Every rapier set is cloned whole: bodies and multibody (the generalized coordinates and
+/// velocities are the legs' state), colliders, the broad phase's tree, the narrow phase's contact
+/// graph with its manifolds and warm-start impulses, the islands. Only the pipeline is new: it
+/// holds workspace buffers and memos keyed on the sets' epochs, and a fresh one primes itself on its
+/// first step as after `World::new` (a cloned memo could match the restored epochs by accident).
+/// `tests/snapshot.rs` checks that the copy steps on bit for bit like the original.
+impl Clone for World {
+    fn clone(&self) -> World {
+        World {
+            gravity: self.gravity,
+            params: self.params,
+            pipeline: PhysicsPipeline::new(),
+            islands: self.islands.clone(),
+            broad_phase: self.broad_phase.clone(),
+            narrow_phase: self.narrow_phase.clone(),
+            bodies: self.bodies.clone(),
+            colliders: self.colliders.clone(),
+            impulse_joints: self.impulse_joints.clone(),
+            multibody_joints: self.multibody_joints.clone(),
+            soft_bodies: self.soft_bodies.clone(),
+            ccd: self.ccd.clone(),
+            hull: self.hull,
+            legs: self.legs,
+            lander_colliders: self.lander_colliders,
+            ground: self.ground,
+            leg_joints: self.leg_joints,
+            listener: ContactListener {
+                hull: self.listener.hull,
+                legs: self.listener.legs,
+                game_over: AtomicBool::new(self.listener.game_over.load(Ordering::Relaxed)),
+                leg_contacts: core::array::from_fn(|k| AtomicU32::new(self.listener.leg_contacts[k].load(Ordering::Relaxed))),
+            },
+            sleep_time: self.sleep_time,
+            asleep: self.asleep,
+            dynamics_ready: self.dynamics_ready,
+            pending_force: self.pending_force,
+            pending_torque: self.pending_torque,
+            links: self.links,
+            flight_velocities: self.flight_velocities,
+            flight_steps: self.flight_steps,
+            flight_acceleration: self.flight_acceleration.clone(),
+            generalized_impulse: self.generalized_impulse.clone(),
+            hull_angle: self.hull_angle,
+            hull_angle_wrapped: self.hull_angle_wrapped,
+        }
+    }
+}
+
 fn v(x: f64, y: f64) -> Vector {
     Vector::new(x as f32, y as f32)
 }
