@@ -379,3 +379,113 @@ fn restore_time_of_step_900() {
         ));
     }
 }
+
+// ---- The page's play env (`src/wasm.rs`: Env.seek, flight_steps, load_demo) --------------------
+
+#[cfg(target_arch = "wasm32")]
+mod page {
+    use lunar_lab::env::{Action, Config, LunarLander, heuristic};
+    use lunar_lab::wasm::{Demos, Env, env_info};
+    use wasm_bindgen::JsValue;
+    use wasm_bindgen_test::wasm_bindgen_test;
+
+    fn js<T: serde::Serialize>(value: &T) -> JsValue {
+        serde_wasm_bindgen::to_value(value).unwrap()
+    }
+
+    fn field(obj: &JsValue, name: &str) -> JsValue {
+        js_sys::Reflect::get(obj, &JsValue::from_str(name)).unwrap()
+    }
+
+    fn obs_of(value: &JsValue) -> Vec<f32> {
+        serde_wasm_bindgen::from_value(field(value, "obs")).unwrap()
+    }
+
+    /// Flies the heuristic as the expert from `reset(seed)` to the end; the observations after each step.
+    fn fly(page: &mut Env, seed: u32) -> Vec<Vec<f32>> {
+        let mut obs = page.reset(seed);
+        let mut seen = Vec::new();
+        loop {
+            let action = heuristic(&obs.clone().try_into().unwrap(), false);
+            let step = page.step_by(js(&action), "expert", JsValue::NULL).unwrap();
+            obs = obs_of(&step);
+            seen.push(obs.clone());
+            if field(&step, "terminated").as_bool().unwrap() || field(&step, "truncated").as_bool().unwrap() {
+                return seen;
+            }
+        }
+    }
+
+    #[wasm_bindgen_test]
+    fn seek_puts_the_play_env_back_and_flying_on_branches() {
+        let mut page = Env::new(JsValue::UNDEFINED).unwrap();
+        let seen = fly(&mut page, 3);
+        let len = seen.len() as u32;
+        assert_eq!((page.flight_len(), page.position(), page.flight_seed()), (len, len, 3.0));
+
+        let steps = js_sys::Array::from(&page.flight_steps().unwrap());
+        assert_eq!(steps.length(), len);
+        let first = steps.get(0);
+        assert_eq!(field(&first, "actor").as_string().as_deref(), Some("expert"));
+        let terms = field(&first, "terms");
+        let info = env_info().unwrap();
+        let names = js_sys::Array::from(&field(&info, "reward_terms"));
+        assert_eq!(names.length(), 8);
+        let sum: f64 = names.iter().map(|t| field(&terms, &field(&t, "name").as_string().unwrap()).as_f64().unwrap()).sum();
+        let reward = field(&first, "standard_reward").as_f64().unwrap();
+        assert!((sum - reward).abs() <= 1e-6 * reward.abs().max(1.0), "terms sum {sum}, reward {reward}");
+        assert_eq!(field(&field(&info, "standard_reward_weights"), "crash").as_f64(), Some(1.0));
+
+        // Back to step 40: the same state, and the same actions fly the same flight on.
+        assert_eq!(page.seek(40).unwrap(), seen[39]);
+        assert_eq!(page.position(), 40);
+        assert_eq!(page.seek(0).unwrap(), LunarLander::new(Config::default()).unwrap().reset(3).to_vec());
+        assert_eq!(page.seek(len).unwrap(), seen[len as usize - 1]);
+        assert!(page.seek(len + 1).is_err(), "past the end");
+        assert_eq!(page.position(), len, "a refused seek stays where it was");
+
+        // Retry from step 40 with no-ops: a new branch of 40 + 5 steps, the expert's 40 kept.
+        page.seek(40).unwrap();
+        for _ in 0..5 {
+            page.step_by(js(&Action::Discrete(0)), "human", JsValue::NULL).unwrap();
+        }
+        assert_eq!((page.flight_len(), page.position()), (45, 45));
+        let mut library = LunarLander::new(Config::default()).unwrap();
+        let mut obs = library.reset(3);
+        for _ in 0..40 {
+            obs = library.step(heuristic(&obs, false)).obs;
+        }
+        for _ in 0..5 {
+            obs = library.step(Action::Discrete(0)).obs;
+        }
+        let steps = js_sys::Array::from(&page.flight_steps().unwrap());
+        assert_eq!(obs_of(&steps.get(44)), obs.to_vec());
+        assert_eq!(field(&steps.get(39), "actor").as_string().as_deref(), Some("expert"));
+        assert_eq!(field(&steps.get(40), "actor").as_string().as_deref(), Some("human"));
+
+        // The branch is what a push records.
+        let mut demos = Demos::new(false);
+        demos.push_flight(&mut page, "human", None).unwrap();
+        let episode = &demos.dataset().episodes()[0];
+        assert_eq!((episode.seed, episode.len()), (3, 45));
+        assert_eq!(episode.final_obs.to_vec(), obs.to_vec());
+    }
+
+    #[wasm_bindgen_test]
+    fn a_demonstration_loads_as_the_flight_to_scrub_or_refuses_clearly() {
+        let mut demos = Demos::new(false);
+        demos.record_heuristic(js(&Config::default()), 2, 8).unwrap();
+        let recorded = demos.dataset().episodes()[1].clone();
+        let mut page = Env::new(JsValue::UNDEFINED).unwrap();
+        let end = page.load_demo(&demos, 1).unwrap();
+        assert_eq!(end, recorded.final_obs.to_vec());
+        assert_eq!((page.flight_len() as usize, page.flight_seed()), (recorded.len(), 9.0));
+        assert_eq!(page.seek(10).unwrap(), recorded.obs[10].to_vec());
+        assert!(page.load_demo(&demos, 2).is_err(), "no such flight");
+
+        let mut windy = Env::new(js(&Config { enable_wind: true, ..Config::default() })).unwrap();
+        windy.reset(1);
+        assert!(windy.load_demo(&demos, 0).is_err(), "flown without wind: it does not replay with wind");
+        assert_eq!(windy.flight_len(), 0, "the env keeps its own flight");
+    }
+}
