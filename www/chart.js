@@ -1,6 +1,8 @@
 // Learning curves for several runs on one canvas: episode returns (dots), their moving mean (line),
 // the periodic greedy evaluation (dashed line with a mean ± std band), the "solved" line (the module's `solved_return`), and
-// the training loss below on a log scale. Our own ~200 lines rather than
+// the training loss below on a log scale. An experiment (several seeds of one configuration,
+// www/experiment.js) is drawn as a group: the median of its runs' greedy evaluations (solid line)
+// with their interquartile band, its runs' own series hidden unless asked for. Our own ~200 lines rather than
 // a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
 // draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
 
@@ -25,6 +27,7 @@ export class Chart {
     this.ctx = canvas.getContext('2d', { alpha: false });
     this.background = getComputedStyle(canvas).backgroundColor || '#161a30';
     this.series = new Map();
+    this.groups = new Map();       // key -> { label, colour, band: [{ at, runs, median, q25, q75 }] }
     this.pending = false;
     this.drawnAt = -Infinity;
     this.size = null;
@@ -33,10 +36,33 @@ export class Chart {
     observePixelSize(canvas, (size) => { this.size = size; this.requestDraw(true); });
   }
 
-  addSeries(id, label, colour) {
-    this.series.set(id, { label, colour, returns: [], means: [], losses: [], evals: [] });
+  // `hidden`: kept but not drawn (an experiment's run while its group shows the band).
+  addSeries(id, label, colour, { hidden = false } = {}) {
+    this.series.set(id, { label, colour, hidden, returns: [], means: [], losses: [], evals: [] });
     this.renderLegend();
     this.requestDraw();
+  }
+
+  setHidden(id, hidden) {
+    const s = this.series.get(id);
+    if (s && s.hidden !== hidden) { s.hidden = hidden; this.renderLegend(); this.requestDraw(); }
+  }
+
+  // An experiment's curve: `band` rows as the module's `experiment_curve` computes them.
+  setGroup(key, label, colour, band) {
+    this.groups.set(key, { label, colour, band: band || [] });
+    this.renderLegend();
+    this.requestDraw(false);
+  }
+
+  removeGroup(key) {
+    if (this.groups.delete(key)) { this.renderLegend(); this.requestDraw(); }
+  }
+
+  // What an experiment's band shows, for the tests and the curious: rows drawn per group.
+  bandRows(key) {
+    const g = this.groups.get(key);
+    return g ? g.band.length : 0;
   }
 
   removeSeries(id) {
@@ -108,7 +134,8 @@ export class Chart {
   }
 
   renderLegend() {
-    const items = [...this.series.values()].map((s) => {
+    const shown = [...this.groups.values(), ...[...this.series.values()].filter((s) => !s.hidden)];
+    const items = shown.map((s) => {
       const el = document.createElement('span');
       const sw = document.createElement('span');
       sw.className = 'swatch';
@@ -116,10 +143,13 @@ export class Chart {
       el.append(sw, s.label);
       return el;
     });
-    if (this.series.size) {
+    const keys = [];
+    if ([...this.series.values()].some((s) => !s.hidden)) keys.push('dots: training episodes · line: their moving mean · dashed with band: greedy evaluation, mean ± std');
+    if (this.groups.size) keys.push('thick line with band: an experiment\'s median greedy evaluation over its seeds, band from the 25th to the 75th percentile');
+    for (const text of keys) {
       const key = document.createElement('span');
       key.className = 'key';
-      key.textContent = 'dots: training episodes · line: their moving mean · dashed with band: greedy evaluation, mean ± std';
+      key.textContent = text;
       items.push(key);
     }
     this.legend.replaceChildren(...items);
@@ -143,12 +173,16 @@ export class Chart {
     const upper = { x: left, y: top, w: plotW, h: upperH };
     const lower = { x: left, y: top + upperH + gap, w: plotW, h: lowerH };
 
-    const all = [...this.series.values()];
+    const all = [...this.series.values()].filter((s) => !s.hidden);
+    const groups = [...this.groups.values()];
     let maxStep = 1, lo = -300, hi = 300, lossLo = Infinity, lossHi = -Infinity;
     for (const s of all) {
       for (const [x, y] of s.returns) { maxStep = Math.max(maxStep, x); lo = Math.min(lo, y); hi = Math.max(hi, y); }
       for (const [x, l] of s.losses) { maxStep = Math.max(maxStep, x); lossLo = Math.min(lossLo, l); lossHi = Math.max(lossHi, l); }
       for (const [x, m, sd] of s.evals) { maxStep = Math.max(maxStep, x); lo = Math.min(lo, m - sd); hi = Math.max(hi, m + sd); }
+    }
+    for (const g of groups) {
+      for (const r of g.band) { maxStep = Math.max(maxStep, r.at); lo = Math.min(lo, r.q25); hi = Math.max(hi, r.q75); }
     }
     lo = Math.max(lo, -1000); hi = Math.min(hi, 400);
     const xOf = (x) => left + (x / maxStep) * plotW;
@@ -189,6 +223,7 @@ export class Chart {
       line(ctx, s.means, xOf, yOf, s.colour, 2.2);
       evalBand(ctx, s, xOf, yOf);
     }
+    for (const g of groups) groupBand(ctx, g, xOf, yOf);
 
     // Loss panel (log scale: losses of different agents differ by orders of magnitude).
     ctx.strokeStyle = '#2b3157';
@@ -206,7 +241,7 @@ export class Chart {
         if (s.losses.length === 1) { ctx.fillStyle = s.colour; ctx.fillRect(xOf(s.losses[0][0]) - 2, lyOf(s.losses[0][1]) - 2, 4, 4); }
       }
       ctx.fillStyle = '#9aa0bd';
-    } else if (all.some((s) => s.returns.length)) {
+    } else if (all.some((s) => s.returns.length) && !groups.length) {
       ctx.textAlign = 'center';
       ctx.fillText('the loss appears after the first update', lower.x + lower.w / 2, lower.y + lower.h / 2);
     }
@@ -222,7 +257,7 @@ export class Chart {
     }
     ctx.textAlign = 'right';
     ctx.fillText('env steps →', left + plotW, lower.y - 8);
-    if (!all.length || !all.some((s) => s.returns.length)) {
+    if (!groups.some((g) => g.band.length) && (!all.length || !all.some((s) => s.returns.length))) {
       // Shrunk to fit a phone's plot width, and placed between grid lines rather than on the 0 line.
       const text = all.length ? 'Training: each return appears as its episode ends.' : 'Start a training run: its episode returns appear here.';
       ctx.font = '13px system-ui, sans-serif';
@@ -312,6 +347,38 @@ function evalBand(ctx, s, xOf, yOf) {
   for (const [x, m] of pts) {
     ctx.beginPath();
     ctx.arc(xOf(x), yOf(m), 3.2, 0, 2 * Math.PI);
+    ctx.fill();
+    ctx.stroke();
+  }
+  ctx.restore();
+}
+
+// An experiment: the interquartile band of its runs' evaluations, the median through it and a
+// dot at each evaluation (filled once every run has reached it, hollow while some are behind).
+function groupBand(ctx, g, xOf, yOf) {
+  const rows = g.band;
+  if (!rows.length) return;
+  ctx.save();
+  if (rows.length > 1) {
+    ctx.fillStyle = g.colour + '44';
+    ctx.beginPath();
+    rows.forEach((r, i) => (i ? ctx.lineTo(xOf(r.at), yOf(r.q75)) : ctx.moveTo(xOf(r.at), yOf(r.q75))));
+    for (let i = rows.length - 1; i >= 0; i--) ctx.lineTo(xOf(rows[i].at), yOf(rows[i].q25));
+    ctx.closePath();
+    ctx.fill();
+    ctx.strokeStyle = g.colour;
+    ctx.lineWidth = 2.6;
+    ctx.beginPath();
+    rows.forEach((r, i) => (i ? ctx.lineTo(xOf(r.at), yOf(r.median)) : ctx.moveTo(xOf(r.at), yOf(r.median))));
+    ctx.stroke();
+  }
+  const most = Math.max(...rows.map((r) => r.runs));
+  ctx.lineWidth = 1.4;
+  for (const r of rows) {
+    ctx.beginPath();
+    ctx.arc(xOf(r.at), yOf(r.median), 3.6, 0, 2 * Math.PI);
+    ctx.fillStyle = r.runs === most ? g.colour : '#161a30';
+    ctx.strokeStyle = g.colour;
     ctx.fill();
     ctx.stroke();
   }

@@ -1,5 +1,5 @@
 // One training run: its worker (www/protocol.js is what they say to each other), its state
-// (starting, training, paused, stopped, crashed, finished), its checkpoints and curve, restarts
+// (queued, starting, training, paused, stopped, crashed, finished), its checkpoints and curve, restarts
 // from the last checkpoint, and its card in the panel. The panel (www/train.js) owns the runs and
 // hands each itself as `trainer`; this file imports nothing that imports it.
 
@@ -13,9 +13,11 @@ const STATS_MS = 250;
 
 // One training run and its card in the panel.
 export class Run {
-  // `expert`: the policy checkpoint that labels for a DAgger run, or null.
-  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert = null }) {
-    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert });
+  // `expert`: the policy checkpoint that labels for a DAgger run, or null. `experiment`: the
+  // experiment (www/experiment.js) this run is one seed of, or null; its card then holds this
+  // run's card, and the chart draws the experiment's band instead of this run's own curve.
+  constructor(trainer, { id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert = null, experiment = null }) {
+    Object.assign(this, { trainer, id, kindId, label, config, envConfig, demos, trainingSet, seed, colour, expert, experiment });
     // HG-DAgger with the person as the expert: the worker stays alive after each round, and every
     // flight of this policy the person took over is the next round.
     this.learnsFromCorrections = trainer.wasm.Agent.learns_from_corrections(kindId, config || {});
@@ -28,11 +30,14 @@ export class Run {
     this.base = 0;
     this.checkpointAt = 0;
     this.curve = { returns: [], losses: [], evals: [] };
+    // Every greedy evaluation in full, in the shape the module's experiment statistics take.
+    this.evaluations = [];
+    this.finishedAt = null;        // Date.now() when the run reached its budget
     this.metricRows = [];          // [at, {name: value}] per chunk that reported metrics (CSV)
     this.worker = null;
     this.rounds = 0;               // HG-DAgger rounds: flights with take-overs learnt from
     this.pendingCorrections = [];  // flights waiting for a worker
-    trainer.chart.addSeries(id, label, colour);
+    trainer.chart.addSeries(id, label, colour, { hidden: !!experiment && !experiment.showRuns });
     this.buildCard();
   }
 
@@ -86,6 +91,7 @@ export class Run {
         this.checkpointAt = this.at(msg.progress);
         this.checkpointProgress = msg.progress;
         this.onProgress(msg.progress, false);
+        if (msg.type === FromWorker.DONE && msg.progress && msg.progress.finished && !this.finishedAt) this.finishedAt = Date.now();
         this.save();
         if (msg.type === FromWorker.DONE) {
           this.setState('finished');
@@ -133,6 +139,10 @@ export class Run {
       this.curve.evals.push(...evals);
       this.trainer.chart.add(this.id, returns, losses);
       this.trainer.chart.addEvals(this.id, evals);
+      if (p.evaluation) {
+        this.evaluations.push(evaluationRecord(this.evaluation, p));
+        if (this.experiment) this.experiment.changed();
+      }
       if (p.metrics && Object.keys(p.metrics).length) this.metricRows.push([at, p]);
     }
     this.scheduleStats();
@@ -142,10 +152,11 @@ export class Run {
     const keep = (rows) => rows.filter((r) => r[0] <= at);
     this.curve = { returns: keep(this.curve.returns), losses: keep(this.curve.losses), evals: keep(this.curve.evals) };
     this.metricRows = this.metricRows.filter((r) => r[0] <= at);
+    this.evaluations = this.evaluations.filter((e) => e.at <= at);
     if (this.evaluation && this.evaluation.at > at) this.evaluation = null;
     const { chart } = this.trainer;
     chart.removeSeries(this.id);
-    chart.addSeries(this.id, this.label, this.colour);
+    chart.addSeries(this.id, this.label, this.colour, { hidden: !!this.experiment && !this.experiment.showRuns });
     chart.add(this.id, this.curve.returns, this.curve.losses);
     chart.addEvals(this.id, this.curve.evals);
   }
@@ -182,6 +193,8 @@ export class Run {
       seed: this.seed, colour: this.colour, weights: this.checkpoint, checkpointAt: this.checkpointAt, base: this.base,
       progress: this.progress, evaluation: this.evaluation, curve: packCurve(this.curve),
       demos: this.demos, trainingSet: this.trainingSet, rounds: this.rounds, expert: this.expert,
+      evaluations: this.evaluations, finishedAt: this.finishedAt,
+      experiment: this.experiment ? this.experiment.meta() : null,
     });
   }
 
@@ -195,6 +208,8 @@ export class Run {
     this.evaluation = record.evaluation || null;
     this.rounds = record.rounds || 0;
     this.curve = unpackCurve(record.curve);
+    this.evaluations = Array.isArray(record.evaluations) ? record.evaluations : [];
+    this.finishedAt = record.finishedAt || null;
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
     this.trainer.chart.addEvals(this.id, this.curve.evals);
     this.setState(this.progress && this.progress.finished ? 'finished' : 'stopped');
@@ -247,7 +262,8 @@ export class Run {
     act('clone').hidden = !this.yourFlights().length;
     act('remove').onclick = () => this.remove();
     this.card = card;
-    $('runs').prepend(card);
+    if (this.experiment) this.experiment.holdCard(card, this.seed);
+    else $('runs').prepend(card);
   }
 
   remove() {
@@ -274,6 +290,7 @@ export class Run {
     err.textContent = this.error ? `Error: ${this.error}` : '';
     this.card.dataset.state = state;
     this.renderStats();
+    this.trainer.runChanged(this);
   }
 
   togglePause() {
@@ -425,6 +442,21 @@ export class Run {
     if (this.trainer.flying && this.trainer.flying.key === `run:${this.id}`) this.flyCheckpoint();
     else this.trainer.notify(`${this.label}: weights from ${file.name} loaded.`, 'ok');
   }
+}
+
+// A greedy evaluation as the module's experiment statistics take it (`experiment_summary`): the
+// work and env steps it came at, its episode statistics, and the time the worker had spent
+// training by then. A browser tells no thread's CPU time, so that stays unknown.
+function evaluationRecord(evaluation, p) {
+  const s = evaluation.stats;
+  const record = {
+    at: evaluation.at, env_steps: evaluation.env_steps ?? evaluation.at,
+    mean: s.mean, std: s.std, min: s.min, max: s.max, solved_share: s.solved_share,
+    landed_share: s.landed_share, mean_length: s.mean_length,
+    train_wall_seconds: Number.isFinite(p.train_seconds) ? p.train_seconds : 0, train_cpu_seconds: null,
+  };
+  if (Number.isFinite(s.goal_success)) record.goal_success = s.goal_success;
+  return record;
 }
 
 // The stored curve is two flat Float64Arrays (step, value, step, value, ...): IndexedDB copies one

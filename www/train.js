@@ -1,23 +1,40 @@
 // The training panel: the agent menu and hyperparameter form (from the module's agent registry),
-// starting runs (each one a Run, www/run.js: its worker, state and card), the shared chart,
+// starting runs (each one a Run, www/run.js: its worker, state and card) and experiments (one
+// configuration over several seeds, www/experiment.js: a Run per seed, as many training at once
+// as the machine has cores, the rest queued), the shared chart,
 // flying a policy on the canvas (a run's current one, pretrained weights) and its insight view.
 
 import { RUN_COLOURS } from './chart.js';
-import { $, errorText } from './dom.js';
+import { $, errorText, plural } from './dom.js';
 import { buildForm, readForm } from './hparams-form.js';
 import { goalRows } from './goal.js';
 import { FromWorker, toWorker } from './protocol.js';
 import { Run } from './run.js';
+import { Experiment } from './experiment.js';
+import { Compare } from './compare.js';
+import { stubStats } from './stats-stub.js';
 
 // A training worker posts after every chunk (~0.1 s) and checkpoints every 2 s. One that has said
 // nothing for this long was killed (out of memory, the browser reclaiming it) or is stuck: it is
 // reported like a crash and can be restarted from its last checkpoint.
 const SILENT_WORKER_MS = 60000;
 
+// The page's policy for experiments: their runs train one per core, so more seeds than four rounds
+// of the machine's cores would keep a tab busy for hours and hold every run's curve and weights in
+// memory; larger experiments are for `lunar experiment`.
+const SEED_ROUNDS_PER_CORE = 4;
+const CORES = Math.max(1, navigator.hardwareConcurrency || 2);
+
 export class Trainer {
   constructor({ wasm, module, chart, flight, notify, demos, envConfig, persist }) {
     Object.assign(this, { wasm, module, chart, flight, notify, demos, envConfig, persist });
     this.runs = new Map();
+    this.experiments = new Map();
+    this.nextExperimentId = 1;
+    this.cores = CORES;
+    this.maxSeeds = SEED_ROUNDS_PER_CORE * CORES;
+    // The statistics over an experiment's runs are the module's.
+    this.stats = wasm.experiment_curve ? { curve: (runs) => wasm.experiment_curve(runs), summary: (runs) => wasm.experiment_summary(runs) } : stubStats;
     this.silentWorkerMs = SILENT_WORKER_MS;
     setInterval(() => {
       const now = performance.now();
@@ -37,6 +54,10 @@ export class Trainer {
     select.onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
+    $('seeds').max = String(this.maxSeeds);
+    $('seeds').title = `Training seeds: 1 trains one run; more train the same configuration once per seed (s, s+1, …), ${plural(CORES, 'run')} at a time on this machine, the others queued, and show the runs' median with their interquartile band. At most ${this.maxSeeds} here.`;
+    $('seeds').oninput = () => this.checkSeeds(false);
+    this.compare = new Compare(this);
     // One rollout worker per core the page does not need for itself.
     $('rollout-workers').value = String(Math.max(1, (navigator.hardwareConcurrency || 2) - 1));
     this.buildForm();
@@ -118,7 +139,28 @@ export class Trainer {
   start() {
     const config = this.validateForm();
     if (!config) return;
-    return this.launch(this.kind($('agent-kind').value), config);
+    const seeds = this.checkSeeds(true);
+    if (seeds === null) return;
+    const kind = this.kind($('agent-kind').value);
+    return seeds === 1 ? this.launch(kind, config) : this.launchExperiment(kind, config, seeds);
+  }
+
+  // The Seeds field as a count, or null after saying what is wrong with it (`tell`: as a message
+  // too, not only next to the field).
+  checkSeeds(tell) {
+    const field = $('seeds');
+    const text = field.value.trim();
+    const n = Number(text);
+    let problem = null;
+    if (!/^\d+$/.test(text) || !Number.isSafeInteger(n)) problem = `"${text}" is not a number of seeds: give a whole number from 1 to ${this.maxSeeds}`;
+    else if (n < 1) problem = `an experiment needs at least 1 seed (${n} given)`;
+    else if (n > this.maxSeeds) problem = `${n} seeds is more than this page runs (at most ${this.maxSeeds}: ${SEED_ROUNDS_PER_CORE} rounds of this machine's ${plural(CORES, 'core')}); the command line's \`lunar experiment\` runs more`;
+    const label = field.closest('label');
+    label.classList.toggle('invalid', !!problem);
+    $('seeds-error').hidden = !problem;
+    $('seeds-error').textContent = problem || '';
+    if (problem && tell) this.notify(`Seeds: ${problem}.`, 'error');
+    return problem ? null : n;
   }
 
   // The form's hyperparameters when it shows agent `id` (null: they are not valid), else its
@@ -145,27 +187,106 @@ export class Trainer {
     if (kind.needs_demos) {
       // Exactly the flights the demonstrations panel shows as selected (included, and passing
       // its filter).
-      const set = this.demos().selection(true);
-      if (!set.flights) {
-        this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first (or widen the filter: none of your flights is selected).`, 'error');
-        return;
-      }
-      demos = set.bytes;
-      trainingSet = { flights: set.flights, steps: set.steps };
+      const set = this.demoSet(kind);
+      if (!set) return;
+      ({ demos, trainingSet } = set);
     }
     const run = this.newRun(kind.id, label, config, this.envConfig(), demos, trainingSet, expert);
     run.spawn();
     return run;
   }
 
-  newRun(kindId, label, config, envConfig, demos, trainingSet = null, expert = null) {
+  // The flights an agent that learns from demonstrations trains on, or null after saying there are none.
+  demoSet(kind) {
+    const set = this.demos().selection(true);
+    if (set.flights) return { demos: set.bytes, trainingSet: { flights: set.flights, steps: set.steps } };
+    this.notify(`${kind.label} learns from demonstrations: fly a few flights or record the heuristic first (or widen the filter: none of your flights is selected).`, 'error');
+    return null;
+  }
+
+  // `seeds` runs of `kind` with hyperparameters `form`, training seeds s, s+1, … (s: the first
+  // run's number, as a single run's seed is its number). Each trains in one worker, without rollout
+  // workers: the machine's cores go to the seeds.
+  launchExperiment(kind, form, seeds) {
+    const verdict = this.wasm.Agent.validate(kind.id, form);
+    if (verdict) { this.notify(`Hyperparameters: ${verdict.message}`, 'error'); return null; }
+    let set = { demos: null, trainingSet: null };
+    if (kind.needs_demos) {
+      set = this.demoSet(kind);
+      if (!set) return null;
+    }
+    const firstSeed = this.nextId;
+    const experiment = new Experiment(this, {
+      id: this.nextExperimentId++, label: kind.label, kindId: kind.id, seeds, firstSeed,
+      colour: RUN_COLOURS[(firstSeed - 1) % RUN_COLOURS.length],
+    });
+    this.experiments.set(experiment.id, experiment);
+    for (let k = 0; k < seeds; k++) {
+      const run = this.newRun(kind.id, kind.label, form, this.envConfig(), set.demos, set.trainingSet, null, experiment);
+      experiment.add(run);
+      run.setState('queued');
+      run.save();
+    }
+    this.pump();
+    return experiment;
+  }
+
+  newRun(kindId, label, config, envConfig, demos, trainingSet = null, expert = null, experiment = null) {
     const id = this.nextId++;
     const run = new Run(this, {
-      id, kindId, label: `${label} #${id}`, config, envConfig, demos, trainingSet, expert,
-      seed: id, colour: RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
+      id, kindId, label: `${label} #${id}`, config, envConfig, demos, trainingSet, expert, experiment,
+      seed: id, colour: experiment ? experiment.colour : RUN_COLOURS[(id - 1) % RUN_COLOURS.length],
     });
     this.runs.set(id, run);
     return run;
+  }
+
+  experimentsBox() { return $('runs'); }
+
+  // A run changed state: a queued run may start on the core it left, and its experiment's card
+  // follows.
+  runChanged(run) {
+    if (run.experiment) run.experiment.changed();
+    this.pump();
+  }
+
+  // Queued runs start, oldest first, while fewer runs hold a worker than the machine has cores.
+  pump() {
+    if (this.pumping) return;
+    this.pumping = true;
+    try {
+      const holding = () => [...this.runs.values()].filter((r) => r.worker && ['starting', 'training', 'paused'].includes(r.state)).length;
+      for (const run of this.runs.values()) {
+        if (holding() >= this.cores) break;
+        if (run.state !== 'queued' || run.removed) continue;
+        if (run.checkpoint) run.restart(); else run.spawn();
+      }
+    } finally {
+      this.pumping = false;
+    }
+  }
+
+  // The runs of an experiment that did not finish train again: from their last checkpoint where
+  // they have one.
+  continueExperiment(experiment) {
+    for (const run of experiment.members) {
+      if (run.state === 'finished' || run.worker) continue;
+      run.error = null;
+      run.setState('queued');
+    }
+    this.pump();
+  }
+
+  stopExperiment(experiment) {
+    for (const run of experiment.members) {
+      if (run.state === 'queued') run.setState('stopped');
+      else if (run.worker && run.state !== 'finished') run.worker.postMessage(toWorker.stop());
+    }
+  }
+
+  experimentRemoved(experiment) {
+    this.experiments.delete(experiment.id);
+    this.compare.refreshChoices();
   }
 
   // A run whose initial weights are `weights` (an imported model, www/sb3.js): the worker builds
@@ -182,9 +303,22 @@ export class Trainer {
     const kind = this.kind(record.kindId);
     if (!kind) return;
     this.nextId = Math.max(this.nextId, record.id + 1);
-    const run = new Run(this, record);
-    run.restored(record);
+    const experiment = record.experiment ? this.restoreExperiment(record.experiment) : null;
+    const run = new Run(this, { ...record, experiment });
     this.runs.set(record.id, run);
+    if (experiment) experiment.add(run);
+    run.restored(record);
+  }
+
+  // The experiment a restored run belongs to, rebuilt from the first of its runs read back.
+  restoreExperiment(meta) {
+    let experiment = this.experiments.get(meta.id);
+    if (!experiment) {
+      experiment = new Experiment(this, meta);
+      this.experiments.set(meta.id, experiment);
+      this.nextExperimentId = Math.max(this.nextExperimentId, meta.id + 1);
+    }
+    return experiment;
   }
 
   envChanged() {
@@ -197,6 +331,8 @@ export class Trainer {
 
   removeRun(run) {
     this.runs.delete(run.id);
+    if (run.experiment) run.experiment.detach(run);
+    this.compare.refreshChoices();
     this.chart.removeSeries(run.id);
     this.persist.removeRun(run.id);
     this.unregisterPilot(`run:${run.id}`);
