@@ -46,7 +46,7 @@ test('a seed count of 0, a word or more than the page allows is refused with a m
   await tinyDqn(page, '64, 64');
   const max = await page.evaluate(() => window.lunarLab.trainer.maxSeeds);
   assert.equal(max, 4 * await page.evaluate(() => navigator.hardwareConcurrency), 'four rounds of the cores');
-  for (const [value, pattern] of [['0', /at least 1 seed/], [String(max + 1), new RegExp(`more than this page runs \\(at most ${max}`)], ['many', /not a number of seeds/]]) {
+  for (const [value, pattern] of [['0', /at least 1 seed/], [String(max + 1), new RegExp(`more than this page runs \\(at most ${max}`)], ['2.5', /not a number of seeds/]]) {
     await clearMessages(page);
     await page.fill('#seeds', value);
     await page.click('#start');
