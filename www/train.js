@@ -12,7 +12,6 @@ import { FromWorker, toWorker } from './protocol.js';
 import { Run } from './run.js';
 import { Experiment } from './experiment.js';
 import { Compare } from './compare.js';
-import { stubStats } from './stats-stub.js';
 
 // A training worker posts after every chunk (~0.1 s) and checkpoints every 2 s. One that has said
 // nothing for this long was killed (out of memory, the browser reclaiming it) or is stuck: it is
@@ -34,7 +33,7 @@ export class Trainer {
     this.cores = CORES;
     this.maxSeeds = SEED_ROUNDS_PER_CORE * CORES;
     // The statistics over an experiment's runs are the module's.
-    this.stats = wasm.experiment_curve ? { curve: (runs) => wasm.experiment_curve(runs), summary: (runs) => wasm.experiment_summary(runs) } : stubStats;
+    this.stats = { curve: (runs) => wasm.experiment_curve(runs), summary: (runs) => wasm.experiment_summary(runs) };
     this.silentWorkerMs = SILENT_WORKER_MS;
     setInterval(() => {
       const now = performance.now();

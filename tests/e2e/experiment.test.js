@@ -106,7 +106,14 @@ test('3 seeds train on consecutive seeds, at most one per core at once; the char
   // The band: one row per evaluation point, between the runs' lowest and highest means there.
   const band = await page.evaluate((i) => window.lunarLab.chart.groups.get(`experiment:${i}`).band, id);
   assert.ok(band.length >= 2, `${band.length} band rows`);
-  for (const row of band) assert.ok(row.q25 <= row.median && row.median <= row.q75 && row.runs === 3, JSON.stringify(row));
+  // The k-th point is every run's k-th evaluation; a run whose last scheduled evaluation fell on
+  // its final one has one evaluation fewer, so the last point may have fewer runs.
+  const counts = runs.map((r) => r.evals);
+  assert.equal(band.length, Math.max(...counts));
+  for (const [k, row] of band.entries()) {
+    assert.ok(row.q25 <= row.median && row.median <= row.q75, JSON.stringify(row));
+    assert.equal(row.runs, counts.filter((n) => n > k).length, `runs at point ${k}`);
+  }
   const hiddenRuns = await page.evaluate((i) => window.lunarLab.trainer.experiments.get(i).members.every((r) => window.lunarLab.chart.series.get(r.id).hidden), id);
   assert.ok(hiddenRuns, 'the runs themselves are hidden behind the band');
   await page.evaluate(() => document.getElementById('chart').scrollIntoView());
