@@ -7,7 +7,7 @@
 
 import { $, download, errorText, plural } from './dom.js';
 import { Chart } from './chart.js';
-import { formatInterval, toThresholdText } from './experiment.js';
+import { formatInterval, toThresholdText, trainSeconds } from './experiment.js';
 
 export class Compare {
   constructor(trainer) {
@@ -32,7 +32,7 @@ export class Compare {
       out.push({
         key: `run:${run.id}`, label: `${run.label} (1 seed)`, colour: run.colour, kindId: run.kindId, seeds: [run.seed],
         runs: () => [{ seed: run.seed, evaluations: run.evaluations }],
-        times: () => ({ wall: null, train: (run.progress && run.progress.train_seconds) || 0 }),
+        times: () => ({ wall: null, train: trainSeconds(run) }),
         finished: () => run.state === 'finished',
       });
     }
@@ -104,7 +104,7 @@ export class Compare {
 
   renderTable() {
     const solved = this.trainer.solvedReturn;
-    const head = ['', 'runs', 'IQM of the final evaluations [95 % CI]', 'median', `share ≥ ${solved}`, `median env steps to ${solved}`, 'training time in the workers', 'wall time'];
+    const head = ['', 'runs', 'IQM of the final evaluations [95 % CI]', 'median', `share ≥ ${solved}`, `median env steps to ${solved}`, 'training (workers)', 'wall'];
     const table = $('compare-table');
     const tr = (cells, tag) => {
       const row = document.createElement('tr');
@@ -114,7 +114,7 @@ export class Compare {
     const body = this.items.map((item) => {
       const s = item.summary;
       const row = tr([
-        item.label + (item.finished ? '' : ' (still training: latest evaluations)'), String(s.runs), formatInterval(s.iqm), s.median.toFixed(1),
+        item.label + (item.finished ? '' : ' (still training: latest evaluations)'), String(s.runs), formatInterval(s.iqm, false), s.median.toFixed(1),
         `${Math.round(100 * s.solved_share)} %`, toThresholdText(s.env_steps_to_200),
         `${item.times.train.toFixed(1)} s`, item.times.wall === null ? '–' : `${item.times.wall.toFixed(1)} s`,
       ], 'td');

@@ -66,7 +66,7 @@ export class Experiment {
   times() {
     const ends = this.members.map((r) => r.finishedAt);
     const wall = this.finished() && ends.every(Boolean) ? (Math.max(...ends) - this.startedAt) / 1000 : null;
-    const train = this.members.reduce((t, r) => t + ((r.progress && r.progress.train_seconds) || 0), 0);
+    const train = this.members.reduce((t, r) => t + trainSeconds(r), 0);
     return { wall, train };
   }
 
@@ -167,9 +167,17 @@ export class Experiment {
   }
 }
 
+// The time a run's worker spent training up to its latest evaluation (its last Progress may be
+// a checkpoint's, which carries no clock figures).
+export function trainSeconds(run) {
+  const last = run.evaluations[run.evaluations.length - 1];
+  return last ? last.train_wall_seconds : 0;
+}
+
 // ---- wording shared with the comparison view (www/compare.js) ---------------------------------
 
-export const formatInterval = (iv) => `${iv.estimate.toFixed(1)} [${iv.lo.toFixed(1)}, ${iv.hi.toFixed(1)}] (${Math.round(iv.confidence * 100)} % CI)`;
+// `withLevel`: followed by the confidence level (a table's header may say it instead).
+export const formatInterval = (iv, withLevel = true) => `${iv.estimate.toFixed(1)} [${iv.lo.toFixed(1)}, ${iv.hi.toFixed(1)}]${withLevel ? ` (${Math.round(iv.confidence * 100)} % CI)` : ''}`;
 
 export const solvedText = (s, solved) => `${Math.round(s.solved_share * s.runs)} of ${s.runs} ≥ ${solved}`;
 

@@ -151,7 +151,7 @@ test('two experiments compare in one chart and a table; the sentence, CSV and JS
   for (const [k, row] of rows.slice(1).entries()) {
     assert.ok(row[2].startsWith(iqms[k].toFixed(1)), `table IQM ${row[2]} is the card's ${iqms[k]}`);
     assert.equal(row[1], String(k === 0 ? 3 : 2));
-    assert.match(row[6], /\d+\.\d s/, 'training time');
+    assert.ok(/^\d+\.\d s$/.test(row[6]) && parseFloat(row[6]) > 0, `training time ${row[6]}`);
     assert.match(row[7], /\d+\.\d s/, 'wall time');
   }
   const words = await page.textContent('#compare-words');
