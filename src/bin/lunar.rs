@@ -420,6 +420,7 @@ fn train(mut args: Args) -> Result<(), String> {
 
 /// `lunar experiment`: one configuration over several training seeds (`lunar_lab::experiment`).
 /// Rerun with the same command, it resumes every unfinished run from its state file.
+#[cfg(not(target_arch = "wasm32"))]
 fn experiment(mut args: Args) -> Result<(), String> {
     use lunar_lab::experiment::{self, Options, Plan};
     let agent = args.required("agent")?;
@@ -484,6 +485,12 @@ fn experiment(mut args: Args) -> Result<(), String> {
     }
     println!("({:.1}s wall in this call; record {out_dir}/experiment.json)", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// The experiment driver (threads, files) is native only; this stub lets `wasm-pack test` build the binary.
+#[cfg(target_arch = "wasm32")]
+fn experiment(_: Args) -> Result<(), String> {
+    Err("experiment needs a native build (threads and a filesystem)".into())
 }
 
 /// The agent of a `--resume` file, checked against what the command line says.
