@@ -5,16 +5,29 @@
 //!     eps = linear schedule from eps_initial to eps_final over exploration_fraction * total_steps
 //!     a   = random action with probability eps, else argmax_a Q(s, a)
 //!     store (s, a, r, s', terminated) in the replay buffer          (a time limit is not terminal)
+//!         n-step (n_step = n > 1): store (s_t, a_t, R, s_{t+m}, terminated) once it is known, with
+//!         R = r_t + gamma r_{t+1} + ... + gamma^{m-1} r_{t+m-1}, m = n or fewer where the episode ends
 //!     every train_freq steps: gradient_steps times:
-//!         sample a batch; y = r + gamma * (1 - terminated) * Q_target(s', a*)
+//!         sample a batch (uniformly, or prioritized: P(i) = p_i^alpha / sum_k p_k^alpha)
+//!         y = R + gamma^m * (1 - terminated) * Q_target(s', a*)       (m = 1 without n-step)
 //!             a* = argmax_a Q_target(s', a)   (DQN)
 //!             a* = argmax_a Q(s', a)          (Double DQN: the online net chooses, the target evaluates)
-//!         minimise Huber(Q(s, a) - y), clip the gradient norm, Adam step
+//!         minimise Huber(Q(s, a) - y) (prioritized: weighted by w_i = (N P(i))^-beta / max_j w_j),
+//!         clip the gradient norm, Adam step
+//!         prioritized: p_i <- |y_i - Q(s_i, a_i)| + per_eps for the sampled i
 //!     every target_update_interval steps: Q_target <- tau * Q + (1 - tau) * Q_target
 //! ```
 //!
+//! n-step returns: Sutton 1988, as used in Rainbow (Hessel et al. 2018). Prioritized replay:
+//! Schaul et al. 2016, the proportional variant with a sum tree (`super::sum_tree`), stratified
+//! sampling and beta annealed linearly from `per_beta0` to 1 over the run; a new transition gets
+//! the largest priority seen so far. Both are off by default (n_step = 1, prioritized = false),
+//! which is exactly the one-step uniform-replay DQN above.
+//!
 //! Defaults are rl-zoo's tuned LunarLander-v3 DQN. Tensor names: `q.{i}.weight`, `q.{i}.bias` (the
 //! online network; the target network is not saved, it is a copy on load).
+
+use std::collections::VecDeque;
 
 use candle_core::{D, Tensor};
 use serde::{Deserialize, Serialize};
@@ -25,14 +38,15 @@ use super::{
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
 use super::state::{StateReader, StateWriter};
+use super::sum_tree::SumTree;
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
 use crate::rng::Rng;
 
 const AGENT: &str = "dqn";
 
-/// The replay buffer is allocated whole when the agent is built, at 76 bytes per transition:
-/// 2M transitions are 150 MB, twice SB3's default capacity.
+/// The replay buffer is allocated whole when the agent is built, at 80 bytes per transition (and 16
+/// more for prioritized replay's sum tree): 2M transitions are 160 MB, twice SB3's default capacity.
 pub const MAX_BUFFER_SIZE: usize = 2_000_000;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,6 +91,21 @@ pub struct DqnConfig {
     /// Double DQN target (the online net selects the next action). Off by default (rl-zoo runs
     /// plain DQN); the agent name `ddqn` turns it on.
     pub double_q: bool,
+    /// Rewards summed into each target before it bootstraps: y = r_t + gamma r_{t+1} + ... +
+    /// gamma^{n-1} r_{t+n-1} + gamma^n Q_target(s_{t+n}, a*), fewer where the episode ends first.
+    /// rl-zoo: 1 (one-step DQN).
+    pub n_step: usize,
+    /// Prioritized experience replay (Schaul et al. 2016, proportional): replay transitions with a
+    /// large TD error more often, and correct the bias with importance weights. rl-zoo: off.
+    pub prioritized: bool,
+    /// How strongly priorities skew sampling: 0 = uniform, 1 = proportional to |TD error|.
+    /// Schaul et al.: 0.6.
+    pub per_alpha: f64,
+    /// Importance-weight exponent at the start, annealed linearly to 1 (full correction) over
+    /// `total_steps`. Schaul et al.: 0.4.
+    pub per_beta0: f64,
+    /// Added to |TD error| so that no transition's priority is 0.
+    pub per_eps: f64,
 }
 
 impl Default for DqnConfig {
@@ -100,6 +129,11 @@ impl Default for DqnConfig {
             activation: Activation::Relu,
             max_grad_norm: 10.0,
             double_q: false,
+            n_step: 1,
+            prioritized: false,
+            per_alpha: 0.6,
+            per_beta0: 0.4,
+            per_eps: 1e-6,
         }
     }
 }
@@ -128,6 +162,13 @@ impl DqnConfig {
         check::in_range(AGENT, "exploration_final_eps", self.exploration_final_eps, 0.0, 1.0)?;
         check::hidden(AGENT, "hidden", &self.hidden)?;
         check::positive(AGENT, "max_grad_norm", self.max_grad_norm)?;
+        check::non_zero(AGENT, "n_step", self.n_step as u64)?;
+        check::that(AGENT, "n_step", self.n_step <= self.buffer_size, || {
+            format!("an {}-step return is longer than the replay buffer of {}", self.n_step, self.buffer_size)
+        })?;
+        check::in_range(AGENT, "per_alpha", self.per_alpha, 0.0, 1.0)?;
+        check::in_range(AGENT, "per_beta0", self.per_beta0, 0.0, 1.0)?;
+        check::positive(AGENT, "per_eps", self.per_eps)?;
         Ok(())
     }
 
@@ -169,8 +210,11 @@ pub struct ReplayBuffer {
     obs: Vec<f32>,
     next_obs: Vec<f32>,
     actions: Vec<u32>,
+    /// The (n-step) return stored with each transition.
     rewards: Vec<f32>,
     terminated: Vec<f32>,
+    /// How many rewards each return sums (m in gamma^m of its bootstrap): 1 for one-step DQN.
+    steps: Vec<u32>,
     /// Where the next push writes.
     cursor: usize,
     len: usize,
@@ -184,6 +228,9 @@ pub struct Batch {
     pub actions: Vec<u32>,
     pub rewards: Vec<f32>,
     pub terminated: Vec<f32>,
+    pub steps: Vec<u32>,
+    /// The buffer slots the rows came from.
+    pub slots: Vec<usize>,
 }
 
 impl ReplayBuffer {
@@ -195,6 +242,7 @@ impl ReplayBuffer {
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             terminated: vec![0.0; capacity],
+            steps: vec![1; capacity],
             cursor: 0,
             len: 0,
         }
@@ -212,15 +260,23 @@ impl ReplayBuffer {
         self.capacity
     }
 
+    /// Stores a one-step transition.
     pub fn push(&mut self, obs: &Obs, action: u32, reward: f32, next_obs: &Obs, terminated: bool) {
+        self.push_n(obs, action, reward, next_obs, terminated, 1);
+    }
+
+    /// Stores a transition whose return `ret` sums `steps` rewards; returns the slot written.
+    pub fn push_n(&mut self, obs: &Obs, action: u32, ret: f32, next_obs: &Obs, terminated: bool, steps: u32) -> usize {
         let i = self.cursor;
         self.obs[i * OBS_DIM..(i + 1) * OBS_DIM].copy_from_slice(obs);
         self.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM].copy_from_slice(next_obs);
         self.actions[i] = action;
-        self.rewards[i] = reward;
+        self.rewards[i] = ret;
         self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        self.steps[i] = steps;
         self.cursor = (self.cursor + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+        i
     }
 
     /// The stored transition at slot `i` (0..len), as (obs, action, reward, next_obs, terminated).
@@ -235,18 +291,34 @@ impl ReplayBuffer {
         Some((obs, self.actions[i], self.rewards[i], next, self.terminated[i] > 0.5))
     }
 
-    fn save(&self, w: &mut StateWriter) {
+    /// How many rewards the return at slot `i` sums.
+    pub fn steps(&self, i: usize) -> Option<u32> {
+        (i < self.len).then(|| self.steps[i])
+    }
+
+    /// The slot the next push writes.
+    pub fn cursor(&self) -> usize {
+        self.cursor
+    }
+
+    /// `n_step`: whether the returns' step counts are saved (they are all 1 without n-step returns,
+    /// and state files from before n-step returns do not have them).
+    fn save(&self, w: &mut StateWriter, n_step: bool) {
         let n = self.len;
         w.floats("replay.obs", &[n, OBS_DIM], &self.obs[..n * OBS_DIM]);
         w.floats("replay.next_obs", &[n, OBS_DIM], &self.next_obs[..n * OBS_DIM]);
         w.floats("replay.rewards", &[n], &self.rewards[..n]);
         w.floats("replay.terminated", &[n], &self.terminated[..n]);
         w.ints("replay.actions", &self.actions[..n].iter().map(|&a| i64::from(a)).collect::<Vec<_>>());
+        if n_step {
+            w.ints("replay.steps", &self.steps[..n].iter().map(|&s| i64::from(s)).collect::<Vec<_>>());
+        }
         w.value("replay", &[self.cursor, self.len]);
     }
 
-    /// The slots saved by `save`, into a buffer of the configured capacity.
-    fn restore(&mut self, r: &StateReader) -> Result<(), AgentError> {
+    /// The slots saved by `save`, into a buffer of the configured capacity; `max_steps`: the
+    /// run's n_step (1: no step counts were saved).
+    fn restore(&mut self, r: &StateReader, max_steps: usize) -> Result<(), AgentError> {
         let [cursor, len]: [usize; 2] = r.value("replay")?;
         let consistent = len <= self.capacity && cursor < self.capacity && (len == self.capacity || cursor == len);
         if !consistent {
@@ -263,12 +335,19 @@ impl ReplayBuffer {
         if let Some(bad) = actions.iter().find(|&&a| !(0..N_DISCRETE_ACTIONS as i64).contains(&a)) {
             return Err(AgentError::Unsupported(format!("the saved replay buffer holds action {bad}")));
         }
+        let steps = if max_steps > 1 { r.ints("replay.steps", len)? } else { vec![1; len] };
+        if let Some(bad) = steps.iter().find(|&&s| !(1..=max_steps as i64).contains(&s)) {
+            return Err(AgentError::Unsupported(format!("the saved replay buffer holds a {bad}-step return (n_step is {max_steps})")));
+        }
         self.obs[..len * OBS_DIM].copy_from_slice(&obs);
         self.next_obs[..len * OBS_DIM].copy_from_slice(&next_obs);
         self.rewards[..len].copy_from_slice(&rewards);
         self.terminated[..len].copy_from_slice(&terminated);
         for (slot, a) in self.actions.iter_mut().zip(actions) {
             *slot = a as u32;
+        }
+        for (slot, s) in self.steps.iter_mut().zip(steps) {
+            *slot = s as u32;
         }
         self.cursor = cursor;
         self.len = len;
@@ -277,27 +356,240 @@ impl ReplayBuffer {
 
     /// `batch_size` transitions drawn uniformly with replacement (as SB3 does).
     pub fn sample(&self, batch_size: usize, rng: &mut Rng) -> Batch {
+        let slots: Vec<usize> = (0..batch_size).map(|_| rng.below(self.len as u64) as usize).collect();
+        self.gather(slots)
+    }
+
+    /// The transitions at `slots`, in order.
+    pub fn gather(&self, slots: Vec<usize>) -> Batch {
+        let b = slots.len();
         let mut batch = Batch {
-            obs: Vec::with_capacity(batch_size * OBS_DIM),
-            next_obs: Vec::with_capacity(batch_size * OBS_DIM),
-            actions: Vec::with_capacity(batch_size),
-            rewards: Vec::with_capacity(batch_size),
-            terminated: Vec::with_capacity(batch_size),
+            obs: Vec::with_capacity(b * OBS_DIM),
+            next_obs: Vec::with_capacity(b * OBS_DIM),
+            actions: Vec::with_capacity(b),
+            rewards: Vec::with_capacity(b),
+            terminated: Vec::with_capacity(b),
+            steps: Vec::with_capacity(b),
+            slots: Vec::new(),
         };
-        for _ in 0..batch_size {
-            let i = rng.below(self.len as u64) as usize;
+        for &i in &slots {
             batch.obs.extend_from_slice(&self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
             batch.next_obs.extend_from_slice(&self.next_obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
             batch.actions.push(self.actions[i]);
             batch.rewards.push(self.rewards[i]);
             batch.terminated.push(self.terminated[i]);
+            batch.steps.push(self.steps[i]);
         }
+        batch.slots = slots;
         batch
     }
 }
 
 // ---------------------------------------------------------------------------------------------
+// n-step returns
+
+/// A transition whose n-step return is complete: `ret` sums `steps` discounted rewards from `obs`
+/// on, and the target bootstraps from `next_obs` (unless `terminated`) with gamma^steps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NStepTransition {
+    pub obs: Obs,
+    pub action: u32,
+    pub ret: f32,
+    pub next_obs: Obs,
+    pub terminated: bool,
+    pub steps: u32,
+}
+
+/// The current episode's last steps whose n-step return is not complete yet (at most n - 1
+/// between env steps).
+#[derive(Clone, Debug)]
+pub struct NStepQueue {
+    n: usize,
+    gamma: f64,
+    /// (s, a, r) of the oldest incomplete step first.
+    pending: VecDeque<(Obs, u32, f32)>,
+}
+
+impl NStepQueue {
+    pub fn new(n: usize, gamma: f64) -> Self {
+        Self { n: n.max(1), gamma, pending: VecDeque::new() }
+    }
+
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Records the env step (s, a, r, s') and hands to `store` every transition it completes: the
+    /// oldest pending one once n rewards follow it; all of them when the episode ends (terminated,
+    /// or truncated by the time limit, which bootstraps from the final observation like any
+    /// other step). With n = 1 that is exactly (s, a, r, s', terminated), every step.
+    pub fn push(
+        &mut self,
+        obs: &Obs,
+        action: u32,
+        reward: f32,
+        next_obs: &Obs,
+        terminated: bool,
+        truncated: bool,
+        mut store: impl FnMut(NStepTransition),
+    ) {
+        self.pending.push_back((*obs, action, reward));
+        if terminated || truncated {
+            while !self.pending.is_empty() {
+                store(self.complete_front(next_obs, terminated));
+            }
+        } else if self.pending.len() == self.n {
+            store(self.complete_front(next_obs, false));
+        }
+    }
+
+    /// Pops the oldest pending step with its return over all pending rewards.
+    fn complete_front(&mut self, next_obs: &Obs, terminated: bool) -> NStepTransition {
+        let (mut ret, mut discount) = (0.0f64, 1.0f64);
+        for &(_, _, r) in &self.pending {
+            ret += discount * f64::from(r);
+            discount *= self.gamma;
+        }
+        let steps = self.pending.len() as u32;
+        let (obs, action, _) = self.pending.pop_front().expect("called with a pending step");
+        NStepTransition { obs, action, ret: ret as f32, next_obs: *next_obs, terminated, steps }
+    }
+
+    /// State tensors `nstep.obs` (f32 [k, 8]), `nstep.rewards` (f32 [k]), `nstep.actions` (i64);
+    /// JSON `nstep` (k).
+    fn save(&self, w: &mut StateWriter) {
+        let obs: Vec<f32> = self.pending.iter().flat_map(|(o, _, _)| *o).collect();
+        let k = self.pending.len();
+        w.floats("nstep.obs", &[k, OBS_DIM], &obs);
+        w.floats("nstep.rewards", &[k], &self.pending.iter().map(|p| p.2).collect::<Vec<_>>());
+        w.ints("nstep.actions", &self.pending.iter().map(|p| i64::from(p.1)).collect::<Vec<_>>());
+        w.value("nstep", &k);
+    }
+
+    fn restore(&mut self, r: &StateReader) -> Result<(), AgentError> {
+        let k: usize = r.value("nstep")?;
+        if k >= self.n {
+            return Err(AgentError::Unsupported(format!("the saved n-step queue holds {k} steps, more than n_step = {} allows", self.n)));
+        }
+        let obs = r.floats("nstep.obs", &[k, OBS_DIM])?;
+        let rewards = r.floats("nstep.rewards", &[k])?;
+        let actions = r.ints("nstep.actions", k)?;
+        if let Some(bad) = actions.iter().find(|&&a| !(0..N_DISCRETE_ACTIONS as i64).contains(&a)) {
+            return Err(AgentError::Unsupported(format!("the saved n-step queue holds action {bad}")));
+        }
+        self.pending = (0..k)
+            .map(|i| {
+                let mut o = [0.0; OBS_DIM];
+                o.copy_from_slice(&obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
+                (o, actions[i] as u32, rewards[i])
+            })
+            .collect();
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Prioritized replay
+
+/// Proportional priorities of the buffer's slots (Schaul et al. 2016): slot i holds
+/// p_i^alpha, p_i = |TD error| + eps from its last replay, in a sum tree.
+#[derive(Clone, Debug)]
+pub struct Priorities {
+    tree: SumTree,
+    alpha: f64,
+    eps: f64,
+    /// The largest p seen: a new transition gets it, so each is replayed soon after it is stored.
+    max_priority: f64,
+}
+
+impl Priorities {
+    pub fn new(capacity: usize, alpha: f64, eps: f64) -> Self {
+        Self { tree: SumTree::new(capacity), alpha, eps, max_priority: 1.0 }
+    }
+
+    pub fn tree(&self) -> &SumTree {
+        &self.tree
+    }
+
+    /// A transition was just stored at `slot`.
+    pub fn stored(&mut self, slot: usize) {
+        self.tree.set(slot, self.max_priority.powf(self.alpha));
+    }
+
+    /// P(slot) = p_slot^alpha / sum_k p_k^alpha.
+    pub fn probability(&self, slot: usize) -> f64 {
+        self.tree.get(slot) / self.tree.total()
+    }
+
+    /// `batch_size` slots, one from each of as many equal parts of [0, total) (the paper's
+    /// stratified sampling: the batch covers the whole distribution). The tree must not be empty.
+    pub fn sample(&self, batch_size: usize, rng: &mut Rng) -> Vec<usize> {
+        let part = self.tree.total() / batch_size as f64;
+        (0..batch_size).map(|j| self.tree.find(rng.uniform_f64(j as f64 * part, (j + 1) as f64 * part))).collect()
+    }
+
+    /// The TD errors of a replay of `slots`; false (nothing changed after the first non-finite
+    /// error) if one is not finite.
+    pub fn update(&mut self, slots: &[usize], td_errors: &[f32]) -> bool {
+        for (&slot, &delta) in slots.iter().zip(td_errors) {
+            let p = f64::from(delta).abs() + self.eps;
+            let leaf = p.powf(self.alpha);
+            if !leaf.is_finite() {
+                return false;
+            }
+            self.max_priority = self.max_priority.max(p);
+            self.tree.set(slot, leaf);
+        }
+        true
+    }
+
+    /// State tensor `per.priorities` (the f64 bits of the leaves of the buffer's filled slots, as
+    /// i64); JSON `per` (the bits of the largest priority).
+    fn save(&self, w: &mut StateWriter, len: usize) {
+        w.ints("per.priorities", &self.tree.leaves(len).iter().map(|p| p.to_bits() as i64).collect::<Vec<_>>());
+        w.value("per", &self.max_priority.to_bits());
+    }
+
+    fn restore(&mut self, r: &StateReader, len: usize) -> Result<(), AgentError> {
+        let max_priority = f64::from_bits(r.value::<u64>("per")?);
+        let leaves: Vec<f64> = r.ints("per.priorities", len)?.into_iter().map(|b| f64::from_bits(b as u64)).collect();
+        let fine = |p: f64| p.is_finite() && p > 0.0;
+        if !fine(max_priority) || !leaves.iter().all(|&p| fine(p)) {
+            return Err(AgentError::Unsupported("the saved replay priorities are not all finite and positive".into()));
+        }
+        self.tree.rebuild(&leaves);
+        self.max_priority = max_priority;
+        Ok(())
+    }
+}
+
+/// Importance-sampling weights of a batch drawn with `probabilities` from `len` transitions:
+/// w_i = (len * P(i))^-beta, divided by the batch's largest so that they only scale the loss
+/// down (Schaul et al. 2016, section 3.4).
+pub fn importance_weights(probabilities: &[f64], len: usize, beta: f64) -> Vec<f32> {
+    let raw: Vec<f64> = probabilities.iter().map(|&p| (len as f64 * p).powf(-beta)).collect();
+    let max = raw.iter().copied().fold(f64::MIN_POSITIVE, f64::max);
+    raw.iter().map(|&w| (w / max) as f32).collect()
+}
+
+/// beta after `step` env steps: linear from `beta0` to 1 over `total` steps, then 1.
+pub fn annealed_beta(step: u64, total: u64, beta0: f64) -> f64 {
+    let progress = if total == 0 { 1.0 } else { (step as f64 / total as f64).min(1.0) };
+    beta0 + progress * (1.0 - beta0)
+}
+
+// ---------------------------------------------------------------------------------------------
 // TD target
+
+/// max_a Q_target(s', a) (DQN), or Q_target(s', argmax_a Q(s', a)) (Double DQN); `[batch]`.
+fn next_state_value(q_online_next: &Tensor, q_target_next: &Tensor, double_q: bool) -> candle_core::Result<Tensor> {
+    if double_q {
+        let best = q_online_next.argmax_keepdim(D::Minus1)?;
+        q_target_next.gather(&best, 1)?.squeeze(1)
+    } else {
+        q_target_next.max(D::Minus1)
+    }
+}
 
 /// y = r + gamma * (1 - terminated) * Q_target(s', a*), a* chosen by the online network's
 /// `q_online_next` (Double DQN) or by the target network itself (DQN). All `[batch, actions]`
@@ -310,22 +602,42 @@ pub fn td_target(
     gamma: f64,
     double_q: bool,
 ) -> candle_core::Result<Tensor> {
-    let next_value = if double_q {
-        let best = q_online_next.argmax_keepdim(D::Minus1)?;
-        q_target_next.gather(&best, 1)?.squeeze(1)?
-    } else {
-        q_target_next.max(D::Minus1)?
-    };
+    let next_value = next_state_value(q_online_next, q_target_next, double_q)?;
     let not_done = terminated.affine(-1.0, 1.0)?;
     rewards + (next_value * not_done)?.affine(gamma, 0.0)?
 }
 
-/// Huber loss with delta = 1 (PyTorch's `smooth_l1_loss`), mean over the batch:
+/// The n-step target y = R + gamma^m * (1 - terminated) * Q_target(s', a*): as [`td_target`]
+/// with each row's own discount gamma^m (`discounts`, `[batch]`).
+pub fn n_step_td_target(
+    q_online_next: &Tensor,
+    q_target_next: &Tensor,
+    returns: &Tensor,
+    terminated: &Tensor,
+    discounts: &Tensor,
+    double_q: bool,
+) -> candle_core::Result<Tensor> {
+    let next_value = next_state_value(q_online_next, q_target_next, double_q)?;
+    let not_done = terminated.affine(-1.0, 1.0)?;
+    returns + ((next_value * not_done)? * discounts)?
+}
+
+/// Huber loss with delta = 1 (PyTorch's `smooth_l1_loss`), per element:
 /// 0.5 d^2 where |d| <= 1, |d| - 0.5 elsewhere; written as 0.5 m^2 + (|d| - m) with m = min(|d|, 1).
-pub fn huber(pred: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
+fn huber_terms(pred: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
     let abs = (pred - target)?.abs()?;
     let quad = abs.clamp(0.0f32, 1.0f32)?;
-    ((quad.sqr()? * 0.5)? + (abs - &quad)?)?.mean_all()
+    (quad.sqr()? * 0.5)? + (abs - &quad)?
+}
+
+/// The Huber loss, mean over the batch.
+pub fn huber(pred: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
+    huber_terms(pred, target)?.mean_all()
+}
+
+/// The Huber loss weighted per row (`weights`, `[batch]`), mean over the batch.
+pub fn weighted_huber(pred: &Tensor, target: &Tensor, weights: &Tensor) -> candle_core::Result<Tensor> {
+    (huber_terms(pred, target)? * weights)?.mean_all()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -338,6 +650,10 @@ pub struct Dqn {
     target: Mlp,
     optimizer: Adam,
     buffer: ReplayBuffer,
+    /// The current episode's steps whose n-step return is incomplete (empty with n_step = 1).
+    n_step: NStepQueue,
+    /// Prioritized replay's priorities of the buffer's slots (`None`: uniform replay).
+    priorities: Option<Priorities>,
     envs: VecEnv,
     rng: Rng,
     act_rng: Rng,
@@ -370,6 +686,8 @@ impl Dqn {
         );
         let envs = VecEnv::new(env_config.clone(), 1, env_seed)?;
         let buffer = ReplayBuffer::new(config.buffer_size);
+        let n_step = NStepQueue::new(config.n_step, config.gamma);
+        let priorities = config.prioritized.then(|| Priorities::new(config.buffer_size, config.per_alpha, config.per_eps));
         Ok(Self {
             config,
             env_config,
@@ -377,6 +695,8 @@ impl Dqn {
             target,
             optimizer,
             buffer,
+            n_step,
+            priorities,
             envs,
             rng,
             act_rng,
@@ -405,8 +725,52 @@ impl Dqn {
         &self.buffer
     }
 
+    pub fn priorities(&self) -> Option<&Priorities> {
+        self.priorities.as_ref()
+    }
+
+    /// Prioritized replay's importance-weight exponent for the next gradient step.
+    pub fn beta(&self) -> f64 {
+        annealed_beta(self.env_steps, self.config.total_steps, self.config.per_beta0)
+    }
+
+
     fn q_values(&self, obs: &Obs) -> Result<Vec<f32>, AgentError> {
         Ok(self.q.forward_rows(obs)?.remove(0))
+    }
+
+    /// A batch for the next gradient step: uniform, or by priority with its importance weights.
+    /// The buffer must not be empty.
+    pub fn sample_batch(&mut self) -> (Batch, Option<Vec<f32>>) {
+        let b = self.config.batch_size;
+        match &self.priorities {
+            None => (self.buffer.sample(b, &mut self.rng), None),
+            Some(priorities) => {
+                let slots = priorities.sample(b, &mut self.rng);
+                let probabilities: Vec<f64> = slots.iter().map(|&i| priorities.probability(i)).collect();
+                let weights = importance_weights(&probabilities, self.buffer.len(), self.beta());
+                (self.buffer.gather(slots), Some(weights))
+            }
+        }
+    }
+
+    /// The TD targets y of a batch, `[batch]`, without gradient.
+    pub fn td_targets(&self, batch: &Batch) -> Result<Tensor, AgentError> {
+        let b = batch.actions.len();
+        let next_obs = Tensor::from_slice(&batch.next_obs, (b, OBS_DIM), &DEVICE)?;
+        let rewards = Tensor::from_slice(&batch.rewards, b, &DEVICE)?;
+        let terminated = Tensor::from_slice(&batch.terminated, b, &DEVICE)?;
+        let q_target_next = self.target.forward(&next_obs)?.detach();
+        let q_online_next = if self.config.double_q { self.q.forward(&next_obs)?.detach() } else { q_target_next.clone() };
+        let (gamma, double_q) = (self.config.gamma, self.config.double_q);
+        let y = if self.config.n_step == 1 {
+            td_target(&q_online_next, &q_target_next, &rewards, &terminated, gamma, double_q)?
+        } else {
+            let discounts: Vec<f32> = batch.steps.iter().map(|&m| gamma.powi(m as i32) as f32).collect();
+            let discounts = Tensor::from_vec(discounts, b, &DEVICE)?;
+            n_step_td_target(&q_online_next, &q_target_next, &rewards, &terminated, &discounts, double_q)?
+        };
+        Ok(y.detach())
     }
 
     /// One gradient step on a batch sampled from the replay buffer (which must hold at least one
@@ -416,25 +780,28 @@ impl Dqn {
         if self.buffer.is_empty() {
             return Err(AgentError::Unsupported("a DQN gradient step needs a non-empty replay buffer".into()));
         }
-        let b = self.config.batch_size;
-        let batch = self.buffer.sample(b, &mut self.rng);
+        let (batch, weights) = self.sample_batch();
+        let y = self.td_targets(&batch)?;
+        let b = batch.actions.len();
         let obs = Tensor::from_vec(batch.obs, (b, OBS_DIM), &DEVICE)?;
-        let next_obs = Tensor::from_vec(batch.next_obs, (b, OBS_DIM), &DEVICE)?;
         let actions = Tensor::from_vec(batch.actions, (b, 1), &DEVICE)?;
-        let rewards = Tensor::from_vec(batch.rewards, b, &DEVICE)?;
-        let terminated = Tensor::from_vec(batch.terminated, b, &DEVICE)?;
-
-        let q_target_next = self.target.forward(&next_obs)?.detach();
-        let q_online_next = if self.config.double_q { self.q.forward(&next_obs)?.detach() } else { q_target_next.clone() };
-        let y = td_target(&q_online_next, &q_target_next, &rewards, &terminated, self.config.gamma, self.config.double_q)?.detach();
 
         let q_taken = self.q.forward(&obs)?.gather(&actions, 1)?.squeeze(1)?;
-        let loss = huber(&q_taken, &y)?;
+        let loss = match &weights {
+            None => huber(&q_taken, &y)?,
+            Some(w) => weighted_huber(&q_taken, &y, &Tensor::from_slice(w, b, &DEVICE)?)?,
+        };
         self.optimizer.set_lr(self.learning_rate_now());
         let step = match self.optimizer.backward_step(&loss) {
             Ok(step) => step,
             Err(e) => return Err(self.diverge(e)),
         };
+        if let Some(priorities) = &mut self.priorities {
+            let td_errors = (&y - q_taken.detach())?.to_vec1::<f32>()?;
+            if !priorities.update(&batch.slots, &td_errors) {
+                return Err(self.diverged.trip(self.updates + 1, "TD error".into()));
+            }
+        }
         self.updates += 1;
         Ok((loss.to_scalar::<f32>()?, q_taken.mean_all()?.to_scalar::<f32>()?, step.grad_norm))
     }
@@ -471,7 +838,13 @@ impl Agent for Dqn {
             self.env_steps += 1;
             // The terminal observation (not the reset one) is the next state; a time limit is
             // bootstrapped like any other step because it is not a true end of the task.
-            self.buffer.push(&obs, action, out.step.reward, &out.step.obs, out.step.terminated);
+            let (step, buffer, priorities) = (&out.step, &mut self.buffer, &mut self.priorities);
+            self.n_step.push(&obs, action, step.reward, &step.obs, step.terminated, step.truncated, |t| {
+                let slot = buffer.push_n(&t.obs, t.action, t.ret, &t.next_obs, t.terminated, t.steps);
+                if let Some(priorities) = priorities {
+                    priorities.stored(slot);
+                }
+            });
             if let Some(end) = out.episode {
                 episodes.push(EpisodeSummary { ret: end.ret, len: end.len, outcome: end.outcome, at_env_step: self.env_steps });
             }
@@ -532,12 +905,20 @@ impl Agent for Dqn {
     /// State tensors: `state.target.q.*`, `state.adam.q.{m,v}.q.*`, and the replay buffer's
     /// filled slots `state.replay.{obs,next_obs,rewards,terminated}` (f32) and
     /// `state.replay.actions` (i64); JSON: `replay` (cursor, len), `rng`, `act_rng`, `counters`,
-    /// `diverged`, `envs`.
+    /// `diverged`, `envs`. With n_step > 1 also `state.replay.steps` (i64) and the incomplete
+    /// steps `state.nstep.*` ([`NStepQueue`]); with prioritized replay `state.per.priorities`
+    /// ([`Priorities`]). Files without them (n_step = 1, uniform replay) are as before both existed.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
         w.params("target", self.target.params())?;
         w.adam("q", &self.optimizer, self.q.params());
-        self.buffer.save(&mut w);
+        self.buffer.save(&mut w, self.config.n_step > 1);
+        if self.config.n_step > 1 {
+            self.n_step.save(&mut w);
+        }
+        if let Some(priorities) = &self.priorities {
+            priorities.save(&mut w, self.buffer.len());
+        }
         w.value("rng", &self.rng);
         w.value("act_rng", &self.act_rng);
         w.value("counters", &[self.env_steps, self.updates]);
@@ -551,7 +932,13 @@ impl Agent for Dqn {
         r.weights(self.q.params())?;
         r.params("target", self.target.params())?;
         r.adam("q", &mut self.optimizer, self.q.params())?;
-        self.buffer.restore(&r)?;
+        self.buffer.restore(&r, self.config.n_step)?;
+        if self.config.n_step > 1 {
+            self.n_step.restore(&r)?;
+        }
+        if let Some(priorities) = &mut self.priorities {
+            priorities.restore(&r, self.buffer.len())?;
+        }
         self.rng = r.value("rng")?;
         self.act_rng = r.value("act_rng")?;
         [self.env_steps, self.updates] = r.value("counters")?;

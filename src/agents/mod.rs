@@ -44,6 +44,7 @@ pub mod ppo;
 pub mod shard;
 pub mod registry;
 pub mod state;
+pub mod sum_tree;
 
 use std::collections::{BTreeMap, VecDeque};
 

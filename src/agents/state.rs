@@ -215,9 +215,13 @@ impl<'a> StateReader<'a> {
             ));
         }
         // The budget may change on resume (`--steps TOTAL`); every other hyperparameter must not.
+        // Both sides are read over the defaults: a hyperparameter added since the file was saved
+        // is missing from its header and at its default in the agent rebuilt from it.
         let info = super::registry::info(&header.agent)?;
         let without_budget = |json: &str| {
-            let mut v: serde_json::Value = serde_json::from_str(json).ok()?;
+            let mut v = (info.defaults)();
+            let saved: serde_json::Map<String, serde_json::Value> = serde_json::from_str(json).ok()?;
+            v.as_object_mut()?.extend(saved);
             if info.budget.is_some() {
                 info.set_budget(&mut v, 0).ok()?;
             }
