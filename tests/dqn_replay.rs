@@ -379,3 +379,25 @@ fn bad_prioritized_replay_and_n_step_settings_are_refused_clearly() {
         assert!((dqn.validate)(json).is_ok(), "{json}");
     }
 }
+
+// ---- presets -------------------------------------------------------------------------------
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_rl_zoo_preset_is_the_defaults_and_fast_is_a_valid_other_recipe() {
+    for name in ["dqn", "ddqn"] {
+        let info = registry::info(name).unwrap();
+        assert_eq!(info.presets.first().map(|p| p.name), Some("rl-zoo"), "{name}: the defaults' preset comes first");
+        assert_eq!(info.preset("rl-zoo").unwrap(), (info.defaults)(), "{name}: rl-zoo must be exactly the defaults");
+        let fast = info.preset("fast").unwrap();
+        let config: DqnConfig = registry::parse(DqnConfig::default(), &fast.to_string()).unwrap();
+        assert_eq!(config.double_q, name == "ddqn", "{name}: a preset keeps the agent's own double_q");
+        assert!(config.n_step > 1 && config.prioritized && config.hidden != DqnConfig::default().hidden);
+        let message = info.preset("fastest").unwrap_err().to_string();
+        assert!(message.contains("rl-zoo") && message.contains("fast"), "the error lists the presets: {message}");
+        // The exported table carries them in full.
+        let view = serde_json::to_value(info.view()).unwrap();
+        assert_eq!(view["presets"][1]["name"], "fast");
+        assert_eq!(view["presets"][1]["config"], fast);
+    }
+    assert!(registry::info("ppo").unwrap().preset("fast").is_err());
+}

@@ -96,6 +96,39 @@ pub const DQN_PARAMS: &[Param] = &[
     p("activation", Choice, "non-linearity between layers").of(ACTIVATIONS),
     p("max_grad_norm", Float, "gradient norm clip").above(0.0),
     p("double_q", Bool, "Double DQN target: the online network picks the next action, the target network values it"),
+    p("n_step", Int, "rewards summed before the target bootstraps (n-step return; 1: one-step DQN); at most buffer_size").from(1.0),
+    p("prioritized", Bool, "prioritized replay: replay surprising transitions (large TD error) more often"),
+    p("per_alpha", Float, "prioritized replay: how strongly priorities skew sampling (0: uniform)").from(0.0).to(1.0),
+    p("per_beta0", Float, "prioritized replay: importance-weight correction at the start, annealed to 1").from(0.0).to(1.0),
+    p("per_eps", Float, "prioritized replay: added to every |TD error| so no priority is 0").above(0.0),
+];
+
+/// A named set of hyperparameters over an agent's defaults: what `lunar train --preset` (and the
+/// page's form) starts from before the user's own changes.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Preset {
+    pub name: &'static str,
+    /// What it is for and how it differs from the defaults.
+    pub about: &'static str,
+    /// JSON over the defaults.
+    #[serde(skip)]
+    pub config: &'static str,
+}
+
+/// DQN's and Double DQN's presets (docs/dqn.md has the figures behind them).
+pub const DQN_PRESETS: &[Preset] = &[
+    Preset {
+        name: "rl-zoo",
+        about: "rl-baselines3-zoo's tuned LunarLander settings (the defaults): 256x256 network, batch 128, one gradient step per env step",
+        config: "{}",
+    },
+    Preset {
+        name: "fast",
+        about: "a candidate for wall-clock learning in the browser, not yet chosen by a multi-seed study: 64x64 network, batch 64, \
+                one gradient step every 2 env steps, 3-step returns and prioritized replay to learn more from each step",
+        config: r#"{"hidden": [64, 64], "batch_size": 64, "train_freq": 2, "gradient_steps": 1, "n_step": 3, "prioritized": true,
+                    "learning_starts": 1000}"#,
+    },
 ];
 
 pub const PPO_PARAMS: &[Param] = &[
@@ -237,6 +270,8 @@ pub struct AgentInfo {
     /// Whether a run with these hyperparameters (JSON over the defaults) learns from a person's
     /// take-overs (HG-DAgger: DAgger with a `human` expert); false for hyperparameters that do not parse.
     pub learns_from_corrections: fn(&str) -> bool,
+    /// Named hyperparameter sets, the defaults' first (empty: the agent has none).
+    pub presets: &'static [Preset],
 }
 
 fn ddqn_defaults() -> DqnConfig {
@@ -250,9 +285,11 @@ fn ddqn_defaults() -> DqnConfig {
 macro_rules! entry {
     (@some) => { None };
     (@some $value:expr) => { Some($value) };
+    (@or_none) => { &[] };
+    (@or_none $value:expr) => { $value };
     ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, $params:expr, nested: $nested:expr, budget: $budget:expr,
      base: $base:expr, new: |$c:ident, $s:ident| $new:expr, $(warm_up: $warm_up:expr,)?
-     $(corrections: |$cc:pat_param| $corrections:expr,)? about: $about:literal $(,)?) => {
+     $(corrections: |$cc:pat_param| $corrections:expr,)? $(presets: $presets:expr,)? about: $about:literal $(,)?) => {
         AgentInfo {
             name: $name,
             label: $label,
@@ -270,6 +307,7 @@ macro_rules! entry {
             },
             warm_up: entry!(@some $($warm_up)?),
             learns_from_corrections: |_json| false $(|| parse($base, _json).is_ok_and(|$cc| $corrections))?,
+            presets: entry!(@or_none $($presets)?),
         }
     };
 }
@@ -278,10 +316,10 @@ macro_rules! entry {
 pub const REGISTRY: &[AgentInfo] = &[
     entry!("dqn", "DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
         base: DqnConfig::default(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
-        warm_up: r#"{"learning_starts": 64, "total_steps": 1000000000}"#,
+        warm_up: r#"{"learning_starts": 64, "total_steps": 1000000000}"#, presets: DQN_PRESETS,
         about: "Deep Q-Network: learns how much return each action will bring, from a replay buffer of past steps; explores ε-greedily."),
     entry!("ddqn", "Double DQN", Dqn, demos: false, DQN_PARAMS, nested: &[], budget: Some("total_steps"),
-        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed),
+        base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), presets: DQN_PRESETS,
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, PPO_PARAMS, nested: &[], budget: Some("total_steps"),
         base: PpoConfig::default(), new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
@@ -337,6 +375,16 @@ pub struct AgentView {
     pub defaults: serde_json::Value,
     pub params: Vec<ParamView>,
     pub warm_up: Option<serde_json::Value>,
+    /// Each preset with its hyperparameters in full (the defaults with the preset's changes).
+    pub presets: Vec<PresetView>,
+}
+
+/// A preset as exported: its name and description, and the hyperparameters it sets.
+#[derive(Clone, Debug, Serialize)]
+pub struct PresetView {
+    #[serde(flatten)]
+    pub preset: Preset,
+    pub config: serde_json::Value,
 }
 
 impl AgentInfo {
@@ -346,7 +394,26 @@ impl AgentInfo {
             params.extend(nested.iter().map(|q| ParamView { name: format!("{prefix}.{}", q.name), param: *q }));
         }
         let warm_up = self.warm_up.map(|json| serde_json::from_str(json).expect("the table's warm-up configs are JSON"));
-        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params, warm_up }
+        let presets = self.presets.iter().map(|p| PresetView { preset: *p, config: self.preset(p.name).expect("the table's presets are valid") }).collect();
+        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params, warm_up, presets }
+    }
+
+    /// The hyperparameters of preset `name` in full: the defaults with the preset's changes.
+    pub fn preset(&self, name: &str) -> Result<serde_json::Value, AgentError> {
+        let Some(preset) = self.presets.iter().find(|p| p.name == name) else {
+            let known: Vec<&str> = self.presets.iter().map(|p| p.name).collect();
+            return Err(AgentError::Unsupported(if known.is_empty() {
+                format!("`{}` has no presets", self.name)
+            } else {
+                format!("`{}` has no preset `{name}` (known: {})", self.name, known.join(", "))
+            }));
+        };
+        let mut config = (self.defaults)();
+        let changes: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_str(preset.config).map_err(|e| AgentError::ConfigJson(format!("preset `{name}`: {e}")))?;
+        config.as_object_mut().expect("config structs serialise to objects").extend(changes);
+        (self.validate)(&config.to_string())?;
+        Ok(config)
     }
 }
 

@@ -1,12 +1,13 @@
 //! `lunar`: the native command line over the library.
 //!
 //! ```text
-//! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--config f.json] [--steps N] [--seed S] [--continuous]
+//! lunar train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--preset NAME] [--config f.json] [--steps N] [--seed S] [--continuous]
 //!             [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R]
 //!             [--keep-best] [--json] --out w.safetensors
 //! lunar train --resume state.safetensors [--steps TOTAL] [...] --out next.safetensors
 //! lunar train --agent dagger [--expert heuristic|w.safetensors|model.zip] [--expert-episodes 5 | --demos d.safetensors]
 //!             [--iterations 10] [...] --out d.safetensors   (evaluated after every round unless --eval-every)
+//! lunar bench dqn [--agent ddqn] [--preset rl-zoo,fast] [--steps 1000] [--json]
 //! lunar bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--svg f.svg] [--json]
 //! lunar demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] --out d.safetensors
 //! lunar demos info --demos d.safetensors
@@ -34,7 +35,7 @@ type CommandFn = fn(Args) -> Result<(), String>;
 const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "train",
-        "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--config f.json] [--steps N] [--seed S] [--continuous] \
+        "train --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger [--demos d.safetensors] [--preset rl-zoo|fast] [--config f.json] [--steps N] [--seed S] [--continuous] \
          [--threads N] [--report-every N] [--eval-every N] [--eval-episodes K] [--first-seed S] [--stop-at R] [--keep-best] [--json] --out w.safetensors\n  \
          lunar train --resume state.safetensors [--steps TOTAL] [--demos d.safetensors] [--report-every N] [--eval-every N] ... --out next.safetensors\n  \
          lunar train --agent dagger [--expert heuristic|w.safetensors] [--expert-episodes 5 | --demos d.safetensors] [--iterations 10] \
@@ -68,6 +69,12 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         "bench dagger [--expert-episodes 5] [--iterations 10] [--eval-episodes 100] [--seed 0] [--svg f.svg] [--json]   \
          (DAgger vs BC against expert-labelled steps, heuristic expert)",
         bench_dagger,
+    ),
+    (
+        "bench dqn",
+        "bench dqn [--agent ddqn] [--preset rl-zoo,fast] [--steps 1000] [--repeats 5] [--json]   \
+         (microseconds per env step of training, and where they go: gradient step, its sampling and TD targets, acting)",
+        bench_dqn,
     ),
     ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
     ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
@@ -264,6 +271,7 @@ fn train(mut args: Args) -> Result<(), String> {
     };
     let out = args.required("out")?;
     let config_path = args.take("config")?;
+    let preset = args.take("preset")?;
     let steps: Option<u64> = args.parsed("steps")?;
     let seed: Option<u64> = args.parsed("seed")?;
     let continuous = args.switch("continuous")?;
@@ -284,6 +292,9 @@ fn train(mut args: Args) -> Result<(), String> {
     if stop_at.is_some() && eval_every.is_none() {
         return Err("--stop-at is judged on the periodic evaluations: give --eval-every".into());
     }
+    if preset.is_some() && resume.is_some() {
+        return Err("--preset chooses the hyperparameters of a new run; a resumed run keeps its own".into());
+    }
     if !dagger.is_empty() && (resume.is_some() || name.as_deref() != Some("dagger")) {
         return Err("--expert, --expert-episodes and --iterations configure a new `--agent dagger` run".into());
     }
@@ -299,6 +310,13 @@ fn train(mut args: Args) -> Result<(), String> {
                 }
                 None => serde_json::json!({}),
             };
+            // --config's settings go over the preset's.
+            if let Some(preset) = &preset {
+                let mut base = agents::registry::info(&name).and_then(|a| a.preset(preset)).map_err(|e| format!("--preset: {e}"))?;
+                let own = config.as_object().ok_or("--config must hold a JSON object of hyperparameters")?;
+                base.as_object_mut().expect("a preset is an object").extend(own.clone());
+                config = base;
+            }
             if let Some(n) = steps {
                 agents::registry::info(&name).and_then(|a| a.set_budget(&mut config, n)).map_err(|e| e.to_string())?;
             }
@@ -885,6 +903,85 @@ fn bench_env(mut args: Args) -> Result<(), String> {
             println!("{}", serde_json::json!({"engine": "lunar-native", "mode": mode, "median_steps_per_s": median, "runs": runs}));
         } else {
             println!("{mode}: {median:.0} env steps/s (median of {repeats} runs of {steps} random steps)");
+        }
+    }
+    Ok(())
+}
+
+/// Where a DQN env step's time goes, per preset: a run past its learning start (buffer of 2,000
+/// random transitions, epsilon at its final value) trains `steps` env steps, timed whole; then
+/// its parts are timed alone, each per env step (a gradient step times the gradient steps per env
+/// step, a greedy action times 1 - epsilon). "other" is the rest: the env step, the epsilon draw,
+/// storing the transition, the target network's sync. CPU time, medians over repeats, one thread.
+fn bench_dqn(mut args: Args) -> Result<(), String> {
+    let agent: String = args.take("agent")?.unwrap_or_else(|| "ddqn".into());
+    let presets: String = args.take("preset")?.unwrap_or_else(|| "rl-zoo,fast".into());
+    let steps: u64 = args.parsed("steps")?.unwrap_or(1000);
+    let repeats: usize = args.parsed("repeats")?.unwrap_or(5);
+    let json = args.switch("json")?;
+    args.finish()?;
+    let info = agents::registry::info(&agent).map_err(|e| e.to_string())?;
+    if info.kind != agents::AgentKind::Dqn {
+        return Err(format!("`{agent}` is not a DQN (dqn or ddqn)"));
+    }
+    // CPU microseconds per call (the machine may be shared; the run is on one thread), or wall
+    // time where the OS does not tell the CPU time. The OS counts CPU time in scheduler ticks, so
+    // the calls are repeated, doubling, until they take at least 0.2 s.
+    let time_per = |n: u64, f: &mut dyn FnMut() -> Result<(), agents::AgentError>| -> Result<f64, String> {
+        let mut n = n;
+        loop {
+            let t = Clock::start();
+            for _ in 0..n {
+                f().map_err(|e| e.to_string())?;
+            }
+            let (wall, cpu) = t.elapsed();
+            let seconds = if cpu.is_nan() { wall } else { cpu };
+            if seconds >= 0.2 || n >= 1 << 20 {
+                return Ok(1e6 * seconds / n as f64);
+            }
+            n *= 2;
+        }
+    };
+    for preset in presets.split(',') {
+        let mut config = info.preset(preset).map_err(|e| e.to_string())?;
+        config["learning_starts"] = 2_000.into();
+        config["total_steps"] = 1_000_000_000u64.into();
+        config["exploration_fraction"] = 1e-6.into();
+        let config = agents::registry::parse(agents::DqnConfig::default(), &config.to_string()).map_err(|e| e.to_string())?;
+        let epsilon = config.exploration_final_eps;
+        let grads_per_step = if config.gradient_steps < 0 { 1.0 } else { config.gradient_steps as f64 / config.train_freq as f64 };
+        let mut dqn = agents::Dqn::new(config, env::Config::default(), 0).map_err(|e| e.to_string())?;
+        dqn.train_for(2_000).map_err(|e| e.to_string())?;
+        let obs = dqn.buffer().get(0).expect("a filled buffer").0;
+        let mut rows: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+        for _ in 0..repeats.max(1) {
+            let train = time_per(1, &mut || dqn.train_for(steps).map(drop))? / steps as f64;
+            let grad = time_per(20, &mut || dqn.gradient_step().map(drop))?;
+            let sample = time_per(20, &mut || Ok(drop(dqn.sample_batch())))?;
+            let (batch, _) = dqn.sample_batch();
+            let targets = time_per(20, &mut || dqn.td_targets(&batch).map(drop))?;
+            let act = time_per(100, &mut || dqn.act(&obs, true).map(drop))?;
+            let parts = [
+                ("train", train),
+                ("gradient_step", grad * grads_per_step),
+                ("sampling", sample * grads_per_step),
+                ("td_targets", targets * grads_per_step),
+                ("update", (grad - sample - targets) * grads_per_step),
+                ("acting", act * (1.0 - epsilon)),
+                ("other", train - grad * grads_per_step - act * (1.0 - epsilon)),
+            ];
+            for (name, us) in parts {
+                rows.entry(name).or_default().push(us);
+            }
+        }
+        let medians: BTreeMap<&str, f64> = rows.iter().map(|(k, v)| (*k, median(v.clone()))).collect();
+        if json {
+            println!("{}", serde_json::json!({"bench": "dqn", "engine": "native", "agent": agent, "preset": preset, "us_per_env_step": medians}));
+        } else {
+            println!("{agent} {preset}: {:.0} us of CPU per env step (median of {repeats} runs of {steps} steps)", medians["train"]);
+            for name in ["gradient_step", "sampling", "td_targets", "update", "acting", "other"] {
+                println!("  {name:<14} {:>8.1} us per env step", medians[name]);
+            }
         }
     }
     Ok(())
