@@ -38,7 +38,27 @@
 //! heuristic flying alone) `policy_action` holds 0 (discrete) or `[0, 0]` (continuous), a finite
 //! placeholder that readers ignore; every value must still be finite and, where present, in range.
 //!
-//! //! Loading checks every tensor's dtype and shape, that values are finite, actions in range, episode
+//! # Branches and left-out steps (version 3)
+//!
+//! A flight can be a *branch* of another: flown on from step `branch_step` of its parent (a retry
+//! from a rewound moment). Its first `branch_step` steps are the parent's, with their original
+//! actors; the steps after are the new actor's, so a person's branch from a policy flight is a
+//! take-over from exactly that step. Each flight has an `id` unique in its dataset, and a
+//! branch names its `parent` by id. A branch's prefix is trained on once, through its parent: it
+//! counts for the branch only where the parent is not in the set or is excluded. A subset of the
+//! flights (a selection, a split, one flight on its own) detaches the branches whose parent it
+//! left out, so every file stands alone.
+//!
+//! `leave_out` lists step ranges `[start, end)` of a flight that no learner trains on (the rest
+//! of the flight is kept): retroactive curation of a stretch that went wrong.
+//!
+//! These live in the per-episode metadata (`id`, `parent`, `branch_step`, `leave_out`); files of
+//! versions 1 and 2 have none of them and load with ids 1, 2, ... in file order. Loading rejects a
+//! parent missing from the file, parent links that form a cycle, a branch point past the parent's
+//! end or a prefix that differs from the parent's, and leave-out ranges that are inverted or out
+//! of bounds.
+//!
+//! Loading checks every tensor's dtype and shape, that values are finite, actions in range, episode
 //! boundaries consistent and the stored returns equal to the rewards' sums; the error names the
 //! first bad field. Loading is a pure function of the bytes, so a bad file cannot damage a dataset
 //! already in memory ([`Demonstrations::replace_from_safetensors`] makes that explicit).
@@ -58,7 +78,9 @@ use crate::env::{
 use crate::rng::Rng;
 
 const FORMAT: &str = "lunar-lab-demos";
-const VERSION: &str = "2";
+const VERSION: &str = "3";
+/// The version before branches and left-out steps, still read.
+const VERSION_2: &str = "2";
 /// The fastest playback a flight can be recorded at (the page offers up to 4x).
 pub const MAX_SPEED: f32 = 64.0;
 /// The first version, still read (see the module docs).
@@ -209,6 +231,40 @@ pub enum SourceFilter {
     Heuristic,
 }
 
+/// Where a branch leaves its parent: it was flown on from state `step` of the flight with id
+/// `parent`, whose steps `0..step` it shares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Branch {
+    pub parent: u64,
+    pub step: usize,
+}
+
+/// Steps `start..end` of a flight.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(from = "[usize; 2]", into = "[usize; 2]")]
+pub struct StepRange {
+    pub start: usize,
+    pub end: usize,
+}
+
+impl From<[usize; 2]> for StepRange {
+    fn from([start, end]: [usize; 2]) -> Self {
+        Self { start, end }
+    }
+}
+
+impl From<StepRange> for [usize; 2] {
+    fn from(r: StepRange) -> Self {
+        [r.start, r.end]
+    }
+}
+
+impl StepRange {
+    pub fn contains(&self, t: usize) -> bool {
+        (self.start..self.end).contains(&t)
+    }
+}
+
 /// One recorded episode. `obs[t]` is what the policy saw when it chose `actions[t]`, which earned
 /// `rewards[t]`; `final_obs` is the state the last action led to.
 #[derive(Clone, Debug, PartialEq)]
@@ -235,6 +291,12 @@ pub struct Episode {
     pub speed: f32,
     /// Chosen for training (an excluded flight is kept in the list, but nothing learns from it).
     pub included: bool,
+    /// Unique in its dataset; 0 until [`Demonstrations::push`] gives it one.
+    pub id: u64,
+    /// The flight this one was flown on from, if it is a retry from a rewound moment.
+    pub branch: Option<Branch>,
+    /// Steps no learner trains on.
+    pub leave_out: Vec<StepRange>,
 }
 
 impl Episode {
@@ -270,6 +332,9 @@ impl Episode {
             policy_actions,
             speed: 1.0,
             included: true,
+            id: 0,
+            branch: None,
+            leave_out: Vec::new(),
         }
     }
 
@@ -298,9 +363,20 @@ impl Episode {
         segments
     }
 
-    /// The (observation, action) pairs a human or the expert chose, in step order.
+    /// The (observation, action) pairs a human or the expert chose, in step order, without the
+    /// left-out steps (a branch's prefix included: see [`Demonstrations::learnable_pairs`]).
     pub fn learnable_pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
-        self.obs.iter().zip(&self.actions).zip(&self.actors).filter(|(_, a)| a.is_learnable()).map(|(pair, _)| pair)
+        self.pairs_from(0, Actor::is_learnable)
+    }
+
+    /// Whether step `t` is in a leave-out range.
+    pub fn is_left_out(&self, t: usize) -> bool {
+        self.leave_out.iter().any(|r| r.contains(t))
+    }
+
+    /// The pairs of steps `first..` whose actor passes `keep`, without the left-out steps.
+    fn pairs_from(&self, first: usize, keep: fn(Actor) -> bool) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        (first..self.len()).filter(move |&t| keep(self.actors[t]) && !self.is_left_out(t)).map(|t| (&self.obs[t], &self.actions[t]))
     }
 
     pub fn len(&self) -> usize {
@@ -352,6 +428,9 @@ pub enum DemosError {
     /// step no person chose, a slow-motion factor that is not a positive number, ...).
     #[error("demonstrations field `{field}`: {reason}")]
     BadField { field: &'static str, reason: String },
+    /// A parent link or a leave-out range that does not fit the flights (`episode`: its index).
+    #[error("flight {episode}: {reason}")]
+    BadLink { episode: usize, field: &'static str, reason: String },
     #[error("there is no episode {0}")]
     NoSuchEpisode(usize),
     #[error("episode {0} has no steps")]
@@ -381,7 +460,8 @@ impl DemosError {
             | Self::FlagMidEpisode { field, .. }
             | Self::BothEndFlags { field, .. }
             | Self::LengthMismatch { field, .. }
-            | Self::BadField { field, .. } => Some(field),
+            | Self::BadField { field, .. }
+            | Self::BadLink { field, .. } => Some(field),
             Self::ActionOutOfRange { .. } | Self::WrongActionKind { .. } => Some("action"),
             Self::ReturnMismatch { .. } => Some("episode_return"),
             _ => None,
@@ -436,14 +516,37 @@ impl Demonstrations {
     }
 
     /// The pairs imitation learners train on: the human and expert steps of the included episodes
-    /// (never a policy's own steps, nor anything from an excluded flight).
+    /// (never a policy's own steps, nor anything from an excluded flight, nor left-out steps),
+    /// a branch's prefix only where its parent does not count it (see the module docs).
     pub fn learnable_pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
-        self.episodes.iter().filter(|e| e.included).flat_map(Episode::learnable_pairs)
+        self.trained_pairs(Actor::is_learnable)
     }
 
     /// Number of [`Demonstrations::learnable_pairs`].
     pub fn learnable_steps(&self) -> usize {
-        self.episodes.iter().filter(|e| e.included).map(|e| e.len() - e.steps_by(Actor::Policy)).sum()
+        self.learnable_pairs().count()
+    }
+
+    /// The person's steps among [`Demonstrations::learnable_pairs`]: what an HG-DAgger round
+    /// adds to its aggregate.
+    pub fn human_pairs(&self) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        self.trained_pairs(|a| a == Actor::Human)
+    }
+
+    fn trained_pairs(&self, keep: fn(Actor) -> bool) -> impl Iterator<Item = (&Obs, &Action)> + '_ {
+        let included: std::collections::HashSet<u64> = self.episodes.iter().filter(|e| e.included).map(|e| e.id).collect();
+        self.episodes.iter().filter(|e| e.included).flat_map(move |e| {
+            let first = match e.branch {
+                Some(b) if included.contains(&b.parent) => b.step,
+                _ => 0,
+            };
+            e.pairs_from(first, keep)
+        })
+    }
+
+    /// Index of the flight with id `id`.
+    pub fn index_of(&self, id: u64) -> Option<usize> {
+        self.episodes.iter().position(|e| e.id == id)
     }
 
     /// Marks every step of every episode as chosen by `actor` (a trained policy recorded as the
@@ -458,17 +561,95 @@ impl Demonstrations {
         Ok(())
     }
 
-    /// Drops episode `index`.
+    /// Leaves steps `start..end` of episode `index` out of training (joined with the ranges it
+    /// already has); an inverted, empty or out-of-bounds range changes nothing.
+    pub fn leave_out(&mut self, index: usize, start: usize, end: usize) -> Result<(), DemosError> {
+        let ep = self.episodes.get(index).ok_or(DemosError::NoSuchEpisode(index))?;
+        let mut ranges = ep.leave_out.clone();
+        ranges.push(StepRange { start, end });
+        validate_leave_out(&ranges, ep.len(), index)?;
+        self.episodes[index].leave_out = normalised(ranges);
+        Ok(())
+    }
+
+    /// Puts the left-out steps of episode `index` that overlap `start..end` back into training.
+    pub fn keep_steps(&mut self, index: usize, start: usize, end: usize) -> Result<(), DemosError> {
+        let ep = self.episodes.get_mut(index).ok_or(DemosError::NoSuchEpisode(index))?;
+        let mut kept = Vec::new();
+        for r in ep.leave_out.drain(..) {
+            if r.start < start.min(r.end) {
+                kept.push(StepRange { start: r.start, end: r.end.min(start) });
+            }
+            if r.end > end.max(r.start) {
+                kept.push(StepRange { start: r.start.max(end), end: r.end });
+            }
+        }
+        ep.leave_out = normalised(kept);
+        Ok(())
+    }
+
+    /// Makes episode `index` a branch of the flight with id `parent`, flown on from its state
+    /// `step`. The two must share the seed and the first `step` actions, and the branch must have
+    /// steps of its own; nothing changes on error.
+    pub fn set_branch(&mut self, index: usize, parent: u64, step: usize) -> Result<(), DemosError> {
+        if index >= self.episodes.len() {
+            return Err(DemosError::NoSuchEpisode(index));
+        }
+        let mut episodes = self.episodes.clone();
+        episodes[index].branch = Some(Branch { parent, step });
+        validate_links(&episodes)?;
+        self.episodes = episodes;
+        Ok(())
+    }
+
+    /// Drops episode `index`. Its branches become flights of their own (their prefix counts for
+    /// them from now on), so that nothing else is lost.
     pub fn remove(&mut self, index: usize) -> Result<Episode, DemosError> {
         if index >= self.episodes.len() {
             return Err(DemosError::NoSuchEpisode(index));
         }
-        Ok(self.episodes.remove(index))
+        let removed = self.episodes.remove(index);
+        for e in &mut self.episodes {
+            if e.branch.is_some_and(|b| b.parent == removed.id) {
+                e.branch = None;
+            }
+        }
+        Ok(removed)
+    }
+
+    /// The episodes at `indices` as a new dataset, the branches whose parent is not among them
+    /// detached (see the module docs).
+    fn subset(&self, indices: impl IntoIterator<Item = usize>) -> Demonstrations {
+        let mut episodes: Vec<Episode> = indices.into_iter().map(|i| self.episodes[i].clone()).collect();
+        let ids: std::collections::HashSet<u64> = episodes.iter().map(|e| e.id).collect();
+        for e in &mut episodes {
+            if e.branch.is_some_and(|b| !ids.contains(&b.parent)) {
+                e.branch = None;
+            }
+        }
+        Demonstrations { action_space: self.action_space, episodes }
+    }
+
+    /// Episode `index` on its own, as what it adds to this set: a branch whose parent counts its
+    /// prefix has that prefix left out (what an HG-DAgger round learns from a retry is exactly
+    /// the steps flown after the branch point).
+    pub fn own_steps(&self, index: usize) -> Result<Demonstrations, DemosError> {
+        let ep = self.episodes.get(index).ok_or(DemosError::NoSuchEpisode(index))?;
+        let mut one = self.subset([index]);
+        if let Some(b) = ep.branch
+            && self.index_of(b.parent).is_some_and(|p| self.episodes[p].included)
+            && b.step > 0
+        {
+            let mut ranges = one.episodes[0].leave_out.clone();
+            ranges.push(StepRange { start: 0, end: b.step });
+            one.episodes[0].leave_out = normalised(ranges);
+        }
+        Ok(one)
     }
 
     /// The included episodes that pass `selection`, as a new dataset (what the next run uses).
     pub fn select(&self, selection: &Selection) -> Demonstrations {
-        let keep = |e: &&Episode| {
+        let keep = |e: &Episode| {
             e.included
                 && (!selection.landed_only || e.outcome == Some(Outcome::Landed))
                 && selection.min_return.is_none_or(|m| e.ret() >= m)
@@ -478,31 +659,48 @@ impl Demonstrations {
                     Some(SourceFilter::Heuristic) => e.source == Source::Heuristic,
                 }
         };
-        Demonstrations { action_space: self.action_space, episodes: self.episodes.iter().filter(keep).cloned().collect() }
+        self.subset((0..self.len()).filter(|&i| keep(&self.episodes[i])))
     }
 
-    /// Adds an episode after checking it as a loaded file would be checked.
-    pub fn push(&mut self, episode: Episode) -> Result<(), DemosError> {
+    /// Adds an episode after checking it as a loaded file would be checked. An episode without
+    /// an id (0), or with one already taken, gets the next free one (nothing in the set can name
+    /// it yet); a branch's parent must already be in the set.
+    pub fn push(&mut self, mut episode: Episode) -> Result<(), DemosError> {
         validate_episode(&episode, self.episodes.len(), self.action_space, self.n_steps())?;
+        if episode.id == 0 || self.index_of(episode.id).is_some() {
+            episode.id = self.next_id();
+        }
         self.episodes.push(episode);
+        if let Err(e) = validate_links(&self.episodes) {
+            self.episodes.pop();
+            return Err(e);
+        }
         Ok(())
     }
 
-    /// Appends `other`'s episodes; fails (changing nothing) if the action spaces differ.
+    fn next_id(&self) -> u64 {
+        self.episodes.iter().map(|e| e.id).max().unwrap_or(0) + 1
+    }
+
+    /// Appends `other`'s episodes (their ids renumbered after this set's, their links with them);
+    /// fails (changing nothing) if the action spaces differ.
     pub fn merge(&mut self, other: Demonstrations) -> Result<(), DemosError> {
         if other.action_space != self.action_space {
             return Err(DemosError::ActionSpaceMismatch(self.action_space, other.action_space));
         }
-        self.episodes.extend(other.episodes);
+        let base = self.next_id();
+        let new_id: HashMap<u64, u64> = other.episodes.iter().enumerate().map(|(i, e)| (e.id, base + i as u64)).collect();
+        self.episodes.extend(other.episodes.into_iter().map(|mut e| {
+            e.id = new_id[&e.id];
+            e.branch = e.branch.and_then(|b| new_id.get(&b.parent).map(|&parent| Branch { parent, step: b.step }));
+            e
+        }));
         Ok(())
     }
 
     /// The episodes whose return is at least `min_return` (e.g. keep only successful landings).
     pub fn filter_by_return(&self, min_return: f32) -> Demonstrations {
-        Demonstrations {
-            action_space: self.action_space,
-            episodes: self.episodes.iter().filter(|e| e.ret() >= min_return).cloned().collect(),
-        }
+        self.subset((0..self.len()).filter(|&i| self.episodes[i].ret() >= min_return))
     }
 
     /// Splits whole episodes (not steps: consecutive steps are near-duplicates, so a step-level
@@ -528,10 +726,7 @@ impl Demonstrations {
         if validation_fraction > 0.0 && n >= 2 {
             n_val = n_val.clamp(1, n - 1);
         }
-        let pick = |idx: &[usize]| Demonstrations {
-            action_space: self.action_space,
-            episodes: idx.iter().map(|&i| self.episodes[i].clone()).collect(),
-        };
+        let pick = |idx: &[usize]| self.subset(idx.iter().copied());
         let (val, train) = order.split_at(n_val);
         Ok((pick(train), pick(val)))
     }
@@ -598,7 +793,16 @@ impl Demonstrations {
         let infos: Vec<EpisodeInfo> = self
             .episodes
             .iter()
-            .map(|ep| EpisodeInfo { source: ep.source.clone(), outcome: ep.outcome, speed: ep.speed, included: ep.included })
+            .map(|ep| EpisodeInfo {
+                source: ep.source.clone(),
+                outcome: ep.outcome,
+                speed: ep.speed,
+                included: ep.included,
+                id: Some(ep.id),
+                parent: ep.branch.map(|b| b.parent),
+                branch_step: ep.branch.map(|b| b.step),
+                leave_out: ep.leave_out.clone(),
+            })
             .collect();
         let metadata = HashMap::from([
             ("format".to_string(), FORMAT.to_string()),
@@ -629,10 +833,10 @@ impl Demonstrations {
             return Err(bad_meta("format", format!("expected `{FORMAT}`")));
         }
         let version = meta_str("version")?;
-        if version != VERSION && version != VERSION_1 {
-            return Err(bad_meta("version", format!("this build reads versions {VERSION_1} and {VERSION}")));
+        if ![VERSION_1, VERSION_2, VERSION].contains(&version) {
+            return Err(bad_meta("version", format!("this build reads versions {VERSION_1} to {VERSION}")));
         }
-        let per_step_actors = version == VERSION;
+        let per_step_actors = version != VERSION_1;
         let action_space = match meta_str("action_space")? {
             "discrete" => ActionSpace::Discrete,
             "continuous" => ActionSpace::Continuous,
@@ -714,6 +918,21 @@ impl Demonstrations {
             );
             episode.speed = info.speed;
             episode.included = info.included;
+            // Files before version 3 have no ids: their flights are numbered in file order.
+            episode.id = info.id.unwrap_or(i as u64 + 1);
+            episode.branch = match (info.parent, info.branch_step) {
+                (None, None) => None,
+                (Some(parent), Some(step)) => Some(Branch { parent, step }),
+                _ => {
+                    return Err(DemosError::BadLink {
+                        episode: i,
+                        field: "branch_step",
+                        reason: "a branch needs both `parent` and `branch_step`".to_string(),
+                    });
+                }
+            };
+            validate_leave_out(&info.leave_out, len, i)?;
+            episode.leave_out = info.leave_out;
             if let Some(steps) = &steps {
                 episode.actors = steps.actors[range.clone()].to_vec();
                 episode.interventions = steps.interventions[range.clone()].to_vec();
@@ -732,6 +951,7 @@ impl Demonstrations {
             }
             demos.episodes.push(episode);
         }
+        validate_links(&demos.episodes)?;
         Ok(demos)
     }
 
@@ -751,6 +971,99 @@ struct EpisodeInfo {
     speed: f32,
     #[serde(default = "included_by_default")]
     included: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    id: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    parent: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    branch_step: Option<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    leave_out: Vec<StepRange>,
+}
+
+/// Checks leave-out ranges against a flight of `len` steps (`index`: the flight, for the message).
+fn validate_leave_out(ranges: &[StepRange], len: usize, index: usize) -> Result<(), DemosError> {
+    let bad = |reason| Err(DemosError::BadLink { episode: index, field: "leave_out", reason });
+    if ranges.len() > len {
+        return bad(format!("{} leave-out ranges for {len} steps", ranges.len()));
+    }
+    for r in ranges {
+        if r.start >= r.end {
+            return bad(format!("leave-out range {}..{} is inverted or empty", r.start, r.end));
+        }
+        if r.end > len {
+            return bad(format!("leave-out range {}..{} goes past the flight's {len} steps", r.start, r.end));
+        }
+    }
+    Ok(())
+}
+
+/// Sorted, overlapping and touching ranges joined.
+fn normalised(mut ranges: Vec<StepRange>) -> Vec<StepRange> {
+    ranges.sort_by_key(|r| r.start);
+    let mut out: Vec<StepRange> = Vec::with_capacity(ranges.len());
+    for r in ranges {
+        match out.last_mut() {
+            Some(last) if r.start <= last.end => last.end = last.end.max(r.end),
+            _ => out.push(r),
+        }
+    }
+    out
+}
+
+/// Checks the flights' ids and parent links: ids unique and non-zero, every parent in the set,
+/// no cycle, each branch point within its parent and the shared prefix the parent's.
+fn validate_links(episodes: &[Episode]) -> Result<(), DemosError> {
+    let mut index_of = HashMap::with_capacity(episodes.len());
+    for (i, e) in episodes.iter().enumerate() {
+        if e.id == 0 {
+            return Err(DemosError::BadLink { episode: i, field: "id", reason: "the id 0 is reserved for a flight not yet in a set".into() });
+        }
+        if let Some(j) = index_of.insert(e.id, i) {
+            return Err(DemosError::BadLink { episode: i, field: "id", reason: format!("id {} is also flight {j}'s", e.id) });
+        }
+    }
+    for (i, e) in episodes.iter().enumerate() {
+        let Some(b) = e.branch else { continue };
+        let bad = |reason: String| Err(DemosError::BadLink { episode: i, field: "parent", reason });
+        if !index_of.contains_key(&b.parent) {
+            return bad(format!("its parent flight (id {}) is not in the set: it was dropped, or the file is incomplete", b.parent));
+        }
+    }
+    // Following parents from any flight must end at a root within as many hops as there are flights.
+    for (i, e) in episodes.iter().enumerate() {
+        let mut at = e;
+        for _ in 0..=episodes.len() {
+            let Some(b) = at.branch else { break };
+            at = &episodes[index_of[&b.parent]];
+            if std::ptr::eq(at, e) {
+                return Err(DemosError::BadLink {
+                    episode: i,
+                    field: "parent",
+                    reason: "its parent links form a cycle (a flight cannot be its own ancestor)".into(),
+                });
+            }
+        }
+    }
+    for (i, e) in episodes.iter().enumerate() {
+        let Some(b) = e.branch else { continue };
+        let bad = |reason: String| Err(DemosError::BadLink { episode: i, field: "parent", reason });
+        let p = index_of[&b.parent];
+        let parent = &episodes[p];
+        if b.step > parent.len() {
+            return bad(format!("it branches at step {}, past the end of its parent (flight {p}, {} steps)", b.step, parent.len()));
+        }
+        if b.step >= e.len() {
+            return bad(format!("it branches at step {} but has only {} steps: none of its own", b.step, e.len()));
+        }
+        if parent.seed != e.seed {
+            return bad(format!("its seed {} is not its parent's (flight {p}, seed {})", e.seed, parent.seed));
+        }
+        if let Some(t) = (0..b.step).find(|&t| parent.actions[t] != e.actions[t] || parent.obs[t] != e.obs[t]) {
+            return bad(format!("step {t} of the prefix it shares with its parent (flight {p}) differs from the parent's"));
+        }
+    }
+    Ok(())
 }
 
 fn real_time() -> f32 {

@@ -168,6 +168,13 @@ struct EpisodeSummary {
     policy_steps: usize,
     /// Take-over segments.
     interventions: usize,
+    /// Unique in the set (what a branch's `parent` names).
+    id: u64,
+    /// The flight this one is a retry of, and the step it branches at (null for a first flight).
+    parent: Option<u64>,
+    branch_step: Option<usize>,
+    /// `[[start, end], ...]`: steps no learner trains on.
+    leave_out: Vec<demos::StepRange>,
 }
 
 fn space(continuous: bool) -> ActionSpace {
@@ -243,6 +250,34 @@ impl Demos {
         self.inner.learnable_steps()
     }
 
+    // ---- branches and left-out steps (see the demos module docs) ----
+
+    /// Makes flight `index` a retry of the flight with id `parent` from its state `step`.
+    pub fn set_branch(&mut self, index: usize, parent: f64, step: usize) -> Result<(), JsError> {
+        self.inner.set_branch(index, parent as u64, step).map_err(err)
+    }
+
+    /// Leaves steps `start..end` of flight `index` out of training.
+    pub fn leave_out(&mut self, index: usize, start: usize, end: usize) -> Result<(), JsError> {
+        self.inner.leave_out(index, start, end).map_err(err)
+    }
+
+    /// Puts the left-out steps of flight `index` within `start..end` back into training.
+    pub fn keep_steps(&mut self, index: usize, start: usize, end: usize) -> Result<(), JsError> {
+        self.inner.keep_steps(index, start, end).map_err(err)
+    }
+
+    /// Index of the flight with id `id`, or undefined.
+    pub fn index_of(&self, id: f64) -> Option<usize> {
+        self.inner.index_of(id as u64)
+    }
+
+    /// Flight `index` alone, as the steps it adds to this set (a branch without the prefix its
+    /// parent counts): the file an HG-DAgger round learns from.
+    pub fn own_steps_bytes(&self, index: usize) -> Result<Vec<u8>, JsError> {
+        self.inner.own_steps(index).map_err(err)?.to_safetensors().map_err(err)
+    }
+
     /// One line per episode for the list.
     pub fn summaries(&self) -> Result<JsValue, JsError> {
         let rows: Vec<EpisodeSummary> = self
@@ -261,6 +296,10 @@ impl Demos {
                 expert_steps: e.steps_by(Actor::Expert),
                 policy_steps: e.steps_by(Actor::Policy),
                 interventions: e.intervention_segments(),
+                id: e.id,
+                parent: e.branch.map(|b| b.parent),
+                branch_step: e.branch.map(|b| b.step),
+                leave_out: e.leave_out.clone(),
             })
             .collect();
         to_js(&rows)

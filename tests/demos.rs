@@ -138,7 +138,7 @@ fn file_has_the_documented_tensors_and_metadata() {
     let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
     let meta = header.metadata().clone().unwrap();
     assert_eq!(meta["format"], "lunar-lab-demos");
-    assert_eq!(meta["version"], "2");
+    assert_eq!(meta["version"], "3");
     assert_eq!(meta["action_space"], "discrete");
     // Actors from the sources: heuristic -> expert (0), human -> human (1), agent:ppo -> policy (2).
     assert_eq!(file.tensor("actor").unwrap().data().to_vec(), [0, 0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2]);
@@ -356,7 +356,7 @@ fn merge_filter_and_split() {
     let (train, val) = d.split(0.25, 3).unwrap();
     assert_eq!((train.len(), val.len()), (10, 3));
     let mut all: Vec<Episode> = train.episodes().iter().chain(val.episodes()).cloned().collect();
-    let key = |e: &Episode| (e.seed, e.obs.len(), e.source.to_string());
+    let key = |e: &Episode| (e.id, e.seed, e.obs.len(), e.source.to_string());
     all.sort_by_key(key);
     let mut expected = d.episodes().to_vec();
     expected.sort_by_key(key);

@@ -50,7 +50,7 @@ use super::{
     Agent, AgentError, Identity, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, check,
 };
 use super::state::{self, StateReader, StateWriter};
-use crate::demos::{ActionSpace, Actor, Demonstrations};
+use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, LunarLander, Obs};
 use crate::nn::Activation;
 use crate::rng::Rng;
@@ -260,8 +260,9 @@ impl Dagger {
         Ok(())
     }
 
-    /// HG-DAgger's round: adds the human-flown steps of `demos`' included flights to the
-    /// aggregate, labelled with the person's actions, and retrains on the aggregate (the next
+    /// HG-DAgger's round: adds the human-flown steps of `demos`' included flights
+    /// ([`Demonstrations::human_pairs`]: not the left-out steps, nor a branch's prefix its parent
+    /// counts) to the aggregate, labelled with the person's actions, and retrains on the aggregate (the next
     /// `train_for` calls). Returns the number of steps added; a set without human steps changes
     /// nothing.
     pub fn aggregate(&mut self, demos: &Demonstrations) -> Result<usize, AgentError> {
@@ -272,14 +273,7 @@ impl Dagger {
                 self.space
             )));
         }
-        let human: Vec<(Obs, Action)> = demos
-            .episodes()
-            .iter()
-            .filter(|e| e.included)
-            .flat_map(|e| e.obs.iter().zip(&e.actions).zip(&e.actors))
-            .filter(|(_, actor)| **actor == Actor::Human)
-            .map(|((o, a), _)| (*o, *a))
-            .collect();
+        let human: Vec<(Obs, Action)> = demos.human_pairs().map(|(o, a)| (*o, *a)).collect();
         if human.is_empty() {
             return Ok(0);
         }
