@@ -12,6 +12,7 @@ import { GoalControl } from './goal.js';
 import { storage } from './storage.js';
 import { $, notify, errorText, plural } from './dom.js';
 import { DemoPanel } from './demos.js';
+import { Timeline } from './timeline.js';
 
 // ---- page -------------------------------------------------------------------------------------
 
@@ -47,7 +48,8 @@ async function main() {
       // knows which steps were theirs). A pilot that learns from the person's corrections (an
       // HG-DAgger run) gets the flight itself, recorded or not. The pilot hears of the flight
       // after it is recorded.
-      const demonstration = pilot.kind !== 'policy' || episode.takeovers > 0;
+      // A retry is kept too, as the branch of the flight it was flown on from.
+      const demonstration = pilot.kind !== 'policy' || episode.takeovers > 0 || !!episode.branch;
       const wanted = demonstration && pilot.kind === 'policy' && !!pilot.learnsFromCorrections;
       if (demonstration && (flight.record || wanted)) {
         const taken = demoPanel.pushFlight(flight, pilot.source, episode.speed, { keep: flight.record, bytes: wanted });
@@ -64,6 +66,24 @@ async function main() {
   const persist = new Persistence();
   demoPanel = new DemoPanel(wasm, (panel) => persist.saveDemos(panel), flight.continuous);
   demoPanel.continuousEnv = () => flight.continuous;
+  // The timeline under the canvas; a retry branches from the flight on screen, kept first.
+  flight.keepForBranch = (f) => demoPanel.keepForBranch(f, f.pilot.source, Number.isFinite(f.flightSpeed) ? f.flightSpeed : f.speed);
+  const timeline = new Timeline({
+    canvas: $('timeline'),
+    flight,
+    leaveOut: () => demoPanel.leaveOutOf(flight.demoId),
+    markLeaveOut: (start, end) => demoPanel.leaveOut(flight.demoId, start, end),
+  });
+  demoPanel.onView = (index, id) => {
+    try {
+      flight.viewDemo(demoPanel.demos, index, id);
+    } catch (err) {
+      notify(`That flight cannot be shown: ${errorText(err)}`, 'error');
+    }
+  };
+  const redrawTimeline = demoPanel.onChange;
+  demoPanel.onChange = (panel) => { redrawTimeline(panel); timeline.changed(); };
+  $('hold-end').onchange = () => { flight.holdEnd = $('hold-end').checked; };
 
   const chart = new Chart($('chart'), $('chart-legend'), wasm.Agent.registry().solved_return);
   const trainer = new Trainer({ wasm, module, chart, flight, notify, demos: () => demoPanel, envConfig: () => flight.envConfig, persist });

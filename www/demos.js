@@ -1,5 +1,6 @@
 // The demonstrations panel: the list of recorded flights (who flew them, at what speed, the
-// person's take-over segments), include/exclude per flight, the filter that picks what the next
+// person's take-over segments; retries listed under the flight they branch from, with their
+// left-out steps), include/exclude per flight, a flight shown on the timeline, the filter that picks what the next
 // imitation run learns from, download, upload and clear. The dataset and its selection live in
 // wasm (Demos); this file shows them and passes the person's choices on.
 
@@ -13,6 +14,7 @@ export class DemoPanel {
     this.demos = new wasm.Demos(continuous);
     this.onChange = onChange;
     this.agentLabels = [];           // the agents that learn from demonstrations, for the line
+    this.onView = null;              // (index, id) => void: shows a flight on the timeline
     this.solvedReturn = wasm.Agent.registry().solved_return;   // a flight this good is marked good
     $('demos-download').onclick = () => this.download();
     $('demos-upload').onchange = (e) => this.upload(e.target);
@@ -32,6 +34,9 @@ export class DemoPanel {
   // this set (else only the flight's own bytes are made); `bytes`: also return the flight alone,
   // as a one-flight demonstrations file (what a DAgger round learns from). Returns
   // { kept, bytes }, or null when the flight could not be taken.
+  // A retry (`flight.branchFrom`) is linked to the flight it branches from; the one-flight file
+  // holds what it adds (its own steps, not the prefix its parent has). The flight's id in this
+  // set is left in `flight.demoId`.
   pushFlight(flight, source, speed, { keep = true, bytes = false } = {}) {
     try {
       if (!keep) {
@@ -45,22 +50,45 @@ export class DemoPanel {
       }
       if (!this.matches(flight.continuous)) return null;
       this.demos.push_flight(flight.env, source, speed);
+      const index = this.demos.len() - 1;
+      const branch = flight.branchFrom;
+      if (branch) {
+        const parent = this.demos.index_of(branch.parent);
+        // The parent was dropped meanwhile: the retry is kept as a flight of its own.
+        if (parent !== undefined) this.demos.set_branch(index, branch.parent, branch.step);
+      }
+      flight.demoId = this.demos.summaries()[index].id;
       this.changed();
-      return { kept: true, bytes: bytes ? this.lastFlightBytes() : null };
+      return { kept: true, bytes: bytes ? this.demos.own_steps_bytes(index) : null };
     } catch (err) {
       notify(`The flight could not be recorded: ${errorText(err)}`, 'error');
       return null;
     }
   }
 
-  // The newest flight alone (it is included: it was just flown).
-  lastFlightBytes() {
-    const copy = this.demos.select(undefined);
+  // Keeps the flight on screen (a policy's own, not kept when it ended) so that a retry can
+  // branch from it; returns its id, or null.
+  keepForBranch(flight, source, speed) {
+    const taken = this.pushFlight(flight, source, speed);
+    return taken && taken.kept ? flight.demoId : null;
+  }
+
+  // The left-out ranges of the flight with id `id`, [[start, end], ...].
+  leaveOutOf(id) {
+    if (id === null) return [];
+    const i = this.demos.index_of(id);
+    return i === undefined ? [] : this.demos.summaries()[i].leave_out;
+  }
+
+  leaveOut(id, start, end) {
+    const i = this.demos.index_of(id);
+    if (i === undefined) return;
     try {
-      while (copy.len() > 1) copy.remove(0);
-      return copy.to_bytes();
-    } finally {
-      copy.free();
+      this.demos.leave_out(i, start, end);
+      this.changed();
+      notify(`Steps ${start}–${end} of flight ${i + 1} are left out of training.`, 'ok');
+    } catch (err) {
+      notify(errorText(err), 'error');
     }
   }
 
@@ -179,13 +207,38 @@ export class DemoPanel {
       return;
     }
     // Newest first, so a new flight is visible without scrolling the list (reading scrollHeight
-    // to scroll would force a layout in the middle of a frame).
-    list.replaceChildren(...rows.map((r, i) => this.row(r, i)).reverse());
+    // to scroll would force a layout in the middle of a frame); each retry under the flight it
+    // branches from.
+    const index = new Map(rows.map((r, i) => [r.id, i]));
+    const children = new Map();
+    const roots = [];
+    rows.forEach((r, i) => {
+      if (r.parent != null && index.has(r.parent)) {
+        if (!children.has(r.parent)) children.set(r.parent, []);
+        children.get(r.parent).push(i);
+      } else {
+        roots.push(i);
+      }
+    });
+    const items = [];
+    const add = (i, depth) => {
+      items.push(this.row(rows[i], i, depth));
+      for (const c of (children.get(rows[i].id) || []).slice().reverse()) add(c, depth + 1);
+    };
+    for (const i of roots.reverse()) add(i, 0);
+    list.replaceChildren(...items);
   }
 
-  row(r, i) {
+  row(r, i, depth = 0) {
     const li = document.createElement('li');
     li.dataset.index = String(i);
+    li.dataset.id = String(r.id);
+    if (r.parent != null) {
+      li.classList.add('branch');
+      li.dataset.parent = String(r.parent);
+      li.dataset.branchStep = String(r.branch_step);
+      li.style.setProperty('--depth', String(depth));
+    }
     li.classList.toggle('excluded', !r.included);
     const use = document.createElement('input');
     use.type = 'checkbox';
@@ -206,6 +259,10 @@ export class DemoPanel {
     if (r.speed !== 1) parts.push(`${r.speed}×`);
     // A flight the person took over: how much of it was theirs.
     if (r.source !== 'human' && r.human_steps > 0) parts.push(`you ${r.human_steps} steps in ${plural(r.interventions, 'take-over')}`);
+    if (r.parent != null) parts.unshift(`↳ retry from step ${r.branch_step}`);
+    const left = r.leave_out.reduce((n, [a, b]) => n + b - a, 0);
+    li.dataset.leftOut = String(left);
+    if (left) parts.push(`${left} steps left out`);
     what.textContent = parts.join(' · ');
     what.title = `${what.textContent}${r.outcome ? ` · ${r.outcome}` : ''}`;
     const ret = document.createElement('span');
@@ -214,7 +271,10 @@ export class DemoPanel {
     const drop = document.createElement('button');
     drop.className = 'small'; drop.textContent = 'drop'; drop.setAttribute('aria-label', `drop flight ${i + 1}`);
     drop.onclick = () => { this.demos.remove(i); this.changed(); };
-    li.append(use, idx, what, ret, drop);
+    const view = document.createElement('button');
+    view.className = 'small'; view.textContent = 'view'; view.setAttribute('aria-label', `show flight ${i + 1} on the timeline`);
+    view.onclick = () => this.onView && this.onView(i, r.id);
+    li.append(use, idx, what, ret, view, drop);
     return li;
   }
 }

@@ -4,6 +4,11 @@
 // handed to the demonstrations panel. While a policy flies, a thruster key hands the controls to
 // the person; they go back after HANDBACK_STEPS without input, or on Space.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
+// The flight on screen can be put back to any of its steps (scrubTo: the module restores the env)
+// and flown on from there by the person or the pilot (retryFromHere): a retry is a new flight, a
+// branch of the first one (see timeline.js).
+
+import { termText, termTotals } from './timeline.js';
 
 // Wall-clock pacing only: the env steps 1/FPS s each time, so a flight is the same at any speed.
 export const SPEEDS = [0.25, 0.5, 1, 2, 4];
@@ -62,6 +67,17 @@ export class Flight {
     this.stepsDone = 0;               // total env steps on this page (tests read it)
     this.dirty = true;                // the scene must be drawn again although no step was taken
     this.hudAt = -Infinity;
+    // Per step of the flight on screen: { reward, actor, takeOver, terms } for the timeline.
+    this.trace = [];
+    this.scrub = null;                // the step shown while the flight is scrubbed, else null
+    this.replaying = false;           // a scrubbed flight playing its recorded steps on
+    this.finalOutcome = null;         // how the flight on screen ended, once it has
+    this.branchFrom = null;           // { parent: flight id, step } for a retry
+    this.demoId = null;               // the flight's id in the demonstrations, once kept
+    this.keepForBranch = null;        // (flight) => id: keeps the flight on screen as a demonstration
+    this.holdEnd = false;             // a finished flight stays on screen until the person moves on
+    this.lastSeekMs = null;           // how long the module took to restore the last scrubbed step
+    this.timeline = null;
     this.who = who;
     this.buildHud();
     this.bindInput();
@@ -110,6 +126,12 @@ export class Flight {
     this.takeovers = 0;
     this.humanSteps = 0;
     this.flightSpeed = Infinity;      // the slowest pace any step of this flight was flown at
+    this.trace = [];
+    this.scrub = null;
+    this.replaying = false;
+    this.finalOutcome = null;
+    this.branchFrom = null;
+    this.demoId = null;
     this.armedAt = performance.now();
     // A human flight waits for the first key press, so nobody loses an episode while reading.
     this.waiting = this.pilot.kind === 'human';
@@ -117,6 +139,104 @@ export class Flight {
     this.showWaiting();
     this.onSeed && this.onSeed(this.seed);
     this.render(true);
+    this.timeline?.changed();
+  }
+
+  // ---- the timeline: scrub, replay, retry -------------------------------------------------------
+
+  // Puts the flight on screen back to just after step `k` (0: the reset); the canvas, HUD and
+  // insight show that state. The flight stops there until it is played on or retried.
+  scrubTo(k) {
+    const n = this.trace.length;
+    if (!n) return false;
+    k = Math.max(0, Math.min(n, Math.round(k)));
+    const t0 = performance.now();
+    this.obs = Array.from(this.env.seek(k));
+    this.lastSeekMs = performance.now() - t0;
+    this.scrub = k;
+    this.waiting = false;
+    this.showPosition(k);
+    return true;
+  }
+
+  // The HUD figures and the outcome box at step `k` of the trace.
+  showPosition(k) {
+    const n = this.trace.length;
+    this.len = k;
+    this.ret = 0;
+    for (let t = 0; t < k; t++) this.ret += this.trace[t].reward;
+    this.lastReward = k > 0 ? this.trace[k - 1].reward : 0;
+    this.outcome = k === n ? this.finalOutcome : null;
+    if (this.outcome) this.showOutcome();
+    else this.outcomeBox.hidden = true;
+    this.dirty = true;
+    this.render(true);
+    this.onStep(null, this);
+    this.timeline?.changed();
+  }
+
+  // Plays the recorded steps on from the scrubbed one (at the chosen speed), or stops.
+  toggleReplay() {
+    if (this.scrub === null) return;
+    this.replaying = !this.replaying && this.scrub < this.trace.length;
+    this.timeline?.changed();
+  }
+
+  replayStep() {
+    if (this.scrub >= this.trace.length) {
+      this.replaying = false;
+      this.timeline?.changed();
+      return;
+    }
+    this.scrubTo(this.scrub + 1);
+    this.stepsDone++;
+  }
+
+  // Flies on from the scrubbed step: `who` 'you' (the person takes the controls) or 'pilot'
+  // (the heuristic or the agent on screen). The flight's steps after this one are replaced; the
+  // first flight stays in the demonstrations (kept now if it was not) and the new one is its
+  // branch.
+  retryFromHere(who) {
+    const k = this.scrub;
+    if (k === null) throw new Error('scrub the timeline to a moment first');
+    if (this.finalOutcome && k >= this.trace.length) throw new Error('the flight has ended there: scrub back first');
+    if (this.demoId === null && this.keepForBranch) this.demoId = this.keepForBranch(this);
+    if (this.demoId === null) throw new Error('the flight could not be kept as a demonstration to branch from');
+    this.branchFrom = { parent: this.demoId, step: k };
+    this.demoId = null;
+    this.trace.length = k;
+    this.humanSteps = this.trace.filter((s) => s.actor === 'human').length;
+    this.takeovers = this.trace.filter((s, t) => s.takeOver && !(t > 0 && this.trace[t - 1].takeOver)).length;
+    this.scrub = null;
+    this.replaying = false;
+    this.finalOutcome = null;
+    this.outcome = null;
+    this.outcomeBox.hidden = true;
+    this.waiting = false;
+    this.idleSteps = 0;
+    this.armedAt = performance.now();
+    this.takenOver = false;
+    if (who === 'you' && this.pilot.kind !== 'human') {
+      this.takenOver = true;
+      this.takeovers++;
+    }
+    this.flightSpeed = Infinity;
+    this.renderHud(true);
+    this.timeline?.changed();
+  }
+
+  // Shows flight `index` of `demos` on the timeline, scrubbed to its end (the module replays it).
+  viewDemo(demos, index, id) {
+    this.env.load_demo(demos, index);
+    this.trace = Array.from(this.env.flight_steps(), (s) => ({ reward: s.reward, actor: s.actor, takeOver: s.take_over, terms: s.terms || null }));
+    const last = this.env.flight_steps().at(-1);
+    this.finalOutcome = last ? last.outcome || (last.truncated ? 'TimeLimit' : 'Crashed') : null;
+    this.seed = this.env.flight_seed();
+    this.onSeed && this.onSeed(this.seed);
+    this.branchFrom = null;
+    this.demoId = id;
+    this.takenOver = false;
+    this.scrubTo(this.trace.length);
   }
 
   showWaiting() {
@@ -159,7 +279,12 @@ export class Flight {
   }
 
   tick(now) {
+    if (this.scrub !== null) {
+      if (this.replaying) this.replayStep();
+      return;
+    }
     if (this.outcome) {
+      if (this.holdEnd) return;
       if (now - this.endedAt > PAUSE_AFTER_EPISODE_MS) this.reset(this.autoNextSeed ? this.seed + 1 : this.seed);
       return;
     }
@@ -190,12 +315,14 @@ export class Flight {
     this.flightSpeed = Math.min(this.flightSpeed, this.effectiveSpeed);
     const step = this.env.step_by(action, actor, policyAction);
     this.stepsDone++;
+    this.trace.push({ reward: step.reward, actor, takeOver: actor === 'human' && policyAction !== null, terms: step.terms || null });
     this.obs = Array.from(step.obs);
     this.lastReward = step.reward;
     this.ret += step.reward;
     this.len++;
     this.onStep(step, this);
     if (step.terminated || step.truncated) this.finish(step, now);
+    else if (this.timeline && (this.len % 5 === 0)) this.timeline.changed();
   }
 
   // Take-over: a key pressed during this flight (or the test's script) gives the person the
@@ -247,14 +374,21 @@ export class Flight {
     return { Discrete: DISCRETE[best] };
   }
 
+  // The end-of-flight banner: outcome, return, and the reward's totals per term.
+  showOutcome() {
+    const [text, cls] = OUTCOME_TEXT[this.outcome] || [this.outcome, ''];
+    this.outcomeBox.hidden = false;
+    this.outcomeBox.className = `outcome ${cls}`;
+    const terms = termText(termTotals(this.trace, this.len));
+    this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>${terms ? `<small class="terms">${terms}</small>` : ''}`;
+  }
+
   finish(step, now) {
     const outcome = step.outcome || (step.truncated ? 'TimeLimit' : 'Crashed');
     this.outcome = outcome;
+    this.finalOutcome = outcome;
     this.endedAt = now;
-    const [text, cls] = OUTCOME_TEXT[outcome] || [outcome, ''];
-    this.outcomeBox.hidden = false;
-    this.outcomeBox.className = `outcome ${cls}`;
-    this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>`;
+    this.showOutcome();
     this.takenOver = false;
     this.renderHud(true);
     // The env recorded the flight itself; the listener may take it as a demonstration now,
@@ -263,21 +397,23 @@ export class Flight {
       seed: this.seed, ret: this.ret, len: this.len, outcome, continuous: this.continuous,
       takeovers: this.takeovers, humanSteps: this.humanSteps,
       speed: Number.isFinite(this.flightSpeed) ? this.flightSpeed : this.speed,
+      branch: this.branchFrom,
     };
     if (this.onEpisode) this.onEpisode(episode, this.pilot);
+    this.timeline?.changed();
   }
 
   render(forceHud = false) {
     if (!this.env) return;
     this.dirty = false;
-    this.renderer.draw(this.env.render_state(), !this.paused && !this.waiting);
+    this.renderer.draw(this.env.render_state(), !this.paused && !this.waiting && this.scrub === null);
     this.renderHud(forceHud);
   }
 
   // The HUD's nodes are made once; updates only change the text of the values that moved.
   buildHud() {
     const obsLabels = this.envInfo.obs_labels;
-    const labels = [...obsLabels, null, 'step reward', 'return', 'step', 'outcome'];
+    const labels = [...obsLabels, null, 'step reward', 'return', 'step', 'outcome', 'terms'];
     this.hudValues = [];
     const nodes = [];
     for (const label of labels) {
@@ -307,7 +443,8 @@ export class Flight {
     const contact = this.envInfo.obs_is_contact;
     const texts = this.obs.map((v, i) => (contact[i] ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
     texts.push(this.lastReward.toFixed(2), this.ret.toFixed(1), String(this.len),
-      this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : 'flying');
+      this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : this.scrub !== null ? 'rewound' : 'flying',
+      termText(termTotals(this.trace, this.len)) || '–');
     texts.forEach((text, i) => {
       const node = this.hudValues[i];
       if (node.textContent !== text) node.textContent = text;
@@ -354,6 +491,7 @@ export class Flight {
   bindInput() {
     const editable = (el) => el && (el.tagName === 'INPUT' || el.tagName === 'SELECT' || el.tagName === 'TEXTAREA');
     window.addEventListener('keydown', (e) => {
+      if (!editable(e.target) && this.timeline && this.timeline.handleKey(e)) return;
       if (e.code === 'Space' && this.takenOver && !editable(e.target)) {
         e.preventDefault();            // not a click on the focused button as well
         this.handBack();
@@ -362,6 +500,8 @@ export class Flight {
       const engine = KEYMAP[e.code];
       if (!engine || editable(e.target)) return;
       e.preventDefault();              // arrows must not scroll the page while flying
+      // A thruster key on a rewound flight: the person flies on from there.
+      if (this.scrub !== null && !e.repeat && !this.timeline.retry('you')) return;
       this.press(engine, true);
     });
     window.addEventListener('keyup', (e) => {
