@@ -143,6 +143,9 @@ async function main() {
   flight.onStep = () => {
     if (!$('insight').hidden) trainer.renderInsight($('insight'), flight.obs);
   };
+  flight.onShow = () => {
+    if (!$('insight').hidden) trainer.renderInsight($('insight'), flight.obs);
+  };
 
   flight.start();
   await persist.restore({ demoPanel, trainer });
@@ -166,7 +169,7 @@ async function main() {
 
   // For the browser tests and the curious: read-only handles on the live objects.
   const sb3 = new Sb3Panel({ wasm, trainer, notify, recordExpert, root: $('sb3-panel') });
-  window.lunarLab = { wasm, flight, demoPanel, trainer, chart, goals, sb3, ready: true };
+  window.lunarLab = { wasm, flight, demoPanel, timeline, trainer, chart, goals, sb3, ready: true };
   document.body.dataset.ready = 'true';
 }
 

@@ -50,6 +50,7 @@ export class Flight {
     this.outcomeBox = outcomeBox;
     this.onEpisode = onEpisode;       // (episode, pilot) => void, at the end of every flight
     this.onStep = onStep || (() => {});
+    this.onShow = null;               // (flight) => void: a scrubbed state is on screen
     this.onError = onError;
     this.pressed = new Map();         // engine name -> time pressed (most recent wins in discrete mode)
     this.pilot = { kind: 'human', source: 'human' };
@@ -171,7 +172,7 @@ export class Flight {
     else this.outcomeBox.hidden = true;
     this.dirty = true;
     this.render(true);
-    this.onStep(null, this);
+    if (this.onShow) this.onShow(this);
     this.timeline?.changed();
   }
 
