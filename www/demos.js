@@ -274,7 +274,7 @@ export class DemoPanel {
     const view = document.createElement('button');
     view.className = 'small'; view.textContent = 'view'; view.setAttribute('aria-label', `show flight ${i + 1} on the timeline`);
     view.onclick = () => this.onView && this.onView(i, r.id);
-    li.append(use, idx, what, ret, view, drop);
+    li.append(use, idx, what, ret, drop, view);
     return li;
   }
 }

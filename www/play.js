@@ -2,7 +2,7 @@
 // env's steps/s (its FPS, from the module's `env_info`) times the chosen speed, the HUD, who is flying, and the end-of-episode banner. The env
 // records each flight as it goes (in wasm), with who acted at every step; a finished flight is
 // handed to the demonstrations panel. While a policy flies, a thruster key hands the controls to
-// the person; they go back after HANDBACK_STEPS without input, or on Space.
+// the person; they go back after HANDBACK_STEPS without input in the air, or on Space.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
 // The flight on screen can be put back to any of its steps (scrubTo: the module restores the env)
 // and flown on from there by the person or the pilot (retryFromHere): a retry is a new flight, a
@@ -336,9 +336,16 @@ export class Flight {
         this.renderHud(true);
       }
       this.idleSteps = 0;
-    } else if (this.takenOver && ++this.idleSteps >= HANDBACK_STEPS) {
+    } else if (this.takenOver && !this.standing() && ++this.idleSteps >= HANDBACK_STEPS) {
       this.handBack();
     }
+  }
+
+  // Both legs on the ground: a person who has set the lander down waits for it to come to rest
+  // without a key held, and the landing stays theirs (the controls do not go back meanwhile).
+  standing() {
+    const contact = this.envInfo.obs_is_contact;
+    return contact.some((c) => c) && this.obs.every((v, i) => !contact[i] || v > 0.5);
   }
 
   // The person's action this step, and whether they are giving input at all (a key pressed

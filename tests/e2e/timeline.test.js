@@ -12,23 +12,36 @@ const KEY_OF_ACTION = { 1: 'ArrowLeft', 2: 'ArrowUp', 3: 'ArrowRight' };
 
 // In the page, without touching the flight on screen: the first seed from `first` where the
 // pretrained PPO (the pilot on screen) crashes after at least 2 * BACK steps, and where the
-// heuristic, flying on from BACK steps before the crash, lands. The module flies both.
+// heuristic, flying on from BACK steps before the crash, lands without ever coasting (no key
+// held) long enough for the controls to go back to the policy. The module flies both.
 function findSeed(page, first) {
-  return page.evaluate(({ first, back }) => {
+  return page.evaluate(async ({ first, back }) => {
     const { wasm, flight } = window.lunarLab;
+    const { HANDBACK_STEPS } = await import(new URL('play.js', document.baseURI).href);
     const env = new wasm.Env(flight.envConfig);
+    const contact = wasm.env_info().obs_is_contact;
     const fly = (seed, actions, then) => {
       let obs = env.reset(seed);
       const taken = [];
+      const seen = [];
       let step = null;
       for (let t = 0; t < 1000; t++) {
         const a = t < actions.length ? actions[t] : then(obs);
+        seen.push(Array.from(obs));
         step = env.step(a);
         taken.push(a);
         obs = step.obs;
         if (step.terminated || step.truncated) break;
       }
-      return { outcome: step.outcome, actions: taken };
+      // Steps without a key while not standing on both legs.
+      let coast = 0;
+      let longestCoast = 0;
+      for (let t = actions.length; t < taken.length; t++) {
+        const standing = contact.some((c) => c) && seen[t].every((v, i) => !contact[i] || v > 0.5);
+        coast = taken[t].Discrete === 0 && !standing ? coast + 1 : 0;
+        longestCoast = Math.max(longestCoast, coast);
+      }
+      return { outcome: step.outcome, actions: taken, longestCoast };
     };
     try {
       for (let seed = first; seed < first + 200; seed++) {
@@ -36,7 +49,8 @@ function findSeed(page, first) {
         if (ppo.outcome !== 'Crashed' || ppo.actions.length < 2 * back) continue;
         const k = ppo.actions.length - back;
         const retry = fly(seed, ppo.actions.slice(0, k), (obs) => env.heuristic(Float32Array.from(obs)));
-        if (retry.outcome === 'Landed') return { seed, crashAt: ppo.actions.length };
+        // A margin of ten steps: a key may reach the page a step late.
+        if (retry.outcome === 'Landed' && retry.longestCoast < HANDBACK_STEPS - 10) return { seed, crashAt: ppo.actions.length };
       }
       return null;
     } finally {
@@ -109,9 +123,15 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
     const { flight, demoPanel } = window.lunarLab;
     const rows = demoPanel.demos.summaries();
     const humanAfter = flight.trace.filter((s, t) => t >= flight.branchFrom?.step && s.actor === 'human').length;
-    return { outcome: flight.finalOutcome, rows, branchFrom: flight.branchFrom, humanAfter, trace: flight.trace.length };
+    const rle = [];
+    for (const s of flight.trace.slice(flight.branchFrom?.step ?? 0)) {
+      const last = rle.at(-1);
+      if (last && last[0] === s.actor) last[1]++; else rle.push([s.actor, 1]);
+    }
+    return { outcome: flight.finalOutcome, rows, branchFrom: flight.branchFrom, humanAfter, trace: flight.trace.length, rle: JSON.stringify(rle) };
   });
-  assert.equal(retry.outcome, 'Landed', 'the person landed the retry');
+  const runs = retry.rle;
+  assert.equal(retry.outcome, 'Landed', `the person landed the retry (actors after the branch: ${runs})`);
   assert.equal(retry.rows.length, 2, 'the crashed flight and its retry');
   const [parent, branch] = retry.rows;
   assert.equal(parent.source, 'agent:ppo');
