@@ -15,6 +15,7 @@ export class DemoPanel {
     this.onChange = onChange;
     this.agentLabels = [];           // the agents that learn from demonstrations, for the line
     this.onView = null;              // (index, id) => void: shows a flight on the timeline
+    this.rows = [];
     this.solvedReturn = wasm.Agent.registry().solved_return;   // a flight this good is marked good
     $('demos-download').onclick = () => this.download();
     $('demos-upload').onchange = (e) => this.upload(e.target);
@@ -76,8 +77,8 @@ export class DemoPanel {
   // The left-out ranges of the flight with id `id`, [[start, end], ...].
   leaveOutOf(id) {
     if (id === null) return [];
-    const i = this.demos.index_of(id);
-    return i === undefined ? [] : this.demos.summaries()[i].leave_out;
+    const row = this.rows.find((r) => r.id === id);
+    return row ? row.leave_out : [];
   }
 
   leaveOut(id, start, end) {
@@ -198,6 +199,7 @@ export class DemoPanel {
     this.renderSelection();
     const list = $('demo-list');
     const rows = this.demos.summaries();
+    this.rows = rows;                // what the timeline reads (a flight's left-out steps)
     $('demo-count').textContent = String(rows.length);
     if (!rows.length) {
       const li = document.createElement('li');

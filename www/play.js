@@ -467,7 +467,10 @@ export class Flight {
     const pilotName = kind === 'heuristic' ? 'heuristic' : 'agent';
     let text;
     let hint = '';
-    if (kind === 'human') {
+    if (this.scrub !== null) {
+      text = `REWOUND to step ${this.scrub}`;
+      if (!(this.finalOutcome && this.scrub >= this.trace.length)) hint = 'a thruster key flies on from here';
+    } else if (kind === 'human') {
       text = 'YOU flying';
     } else if (this.takenOver) {
       const left = ((HANDBACK_STEPS - this.idleSteps) * this.stepMs) / this.effectiveSpeed / 1000;

@@ -161,7 +161,30 @@ export class Timeline {
     const w = Math.max(1, Math.round(c.clientWidth * dpr));
     const h = Math.max(1, Math.round(c.clientHeight * dpr));
     if (c.width !== w || c.height !== h) { c.width = w; c.height = h; }
+    // The strip changes only with the flight's steps and marks; a scrub moves only the cursor,
+    // drawn over a copy of the strip.
+    const leaveOut = this.leaveOut() || [];
+    const branch = this.flight.branchFrom;
+    const key = `${this.flight.trace.length}|${w}|${h}|${JSON.stringify(leaveOut)}|${this.markStart}|${branch ? branch.step : ''}|${this.flight.finalOutcome}`;
+    if (!this.strip || this.stripKey !== key) {
+      this.strip = this.strip || document.createElement('canvas');
+      this.strip.width = w;
+      this.strip.height = h;
+      this.drawStrip(this.strip.getContext('2d'), w, h, dpr, leaveOut, branch);
+      this.stripKey = key;
+    }
     const ctx = this.ctx;
+    ctx.clearRect(0, 0, w, h);
+    ctx.drawImage(this.strip, 0, 0);
+    const n = this.flight.trace.length;
+    const k = this.flight.scrub;
+    if (k !== null && n) {
+      ctx.fillStyle = '#ffe066';
+      ctx.fillRect(Math.min(w - 2 * dpr, (k / n) * w) - dpr, 0, 2 * dpr, h);
+    }
+  }
+
+  drawStrip(ctx, w, h, dpr, leaveOut, branch) {
     const trace = this.flight.trace;
     const n = trace.length;
     ctx.clearRect(0, 0, w, h);
@@ -204,7 +227,7 @@ export class Timeline {
     ctx.fillStyle = 'rgba(255,255,255,0.25)';
     ctx.fillRect(0, mid, w, Math.max(1, dpr));
     // Left-out stretches: greyed over.
-    for (const [a, b] of this.leaveOut() || []) {
+    for (const [a, b] of leaveOut) {
       ctx.fillStyle = 'rgba(160,160,160,0.55)';
       ctx.fillRect(x(a), 0, x(b) - x(a), h);
     }
@@ -213,7 +236,6 @@ export class Timeline {
       ctx.fillRect(x(this.markStart), 0, Math.max(1, dpr), h);
     }
     // The branch point of a retry.
-    const branch = this.flight.branchFrom;
     if (branch) {
       ctx.fillStyle = '#ffffff';
       ctx.beginPath();
@@ -227,12 +249,6 @@ export class Timeline {
     if (outcome) {
       ctx.fillStyle = outcome === 'Landed' ? '#58c48a' : outcome === 'TimeLimit' ? '#c0c0c0' : '#e05050';
       ctx.fillRect(w - 4 * dpr, 0, 4 * dpr, h);
-    }
-    // The cursor.
-    const k = this.flight.scrub;
-    if (k !== null) {
-      ctx.fillStyle = '#ffe066';
-      ctx.fillRect(Math.min(w - 2 * dpr, x(k)) - dpr, 0, 2 * dpr, h);
     }
   }
 }

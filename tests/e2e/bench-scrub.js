@@ -62,20 +62,24 @@ try {
       flight.env.seek(n);
       random.push(time(() => flight.env.seek(k)));
     }
-    const stats = (xs) => ({ median: median(xs), worst: Math.max(...xs) });
-    return { steps: n, outcome: step.outcome, target, seek: stats(seek), scrub: stats(scrub), random: stats(random), timerResolution: Math.min(...seek.filter((x) => x > 0)) };
+    const stats = (xs) => {
+      const sorted = [...xs].sort((a, b) => a - b);
+      return { median: median(xs), p99: sorted[Math.floor(0.99 * (sorted.length - 1))], worst: sorted.at(-1), over20: xs.filter((x) => x > 20).length };
+    };
+    return { steps: n, outcome: step.outcome, target, seek: stats(seek), scrub: stats(scrub), random: stats(random) };
   }, { repeats });
   if (session.errors.length) throw new Error(`page errors: ${session.errors.join('; ')}`);
   if (json) {
     console.log(JSON.stringify({ repeats, ...result }));
   } else {
-    const f = (s) => `median ${s.median.toFixed(2)} ms, worst ${s.worst.toFixed(2)} ms`;
+    const f = (s) => `median ${s.median.toFixed(2)} ms, p99 ${s.p99.toFixed(2)} ms, worst ${s.worst.toFixed(2)} ms (${s.over20} over 20 ms)`;
     console.log(`flight of ${result.steps} steps (${result.outcome ?? 'time limit'}), ${repeats} restores each`);
     console.log(`restore step ${result.target} (Env.seek):            ${f(result.seek)}`);
     console.log(`scrub to step ${result.target} (restore + HUD + draw): ${f(result.scrub)}`);
     console.log(`restore a random step:                 ${f(result.random)}`);
     console.log(`bar: worst restore of step ${result.target} <= ${BAR_MS} ms: ${result.seek.worst <= BAR_MS ? 'met' : 'NOT met'}`);
   }
+  console.log('(the page clock has a 0.1 ms grain: a median of 0.00 ms means under 0.1 ms)');
   if (result.steps < 1000) console.log(`note: the hovering flight ended after ${result.steps} steps, not 1000`);
 } finally {
   await session.close();

@@ -190,5 +190,6 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.equal(after.steps, branch.human_steps - after.personInRange, '"the next run uses" counts without them');
   assert.ok(after.personInRange > 0);
   await screenshot(page, 'timeline-left-out', { fullPage: false });
+  await page.locator('#demo-list').screenshot({ path: new URL('./artifacts/timeline-demo-list.png', import.meta.url).pathname });
   assert.deepEqual(errors, []);
 });
