@@ -4,7 +4,7 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { sharedPage, waitUntilReady, screenshot, sleep } from './harness.js';
+import { sharedPage, waitUntilReady, screenshot } from './harness.js';
 
 const shared = sharedPage();
 const BACK = 60;
@@ -97,17 +97,20 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   await screenshot(page, 'timeline-scrubbed', { fullPage: false });
 
   // Take over with a thruster key and fly the lander down, key by key: at every step the keys
-  // held are what the heuristic would do from the state on screen (a careful person), in slow
-  // motion so that each key lands on its step.
+  // held are what the heuristic would do from the state on screen (a careful person). The
+  // flight is paused and the test takes one step at a time with the page's own tick, so that
+  // each key lands on its step however busy the machine is; the keys are real key presses,
+  // read by the page's keyboard handler.
   await page.selectOption('#speed', '0.25');
   await page.evaluate(() => document.activeElement && document.activeElement.blur());
+  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
   await page.keyboard.down('ArrowUp');
   let held = 'ArrowUp';
-  await page.waitForFunction(() => window.lunarLab.flight.takenOver, null, { timeout: 5000 });
-  for (let guard = 0; guard < 20000; guard++) {
+  assert.ok(await page.evaluate(() => window.lunarLab.flight.takenOver && window.lunarLab.flight.scrub === null), 'the key took over');
+  for (let guard = 0; guard < 2000; guard++) {
     const state = await page.evaluate(() => {
       const { flight } = window.lunarLab;
-      return { done: flight.finalOutcome !== null, action: flight.env.heuristic(Float32Array.from(flight.obs)).Discrete, taken: flight.takenOver };
+      return { done: flight.finalOutcome !== null, action: flight.env.heuristic(Float32Array.from(flight.obs)).Discrete };
     });
     if (state.done) break;
     const want = KEY_OF_ACTION[state.action] || null;
@@ -116,7 +119,11 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
       if (want) await page.keyboard.down(want);
       held = want;
     }
-    await sleep(5);
+    await page.evaluate(() => {
+      const { flight } = window.lunarLab;
+      flight.tick(performance.now());
+      flight.render();
+    });
   }
   if (held) await page.keyboard.up(held);
   const retry = await page.evaluate(() => {
