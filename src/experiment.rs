@@ -339,6 +339,39 @@ pub fn summarize(runs: &[RunRecord]) -> Result<Summary, ExperimentError> {
     })
 }
 
+/// One point of an experiment's curve: the work done there (the median over the runs that have
+/// evaluated there), how many runs have, and the median, 25th and 75th percentiles of their
+/// greedy means.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub at: f64,
+    pub runs: usize,
+    pub median: f64,
+    pub q25: f64,
+    pub q75: f64,
+}
+
+/// An experiment's curve (the page's median line and interquartile band). The runs of one
+/// configuration evaluate on one schedule, each a chunk of training away from the scheduled step,
+/// so the k-th point is every run's k-th evaluation.
+pub fn curve(runs: &[RunRecord]) -> Result<Vec<CurvePoint>, StatsError> {
+    let points = runs.iter().map(|r| r.evaluations.len()).max().unwrap_or(0);
+    (0..points)
+        .map(|k| {
+            let reached: Vec<&Evaluation> = runs.iter().filter_map(|r| r.evaluations.get(k)).collect();
+            let at: Vec<f64> = reached.iter().map(|e| e.at as f64).collect();
+            let means: Vec<f64> = reached.iter().map(|e| f64::from(e.mean)).collect();
+            Ok(CurvePoint {
+                at: stats::median(&at)?,
+                runs: means.len(),
+                median: stats::median(&means)?,
+                q25: stats::quantile(&means, 0.25)?,
+                q75: stats::quantile(&means, 0.75)?,
+            })
+        })
+        .collect()
+}
+
 /// An experiment's record: the plan, each run's curve so far, and the summary once all are done.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

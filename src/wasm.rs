@@ -949,40 +949,10 @@ pub fn experiment_summary(runs: JsValue) -> Result<JsValue, JsError> {
     to_js(&crate::experiment::summarize(&runs).map_err(err)?)
 }
 
-/// One evaluation point of an experiment's curve: the work done there (the median over the runs
-/// that have evaluated there), how many runs have, and the median, 25th and 75th percentiles of
-/// their greedy means.
-#[derive(Serialize)]
-struct CurvePoint {
-    at: f64,
-    runs: usize,
-    median: f64,
-    q25: f64,
-    q75: f64,
-}
-
-/// An experiment's curve for the page's chart (its median line and interquartile band). The
-/// runs of one configuration evaluate on one schedule, each a chunk of training away from the
-/// scheduled step, so the k-th point is every run's k-th evaluation. `runs`: as for
+/// An experiment's curve for the page's chart: [`crate::experiment::curve`]. `runs`: as for
 /// [`experiment_summary`].
 #[wasm_bindgen]
 pub fn experiment_curve(runs: JsValue) -> Result<JsValue, JsError> {
     let runs: Vec<crate::experiment::RunRecord> = from_json(&runs, "experiment runs")?;
-    let points = runs.iter().map(|r| r.evaluations.len()).max().unwrap_or(0);
-    let curve = (0..points)
-        .map(|k| {
-            let reached: Vec<&crate::experiment::Evaluation> = runs.iter().filter_map(|r| r.evaluations.get(k)).collect();
-            let at: Vec<f64> = reached.iter().map(|e| e.at as f64).collect();
-            let means: Vec<f64> = reached.iter().map(|e| f64::from(e.mean)).collect();
-            Ok(CurvePoint {
-                at: crate::stats::median(&at)?,
-                runs: means.len(),
-                median: crate::stats::median(&means)?,
-                q25: crate::stats::quantile(&means, 0.25)?,
-                q75: crate::stats::quantile(&means, 0.75)?,
-            })
-        })
-        .collect::<Result<Vec<_>, crate::stats::StatsError>>()
-        .map_err(err)?;
-    to_js(&curve)
+    to_js(&crate::experiment::curve(&runs).map_err(err)?)
 }

@@ -367,3 +367,23 @@ fn a_killed_cli_experiment_rerun_gives_the_straight_result() {
     assert!(ok, "{log}");
     assert_same_experiment(&dir.join("straight"), &dir.join("killed"), &[1, 2]);
 }
+
+#[test]
+fn the_curve_is_the_median_and_quartiles_of_the_runs_kth_evaluations() {
+    // Four runs evaluated a chunk apart from the schedule; the last point only two runs reached.
+    let runs = [
+        run_of(1, &[(1000, 10.0), (2010, 100.0), (3000, 150.0)]),
+        run_of(2, &[(1010, 20.0), (2000, 110.0)]),
+        run_of(3, &[(1020, 30.0), (2020, 130.0), (3020, 250.0)]),
+        run_of(4, &[(1030, 40.0), (2030, 120.0)]),
+    ];
+    let curve = experiment::curve(&runs).unwrap();
+    assert_eq!(curve.len(), 3);
+    // Linear interpolation between order statistics (NumPy's default): [10, 20, 30, 40] has its
+    // quartiles at 17.5 and 32.5; the steps' median is (1010 + 1020) / 2.
+    let first = &curve[0];
+    assert_eq!((first.at, first.runs, first.median, first.q25, first.q75), (1015.0, 4, 25.0, 17.5, 32.5));
+    assert_eq!((curve[1].median, curve[1].q25, curve[1].q75), (115.0, 107.5, 122.5));
+    assert_eq!((curve[2].at, curve[2].runs, curve[2].median, curve[2].q25, curve[2].q75), (3010.0, 2, 200.0, 175.0, 225.0));
+    assert!(experiment::curve(&[]).unwrap().is_empty());
+}
