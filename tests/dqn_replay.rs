@@ -335,7 +335,10 @@ const STATE_BEFORE_N_STEP: &[u8] = include_bytes!("fixtures/ddqn_state_before_n_
 const FIXTURE_CONFIG: &str =
     r#"{"total_steps": 1200, "hidden": [16], "batch_size": 16, "buffer_size": 500, "learning_starts": 100, "target_update_interval": 50}"#;
 
-#[wasm_bindgen_test(unsupported = test)]
+/// Native only: the fixture was saved by a native run, and wasm training sums in another order, so
+/// in wasm its first 700 steps and a straight wasm run's already differ in their last bits. The
+/// wasm half of this check is the next test: the old file loads and trains on to its end.
+#[test]
 fn a_state_file_from_before_n_step_returns_resumes_exactly() {
     let mut resumed = agents::resume(STATE_BEFORE_N_STEP, None, None).unwrap();
     assert_eq!(resumed.progress().done, 700);
@@ -344,6 +347,16 @@ fn a_state_file_from_before_n_step_returns_resumes_exactly() {
     train_until(straight.as_mut(), u64::MAX, 100);
     assert_eq!(resumed.progress(), straight.progress());
     assert!(resumed.save().unwrap() == straight.save().unwrap(), "the old state resumed to other weights than a straight run");
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_state_file_from_before_n_step_returns_loads_and_trains_to_its_end() {
+    let mut resumed = agents::resume(STATE_BEFORE_N_STEP, None, None).unwrap();
+    assert_eq!(resumed.progress().done, 700);
+    train_until(resumed.as_mut(), u64::MAX, 100);
+    let straight = build("ddqn", FIXTURE_CONFIG);
+    assert_eq!(resumed.progress().done, 1200);
+    assert_eq!(resumed.progress().total, straight.progress().total);
 }
 
 // ---- bad input -----------------------------------------------------------------------------
