@@ -23,7 +23,48 @@ function envConfigFromForm() {
     wind_power: Number($('wind-power').value),
     turbulence_power: Number($('turbulence').value),
     gravity: Number($('gravity').value),
+    reward_weights: rewardWeightsFromForm(),
   };
+}
+
+// One number field per reward term the module names, each starting at Gymnasium's weight.
+function buildRewardWeights(info) {
+  const box = $('reward-weights');
+  const standard = info.standard_reward_weights;
+  const max = info.max_reward_weight;
+  const mark = (input, tag) => { tag.hidden = Number(input.value) !== standard[input.name] || input.value.trim() === ''; };
+  box.replaceChildren(...info.reward_terms.map(({ name, about }) => {
+    const label = document.createElement('label');
+    label.title = about;
+    label.dataset.term = name;
+    const input = document.createElement('input');
+    Object.assign(input, { type: 'number', name, step: '0.1', min: String(-max), max: String(max), value: String(standard[name]) });
+    const tag = document.createElement('span');
+    tag.className = 'standard-mark';
+    tag.textContent = '(Gymnasium)';
+    input.oninput = () => mark(input, tag);
+    label.append(`${name.replace(/_/g, ' ')} `, input, ' ', tag);
+    return label;
+  }));
+  $('reward-standard').onclick = () => {
+    for (const input of box.querySelectorAll('input')) {
+      input.value = String(standard[input.name]);
+      input.dispatchEvent(new Event('input'));
+    }
+  };
+}
+
+// The module judges the range; a field that holds no number (empty, or text the browser could
+// not read as one) is refused here, since JSON would carry it to the module as null, not as NaN,
+// and an empty field must not silently become 0, which would leave the term out.
+function rewardWeightsFromForm() {
+  const weights = {};
+  for (const input of $('reward-weights').querySelectorAll('input')) {
+    const value = input.value.trim() === '' ? NaN : Number(input.value);
+    if (!Number.isFinite(value)) throw new Error(`reward_weights.${input.name}: "${input.value}" is not a number`);
+    weights[input.name] = value;
+  }
+  return weights;
 }
 
 async function main() {
@@ -36,6 +77,7 @@ async function main() {
   $('loading').remove();
 
   const renderer = new Renderer($('view'), wasm.env_info());
+  buildRewardWeights(wasm.env_info());
   let demoPanel;
   const flight = new Flight({
     wasm,

@@ -228,6 +228,7 @@ export class Run {
       <progress max="1" value="0"></progress>
       <div class="stats"></div>
       <div class="stats eval"></div>
+      <div class="stats weights" hidden></div>
       <div class="stats metrics"></div>
       <div class="err" hidden></div>
       <div class="clone" hidden></div>
@@ -329,13 +330,23 @@ export class Run {
 
     const e = this.evaluation;
     const evalBox = this.card.querySelector('.eval');
-    const solved = !!e && e.stats.mean >= this.trainer.solvedReturn;
-    setText(evalBox, e ? `greedy evaluation at ${e.at.toLocaleString()}: ${e.stats.mean.toFixed(1)} ± ${e.stats.std.toFixed(1)} over ${e.stats.episodes} episodes`
+    // On reshaped weights the module scores the same episodes on Gymnasium's reward too: that is
+    // the figure "solved" means, and it comes first, so a reshaped return is never read as one.
+    const standard = e && e.stats.standard;
+    const solved = !!e && (standard ? standard.mean : e.stats.mean) >= this.trainer.solvedReturn;
+    const score = (s) => `${s.mean.toFixed(1)} ± ${s.std.toFixed(1)}`;
+    const scores = !e ? '' : standard ? `Gymnasium's return ${score(standard)}, reshaped reward ${score(e.stats)}` : score(e.stats);
+    setText(evalBox, e ? `greedy evaluation at ${e.at.toLocaleString()}: ${scores} over ${e.stats.episodes} episodes`
       + (e.stats.goal_success !== undefined && e.stats.goal_success !== null ? `, goal reached ${Math.round(100 * e.stats.goal_success)}%` : '')
       + (solved ? ' · solved' : '') : 'greedy evaluation: not yet');
     evalBox.classList.toggle('solved', solved);
     this.card.dataset.solved = String(solved);
     if (e) evalBox.dataset.mean = String(e.stats.mean);
+    if (standard) evalBox.dataset.standardMean = String(standard.mean);
+    const reshaped = reshapedTerms(this.envConfig, this.trainer.envInfo);
+    const weightsBox = this.card.querySelector('.weights');
+    weightsBox.hidden = !reshaped.length;
+    setText(weightsBox, reshaped.length ? `trains on a reshaped reward: ${reshaped.map(([name, w]) => `${name.replace(/_/g, ' ')} ×${w}`).join(', ')} (other terms as Gymnasium's)` : '');
 
     const metrics = metricsOf(p, this.lastMetrics);
     // Checkpoint messages carry the agent's own Progress, without the session's clock figures.
@@ -457,6 +468,13 @@ function evaluationRecord(evaluation, p) {
   };
   if (Number.isFinite(s.goal_success)) record.goal_success = s.goal_success;
   return record;
+}
+
+// The reward terms whose weight in `envConfig` differs from Gymnasium's, as [name, weight].
+function reshapedTerms(envConfig, envInfo) {
+  const weights = (envConfig && envConfig.reward_weights) || {};
+  const standard = envInfo.standard_reward_weights;
+  return envInfo.reward_terms.map(({ name }) => [name, weights[name] ?? standard[name]]).filter(([name, w]) => w !== standard[name]);
 }
 
 // The stored curve is two flat Float64Arrays (step, value, step, value, ...): IndexedDB copies one

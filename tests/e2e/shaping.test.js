@@ -1,0 +1,123 @@
+// The reward shaping lab in the page: a weight per reward term in the environment settings (built
+// from the module's term list, Gymnasium's values marked), bad weights refused with the module's
+// message and the env in force kept, and a run trained with the fuel terms at 0 whose card reports
+// both its reshaped return and Gymnasium's, with the weights that differ.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { sharedPage, screenshot, clearMessages } from './harness.js';
+
+const shared = sharedPage();
+
+const weightField = (term) => `#reward-weights label[data-term="${term}"] input`;
+
+async function openSettings(page) {
+  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
+}
+
+test('a field per reward term, from the module, at Gymnasium\'s weights and marked so; the reset button restores them', async () => {
+  const { page, errors } = shared.session;
+  await openSettings(page);
+  const { terms, fields } = await page.evaluate(() => {
+    const info = window.lunarLab.wasm.env_info();
+    return {
+      terms: info.reward_terms.map((t) => ({ ...t, standard: info.standard_reward_weights[t.name], max: info.max_reward_weight })),
+      fields: [...document.querySelectorAll('#reward-weights label')].map((l) => ({
+        name: l.dataset.term, title: l.title, value: Number(l.querySelector('input').value),
+        min: Number(l.querySelector('input').min), max: Number(l.querySelector('input').max),
+        marked: !l.querySelector('.standard-mark').hidden,
+      })),
+    };
+  });
+  assert.ok(terms.length >= 2, 'the module names its reward terms');
+  assert.deepEqual(fields, terms.map((t) => ({ name: t.name, title: t.about, value: t.standard, min: -t.max, max: t.max, marked: true })));
+
+  await page.fill(weightField('main_engine'), '0');
+  assert.equal(await page.isHidden('#reward-weights label[data-term="main_engine"] .standard-mark'), true, 'a changed weight is not marked as Gymnasium\'s');
+  assert.equal(await page.isHidden('#reward-weights label[data-term="side_engine"] .standard-mark'), false);
+  await page.click('#reward-standard');
+  assert.equal(Number(await page.inputValue(weightField('main_engine'))), terms.find((t) => t.name === 'main_engine').standard);
+  assert.equal(await page.isHidden('#reward-weights label[data-term="main_engine"] .standard-mark'), false);
+  assert.deepEqual(errors, []);
+});
+
+test('an absurd weight is refused with the module\'s message, an empty one as no number; the env in force stays', async () => {
+  const { page } = shared.session;
+  await openSettings(page);
+  const before = await page.evaluate(() => JSON.stringify(window.lunarLab.flight.envConfig));
+  for (const [value, shown] of [['1000', /reward_weights\.main_engine = 1000, expected/], ['', /reward_weights\.main_engine: "" is not a number/]]) {
+    await clearMessages(page);
+    await page.fill(weightField('main_engine'), value);
+    await page.click('#apply-env');
+    await page.waitForSelector('.message.error');
+    const text = await page.textContent('.message.error');
+    assert.match(text, /not valid/);
+    assert.match(text, shown, `the message names the term (${value || 'empty'}): ${text}`);
+    assert.equal(await page.evaluate(() => JSON.stringify(window.lunarLab.flight.envConfig)), before, 'the env config in force is unchanged');
+  }
+  await screenshot(page, 'shaping-bad-weight');
+  await page.click('#reward-standard');
+  await clearMessages(page);
+});
+
+test('a DQN run with the fuel weights at 0 trains on them, saves them, and its card shows both returns and the weights', async () => {
+  const { page, errors } = shared.session;
+  await openSettings(page);
+  await page.fill(weightField('main_engine'), '0');
+  await page.fill(weightField('side_engine'), '0');
+  await page.click('#apply-env');
+  await page.waitForSelector('.message.ok');
+  const weights = await page.evaluate(() => window.lunarLab.flight.envConfig.reward_weights);
+  assert.equal(weights.main_engine, 0);
+  assert.equal(weights.side_engine, 0);
+
+  // A tiny DQN: an evaluation (5 greedy episodes) every twentieth of 3,000 steps.
+  await page.selectOption('#agent-kind', 'dqn');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  for (const [name, value] of [['total_steps', '3000'], ['learning_starts', '500'], ['hidden', '64, 64'], ['buffer_size', '3000']]) {
+    await page.fill(`#hparams .field[data-name="${name}"] input`, value);
+  }
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 2, id, { timeout: 180000, polling: 500 });
+  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  await page.waitForFunction((i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    const box = document.querySelector(`.run[data-run="${i}"] .eval`);
+    return run.evaluation && box.textContent.includes(run.evaluation.stats.mean.toFixed(1));
+  }, id, { timeout: 30000 });
+
+  const card = await page.evaluate(async (i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    const el = document.querySelector(`.run[data-run="${i}"]`);
+    const { storage } = await import('./storage.js');
+    const saved = await storage.get(`run:${i}`);
+    return {
+      eval: el.querySelector('.eval').textContent, weights: el.querySelector('.weights').textContent,
+      weightsHidden: el.querySelector('.weights').hidden, solved: el.dataset.solved,
+      stats: run.evaluation.stats, trained: run.envConfig.reward_weights, saved: saved.envConfig.reward_weights,
+    };
+  }, id);
+  console.log(`# card: ${card.eval} | ${card.weights}`);
+  assert.equal(card.trained.main_engine, 0, 'the run trains on the reshaped reward');
+  assert.equal(card.trained.side_engine, 0);
+  assert.deepEqual(card.saved, card.trained, 'the weights are in the run\'s saved settings');
+
+  // The evaluation carries Gymnasium's returns of the same episodes; with the fuel left out the
+  // reshaped return of every episode is at least its standard one (fuel only costs).
+  const { standard } = card.stats;
+  assert.ok(standard, 'a reshaped run\'s evaluation has the standard returns');
+  assert.equal(standard.returns.length, card.stats.returns.length);
+  for (let k = 0; k < standard.returns.length; k++) assert.ok(card.stats.returns[k] >= standard.returns[k] - 1e-3, `episode ${k}: reshaped ${card.stats.returns[k]} < standard ${standard.returns[k]}`);
+  assert.match(card.eval, new RegExp(`Gymnasium's return ${standard.mean.toFixed(1)} ± ${standard.std.toFixed(1)}`));
+  assert.match(card.eval, new RegExp(`reshaped reward ${card.stats.mean.toFixed(1)} ± ${card.stats.std.toFixed(1)}`));
+  assert.equal(card.solved, String(standard.mean >= 200), 'solved is judged on Gymnasium\'s return');
+  assert.equal(card.weightsHidden, false);
+  assert.match(card.weights, /main engine ×0/);
+  assert.match(card.weights, /side engine ×0/);
+  assert.doesNotMatch(card.weights, /distance|crash|rest/, 'only the weights that differ are listed');
+  await page.evaluate((i) => document.querySelector(`.run[data-run="${i}"]`).scrollIntoView(), id);
+  await screenshot(page, 'shaping-run-card', { fullPage: false });
+  assert.deepEqual(errors, []);
+});
