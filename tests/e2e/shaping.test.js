@@ -117,7 +117,8 @@ test('a DQN run with the fuel weights at 0 trains on them, saves them, and its c
   assert.match(card.weights, /main engine ×0/);
   assert.match(card.weights, /side engine ×0/);
   assert.doesNotMatch(card.weights, /distance|crash|rest/, 'only the weights that differ are listed');
-  await page.evaluate((i) => document.querySelector(`.run[data-run="${i}"]`).scrollIntoView(), id);
-  await screenshot(page, 'shaping-run-card', { fullPage: false });
+  await clearMessages(page);
+  await page.evaluate(() => { document.getElementById('hparams-box').open = false; });
+  await screenshot(page, 'shaping-run-card');
   assert.deepEqual(errors, []);
 });
