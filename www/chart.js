@@ -5,6 +5,10 @@
 // with their interquartile band, its runs' own series hidden unless asked for. Our own ~200 lines rather than
 // a library: it needs two panels sharing an x axis, a moving mean and a fixed reference line,
 // draws at most a few thousand points, and so stays within the page's no-build, self-origin rules.
+// A run on reshaped reward weights is marked in the legend: its evaluations (and an experiment's
+// band of such runs) are Gymnasium's return, as the page hands them over; its dots and moving
+// mean stay its reshaped training returns, the only view of its learning between evaluations,
+// and the legend says that they are.
 
 import { observePixelSize } from './render.js';
 
@@ -37,8 +41,10 @@ export class Chart {
   }
 
   // `hidden`: kept but not drawn (an experiment's run while its group shows the band).
-  addSeries(id, label, colour, { hidden = false } = {}) {
-    this.series.set(id, { label, colour, hidden, returns: [], means: [], losses: [], evals: [] });
+  // `reshaped`: the run trains on reshaped reward weights (its evaluations are handed over as
+  // Gymnasium's return, its episode returns are the reshaped ones).
+  addSeries(id, label, colour, { hidden = false, reshaped = false } = {}) {
+    this.series.set(id, { label, colour, hidden, reshaped, returns: [], means: [], losses: [], evals: [] });
     this.renderLegend();
     this.requestDraw();
   }
@@ -49,8 +55,9 @@ export class Chart {
   }
 
   // An experiment's curve: `band` rows as the module's `experiment_curve` computes them.
-  setGroup(key, label, colour, band) {
-    this.groups.set(key, { label, colour, band: band || [] });
+  // `reshaped`: its runs train on reshaped weights (the band is of their Gymnasium returns).
+  setGroup(key, label, colour, band, { reshaped = false } = {}) {
+    this.groups.set(key, { label, colour, band: band || [], reshaped });
     this.renderLegend();
     this.requestDraw(false);
   }
@@ -100,6 +107,12 @@ export class Chart {
     this.requestDraw(false);
   }
 
+  // The latest evaluation drawn for a run, [at, mean, std], or null: what the dashed line ends on.
+  lastEval(id) {
+    const s = this.series.get(id);
+    return s && s.evals.length ? s.evals[s.evals.length - 1] : null;
+  }
+
   evalCount() {
     let n = 0;
     for (const s of this.series.values()) n += s.evals.length;
@@ -141,11 +154,18 @@ export class Chart {
       sw.className = 'swatch';
       sw.style.background = s.colour;
       el.append(sw, s.label);
+      if (s.reshaped) {
+        const mark = document.createElement('span');
+        mark.className = 'reshaped-mark';
+        mark.textContent = s.band ? ' (reshaped reward: band of Gymnasium\'s return)' : ' (reshaped reward: dots and line reshaped, dashed Gymnasium\'s return)';
+        el.append(mark);
+      }
       return el;
     });
     const keys = [];
     if ([...this.series.values()].some((s) => !s.hidden)) keys.push('dots: training episodes · line: their moving mean · dashed with band: greedy evaluation, mean ± std');
     if (this.groups.size) keys.push('thick line with band: an experiment\'s median greedy evaluation over its seeds, band from the 25th to the 75th percentile');
+    if (shown.some((s) => s.reshaped)) keys.push('a run on a reshaped reward: its evaluations are scored on Gymnasium\'s return, so they compare with every other run; its training episodes are on the reward it trains on');
     for (const text of keys) {
       const key = document.createElement('span');
       key.className = 'key';

@@ -4,6 +4,8 @@
 // to 200 with the unreached runs counted, share solved, time), a sentence that reads the table
 // out, and the table as CSV and JSON. The figures are the module's (`experiment_summary`,
 // `experiment_curve`, through the trainer's `stats`); this file lays them out and words them.
+// Runs on reshaped reward weights come with their evaluations scored on Gymnasium's return (their
+// records hold it, www/run.js), so they rank against the others on the same reward; the table says so.
 
 import { $, download, errorText, plural } from './dom.js';
 import { Chart } from './chart.js';
@@ -24,13 +26,13 @@ export class Compare {
   candidates() {
     const { experiments, runs } = this.trainer;
     const out = [...experiments.values()].map((e) => ({
-      key: e.key, label: e.title(), colour: e.colour, kindId: e.kindId, seeds: e.members.map((r) => r.seed),
+      key: e.key, label: e.title(), colour: e.colour, kindId: e.kindId, seeds: e.members.map((r) => r.seed), reshaped: e.reshaped(),
       runs: () => e.records(), times: () => e.times(), finished: () => e.finished(),
     }));
     for (const run of runs.values()) {
       if (run.experiment || !run.evaluations.length) continue;
       out.push({
-        key: `run:${run.id}`, label: `${run.label} (1 seed)`, colour: run.colour, kindId: run.kindId, seeds: [run.seed],
+        key: `run:${run.id}`, label: `${run.label} (1 seed)`, colour: run.colour, kindId: run.kindId, seeds: [run.seed], reshaped: run.reshaped,
         runs: () => [{ seed: run.seed, evaluations: run.evaluations }],
         times: () => ({ wall: null, train: trainSeconds(run) }),
         finished: () => run.state === 'finished',
@@ -84,7 +86,7 @@ export class Compare {
     }
     this.items = items;
     for (const key of [...this.chart.groups.keys()]) this.chart.removeGroup(key);
-    for (const item of items) this.chart.setGroup(item.key, item.label, item.colour, item.band);
+    for (const item of items) this.chart.setGroup(item.key, item.label, item.colour, item.band, { reshaped: item.reshaped });
     this.renderTable();
     $('compare-words').textContent = words(items);
     $('compare-out').hidden = false;
@@ -94,7 +96,7 @@ export class Compare {
     return this.items.map((item) => {
       const s = item.summary;
       return {
-        label: item.label, runs: s.runs, seeds: item.seeds.join(' '), finished: item.finished,
+        label: item.label, runs: s.runs, seeds: item.seeds.join(' '), finished: item.finished, reshaped_reward: !!item.reshaped,
         iqm: s.iqm.estimate, iqm_lo: s.iqm.lo, iqm_hi: s.iqm.hi, median: s.median, solved_share: s.solved_share,
         median_env_steps_to_200: s.env_steps_to_200.median, reached_200: s.env_steps_to_200.reached,
         train_seconds: item.times.train, wall_seconds: item.times.wall,
@@ -114,7 +116,7 @@ export class Compare {
     const body = this.items.map((item) => {
       const s = item.summary;
       const row = tr([
-        item.label + (item.finished ? '' : ' (still training: latest evaluations)'), String(s.runs), formatInterval(s.iqm, false), s.median.toFixed(1),
+        item.label + (item.reshaped ? ' (trains on a reshaped reward; Gymnasium\'s return)' : '') + (item.finished ? '' : ' (still training: latest evaluations)'), String(s.runs), formatInterval(s.iqm, false), s.median.toFixed(1),
         `${Math.round(100 * s.solved_share)} %`, toThresholdText(s.env_steps_to_200),
         `${item.times.train.toFixed(1)} s`, item.times.wall === null ? '–' : `${item.times.wall.toFixed(1)} s`,
       ], 'td');
@@ -140,7 +142,7 @@ export class Compare {
       solved_return: this.trainer.solvedReturn,
       summary_line: $('compare-words').textContent,
       items: this.items.map((item) => ({
-        label: item.label, agent: item.kindId, seeds: item.seeds, finished: item.finished, summary: item.summary,
+        label: item.label, agent: item.kindId, seeds: item.seeds, finished: item.finished, reshaped_reward: !!item.reshaped, summary: item.summary,
         band: item.band, times: item.times, runs: item.runs,
       })),
     };

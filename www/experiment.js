@@ -59,6 +59,10 @@ export class Experiment {
     return this.members.filter((r) => r.evaluations.length).map((r) => ({ seed: r.seed, evaluations: r.evaluations }));
   }
 
+  // Its runs train on reshaped reward weights (they share one env): every figure of it is then of
+  // Gymnasium's return, which the runs' evaluation records hold (www/run.js).
+  reshaped() { return this.members.some((r) => r.reshaped); }
+
   finished() { return this.members.length === this.seeds && this.members.every((r) => r.state === 'finished'); }
 
   // Wall time from the start to the last run's end (null until every run has finished); the time
@@ -86,7 +90,7 @@ export class Experiment {
       this.error = err.message || String(err);
       this.summary = null;
     }
-    this.trainer.chart.setGroup(this.key, this.title(), this.colour, this.band);
+    this.trainer.chart.setGroup(this.key, this.title(), this.colour, this.band, { reshaped: this.reshaped() });
     this.render(runs.length);
   }
 
@@ -162,7 +166,8 @@ export class Experiment {
       return;
     }
     const which = this.finished() ? 'final evaluations' : `latest evaluations (${evaluated} of ${this.seeds} runs so far)`;
-    box.textContent = `IQM of the ${which}: ${formatInterval(s.iqm)} · ${solvedText(s, this.trainer.solvedReturn)} · median steps to ${this.trainer.solvedReturn}: ${toThresholdText(s.env_steps_to_200)}`;
+    const score = this.reshaped() ? ' (Gymnasium\'s return; the runs train on a reshaped reward)' : '';
+    box.textContent = `IQM of the ${which}${score}: ${formatInterval(s.iqm)} · ${solvedText(s, this.trainer.solvedReturn)} · median steps to ${this.trainer.solvedReturn}: ${toThresholdText(s.env_steps_to_200)}`;
     Object.assign(box.dataset, { iqm: String(s.iqm.estimate), lo: String(s.iqm.lo), hi: String(s.iqm.hi), solvedShare: String(s.solved_share), runs: String(s.runs) });
   }
 }

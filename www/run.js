@@ -29,7 +29,12 @@ export class Run {
     // were taken; a training-state checkpoint restores the counters themselves.
     this.base = 0;
     this.checkpointAt = 0;
-    this.curve = { returns: [], losses: [], evals: [] };
+    // On weights other than Gymnasium's the run trains on a reshaped reward: its evaluations are
+    // drawn, exported and aggregated as Gymnasium's return of the same episodes (the module scores
+    // them both ways), so it is never compared with other runs on its own terms; the reshaped
+    // figures are kept beside them (`reshapedEvals`, the CSV's eval_reshaped_* columns).
+    this.reshaped = reshapedTerms(envConfig, trainer.envInfo).length > 0;
+    this.curve = { returns: [], losses: [], evals: [], reshapedEvals: [] };
     // Every greedy evaluation in full, in the shape the module's experiment statistics take.
     this.evaluations = [];
     this.finishedAt = null;        // Date.now() when the run reached its budget
@@ -37,7 +42,7 @@ export class Run {
     this.worker = null;
     this.rounds = 0;               // HG-DAgger rounds: flights with take-overs learnt from
     this.pendingCorrections = [];  // flights waiting for a worker
-    trainer.chart.addSeries(id, label, colour, { hidden: !!experiment && !experiment.showRuns });
+    trainer.chart.addSeries(id, label, colour, { hidden: !!experiment && !experiment.showRuns, reshaped: this.reshaped });
     this.buildCard();
   }
 
@@ -133,10 +138,12 @@ export class Run {
       const returns = (p.episodes || []).map((e) => [byUpdates ? at : this.base + e.at_env_step, e.ret]);
       const loss = p.metrics && p.metrics.loss;
       const losses = Number.isFinite(loss) ? [[at, loss]] : [];
-      const evals = p.evaluation ? [[this.evaluation.at, p.evaluation.stats.mean, p.evaluation.stats.std]] : [];
+      const score = p.evaluation ? scoreOf(p.evaluation.stats) : null;
+      const evals = score ? [[this.evaluation.at, score.mean, score.std]] : [];
       this.curve.returns.push(...returns);
       this.curve.losses.push(...losses);
       this.curve.evals.push(...evals);
+      if (p.evaluation && p.evaluation.stats.standard) this.curve.reshapedEvals.push([this.evaluation.at, p.evaluation.stats.mean, p.evaluation.stats.std]);
       this.trainer.chart.add(this.id, returns, losses);
       this.trainer.chart.addEvals(this.id, evals);
       if (p.evaluation) {
@@ -150,13 +157,13 @@ export class Run {
 
   trimCurve(at) {
     const keep = (rows) => rows.filter((r) => r[0] <= at);
-    this.curve = { returns: keep(this.curve.returns), losses: keep(this.curve.losses), evals: keep(this.curve.evals) };
+    this.curve = { returns: keep(this.curve.returns), losses: keep(this.curve.losses), evals: keep(this.curve.evals), reshapedEvals: keep(this.curve.reshapedEvals) };
     this.metricRows = this.metricRows.filter((r) => r[0] <= at);
     this.evaluations = this.evaluations.filter((e) => e.at <= at);
     if (this.evaluation && this.evaluation.at > at) this.evaluation = null;
     const { chart } = this.trainer;
     chart.removeSeries(this.id);
-    chart.addSeries(this.id, this.label, this.colour, { hidden: !!this.experiment && !this.experiment.showRuns });
+    chart.addSeries(this.id, this.label, this.colour, { hidden: !!this.experiment && !this.experiment.showRuns, reshaped: this.reshaped });
     chart.add(this.id, this.curve.returns, this.curve.losses);
     chart.addEvals(this.id, this.curve.evals);
   }
@@ -209,6 +216,13 @@ export class Run {
     this.rounds = record.rounds || 0;
     this.curve = unpackCurve(record.curve);
     this.evaluations = Array.isArray(record.evaluations) ? record.evaluations : [];
+    // A reshaped run saved before its evaluations were scored on Gymnasium's return holds reshaped
+    // means only: they are kept as what they are, and nothing of them is drawn or aggregated.
+    if (this.reshaped && !(record.curve && record.curve.reshapedEvals)) {
+      this.curve.reshapedEvals = this.curve.evals;
+      this.curve.evals = [];
+      this.evaluations = [];
+    }
     this.finishedAt = record.finishedAt || null;
     this.trainer.chart.add(this.id, this.curve.returns, this.curve.losses);
     this.trainer.chart.addEvals(this.id, this.curve.evals);
@@ -362,11 +376,14 @@ export class Run {
   // evaluations too, each kind of row filling its own columns.
   metricsCsv() {
     const names = [...new Set(this.metricRows.flatMap(([, p]) => Object.keys(metricsOf(p))))].sort();
-    const header = ['kind', 'step', 'episode_return', 'eval_mean', 'eval_std', ...names];
+    // eval_mean / eval_std: Gymnasium's return, whatever the run trains on. A reshaped run's
+    // training episodes are its reshaped reward, and their column says so.
+    const header = ['kind', 'step', this.reshaped ? 'episode_reshaped_return' : 'episode_return', 'eval_mean', 'eval_std', 'eval_reshaped_mean', 'eval_reshaped_std', ...names];
+    const reshapedAt = new Map(this.curve.reshapedEvals.map(([step, m, sd]) => [step, [m, sd]]));
     const rows = [
       ...this.curve.returns.map(([step, ret]) => ['episode', step, ret]),
-      ...this.curve.evals.map(([step, m, sd]) => ['evaluation', step, '', m, sd]),
-      ...this.metricRows.map(([step, p]) => { const m = metricsOf(p); return ['update', step, '', '', '', ...names.map((n) => m[n] ?? '')]; }),
+      ...this.curve.evals.map(([step, m, sd]) => ['evaluation', step, '', m, sd, ...(reshapedAt.get(step) || ['', ''])]),
+      ...this.metricRows.map(([step, p]) => { const m = metricsOf(p); return ['update', step, '', '', '', '', '', ...names.map((n) => m[n] ?? '')]; }),
     ].sort((a, b) => a[1] - b[1]);
     return [header, ...rows].map((r) => r.join(',')).join('\n') + '\n';
   }
@@ -458,16 +475,29 @@ export class Run {
 // A greedy evaluation as the module's experiment statistics take it (`experiment_summary`): the
 // work and env steps it came at, its episode statistics, and the time the worker had spent
 // training by then. A browser tells no thread's CPU time, so that stays unknown.
+// A reshaped run's record holds Gymnasium's return of its episodes (`scoreOf`), so experiments and
+// comparisons never rank it on its own reward.
 function evaluationRecord(evaluation, p) {
   const s = evaluation.stats;
+  const score = scoreOf(s);
   const record = {
     at: evaluation.at, env_steps: evaluation.env_steps ?? evaluation.at,
-    mean: s.mean, std: s.std, min: s.min, max: s.max, solved_share: s.solved_share,
+    mean: score.mean, std: score.std, min: score.min, max: score.max, solved_share: score.solved_share,
     landed_share: s.landed_share, mean_length: s.mean_length,
     train_wall_seconds: Number.isFinite(p.train_seconds) ? p.train_seconds : 0, train_cpu_seconds: null,
   };
   if (Number.isFinite(s.goal_success)) record.goal_success = s.goal_success;
   return record;
+}
+
+// The figures an evaluation is drawn, exported and compared by: Gymnasium's return where the run
+// trains on a reshaped reward (`stats.standard`, which the module sends only then), else its own.
+// The module gives the standard returns' mean, std and share solved; their lowest and highest are
+// picked from its list of returns, so the record's min and max are of the same score as its mean.
+function scoreOf(stats) {
+  const st = stats.standard;
+  if (!st) return stats;
+  return { mean: st.mean, std: st.std, solved_share: st.solved_share, min: Math.min(...st.returns), max: Math.max(...st.returns) };
 }
 
 // The reward terms whose weight in `envConfig` differs from Gymnasium's, as [name, weight].
@@ -482,7 +512,7 @@ function reshapedTerms(envConfig, envInfo) {
 // main thread at every checkpoint.
 function packCurve(curve) {
   const pack = (rows) => Float64Array.from(rows.flat());
-  return { returns: pack(curve.returns), losses: pack(curve.losses), evals: pack(curve.evals) };
+  return { returns: pack(curve.returns), losses: pack(curve.losses), evals: pack(curve.evals), reshapedEvals: pack(curve.reshapedEvals) };
 }
 
 function unpackCurve(stored) {
@@ -493,7 +523,10 @@ function unpackCurve(stored) {
     for (let i = 0; i + width - 1 < v.length; i += width) rows.push(Array.from(v.subarray(i, i + width)));
     return rows;
   };
-  return { returns: unpack(stored && stored.returns, 2), losses: unpack(stored && stored.losses, 2), evals: unpack(stored && stored.evals, 3) };
+  return {
+    returns: unpack(stored && stored.returns, 2), losses: unpack(stored && stored.losses, 2), evals: unpack(stored && stored.evals, 3),
+    reshapedEvals: unpack(stored && stored.reshapedEvals, 3),
+  };
 }
 
 function setText(el, text) {

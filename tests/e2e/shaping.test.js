@@ -1,13 +1,17 @@
 // The reward shaping lab in the page: a weight per reward term in the environment settings (built
 // from the module's term list, Gymnasium's values marked), bad weights refused with the module's
 // message and the env in force kept, and a run trained with the fuel terms at 0 whose card reports
-// both its reshaped return and Gymnasium's, with the weights that differ.
+// both its reshaped return and Gymnasium's, with the weights that differ; that run's evaluation
+// line on the chart, its CSV's eval_mean and the figures a comparison ranks it by are Gymnasium's
+// return, the reshaped figures kept in columns of their own and its training dots marked reshaped.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
 import { sharedPage, screenshot, clearMessages } from './harness.js';
 
 const shared = sharedPage();
+let reshapedRun = null;   // the id of the run trained with the fuel weights at 0
 
 const weightField = (term) => `#reward-weights label[data-term="${term}"] input`;
 
@@ -78,6 +82,7 @@ test('a DQN run with the fuel weights at 0 trains on them, saves them, and its c
     await page.fill(`#hparams .field[data-name="${name}"] input`, value);
   }
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  reshapedRun = id;
   await page.click('#start');
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 2, id, { timeout: 180000, polling: 500 });
   await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
@@ -120,5 +125,50 @@ test('a DQN run with the fuel weights at 0 trains on them, saves them, and its c
   await clearMessages(page);
   await page.evaluate(() => { document.getElementById('hparams-box').open = false; });
   await screenshot(page, 'shaping-run-card');
+  assert.deepEqual(errors, []);
+});
+
+test('the reshaped run\'s evaluation line, CSV and comparison figures are Gymnasium\'s return, the reshaped ones beside', async () => {
+  const { page, errors } = shared.session;
+  assert.ok(reshapedRun !== null, 'the previous test trained the reshaped run');
+  const id = reshapedRun;
+  const seen = await page.evaluate((i) => {
+    const { trainer } = window.lunarLab;
+    const run = trainer.runs.get(i);
+    const box = document.querySelector(`.run[data-run="${i}"] .eval`);
+    const single = trainer.compare.candidates().find((c) => c.key === `run:${i}`);
+    return {
+      cardStandard: Number(box.dataset.standardMean), cardReshaped: Number(box.dataset.mean), at: run.evaluation.at,
+      lastEval: trainer.chart.lastEval(i), evals: run.curve.evals.length,
+      iqm: trainer.stats.summary(single.runs()).iqm.estimate, reshapedFlag: single.reshaped,
+      legend: document.getElementById('chart-legend').textContent,
+    };
+  }, id);
+  console.log(`# chart's last evaluation ${JSON.stringify(seen.lastEval)}, card: Gymnasium's ${seen.cardStandard}, reshaped ${seen.cardReshaped}; comparison IQM ${seen.iqm}`);
+  // With the fuel at 0 the reshaped return exceeds Gymnasium's by the fuel the flights burnt: the
+  // checks below can only tell the two apart if they differ.
+  assert.ok(seen.cardReshaped > seen.cardStandard, `reshaped ${seen.cardReshaped} > Gymnasium's ${seen.cardStandard}`);
+  assert.equal(seen.lastEval[0], seen.at, 'the chart ends on the evaluation the card shows');
+  assert.equal(seen.lastEval[1], seen.cardStandard, 'the chart\'s evaluation line is Gymnasium\'s return');
+  // One seed: the IQM of its final evaluations is that evaluation's mean (f32 through f64).
+  assert.ok(Math.abs(seen.iqm - seen.cardStandard) < 1e-3, `comparison IQM ${seen.iqm} is Gymnasium's ${seen.cardStandard}`);
+  assert.equal(seen.reshapedFlag, true);
+  assert.match(seen.legend, /reshaped reward: dots and line reshaped, dashed Gymnasium's return/);
+
+  const [file] = await Promise.all([page.waitForEvent('download'), page.click(`.run[data-run="${id}"] [data-act="csv"]`)]);
+  const lines = readFileSync(await file.path(), 'utf8').trim().split('\n').map((l) => l.split(','));
+  const [header, ...rows] = lines;
+  const col = (name) => { const k = header.indexOf(name); assert.ok(k >= 0, `CSV column ${name} in ${header}`); return k; };
+  assert.ok(!header.includes('episode_return'), 'a reshaped run\'s training returns are not named plain returns');
+  col('episode_reshaped_return');
+  const evalRows = rows.filter((r) => r[0] === 'evaluation');
+  assert.equal(evalRows.length, seen.evals);
+  const last = evalRows[evalRows.length - 1];
+  assert.equal(Number(last[col('step')]), seen.at);
+  assert.equal(Number(last[col('eval_mean')]), seen.cardStandard, 'eval_mean is Gymnasium\'s return');
+  assert.equal(Number(last[col('eval_reshaped_mean')]), seen.cardReshaped, 'eval_reshaped_mean is the reshaped one');
+  for (const r of evalRows) assert.ok(Number(r[col('eval_reshaped_mean')]) >= Number(r[col('eval_mean')]) - 1e-3, `evaluation at ${r[1]}: reshaped below Gymnasium's`);
+  await page.evaluate(() => document.getElementById('chart').scrollIntoView());
+  await screenshot(page, 'shaping-chart', { fullPage: false });
   assert.deepEqual(errors, []);
 });
