@@ -379,10 +379,13 @@ export class Run {
     // eval_mean / eval_std: Gymnasium's return, whatever the run trains on. A reshaped run's
     // training episodes are its reshaped reward, and their column says so.
     const header = ['kind', 'step', this.reshaped ? 'episode_reshaped_return' : 'episode_return', 'eval_mean', 'eval_std', 'eval_reshaped_mean', 'eval_reshaped_std', ...names];
+    // By step: a reshaped run saved before its evaluations were scored both ways has reshaped ones only.
+    const scoredAt = new Map(this.curve.evals.map(([step, m, sd]) => [step, [m, sd]]));
     const reshapedAt = new Map(this.curve.reshapedEvals.map(([step, m, sd]) => [step, [m, sd]]));
+    const evalSteps = [...new Set([...scoredAt.keys(), ...reshapedAt.keys()])];
     const rows = [
       ...this.curve.returns.map(([step, ret]) => ['episode', step, ret]),
-      ...this.curve.evals.map(([step, m, sd]) => ['evaluation', step, '', m, sd, ...(reshapedAt.get(step) || ['', ''])]),
+      ...evalSteps.map((step) => ['evaluation', step, '', ...(scoredAt.get(step) || ['', '']), ...(reshapedAt.get(step) || ['', ''])]),
       ...this.metricRows.map(([step, p]) => { const m = metricsOf(p); return ['update', step, '', '', '', '', '', ...names.map((n) => m[n] ?? '')]; }),
     ].sort((a, b) => a[1] - b[1]);
     return [header, ...rows].map((r) => r.join(',')).join('\n') + '\n';

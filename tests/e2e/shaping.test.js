@@ -8,7 +8,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
-import { sharedPage, screenshot, clearMessages } from './harness.js';
+import { sharedPage, screenshot, clearMessages, reloadPage } from './harness.js';
 
 const shared = sharedPage();
 let reshapedRun = null;   // the id of the run trained with the fuel weights at 0
@@ -170,5 +170,46 @@ test('the reshaped run\'s evaluation line, CSV and comparison figures are Gymnas
   for (const r of evalRows) assert.ok(Number(r[col('eval_reshaped_mean')]) >= Number(r[col('eval_mean')]) - 1e-3, `evaluation at ${r[1]}: reshaped below Gymnasium's`);
   await page.evaluate(() => document.getElementById('chart').scrollIntoView());
   await screenshot(page, 'shaping-chart', { fullPage: false });
+
+  // Saved and restored, the run draws, exports and is compared by the same figures.
+  const before = await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).metricsCsv(), id);
+  await reloadPage(page, `window.lunarLab.trainer.runs.has(${id})`);
+  const after = await page.evaluate((i) => {
+    const { trainer } = window.lunarLab;
+    const single = trainer.compare.candidates().find((c) => c.key === `run:${i}`);
+    return { lastEval: trainer.chart.lastEval(i), csv: trainer.runs.get(i).metricsCsv(), iqm: trainer.stats.summary(single.runs()).iqm.estimate };
+  }, id);
+  assert.deepEqual(after.lastEval, seen.lastEval);
+  // Update rows (the agent's metrics) are not saved with a run; episodes and evaluations are.
+  const kept = (csv) => csv.split('\n').filter((l) => /^(episode|evaluation),/.test(l));
+  assert.deepEqual(kept(after.csv), kept(before));
+  assert.deepEqual(after.csv.split('\n')[0].split(',').slice(0, 7), before.split('\n')[0].split(',').slice(0, 7));
+  assert.equal(after.iqm, seen.iqm);
+
+  // A reshaped run saved before its evaluations were scored on Gymnasium's return (no
+  // `reshapedEvals`): its evaluations are the reshaped reward's, so they load as that column only.
+  await page.evaluate(async (i) => {
+    const { storage } = await import('./storage.js');
+    const record = await storage.get(`run:${i}`);
+    record.curve.evals = record.curve.reshapedEvals;
+    delete record.curve.reshapedEvals;
+    await storage.put(`run:${i}`, record);
+  }, id);
+  await reloadPage(page, `window.lunarLab.trainer.runs.has(${id})`);
+  const legacy = await page.evaluate((i) => {
+    const { trainer } = window.lunarLab;
+    const run = trainer.runs.get(i);
+    return { lastEval: trainer.chart.lastEval(i), evaluations: run.evaluations.length, csv: run.metricsCsv(), candidate: trainer.compare.candidates().some((c) => c.key === `run:${i}`) };
+  }, id);
+  assert.equal(legacy.lastEval, null, 'no reshaped mean is drawn as an evaluation');
+  assert.equal(legacy.evaluations, 0, 'nor aggregated');
+  assert.equal(legacy.candidate, false, 'nor offered for comparison');
+  const [legacyHeader, ...legacyLines] = legacy.csv.trim().split('\n').map((l) => l.split(','));
+  const legacyRows = legacyLines.filter((r) => r[0] === 'evaluation');
+  assert.equal(legacyRows.length, seen.evals, 'the CSV keeps every evaluation');
+  for (const r of legacyRows) {
+    assert.equal(r[legacyHeader.indexOf('eval_mean')], '', 'with no Gymnasium figure');
+    assert.ok(Number.isFinite(Number(r[legacyHeader.indexOf('eval_reshaped_mean')])) && r[legacyHeader.indexOf('eval_reshaped_mean')] !== '', 'and its reshaped one');
+  }
   assert.deepEqual(errors, []);
 });
