@@ -276,3 +276,42 @@ export function stallProbe() {
     stop() { for (const c of children) c.kill('SIGTERM'); },
   };
 }
+
+// ---- Flying with real keys ----------------------------------------------------------------------
+// Flies the flight on screen with real key presses (page.keyboard, read by the page's own keyboard
+// handler), one env step at a time: the flight is paused and every step is the page's own tick,
+// taken once the keys asked for are held, so that each key lands on its step however busy the
+// machine is. `decide` is the person: a function run in the page before every step as
+// decide(flight, arg), returning { keys: key codes to hold, space: true to press Space (hand back),
+// stop: true to end } (keys not listed are released). Between flights it ticks past the page's
+// pause after an episode. Returns the number of ticks taken and of Space presses.
+export async function flyWithKeys(page, decide, arg = null, { maxTicks = 20000 } = {}) {
+  // Installed as a page expression (the debugger protocol's, which the page's CSP does not stop).
+  await page.evaluate(`window.__flyWithKeysDecide = (${decide.toString()});`);
+  await page.evaluate(() => {
+    window.lunarLab.flight.paused = true;
+    if (document.activeElement) document.activeElement.blur();   // keys go to the page, not a menu
+  });
+  const held = new Set();
+  let ticks = 0;
+  let spaces = 0;
+  for (let tick = false; ticks < maxTicks; tick = true) {
+    const want = await page.evaluate(({ tick, arg }) => {
+      const { flight } = window.lunarLab;
+      if (tick) {
+        // After an episode the page waits before the next one; the test does not.
+        flight.tick(flight.outcome ? flight.endedAt + 10000 : performance.now());
+        flight.render();
+      }
+      return window.__flyWithKeysDecide(flight, arg);
+    }, { tick, arg });
+    if (want.stop) break;
+    const keys = new Set(want.keys || []);
+    for (const k of [...held]) if (!keys.has(k)) { await page.keyboard.up(k); held.delete(k); }
+    for (const k of keys) if (!held.has(k)) { await page.keyboard.down(k); held.add(k); }
+    if (want.space) { await page.keyboard.press('Space'); spaces++; }
+    if (tick) ticks++;
+  }
+  for (const k of held) await page.keyboard.up(k);
+  return { ticks, spaces };
+}

@@ -3,7 +3,7 @@
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { sharedPage, screenshot, sleep, clearMessages } from './harness.js';
+import { sharedPage, screenshot, sleep, clearMessages, flyWithKeys } from './harness.js';
 
 const shared = sharedPage();
 
@@ -34,11 +34,15 @@ async function stepsPerSecond(page, speed, seconds) {
   return ((b[0] - a[0]) * 1000) / (b[1] - a[1]);
 }
 
-// One human flight on `seed` at `speed`, returning every observation and the return. The script
-// stands in for the keyboard: `pattern`, a fixed cycle of actions by step index; `heuristic`,
-// the heuristic's action (a person who flies well).
-async function scriptedHumanFlight(page, seed, speed, script = 'pattern') {
-  return page.evaluate(({ seed, speed, script }) => new Promise((resolve) => {
+// One human flight on `seed` at `speed`, flown by the page's own frame loop, returning every
+// observation and the return. The keyboard hook `scriptedInput` stands in for the keys here, and
+// only here: the test compares two flights step for step at two paces of the real-time loop, so
+// every action must land on the same step at 1x and at 0.25x, and a key pressed by the wall clock
+// lands a step early or late whenever the machine is busy. (Stepping the flight by hand, as the
+// take-over tests do, would leave the frame loop's pacing, which is what this test checks, out.)
+// No take-over: the pilot is the person from the first step.
+async function scriptedHumanFlight(page, seed, speed) {
+  return page.evaluate(({ seed, speed }) => new Promise((resolve) => {
     const { flight } = window.lunarLab;
     flight.autoNextSeed = false;
     flight.paused = false;
@@ -47,7 +51,7 @@ async function scriptedHumanFlight(page, seed, speed, script = 'pattern') {
     document.getElementById('speed').value = String(speed);
     let i = 0;
     const trace = [];
-    flight.scriptedInput = script === 'heuristic' ? (obs) => flight.env.heuristic(obs) : () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
+    flight.scriptedInput = () => ({ Discrete: [2, 0, 0, 1, 0, 3, 0, 0][i++ % 8] });
     const onStep = flight.onStep;
     flight.onStep = (step, f) => { trace.push(...step.obs); onStep(step, f); };
     const onEpisode = flight.onEpisode;
@@ -62,7 +66,50 @@ async function scriptedHumanFlight(page, seed, speed, script = 'pattern') {
     flight.reset(seed);
     flight.press('up', true);    // a human flight starts on the first key press
     flight.press('up', false);
-  }), { seed, speed, script });
+  }), { seed, speed });
+}
+
+const KEY_OF_ACTION = { 1: 'ArrowLeft', 2: 'ArrowUp', 3: 'ArrowRight' };
+
+// One human flight on `seed` flown with real keys, a step at a time: at every step the key held
+// is the heuristic's action from the state on screen (a person who flies well), none for its
+// "do nothing".
+async function heuristicFlightByKeys(page, seed) {
+  await page.evaluate((seed) => {
+    const { flight } = window.lunarLab;
+    flight.paused = true;
+    flight.autoNextSeed = false;
+    flight.setPilot({ kind: 'human', source: 'human' });
+    flight.reset(seed);
+    if (document.activeElement) document.activeElement.blur();
+  }, seed);
+  // A human flight starts on the first key press; the flight is paused, so no step has it.
+  await page.keyboard.press('ArrowUp');
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.waiting), false, 'the key started the flight');
+  await flyWithKeys(page, (flight, keyOf) => {
+    if (flight.outcome) return { stop: true };
+    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
+    return { keys: keyOf[action] ? [keyOf[action]] : [] };
+  }, KEY_OF_ACTION);
+  // The same flight computed by the module alone, the heuristic's action at every step: the keyed
+  // flight equals it only if every key landed on its step.
+  return page.evaluate((seed) => {
+    const { flight, wasm } = window.lunarLab;
+    const env = new wasm.Env(flight.envConfig);
+    try {
+      let obs = env.reset(seed);
+      let ret = 0;
+      let len = 0;
+      for (let step = null; !(step?.terminated || step?.truncated); len++) {
+        step = env.step(env.heuristic(obs));
+        ret += step.reward;
+        obs = step.obs;
+      }
+      return { outcome: flight.outcome, len: flight.len, ret: flight.ret, heuristic: { ret, len } };
+    } finally {
+      env.free();
+    }
+  }, seed);
 }
 
 // A clean start for a test: you at the controls (a human flight waits for a key, so nothing is
@@ -313,9 +360,13 @@ test('curation: excluding flights and the filter change what the next run trains
 test('your clone vs you: a BC run on your flights flies their seeds, returns side by side', async () => {
   const { page, errors } = shared.session;
   await prepare(page);
-  // "You" are scripted to fly as the heuristic would, at 1x, on three seeds.
+  // "You" fly as the heuristic would, with real keys, at 1x, on three seeds.
   const seeds = [21, 22, 23];
-  for (const seed of seeds) await scriptedHumanFlight(page, seed, 1, 'heuristic');
+  for (const seed of seeds) {
+    const flown = await heuristicFlightByKeys(page, seed);
+    assert.ok(flown.outcome && flown.len > 20, `your flight on seed ${seed}: ${JSON.stringify(flown)}`);
+    assert.deepEqual({ ret: flown.ret, len: flown.len }, flown.heuristic, `the keys flew the heuristic's flight on seed ${seed}`);
+  }
   const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
   assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
   await page.selectOption('#agent-kind', 'bc');
@@ -344,7 +395,7 @@ const landings = (page, weights, seeds) => page.evaluate(async ({ weights, seeds
   return { landed: episodes.filter((e) => e.landed).length, mean: episodes.reduce((a, e) => a + e.ret, 0) / episodes.length };
 }, { weights, seeds });
 
-test('HG-DAgger: five flights with scripted take-overs, each a round in the worker, and the policy lands more often', async () => {
+test('HG-DAgger: five flights with take-overs by keys, each a round in the worker, and the policy lands more often', async () => {
   const { page, errors } = shared.session;
   await prepare(page);
   // The BC start: one heuristic flight, too little to land reliably.
@@ -364,25 +415,37 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
   const weights0 = await page.evaluate((i) => Array.from(window.lunarLab.trainer.runs.get(i).checkpoint), id);
   const before = await landings(page, weights0, seeds);
 
-  // "The person" is the heuristic, and takes over when the policy gets into trouble: tilted,
-  // drifting off the pad, or falling fast near the ground; it hands back (Space) once calm.
+  // "The person" takes over with real keys when the policy gets into trouble: tilted, drifting
+  // off the pad, or falling fast near the ground. Taken over, they hold the key of the
+  // heuristic's action from the state on screen, and hand back with Space once calm. The flight
+  // goes a step at a time (flyWithKeys), so every key lands on its step; the policy flies on
+  // until five flights with take-overs have been learnt from.
   await page.click(`.run[data-run="${id}"] [data-act="fly"]`);
   await page.waitForFunction((i) => document.getElementById('pilot').value === `run:${i}`, id);
-  await page.selectOption('#speed', '4');
-  await page.evaluate(() => {
-    const { flight } = window.lunarLab;
-    flight.autoNextSeed = true;
-    flight.scriptedInput = (obs) => {
-      const [x, y, , vy, angle] = obs;
-      const trouble = Math.abs(angle) > 0.25 || Math.abs(x) > 0.35 || (y < 0.6 && vy < -0.3);
-      const calm = Math.abs(angle) < 0.1 && Math.abs(x) < 0.2 && vy > -0.2;
-      if (trouble || (flight.takenOver && !calm)) return flight.env.heuristic(obs);
-      if (flight.takenOver) flight.handBack();
-      return null;
-    };
-  });
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).rounds >= 5, id, { timeout: 300000, polling: 500 });
-  await page.evaluate(() => { window.lunarLab.flight.scriptedInput = null; });
+  await page.evaluate(() => { window.lunarLab.flight.autoNextSeed = true; });
+  // What each round adds to the run's aggregate, as its worker reports it.
+  await page.evaluate(async (i) => {
+    const { FromWorker } = await import('./protocol.js');
+    const run = window.lunarLab.trainer.runs.get(i);
+    const onMessage = run.onMessage.bind(run);
+    window.aggregatedByRound = [];
+    run.onMessage = (msg) => { if (msg.type === FromWorker.AGGREGATED) window.aggregatedByRound.push(msg.added); onMessage(msg); };
+  }, id);
+  const keyed = await flyWithKeys(page, (flight, { id, keyOf }) => {
+    if (window.lunarLab.trainer.runs.get(id).rounds >= 5) return { stop: true };
+    if (flight.outcome) return { keys: [] };
+    const [x, y, , vy, angle] = flight.obs;
+    const trouble = Math.abs(angle) > 0.25 || Math.abs(x) > 0.35 || (y < 0.6 && vy < -0.3);
+    const calm = Math.abs(angle) < 0.1 && Math.abs(x) < 0.2 && vy > -0.2;
+    if (flight.takenOver && calm) return { keys: [], space: true };
+    if (!trouble && !flight.takenOver) return { keys: [] };
+    // The heuristic's "do nothing" is no key: a take-over waits for its first engine.
+    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
+    return { keys: keyOf[action] ? [keyOf[action]] : [] };
+  }, { id, keyOf: KEY_OF_ACTION }, { maxTicks: 40000 });
+  console.log(`# HG-DAgger: ${keyed.ticks} steps flown with keys, ${keyed.spaces} hand-backs with Space`);
+  assert.ok(keyed.spaces >= 1, 'the person handed back with Space');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).rounds >= 5, id, { timeout: 30000, polling: 500 });
   await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 120000 });
   await screenshot(page, 'teach-dagger-rounds');
   const state = await page.evaluate((i) => { const r = window.lunarLab.trainer.runs.get(i); return { rounds: r.rounds, weights: Array.from(r.checkpoint), stats: document.querySelector(`.run[data-run="${i}"] .stats`).textContent }; }, id);
@@ -391,7 +454,9 @@ test('HG-DAgger: five flights with scripted take-overs, each a round in the work
   console.log(`# HG-DAgger: before ${before.landed}/20 landed (mean ${before.mean.toFixed(1)}), after ${state.rounds} rounds ${after.landed}/20 (mean ${after.mean.toFixed(1)}); take-over flights ${flights.length}, human steps ${flights.map((f) => f.human_steps).join(', ')}`);
   assert.match(state.stats, /round \d+/);
   assert.ok(flights.every((f) => f.human_steps > 0 && f.policy_steps > 0));
+  // Each round learns exactly the person's steps of its flight: the keys pressed, nothing else.
+  assert.deepEqual(await page.evaluate(() => window.aggregatedByRound), flights.map((f) => f.human_steps));
   assert.ok(after.landed > before.landed, `landings ${before.landed}/20 before, ${after.landed}/20 after ${state.rounds} rounds`);
-  await page.selectOption('#speed', '1');
   assert.deepEqual(errors, []);
+  await resume(page);
 });
