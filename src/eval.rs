@@ -46,6 +46,10 @@ pub struct StandardReturns {
     pub std: f32,
     /// Share of episodes with a standard return >= 200.
     pub solved_share: f32,
+    #[serde(default)]
+    pub min: f32,
+    #[serde(default)]
+    pub max: f32,
     pub returns: Vec<f32>,
 }
 
@@ -58,6 +62,8 @@ impl StandardReturns {
             mean: mean as f32,
             std: var.sqrt() as f32,
             solved_share: returns.iter().filter(|&&r| r >= SOLVED_RETURN).count() as f32 / n as f32,
+            min: returns.iter().cloned().fold(f32::INFINITY, f32::min),
+            max: returns.iter().cloned().fold(f32::NEG_INFINITY, f32::max),
             returns,
         }
     }

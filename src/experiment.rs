@@ -560,14 +560,20 @@ impl Run {
         self.eval_cpu = add(self.eval_cpu, (self.cpu)().zip(c0).map(|(b, a)| b - a));
         let Some(point) = point else { return Ok(None) };
         let s = &point.stats;
+        // A run on reshaped rewards is scored on Gymnasium's return, like every other run, so an
+        // experiment never compares reshaped runs on their own terms.
+        let (mean, std, min, max, solved_share) = match &s.standard {
+            Some(g) => (g.mean, g.std, g.min, g.max, g.solved_share),
+            None => (s.mean, s.std, s.min, s.max, s.solved_share),
+        };
         let evaluation = Evaluation {
             at: point.at,
             env_steps: point.env_steps,
-            mean: s.mean,
-            std: s.std,
-            min: s.min,
-            max: s.max,
-            solved_share: s.solved_share,
+            mean,
+            std,
+            min,
+            max,
+            solved_share,
             landed_share: s.landed_share,
             mean_length: s.mean_length,
             goal_success: s.goal_success,

@@ -387,3 +387,23 @@ fn the_curve_is_the_median_and_quartiles_of_the_runs_kth_evaluations() {
     assert_eq!((curve[2].at, curve[2].runs, curve[2].median, curve[2].q25, curve[2].q75), (3010.0, 2, 200.0, 175.0, 225.0));
     assert!(experiment::curve(&[]).unwrap().is_empty());
 }
+
+/// A run on reshaped rewards is scored on Gymnasium's return: its record's evaluation equals the
+/// standard return of the same greedy episodes, not the reshaped one the agent trains on.
+#[test]
+fn a_reshaped_experiment_is_scored_on_gymnasiums_return() {
+    let dir = scratch("reshaped");
+    let mut p = plan("dqn", DQN, 600, 600, &[1]);
+    p.env.reward_weights = env::RewardWeights { main_engine: 0.0, side_engine: 0.0, ..env::RewardWeights::default() };
+    let record = run(&p, &dir, 1, None).unwrap();
+    let final_eval = record.runs[0].evaluations.last().unwrap().clone();
+    let state = std::fs::read(state_path(&dir, 1)).unwrap();
+    let mut agent = lunar_lab::agents::load_agent(&state, None).unwrap();
+    let stats = agent.evaluate(&lunar_lab::eval::seeds(1_000_000, 2), true).unwrap();
+    let standard = stats.standard.expect("a reshaped env reports the standard returns");
+    // Fuel only costs, so without it the reshaped return is higher: the two can be told apart.
+    assert!(stats.mean > standard.mean, "reshaped {} vs standard {}", stats.mean, standard.mean);
+    assert_eq!(final_eval.mean, standard.mean);
+    assert_eq!((final_eval.min, final_eval.max), (standard.min, standard.max));
+    let _ = std::fs::remove_dir_all(&dir);
+}

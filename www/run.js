@@ -495,12 +495,10 @@ function evaluationRecord(evaluation, p) {
 
 // The figures an evaluation is drawn, exported and compared by: Gymnasium's return where the run
 // trains on a reshaped reward (`stats.standard`, which the module sends only then), else its own.
-// The module gives the standard returns' mean, std and share solved; their lowest and highest are
-// picked from its list of returns, so the record's min and max are of the same score as its mean.
 function scoreOf(stats) {
   const st = stats.standard;
   if (!st) return stats;
-  return { mean: st.mean, std: st.std, solved_share: st.solved_share, min: Math.min(...st.returns), max: Math.max(...st.returns) };
+  return { mean: st.mean, std: st.std, solved_share: st.solved_share, min: st.min, max: st.max };
 }
 
 // The reward terms whose weight in `envConfig` differs from Gymnasium's, as [name, weight].
