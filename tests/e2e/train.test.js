@@ -110,11 +110,15 @@ test('PPO trains in a worker: the progress bar and the chart grow while frames k
   const pageGap = Math.max(0, ...unexplained.map((g) => g.gap - g.frozen));
   const gapText = unexplained.map((g) => `${g.gap.toFixed(0)} ms (machine frozen ${g.frozen.toFixed(0)} ms of it)`).join(', ');
   console.log(`# gaps over 100 ms: ${gapText || 'none'}; ${probe.stalls.length} stalls seen by ${probe.mode}`);
-  if (cpu && cpu.starved) {
-    t.diagnostic(`the machine was busy (${starvation}); longest gap ${gaps.worst.toFixed(1)} ms not judged`);
-  } else {
+  // A subtest of its own, so that on a starved machine the summary counts it as skipped, with the
+  // reason, instead of the whole test passing as if the gaps had been judged.
+  await t.test('no frame gap the machine does not explain', (judged) => {
+    if (cpu && cpu.starved) {
+      judged.skip(`the machine was busy (${starvation}); longest gap ${gaps.worst.toFixed(1)} ms not judged`);
+      return;
+    }
     assert.ok(pageGap <= 100, `a gap between animation frames the machine does not explain: ${gapText}${cpu ? ` (${starvation})` : ''}`);
-  }
+  });
   assert.match(await page.textContent('.run[data-run="1"] .stats'), /\/s/);
   assert.deepEqual(errors, []);
 });
