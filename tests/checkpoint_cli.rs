@@ -11,10 +11,8 @@ use std::time::{Duration, Instant};
 
 use lunar_lab::agents::{self, read_checkpoint_header};
 
-fn lunar(dir: &Path, args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_lunar")).args(args).current_dir(dir).output().unwrap();
-    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
-}
+mod cli_support;
+use cli_support::lunar;
 
 /// Starts `lunar` with its output going to `dir/log` (a file, so a chatty run never blocks on a
 /// full pipe while the test waits).
@@ -25,10 +23,7 @@ fn spawn(dir: &Path, args: &[&str]) -> Child {
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lunar-checkpoint-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    cli_support::scratch("checkpoint-cli", name)
 }
 
 /// Work done (the run's unit) and the planned total held by a state file, if it is there.

@@ -11,6 +11,9 @@ use std::process::Command;
 use lunar_lab::env;
 use lunar_lab::experiment::{self, ExperimentError, Options, Plan, Record, state_path};
 
+mod cli_support;
+use cli_support::lunar;
+
 const DQN: &str = r#"{"hidden": [32], "batch_size": 32, "buffer_size": 2000, "learning_starts": 200, "target_update_interval": 100}"#;
 const PPO: &str = r#"{"n_envs": 2, "n_steps": 64, "batch_size": 32, "n_epochs": 2, "hidden": [16]}"#;
 
@@ -29,10 +32,7 @@ fn plan(agent: &str, config: &str, steps: u64, eval_every: u64, seeds: &[u64]) -
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lunar-experiment-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    cli_support::scratch("experiment", name)
 }
 
 fn run(plan: &Plan, dir: &Path, threads: usize, stop_after: Option<usize>) -> Result<Record, ExperimentError> {
@@ -234,11 +234,6 @@ fn foreign_or_edited_files_are_refused_and_left_as_they_are() {
 
     // And the untouched experiment still finishes.
     assert!(run(&plan, &dir, 2, None).unwrap().summary.is_some());
-}
-
-fn lunar(dir: &Path, args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_lunar")).args(args).current_dir(dir).output().unwrap();
-    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
 }
 
 #[test]

@@ -2,19 +2,15 @@
 //! resumed is refused with a clear error and nothing is written.
 #![cfg(not(target_arch = "wasm32"))]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::PathBuf;
 
 use lunar_lab::agents::read_checkpoint_header;
 
-fn lunar(dir: &Path, args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_lunar")).args(args).current_dir(dir).output().unwrap();
-    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
-}
+mod cli_support;
+use cli_support::lunar;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("lunar-resume-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = cli_support::scratch("resume-cli", name);
     std::fs::write(dir.join("c.json"), r#"{"hidden": [32], "batch_size": 32, "buffer_size": 2000, "learning_starts": 200}"#).unwrap();
     dir
 }

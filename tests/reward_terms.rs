@@ -221,20 +221,17 @@ fn terms_are_plain_data_the_page_can_read() {
 // ---- The CLI: `--reward-weights` --------------------------------------------------------------
 
 #[cfg(not(target_arch = "wasm32"))]
+mod cli_support;
+
+#[cfg(not(target_arch = "wasm32"))]
 mod cli {
-    use std::path::{Path, PathBuf};
-    use std::process::Command;
+    use super::cli_support::lunar;
+    use std::path::PathBuf;
 
     use lunar_lab::agents::read_checkpoint_header;
 
-    fn lunar(dir: &Path, args: &[&str]) -> (bool, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_lunar")).args(args).current_dir(dir).output().unwrap();
-        (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
-    }
-
     fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("lunar-reward-weights-{name}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = super::cli_support::scratch("reward-weights", name);
         std::fs::write(dir.join("no_fuel.json"), r#"{"main_engine": 0, "side_engine": 0}"#).unwrap();
         std::fs::write(dir.join("c.json"), r#"{"hidden": [16], "batch_size": 32, "buffer_size": 2000, "learning_starts": 200}"#).unwrap();
         dir

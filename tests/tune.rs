@@ -420,21 +420,17 @@ fn evaluation_seeds_are_disjoint_from_the_trials_training_seeds() {
 }
 
 #[cfg(not(target_arch = "wasm32"))]
+mod cli_support;
+
+#[cfg(not(target_arch = "wasm32"))]
 mod cli {
+    use super::cli_support::lunar;
     use std::path::{Path, PathBuf};
-    use std::process::Command;
 
     use super::TINY_DQN;
 
-    fn lunar(dir: &Path, args: &[&str]) -> (bool, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_lunar")).args(args).current_dir(dir).output().unwrap();
-        (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
-    }
-
     fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("lunar-tune-cli-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = super::cli_support::scratch("tune-cli", name);
         std::fs::write(dir.join("space.json"), TINY_DQN).unwrap();
         dir
     }
