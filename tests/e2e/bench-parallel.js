@@ -8,13 +8,10 @@
 // Build the page first (`./build.sh build`). The periodic greedy evaluation the page runs (5
 // episodes every twentieth of the budget) is part of the wall time, as a user waits for it too.
 
-import { startServer, openPage } from './harness.js';
+import { startServer, openPage, option, preparePpoRun } from './harness.js';
 
 const args = process.argv.slice(2);
-const opt = (name, fallback) => {
-  const i = args.indexOf(`--${name}`);
-  return i >= 0 && i + 1 < args.length ? args[i + 1] : fallback;
-};
+const opt = (name, fallback) => option(args, name, fallback);
 const steps = Number(opt('steps', '1000000'));
 const workerCounts = opt('workers', '1,2').split(',').map(Number);
 const json = args.includes('--json');
@@ -23,12 +20,7 @@ async function timeRun(server, workers) {
   const session = await openPage(server);
   const { page } = session;
   try {
-    await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
-    await page.selectOption('#agent-kind', 'ppo');
-    await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
-    await page.fill('#hparams .field[data-name="total_steps"] input', String(steps));
-    await page.fill('#rollout-workers', String(workers));
-    await page.waitForFunction(() => !document.getElementById('start').disabled);
+    await preparePpoRun(page, { steps, rolloutWorkers: workers });
     const t0 = await page.evaluate(() => performance.now());
     await page.click('#start');
     await page.waitForFunction(() => document.querySelector('.run[data-run="1"]')?.dataset.state === 'finished', null, { timeout: 0, polling: 500 });

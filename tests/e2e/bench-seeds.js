@@ -10,13 +10,10 @@
 // evaluation (5 episodes every twentieth of the budget) is part of the wall time.
 
 import { loadavg, availableParallelism } from 'node:os';
-import { startServer, openPage } from './harness.js';
+import { startServer, openPage, option, preparePpoRun } from './harness.js';
 
 const args = process.argv.slice(2);
-const opt = (name, fallback) => {
-  const i = args.indexOf(`--${name}`);
-  return i >= 0 && i + 1 < args.length ? args[i + 1] : fallback;
-};
+const opt = (name, fallback) => option(args, name, fallback);
 const steps = Number(opt('steps', '200000'));
 const seeds = Number(opt('seeds', '4'));
 const json = args.includes('--json');
@@ -26,13 +23,7 @@ async function time(server, count) {
   const session = await openPage(server);
   const { page } = session;
   try {
-    await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
-    await page.selectOption('#agent-kind', 'ppo');
-    await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
-    await page.fill('#hparams .field[data-name="total_steps"] input', String(steps));
-    await page.fill('#rollout-workers', '1');
-    await page.fill('#seeds', String(count));
-    await page.waitForFunction(() => !document.getElementById('start').disabled);
+    await preparePpoRun(page, { steps, rolloutWorkers: 1, seeds: count });
     const load0 = loadavg()[0];
     const t0 = await page.evaluate(() => performance.now());
     await page.click('#start');

@@ -315,3 +315,24 @@ export async function flyWithKeys(page, decide, arg = null, { maxTicks = 20000 }
   for (const k of held) await page.keyboard.up(k);
   return { ticks, spaces };
 }
+
+// ---- the browser benchmarks' shared pieces --------------------------------------------------
+
+/// `--name value` from a benchmark's command line, or `fallback`.
+export function option(args, name, fallback) {
+  const i = args.indexOf(`--${name}`);
+  return i >= 0 && i + 1 < args.length ? args[i + 1] : fallback;
+}
+
+/// Fills the training form for a PPO run of `steps` on `rolloutWorkers` rollout workers (and,
+/// where given, `seeds` training seeds), once the warm-up is over, and waits until Start may be
+/// pressed.
+export async function preparePpoRun(page, { steps, rolloutWorkers, seeds = null }) {
+  await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
+  await page.selectOption('#agent-kind', 'ppo');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  await page.fill('#hparams .field[data-name="total_steps"] input', String(steps));
+  await page.fill('#rollout-workers', String(rolloutWorkers));
+  if (seeds !== null) await page.fill('#seeds', String(seeds));
+  await page.waitForFunction(() => !document.getElementById('start').disabled);
+}
