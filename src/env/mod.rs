@@ -603,7 +603,8 @@ impl LunarLander {
         self.wind
     }
 
-    /// The joint angles (leg minus hull) of both legs, for tests of the leg mechanics.
+    /// Box2D's joint angles (leg minus hull minus the reference angle) of both legs, for tests
+    /// of the leg mechanics.
     pub fn leg_joint_angles(&self) -> [f32; 2] {
         [self.world.leg_joint_angle(0), self.world.leg_joint_angle(1)]
     }
