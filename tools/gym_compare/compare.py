@@ -15,6 +15,12 @@ The two envs draw their terrains and initial pushes from different RNGs, so seed
 flight in both: the script compares distributions (mean ± standard error of return and length)
 and outcome shares (landed / crashed / out of bounds / time limit), and checks the bars
 "mean length within 5 %, mean return within 3 % of Gymnasium's".
+
+A third column flies Gymnasium's env unchanged (Box2D physics) but draws its random numbers
+from Lunar Lab's generator (LabRng below): seed i is then the same terrain, initial push and
+engine dispersion in both envs, and only the physics differs. The heuristic's spread over
+terrains is wide (standard error of the mean length ~14 steps over 100 seeds), so this column
+separates what the physics changes from what another sample of terrains changes.
 """
 import argparse
 import io
@@ -248,19 +254,21 @@ def summary(episodes):
     }
 
 
-def report(name, gym_s, lab_s):
+def report(name, gym_s, same_s, lab_s):
+    """Prints the three columns; true when Lunar Lab meets the bars against Gymnasium's seeds."""
     ok = True
     print(f"\n{name}  ({gym_s['n']} episodes each)")
-    print(f"  {'':22} {'Gymnasium':>18} {'Lunar Lab':>18} {'ratio':>7}  bar")
+    print(f"  {'':22} {'Gymnasium':>16} {'Lunar Lab':>16} {'ratio':>6}  {'bar':8} {'Box2D, Lab seeds':>17} {'ratio':>6}")
     for key, bar in (("return", RETURN_BAR), ("length", LENGTH_BAR)):
-        (g, gse), (o, ose) = gym_s[key], lab_s[key]
+        (g, gse), (o, ose), (b, bse) = gym_s[key], lab_s[key], same_s[key]
         ratio = o / g
         passed = abs(ratio - 1.0) <= bar
         ok &= passed
-        print(f"  mean {key:17} {g:9.1f} ± {gse:5.1f}  {o:9.1f} ± {ose:5.1f}  {ratio:7.3f}  ±{bar:.0%} {'ok' if passed else 'FAIL'}")
-    print(f"  {'mean length, landed':22} {gym_s['landed_length']:18.1f} {lab_s['landed_length']:18.1f}")
+        verdict = f"±{bar:.0%} {'ok' if passed else 'FAIL'}"
+        print(f"  mean {key:17} {g:7.1f} ± {gse:5.1f}  {o:7.1f} ± {ose:5.1f} {ratio:6.3f}  {verdict:8} {b:8.1f} ± {bse:5.1f} {o / b:6.3f}")
+    print(f"  {'mean length, landed':22} {gym_s['landed_length']:16.1f} {lab_s['landed_length']:16.1f} {'':16} {same_s['landed_length']:17.1f}")
     for o in OUTCOMES:
-        print(f"  {o:22} {gym_s['outcomes'][o]:17.0%} {lab_s['outcomes'][o]:18.0%}")
+        print(f"  {o:22} {gym_s['outcomes'][o]:15.0%} {lab_s['outcomes'][o]:16.0%} {'':16} {same_s['outcomes'][o]:16.0%}")
     return ok
 
 
@@ -282,13 +290,15 @@ def main():
     figures = {}
     for name, (gym_policy, expert) in runs.items():
         gym_s = summary(gym_episodes(gym_policy, seeds))
+        same_s = summary(gym_episodes(gym_policy, seeds, rng="lab"))
         lab_s = summary(lunar_episodes(args.lunar, expert, seeds))
-        ok &= report(name, gym_s, lab_s)
-        figures[name] = {"gymnasium": gym_s, "lunar_lab": lab_s}
+        ok &= report(name, gym_s, same_s, lab_s)
+        figures[name] = {"gymnasium": gym_s, "box2d_lab_seeds": same_s, "lunar_lab": lab_s}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(figures, f, indent=1)
-    print("\nall bars met" if ok else "\nsome bars NOT met")
+    print("\nratio: Lunar Lab / Gymnasium; last ratio: Lunar Lab / Box2D on the same (Lab) seeds")
+    print("all bars met" if ok else "some bars NOT met")
     return 0 if ok else 1
 
 
