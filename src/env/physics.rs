@@ -45,6 +45,14 @@ const CONTACT_MARGIN: f32 = 0.5;
 /// Damping ratio of rapier's soft contacts (see `World::new`).
 const CONTACT_DAMPING_RATIO: f32 = 1.0;
 
+/// Box2D's hull spin after the reset's step per unit of horizontal force in it (rad/s per
+/// force unit). Box2D builds the legs 0.63 units away from their joint anchors and snaps them
+/// into place during that step; the snap couples the push into a spin, ω = −4.579e-4 Fx exactly
+/// over 300 seeds (residual 0, measured with Gymnasium 1.4 / Box2D 2.3.10). The multibody's legs
+/// start in place and gave −1.85e-4 Fx, and the spin persists through a flight without
+/// corrections (random actions: −184 in Box2D, −139 here over the same 100 flights).
+const RESET_SPIN_PER_FORCE: f32 = -4.579e-4;
+
 /// Box2D's joint angle magnitude of a fully extended leg (its limit on the motor's side).
 const LEG_EXTENDED: f32 = 0.4;
 
@@ -477,6 +485,7 @@ impl World {
     /// and the reset's own step, runs the full solver.
     pub fn step(&mut self) {
         let before = self.poses();
+        let reset_force = if self.stepped { None } else { self.pending_force };
         let substeps = if self.flight_steps && self.stepped && !self.contact_possible() {
             1
         } else {
@@ -492,6 +501,9 @@ impl World {
         self.kick_velocities(-self.gravity * lead);
         self.stepped = true;
         self.measure_velocities(&before);
+        if let Some(force) = reset_force {
+            self.spin_as_after_box2d_snap(force.x);
+        }
         let hull = &mut self.bodies[self.hull];
         let wrapped = angle_of(hull.rotation());
         let mut delta = (wrapped - self.hull_angle_wrapped) as f64;
@@ -553,6 +565,22 @@ impl World {
     /// the sleep rule sees them (see `measure_velocities`).
     fn velocity(&self, index: usize) -> (Vector, f32) {
         self.velocities[index]
+    }
+
+    /// Turns the whole lander rigidly (about the hull's origin, the multibody root) so that the
+    /// hull spins as Box2D's does after the reset's step (see `RESET_SPIN_PER_FORCE`).
+    fn spin_as_after_box2d_snap(&mut self, force_x: f32) {
+        let delta = RESET_SPIN_PER_FORCE * force_x - self.velocities[0].1;
+        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
+            multibody.generalized_velocity_mut()[2] += delta;
+        }
+        let origin = self.bodies[self.hull].translation();
+        let poses = self.poses();
+        for (index, (velocity, (leg_origin, _))) in self.velocities.iter_mut().zip(poses).enumerate() {
+            let r = if index == 0 { Vector::ZERO } else { leg_origin - origin };
+            velocity.0 += Vector::new(-delta * r.y, delta * r.x);
+            velocity.1 += delta;
+        }
     }
 
     /// Origin and rotation of hull, legs[0], legs[1]. (The multibody moves the hull's origin
