@@ -188,7 +188,7 @@ pub struct World {
     pending_torque: Option<f32>,
     /// The multibody link index of hull, legs[0], legs[1].
     links: [usize; 3],
-    /// Whether steps far from the ground may run as `flight_step` (off only to compare).
+    /// Whether steps far from the ground may run as one substep (off only to compare).
     flight_steps: bool,
     /// Reused workspace for `apply_impulse_at` (no allocation per step).
     generalized_impulse: rapier2d::na::DVector<Real>,
@@ -481,7 +481,7 @@ impl World {
     ///
     /// Far from the ground nothing but the engines' impulses, this velocity kick and the legs'
     /// joints act, and the substeps buy no accuracy the solver needs: such a step runs as one
-    /// substep (`flight_step`), a fraction of the cost. Every step that could meet the ground,
+    /// substep, a fraction of the cost. Every step that could meet the ground,
     /// and the reset's own step, runs the full solver.
     pub fn step(&mut self) {
         let before = self.poses();
@@ -657,7 +657,7 @@ impl World {
         }
     }
 
-    /// Runs every step with the full solver when false (to measure what `flight_step` changes).
+    /// Runs every step with the full solver when false (to measure what the one-substep path changes).
     pub fn set_flight_steps(&mut self, enabled: bool) {
         self.flight_steps = enabled;
     }
