@@ -473,16 +473,19 @@ impl World {
     ///
     /// Box2D's step integrates the velocities first (v += dt (g + F/m)), then solves the
     /// contacts and joints, then moves the bodies with the new velocities. Rapier spreads
-    /// gravity and forces over its substeps instead, which moves a falling body by only 9/16 of
-    /// g dt² per step (8 substeps) where Box2D moves it by g dt², and reports velocities from
-    /// before its last substep: at the same observed velocity the lander drifted 0.06 units/s
-    /// upwards against Box2D's, so descents lasted longer. So gravity, the forces and the torque
-    /// are added to the velocities here, as Box2D does, and rapier runs without gravity.
+    /// gravity over its substeps, which moves a falling body by only 9/16 of g dt² per step
+    /// (8 substeps) where Box2D moves it by g dt²; with the velocities rapier reports (from
+    /// before its last substep) the lander sank 0.06 units/s slower than its observed velocity
+    /// said, and descents lasted longer. So gravity's missing share goes into the velocities
+    /// before the step and out after it (gravity itself stays in the substeps: fed in whole
+    /// before the first one, it let a lander resting on a slope creep downhill, friction being
+    /// bounded per substep by that substep's normal impulse), and forces are velocity kicks at
+    /// the start of the step, as in Box2D.
     ///
-    /// Far from the ground nothing but the engines' impulses, this velocity kick and the legs'
-    /// joints act, and the substeps buy no accuracy the solver needs: such a step runs as one
-    /// substep, a fraction of the cost. Every step that could meet the ground,
-    /// and the reset's own step, runs the full solver.
+    /// Far from the ground nothing but the engines' impulses, gravity and the legs' joints act,
+    /// and the substeps buy no accuracy the solver needs: such a step runs as one substep, a
+    /// fraction of the cost. Every step that could meet the ground, and the reset's own step,
+    /// runs the full solver.
     pub fn step(&mut self) {
         let before = self.poses();
         let reset_force = if self.stepped { None } else { self.pending_force };
@@ -594,20 +597,20 @@ impl World {
     }
 
     /// The velocities a step reports: how far each body moved and turned over the step, divided
-    /// by dt. Box2D moves its bodies with the velocities it reports
-    /// (x' = x + v' dt), so in flight this is Box2D's velocity exactly. In contact rapier's soft
-    /// constraints push a resting body down and back up within a step, and the velocity after the
-    /// last substep carries that motion (a lander at rest on the pad showed +0.07 units/s
-    /// upwards, for ever above the sleep tolerance) while the body stays where it is; Box2D's
-    /// velocity solver leaves a resting body with none.
+    /// by dt. Box2D moves its bodies with the velocities it reports (x' = x + v' dt), so in
+    /// flight this is Box2D's velocity exactly. In contact the multibody's velocity after the
+    /// step is not what the bodies moved with: it holds gravity's lead (see `step`) and the
+    /// motion of rapier's soft contacts, which push a resting body down and back up within a
+    /// step (with gravity fed in before the step, a lander at rest on the pad read +0.07 units/s
+    /// upwards for ever, above the sleep tolerance); Box2D leaves a resting body with none.
     fn measure_velocities(&mut self, before: &[(Vector, Rotation); 3]) {
         let inv_dt = 1.0 / self.params.dt;
         let after = self.poses();
-        for (velocity, ((com0, rot0), (com1, rot1))) in
+        for (velocity, ((origin0, rot0), (origin1, rot1))) in
             self.velocities.iter_mut().zip(before.iter().zip(after.iter()))
         {
             let turn = rot0.inverse() * *rot1;
-            *velocity = ((*com1 - *com0) * inv_dt, angle_of(&turn) * inv_dt);
+            *velocity = ((*origin1 - *origin0) * inv_dt, angle_of(&turn) * inv_dt);
         }
     }
 
