@@ -5,10 +5,14 @@
 #   ./build.sh build [--dev]  the wasm module for the page, into www/pkg (release unless --dev)
 #   ./build.sh serve [PORT]   setup + build, then serve www/ on http://127.0.0.1:PORT (default 8080)
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
-#   ./build.sh bench [--peers] [--learning]  performance figures (--peers: also Gymnasium, in a venv;
-#                             --learning: PPO and Double DQN trained to a mean >= 200, minutes each)
+#   ./build.sh bench [--peers] [--learning-time]  performance figures (--peers: also Gymnasium, in a venv;
+#                             --learning-time: PPO and Double DQN trained to a mean >= 200, native and wasm)
+#   ./build.sh bench --learning  the learning benchmark: every agent over seeds 1..5 (about an hour
+#                             on 2 cores), then its table and figures (docs/learning-benchmark.md)
 #   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
+#   ./build.sh pretrain --check [--only ...]  retrain in memory and say, file by file, whether the
+#                             committed weights are reproduced bit for bit
 #   ./build.sh fuzz [SECONDS] [TARGET...]  cargo-fuzz targets (checkpoint demos config step sb3), SECONDS
 #                             each (default 600), one after the other; nightly if rustup has it, else
 #                             the stable toolchain with RUSTC_BOOTSTRAP=1 (LUNAR_FUZZ_TOOLCHAIN=stable forces that)
@@ -256,7 +260,11 @@ cmd_pretrain() {
     # Native only: the weights come from the same library code the page runs, trained on the CPU.
     say "lunar pretrain $* -> pretrained/"
     (cd "$ROOT" && cargo build --release --bin lunar) || die "step 'cargo build --release' failed"
-    (cd "$ROOT" && "$ROOT/target/release/lunar" pretrain --out-dir "$ROOT/pretrained" "$@") || die "step 'pretrain' failed"
+    # The code's commit goes into every file made, so the table says what made it.
+    local commit
+    commit="$(git -C "$ROOT" rev-parse --short HEAD 2>/dev/null || echo unknown)"
+    git -C "$ROOT" diff --quiet HEAD -- src Cargo.toml Cargo.lock 2>/dev/null || commit="$commit+changes"
+    (cd "$ROOT" && "$ROOT/target/release/lunar" pretrain --out-dir "$ROOT/pretrained" --commit "$commit" "$@") || die "step 'pretrain' failed"
 }
 
 # --- reliability: fuzzing and soak ---------------------------------------------------------------

@@ -13,6 +13,7 @@ pub mod demos;
 pub mod env;
 pub mod eval;
 pub mod experiment;
+pub mod learning_report;
 pub mod nn;
 pub mod pretrain;
 pub mod rng;

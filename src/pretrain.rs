@@ -260,6 +260,11 @@ pub struct TrainingRecord {
     pub wall_time_s: f64,
     pub crate_version: String,
     pub command: String,
+    /// The code's commit the file was made from (`git rev-parse --short HEAD`, as `./build.sh
+    /// pretrain` passes it; "+changes" when the tree had uncommitted changes to `src/`). Files
+    /// made before this key existed have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_commit: Option<String>,
 }
 
 /// Everything the header of a pretrained file says.
@@ -420,8 +425,14 @@ pub fn readme(files: &[ListedFile]) -> String {
                 None => "kept the last checkpoint".into(),
             };
             format!(
-                "- `{file}`: {} evaluation episodes from seed {}, mean length {:.0}; {kept}{demos}; {:.0} s in all; lunar-lab {}; overrides `{}`",
-                e.episodes, e.first_seed, e.mean_length, i.training.wall_time_s, i.training.crate_version, i.training.overrides
+                "- `{file}`: {} evaluation episodes from seed {}, mean length {:.0}; {kept}{demos}; {:.0} s in all; lunar-lab {}{}; overrides `{}`",
+                e.episodes,
+                e.first_seed,
+                e.mean_length,
+                i.training.wall_time_s,
+                i.training.crate_version,
+                i.training.source_commit.as_deref().map(|c| format!(" at commit {c}")).unwrap_or_default(),
+                i.training.overrides
             )
         })
         .collect();
@@ -452,7 +463,7 @@ pub fn readme(files: &[ListedFile]) -> String {
 // The training driver (native: it needs a clock and the filesystem)
 
 #[cfg(not(target_arch = "wasm32"))]
-pub use driver::{Options, run, write_readme};
+pub use driver::{Check, Options, check, run, weight_difference, write_readme};
 
 #[cfg(not(target_arch = "wasm32"))]
 mod driver {
@@ -469,6 +480,8 @@ mod driver {
         pub out_dir: PathBuf,
         /// The command line to record (how to reproduce this file).
         pub command: String,
+        /// The code's commit, recorded in every file made (see [`TrainingRecord::source_commit`]).
+        pub commit: Option<String>,
     }
 
     impl Options {
@@ -503,7 +516,7 @@ mod driver {
         for plan in &options.only {
             let started = Instant::now();
             let path = options.out_dir.join(format!("{}.safetensors", plan.file));
-            let written = train_one(plan, &options.command, log).and_then(|(bytes, info)| {
+            let written = train_one(plan, options, log).and_then(|(bytes, info)| {
                 write_atomically(&path, &bytes)?;
                 Ok((bytes.len(), info))
             });
@@ -542,6 +555,64 @@ mod driver {
         if failures.is_empty() { Ok(()) } else { Err(PretrainError::Io(format!("failed: {}", failures.join("; ")))) }
     }
 
+    /// One plan's reproduction check.
+    pub struct Check {
+        pub file: &'static str,
+        /// `None`: every tensor's bits equal the committed file's; else what differs.
+        pub difference: Option<String>,
+        pub seconds: f64,
+    }
+
+    /// Retrains the chosen plans in memory (nothing written) and compares each one's weights,
+    /// bit for bit, with the file of the same name in `committed_dir`.
+    pub fn check(options: &Options, committed_dir: &Path, log: &mut dyn FnMut(&str)) -> Vec<Check> {
+        let mut checks = Vec::new();
+        for plan in &options.only {
+            let started = Instant::now();
+            let path = committed_dir.join(format!("{}.safetensors", plan.file));
+            let difference = match (std::fs::read(&path), train_one(plan, options, log)) {
+                (Err(e), _) => Some(format!("{}: {e}", path.display())),
+                (_, Err(e)) => Some(format!("retraining failed: {e}")),
+                (Ok(committed), Ok((fresh, _))) => weight_difference(&committed, &fresh),
+            };
+            let seconds = started.elapsed().as_secs_f64();
+            log(&format!(
+                "[{}] {} ({seconds:.1}s)",
+                plan.file,
+                difference.as_deref().map_or("reproduced bit for bit".to_string(), |d| format!("DIFFERS: {d}"))
+            ));
+            checks.push(Check { file: plan.file, difference, seconds });
+        }
+        checks
+    }
+
+    /// What differs between two checkpoints' tensors (names, shapes, bits), `None` if nothing.
+    pub fn weight_difference(committed: &[u8], fresh: &[u8]) -> Option<String> {
+        use crate::nn::checkpoint::Reader;
+        let (old, new) = match (Reader::new(committed), Reader::new(fresh)) {
+            (Ok(old), Ok(new)) => (old, new),
+            (Err(e), _) => return Some(format!("the committed file does not read: {e}")),
+            (_, Err(e)) => return Some(format!("the new file does not read: {e}")),
+        };
+        if old.names() != new.names() {
+            return Some(format!("tensors {:?} against {:?}", new.names(), old.names()));
+        }
+        let mut differing = Vec::new();
+        for name in old.names() {
+            let (Ok(shape), Ok(new_shape)) = (old.shape(&name), new.shape(&name)) else { return Some(format!("{name}: no shape")) };
+            if shape != new_shape {
+                return Some(format!("{name}: shape {new_shape:?} against {shape:?}"));
+            }
+            // Raw bytes: bit for bit, whatever the tensor's dtype.
+            let (Ok(a), Ok(b)) = (old.raw(&name), new.raw(&name)) else { return Some(format!("{name}: unreadable data")) };
+            let n = a.iter().zip(b).filter(|(x, y)| x != y).count() + a.len().abs_diff(b.len());
+            if n > 0 {
+                differing.push(format!("{name} ({n} of {} bytes)", a.len()));
+            }
+        }
+        (!differing.is_empty()).then(|| format!("values differ in {}", differing.join(", ")))
+    }
+
     /// Rebuilds `README.md` from the files present in `dir`, without training.
     pub fn write_readme(dir: &Path, log: &mut dyn FnMut(&str)) -> Result<(), PretrainError> {
         let path = dir.join("README.md");
@@ -574,7 +645,7 @@ mod driver {
         Ok(files)
     }
 
-    fn train_one(plan: &Plan, command: &str, log: &mut dyn FnMut(&str)) -> Result<(Vec<u8>, FileInfo), PretrainError> {
+    fn train_one(plan: &Plan, options: &Options, log: &mut dyn FnMut(&str)) -> Result<(Vec<u8>, FileInfo), PretrainError> {
         let started = Instant::now();
         let env_config = env::Config { continuous: plan.continuous, ..env::Config::default() };
         let tag = plan.file;
@@ -676,7 +747,8 @@ mod driver {
             train_time_s: train_secs,
             wall_time_s: started.elapsed().as_secs_f64(),
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
-            command: command.to_string(),
+            command: options.command.clone(),
+            source_commit: options.commit.clone(),
         };
         let bytes = with_metadata(&bytes, &[(EVALUATION_KEY, to_json(&evaluation)), (PRETRAIN_KEY, to_json(&training))])?;
         let info = read_info(&bytes)?;

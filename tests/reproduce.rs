@@ -17,13 +17,15 @@ fn reproducible_record(metadata: &Metadata) -> serde_json::Value {
     for key in ["train_time_s", "wall_time_s", "command"] {
         record.as_object_mut().unwrap().remove(key).expect("the record has the key");
     }
+    // The code's commit names where a file came from, not what it holds.
+    record.as_object_mut().unwrap().remove("source_commit");
     record
 }
 
 #[test]
 fn retraining_bc_reproduces_the_committed_file() {
     let dir = std::env::temp_dir().join(format!("lunar-reproduce-{}", std::process::id()));
-    let options = Options { only: Options::select(Some("bc")).unwrap(), out_dir: dir.clone(), command: "test".into() };
+    let options = Options { only: Options::select(Some("bc")).unwrap(), out_dir: dir.clone(), command: "test".into(), commit: None };
     let result = pretrain::run(&options, &mut |_| {});
     let fresh = std::fs::read(dir.join("bc.safetensors"));
     let _ = std::fs::remove_dir_all(&dir);

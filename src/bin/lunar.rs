@@ -58,6 +58,13 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         experiment,
     ),
     (
+        "learning-report",
+        "learning-report (--dir target/learning-bench --rows dqn,ppo,... --commit C --machine M --date D | --from-json docs/learning-benchmark.json) \
+         [--json docs/learning-benchmark.json] [--figures docs] [--readme README.md] [--doc docs/learning-benchmark.md]   \
+         (the learning benchmark's table and figures from its experiments; see docs/learning-benchmark.md)",
+        learning_report,
+    ),
+    (
         "demos record",
         "demos record --expert heuristic|w.safetensors|model.zip [--episodes 50] [--first-seed 0] [--continuous] --out demos.safetensors",
         demos_record,
@@ -92,7 +99,12 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
         bench_dqn,
     ),
     ("update-time", "update-time [--rollouts 3] [--dqn-steps 300] [--json]   (time of one PPO minibatch step and one DQN gradient step)", update_time),
-    ("pretrain", "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only]   (see src/pretrain.rs)", pretrain),
+    (
+        "pretrain",
+        "pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous] [--out-dir pretrained] [--readme-only] [--commit C]   (see src/pretrain.rs)\n  \
+         lunar pretrain --check [--only ...] [--out-dir pretrained]   (retrain in memory; is every file reproduced bit for bit?)",
+        pretrain,
+    ),
     (
         "tune",
         "tune --agent NAME --trials 40 --steps 300000 --eval-every 50000 [--sampler tpe|random] [--pruner median|asha|none] \
@@ -569,6 +581,70 @@ fn experiment(mut args: Args) -> Result<(), String> {
         println!("median training CPU seconds to a mean >= 200: {}", threshold(cpu, "s"));
     }
     println!("({:.1}s wall in this call; record {out_dir}/experiment.json)", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+/// `lunar learning-report`: the learning benchmark's experiments (or its committed JSON) into
+/// the JSON, the README's and docs' table and the SVG figures (`lunar_lab::learning_report`).
+fn learning_report(mut args: Args) -> Result<(), String> {
+    use lunar_lab::learning_report::{self as report, Provenance, Report};
+    let from_json = args.take("from-json")?;
+    let dir = args.take("dir")?;
+    let rows = args.take("rows")?;
+    let provenance = Provenance {
+        commit: args.take("commit")?.unwrap_or_default(),
+        machine: args.take("machine")?.unwrap_or_default(),
+        date: args.take("date")?.unwrap_or_default(),
+    };
+    let json_out = args.take("json")?;
+    let figures = args.take("figures")?;
+    let readme = args.take("readme")?;
+    let doc = args.take("doc")?;
+    args.finish()?;
+    let report: Report = match (from_json, dir, rows) {
+        (Some(path), None, None) => {
+            let report: Report = serde_json::from_slice(&read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
+            if report.format != report::FORMAT {
+                return Err(format!("`{path}` is a {:?} file, not {:?}", report.format, report::FORMAT));
+            }
+            report
+        }
+        (None, Some(dir), Some(rows)) => {
+            let mut records = Vec::new();
+            for name in rows.split(',').filter(|n| !n.is_empty()) {
+                let path = format!("{dir}/{name}/experiment.json");
+                let text = String::from_utf8(read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
+                let record = lunar_lab::experiment::Record::from_json(&text).map_err(|e| format!("`{path}`: {e}"))?;
+                records.push((name.to_string(), record));
+            }
+            report::build(&records, provenance).map_err(|e| e.to_string())?
+        }
+        _ => return Err("give either --from-json FILE, or --dir DIR and --rows NAMES".into()),
+    };
+    let table = report::markdown(&report);
+    print!("{table}");
+    if let Some(path) = json_out {
+        let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        write_atomically(&path, format!("{json}\n").as_bytes())?;
+    }
+    if let Some(dir) = figures {
+        write_atomically(&format!("{dir}/learning-curves.svg"), report::curves_svg(&report).as_bytes())?;
+        write_atomically(&format!("{dir}/learning-profile.svg"), report::profile_svg(&report).as_bytes())?;
+    }
+    let source = format!(
+        "From `./build.sh bench --learning` at commit {} on {} ({}); seeds {} per row, {} greedy evaluation episodes each from seed 1000000.\n",
+        report.provenance.commit,
+        report.provenance.machine,
+        report.provenance.date,
+        report.rows.first().map_or(0, |r| r.seeds.len()),
+        report.rows.first().map_or(0, |r| r.eval_episodes)
+    );
+    for path in [readme, doc].into_iter().flatten() {
+        let text = String::from_utf8(read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
+        let updated = report::replace_between_markers(&text, "learning-table", &format!("{table}\n{source}"))
+            .ok_or_else(|| format!("`{path}` has no `<!-- begin learning-table -->` ... `<!-- end learning-table -->` markers"))?;
+        write_atomically(&path, updated.as_bytes())?;
+    }
     Ok(())
 }
 
@@ -1397,6 +1473,8 @@ fn pretrain(mut args: Args) -> Result<(), String> {
     let only = args.take("only")?;
     let out_dir = args.take("out-dir")?.unwrap_or_else(|| "pretrained".into());
     let readme_only = args.switch("readme-only")?;
+    let check = args.switch("check")?;
+    let commit = args.take("commit")?;
     args.finish()?;
     if readme_only {
         return pretrain::write_readme(out_dir.as_ref(), &mut |line| println!("{line}")).map_err(|e| e.to_string());
@@ -1406,8 +1484,17 @@ fn pretrain(mut args: Args) -> Result<(), String> {
     if let Some(list) = &only {
         command.push_str(&format!(" --only {list}"));
     }
-    let options = pretrain::Options { only: plans, out_dir: out_dir.into(), command };
+    let options = pretrain::Options { only: plans, out_dir: out_dir.clone().into(), command, commit };
     let started = Instant::now();
+    if check {
+        let checks = pretrain::check(&options, out_dir.as_ref(), &mut |line| println!("{line}"));
+        println!("check finished in {:.1}s:", started.elapsed().as_secs_f64());
+        for c in &checks {
+            println!("  {:<16} {:<28} {:>7.1}s", c.file, if c.difference.is_none() { "reproduced bit for bit" } else { "DIFFERS" }, c.seconds);
+        }
+        let differing: Vec<&str> = checks.iter().filter(|c| c.difference.is_some()).map(|c| c.file).collect();
+        return if differing.is_empty() { Ok(()) } else { Err(format!("not reproduced: {}", differing.join(", "))) };
+    }
     pretrain::run(&options, &mut |line| println!("{line}")).map_err(|e| e.to_string())?;
     println!("pretrain finished in {:.1}s", started.elapsed().as_secs_f64());
     Ok(())

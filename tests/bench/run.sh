@@ -4,7 +4,9 @@
 #   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
 #   update time: one PPO minibatch step (batch 64, 64x64 actor + critic) and one Double DQN
 #   gradient step (batch 64, 64x64), native and wasm, wall and CPU time, medians.
-#   --learning: env steps and training time (wall and CPU, evaluations excluded and reported
+#   --learning: the learning benchmark, every agent over five seeds (tests/bench/learning.sh,
+#   docs/learning-benchmark.md); only that, not the figures above.
+#   --learning-time: env steps and training time (wall and CPU, evaluations excluded and reported
 #   apart) for PPO (zoo settings) and Double DQN (DDQN_CONFIG below) to first reach a greedy mean
 #   >= 200 over 100 evaluation episodes, evaluated every 50k steps, seed 1, native and wasm
 #   (Node, one thread, the same Rust code through the wasm facade). Tens of minutes.
@@ -16,8 +18,9 @@ learning=0
 for arg in "$@"; do
     case "$arg" in
         --peers) peers=1 ;;
-        --learning) learning=1 ;;
-        *) echo "bench: unknown option $arg (known: --peers --learning)" >&2; exit 2 ;;
+        --learning) exec bash "$ROOT/tests/bench/learning.sh" ;;
+        --learning-time) learning=1 ;;
+        *) echo "bench: unknown option $arg (known: --peers --learning --learning-time)" >&2; exit 2 ;;
     esac
 done
 results="$(mktemp)"

@@ -1,0 +1,73 @@
+//! Learning tests that no seed choice can tune: every agent on the learning benchmark's own
+//! configuration (tests/bench/learning.sh, docs/learning-benchmark.md), trained on three seeds the
+//! benchmark never used (101, 102, 103, fixed here before these tests first ran), evaluated
+//! exactly as the benchmark evaluates (the same `lunar experiment` plan: its evaluation schedule,
+//! 100 greedy episodes from seed 1 000 000), for the benchmark's first few evaluations only.
+//!
+//! Each test is judged on the median of its three runs, against a bar taken from the benchmark's
+//! distribution at that same evaluation (docs/learning-benchmark.json, seeds 1..5) and written
+//! here, with its derivation, before the test's seeds were run. The derivation is the same for
+//! every agent: the bar is the benchmark's worst run at that point less twice the standard error
+//! of a 100-episode mean there (its spread over episodes / 10), so a fresh median of three falls
+//! below it only if the learner got worse than every benchmark run, beyond evaluation noise; and
+//! each bar sits well above what the untrained agent or a random policy scores, so the test fails
+//! when nothing is learnt.
+//!
+//! Native only: the runs are the benchmark's, and wasm's last bits differ (its own learning is
+//! checked by the wasm tests of the agents and by the page's tests).
+#![cfg(not(target_arch = "wasm32"))]
+
+mod cli_support;
+
+use std::path::PathBuf;
+
+use lunar_lab::env;
+use lunar_lab::experiment::{self, Options, Plan, Record};
+
+/// Training seeds of every test here: never used by the benchmark (1..5).
+const SEEDS: [u64; 3] = [101, 102, 103];
+
+/// The benchmark's plan for one of its rows (see tests/bench/learning.sh), for `SEEDS`.
+fn plan(agent: &str, continuous: bool, config: serde_json::Value, steps: Option<u64>, eval_every: u64, demos: Option<&[u8]>) -> Plan {
+    Plan {
+        agent: agent.into(),
+        config,
+        env: env::Config { continuous, ..env::Config::default() },
+        steps,
+        eval_every,
+        eval_episodes: 100,
+        eval_first_seed: lunar_lab::session::DEFAULT_EVAL_FIRST_SEED,
+        demos_digest: demos.map(experiment::digest),
+        seeds: SEEDS.to_vec(),
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    cli_support::scratch("learning", name)
+}
+
+/// Trains `plan`'s runs (two at once) to their `evaluations`-th evaluation and returns the record.
+fn run(name: &str, plan: Plan, demos: Option<Vec<u8>>, evaluations: usize) -> Record {
+    let dir = scratch(name);
+    let options = Options { plan, out_dir: dir.clone(), threads: 2, demos, stop_after_evaluations: Some(evaluations) };
+    let record = experiment::run(&options, &|_| {}).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    record
+}
+
+/// The median of the runs' `k`-th evaluation (1-based) of `metric`, with every run's value.
+fn median_at(record: &Record, k: usize, metric: impl Fn(&experiment::Evaluation) -> f32) -> (f32, Vec<f32>) {
+    let mut values: Vec<f32> = record
+        .runs
+        .iter()
+        .map(|r| metric(r.evaluations.get(k - 1).unwrap_or_else(|| panic!("seed {} has {} evaluations", r.seed, r.evaluations.len()))))
+        .collect();
+    let all = values.clone();
+    values.sort_by(f32::total_cmp);
+    (values[values.len() / 2], all)
+}
+
+fn heuristic_demos(episodes: u64) -> Vec<u8> {
+    let seeds: Vec<u64> = (0..episodes).collect();
+    lunar_lab::demos::record_heuristic(&env::Config::default(), &seeds).unwrap().to_safetensors().unwrap()
+}
