@@ -254,6 +254,43 @@ impl Env {
     }
 }
 
+// ---- Flights of an agent on the timeline (an evaluation flight, a clone's flight) -----------
+
+#[wasm_bindgen]
+impl Env {
+    /// Flies `agent` for one episode from `reset(seed)` in this env, acting greedily (or by
+    /// sampling), as this env's flight: every step the policy's, positioned at its end, to scrub
+    /// and fly on from (a person flying on is a take-over). It is the episode
+    /// `Agent.evaluate(seed, 1, greedy)` scores, step for step: the same env settings (the
+    /// agent's must be this env's, else it is an error), the same reset and the same actions.
+    /// On an error the env keeps its flight. Returns the observation at the end.
+    pub fn fly_agent(&mut self, agent: &mut Agent, seed: u32, greedy: bool) -> Result<Vec<f32>, JsError> {
+        let config = self.inner().config().clone();
+        let policy = agent.inner.get_mut();
+        if *policy.env_config() != config {
+            return Err(JsError::new(
+                "this agent was trained and evaluated with other environment settings than the ones on screen: apply its settings first",
+            ));
+        }
+        let mut timeline = Timeline::new(config, u64::from(seed)).map_err(err)?;
+        let mut obs = timeline.reset_obs();
+        let mut actors = Vec::new();
+        loop {
+            let step = timeline.step(policy.act(&obs, greedy).map_err(err)?).map_err(err)?;
+            actors.push((Some(Actor::Policy), None));
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        self.timeline = timeline;
+        self.actors = actors;
+        // A policy's own flight is no demonstration, but a retry from it keeps it as its parent.
+        self.recording = true;
+        Ok(obs.to_vec())
+    }
+}
+
 fn check_action(action: &Action, continuous: bool) -> Result<(), JsError> {
     match (action, continuous) {
         (Action::Discrete(a), false) if usize::from(*a) < N_DISCRETE_ACTIONS => Ok(()),

@@ -83,18 +83,21 @@ pub const MAX_REWARD_WEIGHT: f32 = 100.0;
 pub struct RewardTermInfo {
     pub name: &'static str,
     pub about: &'static str,
+    /// The family a person reads the term in (the page's totals, e.g. "rest +100, shaping +142,
+    /// fuel -24"): `shaping` for the potential's parts, `fuel` for the engines, `crash`, `rest`.
+    pub group: &'static str,
 }
 
 /// The terms in the order of [`RewardTerms::to_array`].
 pub const REWARD_TERMS: [RewardTermInfo; 8] = [
-    RewardTermInfo { name: "distance", about: "closer to the pad: the change of -100 x distance" },
-    RewardTermInfo { name: "speed", about: "slower: the change of -100 x speed" },
-    RewardTermInfo { name: "angle", about: "more upright: the change of -100 x |angle|" },
-    RewardTermInfo { name: "legs", about: "legs down: +10 per leg touching, -10 per leg lifting" },
-    RewardTermInfo { name: "main_engine", about: "main-engine fuel: -0.30 x throttle per step" },
-    RewardTermInfo { name: "side_engine", about: "side-engine fuel: -0.03 x throttle per step" },
-    RewardTermInfo { name: "crash", about: "hull touches the ground or the lander leaves the screen: -100, the whole reward of that step" },
-    RewardTermInfo { name: "rest", about: "the lander comes to rest: +100, the whole reward of that step" },
+    RewardTermInfo { name: "distance", about: "closer to the pad: the change of -100 x distance", group: "shaping" },
+    RewardTermInfo { name: "speed", about: "slower: the change of -100 x speed", group: "shaping" },
+    RewardTermInfo { name: "angle", about: "more upright: the change of -100 x |angle|", group: "shaping" },
+    RewardTermInfo { name: "legs", about: "legs down: +10 per leg touching, -10 per leg lifting", group: "shaping" },
+    RewardTermInfo { name: "main_engine", about: "main-engine fuel: -0.30 x throttle per step", group: "fuel" },
+    RewardTermInfo { name: "side_engine", about: "side-engine fuel: -0.03 x throttle per step", group: "fuel" },
+    RewardTermInfo { name: "crash", about: "hull touches the ground or the lander leaves the screen: -100, the whole reward of that step", group: "crash" },
+    RewardTermInfo { name: "rest", about: "the lander comes to rest: +100, the whole reward of that step", group: "rest" },
 ];
 
 impl RewardTerms {
