@@ -115,6 +115,7 @@ async function main() {
     flight,
     leaveOut: () => demoPanel.leaveOutOf(flight.demoId),
     markLeaveOut: (start, end) => demoPanel.leaveOut(flight.demoId, start, end),
+    putBack: (start, end) => demoPanel.putBack(flight.demoId, start, end),
   });
   demoPanel.onView = (index, id) => {
     try {

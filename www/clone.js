@@ -34,8 +34,9 @@ export function flySeeds(module, weights, demos, seeds) {
 }
 
 // `flights`: the person's summaries; `episodes`: the clone's, seed for seed; a return of
-// `solvedReturn` or more is marked good.
-export function renderCloneTable(box, flights, episodes, solvedReturn) {
+// `solvedReturn` or more is marked good. `onView(who, flight)`: shows the person's flight
+// (`who` 'you') or the clone's (`who` 'clone') on the timeline.
+export function renderCloneTable(box, flights, episodes, solvedReturn, onView = null) {
   const table = document.createElement('table');
   table.className = 'clone-table';
   const caption = document.createElement('caption');
@@ -52,13 +53,27 @@ export function renderCloneTable(box, flights, episodes, solvedReturn) {
   };
   const ret = (value, landed) => [`${value.toFixed(1)}${landed ? ' ✓' : ''}`, value >= solvedReturn ? 'good' : value < 0 ? 'bad' : ''];
   const head = document.createElement('thead');
-  head.append(row([['seed'], ['you'], ['clone']], 'th'));
+  head.append(row([['seed'], ['you'], ['clone'], ...(onView ? [['timeline']] : [])], 'th'));
   const body = document.createElement('tbody');
   flights.forEach((f, i) => {
     const tr = row([[String(f.seed)], ret(f.ret, f.outcome === 'Landed'), ret(episodes[i].ret, episodes[i].landed)]);
     tr.dataset.seed = String(f.seed);
     tr.dataset.you = String(f.ret);
     tr.dataset.clone = String(episodes[i].ret);
+    if (onView) {
+      const cell = document.createElement('td');
+      for (const who of ['you', 'clone']) {
+        const b = document.createElement('button');
+        b.type = 'button';
+        b.className = 'small';
+        b.textContent = who;
+        b.dataset.view = who;
+        b.title = `${who === 'you' ? 'Your' : "The clone's"} flight on seed ${f.seed} on the timeline`;
+        b.onclick = () => onView(who, f);
+        cell.append(b);
+      }
+      tr.append(cell);
+    }
     body.append(tr);
   });
   const mean = (values) => values.reduce((a, b) => a + b, 0) / values.length;

@@ -57,6 +57,7 @@ export class DemoPanel {
         const parent = this.demos.index_of(branch.parent);
         // The parent was dropped meanwhile: the retry is kept as a flight of its own.
         if (parent !== undefined) this.demos.set_branch(index, branch.parent, branch.step);
+        else notify(`The flight this retry branches from is no longer in your demonstrations: the retry is kept as a flight of its own, all ${flight.trace.length} steps.`, 'info');
       }
       flight.demoId = this.demos.summaries()[index].id;
       this.changed();
@@ -88,6 +89,19 @@ export class DemoPanel {
       this.demos.leave_out(i, start, end);
       this.changed();
       notify(`Steps ${start}–${end} of flight ${i + 1} are left out of training.`, 'ok');
+    } catch (err) {
+      notify(errorText(err), 'error');
+    }
+  }
+
+  // Puts the left-out steps of flight `id` within `start..end` back into training.
+  putBack(id, start, end) {
+    const i = this.demos.index_of(id);
+    if (i === undefined) return;
+    try {
+      this.demos.keep_steps(i, start, end);
+      this.changed();
+      notify(`Steps ${start}–${end} of flight ${i + 1} are trained on again.`, 'ok');
     } catch (err) {
       notify(errorText(err), 'error');
     }
@@ -277,6 +291,13 @@ export class DemoPanel {
     view.className = 'small'; view.textContent = 'view'; view.setAttribute('aria-label', `show flight ${i + 1} on the timeline`);
     view.onclick = () => this.onView && this.onView(i, r.id);
     li.append(use, idx, what, ret, drop, view);
+    if (left) {
+      const back = document.createElement('button');
+      back.className = 'small'; back.textContent = 'put back'; back.dataset.act = 'put-back';
+      back.setAttribute('aria-label', `train on the left-out steps of flight ${i + 1} again`);
+      back.onclick = () => this.putBack(r.id, 0, r.len);
+      li.append(back);
+    }
     return li;
   }
 }

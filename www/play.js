@@ -8,7 +8,7 @@
 // and flown on from there by the person or the pilot (retryFromHere): a retry is a new flight, a
 // branch of the first one (see timeline.js).
 
-import { termText, termTotals } from './timeline.js';
+import { termGroups, termText, termTotals } from './timeline.js';
 
 // Wall-clock pacing only: the env steps 1/FPS s each time, so a flight is the same at any speed.
 export const SPEEDS = [0.25, 0.5, 1, 2, 4];
@@ -45,6 +45,8 @@ export class Flight {
     // the observation's labels.
     this.envInfo = wasm.env_info();
     this.stepMs = 1000 / this.envInfo.fps;
+    // The reward's terms as the module groups them (shaping, fuel, crash, rest).
+    this.termGroups = termGroups(this.envInfo);
     this.renderer = renderer;
     this.hud = hud;
     this.outcomeBox = outcomeBox;
@@ -75,6 +77,7 @@ export class Flight {
     this.finalOutcome = null;         // how the flight on screen ended, once it has
     this.branchFrom = null;           // { parent: flight id, step } for a retry
     this.demoId = null;               // the flight's id in the demonstrations, once kept
+    this.viewLabel = null;            // what a flight brought onto the timeline is (an evaluation flight, ...)
     this.keepForBranch = null;        // (flight) => id: keeps the flight on screen as a demonstration
     this.holdEnd = false;             // a finished flight stays on screen until the person moves on
     this.lastSeekMs = null;           // how long the module took to restore the last scrubbed step
@@ -133,6 +136,7 @@ export class Flight {
     this.finalOutcome = null;
     this.branchFrom = null;
     this.demoId = null;
+    this.viewLabel = null;
     this.armedAt = performance.now();
     // A human flight waits for the first key press, so nobody loses an episode while reading.
     this.waiting = this.pilot.kind === 'human';
@@ -146,7 +150,9 @@ export class Flight {
   // ---- the timeline: scrub, replay, retry -------------------------------------------------------
 
   // Puts the flight on screen back to just after step `k` (0: the reset); the canvas, HUD and
-  // insight show that state. The flight stops there until it is played on or retried.
+  // insight show that state. The flight stops there until it is played on or retried; scrubbed
+  // (or played) back to the last step of a flight still under way, it goes on live from there
+  // (paused, if the page is).
   scrubTo(k) {
     const n = this.trace.length;
     if (!n) return false;
@@ -154,7 +160,9 @@ export class Flight {
     const t0 = performance.now();
     this.obs = Array.from(this.env.seek(k));
     this.lastSeekMs = performance.now() - t0;
-    this.scrub = k;
+    const live = k === n && !this.finalOutcome;
+    this.scrub = live ? null : k;
+    if (live) this.replaying = false;
     this.waiting = false;
     this.showPosition(k);
     return true;
@@ -184,7 +192,7 @@ export class Flight {
   }
 
   replayStep() {
-    if (this.scrub >= this.trace.length) {
+    if (this.scrub === null || this.scrub >= this.trace.length) {
       this.replaying = false;
       this.timeline?.changed();
       return;
@@ -205,6 +213,7 @@ export class Flight {
     if (this.demoId === null) throw new Error('the flight could not be kept as a demonstration to branch from');
     this.branchFrom = { parent: this.demoId, step: k };
     this.demoId = null;
+    this.viewLabel = null;
     this.trace.length = k;
     this.humanSteps = this.trace.filter((s) => s.actor === 'human').length;
     this.takeovers = this.trace.filter((s, t) => s.takeOver && !(t > 0 && this.trace[t - 1].takeOver)).length;
@@ -229,14 +238,32 @@ export class Flight {
   // Shows flight `index` of `demos` on the timeline, scrubbed to its end (the module replays it).
   viewDemo(demos, index, id) {
     this.env.load_demo(demos, index);
-    this.trace = Array.from(this.env.flight_steps(), (s) => ({ reward: s.reward, actor: s.actor, takeOver: s.take_over, terms: s.terms || null }));
-    const last = this.env.flight_steps().at(-1);
+    this.showLoadedFlight({ demoId: id, label: null });
+  }
+
+  // Flies `agent` (the pilot on screen, e.g. a run's weights) for one greedy episode from `seed`
+  // in the module and shows it on the timeline, scrubbed to its end: an evaluation flight, or a
+  // clone's flight on the seed of one of the person's. `label` says which on the timeline.
+  viewAgentFlight(agent, seed, label) {
+    this.env.fly_agent(agent, seed >>> 0, true);
+    this.showLoadedFlight({ demoId: null, label });
+  }
+
+  // The flight the env has just been given (load_demo, fly_agent) on the timeline, at its end.
+  showLoadedFlight({ demoId, label }) {
+    const steps = this.env.flight_steps();
+    this.trace = Array.from(steps, (s) => ({ reward: s.reward, actor: s.actor, takeOver: s.take_over, terms: s.terms || null }));
+    const last = steps.at(-1);
     this.finalOutcome = last ? last.outcome || (last.truncated ? 'TimeLimit' : 'Crashed') : null;
     this.seed = this.env.flight_seed();
     this.onSeed && this.onSeed(this.seed);
     this.branchFrom = null;
-    this.demoId = id;
+    this.demoId = demoId;
+    this.viewLabel = label;
     this.takenOver = false;
+    this.humanSteps = this.trace.filter((s) => s.actor === 'human').length;
+    this.takeovers = 0;
+    this.flightSpeed = Infinity;
     this.scrubTo(this.trace.length);
   }
 
@@ -387,7 +414,7 @@ export class Flight {
     const [text, cls] = OUTCOME_TEXT[this.outcome] || [this.outcome, ''];
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = `outcome ${cls}`;
-    const terms = termText(termTotals(this.trace, this.len));
+    const terms = termText(termTotals(this.termGroups, this.trace, this.len));
     this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>${terms ? `<small class="terms">${terms}</small>` : ''}`;
   }
 
@@ -418,10 +445,12 @@ export class Flight {
     this.renderHud(forceHud);
   }
 
-  // The HUD's nodes are made once; updates only change the text of the values that moved.
+  // The HUD's nodes are made once; updates only change the text of the values that moved. Under
+  // the flight's figures, one row per group of reward terms: this step's and the flight's so far.
   buildHud() {
     const obsLabels = this.envInfo.obs_labels;
-    const labels = [...obsLabels, null, 'step reward', 'return', 'step', 'outcome', 'terms'];
+    const labels = [...obsLabels, null, 'step reward', 'return', 'step', 'outcome', null, 'terms',
+      ...this.termGroups.map(([group]) => group)];
     this.hudValues = [];
     const nodes = [];
     for (const label of labels) {
@@ -441,7 +470,28 @@ export class Flight {
       this.hudValues.push(v);
     }
     this.hudValues.slice(0, obsLabels.length).forEach((v, i) => { v.dataset.obs = String(i); });
+    this.hudTermsAt = obsLabels.length + 4;
+    this.hudValues[this.hudTermsAt].textContent = 'step · flight';
+    this.termGroups.forEach(([group], i) => { this.hudValues[this.hudTermsAt + 1 + i].dataset.group = group; });
     this.hud.replaceChildren(...nodes);
+  }
+
+  // Per group of terms: this step's value and the flight's total up to it, e.g. "+0.31 · +142".
+  termRows() {
+    const k = this.len;
+    const step = k > 0 ? this.trace[k - 1]?.terms : null;
+    const totals = new Map(this.termGroups.map(([group]) => [group, 0]));
+    for (let t = 0; t < k; t++) {
+      const terms = this.trace[t].terms;
+      if (!terms) continue;
+      for (const [group, names] of this.termGroups) totals.set(group, totals.get(group) + names.reduce((s, n) => s + (terms[n] || 0), 0));
+    }
+    const sign = (v, digits) => `${v < 0 ? '−' : '+'}${Math.abs(v).toFixed(digits)}`;
+    return this.termGroups.map(([group, names]) => {
+      const now = step ? names.reduce((s, n) => s + (step[n] || 0), 0) : 0;
+      const total = totals.get(group);
+      return `${sign(now, 2)} · ${sign(total, Math.abs(total) >= 100 ? 0 : 1)}`;
+    });
   }
 
   renderHud(force = false) {
@@ -452,7 +502,7 @@ export class Flight {
     const texts = this.obs.map((v, i) => (contact[i] ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
     texts.push(this.lastReward.toFixed(2), this.ret.toFixed(1), String(this.len),
       this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : this.scrub !== null ? 'rewound' : 'flying',
-      termText(termTotals(this.trace, this.len)) || '–');
+      'step · flight', ...this.termRows());
     texts.forEach((text, i) => {
       const node = this.hudValues[i];
       if (node.textContent !== text) node.textContent = text;

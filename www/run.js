@@ -242,6 +242,7 @@ export class Run {
       <progress max="1" value="0"></progress>
       <div class="stats"></div>
       <div class="stats eval"></div>
+      <div class="stats eval-flights" hidden></div>
       <div class="stats weights" hidden></div>
       <div class="stats metrics"></div>
       <div class="err" hidden></div>
@@ -356,6 +357,7 @@ export class Run {
     evalBox.classList.toggle('solved', solved);
     this.card.dataset.solved = String(solved);
     if (e) evalBox.dataset.mean = String(e.stats.mean);
+    this.renderEvalFlights(e);
     if (standard) evalBox.dataset.standardMean = String(standard.mean);
     const reshaped = reshapedTerms(this.envConfig, this.trainer.envInfo);
     const weightsBox = this.card.querySelector('.weights');
@@ -406,12 +408,85 @@ export class Run {
     box.textContent = `Flying your ${flights.length} seeds with ${this.label}…`;
     try {
       const episodes = await flySeeds(this.trainer.module, this.checkpoint, this.demos, flights.map((f) => f.seed));
-      renderCloneTable(box, flights, episodes, this.trainer.solvedReturn);
+      renderCloneTable(box, flights, episodes, this.trainer.solvedReturn, (who, f) => {
+        if (who === 'clone') this.viewFlight(f.seed, `${this.label}: your clone on seed ${f.seed}`);
+        else this.viewYourFlight(f);
+      });
       box.dataset.state = 'done';
     } catch (err) {
       box.textContent = `Your clone could not fly: ${errorText(err)}`;
       box.dataset.state = 'failed';
     }
+  }
+
+  // ---- flights on the timeline ----------------------------------------------------------------
+
+  // One button per episode of the evaluation: the run's weights fly that evaluation seed greedily
+  // (as the evaluation flies it) and the flight is shown on the timeline to scrub and retry.
+  renderEvalFlights(e) {
+    const box = this.card.querySelector('.eval-flights');
+    const n = e && this.checkpoint ? e.stats.episodes : 0;
+    box.hidden = !n;
+    if (box.dataset.episodes === String(n)) return;
+    box.dataset.episodes = String(n);
+    const first = this.trainer.wasm.eval_first_seed();
+    const buttons = Array.from({ length: n }, (_, i) => {
+      const b = document.createElement('button');
+      b.type = 'button';
+      b.className = 'small';
+      b.textContent = String(i + 1);
+      b.dataset.evalFlight = String(i);
+      b.title = `Evaluation flight ${i + 1} (seed ${first + i}) on the timeline`;
+      b.onclick = () => this.viewEvaluationFlight(i);
+      return b;
+    });
+    box.replaceChildren('evaluation flights on the timeline: ', ...buttons);
+  }
+
+  viewEvaluationFlight(i) {
+    const e = this.evaluation;
+    if (!e) return;
+    const seed = this.trainer.wasm.eval_first_seed() + i;
+    const label = `${this.label}: evaluation flight ${i + 1}, seed ${seed}`;
+    if (!this.viewFlight(seed, label)) return;
+    // The weights are the run's latest: when the evaluation on show scored another set (an
+    // earlier one), its return for this seed differs, and the timeline says so.
+    const { flight } = this.trainer;
+    const ret = flight.trace.reduce((a, s) => a + s.reward, 0);
+    const scored = e.stats.returns && e.stats.returns[i];
+    if (Number.isFinite(scored) && Math.abs(ret - scored) > 1e-3 * Math.max(1, Math.abs(scored))) {
+      flight.viewLabel = `${label} with the latest weights (the evaluation at ${e.at.toLocaleString()} scored ${scored.toFixed(1)})`;
+      flight.timeline?.changed();
+    }
+  }
+
+  // Flies the run's latest weights greedily from `seed` and shows the flight on the timeline, the
+  // run at the controls (a retry by the pilot is the run's, a person's a take-over it learns from
+  // when it learns from corrections). Returns whether the flight is on screen.
+  viewFlight(seed, label) {
+    if (!this.checkpoint) { this.trainer.notify(`${this.label} has no weights yet.`); return false; }
+    this.flyCheckpoint();
+    const flying = this.trainer.flying;
+    if (!flying || flying.key !== `run:${this.id}`) return false;
+    try {
+      this.trainer.flight.viewAgentFlight(flying.agent, seed, label);
+      return true;
+    } catch (err) {
+      this.trainer.notify(`${label} cannot be shown: ${errorText(err)}`, 'error');
+      return false;
+    }
+  }
+
+  // A flight of the person's in the clone-vs-you table, from the demonstrations on the page.
+  viewYourFlight(f) {
+    const panel = this.trainer.demos();
+    const index = panel.demos.index_of(f.id);
+    const row = index === undefined ? null : panel.demos.summaries()[index];
+    if (!row || row.seed !== f.seed) {
+      this.trainer.notify(`Your flight on seed ${f.seed} is no longer in your demonstrations.`, 'error');
+      return;
+    }
+    panel.onView(index, f.id);
   }
 
   // Flies the newest weights: asks a live worker for a snapshot, else uses the last checkpoint.

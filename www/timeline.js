@@ -8,45 +8,75 @@ import { $, notify, errorText } from './dom.js';
 
 const ACTOR_COLOURS = { expert: '#6cb4ff', human: '#ffb347', policy: '#b48cff' };
 const TAKE_OVER_COLOUR = '#ff7a45';
-// The terms, grouped as a person reads them; the names are the module's (env_info().reward_terms).
-const TERM_GROUPS = [
-  ['shaping', ['distance', 'speed', 'angle', 'legs'], '#58c48a'],
-  ['fuel', ['main_engine', 'side_engine'], '#e0a030'],
-  ['crash', ['crash'], '#e05050'],
-  ['rest', ['rest'], '#50a0f0'],
-];
+// The colour of each group of terms; the groups and their terms are the module's
+// (env_info().reward_terms, each term's `group`).
+const GROUP_COLOURS = { shaping: '#58c48a', fuel: '#e0a030', crash: '#e05050', rest: '#50a0f0' };
+const OTHER_GROUP_COLOUR = '#a0a0a0';
 const STEPS_PER_KEY = 1;
 const STEPS_PER_CTRL_KEY = 10;
 
-// A flight's totals per group of terms, e.g. "rest +100, shaping +142, fuel −24" (the groups
-// that are not zero, largest first).
-export function termTotals(trace, upTo = trace.length) {
-  const totals = new Map(TERM_GROUPS.map(([name]) => [name, 0]));
+// The module's terms grouped as a person reads them: [[group, [term names], colour], ...] in the
+// order the groups first appear.
+export function termGroups(envInfo) {
+  const groups = new Map();
+  for (const { name, group } of envInfo.reward_terms) {
+    const key = group || name;
+    if (!groups.has(key)) groups.set(key, []);
+    groups.get(key).push(name);
+  }
+  return [...groups].map(([group, names]) => [group, names, GROUP_COLOURS[group] || OTHER_GROUP_COLOUR]);
+}
+
+// The terms of one step summed per group: [[group, value], ...].
+function groupSums(groups, terms) {
+  return groups.map(([group, names]) => [group, names.reduce((s, k) => s + (terms[k] || 0), 0)]);
+}
+
+// A flight's totals per group of terms up to step `upTo`, e.g. "rest +100, shaping +142, fuel −24"
+// once through termText (the groups that are not zero, largest first); null without terms.
+export function termTotals(groups, trace, upTo = trace.length) {
+  const totals = new Map(groups.map(([group]) => [group, 0]));
   let any = false;
   for (let t = 0; t < upTo; t++) {
     const terms = trace[t].terms;
     if (!terms) continue;
     any = true;
-    for (const [name, keys] of TERM_GROUPS) totals.set(name, totals.get(name) + keys.reduce((s, k) => s + (terms[k] || 0), 0));
+    for (const [group, v] of groupSums(groups, terms)) totals.set(group, totals.get(group) + v);
   }
   if (!any) return null;
   return [...totals].filter(([, v]) => Math.abs(v) >= 0.05).sort((a, b) => Math.abs(b[1]) - Math.abs(a[1]));
 }
 
+// One step's terms per group (every group that is not zero, in the module's order).
+export function stepTerms(groups, terms) {
+  if (!terms) return null;
+  return groupSums(groups, terms).filter(([, v]) => v !== 0);
+}
+
+const signed = (v, digits) => `${v >= 0 ? '+' : '−'}${Math.abs(v).toFixed(digits)}`;
+
 export function termText(totals) {
   if (!totals) return '';
-  return totals.map(([name, v]) => `${name} ${v >= 0 ? '+' : '−'}${Math.abs(v).toFixed(Math.abs(v) >= 10 ? 0 : 1)}`).join(', ');
+  return totals.map(([name, v]) => `${name} ${signed(v, Math.abs(v) >= 10 ? 0 : 1)}`).join(', ');
+}
+
+// One step's terms, to two decimals (a step's shaping is a fraction of a point).
+export function stepTermText(sums) {
+  if (!sums) return '';
+  return sums.length ? sums.map(([name, v]) => `${name} ${signed(v, 2)}`).join(', ') : '0';
 }
 
 export class Timeline {
   // `flight`: the Flight (play.js); `leaveOut()`: the left-out ranges [[start, end], ...] of the
-  // flight on screen when it is a demonstration; `markLeaveOut(start, end)`: leaves them out.
-  constructor({ canvas, flight, leaveOut, markLeaveOut }) {
+  // flight on screen when it is a demonstration; `markLeaveOut(start, end)`: leaves them out;
+  // `putBack(start, end)`: puts left-out steps back into training.
+  constructor({ canvas, flight, leaveOut, markLeaveOut, putBack }) {
     this.canvas = canvas;
     this.ctx = canvas.getContext('2d');
     this.flight = flight;
     this.leaveOut = leaveOut;
     this.markLeaveOut = markLeaveOut;
+    this.putBack = putBack;
     this.markStart = null;
     this.drawnAt = -1;
     this.bindPointer();
@@ -108,10 +138,19 @@ export class Timeline {
     }
   }
 
+  // The left-out range the cursor is in (its ends included), or null.
+  leftOutAt(k) {
+    if (k === null || this.markStart !== null) return null;
+    return (this.leaveOut() || []).find(([a, b]) => k >= a && k <= b) || null;
+  }
+
   leaveOutClick() {
     const k = this.flight.scrub;
     if (k === null) return;
-    if (this.markStart === null) {
+    const inside = this.leftOutAt(k);
+    if (inside) {
+      this.putBack(inside[0], inside[1]);
+    } else if (this.markStart === null) {
       this.markStart = k;
     } else {
       const [a, b] = [Math.min(this.markStart, k), Math.max(this.markStart, k)];
@@ -138,7 +177,7 @@ export class Timeline {
     const pos = $('timeline-pos');
     const at = scrubbed ? `step ${f.scrub} of ${n}` : `${n} steps`;
     const end = f.finalOutcome ? ` · ${f.finalOutcome}` : '';
-    const text = `${at}${end}${f.branchFrom ? ` · retry from step ${f.branchFrom.step}` : ''}`;
+    const text = `${f.viewLabel ? `${f.viewLabel} · ` : ''}${at}${end}${f.branchFrom ? ` · retry from step ${f.branchFrom.step}` : ''}`;
     if (pos.textContent !== text) pos.textContent = text;
     const canFlyOn = scrubbed && f.scrub < n + (f.finalOutcome ? 0 : 1);
     $('retry-you').disabled = !canFlyOn;
@@ -148,9 +187,12 @@ export class Timeline {
     $('replay').textContent = f.replaying ? 'Stop' : 'Play recording';
     const leave = $('leave-out');
     leave.disabled = !scrubbed || f.demoId === null;
-    leave.textContent = this.markStart === null ? 'Leave out from here' : `…to here (from ${this.markStart})`;
-    leave.title = f.demoId === null ? 'only a flight in your demonstrations can have steps left out' : 'these steps are not trained on';
-    const totals = termText(termTotals(f.trace, scrubbed ? f.scrub : n));
+    const inside = f.demoId === null ? null : this.leftOutAt(f.scrub);
+    leave.textContent = inside ? `Put back steps ${inside[0]}–${inside[1]}` : this.markStart === null ? 'Leave out from here' : `…to here (from ${this.markStart})`;
+    leave.dataset.action = inside ? 'put-back' : 'leave-out';
+    leave.title = f.demoId === null ? 'only a flight in your demonstrations can have steps left out'
+      : inside ? 'these steps are trained on again' : 'these steps are not trained on';
+    const totals = termText(termTotals(f.termGroups, f.trace, scrubbed ? f.scrub : n));
     const t = $('timeline-terms');
     if (t.textContent !== totals) t.textContent = totals;
   }
@@ -186,6 +228,7 @@ export class Timeline {
 
   drawStrip(ctx, w, h, dpr, leaveOut, branch) {
     const trace = this.flight.trace;
+    const groups = this.flight.termGroups;
     const n = trace.length;
     ctx.clearRect(0, 0, w, h);
     ctx.fillStyle = '#0d1220';
@@ -211,8 +254,7 @@ export class Timeline {
       if (s.terms) {
         let up = 0;
         let down = 0;
-        for (const [, keys, colour] of TERM_GROUPS) {
-          const v = keys.reduce((a, k) => a + (s.terms[k] || 0), 0);
+        for (const [[, v], [, , colour]] of groupSums(groups, s.terms).map((g, i) => [g, groups[i]])) {
           if (!v) continue;
           ctx.fillStyle = colour;
           if (v > 0) { const y0 = scale(up); up += v; const y1 = scale(up); ctx.fillRect(x0, mid - y1, bw, y1 - y0); }
