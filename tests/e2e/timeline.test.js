@@ -1,17 +1,20 @@
-// The timeline with real key presses: the pretrained PPO crashes, the person scrubs back 60 steps
-// with Shift+←, takes over with a thruster key and lands; the demonstrations hold the retry as a
-// branch of the crashed flight, and an HG-DAgger round from it learns exactly the person's steps.
+// The timeline with real key presses: the pretrained PPO crashes (in wind, where it does), the
+// person scrubs back 60 steps with Shift+←, takes over with a thruster key and lands; the
+// demonstrations hold the retry as a branch of the crashed flight, and an HG-DAgger round from it
+// learns exactly the person's steps. Scrubbing while the flight is paused, leaving steps out and
+// putting them back, the reward's terms in the HUD and on the timeline.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { sharedPage, waitUntilReady, screenshot } from './harness.js';
+import { sharedPage, waitUntilReady, screenshot, flyWithKeys, ARTIFACTS } from './harness.js';
+import { join } from 'node:path';
 
 const shared = sharedPage();
 const BACK = 60;
 const KEY_OF_ACTION = { 1: 'ArrowLeft', 2: 'ArrowUp', 3: 'ArrowRight' };
 
 // In the page, without touching the flight on screen: the first seed from `first` where the
-// pretrained PPO (the pilot on screen) crashes after at least 2 * BACK steps, and where the
+// pretrained PPO (the pilot on screen, in the env on screen) crashes after at least 2 * BACK steps, and where the
 // heuristic, flying on from BACK steps before the crash, lands without ever coasting (no key
 // held) long enough for the controls to go back to the policy. The module flies both.
 function findSeed(page, first) {
@@ -59,17 +62,44 @@ function findSeed(page, first) {
   }, { first, back: BACK });
 }
 
+// The strip's pixels at the middle of each of `xs` (shares of its width): which colours it drew.
+const stripColours = (page, xs) => page.evaluate((xs) => {
+  const c = document.getElementById('timeline');
+  const ctx = c.getContext('2d');
+  return xs.map((f) => Array.from(ctx.getImageData(Math.min(c.width - 1, Math.round(f * c.width)), 2, 1, 1).data.slice(0, 3)));
+}, xs);
+
+// The page's own keyboard handler reads these; the focus must not be on a menu.
+const blur = (page) => page.evaluate(() => document.activeElement && document.activeElement.blur());
+
+const state = (page) => page.evaluate(() => {
+  const { flight } = window.lunarLab;
+  const box = document.getElementById('timeline-box');
+  return {
+    position: Number(box.dataset.position), steps: Number(box.dataset.steps), scrub: flight.scrub, hudStep: flight.len,
+    obs: flight.obs, envObs: Array.from(flight.env.seek(flight.env.position())), envPosition: flight.env.position(),
+    pos: document.getElementById('timeline-pos').textContent, outcome: flight.finalOutcome,
+  };
+});
+
 test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and landed, is a branch HG-DAgger learns from', async () => {
   const { page, errors } = shared.session;
   await waitUntilReady(page);
   await page.check('#hold-end');
+  // The pretrained PPO lands nearly every calm flight; in wind it crashes about half of them.
+  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
+  await page.check('#wind');
+  await page.click('#apply-env');
   await page.click('#pretrained button[data-agent="ppo"]');
   await page.waitForFunction(() => window.lunarLab.flight.pilot.kind === 'policy' && document.getElementById('pilot').value === 'pretrained:ppo', null, { timeout: 60000 });
   await page.evaluate(() => { window.lunarLab.flight.paused = true; });
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.envConfig.enable_wind), true);
   const found = await findSeed(page, 0);
-  assert.ok(found, 'a seed where the pretrained PPO crashes within 200 seeds');
+  assert.ok(found, 'a seed where the pretrained PPO crashes in wind within 200 seeds');
 
-  // The PPO flight on screen, at 4x, until it crashes (held on the timeline).
+  // The PPO flight on screen, at 4x. Paused on the way with the Pause button, it is scrubbed back
+  // and forth with Shift+←/→: the canvas and HUD show each step's state, and back at the last step
+  // flown the flight goes on where it was.
   await page.selectOption('#speed', '4');
   await page.evaluate((seed) => {
     const { flight } = window.lunarLab;
@@ -77,55 +107,85 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
     flight.reset(seed);
     flight.paused = false;
   }, found.seed);
+  await page.waitForFunction(() => window.lunarLab.flight.trace.length >= 40, null, { timeout: 60000 });
+  await page.click('#pause');
+  const pausedAt = await page.evaluate(() => window.lunarLab.flight.trace.length);
+  assert.ok(pausedAt < found.crashAt, `paused at step ${pausedAt}, before the crash at ${found.crashAt}`);
+  await blur(page);
+  for (let i = 0; i < 12; i++) await page.keyboard.press('Shift+ArrowLeft');
+  const back = await state(page);
+  assert.deepEqual({ position: back.position, scrub: back.scrub, hudStep: back.hudStep, env: back.envPosition, steps: back.steps },
+    { position: pausedAt - 12, scrub: pausedAt - 12, hudStep: pausedAt - 12, env: pausedAt - 12, steps: pausedAt }, 'scrubbed while paused');
+  assert.deepEqual(back.obs, back.envObs, 'the HUD shows the env\'s state at that step');
+  assert.match(await page.textContent('#who'), new RegExp(`REWOUND to step ${pausedAt - 12}`));
+  await page.keyboard.press('Shift+Control+ArrowRight');
+  assert.equal((await state(page)).position, pausedAt - 2, 'Shift+Ctrl+→: ten steps on');
+  await page.keyboard.press('Shift+ArrowRight');
+  await page.keyboard.press('Shift+ArrowRight');
+  const live = await state(page);
+  assert.deepEqual({ scrub: live.scrub, position: live.position, hudStep: live.hudStep }, { scrub: null, position: pausedAt, hudStep: pausedAt }, 'back at the last step, the flight is live again');
+  await page.click('#pause');
   await page.waitForFunction(() => window.lunarLab.flight.finalOutcome !== null, null, { timeout: 60000 });
   const crashed = await page.evaluate(() => ({ outcome: window.lunarLab.flight.finalOutcome, n: window.lunarLab.flight.trace.length }));
-  assert.deepEqual(crashed, { outcome: 'Crashed', n: found.crashAt }, 'the flight on screen is the one the module predicted');
+  assert.deepEqual(crashed, { outcome: 'Crashed', n: found.crashAt }, 'the flight on screen, scrubbed on the way, is the one the module predicted');
+  // The finished flight's totals per group of terms, on the banner and the timeline.
+  const totals = await page.evaluate(() => ({ banner: document.querySelector('#outcome .terms')?.textContent, bar: document.getElementById('timeline-terms').textContent }));
+  // The module's totals, per group, largest first: "shaping +171, crash −100, fuel −37".
+  const expected = await page.evaluate(() => {
+    const { flight } = window.lunarLab;
+    const steps = flight.env.flight_steps();
+    return flight.termGroups
+      .map(([g, names]) => [g, steps.reduce((a, s) => a + names.reduce((b, n) => b + s.terms[n], 0), 0)])
+      .filter(([, v]) => Math.abs(v) >= 0.05)
+      .sort((a, b) => Math.abs(b[1]) - Math.abs(a[1]))
+      .map(([g, v]) => `${g} ${v < 0 ? '−' : '+'}${Math.abs(v).toFixed(Math.abs(v) >= 10 ? 0 : 1)}`).join(', ');
+  });
+  assert.equal(totals.banner, expected, 'the banner\'s totals are the module\'s terms summed');
+  assert.match(totals.banner, /crash −100/);
+  assert.equal(totals.bar, totals.banner);
 
-  // Scrub back with Shift+← (real key presses): the canvas and HUD show that step's state.
-  // Keys go to the page, not to the speed menu that has the focus.
-  await page.evaluate(() => document.activeElement && document.activeElement.blur());
+  // Scrub back 60 steps after the flight ended, with Shift+← (real key presses).
+  await blur(page);
   for (let i = 0; i < BACK; i++) await page.keyboard.press('Shift+ArrowLeft');
   const k = found.crashAt - BACK;
-  const scrubbed = await page.evaluate(() => {
-    const { flight } = window.lunarLab;
-    const box = document.getElementById('timeline-box');
-    return { position: Number(box.dataset.position), scrub: flight.scrub, hudStep: flight.len, obs: flight.obs, envObs: Array.from(flight.env.seek(flight.scrub)) };
-  });
+  const scrubbed = await state(page);
   assert.equal(scrubbed.position, k);
   assert.equal(scrubbed.hudStep, k);
   assert.deepEqual(scrubbed.obs, scrubbed.envObs);
+  // The HUD's terms at that step: this step's per group, and the flight's so far, from the module.
+  const hud = await page.evaluate((k) => {
+    const { flight } = window.lunarLab;
+    const value = (g) => document.querySelector(`#hud .v[data-group="${g}"]`).textContent;
+    const steps = flight.env.flight_steps();
+    const groups = flight.termGroups;
+    const sum = (terms, names) => names.reduce((a, n) => a + terms[n], 0);
+    return groups.map(([g, names]) => ({
+      group: g, shown: value(g),
+      step: sum(steps[k - 1].terms, names),
+      total: steps.slice(0, k).reduce((a, s) => a + sum(s.terms, names), 0),
+    }));
+  }, k);
+  assert.deepEqual(hud.map((h) => h.group), ['shaping', 'fuel', 'crash', 'rest'], 'the module\'s groups');
+  for (const h of hud) {
+    const [now, total] = h.shown.split(' · ').map((t) => Number(t.replace('−', '-')));
+    assert.ok(Math.abs(now - h.step) <= 0.005 + 1e-9 && Math.abs(total - h.total) <= 0.05 + 1e-9, `HUD ${h.group}: ${h.shown} for ${h.step}, ${h.total}`);
+  }
   await screenshot(page, 'timeline-scrubbed', { fullPage: false });
 
-  // Take over with a thruster key and fly the lander down, key by key: at every step the keys
-  // held are what the heuristic would do from the state on screen (a careful person). The
-  // flight is paused and the test takes one step at a time with the page's own tick, so that
-  // each key lands on its step however busy the machine is; the keys are real key presses,
-  // read by the page's keyboard handler.
+  // Take over with a thruster key and fly the lander down, key by key (flyWithKeys: the flight
+  // paused, one step per page tick once the keys are held): at every step the keys held are what
+  // the heuristic would do from the state on screen (a careful person). The first key, pressed
+  // on the rewound flight, takes over from there.
   await page.selectOption('#speed', '0.25');
-  await page.evaluate(() => document.activeElement && document.activeElement.blur());
-  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
-  await page.keyboard.down('ArrowUp');
-  let held = 'ArrowUp';
-  assert.ok(await page.evaluate(() => window.lunarLab.flight.takenOver && window.lunarLab.flight.scrub === null), 'the key took over');
-  for (let guard = 0; guard < 2000; guard++) {
-    const state = await page.evaluate(() => {
-      const { flight } = window.lunarLab;
-      return { done: flight.finalOutcome !== null, action: flight.env.heuristic(Float32Array.from(flight.obs)).Discrete };
-    });
-    if (state.done) break;
-    const want = KEY_OF_ACTION[state.action] || null;
-    if (want !== held) {
-      if (held) await page.keyboard.up(held);
-      if (want) await page.keyboard.down(want);
-      held = want;
-    }
-    await page.evaluate(() => {
-      const { flight } = window.lunarLab;
-      flight.tick(performance.now());
-      flight.render();
-    });
-  }
-  if (held) await page.keyboard.up(held);
+  const KEYS = KEY_OF_ACTION;
+  const flown = await flyWithKeys(page, (flight, keys) => {
+    if (flight.scrub === null && flight.finalOutcome !== null) return { stop: true };
+    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
+    const key = keys[action];
+    if (flight.scrub !== null) return { keys: [key || 'ArrowUp'] };
+    return { keys: key ? [key] : [] };
+  }, KEYS, { maxTicks: 2000 });
+  assert.ok(flown.ticks > 20 && flown.ticks < 2000, `ticks ${flown.ticks}`);
   const retry = await page.evaluate(() => {
     const { flight, demoPanel } = window.lunarLab;
     const rows = demoPanel.demos.summaries();
@@ -148,8 +208,9 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.equal(branch.branch_step, k);
   assert.equal(branch.len, retry.trace);
   assert.equal(branch.policy_steps + branch.human_steps, branch.len);
+  assert.equal(branch.policy_steps, k, 'the prefix keeps the policy as its actor');
   assert.ok(branch.human_steps >= 20 && branch.human_steps === retry.humanAfter, `person steps ${branch.human_steps}`);
-  assert.ok(branch.interventions >= 1);
+  assert.equal(branch.interventions, 1, 'one take-over, from the branch step on');
   // The list shows the retry under its parent.
   const listed = await page.$$eval('#demo-list li', (lis) => lis.map((li) => ({ id: li.dataset.id, parent: li.dataset.parent || null, text: li.textContent })));
   assert.equal(listed[0].id, String(parent.id));
@@ -177,26 +238,61 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.equal(round.added, branch.human_steps, 'the round adds exactly the person steps of the retry');
   assert.equal(round.fromParent, 0, 'the crashed policy flight teaches nothing');
   assert.equal(round.counted, branch.human_steps, 'the next run uses the person steps only');
+  // The strip: the policy's prefix in its colour, the person's steps in the take-over colour.
+  const [prefix, mine] = await stripColours(page, [(k / 2) / retry.trace, (k + (retry.trace - k) / 2) / retry.trace]);
+  // (Each step's stripe starts at a fractional pixel, so a pixel may be a blend at a seam: the
+  // nearest of the actors' colours names it.)
+  const ACTORS = { expert: [0x6c, 0xb4, 0xff], human: [0xff, 0xb3, 0x47], policy: [0xb4, 0x8c, 0xff], takeOver: [0xff, 0x7a, 0x45] };
+  const nearest = (rgb) => Object.entries(ACTORS).map(([name, c]) => [name, c.reduce((a, v, i) => a + (v - rgb[i]) ** 2, 0)]).sort((a, b) => a[1] - b[1])[0][0];
+  assert.equal(nearest(prefix), 'policy', `the prefix: the policy (${prefix})`);
+  assert.equal(nearest(mine), 'takeOver', `after the branch: the person, taking over (${mine})`);
   await screenshot(page, 'timeline-retry-landed', { fullPage: false });
 
-  // Leave out 10 of the person's steps on the timeline: the count follows.
-  await page.evaluate(() => window.lunarLab.flight.scrubTo(window.lunarLab.flight.trace.length - 30));
+  // Leave out 10 of the person's steps on the timeline, with the mouse on the strip: the count
+  // follows; scrubbed inside them, the same button puts them back.
+  const clickStep = async (step) => {
+    const box = await page.locator('#timeline').boundingBox();
+    await page.mouse.click(box.x + (step / retry.trace) * box.width, box.y + box.height / 2);
+    assert.equal((await state(page)).position, step, `the mouse on the strip scrubbed to step ${step}`);
+  };
+  await clickStep(retry.trace - 30);
   await page.click('#leave-out');
-  await page.evaluate(() => window.lunarLab.flight.scrubTo(window.lunarLab.flight.trace.length - 20));
+  await clickStep(retry.trace - 20);
   await page.click('#leave-out');
   const after = await page.evaluate(() => {
     const { flight, demoPanel } = window.lunarLab;
     const n = flight.trace.length;
     return {
       steps: Number(document.getElementById('demo-selection').dataset.steps),
+      text: document.getElementById('demo-selection').textContent,
       leftOut: demoPanel.demos.summaries()[1].leave_out,
       personInRange: flight.trace.slice(n - 30, n - 20).filter((s) => s.actor === 'human').length,
     };
   });
   assert.deepEqual(after.leftOut, [[retry.trace - 30, retry.trace - 20]]);
   assert.equal(after.steps, branch.human_steps - after.personInRange, '"the next run uses" counts without them');
+  assert.match(after.text, new RegExp(`uses 2 flights, ${after.steps} steps`));
   assert.ok(after.personInRange > 0);
   await screenshot(page, 'timeline-left-out', { fullPage: false });
-  await page.locator('#demo-list').screenshot({ path: new URL('./artifacts/timeline-demo-list.png', import.meta.url).pathname });
+  await page.locator('#timeline-box').screenshot({ path: join(ARTIFACTS, 'timeline-strip.png') });
+  await page.locator('#demo-list').screenshot({ path: join(ARTIFACTS, 'timeline-demo-list.png') });
+
+  await clickStep(retry.trace - 25);
+  assert.equal(await page.textContent('#leave-out'), `Put back steps ${retry.trace - 30}–${retry.trace - 20}`);
+  await page.click('#leave-out');
+  const putBack = await page.evaluate(() => ({
+    steps: Number(document.getElementById('demo-selection').dataset.steps),
+    leftOut: window.lunarLab.demoPanel.demos.summaries()[1].leave_out,
+    button: document.getElementById('leave-out').textContent,
+  }));
+  assert.deepEqual(putBack, { steps: branch.human_steps, leftOut: [], button: 'Leave out from here' }, 'put back: counted again');
+  // The list row's "put back" does the same for a whole flight.
+  await clickStep(retry.trace - 30);
+  await page.click('#leave-out');
+  await clickStep(retry.trace - 20);
+  await page.click('#leave-out');
+  assert.equal(await page.evaluate(() => Number(document.getElementById('demo-selection').dataset.steps)), after.steps);
+  await page.click('#demo-list li.branch [data-act="put-back"]');
+  assert.equal(await page.evaluate(() => Number(document.getElementById('demo-selection').dataset.steps)), branch.human_steps);
   assert.deepEqual(errors, []);
 });
