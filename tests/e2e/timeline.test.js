@@ -296,3 +296,113 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.equal(await page.evaluate(() => Number(document.getElementById('demo-selection').dataset.steps)), branch.human_steps);
   assert.deepEqual(errors, []);
 });
+
+// Calm air again, no demonstrations, the person at the controls.
+async function freshStart(page) {
+  await page.evaluate(() => { document.querySelector('.env-settings').open = true; });
+  await page.uncheck('#wind');
+  await page.click('#apply-env');
+  await page.click('#demos-clear');
+  await page.selectOption('#pilot', 'human');
+  if (await page.evaluate(() => window.lunarLab.flight.paused)) await page.click('#pause');
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+}
+
+const sumReward = (page) => page.evaluate(() => window.lunarLab.flight.trace.reduce((a, s) => a + s.reward, 0));
+const close = (a, b) => Math.abs(a - b) <= 1e-3 * Math.max(1, Math.abs(b));
+
+test('an agent\'s evaluation flights and the clone-vs-you flights come onto the timeline, to scrub and retry', async () => {
+  const { page, errors } = shared.session;
+  await freshStart(page);
+  // Two flights of "yours" (the heuristic's actions, recorded as the person's).
+  const seeds = [41, 42];
+  await page.evaluate((seeds) => {
+    const { wasm, flight, demoPanel } = window.lunarLab;
+    const env = new wasm.Env(flight.envConfig);
+    for (const seed of seeds) {
+      let obs = env.reset(seed);
+      for (let t = 0; t < 1000; t++) {
+        const step = env.step_by(env.heuristic(obs), 'human', null);
+        obs = step.obs;
+        if (step.terminated || step.truncated) break;
+      }
+      demoPanel.demos.push_flight(env, 'human', 1);
+    }
+    env.free();
+    demoPanel.changed();
+  }, seeds);
+  const mine = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.deepEqual(mine.map((r) => [r.source, r.seed]), seeds.map((s) => ['human', s]));
+
+  await page.selectOption('#agent-kind', 'bc');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  await page.fill('#hparams .field[data-name="max_epochs"] input', '5');
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 120000 });
+  await page.waitForFunction((i) => document.querySelector(`.run[data-run="${i}"] .clone`).dataset.state === 'done', id, { timeout: 60000 });
+  const card = `.run[data-run="${id}"]`;
+  const table = await page.$$eval(`${card} .clone-table tbody tr`, (trs) => trs.map((tr) => ({ seed: Number(tr.dataset.seed), you: Number(tr.dataset.you), clone: Number(tr.dataset.clone) })));
+  assert.deepEqual(table.map((r) => r.seed), seeds);
+
+  // The clone's flight on your first seed: flown by the run's weights in the module, the one the
+  // table scored, all the policy's steps, at its end on the timeline with the run at the controls.
+  await page.click(`${card} .clone-table tbody tr:first-child [data-view="clone"]`);
+  const clone = await page.evaluate(() => {
+    const { flight } = window.lunarLab;
+    return { seed: flight.seed, label: flight.viewLabel, actors: [...new Set(flight.trace.map((s) => s.actor))], scrub: flight.scrub, n: flight.trace.length,
+      pos: document.getElementById('timeline-pos').textContent, pilot: document.getElementById('pilot').value, outcome: flight.finalOutcome };
+  });
+  assert.equal(clone.seed, seeds[0]);
+  assert.deepEqual(clone.actors, ['policy']);
+  assert.equal(clone.scrub, clone.n);
+  assert.ok(clone.outcome);
+  assert.equal(clone.pilot, `run:${id}`);
+  assert.match(clone.pos, new RegExp(`your clone on seed ${seeds[0]} · step ${clone.n} of ${clone.n}`));
+  const cloneRet = await sumReward(page);
+  assert.ok(close(cloneRet, table[0].clone), `the timeline's clone flight returns ${cloneRet}, the table ${table[0].clone}`);
+  await page.locator('#timeline-box').screenshot({ path: join(ARTIFACTS, 'timeline-clone-flight.png') });
+
+  // Your flight on that seed, from the demonstrations.
+  await page.click(`${card} .clone-table tbody tr:first-child [data-view="you"]`);
+  const you = await page.evaluate(() => ({ demoId: window.lunarLab.flight.demoId, seed: window.lunarLab.flight.seed, actors: [...new Set(window.lunarLab.flight.trace.map((s) => s.actor))] }));
+  assert.deepEqual(you, { demoId: mine[0].id, seed: seeds[0], actors: ['human'] });
+  assert.ok(close(await sumReward(page), table[0].you));
+
+  // The run's evaluation flights: one button per episode of its evaluation; the second is the
+  // evaluation's second seed, and returns what the evaluation scored for it.
+  const evaluation = await page.evaluate((i) => ({ ...window.lunarLab.trainer.runs.get(i).evaluation, first: window.lunarLab.wasm.eval_first_seed() }), id);
+  const buttons = await page.$$eval(`${card} .eval-flights button`, (bs) => bs.length);
+  assert.equal(buttons, evaluation.stats.episodes);
+  await page.click(`${card} .eval-flights button[data-eval-flight="1"]`);
+  const evalFlight = await page.evaluate(() => ({ seed: window.lunarLab.flight.seed, label: window.lunarLab.flight.viewLabel }));
+  assert.equal(evalFlight.seed, evaluation.first + 1);
+  const evalRet = await sumReward(page);
+  assert.ok(close(evalRet, evaluation.stats.returns[1]), `evaluation flight 2 returns ${evalRet} on the timeline, ${evaluation.stats.returns[1]} in the evaluation`);
+  assert.doesNotMatch(evalFlight.label, /latest weights/, 'the finished run\'s weights are the ones its last evaluation scored');
+
+  // Scrubbed back 20 steps, the agent flies on from there: the evaluation flight is kept as the
+  // parent, the retry its branch.
+  await blur(page);
+  const n = await page.evaluate(() => window.lunarLab.flight.trace.length);
+  for (let i = 0; i < 2; i++) await page.keyboard.press('Shift+Control+ArrowLeft');
+  assert.equal((await state(page)).position, n - 20);
+  await page.selectOption('#speed', '4');
+  await page.click('#retry-pilot');
+  await page.waitForFunction(() => window.lunarLab.flight.finalOutcome !== null && window.lunarLab.flight.scrub === null, null, { timeout: 60000 });
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(rows.length, 4, 'your two flights, the evaluation flight and its retry');
+  assert.deepEqual([rows[2].source, rows[2].seed, rows[2].len], ['agent:bc', evaluation.first + 1, n]);
+  assert.deepEqual([rows[3].parent, rows[3].branch_step], [rows[2].id, n - 20]);
+
+  // On other env settings than the run's, the evaluation flight is refused with the reason.
+  await page.fill('#gravity', '-9');
+  await page.click('#apply-env');
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  await page.click(`${card} .eval-flights button[data-eval-flight="0"]`);
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /evaluation flight 1.*cannot be shown: .*other environment settings/);
+  await page.fill('#gravity', '-10');
+  await page.click('#apply-env');
+  assert.deepEqual(errors, []);
+});
