@@ -406,3 +406,96 @@ test('an agent\'s evaluation flights and the clone-vs-you flights come onto the 
   await page.click('#apply-env');
   assert.deepEqual(errors, []);
 });
+
+// A demonstrations file with its flights' metadata edited (the safetensors header's `episodes`).
+function rewriteEpisodes(bytes, edit) {
+  const buf = Buffer.from(bytes);
+  const n = Number(buf.readBigUInt64LE(0));
+  const header = JSON.parse(buf.subarray(8, 8 + n).toString('utf8'));
+  const infos = JSON.parse(header.__metadata__.episodes);
+  edit(infos);
+  header.__metadata__.episodes = JSON.stringify(infos);
+  let text = Buffer.from(JSON.stringify(header), 'utf8');
+  text = Buffer.concat([text, Buffer.alloc((8 - (text.length % 8)) % 8, ' ')]);
+  const size = Buffer.alloc(8);
+  size.writeBigUInt64LE(BigInt(text.length));
+  return Buffer.concat([size, text, buf.subarray(8 + n)]);
+}
+
+test('bad input: a retry whose parent was dropped, files with a missing parent, a cycle or a branch point past the end, an infinite weight: a message, nothing lost', async () => {
+  const { page, errors } = shared.session;
+  await freshStart(page);
+  await page.selectOption('#pilot', 'heuristic');
+  // The set on the page: a heuristic flight and a retry of it from step 30.
+  const bytes = await page.evaluate(() => {
+    const { wasm, flight, demoPanel } = window.lunarLab;
+    const env = new wasm.Env(flight.envConfig);
+    const flyOn = (obs) => {
+      for (let t = 0; t < 1000; t++) {
+        const step = env.step(env.heuristic(obs));
+        obs = step.obs;
+        if (step.terminated || step.truncated) return;
+      }
+    };
+    flyOn(env.reset(7));
+    demoPanel.demos.push_flight(env, 'heuristic', 1);
+    flyOn(env.seek(30));
+    demoPanel.demos.push_flight(env, 'heuristic', 1);
+    demoPanel.demos.set_branch(1, demoPanel.demos.summaries()[0].id, 30);
+    demoPanel.changed();
+    env.free();
+    return Array.from(demoPanel.demos.to_bytes());
+  });
+  const before = await page.evaluate(() => JSON.stringify(window.lunarLab.demoPanel.demos.summaries()));
+  const [parent, branch] = JSON.parse(before);
+  assert.deepEqual([branch.parent, branch.branch_step], [parent.id, 30]);
+
+  for (const [name, edit, reason] of [
+    ['orphan', (i) => { i[1].parent = 99; }, /parent flight \(id 99\) is not in the set/],
+    ['past-end', (i) => { i[1].branch_step = 5000; }, /past the end of its parent/],
+    ['cycle', (i) => { i[0].parent = i[1].id; i[0].branch_step = 10; i[1].branch_step = 10; }, /cycle/],
+  ]) {
+    await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+    await page.setInputFiles('#demos-upload', { name: `${name}.safetensors`, mimeType: 'application/octet-stream', buffer: rewriteEpisodes(bytes, edit) });
+    await page.waitForSelector('.message.error');
+    const text = await page.textContent('.message.error');
+    assert.match(text, new RegExp(`${name}\\.safetensors is not a demonstrations file`));
+    assert.match(text, reason, `${name}: ${text}`);
+    assert.match(text, /Your current demonstrations are unchanged/);
+    assert.equal(await page.evaluate(() => JSON.stringify(window.lunarLab.demoPanel.demos.summaries())), before, `${name}: nothing lost`);
+  }
+  await screenshot(page, 'timeline-bad-file', { fullPage: false });
+
+  // The parent on the timeline, rewound; dropped from the list meanwhile; the heuristic flies on
+  // from there: the retry is kept on its own, and says so.
+  const learnableBefore = await page.evaluate(() => window.lunarLab.demoPanel.demos.learnable_steps());
+  assert.equal(learnableBefore, parent.len + branch.len - 30, 'the shared prefix counted once');
+  await page.click(`#demo-list li[data-id="${parent.id}"] button[aria-label^="show flight"]`);
+  await blur(page);
+  await page.keyboard.press('Shift+Control+ArrowLeft');
+  assert.equal((await state(page)).position, parent.len - 10);
+  await page.click(`#demo-list li[data-id="${parent.id}"] button[aria-label^="drop flight"]`);
+  const orphaned = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.deepEqual(orphaned.map((r) => [r.id, r.parent ?? null]), [[branch.id, null]], 'the retry of a dropped flight stands on its own');
+  assert.equal(await page.evaluate(() => window.lunarLab.demoPanel.demos.learnable_steps()), branch.len, 'its prefix counts for it now');
+  await page.evaluate(() => document.querySelectorAll('.message').forEach((m) => m.remove()));
+  await page.click('#retry-pilot');
+  await page.waitForFunction(() => window.lunarLab.flight.finalOutcome !== null && window.lunarLab.flight.scrub === null, null, { timeout: 60000 });
+  await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() === 2);
+  assert.match(await page.textContent('.message.info'), /no longer in your demonstrations: the retry is kept as a flight of its own/);
+  const kept = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries()[1]);
+  assert.deepEqual([kept.parent ?? null, kept.len], [null, parent.len], 'the retry, whole, as a flight of its own');
+
+  // An infinite reward weight: refused, the env in force and the demonstrations as they were.
+  const envBefore = await page.evaluate(() => JSON.stringify(window.lunarLab.flight.envConfig));
+  const demosBefore = await page.evaluate(() => JSON.stringify(window.lunarLab.demoPanel.demos.summaries()));
+  // (The browser holds no number past the largest double in a number field: it reads as empty.)
+  await page.fill('#reward-weights label[data-term="main_engine"] input', '1e309');
+  await page.click('#apply-env');
+  await page.waitForSelector('.message.error');
+  assert.match(await page.textContent('.message.error'), /not valid: reward_weights\.main_engine: "[^"]*" is not a number/);
+  assert.equal(await page.evaluate(() => JSON.stringify(window.lunarLab.flight.envConfig)), envBefore);
+  assert.equal(await page.evaluate(() => JSON.stringify(window.lunarLab.demoPanel.demos.summaries())), demosBefore);
+  await page.click('#reward-standard');
+  assert.deepEqual(errors, []);
+});
