@@ -472,7 +472,18 @@ export class Flight {
     this.hudValues.slice(0, obsLabels.length).forEach((v, i) => { v.dataset.obs = String(i); });
     this.hudTermsAt = obsLabels.length + 4;
     this.hudValues[this.hudTermsAt].textContent = 'step · flight';
-    this.termGroups.forEach(([group], i) => { this.hudValues[this.hudTermsAt + 1 + i].dataset.group = group; });
+    this.hudValues[this.hudTermsAt].classList.add('term');
+    // Each group's value is two figures, this step's and the flight's (a phone shows the latter).
+    this.termGroups.forEach(([group], i) => {
+      const v = this.hudValues[this.hudTermsAt + 1 + i];
+      v.dataset.group = group;
+      v.classList.add('term');
+      const now = document.createElement('span');
+      now.className = 'now';
+      const total = document.createElement('span');
+      total.className = 'total';
+      v.replaceChildren(now, total);
+    });
     this.hud.replaceChildren(...nodes);
   }
 
@@ -490,7 +501,7 @@ export class Flight {
     return this.termGroups.map(([group, names]) => {
       const now = step ? names.reduce((s, n) => s + (step[n] || 0), 0) : 0;
       const total = totals.get(group);
-      return `${sign(now, 2)} · ${sign(total, Math.abs(total) >= 100 ? 0 : 1)}`;
+      return [sign(now, 2), sign(total, Math.abs(total) >= 100 ? 0 : 1)];
     });
   }
 
@@ -505,7 +516,11 @@ export class Flight {
       'step · flight', ...this.termRows());
     texts.forEach((text, i) => {
       const node = this.hudValues[i];
-      if (node.textContent !== text) node.textContent = text;
+      if (Array.isArray(text)) {
+        text.forEach((t, j) => { if (node.children[j].textContent !== t) node.children[j].textContent = t; });
+      } else if (node.textContent !== text) {
+        node.textContent = text;
+      }
     });
     this.renderWho();
   }

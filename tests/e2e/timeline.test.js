@@ -155,7 +155,7 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   // The HUD's terms at that step: this step's per group, and the flight's so far, from the module.
   const hud = await page.evaluate((k) => {
     const { flight } = window.lunarLab;
-    const value = (g) => document.querySelector(`#hud .v[data-group="${g}"]`).textContent;
+    const value = (g) => [...document.querySelector(`#hud .v[data-group="${g}"]`).children].map((c) => c.textContent);
     const steps = flight.env.flight_steps();
     const groups = flight.termGroups;
     const sum = (terms, names) => names.reduce((a, n) => a + terms[n], 0);
@@ -167,7 +167,7 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   }, k);
   assert.deepEqual(hud.map((h) => h.group), ['shaping', 'fuel', 'crash', 'rest'], 'the module\'s groups');
   for (const h of hud) {
-    const [now, total] = h.shown.split(' · ').map((t) => Number(t.replace('−', '-')));
+    const [now, total] = h.shown.map((t) => Number(t.replace('−', '-')));
     assert.ok(Math.abs(now - h.step) <= 0.005 + 1e-9 && Math.abs(total - h.total) <= 0.05 + 1e-9, `HUD ${h.group}: ${h.shown} for ${h.step}, ${h.total}`);
   }
   await screenshot(page, 'timeline-scrubbed', { fullPage: false });
