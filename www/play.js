@@ -8,7 +8,7 @@
 // and flown on from there by the person or the pilot (retryFromHere): a retry is a new flight, a
 // branch of the first one (see timeline.js).
 
-import { termGroups, termText, termTotals } from './timeline.js';
+import { groupSums, termGroups, termText, termTotals } from './timeline.js';
 
 // Wall-clock pacing only: the env steps 1/FPS s each time, so a flight is the same at any speed.
 export const SPEEDS = [0.25, 0.5, 1, 2, 4];
@@ -490,19 +490,15 @@ export class Flight {
   // Per group of terms: this step's value and the flight's total up to it, e.g. "+0.31 · +142".
   termRows() {
     const k = this.len;
-    const step = k > 0 ? this.trace[k - 1]?.terms : null;
-    const totals = new Map(this.termGroups.map(([group]) => [group, 0]));
+    const groups = this.termGroups;
+    const step = k > 0 && this.trace[k - 1]?.terms ? groupSums(groups, this.trace[k - 1].terms) : null;
+    const totals = groups.map(() => 0);
     for (let t = 0; t < k; t++) {
       const terms = this.trace[t].terms;
-      if (!terms) continue;
-      for (const [group, names] of this.termGroups) totals.set(group, totals.get(group) + names.reduce((s, n) => s + (terms[n] || 0), 0));
+      if (terms) groupSums(groups, terms).forEach(([, v], i) => { totals[i] += v; });
     }
     const sign = (v, digits) => `${v < 0 ? '−' : '+'}${Math.abs(v).toFixed(digits)}`;
-    return this.termGroups.map(([group, names]) => {
-      const now = step ? names.reduce((s, n) => s + (step[n] || 0), 0) : 0;
-      const total = totals.get(group);
-      return [sign(now, 2), sign(total, Math.abs(total) >= 100 ? 0 : 1)];
-    });
+    return totals.map((total, i) => [sign(step ? step[i][1] : 0, 2), sign(total, Math.abs(total) >= 100 ? 0 : 1)]);
   }
 
   renderHud(force = false) {

@@ -28,7 +28,7 @@ export function termGroups(envInfo) {
 }
 
 // The terms of one step summed per group: [[group, value], ...].
-function groupSums(groups, terms) {
+export function groupSums(groups, terms) {
   return groups.map(([group, names]) => [group, names.reduce((s, k) => s + (terms[k] || 0), 0)]);
 }
 
@@ -47,23 +47,11 @@ export function termTotals(groups, trace, upTo = trace.length) {
   return [...totals].filter(([, v]) => Math.abs(v) >= 0.05).sort((a, b) => Math.abs(b[1]) - Math.abs(a[1]));
 }
 
-// One step's terms per group (every group that is not zero, in the module's order).
-export function stepTerms(groups, terms) {
-  if (!terms) return null;
-  return groupSums(groups, terms).filter(([, v]) => v !== 0);
-}
-
 const signed = (v, digits) => `${v >= 0 ? '+' : '−'}${Math.abs(v).toFixed(digits)}`;
 
 export function termText(totals) {
   if (!totals) return '';
   return totals.map(([name, v]) => `${name} ${signed(v, Math.abs(v) >= 10 ? 0 : 1)}`).join(', ');
-}
-
-// One step's terms, to two decimals (a step's shaping is a fraction of a point).
-export function stepTermText(sums) {
-  if (!sums) return '';
-  return sums.length ? sums.map(([name, v]) => `${name} ${signed(v, 2)}`).join(', ') : '0';
 }
 
 export class Timeline {
@@ -254,7 +242,8 @@ export class Timeline {
       if (s.terms) {
         let up = 0;
         let down = 0;
-        for (const [[, v], [, , colour]] of groupSums(groups, s.terms).map((g, i) => [g, groups[i]])) {
+        for (const [, names, colour] of groups) {
+          const v = names.reduce((a, k) => a + (s.terms[k] || 0), 0);
           if (!v) continue;
           ctx.fillStyle = colour;
           if (v > 0) { const y0 = scale(up); up += v; const y1 = scale(up); ctx.fillRect(x0, mid - y1, bw, y1 - y0); }
