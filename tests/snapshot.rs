@@ -380,13 +380,13 @@ fn restore_time_of_step_900() {
     }
 }
 
-// ---- The page's play env (`src/wasm.rs`: Env.seek, flight_steps, load_demo) --------------------
+// ---- The page's play env (`src/wasm.rs`: Env.seek, flight_steps, load_demo, fly_agent) ---------
 
 #[cfg(target_arch = "wasm32")]
 mod page {
     use lunar_lab::env::{Action, Config, LunarLander, heuristic};
-    use lunar_lab::wasm::{Demos, Env, env_info};
-    use wasm_bindgen::JsValue;
+    use lunar_lab::wasm::{Agent, Demos, Env, env_info};
+    use wasm_bindgen::{JsCast, JsValue};
     use wasm_bindgen_test::wasm_bindgen_test;
 
     fn js<T: serde::Serialize>(value: &T) -> JsValue {
@@ -487,5 +487,38 @@ mod page {
         windy.reset(1);
         assert!(windy.load_demo(&demos, 0).is_err(), "flown without wind: it does not replay with wind");
         assert_eq!(windy.flight_len(), 0, "the env keeps its own flight");
+    }
+
+    #[wasm_bindgen_test]
+    fn an_agents_flight_is_the_episode_its_evaluation_scores_or_refuses_clearly() {
+        let config = Config::default();
+        let mut agent = Agent::new("dqn", JsValue::UNDEFINED, js(&config), 4, None).unwrap();
+        let mut page = Env::new(js(&config)).unwrap();
+        page.reset(2);
+        let end = page.fly_agent(&mut agent, 1_000_003, true).unwrap();
+        let steps = js_sys::Array::from(&page.flight_steps().unwrap());
+        let rewards: Vec<f32> = steps.iter().map(|s| field(&s, "reward").as_f64().unwrap() as f32).collect();
+        assert_eq!((page.flight_seed(), page.flight_len() as usize, page.position() as usize), (1_000_003.0, rewards.len(), rewards.len()));
+        assert!(steps.iter().all(|s| field(&s, "actor").as_string().as_deref() == Some("policy")));
+        assert_eq!(obs_of(&steps.get(steps.length() - 1)), end);
+        let stats = agent.evaluate(1_000_003, 1, true).unwrap();
+        let scored: Vec<f32> = serde_wasm_bindgen::from_value(field(&stats, "returns")).unwrap();
+        let flown = rewards.iter().map(|&r| r as f64).sum::<f64>() as f32;
+        assert_eq!(flown.to_bits(), scored[0].to_bits(), "the evaluation's return, bit for bit");
+        assert_eq!(field(&stats, "mean_length").as_f64(), Some(rewards.len() as f64));
+
+        // A policy's flight is pushed like any (a retry keeps it as its parent).
+        let mut demos = Demos::new(false);
+        demos.push_flight(&mut page, "agent:dqn", None).unwrap();
+        assert_eq!(demos.dataset().episodes()[0].len(), rewards.len());
+
+        // Other env settings than the agent's: an error saying so, the env's flight kept.
+        let mut windy = Env::new(js(&Config { enable_wind: true, ..Config::default() })).unwrap();
+        windy.reset(1);
+        windy.step(js(&Action::Discrete(0))).unwrap();
+        let refused: js_sys::Error = JsValue::from(windy.fly_agent(&mut agent, 1_000_003, true).unwrap_err()).unchecked_into();
+        let message = refused.message().as_string().unwrap();
+        assert!(message.contains("other environment settings"), "{message}");
+        assert_eq!((windy.flight_len(), windy.flight_seed()), (1, 1.0), "the env keeps its own flight");
     }
 }

@@ -497,7 +497,8 @@ export class Flight {
       const terms = this.trace[t].terms;
       if (terms) groupSums(groups, terms).forEach(([, v], i) => { totals[i] += v; });
     }
-    const sign = (v, digits) => `${v < 0 ? '−' : '+'}${Math.abs(v).toFixed(digits)}`;
+    // A figure that rounds to zero is +0, not −0.
+    const sign = (v, digits) => `${Number(v.toFixed(digits)) < 0 ? '−' : '+'}${Math.abs(v).toFixed(digits)}`;
     return totals.map((total, i) => [sign(step ? step[i][1] : 0, 2), sign(total, Math.abs(total) >= 100 ? 0 : 1)]);
   }
 

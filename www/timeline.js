@@ -47,7 +47,7 @@ export function termTotals(groups, trace, upTo = trace.length) {
   return [...totals].filter(([, v]) => Math.abs(v) >= 0.05).sort((a, b) => Math.abs(b[1]) - Math.abs(a[1]));
 }
 
-const signed = (v, digits) => `${v >= 0 ? '+' : '−'}${Math.abs(v).toFixed(digits)}`;
+const signed = (v, digits) => `${Number(v.toFixed(digits)) < 0 ? '−' : '+'}${Math.abs(v).toFixed(digits)}`;
 
 export function termText(totals) {
   if (!totals) return '';
