@@ -362,6 +362,7 @@ test('an agent\'s evaluation flights and the clone-vs-you flights come onto the 
   const cloneRet = await sumReward(page);
   assert.ok(close(cloneRet, table[0].clone), `the timeline's clone flight returns ${cloneRet}, the table ${table[0].clone}`);
   await page.locator('#timeline-box').screenshot({ path: join(ARTIFACTS, 'timeline-clone-flight.png') });
+  await page.locator(card).screenshot({ path: join(ARTIFACTS, 'timeline-run-card.png') });
 
   // Your flight on that seed, from the demonstrations.
   await page.click(`${card} .clone-table tbody tr:first-child [data-view="you"]`);
