@@ -262,8 +262,10 @@ impl Env {
     /// sampling), as this env's flight: every step the policy's, positioned at its end, to scrub
     /// and fly on from (a person flying on is a take-over). It is the episode
     /// `Agent.evaluate(seed, 1, greedy)` scores, step for step: the same env settings (the
-    /// agent's must be this env's, else it is an error), the same reset and the same actions.
-    /// On an error the env keeps its flight. Returns the observation at the end.
+    /// agent's must be this env's, else it is an error), the same reset and the same actions —
+    /// for every agent whose evaluation is its own `act` (GCSL's greedy evaluation commands a
+    /// landing with the time left; here it flies its current command). On an error the env keeps
+    /// its flight. Returns the observation at the end.
     pub fn fly_agent(&mut self, agent: &mut Agent, seed: u32, greedy: bool) -> Result<Vec<f32>, JsError> {
         let config = self.inner().config().clone();
         let policy = agent.inner.get_mut();

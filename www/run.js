@@ -449,13 +449,14 @@ export class Run {
     const seed = this.trainer.wasm.eval_first_seed() + i;
     const label = `${this.label}: evaluation flight ${i + 1}, seed ${seed}`;
     if (!this.viewFlight(seed, label)) return;
-    // The weights are the run's latest: when the evaluation on show scored another set (an
-    // earlier one), its return for this seed differs, and the timeline says so.
+    // The weights are the run's latest. When the evaluation on show scored other ones (earlier
+    // weights), or flew otherwise (GCSL's evaluation commands a landing with the time left in the
+    // episode), its return for this seed differs, and the timeline says so.
     const { flight } = this.trainer;
     const ret = flight.trace.reduce((a, s) => a + s.reward, 0);
     const scored = e.stats.returns && e.stats.returns[i];
     if (Number.isFinite(scored) && Math.abs(ret - scored) > 1e-3 * Math.max(1, Math.abs(scored))) {
-      flight.viewLabel = `${label} with the latest weights (the evaluation at ${e.at.toLocaleString()} scored ${scored.toFixed(1)})`;
+      flight.viewLabel = `${label}, the latest weights flying on their own (the evaluation at ${e.at.toLocaleString()} scored ${scored.toFixed(1)} here)`;
       flight.timeline?.changed();
     }
   }
