@@ -32,6 +32,8 @@ pub const VERSION: u32 = 1;
 pub const MAX_FILE_BYTES: usize = 64 << 20;
 pub const MAX_TRIALS: usize = 100_000;
 const MAX_EVAL_EPISODES: usize = 10_000;
+/// Greedy episodes per evaluation unless a study says otherwise.
+pub const DEFAULT_EVAL_EPISODES: usize = 10;
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("{0}")]
@@ -476,6 +478,21 @@ impl Study {
         Ok(Some(Ask { number, params, config, seed: self.settings.seed.wrapping_add(number as u64) }))
     }
 
+    /// The trials running now are interrupted (their workers stopped): [`ask`](Self::ask) hands
+    /// them out again first, from scratch, as if the study had been read back from its file.
+    pub fn interrupt(&mut self) {
+        for t in &self.trials {
+            if t.state == TrialState::Running && !self.rerun.contains(&t.number) {
+                self.rerun.push_back(t.number);
+            }
+        }
+    }
+
+    /// Per parameter of the space, how much it went with the objective ([`tune::importance`]).
+    pub fn importance(&self) -> Vec<tune::importance::Importance> {
+        tune::importance::importance(&self.space, &self.trials)
+    }
+
     /// Trials not yet handed out again after an interruption.
     pub fn pending_reruns(&self) -> usize {
         self.rerun.len()
@@ -553,6 +570,73 @@ impl Study {
     }
 }
 
+/// What one [`TrialRun::advance`] did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Advanced {
+    /// Env steps trained so far, and the trial's budget.
+    pub env_steps: u64,
+    pub total: u64,
+    /// The evaluation that fell due, at its nominal step (see the module doc).
+    pub evaluation: Option<Intermediate>,
+    /// The trial has spent its budget.
+    pub finished: bool,
+    pub steps_per_second: Option<f64>,
+}
+
+/// One trial in training, a piece at a time: what [`run_trial`] runs to the end in one go, and
+/// the page's workers a bounded piece per call so they answer messages between pieces. A piece
+/// never goes past the next evaluation point, so the evaluations fall at the same env steps
+/// (and give the same values) however the pieces are sized.
+pub struct TrialRun {
+    settings: Settings,
+    agent: Box<dyn agents::Agent>,
+    session: Session,
+    evaluations: u64,
+    /// The work at which the session evaluates next (it evaluates `eval_every` after the last
+    /// evaluation's actual step, as [`Session::evaluate_if_due`] counts).
+    next_eval: u64,
+}
+
+impl TrialRun {
+    /// `config`: see [`Ask::config`]; `demos`: for the imitation agents that need them.
+    pub fn new(settings: &Settings, config: &Value, seed: u64, demos: Option<Vec<u8>>, clock: Box<dyn FnMut() -> f64>) -> Result<Self, String> {
+        settings.validate().map_err(|e| e.0)?;
+        let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&settings.agent, env::Config::default(), seed) };
+        let agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
+        let session_config = SessionConfig { eval_every: Some(settings.eval_every), eval_episodes: settings.eval_episodes, ..SessionConfig::default() };
+        let session = Session::new(agent.as_ref(), session_config, clock);
+        Ok(Self { settings: settings.clone(), agent, session, evaluations: 0, next_eval: settings.eval_every })
+    }
+
+    /// Trains about `budget` env steps (fewer when the next evaluation comes first), then
+    /// evaluates if one fell due. An evaluation with a non-finite mean return is an error.
+    pub fn advance(&mut self, budget: u64) -> Result<Advanced, String> {
+        let done = self.agent.progress().env_steps;
+        let piece = budget.min(self.next_eval.saturating_sub(done)).max(1);
+        let progress = self.session.step(self.agent.as_mut(), piece).map_err(|e| e.to_string())?;
+        let evaluation = match &progress.evaluation {
+            Some(point) => {
+                self.evaluations += 1;
+                self.next_eval = point.at + self.settings.eval_every;
+                let value = point.stats.mean as f64;
+                if !value.is_finite() {
+                    return Err(format!("evaluation {} gave a non-finite mean return", self.evaluations));
+                }
+                let step = self.evaluations.saturating_mul(self.settings.eval_every).min(self.settings.steps);
+                Some(Intermediate { step, value })
+            }
+            None => None,
+        };
+        Ok(Advanced {
+            env_steps: progress.env_steps,
+            total: progress.total,
+            evaluation,
+            finished: self.session.done(self.agent.as_ref()),
+            steps_per_second: progress.steps_per_second,
+        })
+    }
+}
+
 /// Trains one trial: `config` (see [`Ask::config`]) with `seed`, evaluated every
 /// `settings.eval_every` steps on the session's evaluation seeds; `report(step, mean return)`
 /// after each evaluation returns whether to stop (the pruner's decision). `demos`: for the
@@ -565,24 +649,16 @@ pub fn run_trial(
     clock: Box<dyn FnMut() -> f64>,
     report: &mut dyn FnMut(u64, f64) -> bool,
 ) -> Result<Ended, String> {
-    let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&settings.agent, env::Config::default(), seed) };
-    let mut agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
-    let session_config = SessionConfig { eval_every: Some(settings.eval_every), eval_episodes: settings.eval_episodes, ..SessionConfig::default() };
-    let mut session = Session::new(agent.as_ref(), session_config, clock);
-    let mut evaluations = 0u64;
-    while !session.done(agent.as_ref()) {
-        let progress = session.step(agent.as_mut(), settings.eval_every).map_err(|e| e.to_string())?;
-        if let Some(point) = progress.evaluation {
-            evaluations += 1;
-            let value = point.stats.mean as f64;
-            if !value.is_finite() {
-                return Err(format!("evaluation {evaluations} gave a non-finite mean return"));
-            }
-            let step = evaluations.saturating_mul(settings.eval_every).min(settings.steps);
-            if report(step, value) {
-                return Ok(Ended::Pruned);
-            }
+    let mut run = TrialRun::new(settings, config, seed, demos, clock)?;
+    loop {
+        let advanced = run.advance(settings.eval_every)?;
+        if let Some(point) = advanced.evaluation
+            && report(point.step, point.value)
+        {
+            return Ok(Ended::Pruned);
+        }
+        if advanced.finished {
+            return Ok(Ended::Complete);
         }
     }
-    Ok(Ended::Complete)
 }

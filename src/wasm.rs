@@ -956,3 +956,181 @@ pub fn experiment_curve(runs: JsValue) -> Result<JsValue, JsError> {
     let runs: Vec<crate::experiment::RunRecord> = from_json(&runs, "experiment runs")?;
     to_js(&crate::experiment::curve(&runs).map_err(err)?)
 }
+
+// ---- Hyperparameter search (src/study.rs over src/tune) -----------------------------------------
+// The page's Tune panel holds a `TuneStudy` (ask, report, finish, the study file) on the main
+// thread; each trial trains in a worker as a `TuneTrial`, the same `study::TrialRun` that
+// `lunar tune` runs.
+
+use crate::study::{self, Study};
+use crate::tune::{Pruner, Sampler};
+
+#[derive(Serialize)]
+struct TuneDefaults {
+    /// The agents a study can tune (those with an env-step budget), in menu order.
+    agents: Vec<&'static str>,
+    eval_episodes: usize,
+    last_k: usize,
+    /// By name: the sampler and pruner objects a study's settings take, with their defaults.
+    samplers: std::collections::BTreeMap<&'static str, Sampler>,
+    pruners: std::collections::BTreeMap<&'static str, Pruner>,
+}
+
+/// What the Tune panel offers before a study exists; `eval_every`: the study's, which is ASHA's
+/// first rung by default.
+#[wasm_bindgen]
+pub fn tune_defaults(eval_every: f64) -> Result<JsValue, JsError> {
+    let every = if eval_every.is_finite() && eval_every >= 1.0 { eval_every as u64 } else { 1 };
+    let agents = agents::AGENT_NAMES.iter().copied().filter(|n| registry::info(n).is_ok_and(|i| i.budget.is_some())).collect();
+    let samplers = [Sampler::Random, Sampler::tpe()].into_iter().map(|s| (s.name(), s)).collect();
+    let pruners = [Pruner::None, Pruner::median(), Pruner::asha(every)].into_iter().map(|p| (p.name(), p)).collect();
+    to_js(&TuneDefaults { agents, eval_episodes: study::DEFAULT_EVAL_EPISODES, last_k: crate::tune::DEFAULT_LAST_K, samplers, pruners })
+}
+
+/// The registry's default search space of agent `name`: `[{name, kind, low, high, log} |
+/// {name, kind: "categorical", values}]`, in the order a study draws them.
+#[wasm_bindgen]
+pub fn tune_space(name: &str) -> Result<JsValue, JsError> {
+    to_js(&study::default_space(registry::info(name).map_err(err)?))
+}
+
+/// A hyperparameter study (see `study::Study`).
+#[wasm_bindgen]
+pub struct TuneStudy {
+    inner: Study,
+}
+
+#[derive(Serialize)]
+struct TuneAsk {
+    number: usize,
+    params: crate::tune::Params,
+    config: serde_json::Value,
+    seed: u64,
+}
+
+#[derive(Serialize)]
+struct TuneView<'a> {
+    settings: &'a study::Settings,
+    space: &'a crate::tune::Space,
+    fixed: &'a crate::tune::Params,
+    trials: &'a [crate::tune::Trial],
+    /// The best complete trial's number.
+    best: Option<usize>,
+    complete: usize,
+    pruned: usize,
+    failed: usize,
+    running: usize,
+    importance: Vec<crate::tune::importance::Importance>,
+}
+
+#[wasm_bindgen]
+impl TuneStudy {
+    /// `settings`: a `study::Settings` object; `space`: the text of a space file (as
+    /// `lunar tune --space` reads) or undefined for the registry's defaults.
+    #[wasm_bindgen(constructor)]
+    pub fn new(settings: JsValue, space: Option<String>) -> Result<TuneStudy, JsError> {
+        let settings: study::Settings = from_json(&settings, "study settings")?;
+        Ok(TuneStudy { inner: Study::new(settings, space.as_deref()).map_err(err)? })
+    }
+
+    /// A study file (`to_json`, or `lunar tune`'s study.json) read back for agent `agent`;
+    /// its running trials are run again first.
+    pub fn from_json(text: &str, agent: &str) -> Result<TuneStudy, JsError> {
+        Ok(TuneStudy { inner: Study::from_json(text, agent).map_err(err)? })
+    }
+
+    pub fn to_json(&self) -> String {
+        self.inner.to_json()
+    }
+
+    pub fn agent(&self) -> String {
+        self.inner.settings.agent.clone()
+    }
+
+    /// The next trial `{number, params, config, seed}` to run, or null once `n_trials` have been
+    /// handed out.
+    pub fn ask(&mut self, n_trials: u32) -> Result<JsValue, JsError> {
+        match self.inner.ask(n_trials as usize).map_err(err)? {
+            Some(a) => {
+                if a.seed > u64::from(u32::MAX) {
+                    return Err(JsError::new(&format!("trial {} would train with seed {}, beyond the page's 32-bit seeds", a.number, a.seed)));
+                }
+                to_js(&TuneAsk { number: a.number, params: a.params, config: a.config, seed: a.seed })
+            }
+            None => Ok(JsValue::NULL),
+        }
+    }
+
+    /// Records trial `number`'s evaluation (the `evaluation` a `TuneTrial` returned); true: the
+    /// pruner stops the trial.
+    pub fn report(&mut self, number: usize, step: f64, value: f64) -> bool {
+        self.inner.report(number, step.max(0.0) as u64, value)
+    }
+
+    /// Ends trial `number`: `outcome` "complete" or "pruned"; `error`: it failed, with this reason.
+    pub fn finish(&mut self, number: usize, outcome: &str, error: Option<String>) -> Result<(), JsError> {
+        let outcome = match (outcome, error) {
+            (_, Some(e)) => Err(e),
+            ("complete", None) => Ok(study::Ended::Complete),
+            ("pruned", None) => Ok(study::Ended::Pruned),
+            (other, None) => return Err(JsError::new(&format!("a trial ends complete or pruned, not `{other}`"))),
+        };
+        self.inner.finish(number, outcome);
+        Ok(())
+    }
+
+    /// The running trials' workers were stopped: they run again first, from scratch.
+    pub fn interrupt(&mut self) {
+        self.inner.interrupt();
+    }
+
+    /// Everything the panel shows: settings, space, fixed values, trials, the best trial's
+    /// number, counts per state and the parameters' importance (`tune::importance`).
+    pub fn view(&self) -> Result<JsValue, JsError> {
+        let (complete, pruned, failed, running) = self.inner.counts();
+        to_js(&TuneView {
+            settings: &self.inner.settings,
+            space: &self.inner.space,
+            fixed: &self.inner.fixed,
+            trials: &self.inner.trials,
+            best: self.inner.best().map(|t| t.number),
+            complete,
+            pruned,
+            failed,
+            running,
+            importance: self.inner.importance(),
+        })
+    }
+
+    /// The best trial's hyperparameters (what a normal run of it trains with), or null.
+    pub fn best_config(&self) -> Result<JsValue, JsError> {
+        match self.inner.best_config() {
+            Some(config) => to_js(&config.map_err(err)?),
+            None => Ok(JsValue::NULL),
+        }
+    }
+}
+
+/// One trial training in a worker (`study::TrialRun`).
+#[wasm_bindgen]
+pub struct TuneTrial {
+    inner: study::TrialRun,
+}
+
+#[wasm_bindgen]
+impl TuneTrial {
+    /// `settings`: the study's; `config`, `seed`: what `TuneStudy.ask` handed out.
+    #[wasm_bindgen(constructor)]
+    pub fn new(settings: JsValue, config: JsValue, seed: u32, demos: Option<Vec<u8>>) -> Result<TuneTrial, JsError> {
+        let settings: study::Settings = from_json(&settings, "study settings")?;
+        let config: serde_json::Value = from_json(&config, "hyperparameters")?;
+        let inner = study::TrialRun::new(&settings, &config, u64::from(seed), demos, Box::new(now_seconds)).map_err(|e| JsError::new(&e))?;
+        Ok(TuneTrial { inner })
+    }
+
+    /// About `budget` env steps (never past the next evaluation): `{env_steps, total,
+    /// evaluation: {step, value} | null, finished, steps_per_second}`.
+    pub fn advance(&mut self, budget: u32) -> Result<JsValue, JsError> {
+        to_js(&self.inner.advance(u64::from(budget)).map_err(|e| JsError::new(&e))?)
+    }
+}

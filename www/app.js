@@ -13,6 +13,7 @@ import { storage } from './storage.js';
 import { $, notify, errorText, plural } from './dom.js';
 import { DemoPanel } from './demos.js';
 import { Timeline } from './timeline.js';
+import { TunePanel } from './tune.js';
 
 // ---- page -------------------------------------------------------------------------------------
 
@@ -192,12 +193,15 @@ async function main() {
   flight.start();
   await persist.restore({ demoPanel, trainer });
   trainer.setupPretrained($('pretrained'), $('pretrained-score'));
+  const tune = new TunePanel({ wasm, module, trainer, notify, root: $('tune') });
+  await tune.restore();
 
   // Clearing is a fresh start: what is saved goes, and so does what it would be saved from (the
   // demonstrations and the run cards), else the next flight or checkpoint would write it back.
   $('storage-clear').onclick = async () => {
-    if (!confirm('Remove the demonstrations and training runs from this page and from this browser\'s storage?')) return;
+    if (!confirm('Remove the demonstrations, training runs and study from this page and from this browser\'s storage?')) return;
     trainer.removeAll();
+    tune.remove();
     demoPanel.replace(new wasm.Demos(flight.continuous));
     try {
       await persist.clear();
@@ -211,7 +215,7 @@ async function main() {
 
   // For the browser tests and the curious: read-only handles on the live objects.
   const sb3 = new Sb3Panel({ wasm, trainer, notify, recordExpert, root: $('sb3-panel') });
-  window.lunarLab = { wasm, flight, demoPanel, timeline, trainer, chart, goals, sb3, ready: true };
+  window.lunarLab = { wasm, flight, demoPanel, timeline, trainer, chart, goals, sb3, tune, ready: true };
   document.body.dataset.ready = 'true';
 }
 

@@ -18,6 +18,7 @@ export const ToWorker = Object.freeze({
   LOAD: 'load',           // replace the weights, answered with LOADED
   CRASH: 'crash',         // test hook: the worker throws an uncaught exception
   CRASH_ROLLOUT: 'crash-rollout', // test hook: a rollout worker throws one at its next piece
+  TRIAL: 'trial',         // train one trial of a hyperparameter study (www/tune.js); RUN goes on after each evaluation
 });
 
 // Worker → page.
@@ -32,6 +33,7 @@ export const FromWorker = Object.freeze({
   DONE: 'done',
   LOADED: 'loaded',
   ROLLOUT: 'rollout',     // who collects the rollout: rollout workers, or the training worker after one failed
+  TRIAL: 'trial',         // a study trial's piece of training (TuneTrial.advance); it waits for RUN after an evaluation
   ERROR: 'error',
 });
 
@@ -52,6 +54,8 @@ export const toWorker = Object.freeze({
   load: (weights) => ({ type: ToWorker.LOAD, weights }),
   crash: () => ({ type: ToWorker.CRASH }),
   crashRollout: () => ({ type: ToWorker.CRASH_ROLLOUT }),
+  // `settings`: the study's settings; `config`, `seed`: the trial TuneStudy.ask handed out.
+  trial: ({ module, settings, config, seed, demos = null }) => ({ type: ToWorker.TRIAL, module, settings, config, seed, demos }),
 });
 
 // The worker's messages. `progress`: the agent's Progress as the wasm facade returns it,
@@ -72,6 +76,8 @@ export const fromWorker = Object.freeze({
   // `workers`: how many rollout workers collect the rollout (0: the training worker itself);
   // `failure`: why they stopped, when one failed.
   rollout: (workers, failure = null) => ({ type: FromWorker.ROLLOUT, workers, failure }),
+  // `advanced`: what TuneTrial.advance returned, unchanged.
+  trial: (advanced) => ({ type: FromWorker.TRIAL, advanced }),
   // `fatal`: the worker's agent is gone (a trap, a failed init); `during`: the message it answered.
   error: (message, fatal, during = null) => ({ type: FromWorker.ERROR, message, fatal, during }),
 });

@@ -144,6 +144,20 @@ export class Trainer {
     return seeds === 1 ? this.launch(kind, config) : this.launchExperiment(kind, config, seeds);
   }
 
+  // Fills the form with `config` (hyperparameters over agent `kindId`'s defaults: a study's best
+  // trial, www/tune.js) and starts one run of exactly it: one seed, in one worker (a rollout split
+  // over workers would change what it learns).
+  startWith(kindId, config) {
+    const kind = this.kind(kindId);
+    $('agent-kind').value = kindId;
+    $('agent-about').textContent = kind.about;
+    buildForm($('hparams'), { ...kind, defaults: { ...kind.defaults, ...config } }, () => this.validateForm());
+    $('rollout-workers').value = '1';
+    $('seeds').value = '1';
+    this.checkSeeds(false);
+    return this.start();
+  }
+
   // The Seeds field as a count, or null after saying what is wrong with it (`tell`: as a message
   // too, not only next to the field).
   checkSeeds(tell) {

@@ -9,6 +9,10 @@
 // each piece of the rollout this worker sends them the current weights, waits for their segments
 // and hands them to the agent, which learns as if it had collected them itself. Should a rollout
 // worker fail, the agent collects its shards here from then on: the same run, only slower.
+//
+// A worker may instead train one trial of a hyperparameter study (TRIAL, from www/tune.js): the
+// module's TuneTrial in bounded chunks, pausing after each evaluation until the page's pruner
+// says it goes on.
 
 import init, * as wasm from './pkg/lunar_lab.js';
 import { ToWorker, FromWorker, fromWorker, FromRollout, toRollout } from './protocol.js';
@@ -17,6 +21,7 @@ const TARGET_CHUNK_MS = 120;     // long enough to amortise messaging, short eno
 const CHECKPOINT_MS = 2000;
 
 let agent = null;
+let trial = null;               // a study's trial (TuneTrial) instead of a run's agent
 let running = false;
 let looping = false;
 let chunk = 256;
@@ -82,8 +87,28 @@ function loop() {
   // Test hook: an uncaught exception, exactly like a bug in this file would raise (thrown here,
   // outside the async step, where the page's onerror sees it).
   if (crashRequested) throw new Error('worker crashed on request');
-  if (!running || !agent || busy) return;
-  step();
+  if (!running || busy) return;
+  if (trial) trialStep();
+  else if (agent) step();
+}
+
+// A study's trial trains like a run, chunk by chunk; after each evaluation it waits for the page,
+// whose pruner decides whether it goes on (RUN) or stops (the page ends the worker).
+function trialStep() {
+  const started = performance.now();
+  let advanced;
+  try {
+    advanced = trial.advance(chunk);
+  } catch (err) {
+    running = false;
+    post(fromWorker.error(message(err), true));
+    return;
+  }
+  const took = performance.now() - started;
+  chunk = Math.max(16, Math.min(65536, Math.round(chunk * (took > 0 ? Math.min(2, TARGET_CHUNK_MS / took) : 2))));
+  post(fromWorker.trial(advanced));
+  if (advanced.finished || advanced.evaluation) { running = false; return; }
+  schedule();
 }
 
 async function step() {
@@ -177,6 +202,13 @@ self.onmessage = async (e) => {
         // trains a round on it.
         const added = agent.aggregate(msg.demos);
         post(fromWorker.aggregated(added));
+        running = true;
+        schedule();
+        break;
+      }
+      case ToWorker.TRIAL: {
+        await init({ module_or_path: msg.module });
+        trial = new wasm.TuneTrial(msg.settings, msg.config, msg.seed, msg.demos || undefined);
         running = true;
         schedule();
         break;

@@ -1,6 +1,7 @@
 //! Hyperparameter search: a space of named parameters, samplers that propose the next trial from
 //! the finished ones ([`sampler`]: random search and TPE) and pruners that stop a trial whose
-//! intermediate evaluations trail the others' ([`pruner`]: median and successive halving).
+//! intermediate evaluations trail the others' ([`pruner`]: median and successive halving), and a
+//! rank statistic of how much each parameter went with the objective ([`importance`]).
 //!
 //! A leaf: parameters are names with distributions and trials are plain data (parameters as JSON
 //! values, a curve of intermediate values, a state), so the study that trains agents
@@ -8,6 +9,7 @@
 //! trial from the study's seed and the trial's number: the same history gives the same trial,
 //! natively and in wasm. The objective is maximised (returns).
 
+pub mod importance;
 pub mod pruner;
 pub mod sampler;
 
