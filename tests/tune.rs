@@ -497,3 +497,111 @@ mod cli {
         assert!(!fresh.join("study").exists());
     }
 }
+
+fn tiny_ppo_settings() -> Settings {
+    Settings { agent: "ppo".into(), steps: 600, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 3, sampler: Sampler::Random, pruner: Pruner::None }
+}
+
+const TINY_PPO: &str = r#"{"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "hidden": [8]}"#;
+
+/// The page's workers train a trial in pieces sized by their clock; the evaluations must fall at
+/// the same env steps and give the same values as `lunar tune`'s `run_trial`.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_trial_trained_in_small_pieces_evaluates_where_and_as_run_trial_does() {
+    let settings = tiny_ppo_settings();
+    let mut study = Study::new(settings.clone(), Some(TINY_PPO)).unwrap();
+    let ask = study.ask(1).unwrap().unwrap();
+    let mut whole = Vec::new();
+    let ended = study::run_trial(&settings, &ask.config, ask.seed, None, Box::new(|| 0.0), &mut |step, value| {
+        whole.push(Intermediate { step, value });
+        false
+    });
+    assert_eq!(ended, Ok(Ended::Complete));
+    // Rollouts of 64 steps end the budget at 640: the session's evaluation there is reported at
+    // the last nominal step again, which the study drops (`Study::report` keeps the first).
+    assert_eq!(whole.iter().map(|i| i.step).collect::<Vec<_>>(), [200, 400, 600, 600]);
+    for piece in [7u64, 64, 10_000] {
+        let mut run = study::TrialRun::new(&settings, &ask.config, ask.seed, None, Box::new(|| 0.0)).unwrap();
+        let mut pieces = Vec::new();
+        let mut calls = 0;
+        loop {
+            let a = run.advance(piece).unwrap();
+            calls += 1;
+            assert!(a.env_steps <= a.total + 64, "a piece of {piece} ran far past the budget: {a:?}");
+            pieces.extend(a.evaluation);
+            if a.finished {
+                break;
+            }
+        }
+        assert_eq!(pieces, whole, "pieces of {piece} steps");
+        if piece == 7 {
+            assert!(calls > 20, "small pieces stay small ({calls} calls)");
+        }
+    }
+    // A configuration the agent refuses is an error before anything trains.
+    let bad = json!({"n_envs": 0});
+    assert!(study::TrialRun::new(&settings, &bad, 0, None, Box::new(|| 0.0)).is_err());
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn interrupted_trials_are_handed_out_again_first_from_scratch() {
+    let mut study = Study::new(tiny_settings("ppo", Sampler::Random), None).unwrap();
+    let a = study.ask(5).unwrap().unwrap();
+    let b = study.ask(5).unwrap().unwrap();
+    study.report(0, 200, 3.0);
+    study.report(1, 200, 4.0);
+    study.finish(1, Ok(Ended::Complete));
+    study.interrupt();
+    study.interrupt();
+    assert_eq!(study.pending_reruns(), 1, "trial 0 once, the complete trial 1 not at all");
+    let again = study.ask(5).unwrap().unwrap();
+    assert_eq!((again.number, &again.params, again.seed), (0, &a.params, a.seed));
+    assert!(study.trials[0].intermediate.is_empty(), "its curve starts again");
+    assert_eq!(study.ask(5).unwrap().unwrap().number, 2);
+    assert_ne!(b.params, a.params);
+}
+
+fn complete(number: usize, params: Value, value: f64) -> Trial {
+    let params: Params = serde_json::from_value(params).unwrap();
+    Trial { number, state: TrialState::Complete, params, intermediate: vec![Intermediate { step: 1, value }], value: Some(value), error: None }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn importance_is_the_rank_correlation_of_each_parameter_with_the_objective() {
+    use tune::importance::{Measure, importance, ranks};
+    let space: Space = serde_json::from_value(json!([
+        {"name": "lr", "kind": "float", "low": 1e-5, "high": 1e-2, "log": true},
+        {"name": "epochs", "kind": "int", "low": 1, "high": 10, "log": false},
+        {"name": "batch", "kind": "categorical", "values": [32, 64]},
+        {"name": "act", "kind": "categorical", "values": ["tanh", "relu"]},
+    ]))
+    .unwrap();
+    // lr rises with the objective, epochs falls with it; a log scale ranks as its values do.
+    let trials = vec![
+        complete(0, json!({"lr": 1e-5, "epochs": 9, "batch": 32, "act": "tanh"}), -300.0),
+        complete(1, json!({"lr": 1e-4, "epochs": 7, "batch": 32, "act": "tanh"}), -200.0),
+        complete(2, json!({"lr": 1e-3, "epochs": 3, "batch": 64, "act": "relu"}), -100.0),
+        complete(3, json!({"lr": 5e-3, "epochs": 2, "batch": 64, "act": "relu"}), 2000.0),
+        // Pruned trials have no objective: whatever their curve, they do not count.
+        Trial { state: TrialState::Pruned, value: None, ..complete(4, json!({"lr": 1e-2, "epochs": 1, "batch": 32, "act": "relu"}), -5000.0) },
+    ];
+    let figures = importance(&space, &trials);
+    let by = |name: &str| figures.iter().find(|f| f.name == name).unwrap().clone();
+    assert_eq!((by("lr").measure, by("lr").value, by("lr").trials), (Measure::Spearman, Some(1.0), 4));
+    assert_eq!(by("epochs").value, Some(-1.0));
+    // Numbers in a categorical are ordered: ρ, ties at their mean rank.
+    assert_eq!(by("batch").measure, Measure::Spearman);
+    // Unordered: η of the objective's ranks by value; for two values it is |ρ| of a 0/1 coding.
+    assert_eq!(by("act").measure, Measure::CorrelationRatio);
+    let eta = by("act").value.unwrap();
+    let rho_batch = by("batch").value.unwrap();
+    assert!((eta - rho_batch.abs()).abs() < 1e-12, "η {eta} vs |ρ| {rho_batch} of the same split");
+    assert!((eta - (0.8f64).sqrt()).abs() < 1e-12, "ranks 1 2 | 3 4: between 4 of total 5, η = √0.8, got {eta}");
+    assert_eq!(ranks(&[3.0, 1.0, 3.0, 2.0]), [3.5, 1.0, 3.5, 2.0]);
+
+    // Too few complete trials, or a parameter that took one value only: no figure.
+    assert!(importance(&space, &trials[..2]).iter().all(|f| f.value.is_none()));
+    let same_act: Vec<Trial> = (0..4).map(|i| complete(i, json!({"lr": 1e-4 * (i + 1) as f64, "epochs": 1 + i, "batch": 32, "act": "tanh"}), i as f64)).collect();
+    let figures = importance(&space, &same_act);
+    assert_eq!(figures.iter().map(|f| f.value.is_some()).collect::<Vec<_>>(), [true, true, false, false]);
+}
