@@ -256,7 +256,23 @@ export class TunePanel {
     this.study = study;
     this.meta = meta;
     this.settings = study.view().settings;
+    this.showSettings();
     this.buildStudyBox();
+  }
+
+  // The form shows the study's own settings (a restored or uploaded one too); its knobs, the
+  // study's sampler and pruner values.
+  showSettings() {
+    const s = this.settings;
+    if (this.defaults.agents.includes(s.agent) && $('tune-agent').value !== s.agent) { $('tune-agent').value = s.agent; this.buildSpace(); }
+    for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed]]) $(id).value = String(value);
+    $('tune-sampler').value = s.sampler.kind;
+    $('tune-pruner').value = s.pruner.kind;
+    this.buildKnobs();
+    for (const input of $('tune-knobs').querySelectorAll('input')) {
+      const [what, key] = input.dataset.knob.split('.');
+      if (s[what][key] !== undefined) input.value = String(s[what][key]);
+    }
   }
 
   // ---- running ----------------------------------------------------------------------------------
@@ -399,8 +415,8 @@ export class TunePanel {
       el('div', { className: 'buttons' }, button('stop', 'Stop'), button('resume', 'Resume'), button('best', 'Train with the best', 'small primary'),
         button('download', 'Download study file'), button('remove', 'Remove', 'small danger')),
       el('div', { className: 'tune-figures' },
-        el('figure', {}, el('figcaption', {}, 'Objective against ', param), el('canvas', { id: 'tune-scatter' })),
-        el('figure', {}, el('figcaption', { textContent: 'Greedy evaluations of every trial, the best one bold' }), el('canvas', { id: 'tune-curve' })),
+        el('figure', {}, el('figcaption', {}, 'Objective against ', param, ' (filled: complete; hollow: pruned, at its last evaluation; ringed: the best)'), el('canvas', { id: 'tune-scatter' })),
+        el('figure', {}, el('figcaption', { textContent: 'Greedy evaluations of every trial (a square: where it was pruned), the best one bold in green' }), el('canvas', { id: 'tune-curve' })),
         el('figure', {}, el('figcaption', { textContent: 'Importance: rank correlation with the objective (ρ; η for unordered choices) over the complete trials' }), el('div', { id: 'tune-importance', className: 'tune-importance' }))),
       el('div', { className: 'tune-table-box' }, el('table', { id: 'tune-table', className: 'tune-table' })),
     );
@@ -617,7 +633,12 @@ function axes(ctx, w, h, [x0, x1], [y0, y1]) {
     xLabels(ticks, title) {
       ctx.textAlign = 'center';
       ctx.textBaseline = 'top';
-      for (const [x, text] of ticks) ctx.fillText(text, at(x, y0)[0], h - bottom + 3);
+      ticks.forEach(([x, text], k) => {
+        // The end ticks stay inside the frame.
+        ctx.textAlign = ticks.length > 1 && k === ticks.length - 1 && x === x1 ? 'right' : k === 0 && x === x0 ? 'left' : 'center';
+        ctx.fillText(text, at(x, y0)[0], h - bottom + 3);
+      });
+      ctx.textAlign = 'center';
       ctx.fillText(title, left + (w - left - right) / 2, h - 13);
     },
   };
