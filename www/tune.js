@@ -273,6 +273,38 @@ export class TunePanel {
       const [what, key] = input.dataset.knob.split('.');
       if (s[what][key] !== undefined) input.value = String(s[what][key]);
     }
+    this.showSpace(this.study.view());
+  }
+
+  // The rows show the study's space; what they cannot (a value or parameter the registry's
+  // default space lacks) goes to the extra entries.
+  showSpace(v) {
+    const extra = {};
+    const rows = new Map([...$('tune-space').querySelectorAll('.tune-dim')].map((row) => [row.dataset.name, row]));
+    const setMode = (row, mode) => { row.querySelector('.mode').value = mode; row.querySelector('.mode').onchange(); };
+    for (const d of v.space) {
+      const row = rows.get(d.name);
+      const boxes = row ? [...row.querySelectorAll('.search input[type="checkbox"][data-value]')] : [];
+      const shown = boxes.map((b) => b.dataset.value);
+      const fits = row && (d.kind === 'categorical' ? row.dataset.kind === 'categorical' && d.values.every((x) => shown.includes(JSON.stringify(x))) : row.dataset.kind === d.kind);
+      if (!fits) { extra[d.name] = d.kind === 'categorical' ? { values: d.values } : { low: d.low, high: d.high, log: d.log }; continue; }
+      setMode(row, 'search');
+      if (d.kind === 'categorical') {
+        const wanted = d.values.map((x) => JSON.stringify(x));
+        for (const b of boxes) b.checked = wanted.includes(b.dataset.value);
+      } else {
+        row.querySelector('.low').value = String(d.low);
+        row.querySelector('.high').value = String(d.high);
+        row.querySelector('.log').checked = d.log;
+      }
+    }
+    for (const [name, value] of Object.entries(v.fixed)) {
+      const row = rows.get(name);
+      if (!row) { extra[name] = value; continue; }
+      setMode(row, 'fix');
+      row.querySelector('.fixed').value = show(value);
+    }
+    $('tune-space-extra').value = Object.keys(extra).length ? JSON.stringify(extra) : '';
   }
 
   // ---- running ----------------------------------------------------------------------------------

@@ -138,6 +138,9 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   const restored = await view(page);
   assert.equal(await page.inputValue('#tune-trials'), String(TRIALS), 'the form shows the restored study\'s settings');
   assert.equal(await page.inputValue('#tune-steps'), '6000');
+  assert.equal(await page.isChecked(`${dim('n_steps')} input[data-value="512"]`), false, 'the rows show the study\'s space');
+  assert.equal(await page.inputValue(`${dim('hidden')} .mode`), 'fix');
+  assert.deepEqual(JSON.parse(await page.inputValue('#tune-space-extra')), { n_envs: 4 });
   assert.equal(await state(page), 'stopped', 'a restored study waits for Resume');
   assert.ok(restored.trials.length >= beforeReload.trials.length, 'every handed-out trial is back');
   const interrupted = restored.trials.filter((t) => t.state === 'running');
