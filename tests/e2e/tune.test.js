@@ -149,7 +149,20 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.match(await page.textContent('#messages'), /Restored the study of \d+ trials; \d+ trials? that were running run again/);
   await page.click('#tune-study [data-act="resume"]');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running', null, { timeout: 10000 });
+  // Stop ends the workers; their trials wait, as after a reload, and Resume runs them again.
+  const finishedAtResume = restored.trials.length - interrupted.length;
+  await page.waitForFunction((n) => {
+    const v = window.lunarLab.tune.study.view();
+    return v.complete + v.pruned > n && v.running > 0;
+  }, finishedAtResume, { timeout: 600000, polling: 100 });
+  await page.click('#tune-study [data-act="stop"]');
+  assert.equal(await state(page), 'stopped');
+  assert.equal(await page.evaluate(() => window.lunarLab.tune.active.size), 0, 'no worker left training');
+  const stopped = await view(page);
+  assert.ok(stopped.running > 0, 'its running trials wait to run again');
+  await page.click('#tune-study [data-act="resume"]');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'finished', null, { timeout: 900000, polling: 500 });
+  for (const t of stopped.trials.filter((x) => x.state === 'running')) interrupted.push(t);
 
   const done = await view(page);
   assert.equal(done.trials.length, TRIALS, 'twelve trials');
