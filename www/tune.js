@@ -351,18 +351,27 @@ export class TunePanel {
         break;
       }
       if (!ask) break;
-      this.spawn(ask);
+      if (!this.spawn(ask)) {
+        // Nothing to train it on: the trial waits, as if stopped, until there is.
+        for (const t of this.active.values()) t.worker.terminate();
+        this.active.clear();
+        this.study.interrupt();
+        this.state = 'stopped';
+        break;
+      }
     }
     if (!this.active.size) this.state = this.isFinished() ? 'finished' : 'stopped';
     this.changed();
   }
 
+  // Starts `ask` in a worker of its own; false when the agent learns from demonstrations and none
+  // are selected (the panel of demonstrations said so).
   spawn(ask) {
     let demos = null;
     const kind = this.trainer.kind(this.settings.agent);
     if (kind.needs_demos) {
       const set = this.trainer.demoSet(kind);
-      if (!set) { this.study.finish(ask.number, 'failed', 'no demonstrations are selected'); return; }
+      if (!set) return false;
       demos = set.demos;
     }
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
@@ -371,6 +380,7 @@ export class TunePanel {
     worker.onmessage = (e) => this.onTrialMessage(trial, e.data);
     worker.onerror = (e) => { e.preventDefault(); this.ended(trial, 'failed', e.message || 'the worker failed'); };
     worker.postMessage(toWorker.trial({ module: this.module, settings: this.settings, config: ask.config, seed: ask.seed, demos }));
+    return true;
   }
 
   onTrialMessage(trial, msg) {
