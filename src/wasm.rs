@@ -1102,6 +1102,13 @@ impl TuneStudy {
         })
     }
 
+    /// The hyperparameters a trial with `params` trains with: the study's fixed values and
+    /// `params` over the agent's defaults, with the budget set to the study's steps.
+    pub fn config_of(&self, params: JsValue) -> Result<JsValue, JsError> {
+        let params: crate::tune::Params = from_json(&params, "trial parameters")?;
+        to_js(&self.inner.config_of(&params).map_err(err)?)
+    }
+
     /// The best trial's hyperparameters (what a normal run of it trains with), or null.
     pub fn best_config(&self) -> Result<JsValue, JsError> {
         match self.inner.best_config() {

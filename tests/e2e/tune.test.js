@@ -86,7 +86,7 @@ test('bad ranges are refused with a message naming the parameter, and no study s
   assert.equal(await page.isHidden('#tune-study'), true, 'no study box');
 });
 
-test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-study and trains its best', async () => {
+test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-study and trains its best', async (t) => {
   const { page, errors } = shared.session;
   await clearMessages(page);
   await page.click('#tune-start');
@@ -169,6 +169,15 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.equal(done.failed, 0, `no trial failed: ${JSON.stringify(done.trials.filter((t) => t.state === 'failed').map((t) => t.error))}`);
   assert.equal(done.complete + done.pruned, TRIALS, 'every trial complete or pruned');
   assert.ok(done.pruned >= 1, `at least one trial pruned (${done.pruned})`);
+  // Why the prune is certain, whatever order the two workers finish in: the trial with the lowest
+  // first evaluation is trial 3 or later, so when it reports at least two trials have finished.
+  // Either fewer than two of them completed (then one was pruned) or it falls below the median
+  // of the complete ones at 2,000 and is pruned itself. (Its curve is fixed by the seed: checked
+  // below.)
+  const firsts = done.trials.map((t) => t.intermediate[0].value);
+  const lowest = firsts.indexOf(Math.min(...firsts));
+  assert.ok(lowest >= 3 && firsts.filter((v) => v === firsts[lowest]).length === 1, `the lowest first evaluation is trial ${lowest}'s alone`);
+  t.diagnostic(`${done.complete} complete, ${done.pruned} pruned (${done.trials.filter((x) => x.state === 'pruned').map((x) => `${x.number} at ${x.intermediate[x.intermediate.length - 1].step}`).join(', ')}); lowest first evaluation: trial ${lowest}, ${firsts[lowest].toFixed(1)}`);
   // The interrupted trials ran again with their parameters; the finished ones kept theirs.
   for (const t of interrupted) assert.deepEqual(done.trials[t.number].params, t.params, `trial ${t.number} keeps its parameters`);
   for (const t of finishedBefore) assert.deepEqual(done.trials[t.number], t, `trial ${t.number} is as it was`);
@@ -183,7 +192,7 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   // Deterministic for its seed: a fresh study of the same settings and space draws the same
   // parameters (random search), and the best trial trained again here, in one piece per
   // evaluation instead of the worker's clock-sized chunks, evaluates to the same values.
-  const again = await page.evaluate((n) => {
+  const again = await page.evaluate(([n, lowest]) => {
     const { wasm, tune } = window.lunarLab;
     const v = tune.study.view();
     // The study's space as a space file (its dimensions, and the values it fixed).
@@ -201,9 +210,16 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
       if (a.finished) break;
     }
     trial.free();
-    return { params, curve };
-  }, TRIALS);
+    // The lowest first evaluation (see above), again.
+    const low = v.trials[lowest];
+    const lowTrial = new wasm.TuneTrial(tune.settings, tune.study.config_of(low.params), tune.settings.seed + lowest, undefined);
+    let lowFirst = null;
+    while (!lowFirst) lowFirst = lowTrial.advance(tune.settings.eval_every).evaluation;
+    lowTrial.free();
+    return { params, curve, lowFirst };
+  }, [TRIALS, lowest]);
   assert.deepEqual(again.params, done.trials.map((t) => t.params), 'the same seed draws the same trials');
+  assert.ok(Math.abs(again.lowFirst.value - firsts[lowest]) <= 1e-6 * Math.abs(firsts[lowest]), `trial ${lowest}'s first evaluation again: ${again.lowFirst.value}`);
   assert.deepEqual(again.curve.slice(0, 3).map((i) => i.step), best.intermediate.map((i) => i.step));
   for (const [k, i] of best.intermediate.entries()) assert.ok(Math.abs(again.curve[k].value - i.value) <= 1e-6 * Math.max(1, Math.abs(i.value)), `evaluation ${k}: ${again.curve[k].value} vs ${i.value}`);
 
