@@ -39,6 +39,14 @@ export class TunePanel {
     this.sort = { key: 'number', dir: 1 };
     this.defaults = wasm.tune_defaults(20000);
     this.build();
+    // A trial's worker posts after every chunk and every evaluation; one silent for as long as a
+    // run's worker may be (www/train.js) was killed or is stuck: its trial fails, saying so.
+    setInterval(() => {
+      const now = performance.now();
+      for (const t of [...this.active.values()]) {
+        if (now - t.heardAt > this.trainer.silentWorkerMs) this.ended(t, 'failed', `its worker said nothing for ${Math.round((now - t.heardAt) / 1000)} s`);
+      }
+    }, 1000);
   }
 
   // ---- the form ---------------------------------------------------------------------------------
@@ -375,9 +383,9 @@ export class TunePanel {
       demos = set.demos;
     }
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
-    const trial = { ask, worker, progress: null };
+    const trial = { ask, worker, progress: null, heardAt: performance.now() };
     this.active.set(ask.number, trial);
-    worker.onmessage = (e) => this.onTrialMessage(trial, e.data);
+    worker.onmessage = (e) => { trial.heardAt = performance.now(); this.onTrialMessage(trial, e.data); };
     worker.onerror = (e) => { e.preventDefault(); this.ended(trial, 'failed', e.message || 'the worker failed'); };
     worker.postMessage(toWorker.trial({ module: this.module, settings: this.settings, config: ask.config, seed: ask.seed, demos }));
     return true;

@@ -264,3 +264,29 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   await page.waitForFunction(() => [...window.lunarLab.trainer.runs.values()].pop().state === 'training', null, { timeout: 60000 });
   assert.deepEqual(errors, [], 'no console errors');
 });
+
+test('a trial whose worker goes silent fails saying so, the study goes on; Remove drops the study from the page and the browser', async () => {
+  const { page } = shared.session;
+  await clearMessages(page);
+  await page.click('#tune-study [data-act="remove"]');
+  assert.equal(await page.isHidden('#tune-study'), true);
+  await page.waitForFunction(() => new Promise((resolve) => {
+    const req = indexedDB.open('lunar-lab');
+    req.onsuccess = () => { const get = req.result.transaction('kv').objectStore('kv').get('tune:study'); get.onsuccess = () => resolve(get.result === undefined); };
+  }), null, { timeout: 10000 });
+  await page.fill('#tune-trials', '3');
+  await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 1500; });
+  await page.click('#tune-start');
+  await page.waitForFunction(() => window.lunarLab.tune.active.size === 2, null, { timeout: 30000 });
+  // The worker of trial 0 dies without a word (as when the browser reclaims it).
+  await page.evaluate(() => window.lunarLab.tune.active.get(0).worker.terminate());
+  await page.waitForFunction(() => window.lunarLab.tune.state === 'finished', null, { timeout: 300000, polling: 250 });
+  const v = await view(page);
+  assert.equal(v.trials[0].state, 'failed');
+  assert.match(v.trials[0].error, /its worker said nothing for \d+ s/);
+  assert.equal(v.trials.length, 3, 'the other trials ran');
+  assert.ok(v.trials.slice(1).every((t) => t.state === 'complete' || t.state === 'pruned'));
+  await page.waitForFunction(() => /^failed: its worker said nothing/.test(document.querySelector('#tune-table tr[data-trial="0"] .state')?.textContent), null, { timeout: 5000 });
+  await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 60000; });
+  await page.locator('#tune-panel').screenshot({ path: join(ARTIFACTS, 'tune-failed-trial.png') });
+});
