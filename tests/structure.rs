@@ -543,8 +543,8 @@ fn the_search_is_a_leaf_and_its_study_sits_above_the_agents_and_the_session() {
 #[test]
 fn the_modules_of_www_import_downward_only() {
     let graph = js_graph(&read_tree(&root().join("www"), ".js", false, &["pkg"]));
-    // The app starts the training panel, and a run starts its worker.
-    check_tree("www/", &graph, &[("app.js", "train.js"), ("run.js", "worker.js")]);
+    // The app starts the training and tuning panels, and a run and a study's trial start their workers.
+    check_tree("www/", &graph, &[("app.js", "train.js"), ("run.js", "worker.js"), ("app.js", "tune.js"), ("tune.js", "worker.js")]);
 }
 
 // ---- the checker on made-up trees: it finds what it is for, and only that ----------------------
