@@ -268,12 +268,19 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
 test('a trial whose worker goes silent fails saying so, the study goes on; Remove drops the study from the page and the browser', async () => {
   const { page } = shared.session;
   await clearMessages(page);
+  const finalStudy = await page.evaluate(() => window.lunarLab.tune.study.to_json());
   await page.click('#tune-study [data-act="remove"]');
   assert.equal(await page.isHidden('#tune-study'), true);
   await page.waitForFunction(() => new Promise((resolve) => {
     const req = indexedDB.open('lunar-lab');
     req.onsuccess = () => { const get = req.result.transaction('kv').objectStore('kv').get('tune:study'); get.onsuccess = () => resolve(get.result === undefined); };
   }), null, { timeout: 10000 });
+  // A study file (the one just removed) loads back through the panel's upload.
+  await uploadStudy(page, 'study.json', finalStudy);
+  await page.waitForFunction(() => window.lunarLab.tune.state === 'finished', null, { timeout: 10000 });
+  assert.equal((await view(page)).trials.length, TRIALS, 'the uploaded study holds its trials');
+  assert.match(await page.textContent('.message.ok:last-child'), /study\.json: a study of 12 trials loaded/);
+  await page.click('#tune-study [data-act="remove"]');
   await page.fill('#tune-trials', '3');
   await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 1500; });
   await page.click('#tune-start');
