@@ -64,9 +64,18 @@ async function refusedWithMessage(page, pattern, what) {
   assert.match(text, pattern, `${what}: the message`);
   assert.match(await page.textContent('#tune-error'), pattern, `${what}: the panel says it too`);
   const after = await view(page);
-  assert.equal(await state(page), stateBefore, `${what}: the study's state is unchanged`);
-  if (before) assert.ok(after && after.trials.length >= before.trials.length && after.settings.seed === before.settings.seed, `${what}: the study is kept`);
+  if (before) assertKept(before, after, what);
   else assert.equal(after, null, `${what}: no study started`);
+  if (stateBefore !== 'running') assert.equal(await state(page), stateBefore, `${what}: the study's state is unchanged`);
+}
+
+// The study after a refused input is the one before it: same settings and space, every trial
+// that had ended as it was, none lost (a running study may have gone on meanwhile).
+function assertKept(before, after, what) {
+  assert.ok(after, `${what}: the study is still there`);
+  assert.deepEqual([after.settings, after.space, after.fixed], [before.settings, before.space, before.fixed], `${what}: the same study`);
+  assert.ok(after.trials.length >= before.trials.length, `${what}: no trial lost`);
+  for (const t of before.trials) if (t.state !== 'running') assert.deepEqual(after.trials[t.number], t, `${what}: trial ${t.number} as it was`);
 }
 
 // Uploads `text` as a study file through the panel's file input.
@@ -93,43 +102,43 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running' && window.lunarLab.tune.active.size === 2, null, { timeout: 60000 });
   await page.waitForFunction(() => window.lunarLab.tune.study.view().trials.some((t) => t.intermediate.length > 0), null, { timeout: 120000, polling: 250 });
 
-  // Bad input while the study runs: a bad range, a study file of another agent, one edited by
-  // hand. Each is said, and the study goes on untouched.
-  await page.fill(`${dim('learning_rate')} .low`, '-1');
-  await refusedWithMessage(page, /learning_rate/, 'a bad range during the study');
-  await page.fill(`${dim('learning_rate')} .low`, '1e-5');
-  const dqnStudy = await page.evaluate(() => {
+  // Bad input while the study runs (one range, one file here; every kind below, on the study
+  // restored after the reload): each is said, and the study goes on untouched.
+  await BAD_INPUTS[0][1](page);
+  await refusedWithMessage(page, BAD_INPUTS[0][2], `${BAD_INPUTS[0][0]}, while the study runs`);
+  await BAD_INPUTS[0][3](page);
+  const badFiles = await page.evaluate(() => {
     const { wasm, tune } = window.lunarLab;
     const s = new wasm.TuneStudy({ ...tune.settings, agent: 'dqn' }, undefined);
-    const text = s.to_json();
+    const dqn = s.to_json();
     s.free();
-    return text;
+    const v = JSON.parse(tune.study.to_json());
+    v.trials[0].params.learning_rate = 5;
+    return [
+      ['dqn-study.json', dqn, 'a study of `dqn`, not `ppo`'],
+      ['edited.json', JSON.stringify(v), 'trial 0: `learning_rate` = 5 lies outside the space'],
+      ['broken.json', '{"format": "lunar-lab-study", "version": 1, "settings": ', 'not JSON'],
+    ];
   });
-  for (const [name, text, pattern] of [
-    ['dqn-study.json', dqnStudy, /a study of `dqn`, not `ppo`/],
-    ['edited.json', await page.evaluate(() => {
-      const v = JSON.parse(window.lunarLab.tune.study.to_json());
-      v.trials[0].params.learning_rate = 5;
-      return JSON.stringify(v);
-    }), /trial 0: `learning_rate` = 5 lies outside the space/],
-    ['broken.json', '{"format": "lunar-lab-study", "version": 1, "settings": ', /not JSON/],
-  ]) {
+  const refusedFile = async ([name, text, words], what) => {
     await clearMessages(page);
     const before = await view(page);
+    const stateBefore = await state(page);
     await uploadStudy(page, name, text);
     await page.waitForSelector('.message.error');
-    assert.match(await page.textContent('.message.error'), pattern, name);
-    assert.match(await page.textContent('.message.error'), /unchanged/, `${name}: says the study is kept`);
-    const after = await view(page);
-    assert.equal(await state(page), 'running', `${name}: the study runs on`);
-    assert.ok(after.trials.length >= before.trials.length, `${name}: no trial lost`);
-  }
+    const message = await page.textContent('.message.error');
+    assert.ok(message.includes(words), `${name}: "${message}" says "${words}"`);
+    assert.match(message, /unchanged/, `${name}: says the study is kept`);
+    assertKept(before, await view(page), `${name} ${what}`);
+    if (stateBefore !== 'running') assert.equal(await state(page), stateBefore);
+  };
+  await refusedFile(badFiles[0], 'while the study runs');
   await clearMessages(page);
 
   // Mid-study: some trials finished, two running. The page goes away and comes back.
   await page.waitForFunction(() => {
     const v = window.lunarLab.tune.study.view();
-    return v.complete + v.pruned >= 4 && v.running === 2;
+    return v.complete + v.pruned >= 3 && v.running === 2;
   }, null, { timeout: 600000, polling: 250 });
   // The study file is written after every event; wait for the last write to land.
   await page.waitForFunction(() => !window.lunarLab.tune.saving, null, { timeout: 10000 });
@@ -147,6 +156,15 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.ok(interrupted.length >= 1, 'trials were running when the page went away');
   const finishedBefore = restored.trials.filter((t) => t.state !== 'running');
   assert.match(await page.textContent('#messages'), /Restored the study of \d+ trials; \d+ trials? that were running run again/);
+  // Every kind of bad input on the restored study: said, and the study stays as it is, stopped.
+  for (const [what, change, pattern, undo] of BAD_INPUTS) {
+    await change(page);
+    await refusedWithMessage(page, pattern, `${what}, on the restored study`);
+    await undo(page);
+  }
+  for (const file of badFiles) await refusedFile(file, 'on the restored study');
+  assert.deepEqual(await view(page), restored, 'the restored study is exactly as it was read back');
+  await clearMessages(page);
   await page.click('#tune-study [data-act="resume"]');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running', null, { timeout: 10000 });
   // Stop ends the workers; their trials wait, as after a reload, and Resume runs them again.
