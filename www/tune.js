@@ -382,6 +382,8 @@ export class TunePanel {
       if (!set) return false;
       demos = set.demos;
     }
+    // As a run does: its worker warms the training code itself, and the warm-up would compete.
+    this.trainer.stopWarmUp();
     const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
     const trial = { ask, worker, progress: null, heardAt: performance.now() };
     this.active.set(ask.number, trial);
