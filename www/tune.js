@@ -319,6 +319,7 @@ export class TunePanel {
 
   resume() {
     if (!this.study || this.state === 'running') return;
+    this.clearError();
     this.state = 'running';
     this.pump();
   }

@@ -167,6 +167,7 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   await clearMessages(page);
   await page.click('#tune-study [data-act="resume"]');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running', null, { timeout: 10000 });
+  assert.equal(await page.isHidden('#tune-error'), true, 'resuming clears the last refusal');
   // Stop ends the workers; their trials wait, as after a reload, and Resume runs them again.
   const finishedAtResume = restored.trials.length - interrupted.length;
   await page.waitForFunction((n) => {
