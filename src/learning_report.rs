@@ -63,6 +63,10 @@ pub struct Report {
     /// The final means' performance profile per row: share of runs above each τ, with its band.
     pub profile_taus: Vec<f64>,
     pub profiles: Vec<Vec<ProfilePoint>>,
+    /// Rows whose experiment had not finished when the report was made: (name, evaluations
+    /// done of the plan's, over all runs).
+    #[serde(default)]
+    pub unfinished: Vec<(String, usize, usize)>,
 }
 
 #[derive(Debug)]
@@ -98,9 +102,15 @@ fn taus() -> Vec<f64> {
 /// The report of `records` (name, record), each finished.
 pub fn build(records: &[(String, Record)], provenance: Provenance) -> Result<Report, ReportError> {
     let mut rows = Vec::with_capacity(records.len());
+    let mut unfinished = Vec::new();
     for (name, record) in records {
-        if record.runs.is_empty() || record.runs.iter().any(|r| !r.done) {
+        if record.runs.is_empty() {
             return Err(ReportError::Unfinished(name.clone()));
+        }
+        if record.runs.iter().any(|r| !r.done) {
+            let planned = (record.total / record.plan.eval_every.max(1) + 1) as usize * record.runs.len();
+            unfinished.push((name.clone(), record.runs.iter().map(|r| r.evaluations.len()).sum(), planned));
+            continue;
         }
         let summary = experiment::summarize(&record.runs).map_err(|e| ReportError::Experiment(e.to_string()))?;
         let final_goal_success: Option<Vec<f64>> =
@@ -142,7 +152,7 @@ pub fn build(records: &[(String, Record)], provenance: Provenance) -> Result<Rep
         .iter()
         .map(|row| stats::performance_profile(&[&row.summary.final_means], &profile_taus, &Bootstrap::default()))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(Report { format: FORMAT.to_string(), provenance, rows, profile_taus, profiles })
+    Ok(Report { format: FORMAT.to_string(), provenance, rows, profile_taus, profiles, unfinished })
 }
 
 fn work(unit: WorkUnit, n: f64) -> String {
@@ -215,6 +225,9 @@ pub fn markdown(report: &Report) -> String {
             threshold(&s.env_steps_to_200, &|v| work(WorkUnit::EnvSteps, v)),
             cpu,
         );
+    }
+    for (name, done, planned) in &report.unfinished {
+        let _ = writeln!(out, "| {name} | not finished when this table was made ({done} of about {planned} evaluations) | | | | | | |");
     }
     out
 }

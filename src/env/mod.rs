@@ -648,8 +648,7 @@ impl LunarLander {
         self.wind
     }
 
-    /// Box2D's joint angles (leg minus hull minus the reference angle) of both legs, for tests
-    /// of the leg mechanics.
+    /// The joint angles (leg minus hull) of both legs, for tests of the leg mechanics.
     pub fn leg_joint_angles(&self) -> [f32; 2] {
         [self.world.leg_joint_angle(0), self.world.leg_joint_angle(1)]
     }

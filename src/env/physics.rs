@@ -33,6 +33,10 @@ const POLYGON_SKIN: f32 = 0.01;
 const SOLVER_SUBSTEPS: usize = 8;
 const PGS_ITERATIONS: usize = 2;
 
+/// Position share of a step's constant acceleration under `SOLVER_SUBSTEPS` substeps of
+/// semi-implicit Euler: the position advances by v dt + (n + 1) / (2n) a dt², 9/16 for n = 8.
+const POSITION_SHARE: f32 = (SOLVER_SUBSTEPS as f32 + 1.0) / (2.0 * SOLVER_SUBSTEPS as f32);
+
 /// Distance bound from the hull's centre of mass to any point of the lander (the legs' far
 /// corners lie about 1.1 away).
 const LANDER_RADIUS: f32 = 1.5;
@@ -45,26 +49,11 @@ const CONTACT_MARGIN: f32 = 0.5;
 /// Damping ratio of rapier's soft contacts (see `World::new`).
 const CONTACT_DAMPING_RATIO: f32 = 1.0;
 
-/// Box2D's hull spin after the reset's step per unit of horizontal force in it (rad/s per
-/// force unit). Box2D builds the legs 0.63 units away from their joint anchors and snaps them
-/// into place during that step; the snap couples the push into a spin, ω = −4.579e-4 Fx exactly
-/// over 300 seeds (residual 0, measured with Gymnasium 1.4 / Box2D 2.3.10). The multibody's legs
-/// start in place and gave −1.85e-4 Fx, and the spin persists through a flight without
-/// corrections (random actions: −184 in Box2D, −139 here over the same 100 flights).
-const RESET_SPIN_PER_FORCE: f32 = -4.579e-4;
-
-/// Box2D's joint angle magnitude of a fully extended leg (its limit on the motor's side).
+/// Joint angle magnitude of a fully extended leg (its limit on the motor's side).
 const LEG_EXTENDED: f32 = 0.4;
 
-/// Box2D's joint angle magnitude the legs start at (see `World::new`).
+/// Joint angle magnitude the legs start at (see `World::new`).
 const INITIAL_LEG_ANGLE: f32 = 0.546;
-
-/// The legs are built at angle ±0.05 (legs[0] at −0.05) and pybox2d's joint definition takes
-/// the bodies' angle difference at creation as the joint's reference angle, so Box2D's joint
-/// angle is (leg − hull) − side × 0.05 and its limits [0.4, 0.9], [−0.9, −0.4] hold the legs at
-/// leg − hull ∈ [0.35, 0.85] and [−0.85, −0.35]. Rapier's joint angle is leg − hull; its limits
-/// are Box2D's shifted by this reference (times the leg's side, −1 for legs[0]).
-const LEG_REFERENCE_ANGLE: f32 = 0.05;
 
 // LEG_JOINT_NOTE: the legs weigh 1/68 of the hull. Rapier solves impulse joints before contacts
 // in each pass and its iterative solver barely converges at that mass ratio, so with impulse
@@ -179,17 +168,21 @@ pub struct World {
     /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
     sleep_time: [f32; 3],
     asleep: bool,
-    /// Whether a step has run (the reset's own step always runs the full solver).
-    stepped: bool,
-    /// (linear, angular) velocities of hull, legs[0], legs[1] reported by the last step.
-    velocities: [(Vector, f32); 3],
+    /// Whether a step has run, so the multibody's Jacobians and mass matrix exist.
+    dynamics_ready: bool,
     /// Force and torque on the hull's centre of mass for the next step only.
     pending_force: Option<Vector>,
     pending_torque: Option<f32>,
     /// The multibody link index of hull, legs[0], legs[1].
     links: [usize; 3],
-    /// Whether steps far from the ground may run as one substep (off only to compare).
+    /// Velocities (linear, angular) of hull, legs[0], legs[1] after a free-flight step, as the
+    /// substepped solver reports them (see `flight_step`); `None` after a full step, whose
+    /// rigid-body velocities are read directly.
+    flight_velocities: Option<[(Vector, f32); 3]>,
+    /// Whether steps far from the ground may run as `flight_step` (off only to compare).
     flight_steps: bool,
+    /// Reused workspace: the generalized acceleration of a free-flight step.
+    flight_acceleration: rapier2d::na::DVector<Real>,
     /// Reused workspace for `apply_impulse_at` (no allocation per step).
     generalized_impulse: rapier2d::na::DVector<Real>,
     /// The hull angle, unwrapped like Box2D's integrated angle (rapier keeps a unit complex).
@@ -233,12 +226,13 @@ impl Clone for World {
             },
             sleep_time: self.sleep_time,
             asleep: self.asleep,
-            stepped: self.stepped,
-            velocities: self.velocities,
+            dynamics_ready: self.dynamics_ready,
             pending_force: self.pending_force,
             pending_torque: self.pending_torque,
             links: self.links,
+            flight_velocities: self.flight_velocities,
             flight_steps: self.flight_steps,
+            flight_acceleration: self.flight_acceleration.clone(),
             generalized_impulse: self.generalized_impulse.clone(),
             hull_angle: self.hull_angle,
             hull_angle_wrapped: self.hull_angle_wrapped,
@@ -350,14 +344,12 @@ impl World {
                 leg,
                 &mut bodies,
             );
-            // Rapier's joint angle = leg angle - hull angle = Box2D's + the reference angle.
-            // The motor drives each leg to its lowest pose; ground loads push it the other way
-            // against 40 units of torque.
-            let reference = side as f32 * LEG_REFERENCE_ANGLE;
+            // Joint angle = leg angle - hull angle, as in Box2D. The motor drives each leg to
+            // its lowest pose; ground loads push it the other way against 40 units of torque.
             let limits = if side < 0.0 {
-                [LEG_EXTENDED + reference, 0.9 + reference]
+                [LEG_EXTENDED, 0.9]
             } else {
-                [-0.9 + reference, -LEG_EXTENDED + reference]
+                [-0.9, -LEG_EXTENDED]
             };
             let joint = RevoluteJointBuilder::new()
                 .local_anchor1(Vector::ZERO)
@@ -383,16 +375,9 @@ impl World {
                     .links()
                     .find(|link| link.rigid_body_handle() == legs[k])
                     .expect("each leg is a link");
-                displacement[link.assembly_id()] = -side * INITIAL_LEG_ANGLE + side * LEG_REFERENCE_ANGLE;
+                displacement[link.assembly_id()] = -side * INITIAL_LEG_ANGLE;
             }
             multibody.apply_displacements(&displacement);
-            // Rapier gives every angular degree of freedom of a multibody a damping of 0.1 by
-            // default (the hull's rotation and both leg joints); Box2D's bodies have none. The
-            // hull lost 0.2 % of its spin per step to it.
-            multibody.damping_mut().fill(0.0);
-            // The step kicks the velocities with M⁻¹ Jᵀ (F, τ) before rapier runs (see
-            // `kick_velocities`), the reset's push included: build M and J now.
-            multibody.dof_inverse_inertia(&bodies);
         }
         let links = {
             let (multibody, _) = multibody_joints
@@ -443,12 +428,13 @@ impl World {
             },
             sleep_time: [0.0; 3],
             asleep: false,
-            stepped: false,
-            velocities: [(Vector::ZERO, 0.0); 3],
+            dynamics_ready: false,
             pending_force: None,
             pending_torque: None,
             links,
+            flight_velocities: None,
             flight_steps: true,
+            flight_acceleration: rapier2d::na::DVector::zeros(5),
             generalized_impulse: rapier2d::na::DVector::zeros(5),
             hull_angle: 0.0,
             hull_angle_wrapped: 0.0,
@@ -474,27 +460,35 @@ impl World {
     ///
     /// The multibody's generalized velocities are its state, so the impulse is applied there:
     /// Δq̇ = M⁻¹ Jᵀ (j, r × j), with the hull's body Jacobian J and the articulated mass M, so the
-    /// legs respond as the joints dictate.
+    /// legs respond as the joints dictate. (A one-step force would not do: rapier builds the
+    /// first substep's multibody accelerations from the previous step's forces, so 1/8 of it
+    /// would arrive a step late.) Before the first step has built M, it falls back to a force.
     pub fn apply_impulse_at(&mut self, impulse: [f32; 2], point: [f32; 2]) {
-        // From the pose: rapier updates a multibody link's world centre of mass only before its
-        // last substep, so `center_of_mass()` lags the body by a substep (a whole step after a
-        // free-flight step).
-        let hull = &self.bodies[self.hull];
-        let com = *hull.position() * hull.local_center_of_mass();
+        let com = self.bodies[self.hull].center_of_mass();
         let j = Vector::new(impulse[0], impulse[1]);
         let r = Vector::new(point[0], point[1]) - com;
         let angular = r.x * j.y - r.y * j.x;
-        self.generalized_response(j, angular);
-        let response = core::mem::take(&mut self.generalized_impulse);
-        self.add_generalized_velocity(&response, 1.0);
-        self.generalized_impulse = response;
+        if !self.dynamics_ready {
+            let inv_dt = 1.0 / self.params.dt;
+            self.bodies[self.hull].add_force_at_point(j * inv_dt, com + r, true);
+            return;
+        }
+        if self.generalized_response(j, angular) {
+            let response = core::mem::take(&mut self.generalized_impulse);
+            self.add_generalized_velocity(&response, 1.0);
+            self.generalized_impulse = response;
+        }
     }
 
     /// Writes into `generalized_impulse` the generalized velocity change M⁻¹ Jᵀ (j, τ) of a linear
-    /// impulse `j` on the hull's centre of mass and an angular impulse `τ`.
-    fn generalized_response(&mut self, j: Vector, angular: f32) {
+    /// impulse `j` on the hull's centre of mass and an angular impulse `τ`; false (and nothing
+    /// written) before the first step has built M.
+    fn generalized_response(&mut self, j: Vector, angular: f32) -> bool {
+        if !self.dynamics_ready {
+            return false;
+        }
         let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) else {
-            return;
+            return false;
         };
         let jacobian = multibody.body_jacobian(self.links[0]);
         let ndofs = multibody.ndofs();
@@ -506,6 +500,7 @@ impl World {
         multibody
             .inv_augmented_mass()
             .solve_mut(&mut self.generalized_impulse);
+        true
     }
 
     /// Adds `scale × change` to the multibody's generalized velocities.
@@ -520,42 +515,17 @@ impl World {
 
     /// Advances the world by 1/50 s, then clears the one-step forces and applies the sleep rule.
     ///
-    /// Box2D's step integrates the velocities first (v += dt (g + F/m)), then solves the
-    /// contacts and joints, then moves the bodies with the new velocities. Rapier spreads
-    /// gravity over its substeps, which moves a falling body by only 9/16 of g dt² per step
-    /// (8 substeps) where Box2D moves it by g dt²; with the velocities rapier reports (from
-    /// before its last substep) the lander sank 0.06 units/s slower than its observed velocity
-    /// said, and descents lasted longer. So gravity's missing share goes into the velocities
-    /// before the step and out after it (gravity itself stays in the substeps: fed in whole
-    /// before the first one, it let a lander resting on a slope creep downhill, friction being
-    /// bounded per substep by that substep's normal impulse), and forces are velocity kicks at
-    /// the start of the step, as in Box2D.
-    ///
-    /// Far from the ground nothing but the engines' impulses, gravity and the legs' joints act,
-    /// and the substeps buy no accuracy the solver needs: such a step runs as one substep, a
-    /// fraction of the cost. Every step that could meet the ground, and the reset's own step,
-    /// runs the full solver.
+    /// Far from the ground nothing but gravity, the hull's forces, the engines' impulses and the
+    /// legs' joints act, and the substeps buy no accuracy the solver needs: such a step runs
+    /// as one `flight_step`, a fraction of the cost (see `flight_step` for how it keeps the
+    /// substepped trajectory). Every step that could meet the ground runs the full solver.
     pub fn step(&mut self) {
-        let before = self.poses();
-        let reset_force = if self.stepped { None } else { self.pending_force };
-        let substeps = if self.flight_steps && self.stepped && !self.contact_possible() {
-            1
+        if self.flight_steps && self.dynamics_ready && !self.contact_possible() {
+            self.flight_step();
         } else {
-            SOLVER_SUBSTEPS
-        };
-        self.params.num_solver_iterations = substeps;
-        // n substeps of gravity move a body by v dt + (n + 1) / (2n) g dt²; Box2D by v dt + g dt²
-        // (its step adds g dt before moving). The rest, (n − 1) / (2n) g dt, goes into the
-        // velocities before the step and comes out after it.
-        let lead = (substeps as f32 - 1.0) / (2.0 * substeps as f32) * self.params.dt;
-        self.kick_velocities(self.gravity * lead);
-        self.run_pipeline(self.gravity);
-        self.kick_velocities(-self.gravity * lead);
-        self.stepped = true;
-        self.measure_velocities(&before);
-        if let Some(force) = reset_force {
-            self.spin_as_after_box2d_snap(force.x);
+            self.full_step();
         }
+        self.dynamics_ready = true;
         let hull = &mut self.bodies[self.hull];
         let wrapped = angle_of(hull.rotation());
         let mut delta = (wrapped - self.hull_angle_wrapped) as f64;
@@ -568,26 +538,6 @@ impl World {
         self.hull_angle_wrapped = wrapped;
 
         self.update_sleep();
-    }
-
-    /// Adds `uniform` to every body's velocity, and the pending force and torque on the hull as
-    /// Box2D's step does (dt M⁻¹ Jᵀ (F, τ), before the bodies move; they are consumed). A velocity
-    /// shared by every link is, in the multibody's coordinates, the root's linear velocity alone.
-    fn kick_velocities(&mut self, uniform: Vector) {
-        let dt = self.params.dt;
-        let force = self.pending_force.take().unwrap_or(Vector::ZERO);
-        let torque = self.pending_torque.take().unwrap_or(0.0);
-        if force != Vector::ZERO || torque != 0.0 {
-            self.generalized_response(force * dt, torque * dt);
-            let response = core::mem::take(&mut self.generalized_impulse);
-            self.add_generalized_velocity(&response, 1.0);
-            self.generalized_impulse = response;
-        }
-        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
-            let mut velocities = multibody.generalized_velocity_mut();
-            velocities[0] += uniform.x;
-            velocities[1] += uniform.y;
-        }
     }
 
     fn run_pipeline(&mut self, gravity: Vector) {
@@ -608,58 +558,89 @@ impl World {
         );
     }
 
+    /// One step of the full solver (`SOLVER_SUBSTEPS` substeps), forces applied through rapier.
+    fn full_step(&mut self) {
+        let hull = &mut self.bodies[self.hull];
+        if let Some(force) = self.pending_force.take() {
+            hull.add_force(force, true);
+        }
+        if let Some(torque) = self.pending_torque.take() {
+            hull.add_torque(torque, true);
+        }
+        self.params.num_solver_iterations = SOLVER_SUBSTEPS;
+        self.run_pipeline(self.gravity);
+        let hull = &mut self.bodies[self.hull];
+        hull.reset_forces(false);
+        hull.reset_torques(false);
+        self.flight_velocities = None;
+    }
+
+    /// One free-flight step: a single solver substep that reproduces the substepped one.
+    ///
+    /// With no contact, the step's accelerations (gravity, wind and turbulence) are known
+    /// beforehand: a = (0, g, 0, …) for gravity (it moves every link alike) plus M⁻¹ Jᵀ (F, τ).
+    /// `SOLVER_SUBSTEPS` substeps of semi-implicit Euler move the bodies by v dt + 9/16 a dt² and
+    /// end at v + a dt; one substep would move them by v dt + a dt². So the step runs without
+    /// gravity or forces on 9/16 of the velocity change and the remaining 7/16 is added after
+    /// it. Rapier reports rigid-body velocities as they were before its last substep, i.e. with
+    /// 7/8 of the change; the velocities reported here are the same, so observations and the
+    /// sleep rule see what the full solver would show. The joints (motors and limits) are
+    /// solved by rapier as in every step.
+    fn flight_step(&mut self) {
+        let dt = self.params.dt;
+        let force = self.pending_force.take().unwrap_or(Vector::ZERO);
+        let torque = self.pending_torque.take().unwrap_or(0.0);
+        let ndofs = self
+            .multibody_joints
+            .get(self.leg_joints[0])
+            .map_or(0, |(multibody, _)| multibody.ndofs());
+        self.flight_acceleration.resize_vertically_mut(ndofs, 0.0);
+        self.flight_acceleration.fill(0.0);
+        if force != Vector::ZERO || torque != 0.0 {
+            if self.generalized_response(force, torque) {
+                self.flight_acceleration.copy_from(&self.generalized_impulse);
+            }
+        }
+        self.flight_acceleration[1] += self.gravity.y;
+        self.flight_acceleration[0] += self.gravity.x;
+        let acceleration = core::mem::replace(&mut self.flight_acceleration, rapier2d::na::DVector::zeros(0));
+        self.add_generalized_velocity(&acceleration, POSITION_SHARE * dt);
+        self.params.num_solver_iterations = 1;
+        self.run_pipeline(Vector::ZERO);
+        self.add_generalized_velocity(&acceleration, (1.0 - POSITION_SHARE) * dt);
+
+        let reported_lag = dt / SOLVER_SUBSTEPS as f32;
+        let mut velocities = [(Vector::ZERO, 0.0); 3];
+        if let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) {
+            let q_dot = multibody.generalized_velocity();
+            for (out, &link) in velocities.iter_mut().zip(&self.links) {
+                let jacobian = multibody.body_jacobian(link);
+                let mut v = [0.0f32; 3];
+                for (r, value) in v.iter_mut().enumerate() {
+                    for c in 0..q_dot.len() {
+                        *value += jacobian[(r, c)] * (q_dot[c] - reported_lag * acceleration[c]);
+                    }
+                }
+                *out = (Vector::new(v[0], v[1]), v[2]);
+            }
+        }
+        self.flight_acceleration = acceleration;
+        self.flight_velocities = Some(velocities);
+    }
+
     /// The rigid body of hull (0), legs[0] (1) or legs[1] (2).
     fn lander_body(&self, index: usize) -> RigidBodyHandle {
         [self.hull, self.legs[0], self.legs[1]][index]
     }
 
-    /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed and as
-    /// the sleep rule sees them (see `measure_velocities`).
+    /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed.
     fn velocity(&self, index: usize) -> (Vector, f32) {
-        self.velocities[index]
-    }
-
-    /// Turns the whole lander rigidly (about the hull's origin, the multibody root) so that the
-    /// hull spins as Box2D's does after the reset's step (see `RESET_SPIN_PER_FORCE`).
-    fn spin_as_after_box2d_snap(&mut self, force_x: f32) {
-        let delta = RESET_SPIN_PER_FORCE * force_x - self.velocities[0].1;
-        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
-            multibody.generalized_velocity_mut()[2] += delta;
-        }
-        let origin = self.bodies[self.hull].translation();
-        let poses = self.poses();
-        for (index, (velocity, (leg_origin, _))) in self.velocities.iter_mut().zip(poses).enumerate() {
-            let r = if index == 0 { Vector::ZERO } else { leg_origin - origin };
-            velocity.0 += Vector::new(-delta * r.y, delta * r.x);
-            velocity.1 += delta;
-        }
-    }
-
-    /// Origin and rotation of hull, legs[0], legs[1]. (The multibody moves the hull's origin
-    /// with its root velocity, which is what rapier reports as the hull's velocity; the legs'
-    /// origins are their centres of mass.)
-    fn poses(&self) -> [(Vector, Rotation); 3] {
-        core::array::from_fn(|index| {
-            let body = &self.bodies[self.lander_body(index)];
-            (body.translation(), *body.rotation())
-        })
-    }
-
-    /// The velocities a step reports: how far each body moved and turned over the step, divided
-    /// by dt. Box2D moves its bodies with the velocities it reports (x' = x + v' dt), so in
-    /// flight this is Box2D's velocity exactly. In contact the multibody's velocity after the
-    /// step is not what the bodies moved with: it holds gravity's lead (see `step`) and the
-    /// motion of rapier's soft contacts, which push a resting body down and back up within a
-    /// step (with gravity fed in before the step, a lander at rest on the pad read +0.07 units/s
-    /// upwards for ever, above the sleep tolerance); Box2D leaves a resting body with none.
-    fn measure_velocities(&mut self, before: &[(Vector, Rotation); 3]) {
-        let inv_dt = 1.0 / self.params.dt;
-        let after = self.poses();
-        for (velocity, ((origin0, rot0), (origin1, rot1))) in
-            self.velocities.iter_mut().zip(before.iter().zip(after.iter()))
-        {
-            let turn = rot0.inverse() * *rot1;
-            *velocity = ((*origin1 - *origin0) * inv_dt, angle_of(&turn) * inv_dt);
+        match &self.flight_velocities {
+            Some(velocities) => velocities[index],
+            None => {
+                let body = &self.bodies[self.lander_body(index)];
+                (body.linvel(), body.angvel())
+            }
         }
     }
 
@@ -709,7 +690,7 @@ impl World {
         }
     }
 
-    /// Runs every step with the full solver when false (to measure what the one-substep path changes).
+    /// Runs every step with the full solver when false (to measure what `flight_step` changes).
     pub fn set_flight_steps(&mut self, enabled: bool) {
         self.flight_steps = enabled;
     }
@@ -746,13 +727,11 @@ impl World {
         }
     }
 
-    /// Box2D's joint angle of leg `k` (leg angle minus hull angle minus the reference angle,
-    /// see `LEG_REFERENCE_ANGLE`), in (-π, π].
+    /// The joint angle (leg angle minus hull angle) of leg `k`, in (-π, π].
     pub fn leg_joint_angle(&self, k: usize) -> f32 {
         let hull = angle_of(self.bodies[self.hull].rotation());
         let leg = angle_of(self.bodies[self.legs[k]].rotation());
-        let side = if k == 0 { -1.0 } else { 1.0 };
-        let mut a = leg - hull - side * LEG_REFERENCE_ANGLE;
+        let mut a = leg - hull;
         if a > core::f32::consts::PI {
             a -= core::f32::consts::TAU;
         } else if a < -core::f32::consts::PI {
@@ -784,23 +763,9 @@ impl World {
         if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
             // Legs fully extended (at their motor-side limits), the pose they rest in.
             let mut displacement = vec![0.0; multibody.ndofs()];
-            // The root's free joint keeps its angle as a coordinate and rebuilds its rotation
-            // from it when it integrates; rapier copies only the body's translation and rotation
-            // into the joint, so the angle coordinate must move too or the next step turns the
-            // hull back to its old angle.
-            if let Some(root) = multibody.links().next() {
-                let coords = root.joint().coords();
-                displacement[0] = position[0] - coords[0];
-                displacement[1] = position[1] - coords[1];
-                displacement[2] = angle - coords[2];
-            }
             for link in multibody.links().skip(1) {
                 let current = link.joint().coords()[2];
-                let target = if current > 0.0 {
-                    LEG_EXTENDED - LEG_REFERENCE_ANGLE
-                } else {
-                    -LEG_EXTENDED + LEG_REFERENCE_ANGLE
-                };
+                let target = if current > 0.0 { LEG_EXTENDED } else { -LEG_EXTENDED };
                 displacement[link.assembly_id()] = target - current;
             }
             multibody.apply_displacements(&displacement);
@@ -809,20 +774,12 @@ impl World {
             velocities[0] = linvel.x;
             velocities[1] = linvel.y;
             velocities[2] = angvel;
-            // M and J of the new pose for the next kick, and the legs' bodies where the
-            // multibody now puts them.
-            multibody.dof_inverse_inertia(&self.bodies);
-            multibody.update_rigid_bodies(&mut self.bodies, false);
-        }
-        let poses = self.poses();
-        for (index, (velocity, (origin, _))) in self.velocities.iter_mut().zip(poses).enumerate() {
-            let r = if index == 0 { Vector::ZERO } else { origin - new_com };
-            *velocity = (linvel + Vector::new(-angvel * r.y, angvel * r.x), angvel);
         }
         self.hull_angle = angle as f64;
         self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
         self.sleep_time = [0.0; 3];
         self.asleep = false;
+        self.flight_velocities = None;
     }
 
     /// World-space vertices of the hull polygon (in `LANDER_POLY` order).

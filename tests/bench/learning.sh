@@ -42,17 +42,19 @@ mkdir -p "$out_dir"
 printf '{"demo_episodes": 1000}' >"$out_dir/gcsl_demos.json"
 
 # name | lunar experiment arguments (besides --seeds, --out-dir, --threads)
+# Cheapest first, so a short session still finishes most rows; the report keeps the table's order.
 ROWS=(
-    "dqn|--agent dqn --eval-every 10000"
-    "ddqn|--agent ddqn --eval-every 10000"
     "ppo|--agent ppo --eval-every 50000"
     "ppo_continuous|--agent ppo --continuous --eval-every 50000"
     "bc|--agent bc --demos $out_dir/heuristic50.safetensors --eval-every 1000"
+    "dagger|--agent dagger --demos $out_dir/heuristic5.safetensors --eval-every 2000"
     "gail|--agent gail --demos $out_dir/heuristic50.safetensors --eval-every 100000"
     "gcsl|--agent gcsl --steps 100000 --eval-every 10000"
     "gcsl_demos|--agent gcsl --config $out_dir/gcsl_demos.json --steps 100000 --eval-every 10000"
-    "dagger|--agent dagger --demos $out_dir/heuristic5.safetensors --eval-every 2000"
+    "ddqn|--agent ddqn --eval-every 10000"
+    "dqn|--agent dqn --eval-every 10000"
 )
+TABLE_ORDER=(dqn ddqn ppo ppo_continuous bc gail gcsl gcsl_demos dagger)
 for row in "${ROWS[@]}"; do
     name="${row%%|*}"
     args="${row#*|}"
@@ -67,8 +69,7 @@ done
 
 # The report: every row's record into the JSON, the tables (README and docs) and the figures.
 names=""
-for row in "${ROWS[@]}"; do
-    name="${row%%|*}"
+for name in "${TABLE_ORDER[@]}"; do
     [ -f "$out_dir/$name/experiment.json" ] && names="$names${names:+,}$name"
 done
 machine="$(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | sed 's/.*: //' || uname -m)"
