@@ -3,7 +3,7 @@
 Run through tools/gym_compare/run.sh, which makes the pinned venv (requirements.txt beside this
 file). The Rust tests never run Python.
 
-    run.sh [--episodes 100] [--first-seed 0] [--lunar target/release/lunar]
+    run.sh [--episodes 100] [--first-seed 0] [--lunar target/release/lunar] [--json figures.json]
 
 Two policies fly one episode per seed in both envs:
   * the heuristic: Gymnasium's own `heuristic` there, `lunar demos record --expert heuristic` here;
@@ -21,6 +21,15 @@ from Lunar Lab's generator (LabRng below): seed i is then the same terrain, init
 engine dispersion in both envs, and only the physics differs. The heuristic's spread over
 terrains is wide (standard error of the mean length ~14 steps over 100 seeds), so this column
 separates what the physics changes from what another sample of terrains changes.
+
+A fourth column flies the same Box2D env on Lunar Lab's seeds with one change: the legs' contact
+flag counts the leg's touching terrain edges (true while any touches), as Lunar Lab's does.
+Gymnasium's ContactDetector sets the flag on any BeginContact and clears it on any EndContact of
+the leg, so when a foot slides across the vertex between two terrain edges the flag clears while
+the foot still rests on the other edge, and a policy that reads it believes itself airborne.
+Per policy the script also prints when the first leg contact came, how long landed episodes took
+from it to the end, and in how many Box2D flights the flag was false while a leg touched the
+ground (Box2D's own `contact.touching`, read every step).
 """
 import argparse
 import io
@@ -29,6 +38,7 @@ import math
 import os
 import pickle
 import re
+import struct
 import subprocess
 import sys
 import tempfile
@@ -36,6 +46,7 @@ import zipfile
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.box2d import lunar_lander
 from gymnasium.envs.box2d.lunar_lander import LunarLander, heuristic
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
@@ -157,8 +168,31 @@ class LabRng:
         return np.array([self._uniform(low, high) for _ in range(n)]).reshape(size)
 
 
+class CountingContactDetector(lunar_lander.ContactDetector):
+    """Gymnasium's ContactDetector, except that a leg's flag stays true while any of its contacts
+    with the ground touches (Box2D calls BeginContact / EndContact once per fixture pair when it
+    starts / stops touching, so the count is the number of touching terrain edges)."""
+
+    def BeginContact(self, contact):
+        super().BeginContact(contact)
+        for leg in self.env.legs:
+            if leg in (contact.fixtureA.body, contact.fixtureB.body):
+                leg.touching_edges = getattr(leg, "touching_edges", 0) + 1
+
+    def EndContact(self, contact):
+        for leg in self.env.legs:
+            if leg in (contact.fixtureA.body, contact.fixtureB.body):
+                leg.touching_edges = getattr(leg, "touching_edges", 0) - 1
+                leg.ground_contact = leg.touching_edges > 0
+
+
 class LabSeededLander(LunarLander):
-    """Gymnasium's LunarLander (Box2D physics, unchanged) whose random numbers come from LabRng."""
+    """Gymnasium's LunarLander (Box2D physics, unchanged) whose random numbers come from LabRng;
+    with `counted_leg_flag` its legs' contact flag counts touching edges (CountingContactDetector)."""
+
+    def __init__(self, counted_leg_flag=False, **kwargs):
+        super().__init__(**kwargs)
+        self.counted_leg_flag = counted_leg_flag
 
     @property
     def np_random(self):
@@ -170,29 +204,56 @@ class LabSeededLander(LunarLander):
 
     def reset(self, *, seed=None, options=None):
         self._lab_rng = LabRng(seed)
-        return super().reset(seed=seed, options=options)
+        # reset() builds its listener from the module's name; swapped only for this call.
+        builtin = lunar_lander.ContactDetector
+        if self.counted_leg_flag:
+            lunar_lander.ContactDetector = CountingContactDetector
+        try:
+            return super().reset(seed=seed, options=options)
+        finally:
+            lunar_lander.ContactDetector = builtin
 
 
-def make_env(rng):
+def make_env(rng, counted_leg_flag=False):
     if rng == "numpy":
         return gym.make("LunarLander-v3")
-    return gym.wrappers.TimeLimit(LabSeededLander(), max_episode_steps=1000)
+    return gym.wrappers.TimeLimit(LabSeededLander(counted_leg_flag), max_episode_steps=1000)
 
 
-def gym_episodes(policy, seeds, rng="numpy"):
-    """(return, length, outcome) per seed in Gymnasium's LunarLander-v3 (gym.make: time limit
-    1000); rng "lab" draws terrain, push and dispersion from Lunar Lab's stream instead."""
-    env = make_env(rng)
+class Flight:
+    """One episode: return, length, outcome, step of the first leg contact (None if none), and
+    (Box2D only) the steps on which a leg touched the ground while its flag was false."""
+
+    def __init__(self, ret, length, outcome, first_contact, flag_lost=None):
+        self.ret, self.length, self.outcome = ret, length, outcome
+        self.first_contact, self.flag_lost = first_contact, flag_lost
+
+
+def touches_ground(leg):
+    """Whether Box2D has a touching contact between the leg and the ground."""
+    return any(edge.contact.touching for edge in leg.contacts)
+
+
+def gym_episodes(policy, seeds, rng="numpy", counted_leg_flag=False):
+    """One flight per seed in Gymnasium's LunarLander-v3 (gym.make: time limit 1000); rng "lab"
+    draws terrain, push and dispersion from Lunar Lab's stream instead. Each flight: return,
+    length, outcome, the step of the first leg contact (None if none), and how many steps a leg
+    touched the ground while its flag said it did not."""
+    env = make_env(rng, counted_leg_flag)
     out = []
     for seed in seeds:
         obs, _ = env.reset(seed=seed)
-        ret, length = 0.0, 0
+        lander = env.unwrapped
+        ret, length, first_contact, flag_lost = 0.0, 0, None, 0
         while True:
-            obs, reward, terminated, truncated, _ = env.step(policy(env.unwrapped, obs))
+            obs, reward, terminated, truncated, _ = env.step(policy(lander, obs))
             ret += float(reward)
             length += 1
+            if first_contact is None and (obs[6] or obs[7]):
+                first_contact = length
+            if any(touches_ground(leg) and not leg.ground_contact for leg in lander.legs):
+                flag_lost += 1
             if terminated or truncated:
-                lander = env.unwrapped
                 if terminated and not lander.lander.awake:
                     outcome = "Landed"
                 elif terminated and abs(obs[0]) >= 1.0 and not lander.game_over:
@@ -201,7 +262,7 @@ def gym_episodes(policy, seeds, rng="numpy"):
                     outcome = "Crashed"
                 else:
                     outcome = "TimeLimit"
-                out.append((ret, length, outcome))
+                out.append(Flight(ret, length, outcome, first_contact, flag_lost))
                 break
     env.close()
     return out
@@ -214,9 +275,31 @@ def gym_episodes(policy, seeds, rng="numpy"):
 LINE = re.compile(r"^\s*\d+\s+\S+\s+seed\s+(\d+)\s+return\s+(-?[\d.]+)\s+(\d+) steps .*\s(Landed|Crashed|OutOfBounds|TimeLimit)\s*$")
 
 
+MAX_HEADER = 1 << 26
+
+
+def read_safetensors(path, names):
+    """The named tensors of a safetensors file as numpy arrays (the format: an 8-byte header
+    length, a JSON header, the raw little-endian data)."""
+    dtypes = {"F32": "<f4", "I64": "<i8", "U64": "<u8", "U8": "u1"}
+    with open(path, "rb") as f:
+        data = f.read()
+    (n,) = struct.unpack("<Q", data[:8])
+    if n > MAX_HEADER or 8 + n > len(data):
+        sys.exit(f"{path}: not a safetensors file")
+    header = json.loads(data[8 : 8 + n])
+    out = {}
+    for name in names:
+        entry = header[name]
+        start, end = entry["data_offsets"]
+        out[name] = np.frombuffer(data[8 + n + start : 8 + n + end], dtype=dtypes[entry["dtype"]]).reshape(entry["shape"])
+    return out
+
+
 def lunar_episodes(lunar, expert, seeds):
-    """(return, length, outcome) per seed in Lunar Lab's env: `lunar demos record` flies the expert
-    once per seed and `lunar demos info` prints each flight's return, steps and outcome."""
+    """One flight per seed in Lunar Lab's env: `lunar demos record` flies the expert once per seed,
+    `lunar demos info` prints each flight's return, steps and outcome, and the recorded
+    observations give the step of the first leg contact."""
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "flights.safetensors")
         subprocess.run(
@@ -225,11 +308,20 @@ def lunar_episodes(lunar, expert, seeds):
             check=True, stdout=subprocess.DEVNULL,
         )
         info = subprocess.run([lunar, "demos", "info", "--demos", path], check=True, capture_output=True, text=True).stdout
+        steps = read_safetensors(path, ["obs", "final_obs", "episode_start", "episode_length", "episode_seed"])
+    first_contact = {}
+    for i, seed in enumerate(steps["episode_seed"]):
+        start, n = int(steps["episode_start"][i]), int(steps["episode_length"][i])
+        # The state after action t is obs[t + 1], or final_obs after the last one.
+        after = np.vstack([steps["obs"][start + 1 : start + n], steps["final_obs"][i : i + 1]])
+        touched = np.flatnonzero((after[:, 6] > 0) | (after[:, 7] > 0))
+        first_contact[int(seed)] = int(touched[0]) + 1 if len(touched) else None
     by_seed = {}
     for line in info.splitlines():
         m = LINE.match(line)
         if m:
-            by_seed[int(m.group(1))] = (float(m.group(2)), int(m.group(3)), m.group(4))
+            seed = int(m.group(1))
+            by_seed[seed] = Flight(float(m.group(2)), int(m.group(3)), m.group(4), first_contact.get(seed))
     missing = [s for s in seeds if s not in by_seed]
     if missing:
         sys.exit(f"`lunar demos info` printed no flight for seeds {missing[:5]}...")
@@ -239,36 +331,70 @@ def lunar_episodes(lunar, expert, seeds):
 # ---------------------------------------------------------------------------------------------
 
 
+def mean_se(values):
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return (float(x.mean()) if len(x) else float("nan"), float("nan"))
+    return (float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x))))
+
+
 def summary(episodes):
-    r = np.array([e[0] for e in episodes])
-    l = np.array([e[1] for e in episodes], dtype=float)
     n = len(episodes)
-    share = {o: sum(e[2] == o for e in episodes) / n for o in OUTCOMES}
-    landed = [e[1] for e in episodes if e[2] == "Landed"]
+    landed = [e for e in episodes if e.outcome == "Landed"]
+    settle = [e.length - e.first_contact for e in landed if e.first_contact is not None]
+    lost = [e.flag_lost for e in episodes if e.flag_lost is not None]
     return {
         "n": n,
-        "return": (r.mean(), r.std(ddof=1) / math.sqrt(n)),
-        "length": (l.mean(), l.std(ddof=1) / math.sqrt(n)),
-        "landed_length": float(np.mean(landed)) if landed else float("nan"),
-        "outcomes": share,
+        "return": mean_se([e.ret for e in episodes]),
+        "length": mean_se([e.length for e in episodes]),
+        "landed_length": mean_se([e.length for e in landed])[0],
+        "outcomes": {o: sum(e.outcome == o for e in episodes) / n for o in OUTCOMES},
+        "first_contact_landed": mean_se([e.first_contact for e in landed if e.first_contact is not None])[0],
+        "contact_to_end_landed": mean_se(settle)[0],
+        "contact_to_end_landed_median": float(np.median(settle)) if settle else float("nan"),
+        "contact_to_end_landed_p90": float(np.percentile(settle, 90)) if settle else float("nan"),
+        "flights_flag_false_while_touching": sum(k > 0 for k in lost) if lost else None,
+        "lengths": [e.length for e in episodes],
     }
 
 
-def report(name, gym_s, same_s, lab_s):
-    """Prints the three columns; true when Lunar Lab meets the bars against Gymnasium's seeds."""
+def paired_length_difference(a, b):
+    """Mean ± standard error of a's length minus b's, seed by seed (same seeds in both)."""
+    return mean_se([x - y for x, y in zip(a["lengths"], b["lengths"])])
+
+
+COLUMNS = ("Gymnasium", "Lunar Lab", "Box2D, Lab seeds", "B2D, counted flag")
+
+
+def report(name, gym_s, same_s, counted_s, lab_s):
+    """Prints the four columns; true when Lunar Lab meets the bars against Gymnasium's seeds."""
     ok = True
     print(f"\n{name}  ({gym_s['n']} episodes each)")
-    print(f"  {'':22} {'Gymnasium':>16} {'Lunar Lab':>16} {'ratio':>6}  {'bar':8} {'Box2D, Lab seeds':>17} {'ratio':>6}")
+    print(f"  {'':26} {COLUMNS[0]:>16} {COLUMNS[1]:>16} {'ratio':>6}  {'bar':8} {COLUMNS[2]:>16} {'ratio':>6} {COLUMNS[3]:>17} {'ratio':>6}")
     for key, bar in (("return", RETURN_BAR), ("length", LENGTH_BAR)):
-        (g, gse), (o, ose), (b, bse) = gym_s[key], lab_s[key], same_s[key]
+        (g, gse), (o, ose), (b, bse), (c, cse) = gym_s[key], lab_s[key], same_s[key], counted_s[key]
         ratio = o / g
         passed = abs(ratio - 1.0) <= bar
         ok &= passed
         verdict = f"±{bar:.0%} {'ok' if passed else 'FAIL'}"
-        print(f"  mean {key:17} {g:7.1f} ± {gse:5.1f}  {o:7.1f} ± {ose:5.1f} {ratio:6.3f}  {verdict:8} {b:8.1f} ± {bse:5.1f} {o / b:6.3f}")
-    print(f"  {'mean length, landed':22} {gym_s['landed_length']:16.1f} {lab_s['landed_length']:16.1f} {'':16} {same_s['landed_length']:17.1f}")
+        print(f"  mean {key:21} {g:7.1f} ± {gse:5.1f}  {o:7.1f} ± {ose:5.1f} {ratio:6.3f}  {verdict:8} {b:7.1f} ± {bse:5.1f} {o / b:6.3f} {c:8.1f} ± {cse:5.1f} {o / c:6.3f}")
+    rows = (
+        ("mean length, landed", "landed_length", "16.1f"),
+        ("first contact, landed", "first_contact_landed", "16.1f"),
+        ("contact→end, landed: mean", "contact_to_end_landed", "16.1f"),
+        ("  median", "contact_to_end_landed_median", "16.0f"),
+        ("  90th percentile", "contact_to_end_landed_p90", "16.0f"),
+    )
+    for label, key, fmt in rows:
+        g, o, b, c = (format(x[key], fmt) for x in (gym_s, lab_s, same_s, counted_s))
+        print(f"  {label:26} {g} {o} {'':16} {b} {'':6} {c:>17}")
     for o in OUTCOMES:
-        print(f"  {o:22} {gym_s['outcomes'][o]:15.0%} {lab_s['outcomes'][o]:16.0%} {'':16} {same_s['outcomes'][o]:16.0%}")
+        print(f"  {o:26} {gym_s['outcomes'][o]:15.0%} {lab_s['outcomes'][o]:16.0%} {'':16} {same_s['outcomes'][o]:15.0%} {'':6} {counted_s['outcomes'][o]:16.0%}")
+    lost = [x["flights_flag_false_while_touching"] for x in (gym_s, same_s, counted_s)]
+    print(f"  {'flag false while touching':26} {lost[0]:16} {'':16} {'':16} {lost[1]:16} {'':6} {lost[2]:17}   (flights)")
+    for label, other in (("Box2D, Lab seeds", same_s), ("Box2D, counted flag", counted_s)):
+        d, dse = paired_length_difference(lab_s, other)
+        print(f"  length, Lunar Lab − {label}, seed by seed: {d:+.1f} ± {dse:.1f}")
     return ok
 
 
@@ -291,13 +417,16 @@ def main():
     for name, (gym_policy, expert) in runs.items():
         gym_s = summary(gym_episodes(gym_policy, seeds))
         same_s = summary(gym_episodes(gym_policy, seeds, rng="lab"))
+        counted_s = summary(gym_episodes(gym_policy, seeds, rng="lab", counted_leg_flag=True))
         lab_s = summary(lunar_episodes(args.lunar, expert, seeds))
-        ok &= report(name, gym_s, same_s, lab_s)
-        figures[name] = {"gymnasium": gym_s, "box2d_lab_seeds": same_s, "lunar_lab": lab_s}
+        ok &= report(name, gym_s, same_s, counted_s, lab_s)
+        figures[name] = {"gymnasium": gym_s, "box2d_lab_seeds": same_s, "box2d_lab_seeds_counted_leg_flag": counted_s, "lunar_lab": lab_s}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(figures, f, indent=1)
-    print("\nratio: Lunar Lab / Gymnasium; last ratio: Lunar Lab / Box2D on the same (Lab) seeds")
+    print("\nratio: Lunar Lab / Gymnasium; later ratios: Lunar Lab / Box2D on the same (Lab) seeds, with Gymnasium's")
+    print("leg flag and with a leg flag that counts touching edges (as Lunar Lab's); contact→end: steps from the")
+    print("first leg contact to the end of landed flights")
     print("all bars met" if ok else "some bars NOT met")
     return 0 if ok else 1
 
