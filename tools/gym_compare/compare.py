@@ -4,6 +4,7 @@ Run through tools/gym_compare/run.sh, which makes the pinned venv (requirements.
 file). The Rust tests never run Python.
 
     run.sh [--episodes 100] [--first-seed 0] [--lunar target/release/lunar] [--json figures.json]
+    run.sh --check-flag-rule [--episodes 100] [--first-seed 0]
 
 Two policies fly one episode per seed in both envs:
   * the heuristic: Gymnasium's own `heuristic` there, `lunar demos record --expert heuristic` here;
@@ -30,6 +31,9 @@ the foot still rests on the other edge, and a policy that reads it believes itse
 Per policy the script also prints when the first leg contact came, how long landed episodes took
 from it to the end, and in how many Box2D flights the flag was false while a leg touched the
 ground (Box2D's own `contact.touching`, read every step).
+
+--check-flag-rule tries, in Box2D, the rule by which Lunar Lab's env computes Gymnasium's flag
+(LegFlagRule below): step by step beside Gymnasium's flag, and as the flag the heuristic flies by.
 """
 import argparse
 import io
@@ -44,6 +48,7 @@ import sys
 import tempfile
 import zipfile
 
+import Box2D
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.box2d import lunar_lander
@@ -222,16 +227,25 @@ def make_env(rng, counted_leg_flag=False):
 
 class Flight:
     """One episode: return, length, outcome, step of the first leg contact (None if none), and
-    (Box2D only) the steps on which a leg touched the ground while its flag was false."""
+    (Box2D only) the steps on which a leg touched the ground while its flag was false, and how
+    often a flag was cleared while its leg still touched: after touching two edges and leaving
+    one ("two edges"), or on moving onto the next edge within one step ("next edge")."""
 
-    def __init__(self, ret, length, outcome, first_contact, flag_lost=None):
+    def __init__(self, ret, length, outcome, first_contact, flag_lost=None, clears=None):
         self.ret, self.length, self.outcome = ret, length, outcome
-        self.first_contact, self.flag_lost = first_contact, flag_lost
+        self.first_contact, self.flag_lost, self.clears = first_contact, flag_lost, clears
 
 
-def touches_ground(leg):
-    """Whether Box2D has a touching contact between the leg and the ground."""
-    return any(edge.contact.touching for edge in leg.contacts)
+def touched_edges(lander, leg):
+    """The moon's fixtures (by index) the leg has a touching Box2D contact with."""
+    fixtures = list(lander.moon.fixtures)
+    touched = set()
+    for edge in leg.contacts:
+        contact = edge.contact
+        if contact.touching:
+            fixture = contact.fixtureA if contact.fixtureA.body == lander.moon else contact.fixtureB
+            touched.add(fixtures.index(fixture))
+    return touched
 
 
 def gym_episodes(policy, seeds, rng="numpy", counted_leg_flag=False):
@@ -245,14 +259,21 @@ def gym_episodes(policy, seeds, rng="numpy", counted_leg_flag=False):
         obs, _ = env.reset(seed=seed)
         lander = env.unwrapped
         ret, length, first_contact, flag_lost = 0.0, 0, None, 0
+        clears = {"two edges": 0, "next edge": 0}
+        before = [(False, set()), (False, set())]
         while True:
             obs, reward, terminated, truncated, _ = env.step(policy(lander, obs))
             ret += float(reward)
             length += 1
             if first_contact is None and (obs[6] or obs[7]):
                 first_contact = length
-            if any(touches_ground(leg) and not leg.ground_contact for leg in lander.legs):
+            now = [(leg.ground_contact, touched_edges(lander, leg)) for leg in lander.legs]
+            if any(edges and not flag for flag, edges in now):
                 flag_lost += 1
+            for (was_set, old), (flag, edges) in zip(before, now):
+                if was_set and not flag and edges:
+                    clears["two edges" if edges <= old else "next edge"] += 1
+            before = now
             if terminated or truncated:
                 if terminated and not lander.lander.awake:
                     outcome = "Landed"
@@ -262,10 +283,121 @@ def gym_episodes(policy, seeds, rng="numpy", counted_leg_flag=False):
                     outcome = "Crashed"
                 else:
                     outcome = "TimeLimit"
-                out.append(Flight(ret, length, outcome, first_contact, flag_lost))
+                out.append(Flight(ret, length, outcome, first_contact, flag_lost, clears))
                 break
     env.close()
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Lunar Lab's leg-flag rule, tried in Box2D (--check-flag-rule)
+
+TOUCH_DISTANCE = 0.02  # two b2_polygonRadius skins
+
+
+class LegFlagRule:
+    """Lunar Lab's reading of Gymnasium's flag (src/env/physics.rs, update_leg_contacts): at the
+    start of a step, a leg touches an edge when their core shapes are closer than two skins; the
+    flag clears when any touched edge is no longer touched, else it sets when a new one is."""
+
+    def __init__(self):
+        self.touched = [set(), set()]
+        self.flag = [False, False]
+
+    def update(self, lander):
+        for k, leg in enumerate(lander.legs):
+            now = {i for i, d in enumerate(core_distances(lander, leg)) if d < TOUCH_DISTANCE}
+            if self.touched[k] - now:
+                self.flag[k] = False
+            elif now - self.touched[k]:
+                self.flag[k] = True
+            self.touched[k] = now
+
+
+def core_distances(lander, leg):
+    return [
+        Box2D.b2Distance(shapeA=leg.fixtures[0].shape, shapeB=f.shape, transformA=leg.transform,
+                         transformB=lander.moon.transform, useRadii=False).distance
+        for f in lander.moon.fixtures
+    ]
+
+
+class HullOnlyContactDetector(lunar_lander.ContactDetector):
+    def EndContact(self, contact):
+        pass
+
+    def BeginContact(self, contact):
+        if self.env.lander in (contact.fixtureA.body, contact.fixtureB.body):
+            self.env.game_over = True
+
+
+class RuleFlagLander(LabSeededLander):
+    """Box2D on Lunar Lab's seeds whose legs' flags come from LegFlagRule (Box2D's own
+    callbacks leave them alone). Box2D's contacts are updated at the start of its step, on the
+    positions the previous step left, which is where the rule looks."""
+
+    def reset(self, *, seed=None, options=None):
+        self.rule = LegFlagRule()
+        builtin = lunar_lander.ContactDetector
+        lunar_lander.ContactDetector = HullOnlyContactDetector
+        try:
+            return super().reset(seed=seed, options=options)
+        finally:
+            lunar_lander.ContactDetector = builtin
+
+    def step(self, action):
+        if self.legs:
+            self.rule.update(self)
+            for leg, flag in zip(self.legs, self.rule.flag):
+                leg.ground_contact = flag
+        return super().step(action)
+
+
+def check_flag_rule(policies, seeds):
+    """How well LegFlagRule reproduces Gymnasium's flag in Box2D: step by step beside the real
+    flag, and as the flag the heuristic flies with."""
+    for name, policy in policies.items():
+        env = make_env("lab")
+        lander = env.unwrapped
+        same_flag = steps = 0
+        touching_vs_distance = {(t, d): 0 for t in (False, True) for d in (False, True)}
+        for seed in seeds:
+            obs, _ = env.reset(seed=seed)
+            rule = LegFlagRule()
+            while True:
+                rule.update(lander)
+                distances = [core_distances(lander, leg) for leg in lander.legs]
+                obs, _, terminated, truncated, _ = env.step(policy(lander, obs))
+                for k, leg in enumerate(lander.legs):
+                    steps += 1
+                    same_flag += rule.flag[k] == leg.ground_contact
+                    touched = touched_edges(lander, leg)
+                    for i, d in enumerate(distances[k]):
+                        if d < 0.3:
+                            touching_vs_distance[(i in touched, d < TOUCH_DISTANCE)] += 1
+                if terminated or truncated:
+                    break
+        env.close()
+        near = sum(touching_vs_distance.values())
+        agree = touching_vs_distance[(True, True)] + touching_vs_distance[(False, False)]
+        print(f"{name}: the rule's flag equals Gymnasium's on {same_flag / steps:.2%} of {steps} leg-steps;")
+        print(f"  Box2D's `touching` equals 'core distance < {TOUCH_DISTANCE}' on {agree / near:.2%} of {near} leg-edge pairs within 0.3")
+    flown = gym_episodes(policies["heuristic"], seeds, rng="lab")
+    env = gym.wrappers.TimeLimit(RuleFlagLander(), max_episode_steps=1000)
+    ruled = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        length = 0
+        while True:
+            obs, _, terminated, truncated, _ = env.step(heuristic(env.unwrapped, obs))
+            length += 1
+            if terminated or truncated:
+                ruled.append(length)
+                break
+    d, dse = mean_se([r - f.length for r, f in zip(ruled, flown)])
+    m, mse = mean_se(ruled)
+    g, gse = mean_se([f.length for f in flown])
+    print(f"heuristic flown with the rule's flag: mean length {m:.1f} ± {mse:.1f} (Gymnasium's flag {g:.1f} ± {gse:.1f}), seed by seed {d:+.1f} ± {dse:.1f}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,6 +486,10 @@ def summary(episodes):
         "contact_to_end_landed_median": float(np.median(settle)) if settle else float("nan"),
         "contact_to_end_landed_p90": float(np.percentile(settle, 90)) if settle else float("nan"),
         "flights_flag_false_while_touching": sum(k > 0 for k in lost) if lost else None,
+        "flag_cleared_while_touching": (
+            {kind: sum(e.clears[kind] for e in episodes) for kind in ("two edges", "next edge")}
+            if all(e.clears is not None for e in episodes) else None
+        ),
         "lengths": [e.length for e in episodes],
     }
 
@@ -392,6 +528,9 @@ def report(name, gym_s, same_s, counted_s, lab_s):
         print(f"  {o:26} {gym_s['outcomes'][o]:15.0%} {lab_s['outcomes'][o]:16.0%} {'':16} {same_s['outcomes'][o]:15.0%} {'':6} {counted_s['outcomes'][o]:16.0%}")
     lost = [x["flights_flag_false_while_touching"] for x in (gym_s, same_s, counted_s)]
     print(f"  {'flag false while touching':26} {lost[0]:16} {'':16} {'':16} {lost[1]:16} {'':6} {lost[2]:17}   (flights)")
+    for kind in ("two edges", "next edge"):
+        n = [x["flag_cleared_while_touching"][kind] for x in (gym_s, same_s, counted_s)]
+        print(f"  {'  cleared, ' + kind:26} {n[0]:16} {'':16} {'':16} {n[1]:16} {'':6} {n[2]:17}   (times)")
     for label, other in (("Box2D, Lab seeds", same_s), ("Box2D, counted flag", counted_s)):
         d, dse = paired_length_difference(lab_s, other)
         print(f"  length, Lunar Lab − {label}, seed by seed: {d:+.1f} ± {dse:.1f}")
@@ -404,10 +543,15 @@ def main():
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--lunar", default=os.path.join(ROOT, "target", "release", "lunar"))
     ap.add_argument("--json", help="also write the figures to this file")
+    ap.add_argument("--check-flag-rule", action="store_true",
+                    help="only check, in Box2D, the rule Lunar Lab's env computes the legs' flags by")
     args = ap.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
 
     ppo = load_sb3_ppo(PPO_ZIP)
+    if args.check_flag_rule:
+        check_flag_rule({"heuristic": lambda env, s: heuristic(env, s), "SB3 PPO": lambda env, s: ppo(s)}, seeds)
+        return 0
     runs = {
         "heuristic (discrete)": (lambda env, s: heuristic(env, s), "heuristic"),
         "SB3 PPO ppo_trained.zip (greedy)": (lambda env, s: ppo(s), PPO_ZIP),
