@@ -71,3 +71,35 @@ fn heuristic_demos(episodes: u64) -> Vec<u8> {
     let seeds: Vec<u64> = (0..episodes).collect();
     lunar_lab::demos::record_heuristic(&env::Config::default(), &seeds).unwrap().to_safetensors().unwrap()
 }
+
+/// One learning test: the benchmark row's plan on `SEEDS`, to its `k`-th evaluation, judged on
+/// the median of `metric` against `bar`.
+fn check(name: &str, plan: Plan, demos: Option<Vec<u8>>, k: usize, bar: f32, metric: impl Fn(&experiment::Evaluation) -> f32) {
+    let record = run(name, plan, demos, k);
+    let (median, all) = median_at(&record, k, metric);
+    let at = record.runs[0].evaluations[k - 1].at;
+    println!("{name}: at {at} the runs of seeds {SEEDS:?} scored {all:?}; median {median:.3} against the bar {bar:.3}");
+    assert!(median >= bar, "{name}: the median {median:.3} of {all:?} (seeds {SEEDS:?}, at {at}) is below the bar {bar:.3}");
+}
+
+fn greedy_mean(e: &experiment::Evaluation) -> f32 {
+    e.mean
+}
+
+fn goal_success(e: &experiment::Evaluation) -> f32 {
+    e.goal_success.expect("GCSL's evaluations report goal_success")
+}
+
+// Each test below: the benchmark row it runs, the evaluation it stops at, and its bar with the
+// benchmark's figures at that evaluation (seeds 1..5, 100 episodes each; `worst` is the lowest
+// run, `sd` its spread over episodes). Rule: bar = worst − 2 sd/√100, taken at the earliest
+// evaluation where that bar is at least random + 100 (random ≈ −180 on these episodes, so ≥ −80),
+// or for GCSL at least a 0.2 at-rest rate (the untrained and pure-GCSL rate is 0).
+
+/// Row `ppo` (rl-zoo's PPO, 1M env steps), evaluation 12 (600k). Benchmark at 600k: −55.8, −64.5,
+/// −53.0, 44.1, −47.2; worst −64.5, sd 15.3, so the bar is −64.5 − 2 × 1.53 = −67.6 (the first
+/// evaluation where the rule's bar reaches −80: at 550k it was −97.6).
+#[test]
+fn ppo_learns_on_its_default_configuration() {
+    check("ppo", plan("ppo", false, serde_json::json!({}), None, 50_000, None), None, 12, -67.6, greedy_mean);
+}

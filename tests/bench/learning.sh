@@ -9,8 +9,7 @@
 # never uses. `lunar learning-report` then turns the records into docs/learning-benchmark.json,
 # the table in README.md and docs/learning-benchmark.md, and the SVG figures in docs/.
 #
-# Budgets: the agent's own default where it is affordable on a 2-core machine; GCSL's default
-# run (600k env steps) is cut to 100k for both of its rows, which the table says.
+# Budgets: every agent's own default (its total_steps; BC and DAgger their updates).
 #   tests/bench/learning.sh [--only dqn,ppo,...] [--out-dir target/learning-bench] [--threads N] [--no-build]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -49,8 +48,8 @@ ROWS=(
     "bc|--agent bc --demos $out_dir/heuristic50.safetensors --eval-every 1000"
     "dagger|--agent dagger --demos $out_dir/heuristic5.safetensors --eval-every 2000"
     "gail|--agent gail --demos $out_dir/heuristic50.safetensors --eval-every 100000"
-    "gcsl|--agent gcsl --steps 100000 --eval-every 10000"
-    "gcsl_demos|--agent gcsl --config $out_dir/gcsl_demos.json --steps 100000 --eval-every 10000"
+    "gcsl|--agent gcsl --eval-every 50000"
+    "gcsl_demos|--agent gcsl --config $out_dir/gcsl_demos.json --eval-every 20000"
     "ddqn|--agent ddqn --eval-every 10000"
     "dqn|--agent dqn --eval-every 10000"
 )
