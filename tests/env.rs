@@ -816,3 +816,50 @@ fn heuristic_follows_the_spec_controller() {
         other => panic!("{other:?}"),
     }
 }
+
+/// The page's keys go through `Action::from_thrusters`: each held engine is the one that fires,
+/// in both kinds of env, and nothing held fires nothing.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_thrusters_a_pilot_holds_are_the_engines_that_fire() {
+    for continuous in [false, true] {
+        let config = Config { continuous, ..Config::default() };
+        for (main, left, right) in [(false, false, false), (true, false, false), (false, true, false), (false, false, true)] {
+            let mut env = LunarLander::new(config.clone()).unwrap();
+            env.reset(3);
+            env.step(Action::from_thrusters(main, left, right, continuous));
+            let fired = env.render_state().engines;
+            let got = (fired.main.is_some(), fired.left.is_some(), fired.right.is_some());
+            assert_eq!(got, (main, left, right), "continuous {continuous}: held main {main}, left {left}, right {right}");
+        }
+    }
+    // Discrete: one engine per step, the main engine first.
+    assert_eq!(Action::from_thrusters(true, true, false, false), Action::Discrete(2));
+    // Continuous: both side engines held cancel out.
+    assert_eq!(Action::from_thrusters(false, true, true, true), Action::Continuous([-1.0, 0.0]));
+}
+
+/// The published bounds are the ones `validate` applies: just inside is taken, just outside (and
+/// an excluded end) refused.
+#[wasm_bindgen_test(unsupported = test)]
+fn the_config_bounds_are_what_validation_checks() {
+    use lunar_lab::env::{Bounds, GRAVITY_BOUNDS, TURBULENCE_POWER_BOUNDS, WIND_POWER_BOUNDS};
+    let cases: [(Bounds, fn(&mut Config, f32)); 3] = [
+        (GRAVITY_BOUNDS, |c, v| c.gravity = v),
+        (WIND_POWER_BOUNDS, |c, v| c.wind_power = v),
+        (TURBULENCE_POWER_BOUNDS, |c, v| c.turbulence_power = v),
+    ];
+    for (bounds, set) in cases {
+        let valid = |v: f32| {
+            let mut c = Config::default();
+            set(&mut c, v);
+            c.validate().is_ok()
+        };
+        assert!(valid(bounds.min + 0.01) && valid(bounds.max - 0.01), "{bounds:?}: inside refused");
+        assert!(!valid(bounds.min - 0.01) && !valid(bounds.max + 0.01), "{bounds:?}: outside taken");
+        assert_eq!(valid(bounds.min), !bounds.exclusive, "{bounds:?}: the lower end");
+        assert_eq!(valid(bounds.max), !bounds.exclusive, "{bounds:?}: the upper end");
+        let mut c = Config::default();
+        set(&mut c, bounds.max + 1.0);
+        assert!(c.validate().unwrap_err().to_string().contains(bounds.expected));
+    }
+}

@@ -97,6 +97,30 @@ pub const OBS_HIGH: Obs = [2.5, 2.5, 10.0, 10.0, core::f32::consts::TAU, 10.0, 1
 
 // ---- Configuration ------------------------------------------------------------------------------
 
+/// The range a number of the [`Config`] must lie in: what `validate` checks, and what help texts
+/// and the page's settings form show.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Bounds {
+    pub min: f32,
+    pub max: f32,
+    /// Both ends excluded (else both included).
+    pub exclusive: bool,
+    /// The range in words, as the error message says it.
+    pub expected: &'static str,
+}
+
+impl Bounds {
+    pub fn contains(&self, value: f32) -> bool {
+        if self.exclusive { value > self.min && value < self.max } else { (self.min..=self.max).contains(&value) }
+    }
+}
+
+/// Gymnasium asserts the same range.
+pub const GRAVITY_BOUNDS: Bounds = Bounds { min: -12.0, max: 0.0, exclusive: true, expected: "a number strictly between -12 and 0" };
+/// Gymnasium only warns beyond these (its documented ranges).
+pub const WIND_POWER_BOUNDS: Bounds = Bounds { min: 0.0, max: 20.0, exclusive: false, expected: "a number in [0, 20]" };
+pub const TURBULENCE_POWER_BOUNDS: Bounds = Bounds { min: 0.0, max: 2.0, exclusive: false, expected: "a number in [0, 2]" };
+
 /// The constructor arguments of Gymnasium's `LunarLander`, plus the TimeLimit of `gym.make`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -137,35 +161,20 @@ impl Config {
     /// Rejects values the original rejects (gravity) or only warns about (wind and turbulence
     /// beyond their documented ranges): a silently odd environment is worse than an error.
     pub fn validate(&self) -> Result<(), EnvError> {
-        let check = |field: &'static str, value: f32, ok: bool, expected: &'static str| {
-            if value.is_finite() && ok {
+        let check = |field: &'static str, value: f32, bounds: Bounds| {
+            if value.is_finite() && bounds.contains(value) {
                 Ok(())
             } else {
                 Err(EnvError::InvalidConfig {
                     field,
                     value: value.to_string(),
-                    expected,
+                    expected: bounds.expected,
                 })
             }
         };
-        check(
-            "gravity",
-            self.gravity,
-            self.gravity > -12.0 && self.gravity < 0.0,
-            "a number strictly between -12 and 0",
-        )?;
-        check(
-            "wind_power",
-            self.wind_power,
-            (0.0..=20.0).contains(&self.wind_power),
-            "a number in [0, 20]",
-        )?;
-        check(
-            "turbulence_power",
-            self.turbulence_power,
-            (0.0..=2.0).contains(&self.turbulence_power),
-            "a number in [0, 2]",
-        )?;
+        check("gravity", self.gravity, GRAVITY_BOUNDS)?;
+        check("wind_power", self.wind_power, WIND_POWER_BOUNDS)?;
+        check("turbulence_power", self.turbulence_power, TURBULENCE_POWER_BOUNDS)?;
         if self.max_episode_steps == 0 {
             return Err(EnvError::InvalidConfig {
                 field: "max_episode_steps",
@@ -218,6 +227,25 @@ pub enum Action {
 }
 
 impl Action {
+    /// The action that fires the engines a pilot holds (the page's keys): in the discrete env one
+    /// engine per step — the main engine if it is held, else the left, else the right; in the
+    /// continuous env full main throttle when `main` (else off) and full lateral thrust towards
+    /// the side engine held (none, or both: no lateral thrust).
+    pub fn from_thrusters(main: bool, left: bool, right: bool, continuous: bool) -> Action {
+        if continuous {
+            let lateral = f32::from(u8::from(right)) - f32::from(u8::from(left));
+            Action::Continuous([if main { 1.0 } else { -1.0 }, lateral])
+        } else if main {
+            Action::Discrete(2)
+        } else if left {
+            Action::Discrete(1)
+        } else if right {
+            Action::Discrete(3)
+        } else {
+            Action::Discrete(0)
+        }
+    }
+
     fn kind(&self) -> &'static str {
         match self {
             Action::Discrete(_) => "discrete",
