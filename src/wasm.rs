@@ -317,6 +317,8 @@ struct EpisodeSummary {
     ret: f32,
     len: usize,
     outcome: Option<Outcome>,
+    /// The flight ended `Landed`.
+    landed: bool,
     speed: f32,
     included: bool,
     human_steps: usize,
@@ -446,6 +448,7 @@ impl Demos {
                 ret: e.ret(),
                 len: e.len(),
                 outcome: e.outcome,
+                landed: e.outcome == Some(Outcome::Landed),
                 speed: e.speed,
                 included: e.included,
                 human_steps: e.steps_by(Actor::Human),
@@ -489,10 +492,18 @@ struct CheckpointInfo {
     metadata: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
+/// A landing goal in observation coordinates, and its x in the world (where the page draws it).
 #[derive(Serialize)]
 struct GoalView {
     x: f32,
     y: f32,
+    world_x: f64,
+}
+
+impl GoalView {
+    fn new((x, y): (f32, f32)) -> GoalView {
+        GoalView { x, y, world_x: agents::gcsl::world_x(x) }
+    }
 }
 
 /// A learning agent: in a worker it trains (through a `crate::session::Session`, so a run
@@ -596,15 +607,23 @@ impl Agent {
     /// The agent table (`agents::registry`), in menu order: per agent `name`, `label`, `about`,
     /// `needs_demos`, `defaults` and `params` (`name`, `doc`, `type`, `min`, `min_exclusive`,
     /// `max`, `choices`), `pretrained`: the files the page offers to fly (`pretrain::PLANS`), and
-    /// `solved_return`, the score a greedy evaluation counts as solved.
+    /// `solved_return`, the score a greedy evaluation counts as solved, and `max_rollout_workers`.
     pub fn registry() -> Result<JsValue, JsError> {
         #[derive(Serialize)]
         struct Table {
             agents: Vec<registry::AgentView>,
             pretrained: Vec<crate::pretrain::Offer>,
             solved_return: f32,
+            /// One rollout worker per lander of PPO's default rollout at most (a shard flies at
+            /// least one; a run with fewer landers is told so by its validation).
+            max_rollout_workers: usize,
         }
-        to_js(&Table { agents: registry::views(), pretrained: crate::pretrain::offers(), solved_return: crate::eval::SOLVED_RETURN })
+        to_js(&Table {
+            agents: registry::views(),
+            pretrained: crate::pretrain::offers(),
+            solved_return: crate::eval::SOLVED_RETURN,
+            max_rollout_workers: PpoConfig::default().n_envs,
+        })
     }
 
     pub fn default_config(name: &str) -> Result<JsValue, JsError> {
@@ -710,8 +729,12 @@ impl Agent {
     /// for both legs, or an agent that takes no goals, is an error saying so; the goal stays.
     pub fn set_goal(&mut self, env: &Env, x: f32) -> Result<JsValue, JsError> {
         let gcsl = self.inner.get_mut().as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
-        let (x, y) = gcsl.set_goal(env.inner().terrain(), x).map_err(err)?;
-        to_js(&GoalView { x, y })
+        to_js(&GoalView::new(gcsl.set_goal(env.inner().terrain(), x).map_err(err)?))
+    }
+
+    /// `set_goal` at world x `world_x` (a click on the scene, in the renderer's world units).
+    pub fn set_goal_at_world(&mut self, env: &Env, world_x: f64) -> Result<JsValue, JsError> {
+        self.set_goal(env, agents::gcsl::obs_x(world_x))
     }
 
     /// GCSL: back to the pad.
@@ -725,10 +748,7 @@ impl Agent {
     /// no goals).
     pub fn goal(&mut self) -> Result<JsValue, JsError> {
         match self.inner.get_mut().as_gcsl_mut() {
-            Some(gcsl) => {
-                let (x, y) = gcsl.goal();
-                to_js(&GoalView { x, y })
-            }
+            Some(gcsl) => to_js(&GoalView::new(gcsl.goal())),
             None => Ok(JsValue::NULL),
         }
     }
@@ -911,6 +931,39 @@ const OBS_IS_CONTACT: [bool; OBS_DIM] = [false, false, false, false, false, fals
 const DISCRETE_ACTION_LABELS: [&str; N_DISCRETE_ACTIONS] = ["nothing", "left engine", "main engine", "right engine"];
 const CONTINUOUS_ACTION_LABELS: [&str; env::CONT_ACTION_DIM] = ["main", "lateral"];
 
+/// Where the lander's position sits in an observation (what a goal's distance is measured on).
+#[derive(Serialize)]
+struct ObsIndex {
+    x: usize,
+    y: usize,
+}
+
+/// How the page names an outcome; `kind`: `"success"`, `"failure"` or `"neither"` (its colour).
+#[derive(Serialize)]
+struct OutcomeInfo {
+    name: Outcome,
+    label: &'static str,
+    kind: &'static str,
+}
+
+fn outcome_info(outcome: Outcome) -> OutcomeInfo {
+    let (label, kind) = match outcome {
+        Outcome::Landed => ("Landed!", "success"),
+        Outcome::Crashed => ("Crashed", "failure"),
+        Outcome::OutOfBounds => ("Out of bounds", "failure"),
+        Outcome::TimeLimit => ("Time limit", "neither"),
+    };
+    OutcomeInfo { name: outcome, label, kind }
+}
+
+/// The settings form's bounded numbers, by their `Config` field names.
+#[derive(Serialize)]
+struct ConfigBounds {
+    gravity: env::Bounds,
+    wind_power: env::Bounds,
+    turbulence_power: env::Bounds,
+}
+
 #[derive(Serialize)]
 struct EnvInfo {
     /// Env steps per second of flight (`env::FPS`).
@@ -930,6 +983,12 @@ struct EnvInfo {
     standard_reward_weights: env::RewardWeights,
     /// The largest weight magnitude a config accepts.
     max_reward_weight: f32,
+    /// The settings an env gets when none are given (Gymnasium's).
+    default_config: Config,
+    config_bounds: ConfigBounds,
+    /// Every way an episode ends, in the order of `Outcome`.
+    outcomes: [OutcomeInfo; 4],
+    obs_index: ObsIndex,
 }
 
 /// The env's constants the page draws and labels with.
@@ -946,7 +1005,22 @@ pub fn env_info() -> Result<JsValue, JsError> {
         reward_terms: env::REWARD_TERMS,
         standard_reward_weights: env::RewardWeights::STANDARD,
         max_reward_weight: env::MAX_REWARD_WEIGHT,
+        default_config: Config::default(),
+        config_bounds: ConfigBounds {
+            gravity: env::GRAVITY_BOUNDS,
+            wind_power: env::WIND_POWER_BOUNDS,
+            turbulence_power: env::TURBULENCE_POWER_BOUNDS,
+        },
+        outcomes: [Outcome::Landed, Outcome::Crashed, Outcome::OutOfBounds, Outcome::TimeLimit].map(outcome_info),
+        obs_index: ObsIndex { x: 0, y: 1 },
     })
+}
+
+/// The action that fires the engines a pilot holds (`Action::from_thrusters`): the page's keys
+/// and touch buttons, in either kind of env.
+#[wasm_bindgen]
+pub fn thruster_action(main: bool, left: bool, right: bool, continuous: bool) -> Result<JsValue, JsError> {
+    to_js(&Action::from_thrusters(main, left, right, continuous))
 }
 
 /// The first seed of the evaluation episodes the library flies by default

@@ -543,8 +543,9 @@ fn the_search_is_a_leaf_and_its_study_sits_above_the_agents_and_the_session() {
 #[test]
 fn the_modules_of_www_import_downward_only() {
     let graph = js_graph(&read_tree(&root().join("www"), ".js", false, &["pkg"]));
-    // The app starts the training and tuning panels, and a run and a study's trial start their workers.
-    check_tree("www/", &graph, &[("app.js", "train.js"), ("run.js", "worker.js"), ("app.js", "tune.js"), ("tune.js", "worker.js")]);
+    // The app starts the training and tuning panels, and workers.js starts the training workers of
+    // runs and of a study's trials.
+    check_tree("www/", &graph, &[("app.js", "train.js"), ("app.js", "tune.js"), ("workers.js", "worker.js"), ("tune.js", "workers.js")]);
 }
 
 // ---- the checker on made-up trees: it finds what it is for, and only that ----------------------
@@ -633,4 +634,122 @@ fn js_edges_come_from_static_dynamic_worker_and_reexport_specifiers_only() {
     let with_back_edge = files(&[("app.js", "import('./lazy.js')"), ("lazy.js", "import { a } from './app.js';")]);
     let graph = js_graph(&with_back_edge);
     assert_eq!(cycle_of(&graph), "app.js -> lazy.js (www/app.js:1) -> app.js (www/lazy.js:1)");
+}
+
+// ---- what the module knows has no copy in www/ --------------------------------------------------
+
+fn www_js() -> Vec<(String, String)> {
+    read_tree(&root().join("www"), ".js", false, &["pkg"])
+}
+
+/// (file, script) for every `new Worker(new URL('script', …))` in the files.
+fn worker_starts(files: &[(String, String)]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for (rel, src) in files {
+        let toks: Vec<Tok> = lex(src, true).into_iter().map(|(t, _)| t).collect();
+        let ident = |t: &Tok, w: &str| matches!(t, Tok::Ident(s) if s == w);
+        for w in toks.windows(7) {
+            if ident(&w[0], "new") && ident(&w[1], "Worker") && w[2] == Tok::Punct('(') && ident(&w[3], "new") && ident(&w[4], "URL") && w[5] == Tok::Punct('(') {
+                let script = if let Tok::Str(s) = &w[6] { s.clone() } else { "?".into() };
+                out.push((rel.clone(), script));
+            }
+        }
+    }
+    out
+}
+
+/// Files that turn an error into its text themselves (`… .message) || String(…)` or
+/// `… .message || String(…)`), not through dom.js's `errorText`.
+fn error_text_copies(files: &[(String, String)]) -> Vec<String> {
+    let mut out = Vec::new();
+    for (rel, src) in files {
+        let toks: Vec<Tok> = lex(src, true).into_iter().map(|(t, _)| t).collect();
+        let found = toks.iter().enumerate().any(|(i, t)| {
+            if !matches!(t, Tok::Ident(s) if s == "String") || i < 3 {
+                return false;
+            }
+            let mut k = i - 1;
+            if toks[k] != Tok::Punct('|') || toks[k - 1] != Tok::Punct('|') {
+                return false;
+            }
+            k -= 2;
+            while k > 0 && toks[k] == Tok::Punct(')') {
+                k -= 1;
+            }
+            matches!(&toks[k], Tok::Ident(s) if s == "message")
+        });
+        if found {
+            out.push(rel.clone());
+        }
+    }
+    out
+}
+
+#[test]
+fn the_page_starts_each_kind_of_worker_in_one_place() {
+    let starts = worker_starts(&www_js());
+    assert_eq!(
+        starts,
+        [("worker.js".to_string(), "./rollout-worker.js".to_string()), ("workers.js".to_string(), "./worker.js".to_string())],
+        "training workers are started by workers.js's startWorker only, rollout workers by the training worker"
+    );
+    // The finder sees a second start (and one written across lines).
+    let copy = files(&[("a.js", "const w = new Worker(\n  new URL('./worker.js', import.meta.url), { type: 'module' });\n// new Worker(new URL('./x.js'))\n")]);
+    assert_eq!(worker_starts(&copy), [("a.js".to_string(), "./worker.js".to_string())]);
+}
+
+#[test]
+fn the_text_of_an_error_is_made_in_one_place() {
+    assert_eq!(error_text_copies(&www_js()), ["dom.js"], "use dom.js's errorText");
+    let made_up = files(&[
+        ("a.js", "const t = (err && err.message) || String(err);\n"),
+        ("b.js", "this.error = err.message || String(err);\n"),
+        ("c.js", "const s = `${err.message}`; new Error(String(err && err.message || err));\n"),
+    ]);
+    assert_eq!(error_text_copies(&made_up), ["a.js", "b.js"]);
+}
+
+/// The page shows and colours outcomes by the module's table (`env_info().outcomes`), so no
+/// script spells an outcome's name.
+#[test]
+fn the_page_names_no_outcome_itself() {
+    const OUTCOMES: [&str; 4] = ["Landed", "Crashed", "OutOfBounds", "TimeLimit"];
+    let mut found = Vec::new();
+    for (rel, src) in www_js() {
+        for (tok, line) in lex(&src, true) {
+            if let Tok::Str(s) = tok {
+                if OUTCOMES.contains(&s.as_str()) {
+                    found.push(format!("www/{rel}:{line}: '{s}'"));
+                }
+            }
+        }
+    }
+    assert!(found.is_empty(), "outcome names written in www/ (take them from env_info().outcomes): {found:?}");
+}
+
+/// The opening tag of the element with id `id` in `html`.
+fn tag_with_id<'a>(html: &'a str, id: &str) -> &'a str {
+    let at = html.find(&format!("id=\"{id}\"")).unwrap_or_else(|| panic!("index.html has no element #{id}"));
+    let start = html[..at].rfind('<').expect("an opening tag");
+    let end = at + html[at..].find('>').expect("a closed tag");
+    &html[start..=end]
+}
+
+#[test]
+fn the_settings_form_takes_its_defaults_and_bounds_from_the_module() {
+    let html = std::fs::read_to_string(root().join("www/index.html")).expect("www/index.html");
+    for id in ["wind-power", "turbulence", "gravity"] {
+        let tag = tag_with_id(&html, id);
+        for attribute in [" value=", " min=", " max="] {
+            assert!(!tag.contains(attribute), "#{id} writes{attribute}… itself (env_info gives it): {tag}");
+        }
+    }
+    for id in ["continuous", "wind"] {
+        assert!(!tag_with_id(&html, id).contains(" checked"), "#{id}'s default is env_info().default_config's");
+    }
+    let workers = tag_with_id(&html, "rollout-workers");
+    assert!(!workers.contains(" max="), "the rollout workers' maximum is the module's: {workers}");
+    assert!(!html.contains("1/50"), "the frame rate is the module's (env_info().fps)");
+    // The finder reads what it is for.
+    assert!(tag_with_id("<p><input id=\"gravity\" value=\"-10\"></p>", "gravity").contains(" value="));
 }

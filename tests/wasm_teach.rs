@@ -214,3 +214,39 @@ fn env_info_gives_the_env_constants_and_labels_its_sizes() {
     let flagged: Vec<bool> = (0..env::OBS_DIM).map(|i| binary[i] && set[i]).collect();
     assert_eq!(is_contact, flagged);
 }
+
+/// What the page's settings form, outcome banner and goal distance take from `env_info`: the
+/// default settings are the env's, every outcome a flight can end in is named (a landing as the
+/// success), and the position entries are where a flight's position is (the lander starts high
+/// above the pad and comes to rest on it).
+#[wasm_bindgen_test]
+fn env_info_gives_the_default_settings_the_outcomes_and_where_the_position_sits() {
+    let info = lunar_lab::wasm::env_info().unwrap();
+    let defaults: env::Config = serde_wasm_bindgen::from_value(field(&info, "default_config")).unwrap();
+    assert_eq!(defaults, env::Config::default());
+
+    let outcomes = js_sys::Array::from(&field(&info, "outcomes"));
+    let kind_of = |name: &str| {
+        outcomes.iter().find(|o| field(o, "name").as_string().as_deref() == Some(name)).map(|o| field(&o, "kind").as_string().unwrap())
+    };
+    let mut lander = env::LunarLander::new(env::Config::default()).unwrap();
+    let mut obs = lander.reset(3);
+    let index = field(&info, "obs_index");
+    let (x, y) = (field(&index, "x").as_f64().unwrap() as usize, field(&index, "y").as_f64().unwrap() as usize);
+    assert!(obs[y] > 1.0 && obs[x].abs() < 0.1, "at the reset the lander is high above the pad: {obs:?}");
+    let outcome = loop {
+        let step = lander.step(env::heuristic(&obs, false));
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break step.outcome.expect("an episode that ends says how");
+        }
+    };
+    assert_eq!(outcome, env::Outcome::Landed);
+    assert!(obs[y].abs() < 0.05 && obs[x].abs() < 0.2, "at rest on the pad: {obs:?}");
+    let name = serde_json::to_value(outcome).unwrap();
+    assert_eq!(kind_of(name.as_str().unwrap()).as_deref(), Some("success"));
+    for other in [env::Outcome::Crashed, env::Outcome::OutOfBounds, env::Outcome::TimeLimit] {
+        let name = serde_json::to_value(other).unwrap();
+        assert!(kind_of(name.as_str().unwrap()).is_some_and(|k| k != "success"), "{other:?}");
+    }
+}

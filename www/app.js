@@ -21,11 +21,25 @@ function envConfigFromForm() {
   return {
     continuous: $('continuous').checked,
     enable_wind: $('wind').checked,
-    wind_power: Number($('wind-power').value),
-    turbulence_power: Number($('turbulence').value),
-    gravity: Number($('gravity').value),
+    ...Object.fromEntries(Object.entries(ENV_FIELDS).map(([field, id]) => [field, Number($(id).value)])),
     reward_weights: rewardWeightsFromForm(),
   };
+}
+
+// The settings form's numbers, by their Config field: Gymnasium's defaults and the ranges the
+// module accepts are the module's (env_info); an excluded end is refused by the module with its
+// own message.
+const ENV_FIELDS = { gravity: 'gravity', wind_power: 'wind-power', turbulence_power: 'turbulence' };
+
+function fillEnvForm(info) {
+  const defaults = info.default_config;
+  $('continuous').checked = defaults.continuous;
+  $('wind').checked = defaults.enable_wind;
+  for (const [field, id] of Object.entries(ENV_FIELDS)) {
+    const input = $(id);
+    const bounds = info.config_bounds[field];
+    Object.assign(input, { value: String(defaults[field]), min: String(bounds.min), max: String(bounds.max), title: bounds.expected });
+  }
 }
 
 // One number field per reward term the module names, each starting at Gymnasium's weight.
@@ -77,8 +91,10 @@ async function main() {
   await init({ module_or_path: module });
   $('loading').remove();
 
-  const renderer = new Renderer($('view'), wasm.env_info());
-  buildRewardWeights(wasm.env_info());
+  const envInfo = wasm.env_info();
+  const renderer = new Renderer($('view'), envInfo);
+  fillEnvForm(envInfo);
+  buildRewardWeights(envInfo);
   let demoPanel;
   const flight = new Flight({
     wasm,
@@ -139,6 +155,7 @@ async function main() {
   const speed = $('speed');
   speed.replaceChildren(...SPEEDS.map((v) => new Option(`${v}×`, String(v))));
   speed.value = '1';
+  speed.title = `Wall-clock pace only: every step is still 1/${envInfo.fps} s of flight`;
   speed.onchange = () => flight.setSpeed(Number(speed.value));
   const syncSpeed = () => {
     const human = flight.pilot.kind === 'human';

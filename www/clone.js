@@ -4,6 +4,7 @@
 
 import { plural } from './dom.js';
 import { FromWorker, toWorker } from './protocol.js';
+import { startWorker } from './workers.js';
 
 // The newest flights compared; each is one greedy episode in the worker.
 const MAX_FLIGHTS = 20;
@@ -21,13 +22,15 @@ export function yourFlights(wasm, demosBytes) {
 
 // One greedy episode of the checkpoint per seed: [{ seed, ret, landed }].
 export function flySeeds(module, weights, demos, seeds) {
-  const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+  let worker;
   const done = new Promise((resolve, reject) => {
-    worker.onmessage = (e) => {
-      if (e.data.type === FromWorker.EVALUATED) resolve(e.data.episodes);
-      else if (e.data.type === FromWorker.ERROR) reject(new Error(e.data.message));
-    };
-    worker.onerror = (e) => { e.preventDefault(); reject(new Error(e.message || 'the worker failed')); };
+    worker = startWorker({
+      onMessage: (data) => {
+        if (data.type === FromWorker.EVALUATED) resolve(data.episodes);
+        else if (data.type === FromWorker.ERROR) reject(new Error(data.message));
+      },
+      onFailure: (text) => reject(new Error(text)),
+    });
   });
   worker.postMessage(toWorker.evaluate({ module, weights, demos, seeds }));
   return done.finally(() => worker.terminate());
@@ -56,7 +59,7 @@ export function renderCloneTable(box, flights, episodes, solvedReturn, onView = 
   head.append(row([['seed'], ['you'], ['clone'], ...(onView ? [['timeline']] : [])], 'th'));
   const body = document.createElement('tbody');
   flights.forEach((f, i) => {
-    const tr = row([[String(f.seed)], ret(f.ret, f.outcome === 'Landed'), ret(episodes[i].ret, episodes[i].landed)]);
+    const tr = row([[String(f.seed)], ret(f.ret, f.landed), ret(episodes[i].ret, episodes[i].landed)]);
     tr.dataset.seed = String(f.seed);
     tr.dataset.you = String(f.ret);
     tr.dataset.clone = String(episodes[i].ret);
@@ -80,7 +83,7 @@ export function renderCloneTable(box, flights, episodes, solvedReturn, onView = 
   const landed = (n) => `${n}/${flights.length} landed`;
   const foot = document.createElement('tfoot');
   foot.append(row([['mean'], [mean(flights.map((f) => f.ret)).toFixed(1)], [mean(episodes.map((e) => e.ret)).toFixed(1)]]));
-  foot.append(row([[''], [landed(flights.filter((f) => f.outcome === 'Landed').length)], [landed(episodes.filter((e) => e.landed).length)]]));
+  foot.append(row([[''], [landed(flights.filter((f) => f.landed).length)], [landed(episodes.filter((e) => e.landed).length)]]));
   table.append(caption, head, body, foot);
   box.replaceChildren(table);
 }

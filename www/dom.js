@@ -1,8 +1,11 @@
 // Small DOM helpers every page module uses: element lookup, the floating messages, file download
-// and upload. It imports nothing, so any module may import it without forming a cycle.
+// and upload, and the one text of an error that messages and notices show. It imports nothing, so
+// any module may import it without forming a cycle, and it touches the document only when called,
+// so the workers import errorText from here too.
 
 export const $ = (id) => document.getElementById(id);
 
+// What a thrown value says: an Error's (or the module's JsError's) message, else the value itself.
 export const errorText = (err) => (err && err.message) || String(err);
 
 // At most MAX_SHOWN rows of messages at once, in the band of the page's header (which keeps that

@@ -5,7 +5,7 @@
 // bootstrap interval, the share solved, the work to 200 with the runs that never got there
 // counted; `experiment_curve`: the band): this file only lays them out.
 
-import { plural } from './dom.js';
+import { errorText, plural } from './dom.js';
 
 // The card and the band follow new evaluations at most this often (a bootstrap per refresh).
 const REFRESH_MS = 400;
@@ -87,7 +87,7 @@ export class Experiment {
       this.band = runs.length ? this.trainer.stats.curve(runs) : [];
       this.summary = runs.length ? this.trainer.stats.summary(runs) : null;
     } catch (err) {
-      this.error = err.message || String(err);
+      this.error = errorText(err);
       this.summary = null;
     }
     this.trainer.chart.setGroup(this.key, this.title(), this.colour, this.band, { reshaped: this.reshaped() });

@@ -4,9 +4,12 @@
 // policy is given are decided in wasm (`Agent.set_goal`); this file turns clicks into that call,
 // keeps the goal across episodes (each has a new terrain: the spot is checked again), and draws.
 
+import { errorText } from './dom.js';
+
 export class GoalControl {
   constructor({ canvas, renderer, flight, trainer, notify }) {
     this.canvas = canvas;
+    this.renderer = renderer;
     this.flight = flight;
     this.trainer = trainer;
     this.notify = notify;
@@ -31,24 +34,25 @@ export class GoalControl {
       this.notify('Landing goals are for a GCSL pilot: fly a GCSL run or the pretrained GCSL, then click the ground.', 'info');
       return;
     }
-    // The canvas shows the whole world's width (the RenderState's `world_size`); the observation's
-    // x runs from -1 at its left edge to 1 at its right.
+    // The canvas shows the whole world's width (the renderer's `world`); the module turns the
+    // world x into the observation's.
     const rect = this.canvas.getBoundingClientRect();
     const share = (e.clientX - rect.left) / rect.width;
-    this.command(agent, 2 * share - 1, true);
+    this.command(agent, { worldX: share * this.renderer.world[0] }, true);
   }
 
-  // Sets the goal on the agent; a refused spot keeps the previous goal and says why.
-  command(agent, x, fromClick) {
+  // Sets the goal on the agent at `{ worldX }` (a click) or `{ x }` (an observation x); a refused
+  // spot keeps the previous goal and says why.
+  command(agent, { x, worldX }, fromClick) {
     try {
-      const goal = agent.set_goal(this.flight.env, x);
+      const env = this.flight.env;
+      const goal = worldX === undefined ? agent.set_goal(env, x) : agent.set_goal_at_world(env, worldX);
       this.x = goal.x;
       if (fromClick) this.notify(`Landing goal set at x ${goal.x.toFixed(2)}.`, 'ok', 2500);
       this.flight.dirty = true;
       return true;
     } catch (err) {
-      const why = (err && err.message) || String(err);
-      if (fromClick) this.notify(`No landing there: ${why}.`, 'error', 5000);
+      if (fromClick) this.notify(`No landing there: ${errorText(err)}.`, 'error', 5000);
       return false;
     }
   }
@@ -57,7 +61,7 @@ export class GoalControl {
   episodeStarted() {
     const agent = this.agent();
     if (this.x === null || !agent) return;
-    if (!this.command(agent, this.x, false)) {
+    if (!this.command(agent, { x: this.x }, false)) {
       agent.clear_goal();
       this.notify(`x ${this.x.toFixed(2)} is not flat ground on this terrain: the goal is the pad again.`, 'info', 4000);
       this.x = null;
@@ -74,7 +78,7 @@ export class GoalControl {
   draw(ctx, st, r) {
     const goal = this.x === null ? null : this.goal();
     if (!goal || st.terrain.length < 2) return;
-    const wx = (goal.x + 1) * (st.world[0] / 2);
+    const wx = goal.world_x;
     const i = Math.max(0, Math.min(st.terrain.length - 2, st.terrain.findIndex((p) => p[0] > wx) - 1));
     const [[x0, y0], [x1, y1]] = [st.terrain[i], st.terrain[i + 1]];
     const ground = y0 + ((wx - x0) / ((x1 - x0) || 1)) * (y1 - y0);
@@ -89,14 +93,15 @@ export class GoalControl {
 }
 
 // Lines for the insight overlay: the goal the agent commands and the lander's distance to it.
-export function goalRows(agent, obs) {
+// `index`: where x and y sit in an observation (the module's `env_info().obs_index`).
+export function goalRows(agent, obs, index) {
   const goal = agent ? agent.goal() : null;
   if (!goal) return [];
   const row = document.createElement('div');
   row.className = 'goal';
   row.dataset.goalX = goal.x.toFixed(3);
-  const dx = obs[0] - goal.x;
-  const dy = obs[1] - goal.y;
+  const dx = obs[index.x] - goal.x;
+  const dy = obs[index.y] - goal.y;
   const where = Math.abs(goal.x) < 1e-6 ? 'the pad' : `x ${goal.x.toFixed(2)}`;
   row.textContent = `goal: at rest on ${where} · distance ${Math.hypot(dx, dy).toFixed(2)} (Δx ${dx.toFixed(2)})`;
   return [row];

@@ -2,7 +2,7 @@
 // env's steps/s (its FPS, from the module's `env_info`) times the chosen speed, the HUD, who is flying, and the end-of-episode banner. The env
 // records each flight as it goes (in wasm), with who acted at every step; a finished flight is
 // handed to the demonstrations panel. While a policy flies, a thruster key hands the controls to
-// the person; they go back after HANDBACK_STEPS without input in the air, or on Space.
+// the person; they go back after HANDBACK_SECONDS of flight without input in the air, or on Space.
 // The physics, the heuristic and every policy are wasm calls; this file only schedules them.
 // The flight on screen can be put back to any of its steps (scrubTo: the module restores the env)
 // and flown on from there by the person or the pilot (retryFromHere): a retry is a new flight, a
@@ -16,27 +16,19 @@ export const SPEEDS = [0.25, 0.5, 1, 2, 4];
 // and a person who takes the controls flies at 1x at most until they hand back.
 export const HUMAN_MAX_SPEED = 1;
 // One second of flight time without a key held hands the controls back to the policy. Counted in
-// env steps, not wall time: in slow motion the person gets the same flight time to react, and a
-// scripted flight hands back at the same step on any machine.
-export const HANDBACK_STEPS = 50;
+// env steps (the env's FPS of them), not wall time: in slow motion the person gets the same flight
+// time to react, and a scripted flight hands back at the same step on any machine.
+export const HANDBACK_SECONDS = 1;
 const PAUSE_AFTER_EPISODE_MS = 1600;
 // Figures that change 50 times a second cannot be read, and every HUD change costs the main thread
 // a style, layout and paint pass: 10 updates a second are readable and cheap.
 const HUD_MS = 100;
 
-const OUTCOME_TEXT = {
-  Landed: ['Landed!', 'landed'],
-  Crashed: ['Crashed', 'crashed'],
-  OutOfBounds: ['Out of bounds', 'out_of_bounds'],
-  TimeLimit: ['Time limit', 'time_limit'],
-};
-
-// Keys -> engines. Gymnasium's action 1 ("left orientation engine") pushes the craft left and
-// turns it counter-clockwise, so the left arrow maps to it; 3 is its mirror.
+// Keys -> engines. Gymnasium's "left orientation engine" pushes the craft left and turns it
+// counter-clockwise, so the left arrow fires it; the module turns held engines into an action.
 const KEYMAP = {
   ArrowUp: 'up', KeyW: 'up', ArrowLeft: 'left', KeyA: 'left', ArrowRight: 'right', KeyD: 'right',
 };
-const DISCRETE = { none: 0, left: 1, up: 2, right: 3 };
 
 export class Flight {
   constructor({ wasm, renderer, hud, who, outcomeBox, onEpisode, onStep, onError }) {
@@ -45,6 +37,9 @@ export class Flight {
     // the observation's labels.
     this.envInfo = wasm.env_info();
     this.stepMs = 1000 / this.envInfo.fps;
+    this.handbackSteps = Math.round(HANDBACK_SECONDS * this.envInfo.fps);
+    // How the module names and colours each way a flight ends.
+    this.outcomes = new Map(this.envInfo.outcomes.map((o) => [o.name, o]));
     // The reward's terms as the module groups them (shaping, fuel, crash, rest).
     this.termGroups = termGroups(this.envInfo);
     this.renderer = renderer;
@@ -254,7 +249,7 @@ export class Flight {
     const steps = this.env.flight_steps();
     this.trace = Array.from(steps, (s) => ({ reward: s.reward, actor: s.actor, takeOver: s.take_over, terms: s.terms || null }));
     const last = steps.at(-1);
-    this.finalOutcome = last ? last.outcome || (last.truncated ? 'TimeLimit' : 'Crashed') : null;
+    this.finalOutcome = last ? last.outcome : null;
     this.seed = this.env.flight_seed();
     this.onSeed && this.onSeed(this.seed);
     this.branchFrom = null;
@@ -271,6 +266,7 @@ export class Flight {
     if (!this.waiting) return;
     this.outcomeBox.hidden = false;
     this.outcomeBox.className = 'outcome';
+    delete this.outcomeBox.dataset.kind;
     this.outcomeBox.innerHTML = 'Press <kbd>↑</kbd> or <kbd>▲</kbd> to start<small>← → steer, ↑ main engine</small>';
   }
 
@@ -354,7 +350,7 @@ export class Flight {
   }
 
   // Take-over: a key pressed during this flight (or the test's script) gives the person the
-  // controls at once; HANDBACK_STEPS steps without one give them back.
+  // controls at once; HANDBACK_SECONDS of flight without one give them back.
   updateControl(active) {
     if (active) {
       if (!this.takenOver) {
@@ -363,7 +359,7 @@ export class Flight {
         this.renderHud(true);
       }
       this.idleSteps = 0;
-    } else if (this.takenOver && !this.standing() && ++this.idleSteps >= HANDBACK_STEPS) {
+    } else if (this.takenOver && !this.standing() && ++this.idleSteps >= this.handbackSteps) {
       this.handBack();
     }
   }
@@ -397,29 +393,28 @@ export class Flight {
     this.renderHud(true);
   }
 
+  // The engines held, as the module's action: in the discrete env only the key pressed last fires.
   keyAction() {
-    const on = (k) => this.pressed.has(k);
-    if (this.continuous) {
-      const lateral = (on('right') ? 1 : 0) - (on('left') ? 1 : 0);
-      return { Continuous: [on('up') ? 1 : -1, lateral] };
-    }
-    let best = 'none';
-    let bestT = -1;
-    for (const [k, t] of this.pressed) if (t > bestT) { best = k; bestT = t; }
-    return { Discrete: DISCRETE[best] };
+    let held = [...this.pressed.keys()];
+    if (!this.continuous && held.length > 1) held = [[...this.pressed].reduce((a, b) => (b[1] > a[1] ? b : a))[0]];
+    const on = (engine) => held.includes(engine);
+    return this.wasm.thruster_action(on('up'), on('left'), on('right'), this.continuous);
   }
 
   // The end-of-flight banner: outcome, return, and the reward's totals per term.
   showOutcome() {
-    const [text, cls] = OUTCOME_TEXT[this.outcome] || [this.outcome, ''];
+    const text = this.outcomeLabel(this.outcome);
     this.outcomeBox.hidden = false;
-    this.outcomeBox.className = `outcome ${cls}`;
+    this.outcomeBox.className = 'outcome';
+    this.outcomeBox.dataset.kind = this.outcomes.get(this.outcome)?.kind ?? '';
     const terms = termText(termTotals(this.termGroups, this.trace, this.len));
     this.outcomeBox.innerHTML = `${text}<small>return ${this.ret.toFixed(1)} in ${this.len} steps</small>${terms ? `<small class="terms">${terms}</small>` : ''}`;
   }
 
+  outcomeLabel(outcome) { return this.outcomes.get(outcome)?.label ?? String(outcome); }
+
   finish(step, now) {
-    const outcome = step.outcome || (step.truncated ? 'TimeLimit' : 'Crashed');
+    const outcome = step.outcome;
     this.outcome = outcome;
     this.finalOutcome = outcome;
     this.endedAt = now;
@@ -509,7 +504,7 @@ export class Flight {
     const contact = this.envInfo.obs_is_contact;
     const texts = this.obs.map((v, i) => (contact[i] ? (v > 0.5 ? 'contact' : '–') : v.toFixed(3)));
     texts.push(this.lastReward.toFixed(2), this.ret.toFixed(1), String(this.len),
-      this.outcome ? OUTCOME_TEXT[this.outcome]?.[0] ?? this.outcome : this.scrub !== null ? 'rewound' : 'flying',
+      this.outcome ? this.outcomeLabel(this.outcome) : this.scrub !== null ? 'rewound' : 'flying',
       'step · flight', ...this.termRows());
     texts.forEach((text, i) => {
       const node = this.hudValues[i];
@@ -535,7 +530,7 @@ export class Flight {
     } else if (kind === 'human') {
       text = 'YOU flying';
     } else if (this.takenOver) {
-      const left = ((HANDBACK_STEPS - this.idleSteps) * this.stepMs) / this.effectiveSpeed / 1000;
+      const left = ((this.handbackSteps - this.idleSteps) * this.stepMs) / this.effectiveSpeed / 1000;
       text = `YOU flying — returns to ${pilotName} in ${left.toFixed(1)} s`;
       hint = 'Space hands back now';
     } else {

@@ -1,9 +1,8 @@
 // The messages between the page and a training worker (www/worker.js), in one place: their type
 // names and the constructors that give each its shape. The page and the worker both import this
 // file and never write a type name themselves, so the two sides cannot drift apart. It imports
-// nothing (and so can join no import cycle); whoever starts a worker does so with
-// `new Worker(new URL('./worker.js', import.meta.url), { type: 'module' })` itself, since this file
-// naming worker.js would make it depend on the module that depends on it.
+// nothing (and so can join no import cycle); training workers are started by www/workers.js, since
+// this file naming worker.js would make it depend on the module that depends on it.
 
 // Page → worker.
 export const ToWorker = Object.freeze({

@@ -5,6 +5,7 @@
 
 import init, * as wasm from './pkg/lunar_lab.js';
 import { ToRollout, fromRollout } from './protocol.js';
+import { errorText } from './dom.js';
 
 let shard = null;
 let crashRequested = false;
@@ -32,6 +33,6 @@ self.onmessage = async (e) => {
       default: throw new Error(`unknown message ${msg.type}`);
     }
   } catch (err) {
-    post(fromRollout.error((err && err.message) || String(err)));
+    post(fromRollout.error(errorText(err)));
   }
 };

@@ -6,6 +6,7 @@
 import { $, download, readFile, errorText, plural } from './dom.js';
 import { yourFlights, flySeeds, renderCloneTable } from './clone.js';
 import { FromWorker, toWorker } from './protocol.js';
+import { startWorker } from './workers.js';
 
 // A run card's figures are rewritten at most this often, however many progress messages arrive:
 // each rewrite costs a style and layout pass on the main thread, which the animation needs.
@@ -54,15 +55,14 @@ export class Run {
 
   spawn(fromCheckpoint = false) {
     this.trainer.stopWarmUp();
-    const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+    const worker = startWorker({
+      onMessage: (data) => { this.heardAt = performance.now(); this.onMessage(data); },
+      onFailure: (text) => this.died(text),
+    });
     this.worker = worker;
     this.restarting = fromCheckpoint;
     this.base = 0;
     this.heardAt = performance.now();
-    worker.onmessage = (e) => { this.heardAt = performance.now(); this.onMessage(e.data); };
-    // An uncaught exception in the worker, or a script that fails to load.
-    worker.onerror = (e) => { e.preventDefault(); this.died(e.message || 'the worker failed'); };
-    worker.onmessageerror = () => this.died('the worker sent a message that could not be read');
     worker.postMessage(toWorker.init({
       module: this.trainer.module, kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
       demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null, expert: this.expert,

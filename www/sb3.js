@@ -5,7 +5,8 @@
 // evaluation and recording are the module's (src/sb3, src/demos); this file only moves bytes and
 // writes the panel.
 
-const errorText = (err) => (err && err.message) || String(err);
+import { errorText } from './dom.js';
+
 // The agent that learns from an expert labelling the states it visits.
 const DAGGER = 'dagger';
 

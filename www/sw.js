@@ -10,7 +10,7 @@ const CACHE = 'lunar-lab';
 const PRETRAINED = ['dqn', 'ppo', 'bc', 'gail', 'gcsl'];
 const FILES = [
   './', 'index.html', 'style.css', 'app.js', 'chart.js', 'play.js', 'render.js', 'storage.js', 'train.js', 'hparams-form.js', 'worker.js', 'rollout-worker.js', 'protocol.js', 'run.js', 'dom.js', 'demos.js', 'clone.js', 'goal.js',
-  'sb3.js', 'experiment.js', 'compare.js', 'timeline.js', 'tune.js',
+  'sb3.js', 'experiment.js', 'compare.js', 'timeline.js', 'tune.js', 'workers.js',
   'pkg/lunar_lab.js', 'pkg/lunar_lab_bg.wasm',
   ...PRETRAINED.map((name) => `pretrained/${name}.safetensors`),
 ];

@@ -278,7 +278,8 @@ export class Timeline {
     // The outcome at the end.
     const outcome = this.flight.finalOutcome;
     if (outcome) {
-      ctx.fillStyle = outcome === 'Landed' ? '#58c48a' : outcome === 'TimeLimit' ? '#c0c0c0' : '#e05050';
+      const kind = this.flight.outcomes.get(outcome)?.kind;
+      ctx.fillStyle = kind === 'success' ? '#58c48a' : kind === 'neither' ? '#c0c0c0' : '#e05050';
       ctx.fillRect(w - 4 * dpr, 0, 4 * dpr, h);
     }
   }

@@ -9,6 +9,7 @@ import { $, errorText, plural } from './dom.js';
 import { buildForm, readForm } from './hparams-form.js';
 import { goalRows } from './goal.js';
 import { FromWorker, toWorker } from './protocol.js';
+import { startWorker } from './workers.js';
 import { Run } from './run.js';
 import { Experiment } from './experiment.js';
 import { Compare } from './compare.js';
@@ -58,7 +59,8 @@ export class Trainer {
     $('seeds').oninput = () => this.checkSeeds(false);
     this.compare = new Compare(this);
     // One rollout worker per core the page does not need for itself.
-    $('rollout-workers').value = String(Math.max(1, (navigator.hardwareConcurrency || 2) - 1));
+    $('rollout-workers').max = String(registry.max_rollout_workers);
+    $('rollout-workers').value = String(Math.max(1, Math.min(registry.max_rollout_workers, (navigator.hardwareConcurrency || 2) - 1)));
     this.buildForm();
     this.warmUp();
   }
@@ -73,12 +75,10 @@ export class Trainer {
   warmUp() {
     const agents = this.kinds.filter((k) => k.warm_up).map((k) => ({ kind: k.id, config: k.warm_up }));
     document.body.dataset.warm = 'warming';
-    const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
-    this.warmWorker = worker;
     // A warm-up that fails costs nothing but the speed-up: the runs report their own errors.
     const end = (state) => { if (this.warmWorker === worker) this.endWarmUp(state); };
-    worker.onmessage = (e) => end(e.data.type === FromWorker.WARMED ? 'done' : 'failed');
-    worker.onerror = () => end('failed');
+    const worker = startWorker({ onMessage: (data) => end(data.type === FromWorker.WARMED ? 'done' : 'failed'), onFailure: () => end('failed') });
+    this.warmWorker = worker;
     worker.postMessage(toWorker.warm({ module: this.module, agents, envConfig: this.envConfig(), msPerAgent: 1500 }));
   }
 
@@ -449,7 +449,7 @@ export class Trainer {
       row.insertBefore(document.createElement('span'), row.lastChild);
       rows.push(row);
     }
-    rows.push(...goalRows(this.flying.agent, obs));
+    rows.push(...goalRows(this.flying.agent, obs, this.envInfo.obs_index));
     box.replaceChildren(h, ...rows);
   }
 

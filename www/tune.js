@@ -9,6 +9,7 @@
 
 import { $, download, readFile, errorText, plural } from './dom.js';
 import { FromWorker, toWorker } from './protocol.js';
+import { startWorker } from './workers.js';
 import { storage } from './storage.js';
 
 const STORE_KEY = 'tune:study';
@@ -385,12 +386,13 @@ export class TunePanel {
     }
     // As a run does: its worker warms the training code itself, and the warm-up would compete.
     this.trainer.stopWarmUp();
-    const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
-    const trial = { ask, worker, progress: null, heardAt: performance.now() };
+    const trial = { ask, worker: null, progress: null, heardAt: performance.now() };
+    trial.worker = startWorker({
+      onMessage: (data) => { trial.heardAt = performance.now(); this.onTrialMessage(trial, data); },
+      onFailure: (text) => this.ended(trial, 'failed', text),
+    });
     this.active.set(ask.number, trial);
-    worker.onmessage = (e) => { trial.heardAt = performance.now(); this.onTrialMessage(trial, e.data); };
-    worker.onerror = (e) => { e.preventDefault(); this.ended(trial, 'failed', e.message || 'the worker failed'); };
-    worker.postMessage(toWorker.trial({ module: this.module, settings: this.settings, config: ask.config, seed: ask.seed, demos }));
+    trial.worker.postMessage(toWorker.trial({ module: this.module, settings: this.settings, config: ask.config, seed: ask.seed, demos }));
     return true;
   }
 

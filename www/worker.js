@@ -16,6 +16,7 @@
 
 import init, * as wasm from './pkg/lunar_lab.js';
 import { ToWorker, FromWorker, fromWorker, FromRollout, toRollout } from './protocol.js';
+import { errorText } from './dom.js';
 
 const TARGET_CHUNK_MS = 120;     // long enough to amortise messaging, short enough to stay responsive
 const CHECKPOINT_MS = 2000;
@@ -36,7 +37,6 @@ let crashRolloutRequested = false;
 // per rollout, and the most work per worker between two updates.
 const WHOLE_ROLLOUT = 0xffffffff;
 const post = (msg, transfer) => self.postMessage(msg, transfer || []);
-const message = (err) => (err && err.message) || String(err);
 
 // The training state with the weights where the agent can save it (a restart then continues
 // exactly: counters, ε, optimiser, replay buffer), else the weights alone.
@@ -77,7 +77,7 @@ async function trainElsewhere(job) {
     if (err instanceof WebAssembly.RuntimeError) throw err;
     stopRollout();
     collectHere = true;
-    post(fromWorker.rollout(0, message(err)));
+    post(fromWorker.rollout(0, errorText(err)));
     return null;
   }
 }
@@ -126,7 +126,7 @@ async function step() {
     // A trap (a panic in Rust) leaves the instance unusable; a returned error (a diverging loss,
     // a bad setting) keeps the last good weights, which we hand back.
     const fatal = err instanceof WebAssembly.RuntimeError;
-    post(fromWorker.error(message(err), fatal));
+    post(fromWorker.error(errorText(err), fatal));
     if (!fatal) { try { checkpoint(); } catch (_) { /* nothing better to offer */ } }
     return;
   }
@@ -223,6 +223,6 @@ self.onmessage = async (e) => {
       default: throw new Error(`unknown message ${msg.type}`);
     }
   } catch (err) {
-    post(fromWorker.error(message(err), msg.type === ToWorker.INIT || err instanceof WebAssembly.RuntimeError, msg.type));
+    post(fromWorker.error(errorText(err), msg.type === ToWorker.INIT || err instanceof WebAssembly.RuntimeError, msg.type));
   }
 };

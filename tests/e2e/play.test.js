@@ -18,6 +18,38 @@ test('the page loads with no console error and no foreign request', async () => 
   assert.equal(await page.title(), 'Lunar Lab — land it yourself, then teach a machine');
 });
 
+// The settings form writes no default or range of its own: what it shows on load is the env the
+// module builds when given no settings at all, and its ranges are the ones the module checks.
+test('the environment form starts at the module\'s defaults, with its ranges and frame rate', async () => {
+  const { page } = shared.session;
+  const seen = await page.evaluate(() => {
+    const { wasm, flight, trainer } = window.lunarLab;
+    const env = new wasm.Env(undefined);
+    const defaults = env.config();
+    env.free();
+    const field = (id) => { const el = document.getElementById(id); return { value: Number(el.value), min: Number(el.min), max: Number(el.max) }; };
+    // Just past each end of each range: what the module refuses.
+    const refused = (patch) => { try { new wasm.Env({ ...defaults, ...patch }).free(); return false; } catch { return true; } };
+    const fields = { gravity: field('gravity'), wind_power: field('wind-power'), turbulence_power: field('turbulence') };
+    const ends = Object.fromEntries(Object.entries(fields).map(([name, f]) => [name, [f.min - 0.01, f.min + 0.01, f.max - 0.01, f.max + 0.01].map((v) => refused({ [name]: v }))]));
+    return {
+      defaults, onScreen: flight.envConfig, fields, ends,
+      continuous: document.getElementById('continuous').checked, wind: document.getElementById('wind').checked,
+      speedTitle: document.getElementById('speed').title, fps: wasm.env_info().fps,
+      workersMax: Number(document.getElementById('rollout-workers').max), ppoEnvs: trainer.kind('ppo').defaults.n_envs,
+    };
+  });
+  assert.deepEqual(seen.onScreen, seen.defaults, 'the env on screen at load is the module\'s default env');
+  assert.equal(seen.continuous, seen.defaults.continuous);
+  assert.equal(seen.wind, seen.defaults.enable_wind);
+  for (const [name, f] of Object.entries(seen.fields)) {
+    assert.equal(f.value, seen.defaults[name], `${name} starts at the module's default`);
+    assert.deepEqual(seen.ends[name], [true, false, false, true], `${name}: the module takes just inside [${f.min}, ${f.max}] and refuses just outside`);
+  }
+  assert.ok(seen.speedTitle.includes(`1/${seen.fps} s`), seen.speedTitle);
+  assert.equal(seen.workersMax, seen.ppoEnvs, 'at most one rollout worker per lander of PPO\'s rollout');
+});
+
 test('the canvas shows a scene, not a blank rectangle', async () => {
   const { page } = shared.session;
   const stats = await page.evaluate(() => {

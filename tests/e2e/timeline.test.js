@@ -20,7 +20,7 @@ const KEY_OF_ACTION = { 1: 'ArrowLeft', 2: 'ArrowUp', 3: 'ArrowRight' };
 function findSeed(page, first) {
   return page.evaluate(async ({ first, back }) => {
     const { wasm, flight } = window.lunarLab;
-    const { HANDBACK_STEPS } = await import(new URL('play.js', document.baseURI).href);
+    const HANDBACK_STEPS = flight.handbackSteps;
     const env = new wasm.Env(flight.envConfig);
     const contact = wasm.env_info().obs_is_contact;
     const fly = (seed, actions, then) => {
