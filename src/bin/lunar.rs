@@ -141,6 +141,10 @@ fn main() -> ExitCode {
         "demos" | "bench" if !argv.is_empty() => format!("{command} {}", argv.remove(0)),
         _ => command,
     };
+    // `--check-args`: read the options as the command would, then stop before it does anything.
+    let checking = argv.iter().any(|a| a == "--check-args");
+    argv.retain(|a| a != "--check-args");
+    CHECK_ARGS.store(checking, std::sync::atomic::Ordering::Relaxed);
     let argv = argv.into_iter();
     let Some((_, _, run)) = COMMANDS.iter().find(|(name, _, _)| *name == command) else {
         eprintln!("lunar: unknown command `{command}`\n\n{}", usage());
@@ -161,8 +165,14 @@ fn usage() -> String {
     for (_, line, _) in COMMANDS {
         s.push_str(&format!("  lunar {line}\n"));
     }
+    s.push_str("  (any command with --check-args: its options are read and checked, then nothing is run)\n");
     s
 }
+
+/// `--check-args` was given: [`Args::finish`] ends the process once the options are read (what
+/// the check of the documentation's commands runs for the long ones). Files a command reads while
+/// it takes its options (`--reward-weights`, `--space`) are read and checked too.
+static CHECK_ARGS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// `--out` of `lunar train` holds the weights and, for the agents that can save it (DQN, Double
 /// DQN, PPO, GCSL, BC), the whole training state (`agents::state`): `--resume` continues from it exactly,
@@ -223,12 +233,17 @@ impl Args {
         }
     }
 
-    /// Fails on any option the command did not read.
+    /// Fails on any option the command did not read; under `--check-args`, ends the process
+    /// here when there is none.
     fn finish(self) -> Result<(), String> {
-        match self.values.keys().next() {
-            Some(name) => Err(format!("unknown option --{name}")),
-            None => Ok(()),
+        if let Some(name) = self.values.keys().next() {
+            return Err(format!("unknown option --{name}"));
         }
+        if CHECK_ARGS.load(std::sync::atomic::Ordering::Relaxed) {
+            println!("lunar: the options are valid (--check-args: nothing was run)");
+            std::process::exit(0);
+        }
+        Ok(())
     }
 }
 
