@@ -1,7 +1,7 @@
 // The one place the page starts a training worker (www/worker.js: a run, the warm-up, a clone's
-// evaluation, a study's trial), each wired the same way. Only the training worker starts rollout workers, in
-// worker.js itself: naming rollout-worker.js here would let worker.js import the file that starts
-// it, a cycle.
+// evaluation, a study's trial), each wired the same way. Only the training worker starts rollout
+// workers, in worker.js itself: naming rollout-worker.js here would let worker.js import the file
+// that starts it, a cycle.
 
 // `onMessage(data)`: each message; `onFailure(text)`: an uncaught exception in the worker, a script
 // that failed to load, or a message that could not be read.
