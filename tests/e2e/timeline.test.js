@@ -168,7 +168,9 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.deepEqual(hud.map((h) => h.group), ['shaping', 'fuel', 'crash', 'rest'], 'the module\'s groups');
   for (const h of hud) {
     const [now, total] = h.shown.map((t) => Number(t.replace('−', '-')));
-    assert.ok(Math.abs(now - h.step) <= 0.005 + 1e-9 && Math.abs(total - h.total) <= 0.05 + 1e-9, `HUD ${h.group}: ${h.shown} for ${h.step}, ${h.total}`);
+    // The flight's total is shown to 0.1, or to 1 from 100 on (play.js's termRows).
+    const totalHalfUnit = Math.abs(h.total) >= 100 ? 0.5 : 0.05;
+    assert.ok(Math.abs(now - h.step) <= 0.005 + 1e-9 && Math.abs(total - h.total) <= totalHalfUnit + 1e-9, `HUD ${h.group}: ${h.shown} for ${h.step}, ${h.total}`);
   }
   await screenshot(page, 'timeline-scrubbed', { fullPage: false });
 
