@@ -11,6 +11,10 @@
 //!   `export … from`), a side-effect `import './x.js'`, a dynamic `import('./x.js')`, a
 //!   `new URL('./x.js', …)` (how a Worker is started) or a `serviceWorker.register('x.js')`.
 //!   The generated `www/pkg/` is no node.
+//!
+//! And the page keeps no copy of what the module knows: one file starts training workers, one
+//! function turns an error into text, no script spells an outcome's name, and index.html writes
+//! no env default, range or frame rate (app.js takes them from `env_info`).
 #![cfg(not(target_arch = "wasm32"))]
 
 use std::collections::BTreeMap;
