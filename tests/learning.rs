@@ -93,8 +93,10 @@ fn goal_success(e: &experiment::Evaluation) -> f32 {
 // Each test below: the benchmark row it runs, the evaluation it stops at, and its bar with the
 // benchmark's figures at that evaluation (seeds 1..5, 100 episodes each; `worst` is the lowest
 // run, `sd` its spread over episodes). Rule: bar = worst − 2 sd/√100, taken at the earliest
-// evaluation where that bar is at least random + 100 (random ≈ −180 on these episodes, so ≥ −80),
-// or for GCSL at least a 0.2 at-rest rate (the untrained and pure-GCSL rate is 0).
+// evaluation where that bar is at least random + 100 (random ≈ −180 on these episodes, so ≥ −80)
+// and at least 25 above the benchmark's median at its first evaluation (so the learner must have
+// moved from where it started), or for GCSL at least a 0.2 at-rest rate (the untrained and
+// pure-GCSL rate is 0).
 
 /// Row `ppo` (rl-zoo's PPO, 1M env steps), evaluation 12 (600k). Benchmark at 600k: −55.8, −64.5,
 /// −53.0, 44.1, −47.2; worst −64.5, sd 15.3, so the bar is −64.5 − 2 × 1.53 = −67.6 (the first
@@ -102,4 +104,13 @@ fn goal_success(e: &experiment::Evaluation) -> f32 {
 #[test]
 fn ppo_learns_on_its_default_configuration() {
     check("ppo", plan("ppo", false, serde_json::json!({}), None, 50_000, None), None, 12, -67.6, greedy_mean);
+}
+
+/// Row `ppo_continuous` (rl-zoo's PPO on LunarLanderContinuous, 1M env steps), evaluation 6
+/// (300k). Benchmark at 300k: 102.6, 97.2, 9.1, −1.3, −29.8; worst −29.8, sd 132.4, so the bar is
+/// −29.8 − 2 × 13.24 = −56.3. At 250k the rule's bar was −79.7, within 25 of the first
+/// evaluation's median (−87.0 at 50k), so it does not count.
+#[test]
+fn continuous_ppo_learns_on_its_default_configuration() {
+    check("ppo_continuous", plan("ppo", true, serde_json::json!({}), None, 50_000, None), None, 6, -56.3, greedy_mean);
 }
