@@ -1,5 +1,5 @@
-//! The agent registry: every hyperparameter of every agent is described, the bounds it shows agree
-//! with the agent's own validation, and building goes through it.
+//! The agent registry: every hyperparameter of every agent is described, validation changes its
+//! answer exactly at the bounds the table shows, and building goes through it.
 
 use lunar_lab::agents::registry::{self, ParamType, REGISTRY};
 use lunar_lab::agents::{AGENT_NAMES, AgentError, AgentSetup, build_agent};
@@ -18,8 +18,12 @@ fn leaves(value: &serde_json::Value, prefix: &str, out: &mut Vec<String>) {
     }
 }
 
+/// The fields a config serialises only when they are not at their default, and which forms do
+/// not show (`critic_hidden`: an imported model's; `rollout_shards`: what `--threads` sets).
+const UNLISTED: [&str; 2] = ["critic_hidden", "rollout_shards"];
+
 #[wasm_bindgen_test(unsupported = test)]
-fn every_hyperparameter_has_exactly_one_description_and_its_type() {
+fn the_table_lists_every_field_a_form_sets_with_a_doc() {
     assert_eq!(AGENT_NAMES.len(), REGISTRY.len());
     for agent in REGISTRY {
         let view = agent.view();
@@ -31,18 +35,96 @@ fn every_hyperparameter_has_exactly_one_description_and_its_type() {
         assert_eq!(keys, described, "{}: the config's fields and the registry's params differ", agent.name);
         for p in &view.params {
             assert!(!p.param.doc.is_empty(), "{}.{} has no doc", agent.name, p.name);
-            let value = p.name.split('.').fold(&view.defaults, |v, k| &v[k]);
-            let fits = match p.param.ty {
-                ParamType::Int => value.is_i64() || value.is_u64(),
-                ParamType::Float => value.is_number(),
-                ParamType::Bool => value.is_boolean(),
-                ParamType::Layers => value.as_array().is_some_and(|a| a.iter().all(|x| x.is_u64())),
-                ParamType::OptionalFloat => value.is_null() || value.is_number(),
-                ParamType::Choice => value.as_str().is_some_and(|s| p.param.choices.contains(&s)),
-            };
-            assert!(fits, "{}.{}: default {value} is not a {:?}", agent.name, p.name, p.param.ty);
+            assert!(!UNLISTED.contains(&p.name.rsplit('.').next().unwrap()), "{}.{} is listed", agent.name, p.name);
         }
     }
+    // The unlisted fields are still checked.
+    let ppo = registry::info("ppo").unwrap();
+    assert!(message((ppo.validate)(r#"{"rollout_shards": 0}"#)).contains("`rollout_shards`: must be at least 1, got 0"));
+    assert!(message((ppo.validate)(r#"{"critic_hidden": [64, 5000]}"#)).contains("`critic_hidden`: layer sizes must be in 1..=4096, got 5000"));
+}
+
+fn message(result: Result<(), AgentError>) -> String {
+    result.err().map(|e| e.to_string()).unwrap_or_default()
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn a_value_out_of_bounds_is_refused_with_the_message_of_its_bound() {
+    // One case per kind of bound; the texts are those the hand-written checks gave
+    // (`agents::check`), which the page and the CLI show.
+    let cases = [
+        ("dqn", r#"{"total_steps": 0}"#, "invalid dqn hyperparameter `total_steps`: must be at least 1, got 0"),
+        ("dqn", r#"{"buffer_size": 2000001}"#, "invalid dqn hyperparameter `buffer_size`: at most 2000000, got 2000001"),
+        ("dqn", r#"{"learning_rate": 0}"#, "invalid dqn hyperparameter `learning_rate`: must be > 0, got 0"),
+        ("dqn", r#"{"gamma": 1.5}"#, "invalid dqn hyperparameter `gamma`: must be in [0, 1], got 1.5"),
+        ("dqn", r#"{"tau": 0}"#, "invalid dqn hyperparameter `tau`: must be in (0, 1], got 0"),
+        ("dqn", r#"{"hidden": [64, 0]}"#, "invalid dqn hyperparameter `hidden`: layer sizes must be in 1..=4096, got 0"),
+        ("dqn", r#"{"gradient_steps": 0}"#, "invalid dqn hyperparameter `gradient_steps`: must be -1 (as many as env steps) or at least 1, got 0"),
+        ("ppo", r#"{"ent_coef": -1}"#, "invalid ppo hyperparameter `ent_coef`: must be a finite number >= 0, got -1"),
+        ("ppo", r#"{"clip_range_vf": 0}"#, "invalid ppo hyperparameter `clip_range_vf`: must be > 0, got 0"),
+        ("ppo", r#"{"n_envs": 257}"#, "invalid ppo hyperparameter `n_envs`: at most 256, got 257"),
+        ("ppo", r#"{"log_std_init": -21}"#, "invalid ppo hyperparameter `log_std_init`: must be in [-20, 2], got -21"),
+        ("ppo", r#"{"batch_size": 1}"#, "invalid ppo hyperparameter `batch_size`: must be at least 2 to normalise advantages per minibatch"),
+        ("gail", r#"{"ppo": {"n_epochs": 0}}"#, "invalid ppo hyperparameter `n_epochs`: must be at least 1, got 0"),
+        ("gail", r#"{"disc_epochs": 0}"#, "invalid gail hyperparameter `disc_epochs`: must be at least 1, got 0"),
+        ("gcsl", r#"{"demo_episodes": 5001}"#, "invalid gcsl hyperparameter `demo_episodes`: at most 5000, got 5001"),
+        ("dagger", r#"{"iterations": 10001}"#, "invalid dagger hyperparameter `iterations`: at most 10000, got 10001"),
+        ("bc", r#"{"validation_fraction": 0.96}"#, "invalid bc hyperparameter `validation_fraction`: must be in [0, 0.95], got 0.96"),
+    ];
+    for (name, json, expected) in cases {
+        assert_eq!(message((registry::info(name).unwrap().validate)(json)), expected, "{name} {json}");
+    }
+    // A value within its bounds that breaks a rule between fields: the hand-written check.
+    assert_eq!(
+        message((registry::info("dqn").unwrap().validate)(r#"{"batch_size": 64, "buffer_size": 32}"#)),
+        "invalid dqn hyperparameter `batch_size`: a batch of 64 cannot be drawn from a buffer of 32"
+    );
+    // PPO's batch of 1 is refused only while advantages are normalised (the table shows 2).
+    assert_eq!(message((registry::info("ppo").unwrap().validate)(r#"{"batch_size": 1, "normalize_advantage": false}"#)), "");
+}
+
+// A config as an agent declares it, with one hyperparameter more than DQN's first few: adding it
+// is the one line `new_knob`.
+lunar_lab::hyperparameters! {
+    /// The first hyperparameters of DQN, and one it does not have.
+    pub struct DqnWithKnob(agent = "dqn", budget = "total_steps", relations = DqnWithKnob::relations) {
+        total_steps: u64 = 100_000, "length of the whole run, in environment steps" .from(1.0);
+        learning_rate: f64 = 6.3e-4, "size of each gradient step (too big diverges, too small crawls)" .above(0.0).tune_log(1e-5, 1e-2);
+        batch_size: usize = 128, "transitions per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
+        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(2_000_000.0);
+        new_knob: f64 = 0.25, "a made-up share, to show what one line brings" .from(0.0).to(1.0).tune(0.0, 0.5);
+    }
+}
+
+impl DqnWithKnob {
+    fn relations(&self) -> Result<(), lunar_lab::agents::ConfigError> {
+        lunar_lab::agents::check::that("dqn", "batch_size", self.batch_size <= self.buffer_size, || "larger than the buffer".into())
+    }
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn one_line_declares_a_hyperparameter_everywhere() {
+    use lunar_lab::agents::hyperparams::Hyperparameters;
+    // The table: shown last, with its doc, type, bounds and search range.
+    let knob = DqnWithKnob::PARAMS.last().unwrap();
+    assert_eq!((knob.name, knob.doc, knob.ty), ("new_knob", "a made-up share, to show what one line brings", ParamType::Float));
+    assert_eq!((knob.min, knob.min_exclusive, knob.max), (Some(0.0), false, Some(1.0)));
+    assert_eq!(knob.search, Some(registry::SearchRange::Float { low: 0.0, high: 0.5, log: false }));
+    let names: Vec<&str> = DqnWithKnob::PARAMS.iter().map(|p| p.name).collect();
+    assert_eq!(names, ["total_steps", "learning_rate", "batch_size", "buffer_size", "new_knob"]);
+    assert!(DqnWithKnob::NESTED.is_empty());
+    assert_eq!(DqnWithKnob::BUDGET, Some("total_steps"));
+    // The default, also for JSON written before the knob existed; an unknown key is refused.
+    assert_eq!(DqnWithKnob::default().new_knob, 0.25);
+    let old = registry::parse(DqnWithKnob::default(), r#"{"total_steps": 5000}"#).unwrap();
+    assert_eq!((old.total_steps, old.new_knob), (5000, 0.25));
+    assert_eq!(registry::parse(DqnWithKnob::default(), r#"{"new_knob": 0.5}"#).unwrap().new_knob, 0.5);
+    assert!(matches!(registry::parse(DqnWithKnob::default(), r#"{"new_knbo": 0.5}"#), Err(AgentError::ConfigJson(_))));
+    // The bound check, with the message of its kind of bound; then the hand-written relation.
+    let refused = |json: &str| registry::parse(DqnWithKnob::default(), json).err().map(|e| e.to_string()).unwrap_or_default();
+    assert_eq!(refused(r#"{"new_knob": 1.5}"#), "invalid dqn hyperparameter `new_knob`: must be in [0, 1], got 1.5");
+    assert_eq!(refused(r#"{"new_knob": 1.0}"#), "");
+    assert_eq!(refused(r#"{"batch_size": 64, "buffer_size": 32}"#), "invalid dqn hyperparameter `batch_size`: larger than the buffer");
 }
 
 /// `{"a": {"b": v}}` for `a.b`, as a JSON object over the defaults.

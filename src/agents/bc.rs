@@ -13,9 +13,9 @@
 //! restored).
 
 use candle_core::Tensor;
-use serde::{Deserialize, Serialize};
 
-use super::{Agent, AgentError, Identity, ConfigError, PolicyView, Progress, check};
+use super::{Agent, AgentError, Identity, PolicyView, Progress};
+use super::hyperparams::hyperparameters;
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -25,50 +25,21 @@ use crate::rng::Rng;
 
 const AGENT: &str = "bc";
 
-/// Hyperparameters; what the defaults and cheaper settings score, natively and in wasm, is in the
-/// README ("Benchmark").
-///
-/// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BcConfig {
-    /// Hidden layer widths of the policy MLP.
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    /// Adam learning rate.
-    pub learning_rate: f64,
-    /// Steps per gradient update.
-    pub batch_size: usize,
-    /// Share of episodes held out for the validation loss (and early stopping).
-    pub validation_fraction: f64,
-    /// Epochs without a better validation loss before training stops.
-    pub patience: usize,
-    /// Hard limit on epochs.
-    pub max_epochs: usize,
-}
-
-impl Default for BcConfig {
-    fn default() -> Self {
-        Self {
-            hidden: vec![64, 64],
-            activation: Activation::Tanh,
-            learning_rate: 1e-3,
-            batch_size: 128,
-            validation_fraction: 0.1,
-            patience: 20,
-            max_epochs: 100,
-        }
-    }
-}
-
-impl BcConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        check::hidden(AGENT, "hidden", &self.hidden)?;
-        check::positive(AGENT, "learning_rate", self.learning_rate)?;
-        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
-        check::in_range(AGENT, "validation_fraction", self.validation_fraction, 0.0, 0.95)?;
-        check::non_zero(AGENT, "max_epochs", self.max_epochs as u64)?;
-        Ok(())
+hyperparameters! {
+    /// Hyperparameters; what the defaults and cheaper settings score, natively and in wasm, is in
+    /// the README ("Benchmark").
+    ///
+    /// Tensor names of the checkpoint: `policy.{i}.weight|bias`.
+    pub struct BcConfig(agent = AGENT) {
+        hidden: Vec<usize> = vec![64, 64], "hidden layer widths of the policy, e.g. 64, 64" .layers().tune_among(&["[64, 64]", "[256, 256]"]);
+        activation: Activation = Activation::Tanh, "non-linearity between layers";
+        /// Adam's.
+        learning_rate: f64 = 1e-3, "size of each gradient step" .above(0.0).tune_log(1e-5, 1e-2);
+        batch_size: usize = 128, "demonstration steps per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
+        /// For the validation loss and early stopping.
+        validation_fraction: f64 = 0.1, "share of episodes held out to detect over-fitting" .from(0.0).to(0.95);
+        patience: usize = 20, "epochs without a better validation loss before stopping" .from(0.0);
+        max_epochs: usize = 100, "upper limit on passes over the demonstrations" .from(1.0);
     }
 }
 

@@ -47,8 +47,9 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Cloner, Labelled};
 use super::{
-    Agent, AgentError, Identity, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, check,
+    Agent, AgentError, Identity, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress,
 };
+use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
 use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, LunarLander, Obs};
@@ -72,65 +73,31 @@ pub enum ExpertKind {
     Human,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DaggerConfig {
-    pub expert: ExpertKind,
-    /// Rounds of fly, label, aggregate, retrain after the BC start (automatic experts).
-    pub iterations: usize,
-    /// Training flights per round.
-    pub episodes_per_iteration: usize,
-    /// Minibatch updates per round (the BC start included).
-    pub updates_per_iteration: u64,
-    /// Probability of executing the expert's action in round 1; it decays by `beta_decay` per
-    /// round.
-    pub beta: f64,
-    pub beta_decay: f64,
-    /// Fly sampled rather than greedy actions (discrete).
-    pub sample_actions: bool,
-    /// Hidden layer widths of the policy MLP (BC's).
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    pub learning_rate: f64,
-    pub batch_size: usize,
-    /// Cap on the aggregate dataset, in labelled steps (memory: 36 bytes a step).
-    pub max_aggregate_steps: usize,
+impl Hyperparameter for ExpertKind {
+    const TYPE: ParamType = ParamType::Choice;
+    const CHOICES: &'static [&'static str] = &["heuristic", "policy", "human"];
 }
 
-impl Default for DaggerConfig {
-    fn default() -> Self {
-        Self {
-            expert: ExpertKind::Heuristic,
-            iterations: 10,
-            episodes_per_iteration: 5,
-            updates_per_iteration: 2000,
-            beta: 0.0,
-            beta_decay: 0.5,
-            sample_actions: false,
-            hidden: vec![64, 64],
-            activation: Activation::Tanh,
-            learning_rate: 1e-3,
-            batch_size: 128,
-            max_aggregate_steps: 1_000_000,
-        }
-    }
-}
-
-impl DaggerConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        check::at_most(AGENT, "iterations", self.iterations as u64, 10_000)?;
-        check::non_zero(AGENT, "episodes_per_iteration", self.episodes_per_iteration as u64)?;
-        check::at_most(AGENT, "episodes_per_iteration", self.episodes_per_iteration as u64, 10_000)?;
-        check::non_zero(AGENT, "updates_per_iteration", self.updates_per_iteration)?;
-        check::at_most(AGENT, "updates_per_iteration", self.updates_per_iteration, 10_000_000)?;
-        check::in_range(AGENT, "beta", self.beta, 0.0, 1.0)?;
-        check::in_range(AGENT, "beta_decay", self.beta_decay, 0.0, 1.0)?;
-        check::hidden(AGENT, "hidden", &self.hidden)?;
-        check::positive(AGENT, "learning_rate", self.learning_rate)?;
-        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
-        check::non_zero(AGENT, "max_aggregate_steps", self.max_aggregate_steps as u64)?;
-        check::at_most(AGENT, "max_aggregate_steps", self.max_aggregate_steps as u64, 10_000_000)?;
-        Ok(())
+hyperparameters! {
+    /// DAgger's hyperparameters.
+    pub struct DaggerConfig(agent = AGENT) {
+        expert: ExpertKind = ExpertKind::Heuristic, "who labels the states the policy visits: the heuristic, a loaded policy, or you (take over when it goes wrong)";
+        /// Automatic experts.
+        iterations: usize = 10, "rounds of fly, label, aggregate and retrain after the Behavioural Cloning start" .from(0.0).to(10_000.0);
+        episodes_per_iteration: usize = 5, "flights of the policy per round" .from(1.0).to(10_000.0);
+        updates_per_iteration: u64 = 2000, "gradient steps per round (the start included)" .from(1.0).to(10_000_000.0);
+        /// It decays by `beta_decay` per round.
+        beta: f64 = 0.0, "chance of flying the expert's action in round 1 (it decays each round)" .from(0.0).to(1.0).tune(0.0, 1.0);
+        beta_decay: f64 = 0.5, "factor on beta after each round" .from(0.0).to(1.0).tune(0.5, 1.0);
+        /// Discrete actions.
+        sample_actions: bool = false, "fly sampled rather than greedy actions";
+        /// BC's.
+        hidden: Vec<usize> = vec![64, 64], "hidden layer widths of the policy, e.g. 64, 64" .layers();
+        activation: Activation = Activation::Tanh, "non-linearity between layers";
+        learning_rate: f64 = 1e-3, "size of each gradient step" .above(0.0).tune_log(1e-5, 1e-2);
+        batch_size: usize = 128, "labelled steps per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
+        /// Memory: 36 bytes a step.
+        max_aggregate_steps: usize = 1_000_000, "cap on the aggregated dataset, in labelled steps" .from(1.0).to(10_000_000.0);
     }
 }
 

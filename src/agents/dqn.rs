@@ -30,13 +30,13 @@
 use std::collections::VecDeque;
 
 use candle_core::{D, Tensor};
-use serde::{Deserialize, Serialize};
 
 use super::{
     Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, check,
     flatten_obs,
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
+use super::hyperparams::hyperparameters;
 use super::state::{StateReader, StateWriter};
 use super::sum_tree::SumTree;
 use crate::nn::optim::{Adam, AdamConfig};
@@ -49,127 +49,70 @@ const AGENT: &str = "dqn";
 /// more for prioritized replay's sum tree): 2M transitions are 160 MB, twice SB3's default capacity.
 pub const MAX_BUFFER_SIZE: usize = 2_000_000;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Env steps of the whole run. rl-zoo: 100k.
-    pub total_steps: u64,
-    /// Adam step size. rl-zoo: 6.3e-4.
-    pub learning_rate: f64,
-    /// Anneal the step size linearly from `learning_rate` to 0 over `total_steps` (SB3's `lin_`
-    /// schedule). rl-zoo: off (constant).
-    pub anneal_lr: bool,
-    /// Transitions per gradient step. rl-zoo: 128.
-    pub batch_size: usize,
-    /// Replay buffer capacity; the oldest transitions are overwritten. rl-zoo: 50k.
-    pub buffer_size: usize,
-    /// Env steps before the first gradient step (actions are uniform random until then). rl-zoo: 0.
-    pub learning_starts: u64,
-    /// Discount. rl-zoo: 0.99.
-    pub gamma: f64,
-    /// Env steps between target-network updates. rl-zoo: 250.
-    pub target_update_interval: u64,
-    /// Target update weight: 1 = hard copy, < 1 = Polyak averaging. SB3 default: 1.
-    pub tau: f64,
-    /// Env steps between training phases. rl-zoo: 4.
-    pub train_freq: u64,
-    /// Gradient steps per training phase; -1 = as many as env steps since the last phase
-    /// (`train_freq`). rl-zoo: -1.
-    pub gradient_steps: i64,
-    /// Share of `total_steps` over which epsilon decays linearly. rl-zoo: 0.12.
-    pub exploration_fraction: f64,
-    /// SB3 default: 1.0.
-    pub exploration_initial_eps: f64,
-    /// rl-zoo: 0.1.
-    pub exploration_final_eps: f64,
-    /// Hidden layer sizes. rl-zoo: [256, 256].
-    pub hidden: Vec<usize>,
-    /// SB3 default: ReLU.
-    pub activation: Activation,
-    /// Global gradient-norm clip. SB3 default: 10.
-    pub max_grad_norm: f64,
-    /// Double DQN target (the online net selects the next action). Off by default (rl-zoo runs
-    /// plain DQN); the agent name `ddqn` turns it on.
-    pub double_q: bool,
-    /// Rewards summed into each target before it bootstraps: y = r_t + gamma r_{t+1} + ... +
-    /// gamma^{n-1} r_{t+n-1} + gamma^n Q_target(s_{t+n}, a*), fewer where the episode ends first.
-    /// rl-zoo: 1 (one-step DQN).
-    pub n_step: usize,
-    /// Prioritized experience replay (Schaul et al. 2016, proportional): replay transitions with a
-    /// large TD error more often, and correct the bias with importance weights. rl-zoo: off.
-    pub prioritized: bool,
-    /// How strongly priorities skew sampling: 0 = uniform, 1 = proportional to |TD error|.
-    /// Schaul et al.: 0.6.
-    pub per_alpha: f64,
-    /// Importance-weight exponent at the start, annealed linearly to 1 (full correction) over
-    /// `total_steps`. Schaul et al.: 0.4.
-    pub per_beta0: f64,
-    /// Added to |TD error| so that no transition's priority is 0.
-    pub per_eps: f64,
-}
-
-impl Default for DqnConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 100_000,
-            learning_rate: 6.3e-4,
-            anneal_lr: false,
-            batch_size: 128,
-            buffer_size: 50_000,
-            learning_starts: 0,
-            gamma: 0.99,
-            target_update_interval: 250,
-            tau: 1.0,
-            train_freq: 4,
-            gradient_steps: -1,
-            exploration_fraction: 0.12,
-            exploration_initial_eps: 1.0,
-            exploration_final_eps: 0.1,
-            hidden: vec![256, 256],
-            activation: Activation::Relu,
-            max_grad_norm: 10.0,
-            double_q: false,
-            n_step: 1,
-            prioritized: false,
-            per_alpha: 0.6,
-            per_beta0: 0.4,
-            per_eps: 1e-6,
-        }
+hyperparameters! {
+    /// DQN's hyperparameters: rl-zoo's tuned LunarLander-v3 DQN by default, SB3's defaults where
+    /// rl-zoo sets none (noted per field).
+    pub struct DqnConfig(agent = AGENT, budget = "total_steps", relations = DqnConfig::relations) {
+        /// rl-zoo: 100k.
+        total_steps: u64 = 100_000, "length of the whole run, in environment steps" .from(1.0);
+        /// Adam's step size. rl-zoo: 6.3e-4.
+        learning_rate: f64 = 6.3e-4, "size of each gradient step (too big diverges, too small crawls)" .above(0.0).tune_log(1e-5, 1e-2);
+        /// SB3's `lin_` schedule. rl-zoo: off (constant).
+        anneal_lr: bool = false, "decay the learning rate linearly to 0 over the run";
+        /// rl-zoo: 128.
+        batch_size: usize = 128, "transitions per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
+        /// rl-zoo: 50k.
+        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(MAX_BUFFER_SIZE as f64).tune_among(&["10000", "50000", "100000", "1000000"]);
+        /// Actions are uniform random until then. rl-zoo: 0.
+        learning_starts: u64 = 0, "random steps before learning begins" .from(0.0).tune_among(&["0", "1000", "10000"]);
+        /// rl-zoo: 0.99.
+        gamma: f64 = 0.99, "discount: how much future reward counts (0.99 ≈ a 100-step horizon)" .from(0.0).to(1.0).tune_among(&["0.95", "0.98", "0.99", "0.995", "0.999"]);
+        /// rl-zoo: 250.
+        target_update_interval: u64 = 250, "env steps between updates of the target network" .from(1.0).tune_among(&["1", "250", "1000", "5000"]);
+        /// SB3 default: 1.
+        tau: f64 = 1.0, "target update weight: 1 copies, below 1 averages (Polyak)" .above(0.0).to(1.0);
+        /// rl-zoo: 4.
+        train_freq: u64 = 4, "env steps between training phases" .from(1.0).tune_among(&["1", "4", "8", "16"]);
+        /// -1 is `train_freq` steps a phase. rl-zoo: -1.
+        gradient_steps: i64 = -1, "gradient steps per phase (-1: one per env step since the last)" .from(-1.0), by_hand;
+        /// rl-zoo: 0.12.
+        exploration_fraction: f64 = 0.12, "share of the run over which ε falls to its final value" .from(0.0).to(1.0).tune(0.0, 0.5);
+        /// SB3 default: 1.0.
+        exploration_initial_eps: f64 = 1.0, "ε at the start: the chance of a random action" .from(0.0).to(1.0);
+        /// rl-zoo: 0.1.
+        exploration_final_eps: f64 = 0.1, "ε at the end of its decay" .from(0.0).to(1.0).tune(0.0, 0.2);
+        /// rl-zoo: [256, 256].
+        hidden: Vec<usize> = vec![256, 256], "hidden layer widths of the Q-network, e.g. 64, 64" .layers().tune_among(&["[64, 64]", "[256, 256]"]);
+        /// SB3 default: ReLU.
+        activation: Activation = Activation::Relu, "non-linearity between layers" .tune_among(&[]);
+        /// Of the global gradient norm. SB3 default: 10.
+        max_grad_norm: f64 = 10.0, "gradient norm clip" .above(0.0);
+        /// Off by default (rl-zoo runs plain DQN); the agent name `ddqn` turns it on.
+        double_q: bool = false, "Double DQN target: the online network picks the next action, the target network values it";
+        /// y = r_t + gamma r_{t+1} + ... + gamma^{n-1} r_{t+n-1} + gamma^n Q_target(s_{t+n}, a*),
+        /// fewer where the episode ends first. rl-zoo: 1 (one-step DQN).
+        n_step: usize = 1, "rewards summed before the target bootstraps (n-step return; 1: one-step DQN); at most buffer_size" .from(1.0);
+        /// Schaul et al. 2016, proportional, with importance weights against the bias. rl-zoo: off.
+        prioritized: bool = false, "prioritized replay: replay surprising transitions (large TD error) more often";
+        /// 1 is proportional to |TD error|. Schaul et al.: 0.6.
+        per_alpha: f64 = 0.6, "prioritized replay: how strongly priorities skew sampling (0: uniform)" .from(0.0).to(1.0);
+        /// Annealed linearly to 1 (full correction) over `total_steps`. Schaul et al.: 0.4.
+        per_beta0: f64 = 0.4, "prioritized replay: importance-weight correction at the start, annealed to 1" .from(0.0).to(1.0);
+        per_eps: f64 = 1e-6, "prioritized replay: added to every |TD error| so no priority is 0" .above(0.0);
     }
 }
 
 impl DqnConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        check::non_zero(AGENT, "total_steps", self.total_steps)?;
-        check::positive(AGENT, "learning_rate", self.learning_rate)?;
-        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
-        check::non_zero(AGENT, "buffer_size", self.buffer_size as u64)?;
-        check::at_most(AGENT, "buffer_size", self.buffer_size as u64, MAX_BUFFER_SIZE as u64)?;
+    fn relations(&self) -> Result<(), ConfigError> {
         check::that(AGENT, "batch_size", self.batch_size <= self.buffer_size, || {
             format!("a batch of {} cannot be drawn from a buffer of {}", self.batch_size, self.buffer_size)
         })?;
-        check::in_range(AGENT, "gamma", self.gamma, 0.0, 1.0)?;
-        check::non_zero(AGENT, "target_update_interval", self.target_update_interval)?;
-        check::that(AGENT, "tau", self.tau.is_finite() && self.tau > 0.0 && self.tau <= 1.0, || {
-            format!("must be in (0, 1], got {}", self.tau)
-        })?;
-        check::non_zero(AGENT, "train_freq", self.train_freq)?;
         check::that(AGENT, "gradient_steps", self.gradient_steps == -1 || self.gradient_steps > 0, || {
             format!("must be -1 (as many as env steps) or at least 1, got {}", self.gradient_steps)
         })?;
-        check::in_range(AGENT, "exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
-        check::in_range(AGENT, "exploration_initial_eps", self.exploration_initial_eps, 0.0, 1.0)?;
-        check::in_range(AGENT, "exploration_final_eps", self.exploration_final_eps, 0.0, 1.0)?;
-        check::hidden(AGENT, "hidden", &self.hidden)?;
-        check::positive(AGENT, "max_grad_norm", self.max_grad_norm)?;
-        check::non_zero(AGENT, "n_step", self.n_step as u64)?;
         check::that(AGENT, "n_step", self.n_step <= self.buffer_size, || {
             format!("an {}-step return is longer than the replay buffer of {}", self.n_step, self.buffer_size)
-        })?;
-        check::in_range(AGENT, "per_alpha", self.per_alpha, 0.0, 1.0)?;
-        check::in_range(AGENT, "per_beta0", self.per_beta0, 0.0, 1.0)?;
-        check::positive(AGENT, "per_eps", self.per_eps)?;
-        Ok(())
+        })
     }
 
     fn gradient_steps_per_phase(&self) -> u64 {

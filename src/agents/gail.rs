@@ -44,7 +44,8 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
-use super::{Agent, AgentError, Identity, ConfigError, Metrics, PolicyView, Progress, check};
+use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
+use super::{Agent, AgentError, Identity, Metrics, PolicyView, Progress};
 use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
@@ -54,23 +55,19 @@ use crate::rng::Rng;
 
 const AGENT: &str = "gail";
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GailConfig {
-    /// The generator's hyperparameters (PPO's defaults, 1.5M env steps).
-    pub ppo: PpoConfig,
-    /// Hidden sizes of the discriminator.
-    pub disc_hidden: Vec<usize>,
-    pub disc_learning_rate: f64,
-    /// Policy pairs per discriminator minibatch (with as many expert pairs).
-    pub disc_batch_size: usize,
-    /// Passes of the discriminator over each rollout.
-    pub disc_epochs: usize,
-    /// Which function of D the generator is paid (see the module docs). Default `logit`.
-    pub reward: GailReward,
-    /// Start the generator's actor from Behavioural Cloning on the same demonstrations (BC's
-    /// defaults, with PPO's hidden sizes and activation) before the adversarial loop. Default on.
-    pub bc_init: bool,
+hyperparameters! {
+    /// GAIL's hyperparameters: the generator's (PPO's) under `ppo`, the discriminator's beside them.
+    pub struct GailConfig(agent = AGENT, budget = "ppo.total_steps") {
+        ppo: PpoConfig = PpoConfig { total_steps: 1_500_000, ..PpoConfig::default() }, "the generator's hyperparameters (PPO's defaults, 1.5M env steps)", nested;
+        disc_hidden: Vec<usize> = vec![64, 64], "hidden layer widths of the discriminator" .layers();
+        disc_learning_rate: f64 = 3e-4, "the discriminator's step size" .above(0.0).tune_log(1e-5, 1e-2);
+        disc_batch_size: usize = 512, "agent steps per discriminator minibatch (with as many demonstration steps)" .from(1.0).tune_among(&["32", "64", "128", "256"]);
+        disc_epochs: usize = 1, "discriminator passes over each rollout" .from(1.0).tune_int(1, 10);
+        /// See the module docs.
+        reward: GailReward = GailReward::Logit, "what the generator is paid: the discriminator's logit, or -log(1 - D) (a bonus per step survived)";
+        /// BC's defaults, with PPO's hidden sizes and activation, before the adversarial loop.
+        bc_init: bool = true, "start the policy from Behavioural Cloning of the demonstrations";
+    }
 }
 
 /// The generator's reward as a function of the discriminator.
@@ -93,29 +90,9 @@ impl GailReward {
     }
 }
 
-impl Default for GailConfig {
-    fn default() -> Self {
-        Self {
-            ppo: PpoConfig { total_steps: 1_500_000, ..PpoConfig::default() },
-            disc_hidden: vec![64, 64],
-            disc_learning_rate: 3e-4,
-            disc_batch_size: 512,
-            disc_epochs: 1,
-            reward: GailReward::Logit,
-            bc_init: true,
-        }
-    }
-}
-
-impl GailConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.ppo.validate()?;
-        check::hidden(AGENT, "disc_hidden", &self.disc_hidden)?;
-        check::positive(AGENT, "disc_learning_rate", self.disc_learning_rate)?;
-        check::non_zero(AGENT, "disc_batch_size", self.disc_batch_size as u64)?;
-        check::non_zero(AGENT, "disc_epochs", self.disc_epochs as u64)?;
-        Ok(())
-    }
+impl Hyperparameter for GailReward {
+    const TYPE: ParamType = ParamType::Choice;
+    const CHOICES: &'static [&'static str] = &["logit", "survival_bonus"];
 }
 
 /// The discriminator f(s, a) -> logit of "expert", on the observation and a one-hot (discrete) or

@@ -45,7 +45,7 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, check,
+    Agent, AgentError, Identity, EpisodeSummary, Metrics, PolicyView, Progress,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
 use crate::env::{
@@ -54,6 +54,7 @@ use crate::env::{
 use crate::eval::Stats;
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, categorical};
+use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
 use super::state::{StateReader, StateWriter};
 use crate::rng::Rng;
 
@@ -311,98 +312,49 @@ fn sample_mixed(episode: &Episode, goals: GoalSpace, final_share: f64, rest_spee
 
 // ---- Config -----------------------------------------------------------------------------------
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GcslConfig {
-    /// Env steps of the whole run (the demonstrations' steps not counted).
-    pub total_steps: u64,
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    pub learning_rate: f64,
-    pub batch_size: usize,
-    /// Gradient steps per env step collected (done after each episode).
-    pub updates_per_step: f64,
-    /// Episodes with uniformly random actions before the policy takes over (GCSL's exploration).
-    pub random_episodes: usize,
-    /// The most recent episodes kept for relabelling (and as many of those that came to rest).
-    pub buffer_episodes: usize,
-    /// Share of relabelled examples whose goal is the episode's final state instead of a uniform
-    /// later state (0 = the paper's uniform t2).
-    pub final_goal_share: f64,
-    /// Share of relabelled examples drawn from the episodes that came to rest, with their final
-    /// state as the goal (when there are any; 0 = every episode alike).
-    pub rest_share: f64,
-    pub goal_space: GoalSpace,
-    /// A state on both legs slower than this (observation units) also counts as at rest; 0: only
-    /// the final state of an episode the env ended as `Landed`.
-    pub rest_speed: f64,
-    /// Share of exploration episodes commanded to a random flat spot of their terrain rather than
-    /// the pad.
-    pub random_goal_share: f64,
-    /// Share of those random goals drawn off the pad, where the terrain has flat ground there: the
-    /// pad is most of the flat ground, so uniform goals alone would rarely leave it.
-    pub off_pad_share: f64,
-    /// Curriculum: `random_goal_share` grows linearly from 0 over this many env steps (0: at once).
-    pub curriculum_steps: u64,
-    /// "GCSL + demonstrations": heuristic-expert flights (to each flight's commanded goal) added to
-    /// the buffer for good before training. 0 = pure GCSL.
-    pub demo_episodes: usize,
-    /// Feed the time left to reach the goal to the policy. Default off (see the module docs).
-    pub horizon_conditioning: bool,
-    /// Time allowed for the landing goal when commanding it; the policy sees max(this - t, 1).
-    pub command_horizon: usize,
-    /// Distance (observation x) from the goal within which a landing counts as on it.
-    pub success_x: f64,
-}
-
-impl Default for GcslConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 600_000,
-            hidden: vec![128, 128],
-            activation: Activation::Relu,
-            learning_rate: 5e-4,
-            batch_size: 256,
-            updates_per_step: 0.1,
-            random_episodes: 100,
-            buffer_episodes: 2000,
-            final_goal_share: 0.5,
-            rest_share: 0.25,
-            goal_space: GoalSpace::PositionRest,
-            rest_speed: 0.0,
-            random_goal_share: 0.5,
-            off_pad_share: 0.5,
-            curriculum_steps: 0,
-            demo_episodes: 0,
-            horizon_conditioning: false,
-            command_horizon: 250,
-            success_x: 0.2,
-        }
+hyperparameters! {
+    /// GCSL's hyperparameters.
+    pub struct GcslConfig(agent = AGENT, budget = "total_steps") {
+        /// The demonstrations' steps not counted.
+        total_steps: u64 = 600_000, "length of the whole run, in environment steps" .from(1.0);
+        hidden: Vec<usize> = vec![128, 128], "hidden layer widths of the goal-conditioned policy" .layers().tune_among(&["[64, 64]", "[256, 256]"]);
+        activation: Activation = Activation::Relu, "non-linearity between layers";
+        learning_rate: f64 = 5e-4, "size of each gradient step" .above(0.0).tune_log(1e-5, 1e-2);
+        batch_size: usize = 256, "relabelled examples per gradient step" .from(1.0).tune_among(&["64", "128", "256", "512"]);
+        updates_per_step: f64 = 0.1, "gradient steps per env step collected (done after each episode)" .from(0.0);
+        /// GCSL's exploration.
+        random_episodes: usize = 100, "episodes of random actions before the policy takes over" .from(0.0);
+        buffer_episodes: usize = 2000, "most recent episodes kept for relabelling (and as many that came to rest)" .from(1.0).to(100_000.0);
+        /// 0 is the paper's uniform t2.
+        final_goal_share: f64 = 0.5, "share of examples whose goal is the episode's final state (0: a uniform later state)" .from(0.0).to(1.0);
+        /// When there are any; 0 is every episode alike.
+        rest_share: f64 = 0.25, "share of examples drawn from episodes that came to rest, their final state the goal" .from(0.0).to(1.0);
+        goal_space: GoalSpace = GoalSpace::PositionRest, "which parts of the state a goal names";
+        /// In observation units; 0: only the final state of an episode the env ended as `Landed`.
+        rest_speed: f64 = 0.0, "a state on both legs slower than this also counts as at rest (0: only a landing the env ended)" .from(0.0).to(10.0);
+        /// A random flat spot of their terrain.
+        random_goal_share: f64 = 0.5, "share of exploration flights commanded to a random flat spot rather than the pad" .from(0.0).to(1.0);
+        /// Where the terrain has flat ground there: the pad is most of the flat ground, so uniform
+        /// goals alone would rarely leave it.
+        off_pad_share: f64 = 0.5, "share of those random goals drawn off the pad" .from(0.0).to(1.0);
+        /// A curriculum: `random_goal_share` grows linearly from 0.
+        curriculum_steps: u64 = 0, "env steps over which the random-goal share grows from 0 (0: at once)" .from(0.0);
+        /// "GCSL + demonstrations", each flight to its commanded goal.
+        demo_episodes: usize = 0, "heuristic-expert flights added to the buffer for good before training (0: pure GCSL)" .from(0.0).to(MAX_DEMO_EPISODES as f64);
+        /// Default off (see the module docs).
+        horizon_conditioning: bool = false, "tell the policy the time left to reach its goal";
+        /// The policy sees max(this - t, 1).
+        command_horizon: usize = 250, "time allowed for the landing goal when it is commanded" .from(1.0);
+        success_x: f64 = 0.2, "distance (observation x) from the goal within which a landing counts as on it" .from(0.0).to(1.0);
     }
 }
 
 /// More would take minutes to record before training starts (and memory in the page's worker).
 pub const MAX_DEMO_EPISODES: u64 = 5000;
 
-impl GcslConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        check::non_zero(AGENT, "total_steps", self.total_steps)?;
-        check::hidden(AGENT, "hidden", &self.hidden)?;
-        check::positive(AGENT, "learning_rate", self.learning_rate)?;
-        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
-        check::non_negative(AGENT, "updates_per_step", self.updates_per_step)?;
-        check::non_zero(AGENT, "buffer_episodes", self.buffer_episodes as u64)?;
-        check::at_most(AGENT, "buffer_episodes", self.buffer_episodes as u64, 100_000)?;
-        check::in_range(AGENT, "final_goal_share", self.final_goal_share, 0.0, 1.0)?;
-        check::in_range(AGENT, "rest_share", self.rest_share, 0.0, 1.0)?;
-        check::in_range(AGENT, "rest_speed", self.rest_speed, 0.0, 10.0)?;
-        check::in_range(AGENT, "random_goal_share", self.random_goal_share, 0.0, 1.0)?;
-        check::in_range(AGENT, "off_pad_share", self.off_pad_share, 0.0, 1.0)?;
-        check::at_most(AGENT, "demo_episodes", self.demo_episodes as u64, MAX_DEMO_EPISODES)?;
-        check::non_zero(AGENT, "command_horizon", self.command_horizon as u64)?;
-        check::in_range(AGENT, "success_x", self.success_x, 0.0, 1.0)?;
-        Ok(())
-    }
+impl Hyperparameter for GoalSpace {
+    const TYPE: ParamType = ParamType::Choice;
+    const CHOICES: &'static [&'static str] = &["position", "position_angle_legs", "full", "position_rest"];
 }
 
 // ---- Evaluation records -----------------------------------------------------------------------

@@ -40,6 +40,7 @@ pub mod dagger;
 pub mod dqn;
 pub mod gail;
 pub mod gcsl;
+pub mod hyperparams;
 pub mod ppo;
 pub mod shard;
 pub mod registry;
@@ -62,6 +63,7 @@ pub use dagger::{Dagger, DaggerConfig};
 pub use dqn::{Dqn, DqnConfig};
 pub use gail::{Gail, GailConfig};
 pub use gcsl::{Gcsl, GcslConfig};
+pub use hyperparams::ConfigJson;
 pub use ppo::{Ppo, PpoConfig};
 pub use registry::{AGENT_NAMES, AgentInfo, REGISTRY};
 
@@ -179,7 +181,9 @@ impl From<candle_core::Error> for AgentError {
     }
 }
 
-/// Validation helpers: each names the agent and field so the message says what to change.
+/// Helpers for the checks a config writes by hand (rules between fields; the bounds of single
+/// fields are checked from their declaration, see [`hyperparams`]): each names the agent and
+/// field so the message says what to change.
 pub mod check {
     use super::ConfigError;
 
@@ -187,53 +191,9 @@ pub mod check {
         Err(ConfigError { agent, field, reason })
     }
 
-    /// A finite number > 0 (learning rates, batch-independent scales).
-    pub fn positive(agent: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
-        if !v.is_finite() {
-            return err(agent, field, format!("must be a finite number, got {v}"));
-        }
-        if v <= 0.0 {
-            return err(agent, field, format!("must be > 0, got {v}"));
-        }
-        Ok(())
-    }
-
-    /// A finite number >= 0 (coefficients that may be switched off).
-    pub fn non_negative(agent: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
-        if !v.is_finite() || v < 0.0 {
-            return err(agent, field, format!("must be a finite number >= 0, got {v}"));
-        }
-        Ok(())
-    }
-
-    /// `lo <= v <= hi`, finite.
-    pub fn in_range(agent: &'static str, field: &'static str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
-        if !v.is_finite() || v < lo || v > hi {
-            return err(agent, field, format!("must be in [{lo}, {hi}], got {v}"));
-        }
-        Ok(())
-    }
-
-    /// A count with an upper bound: sizes that allocate memory up front, where a typo such as
-    /// 1e12 must be an error, not an allocation failure that aborts the page's worker.
-    pub fn at_most(agent: &'static str, field: &'static str, v: u64, max: u64) -> Result<(), ConfigError> {
-        if v > max {
-            return err(agent, field, format!("at most {max}, got {v}"));
-        }
-        Ok(())
-    }
-
     pub fn non_zero(agent: &'static str, field: &'static str, v: u64) -> Result<(), ConfigError> {
         if v == 0 {
             return err(agent, field, "must be at least 1, got 0".into());
-        }
-        Ok(())
-    }
-
-    /// Hidden layer sizes: each between 1 and 4096 (larger would not fit a browser tab's budget).
-    pub fn hidden(agent: &'static str, field: &'static str, sizes: &[usize]) -> Result<(), ConfigError> {
-        if let Some(bad) = sizes.iter().find(|&&s| s == 0 || s > 4096) {
-            return err(agent, field, format!("layer sizes must be in 1..=4096, got {bad}"));
         }
         Ok(())
     }
@@ -370,16 +330,6 @@ pub struct Identity<'a> {
     pub env: &'a env::Config,
 }
 
-/// A config struct as the JSON that `build_agent` accepts back.
-pub trait ConfigJson {
-    fn to_json(&self) -> String;
-}
-
-impl<T: Serialize> ConfigJson for T {
-    fn to_json(&self) -> String {
-        serde_json::to_string(self).expect("config structs serialise to JSON")
-    }
-}
 
 pub trait Agent {
     /// Its name, hyperparameters and environment (see [`Identity`]).

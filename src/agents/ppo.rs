@@ -38,6 +38,7 @@ use super::{
     check, compute_gae, flatten_obs, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
+use super::hyperparams::hyperparameters;
 use super::state::{StateReader, StateWriter};
 use crate::nn::checkpoint::{self, CheckpointError, Metadata, Reader};
 use crate::nn::optim::{Adam, AdamConfig};
@@ -50,93 +51,63 @@ const AGENT: &str = "ppo";
 /// 64 times rl-zoo's 16 x 1024.
 pub const MAX_ROLLOUT: usize = 1 << 20;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PpoConfig {
-    /// Env steps of the whole run (all envs together). rl-zoo: 1M.
-    pub total_steps: u64,
-    /// Parallel environments. rl-zoo: 16.
-    pub n_envs: usize,
-    /// Steps per env per rollout. rl-zoo: 1024.
-    pub n_steps: usize,
-    /// Minibatch size. rl-zoo: 64.
-    pub batch_size: usize,
-    /// Passes over each rollout. rl-zoo: 4.
-    pub n_epochs: usize,
-    /// Discount. rl-zoo: 0.999.
-    pub gamma: f64,
-    /// GAE lambda. rl-zoo: 0.98.
-    pub gae_lambda: f64,
-    /// Surrogate clip epsilon. SB3 default: 0.2.
-    pub clip_range: f64,
-    /// Value clip around the old value; `None` = no value clipping. SB3 default: None.
-    pub clip_range_vf: Option<f64>,
-    /// Normalise advantages per minibatch. SB3 default: true.
-    pub normalize_advantage: bool,
-    /// Entropy bonus. rl-zoo: 0.01.
-    pub ent_coef: f64,
-    /// Value loss weight. SB3 default: 0.5.
-    pub vf_coef: f64,
-    /// Global gradient-norm clip. SB3 default: 0.5.
-    pub max_grad_norm: f64,
-    /// Adam step size. SB3 default: 3e-4.
-    pub learning_rate: f64,
-    /// Decay the learning rate linearly to 0 over `total_steps`. rl-zoo: off (constant).
-    pub anneal_lr: bool,
-    /// Hidden sizes of both actor and critic. SB3 default: [64, 64].
-    pub hidden: Vec<usize>,
-    /// The critic's hidden sizes where they differ from the actor's (SB3's
-    /// `net_arch=dict(pi=[...], vf=[...])`, e.g. an imported model); `None`: `hidden`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub critic_hidden: Option<Vec<usize>>,
-    /// SB3 default for PPO: tanh.
-    pub activation: Activation,
-    /// Initial log std of the Gaussian policy (continuous only). SB3 default: 0.
-    pub log_std_init: f64,
-    /// Shards the envs are split into to collect a rollout, each with its own envs and action
-    /// RNG, so they can run in parallel (threads natively, Web Workers in the page). The result
-    /// is deterministic for a given count; 1 (the default) is the unsharded loop.
-    #[serde(skip_serializing_if = "is_one")]
-    pub rollout_shards: usize,
+hyperparameters! {
+    /// PPO's hyperparameters: rl-zoo's tuned LunarLander-v3 PPO by default, SB3's defaults where
+    /// rl-zoo sets none (noted per field).
+    pub struct PpoConfig(agent = AGENT, budget = "total_steps", relations = PpoConfig::relations) {
+        /// rl-zoo: 1M.
+        total_steps: u64 = 1_000_000, "length of the whole run, in environment steps (all landers together)" .from(1.0);
+        /// rl-zoo: 16.
+        n_envs: usize = 16, "landers flown in parallel" .from(1.0).to(256.0);
+        /// rl-zoo: 1024.
+        n_steps: usize = 1024, "steps per lander in each rollout" .from(1.0).tune_among(&["64", "128", "256", "512", "1024"]);
+        /// rl-zoo: 64.
+        batch_size: usize = 64, "samples per minibatch (at least 2 when advantages are normalised)" .from(2.0).tune_among(&["32", "64", "128", "256"]), by_hand;
+        /// rl-zoo: 4.
+        n_epochs: usize = 4, "passes over each rollout" .from(1.0).tune_int(1, 10);
+        /// rl-zoo: 0.999.
+        gamma: f64 = 0.999, "discount: how much future reward counts (0.999 ≈ a 1000-step horizon)" .from(0.0).to(1.0).tune_among(&["0.98", "0.99", "0.995", "0.999", "0.9999"]);
+        /// rl-zoo: 0.98.
+        gae_lambda: f64 = 0.98, "GAE λ: bias/variance trade-off of the advantage" .from(0.0).to(1.0).tune_among(&["0.9", "0.95", "0.98", "0.99"]);
+        /// The surrogate's ε. SB3 default: 0.2.
+        clip_range: f64 = 0.2, "how far one update may move the policy (ratio clip ε)" .above(0.0).tune_among(&["0.1", "0.2", "0.3"]);
+        /// Around the old value. SB3 default: None.
+        clip_range_vf: Option<f64> = None, "clip of the value change per update (empty: off)" .above(0.0);
+        /// SB3 default: true.
+        normalize_advantage: bool = true, "standardise advantages per minibatch";
+        /// rl-zoo: 0.01.
+        ent_coef: f64 = 0.01, "entropy bonus: rewards keeping options open" .from(0.0).tune_log(1e-8, 0.1);
+        /// SB3 default: 0.5.
+        vf_coef: f64 = 0.5, "weight of the value loss" .from(0.0).tune(0.0, 1.0);
+        /// Of the global gradient norm. SB3 default: 0.5.
+        max_grad_norm: f64 = 0.5, "gradient norm clip" .above(0.0).tune_log(0.3, 5.0);
+        /// Adam's step size. SB3 default: 3e-4.
+        learning_rate: f64 = 3e-4, "size of each gradient step (too big diverges, too small crawls)" .above(0.0).tune_log(1e-5, 1e-2);
+        /// rl-zoo: off (constant).
+        anneal_lr: bool = false, "decay the learning rate linearly to 0 over the run";
+        /// SB3 default: [64, 64].
+        hidden: Vec<usize> = vec![64, 64], "hidden layer widths of actor and critic, e.g. 64, 64" .layers().tune_among(&["[64, 64]", "[256, 256]"]);
+        /// SB3's `net_arch=dict(pi=[...], vf=[...])`, e.g. an imported model.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        critic_hidden: Option<Vec<usize>> = None, "the critic's hidden layer widths where they differ from the actor's (empty: hidden)" .layers(), unlisted;
+        /// SB3 default for PPO: tanh.
+        activation: Activation = Activation::Tanh, "non-linearity between layers" .tune_among(&[]);
+        /// Continuous actions only. SB3 default: 0.
+        log_std_init: f64 = 0.0, "initial log std of continuous actions" .from(-20.0).to(2.0);
+        /// Each shard has its own envs and action RNG, so they can run in parallel (threads
+        /// natively, Web Workers in the page). The result is deterministic for a given count; 1
+        /// (the default) is the unsharded loop.
+        #[serde(skip_serializing_if = "is_one")]
+        rollout_shards: usize = 1, "shards the envs are split into to collect a rollout" .from(1.0), unlisted;
+    }
 }
 
 fn is_one(n: &usize) -> bool {
     *n == 1
 }
 
-impl Default for PpoConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 1_000_000,
-            n_envs: 16,
-            n_steps: 1024,
-            batch_size: 64,
-            n_epochs: 4,
-            gamma: 0.999,
-            gae_lambda: 0.98,
-            clip_range: 0.2,
-            clip_range_vf: None,
-            normalize_advantage: true,
-            ent_coef: 0.01,
-            vf_coef: 0.5,
-            max_grad_norm: 0.5,
-            learning_rate: 3e-4,
-            anneal_lr: false,
-            hidden: vec![64, 64],
-            critic_hidden: None,
-            activation: Activation::Tanh,
-            log_std_init: 0.0,
-            rollout_shards: 1,
-        }
-    }
-}
-
 impl PpoConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        check::non_zero(AGENT, "total_steps", self.total_steps)?;
-        check::non_zero(AGENT, "n_envs", self.n_envs as u64)?;
-        check::that(AGENT, "n_envs", self.n_envs <= 256, || format!("at most 256, got {}", self.n_envs))?;
-        check::non_zero(AGENT, "n_steps", self.n_steps as u64)?;
+    fn relations(&self) -> Result<(), ConfigError> {
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         // Checked before the product is formed: a huge n_steps must not overflow it.
         check::that(AGENT, "n_steps", self.n_steps <= MAX_ROLLOUT / self.n_envs, || {
@@ -152,27 +123,9 @@ impl PpoConfig {
         check::that(AGENT, "batch_size", !self.normalize_advantage || self.batch_size > 1, || {
             "must be at least 2 to normalise advantages per minibatch".into()
         })?;
-        check::non_zero(AGENT, "n_epochs", self.n_epochs as u64)?;
-        check::in_range(AGENT, "gamma", self.gamma, 0.0, 1.0)?;
-        check::in_range(AGENT, "gae_lambda", self.gae_lambda, 0.0, 1.0)?;
-        check::positive(AGENT, "clip_range", self.clip_range)?;
-        if let Some(v) = self.clip_range_vf {
-            check::positive(AGENT, "clip_range_vf", v)?;
-        }
-        check::non_negative(AGENT, "ent_coef", self.ent_coef)?;
-        check::non_negative(AGENT, "vf_coef", self.vf_coef)?;
-        check::positive(AGENT, "max_grad_norm", self.max_grad_norm)?;
-        check::positive(AGENT, "learning_rate", self.learning_rate)?;
-        check::hidden(AGENT, "hidden", &self.hidden)?;
-        if let Some(critic) = &self.critic_hidden {
-            check::hidden(AGENT, "critic_hidden", critic)?;
-        }
-        check::in_range(AGENT, "log_std_init", self.log_std_init, -20.0, 2.0)?;
-        check::non_zero(AGENT, "rollout_shards", self.rollout_shards as u64)?;
         check::that(AGENT, "rollout_shards", self.rollout_shards <= self.n_envs, || {
             format!("at most n_envs = {} (one env per shard), got {}", self.n_envs, self.rollout_shards)
-        })?;
-        Ok(())
+        })
     }
 }
 

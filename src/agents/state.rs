@@ -217,17 +217,7 @@ impl<'a> StateReader<'a> {
         // The budget may change on resume (`--steps TOTAL`); every other hyperparameter must not.
         // Both sides are read over the defaults: a hyperparameter added since the file was saved
         // is missing from its header and at its default in the agent rebuilt from it.
-        let info = super::registry::info(&header.agent)?;
-        let without_budget = |json: &str| {
-            let mut v = (info.defaults)();
-            let saved: serde_json::Map<String, serde_json::Value> = serde_json::from_str(json).ok()?;
-            v.as_object_mut()?.extend(saved);
-            if info.budget.is_some() {
-                info.set_budget(&mut v, 0).ok()?;
-            }
-            Some(v)
-        };
-        let same_config = without_budget(&header.config_json).is_some() && without_budget(&header.config_json) == without_budget(&agent.config_json());
+        let same_config = agent.identity().config.same_but_budget(&header.config_json);
         if !same_config {
             return Err(bad("config", "the state was saved with other hyperparameters"));
         }
