@@ -1,5 +1,5 @@
-//! Modules import downward only: no import cycle between the modules of `src/`, nor between the
-//! page's modules in `www/`. The test reads the sources (it needs no parser crate: a small lexer
+//! Modules import downward only: no import cycle between the modules of `src/`, between the files
+//! inside one of its modules, nor between the page's modules in `www/`. The test reads the sources (it needs no parser crate: a small lexer
 //! skips comments and string contents, which is all it takes to find paths and specifiers) and
 //! prints the cycle it finds with the line each edge comes from.
 //!
@@ -11,6 +11,9 @@
 //!   `export … from`), a side-effect `import './x.js'`, a dynamic `import('./x.js')`, a
 //!   `new URL('./x.js', …)` (how a Worker is started) or a `serviceWorker.register('x.js')`.
 //!   The generated `www/pkg/` is no node.
+//! - the files of one `src/` module: a node is a file other than the module's root (`mod.rs`),
+//!   an edge a path to another file of the same module, directly (`super::state::X`) or through
+//!   a name the root re-exports from it (`super::Dqn` for `pub use dqn::Dqn`).
 #![cfg(not(target_arch = "wasm32"))]
 
 use std::collections::BTreeMap;
@@ -325,10 +328,12 @@ fn path_sep_follows(toks: &[(Tok, usize)], i: usize) -> bool {
     toks.get(i + 1).map(|t| &t.0) == Some(&Tok::Punct(':')) && toks.get(i + 2).map(|t| &t.0) == Some(&Tok::Punct(':'))
 }
 
-/// The top-level modules one file's code refers to, with the line of each reference.
-fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(String, usize)> {
+/// Every `crate::…` and `super::…` path one file's code names, as the absolute module path it
+/// starts from followed by the segments written after it (in a group `{a, b::c}`, each item's
+/// first name), with its line. `$crate::` (a macro's own crate) is left out.
+fn rust_paths(path: &[String], src: &str) -> Vec<(Vec<String>, usize)> {
     let toks = lex(src, false);
-    let mut refs = Vec::new();
+    let mut paths = Vec::new();
     // Inline `mod x { … }` blocks: `super::` inside one goes up from there.
     let mut inline: Vec<(String, i32)> = Vec::new();
     let mut depth = 0;
@@ -353,7 +358,6 @@ fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(Strin
                 }
             }
             Tok::Ident(word) if (word == "crate" || word == "super") && path_sep_follows(&toks, i) => {
-                // `$crate::` is a macro's own crate, whatever crate expands it.
                 let in_macro = i > 0 && toks[i - 1].0 == Tok::Punct('$');
                 // The module the path starts from, then its remaining segments.
                 let mut base: Vec<String> = Vec::new();
@@ -367,17 +371,29 @@ fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(Strin
                 } else {
                     j += 3;
                 }
-                let heads = match &toks.get(j).map(|t| &t.0) {
-                    Some(Tok::Ident(name)) => vec![name.clone()],
-                    Some(Tok::Punct('{')) => group_heads(&toks, j),
-                    _ => Vec::new(),
-                };
+                let mut found = Vec::new();
+                loop {
+                    match &toks.get(j).map(|t| &t.0) {
+                        Some(Tok::Ident(name)) if path_sep_follows(&toks, j) => {
+                            base.push(name.clone());
+                            j += 3;
+                        }
+                        Some(Tok::Ident(name)) => {
+                            found.push([base.clone(), vec![name.clone()]].concat());
+                            break;
+                        }
+                        Some(Tok::Punct('{')) => {
+                            found.extend(group_heads(&toks, j).into_iter().map(|h| [base.clone(), vec![h]].concat()));
+                            break;
+                        }
+                        _ => {
+                            found.push(base.clone());
+                            break;
+                        }
+                    }
+                }
                 if !in_macro {
-                    let targets: Vec<String> = match base.first() {
-                        Some(top) => vec![top.clone()],
-                        None => heads.into_iter().filter(|h| modules.contains(h)).collect(),
-                    };
-                    refs.extend(targets.into_iter().map(|t| (t, line)));
+                    paths.extend(found.into_iter().filter(|p| !p.is_empty()).map(|p| (p, line)));
                 }
                 i = j;
                 continue;
@@ -386,7 +402,12 @@ fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(Strin
         }
         i += 1;
     }
-    refs
+    paths
+}
+
+/// The top-level modules one file's code refers to, with the line of each reference.
+fn rust_references(path: &[String], src: &str, modules: &[String]) -> Vec<(String, usize)> {
+    rust_paths(path, src).into_iter().filter(|(p, _)| modules.contains(&p[0])).map(|(p, line)| (p[0].clone(), line)).collect()
 }
 
 /// The module graph of a source tree given as (path under `src/`, contents).
@@ -398,6 +419,66 @@ fn rust_graph(files: &[(String, String)]) -> Graph {
         graph.entry(path[0].clone()).or_default();
         for (to, line) in rust_references(&path, src, &modules) {
             add_edge(&mut graph, &path[0], &to, format!("src/{rel}:{line}"));
+        }
+    }
+    graph
+}
+
+/// The names a module root re-exports from its files (`pub use dqn::{Dqn, DqnConfig};` in
+/// `agents/mod.rs`: `agents::Dqn` -> `agents::dqn`), as full paths.
+fn reexports(path: &[String], src: &str, files: &[Vec<String>]) -> BTreeMap<Vec<String>, Vec<String>> {
+    let toks = lex(src, false);
+    let word = |i: usize, w: &str| matches!(toks.get(i).map(|t| &t.0), Some(Tok::Ident(s)) if s == w);
+    let mut out = BTreeMap::new();
+    for i in 0..toks.len() {
+        let (Some((Tok::Ident(child), _)), true) = (toks.get(i + 2).map(|t| (&t.0, t.1)), word(i, "pub") && word(i + 1, "use")) else { continue };
+        let file = [path, &[child.clone()]].concat();
+        if !files.contains(&file) || !path_sep_follows(&toks, i + 2) {
+            continue;
+        }
+        let names = match toks.get(i + 5).map(|t| &t.0) {
+            Some(Tok::Ident(name)) => vec![name.clone()],
+            Some(Tok::Punct('{')) => group_heads(&toks, i + 5),
+            _ => Vec::new(),
+        };
+        for name in names.into_iter().filter(|n| n != "self") {
+            out.insert([path, &[name]].concat(), file.clone());
+        }
+    }
+    out
+}
+
+/// The graph of the files inside each module: a node is a file that is not its module's root
+/// (`agents/state.rs`); an edge is a path from one file to another file of the same module
+/// (`super::registry::info`, `crate::agents::state::X`, `super::{state, …}`) or to a name their
+/// root re-exports from it (`super::Dqn`). The roots (`mod.rs`) are no nodes: they declare and
+/// re-export their files, which share the vocabulary the root defines.
+fn file_graph(files: &[(String, String)]) -> Graph {
+    let modules: Vec<(Vec<String>, &str)> = files.iter().filter_map(|(rel, _)| module_path(rel).map(|p| (p, rel.as_str()))).collect();
+    let paths: Vec<Vec<String>> = modules.iter().map(|(p, _)| p.clone()).collect();
+    let root_of = |rel: &str| rel.ends_with("/mod.rs");
+    let mut exported = BTreeMap::new();
+    for (rel, src) in files {
+        if let Some(path) = module_path(rel).filter(|_| root_of(rel)) {
+            exported.extend(reexports(&path, src, &paths));
+        }
+    }
+    // The file a path lands in: the longest module prefix, or the file a root re-exports from.
+    let file_of = |p: &[String]| -> Option<&(Vec<String>, &str)> {
+        (1..=p.len()).rev().find_map(|n| {
+            let target: &[String] = exported.get(&p[..n]).map_or(&p[..n], Vec::as_slice);
+            modules.iter().find(|(m, _)| m.as_slice() == target)
+        })
+    };
+    let mut graph = Graph::new();
+    for (rel, src) in files {
+        let Some(path) = module_path(rel).filter(|p| p.len() > 1 && !root_of(rel)) else { continue };
+        graph.entry(rel.clone()).or_default();
+        for (p, line) in rust_paths(&path, src) {
+            let Some((to, to_rel)) = file_of(&p) else { continue };
+            if to.len() == path.len() && to[..to.len() - 1] == path[..path.len() - 1] && !root_of(to_rel) {
+                add_edge(&mut graph, rel, to_rel, format!("src/{rel}:{line}"));
+            }
         }
     }
     graph
@@ -530,6 +611,14 @@ fn the_modules_of_src_import_downward_only() {
 }
 
 #[test]
+fn the_files_inside_each_module_of_src_import_downward_only() {
+    let graph = file_graph(&read_tree(&root().join("src"), ".rs", true, &["bin"]));
+    // Every agent saves its state through state.rs; the registry builds each agent (through the
+    // name agents/mod.rs re-exports) and reads its table from hyperparams.rs.
+    check_tree("src/ files", &graph, &[("agents/dqn.rs", "agents/state.rs"), ("agents/registry.rs", "agents/dqn.rs"), ("agents/registry.rs", "agents/hyperparams.rs")]);
+}
+
+#[test]
 fn the_search_is_a_leaf_and_its_study_sits_above_the_agents_and_the_session() {
     let graph = rust_graph(&read_tree(&root().join("src"), ".rs", true, &["bin"]));
     check_tree("src/", &graph, &[("study", "tune"), ("study", "agents"), ("study", "session")]);
@@ -633,4 +722,35 @@ fn js_edges_come_from_static_dynamic_worker_and_reexport_specifiers_only() {
     let with_back_edge = files(&[("app.js", "import('./lazy.js')"), ("lazy.js", "import { a } from './app.js';")]);
     let graph = js_graph(&with_back_edge);
     assert_eq!(cycle_of(&graph), "app.js -> lazy.js (www/app.js:1) -> app.js (www/lazy.js:1)");
+}
+
+#[test]
+fn a_cycle_between_the_files_of_one_module_is_found_through_paths_and_reexports() {
+    let tree = files(&[
+        ("lib.rs", "pub mod agents; pub mod nn;"),
+        ("agents/mod.rs", "pub mod dqn;\npub mod registry;\npub mod state;\npub use dqn::{Dqn, DqnConfig};\npub trait Agent {}\nfn build() { registry::info(); }\n"),
+        ("agents/dqn.rs", "use super::Agent;\nuse super::state::Writer;\n"),
+        ("agents/registry.rs", "use super::{Agent, Dqn};\n"),
+        ("agents/state.rs", "use crate::nn::Net;\nfn f() { let i = super::registry::info(); }\n#[cfg(test)]\nmod tests { use super::*; use super::super::dqn::Dqn; }\n"),
+        ("nn/mod.rs", "pub mod dense;\n"),
+        ("nn/dense.rs", "use crate::agents::state;\n"),
+    ]);
+    let graph = file_graph(&tree);
+    // The root (agents/mod.rs) is no node and `super::Agent` (defined in it) no edge; the test
+    // module's `super::super::dqn` is an edge of its file; nn/dense.rs -> agents/state.rs crosses
+    // modules (the module graph's business).
+    assert_eq!(graph.keys().collect::<Vec<_>>(), ["agents/dqn.rs", "agents/registry.rs", "agents/state.rs", "nn/dense.rs"]);
+    assert_eq!(graph["agents/state.rs"].keys().collect::<Vec<_>>(), ["agents/dqn.rs", "agents/registry.rs"]);
+    assert!(graph["nn/dense.rs"].is_empty());
+    assert_eq!(
+        cycle_of(&graph),
+        "agents/dqn.rs -> agents/state.rs (src/agents/dqn.rs:2) -> agents/dqn.rs (src/agents/state.rs:4)"
+    );
+    // Without the test module's import, the cycle left goes through the re-exported `Dqn`.
+    let mut tree = tree;
+    tree[4].1 = "fn f() { let i = super::registry::info(); }\n".into();
+    assert_eq!(
+        cycle_of(&file_graph(&tree)),
+        "agents/dqn.rs -> agents/state.rs (src/agents/dqn.rs:2) -> agents/registry.rs (src/agents/state.rs:1) -> agents/dqn.rs (src/agents/registry.rs:1)"
+    );
 }
