@@ -36,6 +36,10 @@ fn the_table_lists_every_field_a_form_sets_with_a_doc() {
         for p in &view.params {
             assert!(!p.param.doc.is_empty(), "{}.{} has no doc", agent.name, p.name);
             assert!(!UNLISTED.contains(&p.name.rsplit('.').next().unwrap()), "{}.{} is listed", agent.name, p.name);
+            let value = p.name.split('.').fold(&view.defaults, |v, k| &v[k]);
+            if p.param.ty == ParamType::Choice {
+                assert!(value.as_str().is_some_and(|s| p.param.choices.contains(&s)), "{}.{}: the default {value} is not offered", agent.name, p.name);
+            }
         }
     }
     // The unlisted fields are still checked.

@@ -2,7 +2,8 @@
 //!
 //! Every agent is an [`Agent`]: it says once who it is ([`Agent::identity`]: its registry name,
 //! hyperparameters and env; the rest of what the trait asks about it are default methods over
-//! that), is built from a hyperparameter struct (serde, documented defaults,
+//! that), is built from a hyperparameter struct (declared one line per hyperparameter with
+//! [`hyperparams::hyperparameters!`]: serde, documented defaults, bounds;
 //! [`validate`](DqnConfig::validate) before anything is allocated), trained in bounded chunks by
 //! [`Agent::train_for`] so a Web Worker can report, pause, resume and stop between chunks, queried
 //! by [`Agent::act`] and [`Agent::policy_view`], and checkpointed to safetensors bytes.
