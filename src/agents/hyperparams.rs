@@ -311,7 +311,7 @@ pub const fn nested<const N: usize>(fields: &[Declared]) -> [(&'static str, &'st
 /// - `unlisted`: checked, but not in the table (forms and searches do not see it);
 /// - `by_hand`: the bounds are shown, but the check is written in `relations` (a rule that is
 ///   no plain range, or one that depends on another field);
-/// - `nested`: a nested config (its type implements [`Hyperparameters`]), checked first by its
+/// - `nested`: a nested config (its type implements [`Hyperparameters`]), checked in its place by its
 ///   own rules and shown under `<name>.`; it takes no bounds.
 ///
 /// Attributes before a field (rustdoc, serde's) are kept on it. The struct is
