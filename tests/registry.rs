@@ -91,17 +91,17 @@ fn a_value_out_of_bounds_is_refused_with_the_message_of_its_bound() {
 // is the one line `new_knob`.
 lunar_lab::hyperparameters! {
     /// The first hyperparameters of DQN, and one it does not have.
-    pub struct DqnWithKnob(agent = "dqn", budget = "total_steps", relations = DqnWithKnob::relations) {
+    pub struct DqnWithKnob(agent = "dqn", budget = "total_steps") {
         total_steps: u64 = 100_000, "length of the whole run, in environment steps" .from(1.0);
         learning_rate: f64 = 6.3e-4, "size of each gradient step (too big diverges, too small crawls)" .above(0.0).tune_log(1e-5, 1e-2);
         batch_size: usize = 128, "transitions per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
-        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(2_000_000.0);
+        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(2_000_000.0), then = Self::batch_fits_buffer;
         new_knob: f64 = 0.25, "a made-up share, to show what one line brings" .from(0.0).to(1.0).tune(0.0, 0.5);
     }
 }
 
 impl DqnWithKnob {
-    fn relations(&self) -> Result<(), lunar_lab::agents::ConfigError> {
+    fn batch_fits_buffer(&self) -> Result<(), lunar_lab::agents::ConfigError> {
         lunar_lab::agents::check::that("dqn", "batch_size", self.batch_size <= self.buffer_size, || "larger than the buffer".into())
     }
 }

@@ -52,7 +52,7 @@ pub const MAX_BUFFER_SIZE: usize = 2_000_000;
 hyperparameters! {
     /// DQN's hyperparameters: rl-zoo's tuned LunarLander-v3 DQN by default, SB3's defaults where
     /// rl-zoo sets none (noted per field).
-    pub struct DqnConfig(agent = AGENT, budget = "total_steps", relations = DqnConfig::relations) {
+    pub struct DqnConfig(agent = AGENT, budget = "total_steps") {
         /// rl-zoo: 100k.
         total_steps: u64 = 100_000, "length of the whole run, in environment steps" .from(1.0);
         /// Adam's step size. rl-zoo: 6.3e-4.
@@ -62,7 +62,7 @@ hyperparameters! {
         /// rl-zoo: 128.
         batch_size: usize = 128, "transitions per gradient step" .from(1.0).tune_among(&["32", "64", "128", "256"]);
         /// rl-zoo: 50k.
-        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(MAX_BUFFER_SIZE as f64).tune_among(&["10000", "50000", "100000", "1000000"]);
+        buffer_size: usize = 50_000, "replay buffer capacity (the oldest steps are forgotten)" .from(1.0).to(MAX_BUFFER_SIZE as f64).tune_among(&["10000", "50000", "100000", "1000000"]), then = Self::batch_fits_buffer;
         /// Actions are uniform random until then. rl-zoo: 0.
         learning_starts: u64 = 0, "random steps before learning begins" .from(0.0).tune_among(&["0", "1000", "10000"]);
         /// rl-zoo: 0.99.
@@ -74,7 +74,7 @@ hyperparameters! {
         /// rl-zoo: 4.
         train_freq: u64 = 4, "env steps between training phases" .from(1.0).tune_among(&["1", "4", "8", "16"]);
         /// -1 is `train_freq` steps a phase. rl-zoo: -1.
-        gradient_steps: i64 = -1, "gradient steps per phase (-1: one per env step since the last)" .from(-1.0), by_hand;
+        gradient_steps: i64 = -1, "gradient steps per phase (-1: one per env step since the last)" .from(-1.0), by_hand = Self::check_gradient_steps;
         /// rl-zoo: 0.12.
         exploration_fraction: f64 = 0.12, "share of the run over which ε falls to its final value" .from(0.0).to(1.0).tune(0.0, 0.5);
         /// SB3 default: 1.0.
@@ -91,7 +91,7 @@ hyperparameters! {
         double_q: bool = false, "Double DQN target: the online network picks the next action, the target network values it";
         /// y = r_t + gamma r_{t+1} + ... + gamma^{n-1} r_{t+n-1} + gamma^n Q_target(s_{t+n}, a*),
         /// fewer where the episode ends first. rl-zoo: 1 (one-step DQN).
-        n_step: usize = 1, "rewards summed before the target bootstraps (n-step return; 1: one-step DQN); at most buffer_size" .from(1.0);
+        n_step: usize = 1, "rewards summed before the target bootstraps (n-step return; 1: one-step DQN); at most buffer_size" .from(1.0), then = Self::n_step_fits_buffer;
         /// Schaul et al. 2016, proportional, with importance weights against the bias. rl-zoo: off.
         prioritized: bool = false, "prioritized replay: replay surprising transitions (large TD error) more often";
         /// 1 is proportional to |TD error|. Schaul et al.: 0.6.
@@ -103,13 +103,19 @@ hyperparameters! {
 }
 
 impl DqnConfig {
-    fn relations(&self) -> Result<(), ConfigError> {
+    fn batch_fits_buffer(&self) -> Result<(), ConfigError> {
         check::that(AGENT, "batch_size", self.batch_size <= self.buffer_size, || {
             format!("a batch of {} cannot be drawn from a buffer of {}", self.batch_size, self.buffer_size)
-        })?;
+        })
+    }
+
+    fn check_gradient_steps(&self) -> Result<(), ConfigError> {
         check::that(AGENT, "gradient_steps", self.gradient_steps == -1 || self.gradient_steps > 0, || {
             format!("must be -1 (as many as env steps) or at least 1, got {}", self.gradient_steps)
-        })?;
+        })
+    }
+
+    fn n_step_fits_buffer(&self) -> Result<(), ConfigError> {
         check::that(AGENT, "n_step", self.n_step <= self.buffer_size, || {
             format!("an {}-step return is longer than the replay buffer of {}", self.n_step, self.buffer_size)
         })

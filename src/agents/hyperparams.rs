@@ -309,8 +309,11 @@ pub const fn nested<const N: usize>(fields: &[Declared]) -> [(&'static str, &'st
 /// calls on [`Param`] (`.from(1.0)`, `.above(0.0)`, `.to(1.0)`, `.layers()`, `.tune_log(lo, hi)`,
 /// ...), then optional flags after commas:
 /// - `unlisted`: checked, but not in the table (forms and searches do not see it);
-/// - `by_hand`: the bounds are shown, but the check is written in `relations` (a rule that is
-///   no plain range, or one that depends on another field);
+/// - `then = Self::f`: after the field's bounds, `f(&self)` checks a rule that relates it to
+///   other fields (checks that need more than the field run in their field's place, so the
+///   first error named is the first field's);
+/// - `by_hand = Self::f`: the bounds are shown, but `f(&self)` checks the field instead (a rule
+///   that is no plain range, or one that depends on another field);
 /// - `nested`: a nested config (its type implements [`Hyperparameters`]), checked in its place by its
 ///   own rules and shown under `<name>.`; it takes no bounds.
 ///
@@ -325,7 +328,7 @@ macro_rules! hyperparameters {
         pub struct $name:ident(agent = $agent:expr $(, budget = $budget:literal)? $(, relations = $relations:path)? $(,)?) {
             $(
                 $(#[$field_meta:meta])*
-                $field:ident : $ty:ty = $default:expr, $doc:literal $(. $method:ident ( $($arg:expr),* ))* $(, $flag:ident)* ;
+                $field:ident : $ty:ty = $default:expr, $doc:literal $(. $method:ident ( $($arg:expr),* ))* $(, $flag:ident $(= $check:path)?)* ;
             )*
         }
     ) => {
@@ -350,12 +353,16 @@ macro_rules! hyperparameters {
         impl $name {
             /// Every field as declared, for the tables.
             const DECLARED: &'static [$crate::agents::hyperparams::Declared] = &[
-                $($crate::__hyperparameter!(@row [$($flag)*] $field, $ty, $doc $(. $method ( $($arg),* ))*)),*
+                $($crate::__hyperparameter!(@row [$($flag $(= $check)? ;)*] $field, $ty, $doc $(. $method ( $($arg),* ))*)),*
             ];
 
-            /// Checks every bound, then the rules that relate fields.
+            /// Checks each field in declaration order (its bounds, then the rules attached to
+            /// it), then the `relations`.
             pub fn validate(&self) -> ::core::result::Result<(), $crate::agents::ConfigError> {
-                $($crate::__hyperparameter!(@check [$($flag)*] $agent, self.$field, $field, $ty, $doc $(. $method ( $($arg),* ))*);)*
+                $(
+                    $crate::__hyperparameter!(@bounds [$($flag $(= $check)? ;)*] $agent, self.$field, $field, $ty, $doc $(. $method ( $($arg),* ))*);
+                    $crate::__hyperparameter!(@rules [$($flag $(= $check)? ;)*] self);
+                )*
                 $($relations(self)?;)?
                 Ok(())
             }
@@ -390,27 +397,28 @@ macro_rules! __hyperparameter {
         ) $($chain)*
     };
 
-    (@row [nested] $field:ident, $ty:ty, $doc:literal) => {
+    (@row [nested ;] $field:ident, $ty:ty, $doc:literal) => {
         $crate::agents::hyperparams::Declared::Nested(stringify!($field), <$ty as $crate::agents::hyperparams::Hyperparameters>::PARAMS)
     };
-    (@row [$($flag:ident)*] $field:ident, $ty:ty, $doc:literal $($chain:tt)*) => {
+    (@row [$($flags:tt)*] $field:ident, $ty:ty, $doc:literal $($chain:tt)*) => {
         $crate::agents::hyperparams::Declared::Param(
             $crate::__hyperparameter!(@param $field, $ty, $doc $($chain)*),
-            $crate::__hyperparameter!(@listed [$($flag)*]),
+            $crate::__hyperparameter!(@listed [$($flags)*]),
         )
     };
 
     (@listed []) => { true };
-    (@listed [unlisted $($rest:ident)*]) => { false };
-    (@listed [by_hand $($rest:ident)*]) => { $crate::__hyperparameter!(@listed [$($rest)*]) };
-    (@listed [$other:ident $($rest:ident)*]) => { compile_error!(concat!("unknown hyperparameter flag `", stringify!($other), "`")) };
+    (@listed [unlisted ; $($rest:tt)*]) => { false };
+    (@listed [by_hand = $check:path ; $($rest:tt)*]) => { $crate::__hyperparameter!(@listed [$($rest)*]) };
+    (@listed [then = $check:path ; $($rest:tt)*]) => { $crate::__hyperparameter!(@listed [$($rest)*]) };
+    (@listed [$other:ident $($rest:tt)*]) => { compile_error!(concat!("unknown or incomplete hyperparameter flag `", stringify!($other), "`")) };
 
-    (@check [nested] $agent:expr, $value:expr, $field:ident, $ty:ty, $doc:literal) => {
+    (@bounds [nested ;] $agent:expr, $value:expr, $field:ident, $ty:ty, $doc:literal) => {
         <$ty as $crate::agents::hyperparams::Hyperparameters>::check(&$value)?
     };
-    (@check [by_hand $($rest:ident)*] $($ignored:tt)*) => {};
-    (@check [unlisted $($rest:ident)*] $($args:tt)*) => { $crate::__hyperparameter!(@check [$($rest)*] $($args)*) };
-    (@check [] $agent:expr, $value:expr, $field:ident, $ty:ty, $doc:literal $($chain:tt)*) => {
+    (@bounds [by_hand = $check:path ; $($rest:tt)*] $($ignored:tt)*) => {};
+    (@bounds [$flag:ident $(= $check:path)? ; $($rest:tt)*] $($args:tt)*) => { $crate::__hyperparameter!(@bounds [$($rest)*] $($args)*) };
+    (@bounds [] $agent:expr, $value:expr, $field:ident, $ty:ty, $doc:literal $($chain:tt)*) => {
         $crate::agents::hyperparams::Hyperparameter::in_bounds(
             &$value,
             $agent,
@@ -418,6 +426,17 @@ macro_rules! __hyperparameter {
             &$crate::__hyperparameter!(@param $field, $ty, $doc $($chain)*),
         )?
     };
+
+    (@rules [] $this:expr) => {};
+    (@rules [by_hand = $check:path ; $($rest:tt)*] $this:expr) => {
+        $check($this)?;
+        $crate::__hyperparameter!(@rules [$($rest)*] $this)
+    };
+    (@rules [then = $check:path ; $($rest:tt)*] $this:expr) => {
+        $check($this)?;
+        $crate::__hyperparameter!(@rules [$($rest)*] $this)
+    };
+    (@rules [$flag:ident ; $($rest:tt)*] $this:expr) => { $crate::__hyperparameter!(@rules [$($rest)*] $this) };
 }
 
 pub use crate::hyperparameters;

@@ -54,7 +54,7 @@ pub const MAX_ROLLOUT: usize = 1 << 20;
 hyperparameters! {
     /// PPO's hyperparameters: rl-zoo's tuned LunarLander-v3 PPO by default, SB3's defaults where
     /// rl-zoo sets none (noted per field).
-    pub struct PpoConfig(agent = AGENT, budget = "total_steps", relations = PpoConfig::relations) {
+    pub struct PpoConfig(agent = AGENT, budget = "total_steps") {
         /// rl-zoo: 1M.
         total_steps: u64 = 1_000_000, "length of the whole run, in environment steps (all landers together)" .from(1.0);
         /// rl-zoo: 16.
@@ -62,7 +62,7 @@ hyperparameters! {
         /// rl-zoo: 1024.
         n_steps: usize = 1024, "steps per lander in each rollout" .from(1.0).tune_among(&["64", "128", "256", "512", "1024"]);
         /// rl-zoo: 64.
-        batch_size: usize = 64, "samples per minibatch (at least 2 when advantages are normalised)" .from(2.0).tune_among(&["32", "64", "128", "256"]), by_hand;
+        batch_size: usize = 64, "samples per minibatch (at least 2 when advantages are normalised)" .from(2.0).tune_among(&["32", "64", "128", "256"]), by_hand = Self::check_batch_size;
         /// rl-zoo: 4.
         n_epochs: usize = 4, "passes over each rollout" .from(1.0).tune_int(1, 10);
         /// rl-zoo: 0.999.
@@ -98,7 +98,7 @@ hyperparameters! {
         /// natively, Web Workers in the page). The result is deterministic for a given count; 1
         /// (the default) is the unsharded loop.
         #[serde(skip_serializing_if = "is_one")]
-        rollout_shards: usize = 1, "shards the envs are split into to collect a rollout" .from(1.0), unlisted;
+        rollout_shards: usize = 1, "shards the envs are split into to collect a rollout" .from(1.0), unlisted, then = Self::shards_fit_envs;
     }
 }
 
@@ -107,7 +107,8 @@ fn is_one(n: &usize) -> bool {
 }
 
 impl PpoConfig {
-    fn relations(&self) -> Result<(), ConfigError> {
+    /// At least 1 (2 to normalise advantages), and no larger than the rollout it is drawn from.
+    fn check_batch_size(&self) -> Result<(), ConfigError> {
         check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
         // Checked before the product is formed: a huge n_steps must not overflow it.
         check::that(AGENT, "n_steps", self.n_steps <= MAX_ROLLOUT / self.n_envs, || {
@@ -122,7 +123,10 @@ impl PpoConfig {
         })?;
         check::that(AGENT, "batch_size", !self.normalize_advantage || self.batch_size > 1, || {
             "must be at least 2 to normalise advantages per minibatch".into()
-        })?;
+        })
+    }
+
+    fn shards_fit_envs(&self) -> Result<(), ConfigError> {
         check::that(AGENT, "rollout_shards", self.rollout_shards <= self.n_envs, || {
             format!("at most n_envs = {} (one env per shard), got {}", self.n_envs, self.rollout_shards)
         })
