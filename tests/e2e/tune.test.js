@@ -1,8 +1,10 @@
 // The Tune panel: bad ranges and bad study files are refused with a message naming the fault and
 // leave the study as it was; a 12-trial PPO study on 2 workers runs its trials in training
-// workers, prunes, shows its table, scatter plot, curves and importance, survives a reload in the
-// middle (the trials that were running run again with the same parameters), and "Train with the
-// best" starts a run with exactly the best trial's hyperparameters.
+// workers, prunes exactly where Optuna's median rule says to (every verdict checked against the
+// study as it stood when the trial reported), shows its table, scatter plot, curves and
+// importance, survives a reload in the middle (the trials that were running run again with the
+// same parameters), and "Train with the best" starts a run with exactly the best trial's
+// hyperparameters.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -83,6 +85,50 @@ async function uploadStudy(page, name, text) {
   await page.setInputFiles('#tune-upload', { name, mimeType: 'application/json', buffer: Buffer.from(text) });
 }
 
+// Every verdict the pruner gives, with the study as it stood when it gave it: the page's study
+// is wrapped so that each report leaves (trial, step, verdict, the study's trials right after the
+// report was recorded) in sessionStorage, which outlives a reload of the page.
+const REPORTS_KEY = 'tune-test-reports';
+async function recordVerdicts(page) {
+  await page.evaluate((key) => {
+    const proto = window.lunarLab.wasm.TuneStudy.prototype;
+    if (proto.reportUnrecorded) return;
+    proto.reportUnrecorded = proto.report;
+    proto.report = function (number, step, value) {
+      const verdict = this.reportUnrecorded(number, step, value);
+      const log = JSON.parse(sessionStorage.getItem(key) || '[]');
+      log.push({ number, step, verdict, trials: this.view().trials });
+      sessionStorage.setItem(key, JSON.stringify(log));
+      return verdict;
+    };
+  }, REPORTS_KEY);
+}
+async function stopRecordingVerdicts(page) {
+  return page.evaluate((key) => {
+    const proto = window.lunarLab.wasm.TuneStudy.prototype;
+    if (proto.reportUnrecorded) { proto.report = proto.reportUnrecorded; delete proto.reportUnrecorded; }
+    const log = JSON.parse(sessionStorage.getItem(key) || '[]');
+    sessionStorage.removeItem(key);
+    return log;
+  }, REPORTS_KEY);
+}
+
+// Optuna's MedianPruner rule, written from its documentation (docs/tuning.md): with at least
+// `n_startup_trials` other trials complete and from step `n_warmup_steps` on, a trial stops when
+// the best of its intermediate values so far is below the median of the complete trials' values
+// at the step it just reported; a NaN evaluation stops it at once.
+function medianSaysPrune({ n_startup_trials, n_warmup_steps }, trial, others) {
+  const last = trial.intermediate[trial.intermediate.length - 1];
+  if (last.value === null || Number.isNaN(last.value)) return true;
+  const complete = others.filter((t) => t.state === 'complete');
+  if (complete.length === 0 || complete.length < n_startup_trials || last.step < n_warmup_steps) return false;
+  const at = complete.map((t) => t.intermediate.find((i) => i.step === last.step)).filter((i) => i && i.value !== null && !Number.isNaN(i.value)).map((i) => i.value).sort((a, b) => a - b);
+  if (at.length === 0) return false;
+  const n = at.length;
+  const median = n % 2 ? at[(n - 1) / 2] : (at[n / 2 - 1] + at[n / 2]) / 2;
+  return Math.max(...trial.intermediate.map((i) => i.value)) < median;
+}
+
 test('bad ranges are refused with a message naming the parameter, and no study starts', async () => {
   const { page } = shared.session;
   await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
@@ -98,6 +144,7 @@ test('bad ranges are refused with a message naming the parameter, and no study s
 test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-study and trains its best', async (t) => {
   const { page, errors } = shared.session;
   await clearMessages(page);
+  await recordVerdicts(page);
   await page.click('#tune-start');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running' && window.lunarLab.tune.active.size === 2, null, { timeout: 60000 });
   await page.waitForFunction(() => window.lunarLab.tune.study.view().trials.some((t) => t.intermediate.length > 0), null, { timeout: 120000, polling: 250 });
@@ -165,6 +212,7 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   for (const file of badFiles) await refusedFile(file, 'on the restored study');
   assert.deepEqual(await view(page), restored, 'the restored study is exactly as it was read back');
   await clearMessages(page);
+  await recordVerdicts(page);
   await page.click('#tune-study [data-act="resume"]');
   await page.waitForFunction(() => window.lunarLab.tune.state === 'running', null, { timeout: 10000 });
   assert.equal(await page.isHidden('#tune-error'), true, 'resuming clears the last refusal');
@@ -188,15 +236,35 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.equal(done.failed, 0, `no trial failed: ${JSON.stringify(done.trials.filter((t) => t.state === 'failed').map((t) => t.error))}`);
   assert.equal(done.complete + done.pruned, TRIALS, 'every trial complete or pruned');
   assert.ok(done.pruned >= 1, `at least one trial pruned (${done.pruned})`);
-  // Why the prune is certain, whatever order the two workers finish in: the trial with the lowest
-  // first evaluation is trial 3 or later, so when it reports at least two trials have finished.
-  // Either fewer than two of them completed (then one was pruned) or it falls below the median
-  // of the complete ones at 2,000 and is pruned itself. (Its curve is fixed by the seed: checked
-  // below.)
-  const firsts = done.trials.map((t) => t.intermediate[0].value);
-  const lowest = firsts.indexOf(Math.min(...firsts));
-  assert.ok(lowest >= 3 && firsts.filter((v) => v === firsts[lowest]).length === 1, `the lowest first evaluation is trial ${lowest}'s alone`);
-  t.diagnostic(`${done.complete} complete, ${done.pruned} pruned (${done.trials.filter((x) => x.state === 'pruned').map((x) => `${x.number} at ${x.intermediate[x.intermediate.length - 1].step}`).join(', ')}); lowest first evaluation: trial ${lowest}, ${firsts[lowest].toFixed(1)}`);
+  // The pruner's verdicts against the median rule, each with the study as it stood when the
+  // trial reported (which trials had completed by then depends on the two workers' timing, so
+  // the rule is applied to what the study held at that moment, not to its end state).
+  const reports = await stopRecordingVerdicts(page);
+  const pruner = done.settings.pruner;
+  assert.equal(pruner.kind, 'median');
+  for (const r of reports) {
+    const trial = r.trials[r.number];
+    const others = r.trials.filter((x) => x.number !== r.number);
+    const last = trial.intermediate[trial.intermediate.length - 1];
+    assert.equal(last && last.step, r.step, `trial ${r.number}'s report at ${r.step} is recorded`);
+    const complete = others.filter((x) => x.state === 'complete').map((x) => `${x.number}: ${x.intermediate.find((i) => i.step === r.step)?.value}`);
+    assert.equal(r.verdict, medianSaysPrune(pruner, trial, others),
+      `trial ${r.number} at ${r.step} (best so far ${Math.max(...trial.intermediate.map((i) => i.value))}; complete then: ${complete.join(', ')}): pruned iff the median rule says so`);
+  }
+  // Every evaluation of the finished study was judged, and its verdicts are the trials' ends: a
+  // pruned trial stopped at its first "prune", a complete one never heard one (a trial that ran
+  // again after an interruption is judged by its last run, whose reports come last).
+  for (const t of done.trials) {
+    const verdicts = t.intermediate.map((i) => {
+      const r = reports.findLast((x) => x.number === t.number && x.step === i.step);
+      assert.ok(r, `trial ${t.number}'s evaluation at ${i.step} was judged`);
+      assert.equal(r.trials[t.number].intermediate.find((j) => j.step === i.step).value, i.value, `trial ${t.number} at ${i.step}: the value judged is the one kept`);
+      return r.verdict;
+    });
+    if (t.state === 'pruned') assert.deepEqual(verdicts, [...verdicts.slice(0, -1).map(() => false), true], `trial ${t.number}: pruned at its first "prune"`);
+    else assert.ok(verdicts.every((v) => !v), `trial ${t.number}: complete, never told to stop`);
+  }
+  t.diagnostic(`${done.complete} complete, ${done.pruned} pruned (${done.trials.filter((x) => x.state === 'pruned').map((x) => `${x.number} at ${x.intermediate[x.intermediate.length - 1].step}`).join(', ')}); ${reports.length} verdicts checked`);
   // The interrupted trials ran again with their parameters; the finished ones kept theirs.
   for (const t of interrupted) assert.deepEqual(done.trials[t.number].params, t.params, `trial ${t.number} keeps its parameters`);
   for (const t of finishedBefore) assert.deepEqual(done.trials[t.number], t, `trial ${t.number} is as it was`);
@@ -211,7 +279,7 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   // Deterministic for its seed: a fresh study of the same settings and space draws the same
   // parameters (random search), and the best trial trained again here, in one piece per
   // evaluation instead of the worker's clock-sized chunks, evaluates to the same values.
-  const again = await page.evaluate(([n, lowest]) => {
+  const again = await page.evaluate((n) => {
     const { wasm, tune } = window.lunarLab;
     const v = tune.study.view();
     // The study's space as a space file (its dimensions, and the values it fixed).
@@ -229,16 +297,9 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
       if (a.finished) break;
     }
     trial.free();
-    // The lowest first evaluation (see above), again.
-    const low = v.trials[lowest];
-    const lowTrial = new wasm.TuneTrial(tune.settings, tune.study.config_of(low.params), tune.settings.seed + lowest, undefined);
-    let lowFirst = null;
-    while (!lowFirst) lowFirst = lowTrial.advance(tune.settings.eval_every).evaluation;
-    lowTrial.free();
-    return { params, curve, lowFirst };
-  }, [TRIALS, lowest]);
+    return { params, curve };
+  }, TRIALS);
   assert.deepEqual(again.params, done.trials.map((t) => t.params), 'the same seed draws the same trials');
-  assert.ok(Math.abs(again.lowFirst.value - firsts[lowest]) <= 1e-6 * Math.abs(firsts[lowest]), `trial ${lowest}'s first evaluation again: ${again.lowFirst.value}`);
   assert.deepEqual(again.curve.slice(0, 3).map((i) => i.step), best.intermediate.map((i) => i.step));
   for (const [k, i] of best.intermediate.entries()) assert.ok(Math.abs(again.curve[k].value - i.value) <= 1e-6 * Math.max(1, Math.abs(i.value)), `evaluation ${k}: ${again.curve[k].value} vs ${i.value}`);
 
