@@ -236,6 +236,10 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.equal(done.failed, 0, `no trial failed: ${JSON.stringify(done.trials.filter((t) => t.state === 'failed').map((t) => t.error))}`);
   assert.equal(done.complete + done.pruned, TRIALS, 'every trial complete or pruned');
   assert.ok(done.pruned >= 1, `at least one trial pruned (${done.pruned})`);
+  // That some trial is pruned follows from this seed's curves and the workers' order, not from
+  // the settings alone: no pruner setting makes it certain (a study whose every trial beats the
+  // ones before it at every evaluation never prunes), and a study cannot hand chosen trials a
+  // chosen parameter. What holds for any curves and any order is checked next.
   // The pruner's verdicts against the median rule, each with the study as it stood when the
   // trial reported (which trials had completed by then depends on the two workers' timing, so
   // the rule is applied to what the study held at that moment, not to its end state).
