@@ -845,6 +845,8 @@ fn the_settings_form_takes_its_defaults_and_bounds_from_the_module() {
     assert!(!html.contains("1/50"), "the frame rate is the module's (env_info().fps)");
     // The finder reads what it is for.
     assert!(tag_with_id("<p><input id=\"gravity\" value=\"-10\"></p>", "gravity").contains(" value="));
+}
+
 #[test]
 fn a_cycle_between_the_files_of_one_module_is_found_through_paths_and_reexports() {
     let tree = files(&[
