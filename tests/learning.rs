@@ -114,3 +114,45 @@ fn ppo_learns_on_its_default_configuration() {
 fn continuous_ppo_learns_on_its_default_configuration() {
     check("ppo_continuous", plan("ppo", true, serde_json::json!({}), None, 50_000, None), None, 6, -56.3, greedy_mean);
 }
+
+/// Row `ddqn` (rl-zoo's DQN settings with Double DQN's target, 100k env steps), evaluation 4
+/// (40k). Benchmark at 40k: −18.7, 42.6, 26.1, 104.7, 93.3; worst −18.7, sd 30.9, so the bar is
+/// −18.7 − 2 × 3.09 = −24.8 (at 30k the rule's bar was −137.7; the first evaluation's median,
+/// at 10k, −124.4).
+#[test]
+fn double_dqn_learns_on_its_default_configuration() {
+    check("ddqn", plan("ddqn", false, serde_json::json!({}), None, 10_000, None), None, 4, -24.8, greedy_mean);
+}
+
+/// Row `bc` (Behavioural Cloning's defaults on the heuristic's flights from seeds 0..49),
+/// evaluation 2 (2000 updates). Benchmark at 2000 updates: 182.9, 179.9, 223.8, 197.8, 203.4;
+/// worst 179.9, sd 127.4, so the bar is 179.9 − 2 × 12.74 = 154.4 (the first evaluation's median,
+/// at 1000 updates, 99.1).
+#[test]
+fn bc_learns_on_its_default_configuration() {
+    let demos = heuristic_demos(50);
+    check("bc", plan("bc", false, serde_json::json!({}), None, 1_000, Some(&demos)), Some(demos), 2, 154.4, greedy_mean);
+}
+
+/// Row `dagger` (DAgger's defaults, the heuristic as expert, its Behavioural Cloning start on the
+/// heuristic's flights from seeds 0..4), evaluation 9 (18000 updates). Benchmark at 18000
+/// updates: 237.8, 230.3, 236.3, 241.4, 226.3; worst 226.3, sd 102.4, so the bar is 226.3 − 2 ×
+/// 10.24 = 205.8, the first evaluation whose bar is 25 above the first evaluation's median (178.8
+/// at 2000 updates: the start is already a clone of the expert, so the rounds must add to it).
+#[test]
+fn dagger_learns_on_its_default_configuration() {
+    let demos = heuristic_demos(5);
+    check("dagger", plan("dagger", false, serde_json::json!({}), None, 2_000, Some(&demos)), Some(demos), 9, 205.8, greedy_mean);
+}
+
+/// Row `gcsl_demos` (GCSL's defaults with 1000 heuristic flights in its buffer, the pretrained
+/// file's variant), judged on the product's figure for GCSL: the share of flights commanded the
+/// landing goal that come to rest on the pad. Evaluation 3 (about 60k env steps). Benchmark there:
+/// 0.39, 0.51, 0.38, 0.41, 0.67; worst 0.38, whose standard error over 100 flights is
+/// √(0.38 × 0.62 / 100) = 0.0485, so the bar is 0.38 − 2 × 0.0485 = 0.283 (at 40k the rule's bar
+/// was 0.087; pure GCSL's rate stayed 0 on every seed of its row).
+#[test]
+fn gcsl_with_demonstrations_learns_to_come_to_rest_on_the_pad() {
+    let config = serde_json::json!({"demo_episodes": 1000});
+    check("gcsl_demos", plan("gcsl", false, config, None, 20_000, None), None, 3, 0.283, goal_success);
+}
