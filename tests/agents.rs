@@ -1,13 +1,12 @@
 //! Agents: the shared pieces (GAE, replay buffer, schedules, targets), validation, the NaN guard,
-//! checkpoints, and short learning runs that must improve on a random policy.
+//! checkpoints (their learning over several seeds: tests/learning.rs).
 
 use candle_core::Tensor;
 use lunar_lab::agents::dqn::{ReplayBuffer, huber, linear_epsilon, td_target};
 use lunar_lab::agents::{
     self, Agent, AgentError, AgentSetup, ConfigError, Dqn, DqnConfig, Ppo, PpoConfig, compute_gae, config_from_json,
 };
-use lunar_lab::env::{self, Action, Obs};
-use lunar_lab::eval::{self, Stats};
+use lunar_lab::env::{self, Obs};
 use lunar_lab::nn::DEVICE;
 use lunar_lab::nn::checkpoint::CheckpointError;
 use lunar_lab::rng::Rng;
@@ -302,71 +301,4 @@ fn loading_a_foreign_or_misshapen_checkpoint_fails_and_keeps_the_weights() {
     assert_eq!(ppo.policy_view(&obs).unwrap(), before);
 }
 
-// ---------------------------------------------------------------------------------------------
-// Learning: a short run must beat a random policy by a wide margin on fixed evaluation seeds.
-
-fn random_baseline(seeds: &[u64]) -> Stats {
-    let mut rng = Rng::new(99);
-    eval::evaluate(&mut |_: &Obs| Ok::<Action, AgentError>(env::random_action(&mut rng, false)), &discrete(), seeds).unwrap()
-}
-
-#[wasm_bindgen_test(unsupported = test)]
-fn ppo_short_run_beats_random_by_100() {
-    let seeds = eval::seeds(1_000_000, 20);
-    let random = random_baseline(&seeds);
-    // Smaller rollouts, more epochs and a larger step than the zoo's 1M-step settings, so that
-    // 50k steps are enough; the stochastic policy is what PPO optimises, so it is evaluated.
-    let config = PpoConfig {
-        total_steps: 50_000,
-        n_envs: 4,
-        n_steps: 256,
-        batch_size: 64,
-        n_epochs: 8,
-        learning_rate: 2e-3,
-        ent_coef: 0.0,
-        ..PpoConfig::default()
-    };
-    let mut ppo = Ppo::new(config, discrete(), 2).unwrap();
-    while !ppo.train_for(10_000).unwrap().finished {}
-    let trained = ppo.evaluate(&seeds, false).unwrap();
-    println!("PPO 50k steps: {:.1} vs random {:.1}", trained.mean, random.mean);
-    assert!(trained.mean >= random.mean + 100.0, "PPO {:.1} vs random {:.1}", trained.mean, random.mean);
-}
-
-#[wasm_bindgen_test(unsupported = test)]
-fn dqn_short_runs_beat_random_by_100_in_the_median() {
-    let seeds = eval::seeds(1_000_000, 20);
-    let random = random_baseline(&seeds);
-    // A 64x64 network and a short exploration phase: the zoo's 256x256 net with a gradient step
-    // per env step would cost too much time for a test. Why 100k steps, two gradient steps per 4
-    // env steps after 1000 random ones, and three training seeds: after 50k steps with one
-    // gradient step per 4 from the first, the greedy gain over random of training seeds 1..6
-    // spread from 26 to 105 (and from 25 to 193 on a physics change that kept every fidelity bar),
-    // so one seed tested its luck, not the learner. With these settings the gains of seeds 1..4
-    // were 103..267 in both of those envs.
-    let config = DqnConfig {
-        total_steps: 100_000,
-        hidden: vec![64, 64],
-        batch_size: 64,
-        learning_rate: 1e-3,
-        learning_starts: 1_000,
-        gradient_steps: 2,
-        exploration_fraction: 0.1,
-        exploration_final_eps: 0.05,
-        double_q: true,
-        ..DqnConfig::default()
-    };
-    // The median of three training seeds: the learner, not one draw, must beat random by 100.
-    let mut gains: Vec<f32> = [1, 2, 3]
-        .into_iter()
-        .map(|seed| {
-            let mut dqn = Dqn::new(config.clone(), discrete(), seed).unwrap();
-            while !dqn.train_for(10_000).unwrap().finished {}
-            let trained = dqn.evaluate(&seeds, true).unwrap();
-            println!("DQN 100k steps, seed {seed}: {:.1} vs random {:.1}", trained.mean, random.mean);
-            trained.mean - random.mean
-        })
-        .collect();
-    gains.sort_by(f32::total_cmp);
-    assert!(gains[1] >= 100.0, "DQN's gains over random {gains:?}: median below 100");
-}
+// Learning on each agent's default configuration, over several seeds: tests/learning.rs.

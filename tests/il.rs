@@ -1,40 +1,11 @@
-//! Imitation learners: BC, GAIL's discriminator, GCSL's relabelling and learning.
+//! Imitation learners: GAIL's discriminator and its BC start, GCSL's relabelling (their learning
+//! over several seeds: tests/learning.rs).
 
-use lunar_lab::agents::bc::{Bc, BcConfig};
-use lunar_lab::demos::record_heuristic;
 use lunar_lab::env::{Action, Config, random_action};
-use lunar_lab::agents::Agent;
-use lunar_lab::eval;
 use lunar_lab::rng::Rng;
 use wasm_bindgen_test::wasm_bindgen_test;
 
-/// Env steps of the GCSL learning test: kept small so the test stays well under a minute in wasm.
-const GCSL_TEST_STEPS: u64 = 20_000;
-
-/// Evaluation seeds, disjoint from the small seeds the demonstrations are recorded on.
-fn eval_seeds() -> Vec<u64> {
-    eval::seeds(10_000, 20)
-}
-
-fn random_mean(config: &Config) -> f32 {
-    let mut rng = Rng::new(1);
-    let mut policy = |_: &[f32; 8]| Ok::<Action, lunar_lab::env::EnvError>(random_action(&mut rng, config.continuous));
-    eval::evaluate(&mut policy, config, &eval_seeds()).unwrap().mean
-}
-
-#[wasm_bindgen_test(unsupported = test)]
-fn bc_on_20_heuristic_episodes_beats_random_by_150() {
-    let config = Config::default();
-    let demos = record_heuristic(&config, &(0..20).collect::<Vec<_>>()).unwrap();
-    let mut bc = Bc::new(BcConfig::default(), config.clone(), &demos, 0).unwrap();
-    let untrained = bc.evaluate(&eval_seeds(), true).unwrap().mean;
-    let progress = bc.train_to_end().unwrap();
-    assert!(progress.finished && progress.updates > 0);
-    eprintln!("BC stopped after {} updates", progress.updates);
-    let cloned = bc.evaluate(&eval_seeds(), true).unwrap().mean;
-    let random = random_mean(&config);
-    assert!(cloned >= random + 150.0, "BC {cloned:.1} vs random {random:.1} (untrained {untrained:.1})");
-}
+// Learning on each agent's default configuration, over several seeds: tests/learning.rs.
 
 // ---------------------------------------------------------------------------------------------
 // GAIL
@@ -188,42 +159,3 @@ fn relabelling_uses_the_later_state_as_goal_and_the_gap_as_horizon() {
     assert!(uniform_seen_inner, "share 0 keeps the paper's uniform t2");
 }
 
-#[wasm_bindgen_test(unsupported = test)]
-fn gcsl_pad_touchdowns_rise_over_a_short_run() {
-    use lunar_lab::agents::Agent;
-    use lunar_lab::agents::gcsl::{Gcsl, GcslConfig};
-
-    // A smaller net and a shorter uniform-random phase (50 episodes, about 5k steps) than the
-    // defaults, so the policy-driven GCSL iterations happen inside the short run. The paper's
-    // variant (horizon input, uniform t2): over 20k steps it rises on every seed measured, while
-    // the defaults (no horizon, half the goals final) start slower, 0.03 -> 0.43, 0.40 -> 0.47,
-    // 0.00 -> 0.43, 0.00 -> 0.20 on agent seeds 0-3, and overtake it only later in the run.
-    let config = GcslConfig {
-        total_steps: GCSL_TEST_STEPS,
-        hidden: vec![64, 64],
-        random_episodes: 50,
-        horizon_conditioning: true,
-        final_goal_share: 0.0,
-        // The goal space, pad-only exploration and relabelling these figures were measured with.
-        goal_space: lunar_lab::agents::gcsl::GoalSpace::PositionAngleLegs,
-        rest_share: 0.0,
-        random_goal_share: 0.0,
-        ..GcslConfig::default()
-    };
-    let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
-    let seeds = eval::seeds(20_000, 30);
-    let before = gcsl.evaluate_landing(&seeds).unwrap();
-    while !gcsl.train_for(10_000).unwrap().finished {}
-    let after = gcsl.evaluate_landing(&seeds).unwrap();
-    // Measured with this config on agent seeds 0-3: untrained 0.13 / 0.00 / 0.00 / 0.40, after
-    // 20k steps 0.43 / 0.47 / 0.43 / 0.43. An untrained greedy net repeats one action, and for
-    // some inits that drops the lander onto the pad, hence the absolute bar as well as the rise.
-    assert!(
-        after.touchdown_rate >= 0.3 && after.touchdown_rate > before.touchdown_rate + 0.2,
-        "landing-goal touchdowns {:.2} -> {:.2} (env return {:.1} -> {:.1})",
-        before.touchdown_rate,
-        after.touchdown_rate,
-        before.env.mean,
-        after.env.mean
-    );
-}
