@@ -558,7 +558,19 @@ impl Run {
         let c0 = (self.cpu)();
         let point = self.session.evaluate_if_due(self.agent.as_mut(), &progress).map_err(err)?;
         self.eval_cpu = add(self.eval_cpu, (self.cpu)().zip(c0).map(|(b, a)| b - a));
-        let Some(point) = point else { return Ok(None) };
+        let Some(point) = point else {
+            // An agent can finish on a call that does no work (DAgger ends its last round by
+            // fitting, then learns on the next call that no round is left): its last evaluation
+            // is already of the final weights, so that evaluation is the run's final one. The
+            // caller commits the record as after an evaluation.
+            let last_at = self.record.evaluations.last().map(|e| e.at);
+            if progress.finished && last_at == Some(progress.done) {
+                self.record.done = true;
+                self.record.final_mean = self.record.evaluations.last().map(|e| e.mean);
+                return Ok(self.record.evaluations.last());
+            }
+            return Ok(None);
+        };
         let s = &point.stats;
         // A run on reshaped rewards is scored on Gymnasium's return, like every other run, so an
         // experiment never compares reshaped runs on their own terms.

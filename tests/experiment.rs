@@ -402,3 +402,27 @@ fn a_reshaped_experiment_is_scored_on_gymnasiums_return() {
     assert_eq!((final_eval.min, final_eval.max), (standard.min, standard.max));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// DAgger ends its last round with a fit, so the evaluation after that fit is of its final
+/// weights, and only the next call learns that no round is left. The experiment must take that
+/// evaluation as the run's last one and finish (it once looped for ever there).
+#[test]
+fn a_dagger_experiment_finishes_after_its_last_round() {
+    let demos = lunar_lab::demos::record_heuristic(&env::Config::default(), &[0, 1]).unwrap().to_safetensors().unwrap();
+    let config = r#"{"iterations": 1, "episodes_per_iteration": 1, "updates_per_iteration": 50, "hidden": [16]}"#;
+    let mut plan = plan("dagger", config, 0, 50, &[1, 2]);
+    plan.steps = None;
+    plan.demos_digest = Some(experiment::digest(&demos));
+    let dir = scratch("dagger_finishes");
+    let options = Options { plan, out_dir: dir.clone(), threads: 2, demos: Some(demos), stop_after_evaluations: None };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(experiment::run(&options, &|_| {})).unwrap());
+    let record = rx.recv_timeout(std::time::Duration::from_secs(300)).expect("the experiment did not finish within 300 s").unwrap();
+    for run in &record.runs {
+        assert!(run.done, "seed {} not done: {:?}", run.seed, run.evaluations.iter().map(|e| e.at).collect::<Vec<_>>());
+        assert_eq!(run.evaluations.iter().map(|e| e.at).collect::<Vec<_>>(), [50, 100], "one evaluation per fitted round");
+        assert_eq!(run.final_mean, run.evaluations.last().map(|e| e.mean));
+    }
+    assert!(record.summary.is_some());
+    let _ = std::fs::remove_dir_all(&dir);
+}
