@@ -156,3 +156,16 @@ fn gcsl_with_demonstrations_learns_to_come_to_rest_on_the_pad() {
     let config = serde_json::json!({"demo_episodes": 1000});
     check("gcsl_demos", plan("gcsl", false, config, None, 20_000, None), None, 3, 0.283, goal_success);
 }
+
+/// Row `gail` (GAIL's defaults on the heuristic's flights from seeds 0..49), evaluation 1 (100k
+/// env steps). Benchmark at 100k: 193.0, 217.1, 176.8, 195.4, 208.3; worst 176.8, sd 137.1, so the
+/// bar is 176.8 − 2 × 13.71 = 149.4. GAIL's generator starts from a Behavioural Cloning fit of the
+/// same flights, so its first evaluation already flies near the expert, and over the benchmark's
+/// next three evaluations (to 400k) no run rose 25 above that; the rule's "moved from where it
+/// started" cannot apply, and this test holds GAIL to the level the benchmark reached, through
+/// 100k env steps of adversarial training, not to a rise.
+#[test]
+fn gail_keeps_the_benchmarks_level_on_its_default_configuration() {
+    let demos = heuristic_demos(50);
+    check("gail", plan("gail", false, serde_json::json!({}), None, 100_000, Some(&demos)), Some(demos), 1, 149.4, greedy_mean);
+}
