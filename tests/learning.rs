@@ -169,3 +169,11 @@ fn gail_keeps_the_benchmarks_level_on_its_default_configuration() {
     let demos = heuristic_demos(50);
     check("gail", plan("gail", false, serde_json::json!({}), None, 100_000, Some(&demos)), Some(demos), 1, 149.4, greedy_mean);
 }
+
+/// Row `dqn` (rl-zoo's DQN settings, 100k env steps), evaluation 5 (50k). Benchmark at 50k:
+/// −36.3, 81.2, −3.0, 40.9, 109.0; worst −36.3, sd 49.8, so the bar is −36.3 − 2 × 4.98 = −46.2
+/// (at 40k the rule's bar was −85.7; the first evaluation's median, at 10k, −97.0).
+#[test]
+fn dqn_learns_on_its_default_configuration() {
+    check("dqn", plan("dqn", false, serde_json::json!({}), None, 10_000, None), None, 5, -46.2, greedy_mean);
+}
