@@ -199,7 +199,7 @@ fn threshold(t: &stats::ToThreshold, show: &dyn Fn(f64) -> String) -> String {
 pub fn markdown(report: &Report) -> String {
     let mut out = String::new();
     out.push_str(
-        "| agent (default hyperparameters) | budget | seeds | IQM of final means [95 % CI] | median | runs ≥ 200 | median env steps to 200 | median CPU s to 200 |\n",
+        "| agent (default hyperparameters) | budget | seeds | IQM of final means [95 % CI] | median | runs ending ≥ 200 | median work to a first mean ≥ 200 (runs that got there) | median training CPU s to 200 |\n",
     );
     out.push_str("|---|---|---|---|---|---|---|---|\n");
     for row in &report.rows {
@@ -222,7 +222,7 @@ pub fn markdown(report: &Report) -> String {
             iqm,
             s.median,
             100.0 * s.solved_share,
-            threshold(&s.env_steps_to_200, &|v| work(WorkUnit::EnvSteps, v)),
+            threshold(&s.to_200, &|v| work(row.unit, v)),
             cpu,
         );
     }

@@ -27,7 +27,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 SEEDS=1..5
-LUNAR="$ROOT/target/release/lunar"
+LUNAR="${LUNAR:-$ROOT/target/release/lunar}"
 [ "$build" = 0 ] || (cd "$ROOT" && cargo build --quiet --release --bin lunar)
 mkdir -p "$out_dir"
 
