@@ -79,7 +79,7 @@ pub enum ReportError {
 impl std::fmt::Display for ReportError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Unfinished(name) => write!(f, "the experiment `{name}` is not finished: rerun the benchmark to complete it"),
+            Self::Unfinished(name) => write!(f, "the experiment `{name}` has no runs yet: rerun the benchmark to start it"),
             Self::Stats(e) => write!(f, "statistics: {e}"),
             Self::Experiment(e) => write!(f, "{e}"),
         }
@@ -156,10 +156,7 @@ pub fn build(records: &[(String, Record)], provenance: Provenance) -> Result<Rep
 }
 
 fn work(unit: WorkUnit, n: f64) -> String {
-    let (n, suffix) = match unit {
-        WorkUnit::EnvSteps => (n, ""),
-        WorkUnit::Updates => (n, " updates"),
-    };
+    let suffix = if unit == WorkUnit::Updates { " updates" } else { "" };
     if n >= 1e6 && (n / 1e5).fract() == 0.0 {
         format!("{}M{suffix}", n / 1e6)
     } else if n >= 1e3 && (n / 1e3).fract() == 0.0 {

@@ -67,9 +67,10 @@ fn median_at(record: &Record, k: usize, metric: impl Fn(&experiment::Evaluation)
     (values[values.len() / 2], all)
 }
 
-fn heuristic_demos(episodes: u64) -> Vec<u8> {
-    let seeds: Vec<u64> = (0..episodes).collect();
-    lunar_lab::demos::record_heuristic(&env::Config::default(), &seeds).unwrap().to_safetensors().unwrap()
+/// The heuristic's flights from seeds 0..episodes, as `lunar demos record` and the pretrained
+/// plans record them.
+fn heuristic_demos(episodes: usize) -> Vec<u8> {
+    lunar_lab::pretrain::heuristic_demos(&env::Config::default(), 0, episodes).unwrap().to_safetensors().unwrap()
 }
 
 /// One learning test: the benchmark row's plan on `SEEDS`, to its `k`-th evaluation, judged on
