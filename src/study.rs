@@ -595,6 +595,8 @@ pub struct TrialRun {
     /// The work at which the session evaluates next (it evaluates `eval_every` after the last
     /// evaluation's actual step, as [`Session::evaluate_if_due`] counts).
     next_eval: u64,
+    /// The nominal step of the last evaluation handed out (0: none yet).
+    reported_step: u64,
 }
 
 impl TrialRun {
@@ -605,7 +607,7 @@ impl TrialRun {
         let agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
         let session_config = SessionConfig { eval_every: Some(settings.eval_every), eval_episodes: settings.eval_episodes, ..SessionConfig::default() };
         let session = Session::new(agent.as_ref(), session_config, clock);
-        Ok(Self { settings: settings.clone(), agent, session, evaluations: 0, next_eval: settings.eval_every })
+        Ok(Self { settings: settings.clone(), agent, session, evaluations: 0, next_eval: settings.eval_every, reported_step: 0 })
     }
 
     /// Trains about `budget` env steps (fewer when the next evaluation comes first), then
@@ -623,7 +625,15 @@ impl TrialRun {
                     return Err(format!("evaluation {} gave a non-finite mean return", self.evaluations));
                 }
                 let step = self.evaluations.saturating_mul(self.settings.eval_every).min(self.settings.steps);
-                Some(Intermediate { step, value })
+                // Rollouts can end the budget past the last nominal step, where the session
+                // evaluates once more; that step already holds its value, and a second report
+                // there would be a verdict on nothing new.
+                if step <= self.reported_step {
+                    None
+                } else {
+                    self.reported_step = step;
+                    Some(Intermediate { step, value })
+                }
             }
             None => None,
         };

@@ -517,9 +517,10 @@ fn a_trial_trained_in_small_pieces_evaluates_where_and_as_run_trial_does() {
         false
     });
     assert_eq!(ended, Ok(Ended::Complete));
-    // Rollouts of 64 steps end the budget at 640: the session's evaluation there is reported at
-    // the last nominal step again, which the study drops (`Study::report` keeps the first).
-    assert_eq!(whole.iter().map(|i| i.step).collect::<Vec<_>>(), [200, 400, 600, 600]);
+    // Rollouts of 64 steps end the budget at 640, where the session evaluates once more; that is
+    // no new nominal step, so it is not reported (a pruner's verdict there would judge the trial
+    // against trials that completed since its report at 600).
+    assert_eq!(whole.iter().map(|i| i.step).collect::<Vec<_>>(), [200, 400, 600]);
     for piece in [7u64, 64, 10_000] {
         let mut run = study::TrialRun::new(&settings, &ask.config, ask.seed, None, Box::new(|| 0.0)).unwrap();
         let mut pieces = Vec::new();
