@@ -414,3 +414,24 @@ fn the_rl_zoo_preset_is_the_defaults_and_fast_is_a_valid_other_recipe() {
     }
     assert!(registry::info("ppo").unwrap().preset("fast").is_err());
 }
+
+/// Learning from the first step with n-step returns: the buffer's first transition comes only
+/// after n − 1 env steps, and the phases due before it have nothing to learn from (a study's
+/// trials with `learning_starts` 0 and `n_step` 5 failed here with "needs a non-empty replay
+/// buffer"). They are skipped, and gradient steps start with the first stored transition.
+#[wasm_bindgen_test(unsupported = test)]
+fn n_step_returns_learn_from_the_first_stored_transition_when_learning_starts_at_zero() {
+    for (n_step, prioritized) in [(5, false), (3, true)] {
+        let config = format!(
+            r#"{{"total_steps": 200, "hidden": [16], "batch_size": 8, "buffer_size": 500, "learning_starts": 0, "train_freq": 1,
+                "gradient_steps": 1, "n_step": {n_step}, "prioritized": {prioritized}}}"#
+        );
+        let mut agent = build("ddqn", &config);
+        let first = agent.train_for(n_step as u64 - 1).unwrap();
+        assert_eq!(first.updates, 0, "n_step {n_step}: no transition stored yet, so no gradient step");
+        let more = agent.train_for(1).unwrap();
+        assert_eq!(more.updates, 1, "n_step {n_step}: the first stored transition is learnt from at once");
+        train_until(agent.as_mut(), u64::MAX, 50);
+        assert_eq!(agent.progress().updates, 200 - (n_step as u64 - 1), "n_step {n_step}: one gradient step per env step from then on");
+    }
+}

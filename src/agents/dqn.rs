@@ -798,7 +798,9 @@ impl Agent for Dqn {
                 episodes.push(EpisodeSummary { ret: end.ret, len: end.len, outcome: end.outcome, at_env_step: self.env_steps });
             }
 
-            if self.env_steps % self.config.train_freq == 0 && self.env_steps > self.config.learning_starts {
+            // With n-step returns the buffer's first transition comes n − 1 steps after the first
+            // env step, so a phase due before it (learning_starts < n_step) has nothing to learn.
+            if self.env_steps % self.config.train_freq == 0 && self.env_steps > self.config.learning_starts && !self.buffer.is_empty() {
                 for _ in 0..self.config.gradient_steps_per_phase() {
                     let (loss, q_mean, grad_norm) = self.gradient_step()?;
                     metrics.add("loss", loss);

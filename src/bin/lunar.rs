@@ -53,7 +53,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "experiment",
         "experiment --agent dqn|ddqn|ppo|bc|gail|gcsl|dagger --seeds 1..5|1,3,7|5 [--steps N] --eval-every N --out-dir DIR [--threads N] \
-         [--config f.json] [--eval-episodes 100] [--first-seed S] [--continuous] [--demos d.safetensors]   \
+         [--preset NAME] [--config f.json] [--eval-episodes 100] [--first-seed S] [--continuous] [--demos d.safetensors]   \
          (one run per seed, resumed where it stopped when rerun; see docs/experiments.md)",
         experiment,
     ),
@@ -394,12 +394,8 @@ fn train(mut args: Args) -> Result<(), String> {
                 }
                 None => serde_json::json!({}),
             };
-            // --config's settings go over the preset's.
             if let Some(preset) = &preset {
-                let mut base = agents::registry::info(&name).and_then(|a| a.preset(preset)).map_err(|e| format!("--preset: {e}"))?;
-                let own = config.as_object().ok_or("--config must hold a JSON object of hyperparameters")?;
-                base.as_object_mut().expect("a preset is an object").extend(own.clone());
-                config = base;
+                config = over_preset(&name, preset, &config)?;
             }
             if let Some(n) = steps {
                 agents::registry::info(&name).and_then(|a| a.set_budget(&mut config, n)).map_err(|e| e.to_string())?;
@@ -530,6 +526,14 @@ fn train(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
+/// `config` (a `--config` file's hyperparameters) over preset `preset` of agent `name`, in full.
+fn over_preset(name: &str, preset: &str, config: &serde_json::Value) -> Result<serde_json::Value, String> {
+    let mut base = agents::registry::info(name).and_then(|a| a.preset(preset)).map_err(|e| format!("--preset: {e}"))?;
+    let own = config.as_object().ok_or("--config must hold a JSON object of hyperparameters")?;
+    base.as_object_mut().expect("a preset is an object").extend(own.clone());
+    Ok(base)
+}
+
 /// `lunar experiment`: one configuration over several training seeds (`lunar_lab::experiment`).
 /// Rerun with the same command, it resumes every unfinished run from its state file.
 #[cfg(not(target_arch = "wasm32"))]
@@ -542,6 +546,7 @@ fn experiment(mut args: Args) -> Result<(), String> {
     let out_dir = args.required("out-dir")?;
     let threads: Option<usize> = args.parsed("threads")?;
     let config_path = args.take("config")?;
+    let preset = args.take("preset")?;
     let eval_episodes: usize = args.parsed("eval-episodes")?.unwrap_or(100);
     let eval_first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let continuous = args.switch("continuous")?;
@@ -550,6 +555,11 @@ fn experiment(mut args: Args) -> Result<(), String> {
     let config: serde_json::Value = match &config_path {
         Some(path) => serde_json::from_slice(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
         None => serde_json::json!({}),
+    };
+    // The record holds the preset's hyperparameters in full, so it reads without the registry.
+    let config = match &preset {
+        Some(preset) => over_preset(&agent, preset, &config)?,
+        None => config,
     };
     let demos = demos_path.as_deref().map(read_bytes).transpose()?;
     let plan = Plan {
