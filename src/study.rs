@@ -7,7 +7,8 @@
 //! disjoint from the hashed training seeds); each evaluation's mean return is an intermediate
 //! value, reported at the nominal step `k · eval_every`, and the trial's objective is the mean
 //! of its last `last_k` evaluations ([`tune::objective`]). Trial `n` trains with seed
-//! `seed + n`.
+//! `seed + n`, or, with `seeds_per_trial` = k > 1, one run per seed `seed + n·k + j` (j < k), its
+//! values the runs' means.
 //!
 //! No threads, clock or files here: the caller runs [`run_trial`] where it likes (`lunar tune`:
 //! std threads; the page: workers), holding the [`Study`] between calls, and writes the study
@@ -60,11 +61,23 @@ pub struct Settings {
     pub eval_episodes: usize,
     /// The objective averages this many of a trial's last evaluations.
     pub last_k: usize,
-    /// Of the sampler; trial `n` also trains with seed `seed + n`.
+    /// Of the sampler; trial `n` trains with seeds `seed + n·k` to `seed + n·k + k − 1`, `k` =
+    /// `seeds_per_trial`.
     pub seed: u64,
     pub sampler: Sampler,
     pub pruner: Pruner,
+    /// Training seeds per trial; a trial's value at each step is their mean (files from before
+    /// this field: 1).
+    #[serde(default = "one_seed")]
+    pub seeds_per_trial: usize,
 }
+
+fn one_seed() -> usize {
+    1
+}
+
+/// More seeds than this per trial is a typing error, not a study.
+pub const MAX_SEEDS_PER_TRIAL: usize = 100;
 
 impl Settings {
     fn validate(&self) -> Result<&'static AgentInfo, StudyError> {
@@ -83,6 +96,9 @@ impl Settings {
         }
         if self.last_k == 0 {
             return err("last_k must be at least 1");
+        }
+        if !(1..=MAX_SEEDS_PER_TRIAL).contains(&self.seeds_per_trial) {
+            return err(format!("seeds_per_trial must be between 1 and {MAX_SEEDS_PER_TRIAL}, got {}", self.seeds_per_trial));
         }
         match &self.sampler {
             Sampler::Tpe(c) if c.n_ei_candidates == 0 || !(c.prior_weight > 0.0 && c.prior_weight.is_finite()) => {
@@ -309,6 +325,7 @@ pub struct Ask {
     pub params: Params,
     /// The hyperparameters to train with: a JSON object over the agent's defaults.
     pub config: Value,
+    /// Its first training seed (see [`Settings::seed`]).
     pub seed: u64,
 }
 
@@ -431,6 +448,7 @@ impl Study {
             ("eval_episodes", a.eval_episodes != b.eval_episodes),
             ("last_k", a.last_k != b.last_k),
             ("seed", a.seed != b.seed),
+            ("seeds_per_trial", a.seeds_per_trial != b.seeds_per_trial),
             ("sampler", a.sampler != b.sampler),
             ("pruner", a.pruner != b.pruner),
         ];
@@ -442,6 +460,7 @@ impl Study {
                 "eval_episodes" => a.eval_episodes.to_string(),
                 "last_k" => a.last_k.to_string(),
                 "seed" => a.seed.to_string(),
+                "seeds_per_trial" => a.seeds_per_trial.to_string(),
                 "sampler" => a.sampler.name().to_string(),
                 _ => a.pruner.name().to_string(),
             }));
@@ -475,7 +494,7 @@ impl Study {
         };
         let params = self.trials[number].params.clone();
         let config = self.config_of(&params)?;
-        Ok(Some(Ask { number, params, config, seed: self.settings.seed.wrapping_add(number as u64) }))
+        Ok(Some(Ask { number, params, config, seed: self.settings.seed.wrapping_add((number as u64).wrapping_mul(self.settings.seeds_per_trial as u64)) }))
     }
 
     /// The trials running now are interrupted (their workers stopped): [`ask`](Self::ask) hands
@@ -587,62 +606,99 @@ pub struct Advanced {
 /// the page's workers a bounded piece per call so they answer messages between pieces. A piece
 /// never goes past the next evaluation point, so the evaluations fall at the same env steps
 /// (and give the same values) however the pieces are sized.
+///
+/// A trial of `seeds_per_trial` seeds trains one run per seed, in turn up to each evaluation
+/// point; its value at a nominal step is the mean of the runs' values there, reported once all
+/// of them have evaluated it, so the pruner judges the configuration, not one seed's luck.
 pub struct TrialRun {
     settings: Settings,
+    runs: Vec<SeedRun>,
+    /// The nominal step of the last evaluation handed out (0: none yet).
+    reported_step: u64,
+}
+
+/// One training seed of a trial.
+struct SeedRun {
     agent: Box<dyn agents::Agent>,
     session: Session,
     evaluations: u64,
     /// The work at which the session evaluates next (it evaluates `eval_every` after the last
     /// evaluation's actual step, as [`Session::evaluate_if_due`] counts).
     next_eval: u64,
-    /// The nominal step of the last evaluation handed out (0: none yet).
-    reported_step: u64,
+    /// Its value at the nominal step the trial reports next, once it has evaluated there.
+    waiting: Option<f64>,
 }
 
 impl TrialRun {
-    /// `config`: see [`Ask::config`]; `demos`: for the imitation agents that need them.
+    /// `config`: see [`Ask::config`]; the runs train with seeds `seed`, `seed + 1`, ... (see
+    /// [`Ask::seed`]); `demos`: for the imitation agents that need them.
     pub fn new(settings: &Settings, config: &Value, seed: u64, demos: Option<Vec<u8>>, clock: Box<dyn FnMut() -> f64>) -> Result<Self, String> {
         settings.validate().map_err(|e| e.0)?;
-        let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&settings.agent, env::Config::default(), seed) };
-        let agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
-        let session_config = SessionConfig { eval_every: Some(settings.eval_every), eval_episodes: settings.eval_episodes, ..SessionConfig::default() };
-        let session = Session::new(agent.as_ref(), session_config, clock);
-        Ok(Self { settings: settings.clone(), agent, session, evaluations: 0, next_eval: settings.eval_every, reported_step: 0 })
+        // The runs share the caller's clock: their sessions time their own pieces with it.
+        let clock = std::rc::Rc::new(std::cell::RefCell::new(clock));
+        let runs = (0..settings.seeds_per_trial as u64)
+            .map(|k| {
+                let setup = AgentSetup {
+                    config_json: Some(config.to_string()),
+                    demos: demos.clone(),
+                    ..AgentSetup::new(&settings.agent, env::Config::default(), seed.wrapping_add(k))
+                };
+                let agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
+                let session_config = SessionConfig { eval_every: Some(settings.eval_every), eval_episodes: settings.eval_episodes, ..SessionConfig::default() };
+                let shared = clock.clone();
+                let session = Session::new(agent.as_ref(), session_config, Box::new(move || (shared.borrow_mut())()));
+                Ok(SeedRun { agent, session, evaluations: 0, next_eval: settings.eval_every, waiting: None })
+            })
+            .collect::<Result<Vec<_>, String>>()?;
+        Ok(Self { settings: settings.clone(), runs, reported_step: 0 })
     }
 
-    /// Trains about `budget` env steps (fewer when the next evaluation comes first), then
-    /// evaluates if one fell due. An evaluation with a non-finite mean return is an error.
+    /// Trains about `budget` env steps of one run (fewer when its next evaluation comes first),
+    /// then evaluates if one fell due. An evaluation with a non-finite mean return is an error.
     pub fn advance(&mut self, budget: u64) -> Result<Advanced, String> {
-        let done = self.agent.progress().env_steps;
-        let piece = budget.min(self.next_eval.saturating_sub(done)).max(1);
-        let progress = self.session.step(self.agent.as_mut(), piece).map_err(|e| e.to_string())?;
-        let evaluation = match &progress.evaluation {
-            Some(point) => {
-                self.evaluations += 1;
-                self.next_eval = point.at + self.settings.eval_every;
+        let (eval_every, steps) = (self.settings.eval_every, self.settings.steps);
+        // The first run still short of the next nominal step (or of its budget's end).
+        let index = self.runs.iter().position(|r| r.waiting.is_none() && !r.session.done(r.agent.as_ref()));
+        let mut steps_per_second = None;
+        if let Some(i) = index {
+            let run = &mut self.runs[i];
+            let done = run.agent.progress().env_steps;
+            let piece = budget.min(run.next_eval.saturating_sub(done)).max(1);
+            let progress = run.session.step(run.agent.as_mut(), piece).map_err(|e| e.to_string())?;
+            steps_per_second = progress.steps_per_second;
+            if let Some(point) = &progress.evaluation {
+                run.evaluations += 1;
+                run.next_eval = point.at + eval_every;
                 let value = point.stats.mean as f64;
                 if !value.is_finite() {
-                    return Err(format!("evaluation {} gave a non-finite mean return", self.evaluations));
+                    return Err(format!("evaluation {} gave a non-finite mean return", run.evaluations));
                 }
-                let step = self.evaluations.saturating_mul(self.settings.eval_every).min(self.settings.steps);
                 // Rollouts can end the budget past the last nominal step, where the session
                 // evaluates once more; that step already holds its value, and a second report
                 // there would be a verdict on nothing new.
-                if step <= self.reported_step {
-                    None
-                } else {
-                    self.reported_step = step;
-                    Some(Intermediate { step, value })
+                let step = run.evaluations.saturating_mul(eval_every).min(steps);
+                if step > self.reported_step {
+                    run.waiting = Some(value);
                 }
             }
-            None => None,
+        }
+        // Runs of one configuration share their schedule, so they all evaluate at each nominal
+        // step; one that ended without (it cannot, but a hang would be worse) is left out.
+        let ready = self.runs.iter().all(|r| r.waiting.is_some() || r.session.done(r.agent.as_ref()));
+        let values: Vec<f64> = if ready { self.runs.iter_mut().filter_map(|r| r.waiting.take()).collect() } else { Vec::new() };
+        let evaluation = if !values.is_empty() {
+            let step = self.reported_step.saturating_add(eval_every).min(steps);
+            self.reported_step = step;
+            Some(Intermediate { step, value: values.iter().sum::<f64>() / values.len() as f64 })
+        } else {
+            None
         };
         Ok(Advanced {
-            env_steps: progress.env_steps,
-            total: progress.total,
+            env_steps: self.runs.iter().map(|r| r.agent.progress().env_steps).sum(),
+            total: self.runs.iter().map(|r| r.agent.progress().total).sum(),
             evaluation,
-            finished: self.session.done(self.agent.as_ref()),
-            steps_per_second: progress.steps_per_second,
+            finished: self.runs.iter().all(|r| r.waiting.is_none() && r.session.done(r.agent.as_ref())),
+            steps_per_second,
         })
     }
 }

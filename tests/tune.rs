@@ -283,7 +283,7 @@ fn a_space_file_narrows_widens_and_fixes_and_bad_ones_name_the_parameter() {
 }
 
 fn tiny_settings(agent: &str, sampler: Sampler) -> Settings {
-    Settings { agent: agent.into(), steps: 400, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 7, sampler, pruner: Pruner::median() }
+    Settings { agent: agent.into(), steps: 400, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 7, sampler, pruner: Pruner::median(), seeds_per_trial: 1 }
 }
 
 const TINY_DQN: &str = r#"{"hidden": [16], "buffer_size": 1000, "learning_starts": {"values": [0, 100]}, "batch_size": 32,
@@ -499,7 +499,7 @@ mod cli {
 }
 
 fn tiny_ppo_settings() -> Settings {
-    Settings { agent: "ppo".into(), steps: 600, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 3, sampler: Sampler::Random, pruner: Pruner::None }
+    Settings { agent: "ppo".into(), steps: 600, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 3, sampler: Sampler::Random, pruner: Pruner::None, seeds_per_trial: 1 }
 }
 
 const TINY_PPO: &str = r#"{"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "hidden": [8]}"#;
@@ -605,4 +605,58 @@ fn importance_is_the_rank_correlation_of_each_parameter_with_the_objective() {
     let same_act: Vec<Trial> = (0..4).map(|i| complete(i, json!({"lr": 1e-4 * (i + 1) as f64, "epochs": 1 + i, "batch": 32, "act": "tanh"}), i as f64)).collect();
     let figures = importance(&space, &same_act);
     assert_eq!(figures.iter().map(|f| f.value.is_some()).collect::<Vec<_>>(), [true, true, false, false]);
+}
+
+/// A trial of three seeds is the mean of three one-seed trials with those seeds, at every
+/// nominal step, however its pieces are sized; trials' seeds do not overlap.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_trial_of_several_seeds_reports_the_mean_of_its_seeds_runs() {
+    let one = tiny_ppo_settings();
+    let three = Settings { seeds_per_trial: 3, ..tiny_ppo_settings() };
+    let mut study = Study::new(three.clone(), Some(TINY_PPO)).unwrap();
+    let ask = study.ask(2).unwrap().unwrap();
+    assert_eq!(study.ask(2).unwrap().unwrap().seed, ask.seed + 3, "trial 1's seeds follow trial 0's three");
+    let curve = |settings: &Settings, seed: u64| {
+        let mut points = Vec::new();
+        study::run_trial(settings, &ask.config, seed, None, Box::new(|| 0.0), &mut |step, value| {
+            points.push(Intermediate { step, value });
+            false
+        })
+        .unwrap();
+        points
+    };
+    let singles: Vec<Vec<Intermediate>> = (0..3).map(|k| curve(&one, ask.seed + k)).collect();
+    let together = curve(&three, ask.seed);
+    assert_eq!(together.iter().map(|i| i.step).collect::<Vec<_>>(), [200, 400, 600]);
+    for (i, point) in together.iter().enumerate() {
+        let mean = singles.iter().map(|c| c[i].value).sum::<f64>() / 3.0;
+        assert!((point.value - mean).abs() < 1e-9, "at {}: {} against the seeds' mean {mean}", point.step, point.value);
+    }
+    assert!(singles[0] != singles[1], "the seeds train differently, so the mean is not one run's value");
+    for piece in [7u64, 10_000] {
+        let mut run = study::TrialRun::new(&three, &ask.config, ask.seed, None, Box::new(|| 0.0)).unwrap();
+        let mut points = Vec::new();
+        loop {
+            let a = run.advance(piece).unwrap();
+            assert!(a.total >= 3 * 600, "the budget counts every seed's steps: {a:?}");
+            points.extend(a.evaluation);
+            if a.finished {
+                break;
+            }
+        }
+        assert_eq!(points, together, "pieces of {piece} steps");
+    }
+    // Bad counts are refused, and a study file from before the setting reads as one seed.
+    for bad in [0, study::MAX_SEEDS_PER_TRIAL + 1] {
+        let e = Study::new(Settings { seeds_per_trial: bad, ..tiny_ppo_settings() }, None).unwrap_err().to_string();
+        assert!(e.contains("seeds_per_trial"), "{bad}: {e}");
+    }
+    let old: Value = {
+        let mut v: Value = serde_json::from_str(&Study::new(one.clone(), None).unwrap().to_json()).unwrap();
+        v["settings"].as_object_mut().unwrap().remove("seeds_per_trial");
+        v
+    };
+    let back = Study::from_json(&old.to_string(), "ppo").unwrap();
+    assert_eq!(back.settings.seeds_per_trial, 1);
+    assert!(back.check_same(&three, None).unwrap_err().to_string().contains("seeds_per_trial"));
 }

@@ -25,7 +25,7 @@ fn message(e: wasm_bindgen::JsError) -> String {
 }
 
 fn settings() -> Settings {
-    Settings { agent: "ppo".into(), steps: 400, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 5, sampler: Sampler::Random, pruner: Pruner::median() }
+    Settings { agent: "ppo".into(), steps: 400, eval_every: 200, eval_episodes: 1, last_k: 3, seed: 5, sampler: Sampler::Random, pruner: Pruner::median(), seeds_per_trial: 1 }
 }
 
 const TINY: &str = r#"{"n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "hidden": [8]}"#;

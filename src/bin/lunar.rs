@@ -108,7 +108,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "tune",
         "tune --agent NAME --trials 40 --steps 300000 --eval-every 50000 [--sampler tpe|random] [--pruner median|asha|none] \
-         [--threads 2] [--space space.json] [--seed S] [--eval-episodes 10] [--demos d.safetensors] --out-dir tune/NAME\n  \
+         [--threads 2] [--space space.json] [--seed S] [--seeds-per-trial 1] [--eval-episodes 10] [--demos d.safetensors] --out-dir tune/NAME\n  \
          lunar tune --agent NAME [--space space.json] --print-space   (the search space as JSON; see docs/tuning.md)",
         tune,
     ),
@@ -1699,13 +1699,14 @@ fn tune(mut args: Args) -> Result<(), String> {
     };
     let threads: usize = args.parsed("threads")?.unwrap_or(1);
     let seed: u64 = args.parsed("seed")?.unwrap_or(0);
+    let seeds_per_trial: usize = args.parsed("seeds-per-trial")?.unwrap_or(1);
     let demos = args.take("demos")?.map(|path| read_bytes(&path)).transpose()?;
     let out_dir = args.required("out-dir")?;
     args.finish()?;
     if threads == 0 {
         return Err("--threads must be at least 1".into());
     }
-    let settings = study::Settings { agent: agent.clone(), steps, eval_every, eval_episodes, last_k: lunar_lab::tune::DEFAULT_LAST_K, seed, sampler, pruner };
+    let settings = study::Settings { agent: agent.clone(), steps, eval_every, eval_episodes, last_k: lunar_lab::tune::DEFAULT_LAST_K, seed, sampler, pruner, seeds_per_trial };
 
     let dir = std::path::Path::new(&out_dir);
     let study_path = dir.join("study.json");
