@@ -66,7 +66,8 @@ export class TunePanel {
     every.onchange = () => this.buildKnobs();
     const workers = num('tune-workers', CORES, `Trials trained at once, one worker (one core) each; this machine has ${plural(CORES, 'core')}`);
     workers.max = String(MAX_WORKERS);
-    const seed = el('input', { id: 'tune-seed', type: 'number', value: '0', min: '0', step: '1', title: 'The study\'s seed: the sampler\'s draws for trial n, and trial n trains with seed + n' });
+    const seed = el('input', { id: 'tune-seed', type: 'number', value: '0', min: '0', step: '1', title: 'The study\'s seed: the sampler\'s draws for trial n, and trial n trains with seeds from seed + n × (seeds per trial) on' });
+    const seedsPerTrial = num('tune-seeds-per-trial', 1, 'Training seeds per trial: a trial\'s value at each evaluation is the mean of its seeds\' runs (trained one after the other in its worker), so the study judges configurations rather than one seed\'s luck');
     const sampler = el('select', { id: 'tune-sampler' });
     sampler.replaceChildren(...Object.keys(this.defaults.samplers).map((n) => new Option(n, n)));
     sampler.value = this.defaults.samplers.tpe ? 'tpe' : sampler.options[0].value;
@@ -82,7 +83,7 @@ export class TunePanel {
     r.append(
       el('p', { className: 'hint', textContent: 'Trials train on Gymnasium\'s default environment, each in a worker of its own. The objective is the mean of a trial\'s last greedy evaluations; see docs/tuning.md.' }),
       el('div', { className: 'row' }, label('Agent', agent), label('Trials', trials), label('Steps per trial', steps), label('Evaluate every', every)),
-      el('div', { className: 'row' }, label('Workers', workers), label('Seed', seed), label('Sampler', sampler), label('Pruner', pruner)),
+      el('div', { className: 'row' }, label('Workers', workers), label('Seed', seed), label('Seeds per trial', seedsPerTrial), label('Sampler', sampler), label('Pruner', pruner)),
       el('div', { className: 'row knobs', id: 'tune-knobs' }),
       el('details', { className: 'tune-space-box', open: true }, el('summary', { textContent: 'Search space' }),
         el('p', { className: 'hint', textContent: 'Each parameter\'s default range is the agent registry\'s: narrow or widen it, or fix the parameter. Untick values to leave them out.' }),
@@ -196,6 +197,7 @@ export class TunePanel {
       eval_episodes: this.defaults.eval_episodes,
       last_k: this.defaults.last_k,
       seed: number('tune-seed'),
+      seeds_per_trial: number('tune-seeds-per-trial'),
       sampler: { ...this.defaults.samplers[$('tune-sampler').value], ...knobs.sampler },
       pruner: { ...this.defaults.pruners[$('tune-pruner').value], ...knobs.pruner },
     };
@@ -274,7 +276,7 @@ export class TunePanel {
   showSettings() {
     const s = this.settings;
     if (this.defaults.agents.includes(s.agent) && $('tune-agent').value !== s.agent) { $('tune-agent').value = s.agent; this.buildSpace(); }
-    for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed]]) $(id).value = String(value);
+    for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed], ['tune-seeds-per-trial', s.seeds_per_trial]]) $(id).value = String(value);
     $('tune-sampler').value = s.sampler.kind;
     $('tune-pruner').value = s.pruner.kind;
     this.buildKnobs();
