@@ -7,8 +7,8 @@
 #   ./build.sh test           setup, then wasm-pack test --node, cargo test, and the browser tests
 #   ./build.sh bench [--peers] [--learning-time]  performance figures (--peers: also Gymnasium, in a venv;
 #                             --learning-time: PPO and Double DQN trained to a mean >= 200, native and wasm)
-#   ./build.sh bench --learning  the learning benchmark: every agent over seeds 1..5 (about an hour
-#                             on 2 cores), then its table and figures (docs/learning-benchmark.md)
+#   ./build.sh bench --learning [--only ROWS]  the learning benchmark: every agent over seeds 1..5
+#                             (about an hour on 2 cores), then its table and figures (docs/learning-benchmark.md)
 #   ./build.sh pretrain [--only ppo,ddqn,bc,gail,gcsl,ppo_continuous]  train, evaluate and write pretrained/*.safetensors
 #                             and pretrained/README.md (native release build; tens of minutes for all)
 #   ./build.sh pretrain --check [--only ...]  retrain in memory and say, file by file, whether the

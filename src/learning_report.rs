@@ -43,6 +43,10 @@ pub struct Row {
     pub curve: Vec<CurvePoint>,
     /// Each run's evaluations: (work, env steps, greedy mean, goal success if any).
     pub runs: Vec<RunCurve>,
+    /// Where this row was run, when it was added to a report made elsewhere ([`merge`]); `None`:
+    /// the report's own provenance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -145,6 +149,7 @@ pub fn build(records: &[(String, Record)], provenance: Provenance) -> Result<Rep
             final_goal_success,
             goal_success_iqm,
             runs,
+            provenance: None,
         });
     }
     let profile_taus = taus();
@@ -153,6 +158,44 @@ pub fn build(records: &[(String, Record)], provenance: Provenance) -> Result<Rep
         .map(|row| stats::performance_profile(&[&row.summary.final_means], &profile_taus, &Bootstrap::default()))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Report { format: FORMAT.to_string(), provenance, rows, profile_taus, profiles, unfinished })
+}
+
+/// `base` with `added`'s rows, each marked with `added`'s provenance: a row of the same name is
+/// replaced in place, a new one goes after the last row of its agent (else at the end). The
+/// other rows, and the report's own provenance, stay as they were.
+pub fn merge(mut base: Report, added: Report) -> Report {
+    for (mut row, profile) in added.rows.into_iter().zip(added.profiles) {
+        row.provenance = Some(added.provenance.clone());
+        base.unfinished.retain(|(name, _, _)| *name != row.name);
+        if let Some(i) = base.rows.iter().position(|r| r.name == row.name) {
+            base.rows[i] = row;
+            base.profiles[i] = profile;
+        } else {
+            let at = base.rows.iter().rposition(|r| r.agent == row.agent).map_or(base.rows.len(), |i| i + 1);
+            base.rows.insert(at, row);
+            base.profiles.insert(at, profile);
+        }
+    }
+    base.unfinished.extend(added.unfinished);
+    base
+}
+
+/// Where the table's figures come from: the report's run, and each row added from another.
+pub fn source_line(report: &Report) -> String {
+    let describe = |p: &Provenance| format!("commit {} on {} ({})", p.commit, p.machine, p.date);
+    let mut line = format!(
+        "From `./build.sh bench --learning` at {}; seeds {} per row, {} greedy evaluation episodes each from seed 1000000.",
+        describe(&report.provenance),
+        report.rows.first().map_or(0, |r| r.seeds.len()),
+        report.rows.first().map_or(0, |r| r.eval_episodes)
+    );
+    for row in &report.rows {
+        if let Some(p) = &row.provenance {
+            let _ = write!(line, " Row `{}`: `./build.sh bench --learning --only {}` at {}.", row.name, row.name, describe(p));
+        }
+    }
+    line.push('\n');
+    line
 }
 
 fn work(unit: WorkUnit, n: f64) -> String {
@@ -178,9 +221,13 @@ fn label(row: &Row) -> String {
         "dagger" => "DAgger (heuristic expert)".to_string(),
         other => other.to_string(),
     };
-    if let Some(config) = row.config.as_object().filter(|c| !c.is_empty()) {
-        let overrides: Vec<String> = config.iter().map(|(k, v)| format!("{k} {v}")).collect();
-        let _ = write!(label, " ({})", overrides.join(", "));
+    // Only what differs from the agent's defaults: a preset's record holds its whole configuration.
+    let defaults = crate::agents::registry::info(&row.agent).map(|a| (a.defaults)()).unwrap_or_default();
+    if let Some(config) = row.config.as_object() {
+        let overrides: Vec<String> = config.iter().filter(|(k, v)| defaults.get(k.as_str()) != Some(*v)).map(|(k, v)| format!("{k} {v}")).collect();
+        if !overrides.is_empty() {
+            let _ = write!(label, " ({})", overrides.join(", "));
+        }
     }
     label
 }

@@ -59,7 +59,7 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     ),
     (
         "learning-report",
-        "learning-report (--dir target/learning-bench --rows dqn,ppo,... --commit C --machine M --date D | --from-json docs/learning-benchmark.json) \
+        "learning-report (--dir target/learning-bench --rows dqn,ppo,... --commit C --machine M --date D [--merge-into docs/learning-benchmark.json] | --from-json docs/learning-benchmark.json) \
          [--json docs/learning-benchmark.json] [--figures docs] [--readme README.md] [--doc docs/learning-benchmark.md]   \
          (the learning benchmark's table and figures from its experiments; see docs/learning-benchmark.md)",
         learning_report,
@@ -621,6 +621,7 @@ fn learning_report(mut args: Args) -> Result<(), String> {
         machine: args.take("machine")?.unwrap_or_default(),
         date: args.take("date")?.unwrap_or_default(),
     };
+    let merge_into = args.take("merge-into")?;
     let json_out = args.take("json")?;
     let figures = args.take("figures")?;
     let readme = args.take("readme")?;
@@ -646,6 +647,17 @@ fn learning_report(mut args: Args) -> Result<(), String> {
         }
         _ => return Err("give either --from-json FILE, or --dir DIR and --rows NAMES".into()),
     };
+    // Rows run on their own (`learning.sh --only`) join the committed report instead of replacing it.
+    let report = match merge_into {
+        Some(path) => {
+            let base: Report = serde_json::from_slice(&read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
+            if base.format != report::FORMAT {
+                return Err(format!("`{path}` is a {:?} file, not {:?}", base.format, report::FORMAT));
+            }
+            report::merge(base, report)
+        }
+        None => report,
+    };
     let table = report::markdown(&report);
     print!("{table}");
     if let Some(path) = json_out {
@@ -656,14 +668,7 @@ fn learning_report(mut args: Args) -> Result<(), String> {
         write_atomically(&format!("{dir}/learning-curves.svg"), report::curves_svg(&report).as_bytes())?;
         write_atomically(&format!("{dir}/learning-profile.svg"), report::profile_svg(&report).as_bytes())?;
     }
-    let source = format!(
-        "From `./build.sh bench --learning` at commit {} on {} ({}); seeds {} per row, {} greedy evaluation episodes each from seed 1000000.\n",
-        report.provenance.commit,
-        report.provenance.machine,
-        report.provenance.date,
-        report.rows.first().map_or(0, |r| r.seeds.len()),
-        report.rows.first().map_or(0, |r| r.eval_episodes)
-    );
+    let source = report::source_line(&report);
     for path in [readme, doc].into_iter().flatten() {
         let text = String::from_utf8(read_bytes(&path)?).map_err(|e| format!("`{path}`: {e}"))?;
         let updated = report::replace_between_markers(&text, "learning-table", &format!("{table}\n{source}"))

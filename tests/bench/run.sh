@@ -4,8 +4,8 @@
 #   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
 #   update time: one PPO minibatch step (batch 64, 64x64 actor + critic) and one Double DQN
 #   gradient step (batch 64, 64x64), native and wasm, wall and CPU time, medians.
-#   --learning: the learning benchmark, every agent over five seeds (tests/bench/learning.sh,
-#   docs/learning-benchmark.md); only that, not the figures above.
+#   --learning [--only ROWS ...]: the learning benchmark, every agent over five seeds
+#   (tests/bench/learning.sh and its options, docs/learning-benchmark.md); only that.
 #   --learning-time: env steps and training time (wall and CPU, evaluations excluded and reported
 #   apart) for PPO (zoo settings) and Double DQN (DDQN_CONFIG below) to first reach a greedy mean
 #   >= 200 over 100 evaluation episodes, evaluated every 50k steps, seed 1, native and wasm
@@ -13,12 +13,17 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 TOOLS="${LUNAR_TOOLS:-$HOME/.cache/lunar-lab}"
+# The learning benchmark takes its own options (--only ROWS, --threads N, ...): see learning.sh.
+if [ "${1:-}" = --learning ]; then
+    shift
+    exec bash "$ROOT/tests/bench/learning.sh" "$@"
+fi
 peers=0
 learning=0
 for arg in "$@"; do
     case "$arg" in
         --peers) peers=1 ;;
-        --learning) exec bash "$ROOT/tests/bench/learning.sh" ;;
+        --learning) echo "bench: --learning comes first (./build.sh bench --learning [--only ROWS ...])" >&2; exit 2 ;;
         --learning-time) learning=1 ;;
         *) echo "bench: unknown option $arg (known: --peers --learning --learning-time)" >&2; exit 2 ;;
     esac
