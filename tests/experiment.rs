@@ -426,3 +426,44 @@ fn a_dagger_experiment_finishes_after_its_last_round() {
     assert!(record.summary.is_some());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Rows run on their own join the committed report: a new name goes after its agent's rows, a
+/// known one is replaced in place, each marked with where it ran; the rest stays as it was.
+#[test]
+fn rows_merged_into_a_report_join_it_in_place_and_say_where_they_ran() {
+    use lunar_lab::learning_report::{self as report, Provenance, Report};
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/learning-benchmark.json")).unwrap();
+    let base: Report = serde_json::from_str(&text).unwrap();
+    let at = |r: &Report, name: &str| r.rows.iter().position(|x| x.name == name).unwrap_or_else(|| panic!("no row {name}"));
+    let elsewhere = Provenance { commit: "abc1234".into(), machine: "8 cores".into(), date: "2026-12-24".into() };
+    let mut added = Report { provenance: elsewhere.clone(), rows: Vec::new(), profiles: Vec::new(), ..base.clone() };
+    let mut fresh = base.rows[at(&base, "ddqn")].clone();
+    fresh.name = "ddqn_other".into();
+    fresh.summary.median = 1234.0;
+    let mut again = base.rows[at(&base, "ppo")].clone();
+    again.summary.median = -1.0;
+    for row in [fresh, again] {
+        added.profiles.push(base.profiles[at(&base, if row.agent == "ppo" { "ppo" } else { "ddqn" })].clone());
+        added.rows.push(row);
+    }
+    let merged = report::merge(base.clone(), added);
+    assert_eq!(merged.rows.len(), base.rows.len() + 1);
+    assert_eq!(merged.profiles.len(), merged.rows.len(), "one profile per row");
+    let last_ddqn = base.rows.iter().rposition(|r| r.agent == "ddqn").unwrap();
+    assert_eq!(at(&merged, "ddqn_other"), last_ddqn + 1, "a new row goes after its agent's rows");
+    assert_eq!(at(&merged, "ppo"), at(&base, "ppo") + 1, "the replaced row keeps its place (shifted by the insert before it)");
+    assert_eq!(merged.rows[at(&merged, "ppo")].summary.median, -1.0, "replaced");
+    for row in &base.rows {
+        if row.name != "ppo" {
+            assert_eq!(&merged.rows[at(&merged, &row.name)], row, "{} is as it was", row.name);
+        }
+    }
+    assert_eq!(merged.provenance, base.provenance, "the report's own run is still the one named first");
+    assert_eq!(merged.rows[at(&merged, "ddqn_other")].provenance, Some(elsewhere));
+    let line = report::source_line(&merged);
+    assert!(line.contains("Row `ddqn_other`") && line.contains("Row `ppo`") && line.contains("abc1234"), "{line}");
+    assert!(!line.contains("Row `dqn`"), "rows of the report's own run are not listed apart: {line}");
+    // A merged report reads back as it was written.
+    let back: Report = serde_json::from_str(&serde_json::to_string(&merged).unwrap()).unwrap();
+    assert_eq!(back.rows, merged.rows);
+}
