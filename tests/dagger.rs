@@ -103,30 +103,64 @@ fn small_dagger(expert: ExpertKind, iterations: usize) -> DaggerConfig {
     DaggerConfig { expert, iterations, episodes_per_iteration: 2, updates_per_iteration: 400, ..DaggerConfig::default() }
 }
 
-#[wasm_bindgen_test(unsupported = test)]
-fn dagger_agrees_with_its_expert_on_its_own_states_more_than_its_bc_start() {
+/// One small DAgger run (3 rounds of 2 flights and 400 updates, BC start on the heuristic's
+/// flights 0 and 1) from training seed `seed`: its on-policy agreement with the expert before the
+/// rounds and after them. Checks the bookkeeping on the way.
+fn agreement_before_and_after_the_rounds(seed: u64) -> (f32, f32) {
     let demos = record_heuristic(&Config::default(), &[0, 1]).unwrap();
-    let mut dagger = Dagger::new(small_dagger(ExpertKind::Heuristic, 3), Config::default(), &demos, 0).unwrap();
+    let mut dagger = Dagger::new(small_dagger(ExpertKind::Heuristic, 3), Config::default(), &demos, seed).unwrap();
     let seeds = eval::seeds(1_000_000, 8);
     while !dagger.fitted() {
         dagger.train_for(10_000).unwrap();
     }
     assert_eq!(dagger.round(), 0);
-    let (start, start_return) = on_policy_agreement(&mut dagger, &seeds);
-    let mut chunks = 0;
+    let (start, _) = on_policy_agreement(&mut dagger, &seeds);
     let progress = loop {
         let p = dagger.train_for(10_000).unwrap();
-        chunks += 1;
         if p.finished {
             break p;
         }
     };
-    let (after, after_return) = on_policy_agreement(&mut dagger, &seeds);
-    eprintln!("agreement {start:.3} -> {after:.3}, return {start_return:.1} -> {after_return:.1}, {chunks} chunks");
+    let (after, _) = on_policy_agreement(&mut dagger, &seeds);
     assert_eq!((dagger.round(), progress.updates, progress.done, progress.total), (3, 1600, 1600, 1600));
     assert!(progress.env_steps > 0 && dagger.labelled_steps() == progress.env_steps, "every flown state labelled");
     assert_eq!(dagger.aggregate_len() as u64, demos.n_steps() as u64 + progress.env_steps);
-    assert!(after >= start + 0.05, "on-policy agreement with the expert {start:.3} -> {after:.3}");
+    (start, after)
+}
+
+/// The benchmark the test below takes its bar from: the same run on training seeds 1..5
+/// (`cargo test --test dagger -- --ignored --nocapture agreement_benchmark`).
+#[test]
+#[ignore = "a benchmark: prints the figures the bar below was derived from"]
+fn agreement_benchmark() {
+    for seed in 1..=5 {
+        let (start, after) = agreement_before_and_after_the_rounds(seed);
+        println!("seed {seed}: agreement {start:.3} -> {after:.3}, rise {:.3}", after - start);
+    }
+}
+
+/// DAgger's rounds label the states its own policy visits, so its agreement with the expert on
+/// them rises above its BC start's. Judged on the median rise over training seeds 101..103 (never
+/// used by the benchmark) against a bar set from `agreement_benchmark` before these seeds ran.
+///
+/// Benchmark (seeds 1..5): agreement 0.314 → 0.662, 0.260 → 0.414, 0.363 → 0.673, 0.200 → 0.529,
+/// 0.303 → 0.558; rises 0.348, 0.155, 0.310, 0.329, 0.256. Bar: half the smallest rise, 0.077:
+/// the rounds must add at least half of what they added on the benchmark's worst seed (no rise at
+/// all, what a DAgger that only re-fits its start would show, is 0). The seed-to-seed spread
+/// (sd 0.078) is too wide for a "worst − 2 sd" rule to demand any rise from three seeds.
+const BAR: f32 = 0.077;
+#[wasm_bindgen_test(unsupported = test)]
+fn dagger_agrees_with_its_expert_on_its_own_states_more_than_its_bc_start() {
+    let mut rises: Vec<f32> = [101, 102, 103]
+        .into_iter()
+        .map(|seed| {
+            let (start, after) = agreement_before_and_after_the_rounds(seed);
+            eprintln!("seed {seed}: agreement {start:.3} -> {after:.3}");
+            after - start
+        })
+        .collect();
+    rises.sort_by(f32::total_cmp);
+    assert!(rises[1] >= BAR, "median rise of on-policy agreement {:.3} (rises {rises:?}) is below the bar {BAR}", rises[1]);
 }
 
 /// A flight by a policy with a take-over in the middle and a stretch the heuristic flew.
