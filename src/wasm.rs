@@ -784,7 +784,7 @@ impl Agent {
     /// `{steps, finish, shards}`; `null` when this agent collects alone (one shard, no PPO
     /// rollout, GAIL's BC pre-training): then `train_for` as usual.
     pub fn rollout_job(&mut self, budget: u32) -> Result<JsValue, JsError> {
-        match self.inner.get_mut().rollout_ppo().and_then(|p| p.rollout_job(u64::from(budget))) {
+        match self.inner.get_mut().sharded_rollout().and_then(|s| s.job(u64::from(budget))) {
             Some(job) => {
                 self.piece_started = Some(now_seconds());
                 to_js(&job)
@@ -793,19 +793,19 @@ impl Agent {
         }
     }
 
-    fn ppo(&mut self) -> Result<&mut agents::Ppo, JsError> {
-        self.inner.get_mut().rollout_ppo().ok_or_else(|| JsError::new("this agent collects no PPO rollout now"))
+    fn shards(&mut self) -> Result<agents::rollout::ShardedRollout<'_>, JsError> {
+        self.inner.get_mut().sharded_rollout().ok_or_else(|| JsError::new("this agent collects no rollout in shards now"))
     }
 
     /// What builds rollout shard `k` in a worker (`RolloutShard`): sent when the run starts or
     /// resumes; afterwards each segment carries the shard's state back.
     pub fn shard_spec(&mut self, k: u32) -> Result<Vec<u8>, JsError> {
-        self.ppo()?.shard_spec(k as usize).map_err(err)
+        self.shards()?.shard_spec(k as usize).map_err(err)
     }
 
     /// The acting weights the rollout workers are sent for each piece of the rollout.
     pub fn policy_bytes(&mut self) -> Result<Vec<u8>, JsError> {
-        self.ppo()?.policy_bytes().map_err(err)
+        self.shards()?.policy_bytes().map_err(err)
     }
 
     /// Takes in the rollout workers' segments of a `rollout_job` of `steps` steps (an array of
@@ -814,10 +814,10 @@ impl Agent {
     pub fn train_with_segments(&mut self, steps: u32, segments: js_sys::Array) -> Result<JsValue, JsError> {
         let bytes: Vec<Vec<u8>> = segments.iter().map(|v| js_sys::Uint8Array::new(&v).to_vec()).collect();
         let refs: Vec<&[u8]> = bytes.iter().map(Vec::as_slice).collect();
-        let ppo = self.ppo()?;
-        ppo.supply_segments(steps as usize, &refs).map_err(err)?;
-        let budget = steps as u64 * ppo.config().n_envs as u64;
-        let before = ppo.env_steps();
+        let mut shards = self.shards()?;
+        shards.supply_segments(steps as usize, &refs).map_err(err)?;
+        let budget = steps as u64 * shards.n_envs() as u64;
+        let before = self.inner.get().progress().env_steps;
         let mut progress = self.session.step(self.inner.get_mut(), budget).map_err(err)?;
         if let Some(t0) = self.piece_started.take() {
             let secs = now_seconds() - t0;
@@ -831,14 +831,14 @@ impl Agent {
 /// steps its envs with the weights it is sent and returns its segment of the rollout.
 #[wasm_bindgen]
 pub struct RolloutShard {
-    inner: agents::ppo::RemoteShard,
+    inner: agents::rollout::RemoteShard,
 }
 
 #[wasm_bindgen]
 impl RolloutShard {
     #[wasm_bindgen(constructor)]
     pub fn new(spec: &[u8]) -> Result<RolloutShard, JsError> {
-        Ok(RolloutShard { inner: agents::ppo::RemoteShard::new(spec).map_err(err)? })
+        Ok(RolloutShard { inner: agents::Ppo::remote_shard(spec).map_err(err)? })
     }
 
     /// `steps` steps with `weights` (the learner's `policy_bytes`); `finish`: the last piece of

@@ -1,11 +1,10 @@
-//! A rollout in shards (`rollout_shards`, see `agents::shard`): one shard trains exactly as the
+//! A rollout in shards (`rollout_shards`, see `agents::rollout`): one shard trains exactly as the
 //! plain unsharded loop written out in this file; for K shards the run is the same whether they
 //! are collected one after another, on threads, in chunks of any size, or elsewhere (the page's
 //! Web Workers, here `RemoteShard`s) and handed in; a sharded run resumes exactly; a bad segment
 //! is refused and changes nothing; and GAIL's generator shards the same way.
 
-use lunar_lab::agents::ppo::RemoteShard;
-use lunar_lab::agents::shard::clip_action;
+use lunar_lab::agents::rollout::{RemoteShard, clip_action};
 use lunar_lab::agents::{self, Agent, AgentSetup, Ppo, PpoConfig, Rollout, build_agent};
 use lunar_lab::env::{self, Action, VecEnv};
 use lunar_lab::nn::{categorical, gaussian};
@@ -136,10 +135,10 @@ fn one_shard_trains_bit_for_bit_as_the_unsharded_loop() {
 fn shards_on_threads_train_as_shards_in_turn() {
     for (shards, continuous) in [(2, false), (3, true)] {
         let mut in_turn = ppo(shards, continuous);
-        in_turn.set_threads(1);
+        in_turn.sharded_rollout().unwrap().set_threads(1);
         let a = run(&mut in_turn, 70);
         let mut threaded = ppo(shards, continuous);
-        threaded.set_threads(shards);
+        threaded.sharded_rollout().unwrap().set_threads(shards);
         let b = run(&mut threaded, 70);
         assert_eq!(a, b, "{shards} shards: episodes");
         assert_eq!(weight_bits(&in_turn), weight_bits(&threaded), "{shards} shards: weights");
@@ -163,19 +162,19 @@ fn ppo_run(shards: usize, continuous: bool) -> Ppo {
 /// rollout workers: built from the shards' specs when empty, then kept), or here when there is
 /// no piece for them.
 fn run_piece_remote(agent: &mut dyn Agent, remotes: &mut Vec<RemoteShard>, chunk: u64) -> Vec<(u32, u64)> {
-    let job = agent.rollout_ppo().and_then(|p| p.rollout_job(chunk));
+    let job = agent.sharded_rollout().and_then(|s| s.job(chunk));
     let finishes = job.as_ref().is_some_and(|j| j.finish);
     let budget = match job {
         Some(job) => {
-            let ppo = agent.rollout_ppo().unwrap();
+            let mut shards = agent.sharded_rollout().unwrap();
             if remotes.is_empty() {
-                *remotes = (0..job.shards).map(|k| RemoteShard::new(&ppo.shard_spec(k).unwrap()).unwrap()).collect();
+                *remotes = (0..job.shards).map(|k| Ppo::remote_shard(&shards.shard_spec(k).unwrap()).unwrap()).collect();
             }
-            let weights = ppo.policy_bytes().unwrap();
+            let weights = shards.policy_bytes().unwrap();
             let segments: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
             let refs: Vec<&[u8]> = segments.iter().map(Vec::as_slice).collect();
-            ppo.supply_segments(job.steps, &refs).unwrap();
-            (job.steps * ppo.config().n_envs) as u64
+            shards.supply_segments(job.steps, &refs).unwrap();
+            (job.steps * shards.n_envs()) as u64
         }
         None => chunk,
     };
@@ -232,9 +231,10 @@ fn a_sharded_run_resumes_exactly_also_after_its_shards_ran_elsewhere() {
 #[wasm_bindgen_test(unsupported = test)]
 fn a_bad_segment_is_refused_and_nothing_is_taken_in() {
     let mut agent = ppo(2, false);
-    let job = agent.rollout_job(70).unwrap();
-    let weights = agent.policy_bytes().unwrap();
-    let mut remotes: Vec<RemoteShard> = (0..2).map(|k| RemoteShard::new(&agent.shard_spec(k).unwrap()).unwrap()).collect();
+    let mut shards = agent.sharded_rollout().unwrap();
+    let job = shards.job(70).unwrap();
+    let weights = shards.policy_bytes().unwrap();
+    let mut remotes: Vec<RemoteShard> = (0..2).map(|k| Ppo::remote_shard(&shards.shard_spec(k).unwrap()).unwrap()).collect();
     let good: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
     let short = remotes[1].collect(&weights, job.steps - 1, false).unwrap();
     let cases: [(&str, Vec<&[u8]>); 4] = [
@@ -244,11 +244,11 @@ fn a_bad_segment_is_refused_and_nothing_is_taken_in() {
         ("segment of shard 0", vec![&good[1], &good[0]]),
     ];
     for (what, segments) in cases {
-        let err = agent.supply_segments(job.steps, &segments).unwrap_err().to_string();
+        let err = shards.supply_segments(job.steps, &segments).unwrap_err().to_string();
         assert!(err.contains(what), "expected `{what}` in: {err}");
-        assert_eq!(agent.rollout_job(70), Some(job), "nothing was taken in");
+        assert_eq!(shards.job(70), Some(job), "nothing was taken in");
     }
-    assert!(RemoteShard::new(b"not a shard").is_err());
+    assert!(Ppo::remote_shard(b"not a shard").is_err());
     assert!(remotes[0].collect(b"no weights", 3, false).is_err());
     assert!(remotes[0].collect(&weights, 0, false).is_err());
 }
@@ -260,7 +260,7 @@ fn gail_generator_collects_in_shards_too() {
     let json = r#"{"bc_init": false, "ppo": {"total_steps": 600, "n_envs": 4, "n_steps": 48, "batch_size": 48, "n_epochs": 1, "hidden": [16], "rollout_shards": 2}}"#;
     let build = || build_agent(&AgentSetup { config_json: Some(json.into()), demos: Some(demos.clone()), ..AgentSetup::new("gail", env.clone(), 3) }).unwrap();
     let mut here = build();
-    assert_eq!(here.rollout_ppo().unwrap().shard_count(), 2);
+    assert_eq!(here.sharded_rollout().unwrap().shard_count(), 2);
     let a = run(here.as_mut(), 70);
     let mut away = build();
     let b = run_remote(away.as_mut(), 70);

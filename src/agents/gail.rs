@@ -44,6 +44,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
+use super::rollout::ShardedRollout;
 use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
 use super::{Agent, AgentError, Identity, Metrics, PolicyView, Progress};
 use super::state::{self, StateReader, StateWriter};
@@ -329,9 +330,9 @@ impl Agent for Gail {
         &self.params
     }
 
-    /// The generator, once the BC pre-training (which takes no env step) is over.
-    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
-        if self.pretrain.is_some() { None } else { Some(&mut self.generator) }
+    /// The generator's, once the BC pre-training (which takes no env step) is over.
+    fn sharded_rollout(&mut self) -> Option<ShardedRollout<'_>> {
+        if self.pretrain.is_some() { None } else { self.generator.sharded_rollout() }
     }
 
     fn loaded(&mut self) -> Result<(), AgentError> {

@@ -43,6 +43,7 @@ pub mod gail;
 pub mod gcsl;
 pub mod hyperparams;
 pub mod ppo;
+pub mod rollout;
 pub mod shard;
 pub mod registry;
 pub mod state;
@@ -399,9 +400,10 @@ pub trait Agent {
         Ok(())
     }
 
-    /// The PPO whose rollout this agent is collecting, for rollout shards collected elsewhere
-    /// (see [`shard`]): PPO itself, GAIL's generator; `None` for the others.
-    fn rollout_ppo(&mut self) -> Option<&mut Ppo> {
+    /// The rollout this agent collects in shards (see [`rollout`]), for shards stepped elsewhere
+    /// and the threads they run on: PPO's and GAIL's generator's with `rollout_shards` > 1, `None`
+    /// for the others.
+    fn sharded_rollout(&mut self) -> Option<rollout::ShardedRollout<'_>> {
         None
     }
 

@@ -1,46 +1,16 @@
-//! An on-policy rollout collected in shards, so that one run can use more than one core.
-//!
-//! The `n_envs` envs of a rollout are split into K contiguous shards; each shard owns its envs and
-//! the RNG its actions are sampled from, so given the current weights a shard can step anywhere: on
-//! this thread, on another thread (natively, [`collect_all`]) or in another Web Worker (the page,
-//! through [`Segment::to_bytes`] and [`Segment::from_bytes`]). Each shard returns a [`Segment`],
-//! its part of the rollout, and the segments are put back together in shard order, env by env
-//! within each step. Nothing in a shard depends on when the others run, so the rollout is the same
-//! for a given K whatever the timing; K = 1 is the unsharded rollout, its actions drawn from the
-//! agent's own RNG as before.
+//! The bytes a rollout's shards travel in (see `agents::rollout`): a shard's state
+//! ([`ShardState`], what builds it elsewhere), and its part of the rollout ([`Segment`], what it
+//! sends back), both as safetensors; and the `[len, 2]` action rows that the training state
+//! files use too.
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
 use super::{AgentError, Rollout};
-use crate::env::{self, Action, OBS_DIM, Obs, Outcome, ReplayState, VecEnv};
+use crate::env::{self, Action, OBS_DIM, Outcome, ReplayState};
 use crate::nn::checkpoint::{self, CheckpointError, Reader, TensorData};
 use crate::rng::Rng;
-
-/// The policy's decision for a batch of observations.
-pub struct Decisions {
-    pub actions: Vec<Action>,
-    pub log_probs: Vec<f32>,
-    pub values: Vec<f32>,
-}
-
-/// What a shard needs of the policy: read-only, so every shard shares one copy of the weights.
-pub trait Acting: Sync {
-    /// Actions for a batch of observations, sampled with `rng` (greedy when `None`), with their
-    /// log probabilities and the critic's values.
-    fn decide(&self, obs: &[Obs], rng: Option<&mut Rng>) -> Result<Decisions, AgentError>;
-    /// The critic's values of a batch of observations.
-    fn values(&self, obs: &[Obs]) -> Result<Vec<f32>, AgentError>;
-}
-
-/// What the env is given: Gaussian actions are stored unclipped and clipped to [-1, 1] here.
-pub fn clip_action(a: Action) -> Action {
-    match a {
-        Action::Continuous([x, y]) => Action::Continuous([x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0)]),
-        discrete => discrete,
-    }
-}
 
 /// The sizes of K contiguous shards of `n` envs: the first `n % k` one env larger.
 pub fn shard_sizes(n: usize, k: usize) -> Vec<usize> {
@@ -79,138 +49,11 @@ pub struct Segment {
     pub end: Option<ShardState>,
 }
 
-/// Steps `envs` `steps` times with `policy`, sampling with `rng`; `finish`: the segment completes
-/// the rollout, so the values of the next observations are computed too.
-pub fn collect_segment(
-    policy: &dyn Acting,
-    envs: &mut VecEnv,
-    rng: &mut Rng,
-    steps: usize,
-    finish: bool,
-) -> Result<Segment, AgentError> {
-    let n = envs.len();
-    let mut seg = Segment { part: Rollout::new(n, steps), finish, rewards: Vec::with_capacity(n * steps), episodes: Vec::new(), end: None };
-    let r = &mut seg.part;
-    for t in 0..steps {
-        let obs: Vec<Obs> = envs.obs().to_vec();
-        let decided = policy.decide(&obs, Some(rng))?;
-        let env_actions: Vec<Action> = decided.actions.iter().map(|a| clip_action(*a)).collect();
-        let stepped = envs.try_step(&env_actions).map_err(AgentError::from)?;
-
-        // Time-limit cuts: bootstrap V(final observation), which needs one more critic pass.
-        let cut: Vec<usize> = (0..n).filter(|&e| stepped[e].step.truncated && !stepped[e].step.terminated).collect();
-        let mut timeout_values = vec![0.0f32; n];
-        if !cut.is_empty() {
-            let final_obs: Vec<Obs> = cut.iter().map(|&e| stepped[e].step.obs).collect();
-            for (&e, v) in cut.iter().zip(policy.values(&final_obs)?) {
-                timeout_values[e] = v;
-            }
-        }
-        for (e, s) in stepped.iter().enumerate() {
-            r.obs.push(obs[e]);
-            r.actions.push(decided.actions[e]);
-            r.log_probs.push(decided.log_probs[e]);
-            r.values.push(decided.values[e]);
-            r.dones.push(s.step.terminated || s.step.truncated);
-            r.timeout_values.push(timeout_values[e]);
-            seg.rewards.push(s.step.reward);
-            if let Some(end) = &s.episode {
-                seg.episodes.push(SegmentEpisode { t, env: e, ret: end.ret, len: end.len, outcome: end.outcome });
-            }
-        }
+impl Segment {
+    /// An empty segment of `steps` steps of `n_envs` envs, to be stepped into.
+    pub fn new(n_envs: usize, steps: usize, finish: bool) -> Self {
+        Segment { part: Rollout::new(n_envs, steps), finish, rewards: Vec::with_capacity(n_envs * steps), episodes: Vec::new(), end: None }
     }
-    if finish {
-        r.last_values = policy.values(envs.obs())?;
-    }
-    Ok(seg)
-}
-
-/// A shard's envs: here, or away (stepping elsewhere), as the state they were left in.
-pub enum ShardEnvs {
-    Here(VecEnv),
-    Away(ReplayState),
-}
-
-/// One shard of a sharded rollout.
-pub struct Shard {
-    pub envs: ShardEnvs,
-    /// The RNG its actions are drawn from; `None` for the one shard of K = 1, which draws from
-    /// the agent's own RNG (the unsharded stream, shared with the minibatch order).
-    pub rng: Option<Rng>,
-}
-
-impl Shard {
-    pub fn len(&self) -> usize {
-        match &self.envs {
-            ShardEnvs::Here(v) => v.len(),
-            ShardEnvs::Away(r) => r.episodes.len(),
-        }
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    pub fn replay_state(&self) -> ReplayState {
-        match &self.envs {
-            ShardEnvs::Here(v) => v.replay_state(),
-            ShardEnvs::Away(r) => r.clone(),
-        }
-    }
-
-    /// The shard's envs here, rebuilt from their replay state if they were away.
-    pub fn here(&mut self, config: &env::Config) -> Result<&mut VecEnv, AgentError> {
-        if let ShardEnvs::Away(replay) = &self.envs {
-            self.envs = ShardEnvs::Here(VecEnv::from_replay(config.clone(), replay)?);
-        }
-        match &mut self.envs {
-            ShardEnvs::Here(v) => Ok(v),
-            ShardEnvs::Away(_) => unreachable!("brought here above"),
-        }
-    }
-
-    /// Takes in a segment that ran elsewhere: from now on the shard is where that segment left it.
-    pub fn moved_on(&mut self, end: ShardState) {
-        self.envs = ShardEnvs::Away(end.envs);
-        self.rng = Some(end.rng);
-    }
-}
-
-/// Collects one segment of `steps` steps from every shard (K > 1: each shard with its own RNG),
-/// on up to `threads` threads natively (contiguous groups of shards), in order in wasm.
-pub fn collect_all(
-    policy: &dyn Acting,
-    shards: &mut [Shard],
-    config: &env::Config,
-    steps: usize,
-    finish: bool,
-    threads: usize,
-) -> Result<Vec<Segment>, AgentError> {
-    let one = |shard: &mut Shard| -> Result<Segment, AgentError> {
-        let mut rng = shard.rng.take().expect("a shard of K > 1 owns its RNG");
-        let seg = shard.here(config).and_then(|envs| collect_segment(policy, envs, &mut rng, steps, finish));
-        shard.rng = Some(rng);
-        seg
-    };
-    let threads = threads.clamp(1, shards.len().max(1));
-    #[cfg(not(target_arch = "wasm32"))]
-    if threads > 1 {
-        let group = shards.len().div_ceil(threads);
-        let results: Vec<Result<Vec<Segment>, AgentError>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = shards
-                .chunks_mut(group)
-                .map(|chunk| scope.spawn(move || chunk.iter_mut().map(one).collect::<Result<Vec<_>, _>>()))
-                .collect();
-            handles.into_iter().map(|h| h.join().expect("a rollout thread panicked")).collect()
-        });
-        let mut out = Vec::with_capacity(shards.len());
-        for r in results {
-            out.extend(r?);
-        }
-        return Ok(out);
-    }
-    let _ = threads;
-    shards.iter_mut().map(one).collect()
 }
 
 fn bad(key: &str, reason: impl Into<String>) -> AgentError {

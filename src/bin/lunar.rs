@@ -413,9 +413,9 @@ fn train(mut args: Args) -> Result<(), String> {
             if name == "dagger" { dagger.build(setup, demos_path.is_some())? } else { agents::build_agent(&setup).map_err(|e| e.to_string())? }
         }
     };
-    if let (Some(n), Some(ppo)) = (threads, agent.rollout_ppo()) {
+    if let (Some(n), Some(mut shards)) = (threads, agent.sharded_rollout()) {
         // A resumed run keeps its shards (they decide its results); the threads only run them.
-        ppo.set_threads(n);
+        shards.set_threads(n);
     }
     let name = agent.name();
     println!("{} {}", agent.name(), agent.config_json());
