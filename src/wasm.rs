@@ -838,7 +838,7 @@ pub struct RolloutShard {
 impl RolloutShard {
     #[wasm_bindgen(constructor)]
     pub fn new(spec: &[u8]) -> Result<RolloutShard, JsError> {
-        Ok(RolloutShard { inner: agents::Ppo::remote_shard(spec).map_err(err)? })
+        Ok(RolloutShard { inner: agents::rollout::RemoteShard::new(spec).map_err(err)? })
     }
 
     /// `steps` steps with `weights` (the learner's `policy_bytes`); `finish`: the last piece of

@@ -168,7 +168,7 @@ fn run_piece_remote(agent: &mut dyn Agent, remotes: &mut Vec<RemoteShard>, chunk
         Some(job) => {
             let mut shards = agent.sharded_rollout().unwrap();
             if remotes.is_empty() {
-                *remotes = (0..job.shards).map(|k| Ppo::remote_shard(&shards.shard_spec(k).unwrap()).unwrap()).collect();
+                *remotes = (0..job.shards).map(|k| RemoteShard::new(&shards.shard_spec(k).unwrap()).unwrap()).collect();
             }
             let weights = shards.policy_bytes().unwrap();
             let segments: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
@@ -234,7 +234,7 @@ fn a_bad_segment_is_refused_and_nothing_is_taken_in() {
     let mut shards = agent.sharded_rollout().unwrap();
     let job = shards.job(70).unwrap();
     let weights = shards.policy_bytes().unwrap();
-    let mut remotes: Vec<RemoteShard> = (0..2).map(|k| Ppo::remote_shard(&shards.shard_spec(k).unwrap()).unwrap()).collect();
+    let mut remotes: Vec<RemoteShard> = (0..2).map(|k| RemoteShard::new(&shards.shard_spec(k).unwrap()).unwrap()).collect();
     let good: Vec<Vec<u8>> = remotes.iter_mut().map(|r| r.collect(&weights, job.steps, job.finish).unwrap()).collect();
     let short = remotes[1].collect(&weights, job.steps - 1, false).unwrap();
     let cases: [(&str, Vec<&[u8]>); 4] = [
@@ -248,7 +248,7 @@ fn a_bad_segment_is_refused_and_nothing_is_taken_in() {
         assert!(err.contains(what), "expected `{what}` in: {err}");
         assert_eq!(shards.job(70), Some(job), "nothing was taken in");
     }
-    assert!(Ppo::remote_shard(b"not a shard").is_err());
+    assert!(RemoteShard::new(b"not a shard").is_err());
     assert!(remotes[0].collect(b"no weights", 3, false).is_err());
     assert!(remotes[0].collect(&weights, 0, false).is_err());
 }

@@ -15,37 +15,33 @@
 //!         Adam step on L with the gradient clipped to max_grad_norm
 //! ```
 //!
-//! The file reads in that order: [`Ppo::collect`], [`Ppo::update`] (GAE, epochs, minibatches) and
-//! [`Ppo::minibatch_step`] (the losses). Defaults are rl-zoo's tuned LunarLander-v3 PPO (SB3's
-//! loss conventions). Separate actor and critic MLPs as in SB3's `MlpPolicy`. Continuous actions:
-//! a diagonal Gaussian with a learned state-independent log std; actions are stored unclipped and
-//! clipped to [-1, 1] for the env.
+//! The file reads in that order: [`Ppo::collect`] fills the rollout, [`Ppo::update`] runs GAE and
+//! the epochs of minibatches, [`Ppo::minibatch_step`] the losses. Defaults are rl-zoo's tuned
+//! LunarLander-v3 PPO with SB3's loss conventions. The networks are an [`ActorCritic`]: tensor
+//! names `actor.{i}.weight|bias`, `critic.{i}.weight|bias`, and `actor.log_std` `[2]` for the
+//! continuous lander.
 //!
-//! Tensor names: `actor.{i}.weight|bias`, `critic.{i}.weight|bias`, and `actor.log_std` `[2]` for
-//! the continuous lander.
-//!
-//! For GAIL the loop is split: [`Ppo::collect`] fills the rollout, [`Ppo::rollout`] exposes it
+//! GAIL drives the loop split: [`Ppo::collect`] fills the rollout, [`Ppo::rollout`] exposes it
 //! (without rewards), and [`Ppo::update`] takes the rewards to learn from as an argument.
 //!
 //! Collecting is the rollout source's (`agents::rollout`): with one shard (the default) it is the
-//! plain loop, its actions drawn from the same RNG as the minibatch order; with `rollout_shards`
-//! shards it steps them on threads natively, or hands them to the page's Web Workers
-//! ([`Agent::sharded_rollout`], [`Ppo::remote_shard`]).
+//! plain vectorised loop, its actions drawn from the same RNG as the minibatch order; with
+//! `rollout_shards` shards it is a run of its own, deterministic for its shard count, whose shards
+//! step on threads natively or in the page's Web Workers ([`Agent::sharded_rollout`]).
 
-use candle_core::{Tensor, Var};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::hyperparams::hyperparameters;
-use super::rollout::{ActorCritic, RemoteShard, RolloutSource, ShardedRollout, clip_action, next_piece};
+use super::rollout::{ActorCritic, RolloutSource, Shape, ShardedRollout, clip_action, next_piece};
 use super::state::{StateReader, StateWriter};
 use super::{
     Agent, AgentError, ConfigError, DivergenceGuard, EpisodeSummary, Identity, Metrics, PolicyView, Progress, Rollout,
     check, compute_gae, flatten_obs, learning_rate_at, permutation,
 };
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
-use crate::nn::checkpoint::Metadata;
 use crate::nn::optim::{Adam, AdamConfig};
-use crate::nn::{Activation, DEVICE, Mlp, NnError, ParamSet};
+use crate::nn::{Activation, DEVICE, ParamSet};
 use crate::rng::Rng;
 
 const AGENT: &str = "ppo";
@@ -97,27 +93,24 @@ fn is_one(n: &usize) -> bool {
 impl PpoConfig {
     /// At least 1 (2 to normalise advantages), and no larger than the rollout it is drawn from.
     fn check_batch_size(&self) -> Result<(), ConfigError> {
-        check::non_zero(AGENT, "batch_size", self.batch_size as u64)?;
+        let (n_envs, n_steps, batch_size) = (self.n_envs, self.n_steps, self.batch_size);
+        check::non_zero(AGENT, "batch_size", batch_size as u64)?;
         // Checked before the product is formed: a huge n_steps must not overflow it.
-        check::that(AGENT, "n_steps", self.n_steps <= MAX_ROLLOUT / self.n_envs, || {
-            format!("n_envs * n_steps must be at most {MAX_ROLLOUT}, got {} * {}", self.n_envs, self.n_steps)
+        check::that(AGENT, "n_steps", n_steps <= MAX_ROLLOUT / n_envs, || {
+            format!("n_envs * n_steps must be at most {MAX_ROLLOUT}, got {n_envs} * {n_steps}")
         })?;
-        let rollout = self.n_envs * self.n_steps;
-        check::that(AGENT, "batch_size", self.batch_size <= rollout, || {
-            format!(
-                "a minibatch of {} is larger than the rollout buffer of n_envs * n_steps = {rollout}",
-                self.batch_size
-            )
+        let rollout = n_envs * n_steps;
+        check::that(AGENT, "batch_size", batch_size <= rollout, || {
+            format!("a minibatch of {batch_size} is larger than the rollout buffer of n_envs * n_steps = {rollout}")
         })?;
-        check::that(AGENT, "batch_size", !self.normalize_advantage || self.batch_size > 1, || {
+        check::that(AGENT, "batch_size", !self.normalize_advantage || batch_size > 1, || {
             "must be at least 2 to normalise advantages per minibatch".into()
         })
     }
 
     fn shards_fit_envs(&self) -> Result<(), ConfigError> {
-        check::that(AGENT, "rollout_shards", self.rollout_shards <= self.n_envs, || {
-            format!("at most n_envs = {} (one env per shard), got {}", self.n_envs, self.rollout_shards)
-        })
+        let (n_envs, shards) = (self.n_envs, self.rollout_shards);
+        check::that(AGENT, "rollout_shards", shards <= n_envs, || format!("at most n_envs = {n_envs} (one env per shard), got {shards}"))
     }
 }
 
@@ -143,57 +136,41 @@ pub struct UpdateStats {
 impl UpdateStats {
     /// What a chunk reports of an update, by name (the one place the names are written).
     pub fn metrics(&self) -> [(&'static str, f32); 8] {
-        let s = self;
         [
-            ("loss", s.loss),
-            ("policy_loss", s.policy_loss),
-            ("value_loss", s.value_loss),
-            ("entropy", s.entropy),
-            ("approx_kl", s.approx_kl),
-            ("clip_fraction", s.clip_fraction),
-            ("explained_variance", s.explained_variance),
-            ("grad_norm", s.grad_norm),
+            ("loss", self.loss),
+            ("policy_loss", self.policy_loss),
+            ("value_loss", self.value_loss),
+            ("entropy", self.entropy),
+            ("approx_kl", self.approx_kl),
+            ("clip_fraction", self.clip_fraction),
+            ("explained_variance", self.explained_variance),
+            ("grad_norm", self.grad_norm),
         ]
     }
 
-    /// The means over the minibatches `steps` (summed in f64, in order).
+    /// The means over the minibatches `steps` (summed in f64, in order), with the rollout's
+    /// explained variance and the update's learning rate.
     fn mean(steps: &[UpdateStats], explained_variance: f32, learning_rate: f64) -> Self {
-        let mean = |f: fn(&UpdateStats) -> f32| (steps.iter().fold(0.0, |sum, s| sum + f(s) as f64) / steps.len() as f64) as f32;
-        UpdateStats {
-            loss: mean(|s| s.loss),
-            policy_loss: mean(|s| s.policy_loss),
-            value_loss: mean(|s| s.value_loss),
-            entropy: mean(|s| s.entropy),
-            approx_kl: mean(|s| s.approx_kl),
-            clip_fraction: mean(|s| s.clip_fraction),
-            grad_norm: mean(|s| s.grad_norm),
-            explained_variance,
-            learning_rate,
-            minibatches: steps.len() as u32,
+        let mut sums = [0.0f64; 8];
+        for step in steps {
+            sums.iter_mut().zip(step.metrics()).for_each(|(sum, (_, value))| *sum += value as f64);
         }
+        let [loss, policy_loss, value_loss, entropy, approx_kl, clip_fraction, _, grad_norm] = sums.map(|sum| (sum / steps.len() as f64) as f32);
+        let minibatches = steps.len() as u32;
+        UpdateStats { loss, policy_loss, value_loss, entropy, approx_kl, clip_fraction, explained_variance, grad_norm, learning_rate, minibatches }
     }
 }
 
-/// The actor and critic MLPs (separate, as in SB3's `MlpPolicy`) and the continuous lander's log
-/// std, initialised from `init_rng`, and their params.
-fn actor_critic(config: &PpoConfig, env_config: &env::Config, init_rng: &mut Rng) -> Result<(ActorCritic, ParamSet), AgentError> {
+/// The actor and critic: separate MLPs, as in SB3's `MlpPolicy`.
+fn shape(config: &PpoConfig, env_config: &env::Config) -> Shape {
     let action_dim = if env_config.continuous { CONT_ACTION_DIM } else { N_DISCRETE_ACTIONS };
     let sizes = |hidden: &[usize], out: usize| [&[OBS_DIM], hidden, &[out]].concat();
-    let critic_hidden = config.critic_hidden.as_deref().unwrap_or(&config.hidden);
-    // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
-    let actor = Mlp::new("actor", &sizes(&config.hidden, action_dim), config.activation, 0.01, init_rng)?;
-    let critic = Mlp::new("critic", &sizes(critic_hidden, 1), config.activation, 1.0, init_rng)?;
-    let mut params = ParamSet::new();
-    params.extend(actor.params());
-    params.extend(critic.params());
-    let log_std = if env_config.continuous {
-        let v = Var::from_vec(vec![config.log_std_init as f32; CONT_ACTION_DIM], CONT_ACTION_DIM, &DEVICE)?;
-        params.push("actor.log_std", v.clone());
-        Some(v)
-    } else {
-        None
-    };
-    Ok((ActorCritic { actor, critic, log_std }, params))
+    Shape {
+        actor: sizes(&config.hidden, action_dim),
+        critic: sizes(config.critic_hidden.as_deref().unwrap_or(&config.hidden), 1),
+        activation: config.activation,
+        log_std: env_config.continuous.then_some(config.log_std_init),
+    }
 }
 
 pub struct Ppo {
@@ -224,32 +201,17 @@ impl Ppo {
         let mut init_rng = rng.split();
         let act_rng = rng.split();
         let env_seed = rng.next_u64();
-        let (policy, params) = actor_critic(&config, &env_config, &mut init_rng)?;
+        let (shape, rollout) = (shape(&config, &env_config), Rollout::new(config.n_envs, config.n_steps));
+        let (policy, params) = ActorCritic::new(&shape, &mut init_rng)?;
         let optimizer = Adam::new(
             params.clone(),
             // SB3 builds PPO's Adam with eps = 1e-5.
             AdamConfig { lr: config.learning_rate, eps: 1e-5, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
         );
-        let mut spec = Metadata::new();
-        spec.insert("ppo".into(), serde_json::to_string(&config).expect("config serialises"));
-        spec.insert("env".into(), serde_json::to_string(&env_config).expect("config serialises"));
-        let source = RolloutSource::new(&env_config, config.n_envs, config.rollout_shards, env_seed, &mut rng, spec)?;
-        Ok(Self {
-            rollout: Rollout::new(config.n_envs, config.n_steps),
-            env_rewards: Vec::with_capacity(config.n_envs * config.n_steps),
-            config,
-            env_config,
-            policy,
-            params,
-            optimizer,
-            source,
-            rng,
-            act_rng,
-            env_steps: 0,
-            updates: 0,
-            last_stats: None,
-            diverged: DivergenceGuard::default(),
-        })
+        let source = RolloutSource::new(&rollout, config.rollout_shards, &env_config, env_seed, &mut rng, &shape)?;
+        let env_rewards = Vec::with_capacity(rollout.n_envs * rollout.n_steps);
+        let (env_steps, updates, last_stats, diverged) = (0, 0, None, DivergenceGuard::default());
+        Ok(Self { config, env_config, policy, params, optimizer, source, rng, act_rng, rollout, env_rewards, env_steps, updates, last_stats, diverged })
     }
 
     pub fn config(&self) -> &PpoConfig {
@@ -326,7 +288,7 @@ impl Ppo {
         let (c, r, b) = (&self.config, &self.rollout, idx.len());
         let rows = |of: &[f32]| Tensor::from_vec(idx.iter().map(|&i| of[i]).collect::<Vec<_>>(), b, &DEVICE);
         let obs = Tensor::from_vec(flatten_obs(idx.iter().map(|&i| &r.obs[i])), (b, OBS_DIM), &DEVICE)?;
-        let old_log_probs = rows(&r.log_probs)?;
+        let (old_log_probs, old_values) = (rows(&r.log_probs)?, rows(&r.values)?);
         let mut adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
         if c.normalize_advantage && b > 1 {
             normalize(&mut adv);
@@ -349,10 +311,7 @@ impl Ppo {
         let values = self.policy.critic.forward(&obs)?.squeeze(1)?;
         let values = match c.clip_range_vf {
             None => values,
-            Some(clip) => {
-                let old = rows(&r.values)?;
-                (&old + (values - &old)?.clamp(-clip as f32, clip as f32)?)?
-            }
+            Some(clip) => (&old_values + (values - &old_values)?.clamp(-clip as f32, clip as f32)?)?,
         };
         let value_loss = (returns - values)?.sqr()?.mean_all()?;
 
@@ -360,7 +319,7 @@ impl Ppo {
         let clip = c.clip_range as f32;
         let step = match self.optimizer.backward_step(&loss) {
             Ok(step) => step,
-            Err(e) => return Err(self.diverge(e)),
+            Err(e) => return Err(self.diverged.network_error(self.updates + 1, e)),
         };
         self.updates += 1;
 
@@ -377,24 +336,9 @@ impl Ppo {
         })
     }
 
-    fn diverge(&mut self, e: NnError) -> AgentError {
-        self.diverged.network_error(self.updates + 1, e)
-    }
-
     fn finished(&self) -> bool {
         // Like SB3, the rollout under way is completed even if it passes `total_steps`.
         self.env_steps >= self.config.total_steps && self.rollout.is_empty()
-    }
-
-    /// One shard of the rollout stepped away from its learner (a rollout worker in the page), built
-    /// from [`ShardedRollout::shard_spec`].
-    pub fn remote_shard(spec: &[u8]) -> Result<RemoteShard, AgentError> {
-        RemoteShard::from_spec(spec, |config: PpoConfig, env| {
-            config.validate()?;
-            // The weights come with every segment; these initial ones are never acted on.
-            let (policy, params) = actor_critic(&config, env, &mut Rng::new(0))?;
-            Ok((policy, params, config.n_steps))
-        })
     }
 }
 

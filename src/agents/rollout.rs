@@ -15,15 +15,14 @@
 //! cannot be split.
 
 use candle_core::{D, Tensor, Var};
-use serde::Serialize;
-use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 
 use super::shard::{Segment, SegmentEpisode, ShardState, shard_sizes};
 use super::state::{StateReader, StateWriter};
 use super::{AgentError, PolicyView, Rollout, flatten_obs};
 use crate::env::{self, Action, CONT_ACTION_DIM, Obs, ReplayState, VecEnv};
 use crate::nn::checkpoint::{self, CheckpointError, Metadata, Reader};
-use crate::nn::{DEVICE, Mlp, ParamSet, categorical, gaussian};
+use crate::nn::{Activation, DEVICE, Mlp, ParamSet, categorical, gaussian};
 use crate::rng::Rng;
 
 /// The policy's decision for a batch of observations.
@@ -31,6 +30,18 @@ pub struct Decisions {
     pub actions: Vec<Action>,
     pub log_probs: Vec<f32>,
     pub values: Vec<f32>,
+}
+
+/// What an [`ActorCritic`] is built from, here or in a rollout worker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Shape {
+    /// Layer widths from the observation to the actor's outputs (logits, or action means).
+    pub actor: Vec<usize>,
+    /// Layer widths from the observation to the value.
+    pub critic: Vec<usize>,
+    pub activation: Activation,
+    /// The initial log std of a Gaussian policy (continuous actions); `None`: categorical.
+    pub log_std: Option<f64>,
 }
 
 /// The actor-critic a rollout is collected with (pi_old and V_old), read-only while it acts, so
@@ -46,6 +57,25 @@ pub struct ActorCritic {
 }
 
 impl ActorCritic {
+    /// The networks of `shape`, initialised from `init_rng` (actor first), and their params.
+    pub fn new(shape: &Shape, init_rng: &mut Rng) -> Result<(Self, ParamSet), AgentError> {
+        // Gains as in SB3/CleanRL: 0.01 keeps the first policy near uniform (or near zero mean).
+        let actor = Mlp::new("actor", &shape.actor, shape.activation, 0.01, init_rng)?;
+        let critic = Mlp::new("critic", &shape.critic, shape.activation, 1.0, init_rng)?;
+        let mut params = ParamSet::new();
+        params.extend(actor.params());
+        params.extend(critic.params());
+        let log_std = match shape.log_std {
+            Some(init) => {
+                let v = Var::from_vec(vec![init as f32; CONT_ACTION_DIM], CONT_ACTION_DIM, &DEVICE)?;
+                params.push("actor.log_std", v.clone());
+                Some(v)
+            }
+            None => None,
+        };
+        Ok((Self { actor, critic, log_std }, params))
+    }
+
     /// The critic's values of a batch of observations.
     pub fn values(&self, obs: &[Obs]) -> Result<Vec<f32>, AgentError> {
         Ok(self.critic.forward_rows(&flatten_obs(obs))?.into_iter().map(|row| row[0]).collect())
@@ -217,9 +247,10 @@ pub enum RolloutSource {
 
 impl RolloutSource {
     /// One shard: the plain loop over `n_envs` envs seeded with `env_seed`. More: that many
-    /// shards, each with an RNG split off `rng` and its envs seeded from that RNG; `spec` is the
-    /// header every shard's spec carries (see [`ShardedRollout::shard_spec`]).
-    pub fn new(env: &env::Config, n_envs: usize, shards: usize, env_seed: u64, rng: &mut Rng, spec: Metadata) -> Result<Self, AgentError> {
+    /// shards, each with an RNG split off `rng` and its envs seeded from that RNG, collected with
+    /// networks of `shape` (what a shard's spec tells a rollout worker to build).
+    pub fn new(r: &Rollout, shards: usize, env: &env::Config, env_seed: u64, rng: &mut Rng, shape: &Shape) -> Result<Self, AgentError> {
+        let n_envs = r.n_envs;
         if shards == 1 {
             return Ok(Self::Plain(VecEnv::new(env.clone(), n_envs, env_seed)?));
         }
@@ -230,6 +261,10 @@ impl RolloutSource {
             all.push(Shard { envs: ShardEnvs::Here(VecEnv::new(env.clone(), m, seed)?), rng });
         }
         let threads = default_threads(all.len());
+        let mut spec = Metadata::new();
+        spec.insert(SPEC_SHAPE.into(), serde_json::to_string(shape).expect("plain data serialises"));
+        spec.insert(SPEC_N_STEPS.into(), r.n_steps.to_string());
+        spec.insert(SPEC_ENV.into(), serde_json::to_string(env).expect("plain data serialises"));
         Ok(Self::Sharded(Shards { shards: all, threads, supplied: None, env: env.clone(), spec }))
     }
 
@@ -485,9 +520,9 @@ impl ShardedRollout<'_> {
         Ok(checkpoint::save_params(self.params, &Metadata::new())?)
     }
 
-    /// What builds shard `k` elsewhere ([`RemoteShard::from_spec`]): its state
-    /// ([`ShardState::to_bytes`]) with the header keys `ppo` (hyperparameters) and `env` (env
-    /// config).
+    /// What builds shard `k` elsewhere ([`RemoteShard::new`]): its state
+    /// ([`ShardState::to_bytes`]) with the header keys `shape` (its networks, a [`Shape`]),
+    /// `n_steps` (the rollout's steps per env) and `env` (env config).
     pub fn shard_spec(&self, k: usize) -> Result<Vec<u8>, AgentError> {
         let shards = &self.shards.shards;
         let shard = shards.get(k).ok_or_else(|| AgentError::Unsupported(format!("no shard {k} of {}", shards.len())))?;
@@ -518,6 +553,11 @@ impl ShardedRollout<'_> {
     }
 }
 
+/// Header keys of a shard's spec (see [`ShardedRollout::shard_spec`]).
+const SPEC_SHAPE: &str = "shape";
+const SPEC_N_STEPS: &str = "n_steps";
+const SPEC_ENV: &str = "env";
+
 /// One shard of a rollout collected away from its learner (a Web Worker in the page): built from
 /// [`ShardedRollout::shard_spec`], it is sent the current weights
 /// ([`ShardedRollout::policy_bytes`]) each time and returns its segment, which
@@ -532,19 +572,19 @@ pub struct RemoteShard {
 }
 
 impl RemoteShard {
-    /// From a shard's spec; `build` makes the acting policy, its params and the rollout's steps
-    /// per env from the learner's hyperparameters (the spec's `ppo` key) and env config.
-    pub fn from_spec<C: DeserializeOwned>(
-        spec: &[u8],
-        build: impl FnOnce(C, &env::Config) -> Result<(ActorCritic, ParamSet, usize), AgentError>,
-    ) -> Result<Self, AgentError> {
+    pub fn new(spec: &[u8]) -> Result<Self, AgentError> {
         let reader = Reader::new(spec)?;
-        let config: C = reader.metadata_json("ppo")?;
-        let env_config: env::Config = reader.metadata_json("env")?;
+        let shape: Shape = reader.metadata_json(SPEC_SHAPE)?;
+        let n_steps: usize = reader.metadata_json(SPEC_N_STEPS)?;
+        let env_config: env::Config = reader.metadata_json(SPEC_ENV)?;
         env_config.validate()?;
-        let (policy, params, n_steps) = build(config, &env_config)?;
+        if shape.log_std.is_some() != env_config.continuous {
+            return Err(bad(SPEC_SHAPE, "the policy's action space is not the env's"));
+        }
         let state = ShardState::from_bytes(spec, env_config.continuous)?;
         let envs = VecEnv::from_replay(env_config.clone(), &state.envs)?;
+        // The weights come with every segment; these initial ones are never acted on.
+        let (policy, params) = ActorCritic::new(&shape, &mut Rng::new(0))?;
         Ok(Self { policy, params, envs, rng: state.rng, n_steps, continuous: env_config.continuous })
     }
 
