@@ -209,13 +209,11 @@ impl Ppo {
             AdamConfig { lr: config.learning_rate, eps: 1e-5, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
         );
         let source = RolloutSource::new(&rollout, config.rollout_shards, &env_config, env_seed, &mut rng, &shape)?;
-        let env_rewards = Vec::with_capacity(rollout.n_envs * rollout.n_steps);
-        let (env_steps, updates, last_stats, diverged) = (0, 0, None, DivergenceGuard::default());
-        Ok(Self { config, env_config, policy, params, optimizer, source, rng, act_rng, rollout, env_rewards, env_steps, updates, last_stats, diverged })
-    }
-
-    pub fn config(&self) -> &PpoConfig {
-        &self.config
+        Ok(Self {
+            env_rewards: Vec::with_capacity(rollout.n_envs * rollout.n_steps),
+            rollout, config, env_config, policy, params, optimizer, source, rng, act_rng,
+            env_steps: 0, updates: 0, last_stats: None, diverged: DivergenceGuard::default(),
+        })
     }
 
     pub fn params(&self) -> &ParamSet {

@@ -13,6 +13,9 @@
 //! Nothing in a shard depends on when the others run, so the rollout is the same for a given K
 //! whatever the timing; it is another run than the plain loop's, whose one stream of actions
 //! cannot be split.
+//!
+//! The acting policy, [`ActorCritic`], lives here too: it is what every shard reads, and what a
+//! rollout worker builds from a shard's spec (a [`Shape`]) without knowing the learner's config.
 
 use candle_core::{D, Tensor, Var};
 use serde::{Deserialize, Serialize};
@@ -246,9 +249,10 @@ pub enum RolloutSource {
 }
 
 impl RolloutSource {
-    /// One shard: the plain loop over `n_envs` envs seeded with `env_seed`. More: that many
-    /// shards, each with an RNG split off `rng` and its envs seeded from that RNG, collected with
-    /// networks of `shape` (what a shard's spec tells a rollout worker to build).
+    /// The envs of rollout `r`. One shard: the plain loop over all of them, seeded with
+    /// `env_seed`. More: that many shards, each with an RNG split off `rng` and its envs seeded
+    /// from that RNG, collected with networks of `shape` (what a shard's spec tells a rollout
+    /// worker to build).
     pub fn new(r: &Rollout, shards: usize, env: &env::Config, env_seed: u64, rng: &mut Rng, shape: &Shape) -> Result<Self, AgentError> {
         let n_envs = r.n_envs;
         if shards == 1 {
