@@ -4,7 +4,7 @@
 // wasm judges the values; this file only turns text into numbers, lists and choices.
 
 // Nested settings (GAIL's `ppo` block) have dotted names, e.g. `ppo.gamma`.
-const valueAt = (obj, name) => name.split('.').reduce((node, key) => (node == null ? undefined : node[key]), obj);
+export const valueAt = (obj, name) => name.split('.').reduce((node, key) => (node == null ? undefined : node[key]), obj);
 
 function bounds(p) {
   const lo = p.min === null || p.min === undefined ? null : `${p.min_exclusive ? '>' : '≥'} ${p.min}`;

@@ -6,7 +6,7 @@
 
 import { RUN_COLOURS } from './chart.js';
 import { $, errorText, plural } from './dom.js';
-import { buildForm, readForm } from './hparams-form.js';
+import { buildForm, readForm, valueAt } from './hparams-form.js';
 import { goalRows } from './goal.js';
 import { FromWorker, toWorker } from './protocol.js';
 import { startWorker } from './workers.js';
@@ -51,7 +51,8 @@ export class Trainer {
     this.envInfo = wasm.env_info();
     const select = $('agent-kind');
     select.replaceChildren(...this.kinds.map((k) => new Option(k.label, k.id)));
-    select.onchange = () => this.buildForm();
+    select.onchange = () => this.buildForm({ presetOfAgent: true });
+    $('agent-preset').onchange = () => this.buildForm();
     $('hparams-reset').onclick = () => this.buildForm();
     $('start').onclick = () => this.start();
     $('seeds').max = String(this.maxSeeds);
@@ -61,7 +62,7 @@ export class Trainer {
     // One rollout worker per core the page does not need for itself.
     $('rollout-workers').max = String(registry.max_rollout_workers);
     $('rollout-workers').value = String(Math.max(1, Math.min(registry.max_rollout_workers, (navigator.hardwareConcurrency || 2) - 1)));
-    this.buildForm();
+    this.buildForm({ presetOfAgent: true });
     this.warmUp();
   }
 
@@ -96,10 +97,26 @@ export class Trainer {
 
   // ---- hyperparameter form --------------------------------------------------------------------
 
-  buildForm() {
+  // The form of the chosen agent, filled from its chosen preset (`presetOfAgent`: the agent changed,
+  // so the preset menu starts at the one the registry makes the page's default).
+  buildForm({ presetOfAgent = false } = {}) {
     const kind = this.kind($('agent-kind').value);
     $('agent-about').textContent = kind.about;
-    buildForm($('hparams'), kind, () => this.validateForm());
+    const presets = kind.presets || [];
+    const menu = $('agent-preset');
+    if (presetOfAgent) {
+      menu.replaceChildren(...presets.map((p) => new Option(p.name, p.name)));
+      const start = presets.find((p) => p.page_default) || presets[0];
+      if (start) menu.value = start.name;
+    }
+    $('preset-label').hidden = presets.length === 0;
+    const preset = presets.find((p) => p.name === menu.value);
+    buildForm($('hparams'), preset ? { ...kind, defaults: preset.config } : kind, () => this.validateForm());
+    // What the preset changes, marked in the form and said in words.
+    const changed = preset ? kind.params.map((p) => p.name).filter((name) => JSON.stringify(valueAt(preset.config, name)) !== JSON.stringify(valueAt(kind.defaults, name))) : [];
+    for (const name of changed) $('hparams').querySelector(`.field[data-name="${CSS.escape(name)}"]`)?.classList.add('from-preset');
+    $('preset-about').hidden = !preset;
+    $('preset-about').textContent = preset ? `Preset “${preset.name}”: ${preset.about}.${changed.length ? ` It sets ${changed.join(', ')} (marked in the form).` : ' It is the defaults.'}` : '';
     this.validateForm();
   }
 
