@@ -69,6 +69,31 @@ fn discriminator_separates_expert_from_random_pairs() {
     assert!(re > rr && rr >= 0.0, "expert reward {re}, random reward {rr}");
 }
 
+/// A discriminator step that would leave it non-finite trips GAIL's divergence guard: training
+/// stops for good with an error that says so, and the weights stay those from before that step,
+/// also in the file saved after it.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_diverging_discriminator_stops_gail_for_good_and_keeps_the_last_good_weights() {
+    use lunar_lab::agents::{self, AgentError, AgentSetup, build_agent};
+    // A step size of 1e38 sends the first discriminator step's new values to infinity.
+    let config = r#"{"ppo": {"total_steps": 512, "n_envs": 2, "n_steps": 32, "batch_size": 32, "n_epochs": 1, "hidden": [8]},
+                     "disc_hidden": [8], "disc_batch_size": 32, "disc_learning_rate": 1e38, "bc_init": false}"#;
+    let setup = AgentSetup { config_json: Some(config.into()), demos: Some(EXPERT_FIXTURE.to_vec()), ..AgentSetup::new("gail", Config::default(), 0) };
+    let mut gail = build_agent(&setup).unwrap();
+    let before = gail.weights().flat_values().unwrap();
+    let err = gail.train_for(64).unwrap_err();
+    assert!(matches!(err, AgentError::Diverged { .. }), "{err}");
+    let message = err.to_string();
+    assert!(message.contains("the discriminator's") && message.contains("the last good weights are kept"), "{message}");
+    assert!(gail.weights().flat_values().unwrap() == before, "the weights are those from before the failed step");
+    assert!(matches!(gail.train_for(64), Err(AgentError::Diverged { .. })), "training stays stopped");
+    let obs = lunar_lab::env::LunarLander::new(Config::default()).unwrap().reset(0);
+    assert!(gail.act(&obs, true).is_ok() && gail.save().is_ok(), "the last good weights still fly and save");
+    // What `lunar train` saves on the error holds those weights.
+    let saved = agents::load_agent(&agents::save_state_or_weights(gail.as_ref()).unwrap(), None).unwrap();
+    assert!(saved.weights().flat_values().unwrap() == before);
+}
+
 #[wasm_bindgen_test(unsupported = test)]
 fn gail_generator_starts_from_the_bc_clone_before_any_env_step() {
     use lunar_lab::agents::Agent;

@@ -45,7 +45,7 @@ use serde::{Deserialize, Serialize};
 use super::bc::{Bc, BcConfig};
 use super::ppo::{Ppo, PpoConfig};
 use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
-use super::{Agent, AgentError, Identity, Metrics, PolicyView, Progress};
+use super::{Agent, AgentError, DivergenceGuard, Identity, Metrics, PolicyView, Progress};
 use super::state::{self, StateReader, StateWriter};
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
@@ -186,6 +186,8 @@ pub struct Gail {
     rng: Rng,
     /// The BC clone being trained while `bc_init` is on and it has not finished.
     pretrain: Option<Bc>,
+    /// The discriminator's: the generator's PPO and the BC start guard themselves.
+    diverged: DivergenceGuard,
 }
 
 /// BC updates per `train_for` call while the generator is being pre-trained: about half a second
@@ -212,7 +214,7 @@ impl Gail {
         } else {
             None
         };
-        Ok(Self { config, generator, discriminator, params, expert_obs, expert_actions, rng, pretrain })
+        Ok(Self { config, generator, discriminator, params, expert_obs, expert_actions, rng, pretrain, diverged: DivergenceGuard::default() })
     }
 
     /// Copies the BC clone's policy into the generator's actor: both are the same MLP (PPO's
@@ -259,10 +261,19 @@ impl Gail {
             for chunk in order.chunks(batch) {
                 let expert_idx: Vec<usize> =
                     (0..chunk.len()).map(|_| self.rng.below(self.expert_obs.len() as u64) as usize).collect();
-                let loss = self.discriminator.train_step(
-                    expert_idx.iter().map(|&i| (&self.expert_obs[i], &self.expert_actions[i])),
-                    chunk.iter().map(|&i| (&rollout.obs[i], &rollout.actions[i])),
-                )?;
+                let loss = self
+                    .discriminator
+                    .train_step(
+                        expert_idx.iter().map(|&i| (&self.expert_obs[i], &self.expert_actions[i])),
+                        chunk.iter().map(|&i| (&rollout.obs[i], &rollout.actions[i])),
+                    )
+                    .map_err(|e| match e {
+                        // Refused before the discriminator changed: it stays as after its last finite step.
+                        AgentError::Nn(crate::nn::NnError::NonFinite { what }) => {
+                            self.diverged.trip(self.generator.updates() + 1, format!("the discriminator's {what}"))
+                        }
+                        other => other,
+                    })?;
                 metrics.add("disc_loss", loss);
             }
         }
@@ -296,6 +307,7 @@ impl Agent for Gail {
     /// the BC pre-training runs (`bc_init`), a call does at most `PRETRAIN_UPDATES_PER_CALL` BC
     /// updates instead and takes no env step.
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        self.diverged.check()?;
         if self.pretrain.is_some() {
             return self.pretrain_chunk(budget);
         }
@@ -344,7 +356,8 @@ impl Agent for Gail {
     /// `state.adam.discriminator.{m,v}.*`, the expert pairs `state.expert.{obs,actions}` (so the
     /// demonstrations are not needed again), and while the BC start runs its state under
     /// `state.bc_init.` with its weights as `state.bc_init.weights.policy.*`; JSON: `rng`,
-    /// `bc_init` (whether the BC start is still running), and the nested learners' keys.
+    /// `bc_init` (whether the BC start is still running), `diverged` (the discriminator's guard;
+    /// absent from older files: not diverged), and the nested learners' keys.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
         w.nested("generator", |w| self.generator.write_state(w));
@@ -353,6 +366,7 @@ impl Agent for Gail {
         w.action_rows("expert.actions", &self.expert_actions);
         w.value("rng", &self.rng);
         w.value("bc_init", &self.pretrain.is_some());
+        w.value("diverged", &self.diverged);
         if let Some(bc) = &self.pretrain {
             w.nested("bc_init", |w| {
                 w.params("weights", bc.policy_params())?;
@@ -374,6 +388,7 @@ impl Agent for Gail {
         self.expert_obs = state::rows_obs(&r.floats("expert.obs", &[actions.len(), OBS_DIM])?);
         self.expert_actions = actions;
         self.rng = r.value("rng")?;
+        self.diverged = r.value_or_default("diverged")?;
         let pretraining: bool = r.value("bc_init")?;
         match (pretraining, self.pretrain.as_mut()) {
             (false, _) => self.pretrain = None,

@@ -260,6 +260,11 @@ impl<'a> StateReader<'a> {
         serde_json::from_value(v.clone()).map_err(|e| bad(STATE_KEY, format!("`{key}`: {e}")))
     }
 
+    /// A value that files saved before it existed lack: those read as its default.
+    pub fn value_or_default<T: DeserializeOwned + Default>(&self, key: &str) -> Result<T, AgentError> {
+        if self.json.contains_key(&format!("{}{key}", self.prefix)) { self.value(key) } else { Ok(T::default()) }
+    }
+
     pub fn floats(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, AgentError> {
         Ok(self.reader.f32(&self.tensor(name), shape)?)
     }
