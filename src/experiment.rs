@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::agents::{self, Agent, AgentError, AgentSetup, WorkUnit, registry};
 use crate::env;
 use crate::eval::SOLVED_RETURN;
-use crate::session::{Score, Session, SessionConfig};
+use crate::session::{Session, SessionConfig};
 use crate::stats::{self, Bootstrap, Interval, Statistic, StatsError, ToThreshold};
 
 /// The record's format tag, bumped when its fields change incompatibly.
@@ -171,15 +171,14 @@ impl Plan {
     }
 
     fn session_config(&self, agent: &dyn Agent) -> SessionConfig {
-        let score = if agent.kind() == agents::AgentKind::Gcsl { Score::GoalSuccess } else { Score::MeanReturn };
         SessionConfig {
             eval_every: Some(self.eval_every),
             eval_episodes: self.eval_episodes,
             eval_first_seed: self.eval_first_seed,
             keep_best: false,
             keep_state: false,
-            score,
             stop_at: None,
+            ..SessionConfig::for_agent(agent)
         }
     }
 

@@ -7,30 +7,16 @@
 //! and decides what to print or write. Time between calls (a paused worker, the caller's own
 //! printing) is not counted: only the time inside `train_for` is training time.
 
-use crate::agents::{Agent, AgentError, Progress, WorkUnit};
-use crate::eval::{self, EvalPoint, Stats};
+use crate::agents::{Agent, AgentError, Progress, WorkUnit, registry};
+use crate::eval::{self, EvalPoint};
+
+/// What an evaluation is scored by; each agent's is its registry entry's
+/// ([`SessionConfig::for_agent`]).
+pub use crate::agents::registry::Score;
 
 /// Evaluation seeds start here by default: far from the training episodes' seeds, which a VecEnv
 /// derives by hashing (64-bit values), and from the demonstrations' small ones.
 pub const DEFAULT_EVAL_FIRST_SEED: u64 = 1_000_000;
-
-/// What an evaluation is scored by, for keeping the best weights.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Score {
-    #[default]
-    MeanReturn,
-    /// The share of episodes that reached the commanded goal (GCSL).
-    GoalSuccess,
-}
-
-impl Score {
-    pub fn of(self, stats: &Stats) -> f32 {
-        match self {
-            Score::MeanReturn => stats.mean,
-            Score::GoalSuccess => stats.goal_success.unwrap_or(0.0),
-        }
-    }
-}
 
 #[derive(Clone, Debug)]
 pub struct SessionConfig {
@@ -61,6 +47,14 @@ impl Default for SessionConfig {
             score: Score::MeanReturn,
             stop_at: None,
         }
+    }
+}
+
+impl SessionConfig {
+    /// The defaults, with the score that picks `agent`'s best evaluation (its registry entry's).
+    pub fn for_agent(agent: &dyn Agent) -> Self {
+        let score = registry::info(agent.name()).map_or(Score::MeanReturn, |info| info.score);
+        Self { score, ..Self::default() }
     }
 }
 

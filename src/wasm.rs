@@ -6,7 +6,7 @@
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::agents::{self, AgentError, AgentSetup, Dagger, PpoConfig, registry};
+use crate::agents::{self, AgentError, AgentSetup, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, RewardTerms, Step, Timeline, N_DISCRETE_ACTIONS, OBS_DIM};
 use crate::session::{Session, SessionConfig};
@@ -534,12 +534,13 @@ fn session_for(agent: &dyn agents::Agent, config: SessionConfig) -> Session {
 }
 
 fn wrap(inner: Inner) -> Agent {
-    let session = session_for(inner.get(), SessionConfig::default());
+    let session = session_for(inner.get(), SessionConfig::for_agent(inner.get()));
     Agent { inner, session, piece_started: None }
 }
 
-/// Any agent; the calls only DAgger answers (`aggregate`, `set_expert`) reach it through
-/// `as_dagger_mut`, so a DAgger built fresh and one resumed from a state file are alike.
+/// Any agent; the calls only some agents answer reach them through their capabilities
+/// (`aggregate`, `set_expert`: `corrections`; the goal calls: `goal_command`), so an agent built
+/// fresh and one resumed from a state file are alike.
 struct Inner(Box<dyn agents::Agent>);
 
 impl Inner {
@@ -551,11 +552,11 @@ impl Inner {
         self.0.as_mut()
     }
 
-    fn dagger(&mut self) -> Result<&mut Dagger, JsError> {
+    fn corrections(&mut self) -> Result<&mut dyn agents::Corrections, JsError> {
         let name = self.0.name();
         self.0
-            .as_dagger_mut()
-            .ok_or_else(|| JsError::new(&format!("only a dagger agent aggregates flights, this is `{name}`")))
+            .corrections()
+            .ok_or_else(|| JsError::new(&format!("only an agent that learns from corrections (dagger) aggregates flights, this is `{name}`")))
     }
 }
 
@@ -673,7 +674,9 @@ impl Agent {
     pub fn evaluate_every(&mut self, every: Option<f64>, episodes: u32) {
         let total = self.inner.get().progress().total;
         let every = every.map(|e| e.max(1.0) as u64).unwrap_or((total / 20).max(1));
-        let config = SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes as usize, ..SessionConfig::default() };
+        // Scored as the registry says (GCSL's best evaluation is its goal success).
+        let config =
+            SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes as usize, ..SessionConfig::for_agent(self.inner.get()) };
         self.session = session_for(self.inner.get(), config);
     }
 
@@ -715,21 +718,21 @@ impl Agent {
     /// retrain on it. Returns the number of steps added (0: nothing changes).
     pub fn aggregate(&mut self, demos_bytes: &[u8]) -> Result<usize, JsError> {
         let demos = Demonstrations::from_safetensors(demos_bytes).map_err(err)?;
-        self.inner.dagger()?.aggregate(&demos).map_err(err)
+        self.inner.corrections()?.aggregate(&demos).map_err(err)
     }
 
     /// Makes a trained policy checkpoint the expert that labels the states DAgger flies (dagger
     /// only).
     pub fn set_expert(&mut self, weights_bytes: &[u8]) -> Result<(), JsError> {
-        self.inner.dagger()?.set_expert_checkpoint(weights_bytes).map_err(err)
+        self.inner.corrections()?.set_expert_checkpoint(weights_bytes).map_err(err)
     }
 
     /// GCSL: commands a landing at observation x of `env`'s current terrain (the page's click on
     /// the ground); returns the goal `{x, y}`. A spot off the terrain or under a slope too steep
     /// for both legs, or an agent that takes no goals, is an error saying so; the goal stays.
     pub fn set_goal(&mut self, env: &Env, x: f32) -> Result<JsValue, JsError> {
-        let gcsl = self.inner.get_mut().as_gcsl_mut().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
-        to_js(&GoalView::new(gcsl.set_goal(env.inner().terrain(), x).map_err(err)?))
+        let goals = self.inner.get_mut().goal_command().ok_or_else(|| JsError::new("only a GCSL agent takes a landing goal"))?;
+        to_js(&GoalView::new(goals.set_goal(env.inner().terrain(), x).map_err(err)?))
     }
 
     /// `set_goal` at world x `world_x` (a click on the scene, in the renderer's world units).
@@ -739,16 +742,16 @@ impl Agent {
 
     /// GCSL: back to the pad.
     pub fn clear_goal(&mut self) {
-        if let Some(gcsl) = self.inner.get_mut().as_gcsl_mut() {
-            gcsl.clear_goal();
+        if let Some(goals) = self.inner.get_mut().goal_command() {
+            goals.clear_goal();
         }
     }
 
     /// The goal the agent commands itself, `{x, y}` in observation coordinates (`null`: it takes
     /// no goals).
     pub fn goal(&mut self) -> Result<JsValue, JsError> {
-        match self.inner.get_mut().as_gcsl_mut() {
-            Some(gcsl) => to_js(&GoalView::new(gcsl.goal())),
+        match self.inner.get_mut().goal_command() {
+            Some(goals) => to_js(&GoalView::new(goals.goal())),
             None => Ok(JsValue::NULL),
         }
     }

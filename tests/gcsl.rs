@@ -155,12 +155,13 @@ fn a_file_from_before_the_rest_flag_loads_flies_and_takes_goals() {
     assert!(header.config_json.contains("position_angle_legs"), "{}", header.config_json);
     let obs = LunarLander::new(Config::default()).unwrap().obs();
     let before = agent.act(&obs, true).unwrap();
-    let gcsl = agent.as_gcsl_mut().expect("a GCSL agent");
-    assert_eq!(gcsl.config().goal_space, GoalSpace::PositionAngleLegs);
-    gcsl.set_goal(&terrain(0), 0.05).unwrap();
-    let pad = gcsl.evaluate_goals(GoalChoice::Pad, 2_000_000, 3).unwrap();
+    let config: GcslConfig = serde_json::from_str(&agent.config_json()).unwrap();
+    assert_eq!(config.goal_space, GoalSpace::PositionAngleLegs);
+    let goals = agent.goal_command().expect("a GCSL agent takes goals");
+    goals.set_goal(&terrain(0), 0.05).unwrap();
+    let pad = goals.evaluate_goals(GoalChoice::Pad, 2_000_000, 3).unwrap();
     assert_eq!(pad.env.episodes, 3);
-    gcsl.clear_goal();
+    goals.clear_goal();
     assert_eq!(agent.act(&obs, true).unwrap(), before, "the pad goal is the old landing goal");
     // Saving and loading again keeps it an old-space agent.
     let again = agents::load_agent(&agent.save().unwrap(), None).unwrap();
@@ -187,4 +188,25 @@ fn the_demonstrations_switch_seeds_the_buffer_and_counts_no_steps() {
     assert_ne!(pure.save().unwrap(), seeded.save().unwrap());
     let bad = agents::config_from_json(&GcslConfig::default(), r#"{"demo_episodes": 1000000}"#).unwrap();
     assert!(bad.validate().unwrap_err().to_string().contains("demo_episodes"));
+}
+
+/// An update that would leave the policy non-finite trips GCSL's divergence guard: training stops
+/// for good with an error that says so, and the weights stay those of the last finite update,
+/// also in the training state saved after it.
+#[wasm_bindgen_test(unsupported = test)]
+fn a_diverging_update_stops_gcsl_for_good_and_keeps_the_last_good_weights() {
+    // A step size of 1e38 sends the first update's new values to infinity.
+    let config = GcslConfig { hidden: vec![8], batch_size: 16, random_episodes: 1, learning_rate: 1e38, total_steps: 5000, ..GcslConfig::default() };
+    let mut gcsl = Gcsl::new(config, Config::default(), 0).unwrap();
+    let before = gcsl.weights().flat_values().unwrap();
+    let err = gcsl.train_for(1).unwrap_err();
+    assert!(matches!(err, agents::AgentError::Diverged { .. }), "{err}");
+    assert!(err.to_string().contains("the last good weights are kept"), "{err}");
+    assert!(gcsl.weights().flat_values().unwrap() == before, "the weights are those from before the failed update");
+    assert!(matches!(gcsl.train_for(1), Err(agents::AgentError::Diverged { .. })), "training stays stopped");
+    let obs = LunarLander::new(Config::default()).unwrap().reset(0);
+    assert!(gcsl.act(&obs, true).is_ok() && gcsl.save().is_ok(), "the last good weights still fly and save");
+    let mut resumed = agents::resume(&gcsl.save_state().unwrap(), None, None).unwrap();
+    assert!(matches!(resumed.train_for(1), Err(agents::AgentError::Diverged { .. })), "a resumed diverged run stays stopped");
+    assert!(resumed.weights().flat_values().unwrap() == before);
 }

@@ -259,3 +259,88 @@ fn only_dagger_with_a_human_expert_learns_from_corrections() {
         assert!(!(agent.learns_from_corrections)("{}"), "{}", agent.name);
     }
 }
+
+#[wasm_bindgen_test(unsupported = test)]
+fn the_registry_decides_what_picks_the_best_evaluation() {
+    use lunar_lab::eval::Stats;
+    use lunar_lab::session::{Score, SessionConfig};
+    for agent in REGISTRY {
+        let expected = if agent.name == "gcsl" { Score::GoalSuccess } else { Score::MeanReturn };
+        assert_eq!(agent.score, expected, "{}", agent.name);
+    }
+    // A session over a built agent is scored as its entry says.
+    let gcsl = build_agent(&AgentSetup { config_json: Some(r#"{"hidden": [8]}"#.into()), ..AgentSetup::new("gcsl", env::Config::default(), 0) }).unwrap();
+    assert_eq!(SessionConfig::for_agent(gcsl.as_ref()).score, Score::GoalSuccess);
+    let ppo = build_agent(&AgentSetup::new("ppo", env::Config::default(), 0)).unwrap();
+    assert_eq!(SessionConfig::for_agent(ppo.as_ref()).score, Score::MeanReturn);
+    let stats = Stats { mean: -50.0, goal_success: Some(0.75), ..Stats::default() };
+    assert_eq!((Score::MeanReturn.of(&stats), Score::GoalSuccess.of(&stats)), (-50.0, 0.75));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn only_dagger_has_rounds_and_an_expert_to_set_up() {
+    let dagger = registry::info("dagger").unwrap();
+    assert_eq!((dagger.round_length)("{}"), Some(2000), "DAgger's default updates per round");
+    assert_eq!((dagger.round_length)(r#"{"updates_per_iteration": 300}"#), Some(300));
+    assert_eq!((dagger.round_length)(r#"{"updates_per_iteration": 0}"#), None, "hyperparameters that do not validate");
+    let mut config = serde_json::json!({"beta": 0.5});
+    dagger.set_expert(&mut config, Some(3), true).unwrap();
+    assert_eq!(config, serde_json::json!({"beta": 0.5, "iterations": 3, "expert": "policy"}));
+    assert!((dagger.validate)(&config.to_string()).is_ok(), "what set_expert writes is DAgger's own hyperparameters");
+    let mut config = serde_json::json!({});
+    dagger.set_expert(&mut config, None, false).unwrap();
+    assert_eq!(config, serde_json::json!({}), "the heuristic is the default expert");
+    for agent in REGISTRY.iter().filter(|a| a.name != "dagger") {
+        assert!(agent.expert.is_none() && (agent.round_length)("{}").is_none(), "{}", agent.name);
+        let err = agent.set_expert(&mut serde_json::json!({}), Some(1), false).unwrap_err();
+        assert!(err.to_string().contains("is not taught by an expert"), "{}: {err}", agent.name);
+    }
+}
+
+/// The words of `source`, lower case: split at every character that is not a letter or a digit
+/// and where a lower-case letter or digit is followed by an upper-case one (`DaggerArgs`,
+/// `as_dagger_mut` and `"--agent dagger"` all hold the word `dagger`).
+fn words(source: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut word = String::new();
+    let mut previous = ' ';
+    for c in source.chars() {
+        let boundary = !c.is_ascii_alphanumeric() || (c.is_ascii_uppercase() && (previous.is_ascii_lowercase() || previous.is_ascii_digit()));
+        if boundary && !word.is_empty() {
+            out.push(std::mem::take(&mut word).to_lowercase());
+        }
+        if c.is_ascii_alphanumeric() {
+            word.push(c);
+        }
+        previous = c;
+    }
+    if !word.is_empty() {
+        out.push(word.to_lowercase());
+    }
+    out
+}
+
+/// The agents' names among the words of `source`.
+fn agents_named(source: &str) -> Vec<String> {
+    words(source).into_iter().filter(|w| AGENT_NAMES.contains(&w.as_str())).collect()
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn lunar_train_names_no_agent() {
+    // `lunar train` is the session and a printer: what differs between agents (the score that picks
+    // the best weights, when to evaluate, how an expert teaches) comes from the registry and the
+    // agents' capabilities, so its source names none of them, in code, messages or comments.
+    let cli = include_str!("../src/bin/lunar.rs");
+    let start = cli.find("\nfn train(").expect("lunar.rs has the train command");
+    let end = start + cli[start..].find("\n}\n").expect("the train command ends");
+    let train = &cli[start..end];
+    assert!(train.contains("Session::new") && train.lines().count() > 100, "not the train command:\n{train}");
+    let named = agents_named(train);
+    assert!(named.is_empty(), "`lunar train` names {named:?}: ask the registry or a capability instead");
+    // The check sees the ways a name can be spelt.
+    assert_eq!(
+        agents_named(r#"if name == "dagger" { DaggerArgs::take() } else if agent.as_gcsl_mut().is_some() { AgentKind::Gcsl } // DQN"#),
+        ["dagger", "dagger", "gcsl", "gcsl", "dqn"]
+    );
+    assert!(agents_named("abc_debug rollout_shards GoalSuccess expert_labelled_steps").is_empty());
+}

@@ -244,7 +244,7 @@ fn dagger_with_a_policy_expert_resumes_exactly_without_the_experts_file() {
     let config = DAGGER.replace('{', r#"{"expert": "policy", "#);
     let start = || {
         let mut agent = build("dagger", &config, false);
-        agent.as_dagger_mut().unwrap().set_expert_checkpoint(&expert).unwrap();
+        agent.corrections().expect("DAgger learns from an expert").set_expert_checkpoint(&expert).unwrap();
         agent
     };
     let mut straight = start();
@@ -258,4 +258,27 @@ fn dagger_with_a_policy_expert_resumes_exactly_without_the_experts_file() {
     // Without the expert in the state, the resumed run could not label at all.
     let mut unlabelled = build("dagger", &config, false);
     assert!(unlabelled.train_for(10_000).and_then(|_| unlabelled.train_for(10_000)).is_err());
+}
+
+/// Training-state files saved before GCSL and GAIL had a divergence guard of their own (no
+/// `diverged` key in the state): GCSL's as `gcsl_resumes_exactly` saves it, GAIL's as
+/// `gail_resumes_exactly_mid_rollout` does but on two heuristic flights.
+const GCSL_BEFORE_GUARD: &[u8] = include_bytes!("fixtures/gcsl_state_before_guard.safetensors");
+const GAIL_BEFORE_GUARD: &[u8] = include_bytes!("fixtures/gail_state_before_guard.safetensors");
+
+#[wasm_bindgen_test(unsupported = test)]
+fn state_files_from_before_the_guard_resume_exactly() {
+    let gcsl = r#"{"total_steps": 4000, "hidden": [16], "batch_size": 32, "random_episodes": 3, "buffer_episodes": 8, "updates_per_step": 0.05, "demo_episodes": 2}"#;
+    let two_flights = lunar_lab::demos::record_heuristic(&env::Config::default(), &[0, 1]).unwrap().to_safetensors().unwrap();
+    for (name, config, demos, file, chunk) in
+        [("gcsl", gcsl, None, GCSL_BEFORE_GUARD, 500), ("gail", GAIL, Some(two_flights), GAIL_BEFORE_GUARD, 100)]
+    {
+        let setup = AgentSetup { config_json: Some(config.into()), demos, ..AgentSetup::new(name, env::Config::default(), 7) };
+        let mut straight = build_agent(&setup).unwrap();
+        train_until(straight.as_mut(), u64::MAX, chunk);
+        let mut resumed = agents::resume(file, None, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+        train_until(resumed.as_mut(), u64::MAX, chunk);
+        assert_eq!(resumed.progress(), straight.progress(), "{name}: counters");
+        assert!(resumed.save().unwrap() == straight.save().unwrap(), "{name}: the weights differ from the straight run's");
+    }
 }

@@ -47,7 +47,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bc::{Cloner, Labelled};
 use super::{
-    Agent, AgentError, Identity, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress,
+    Agent, AgentError, Corrections, Identity, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress,
 };
 use super::hyperparams::{Hyperparameter, ParamType, hyperparameters};
 use super::state::{self, StateReader, StateWriter};
@@ -423,7 +423,7 @@ impl Agent for Dagger {
         self.cloner.policy_view(obs)
     }
 
-    fn as_dagger_mut(&mut self) -> Option<&mut Dagger> {
+    fn corrections(&mut self) -> Option<&mut dyn Corrections> {
         Some(self)
     }
 
@@ -493,5 +493,15 @@ impl Agent for Dagger {
         self.finished = r.value("finished")?;
         self.diverged = r.value("diverged")?;
         Ok(())
+    }
+}
+
+impl Corrections for Dagger {
+    fn aggregate(&mut self, flights: &Demonstrations) -> Result<usize, AgentError> {
+        Dagger::aggregate(self, flights)
+    }
+
+    fn set_expert_checkpoint(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        Dagger::set_expert_checkpoint(self, bytes)
     }
 }

@@ -45,7 +45,7 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, Identity, EpisodeSummary, Metrics, PolicyView, Progress,
+    Agent, AgentError, DivergenceGuard, EpisodeSummary, GoalCommand, Identity, Metrics, PolicyView, Progress,
 };
 use crate::demos::{Episode, EpisodeRecorder, Source};
 use crate::env::{
@@ -433,6 +433,7 @@ pub struct Gcsl {
     act_clock: usize,
     /// The goal `act` and `policy_view` command (`None`: the pad).
     commanded: Option<(f32, f32)>,
+    diverged: DivergenceGuard,
 }
 
 impl Gcsl {
@@ -468,6 +469,7 @@ impl Gcsl {
             episodes_done: 0,
             act_clock: 0,
             commanded: None,
+            diverged: DivergenceGuard::default(),
         })
     }
 
@@ -612,7 +614,9 @@ impl Gcsl {
         let y = Tensor::from_vec(actions, self.config.batch_size, &DEVICE)?;
         let loss = candle_nn::loss::cross_entropy(&self.policy.forward(&x)?, &y)?;
         let value = loss.to_scalar::<f32>()?;
-        self.optimizer.backward_step(&loss)?;
+        // Adam refuses a non-finite loss or gradient before the weights change; the guard then
+        // stops training for good.
+        self.optimizer.backward_step(&loss).map_err(|e| self.diverged.network_error(self.updates + 1, e))?;
         self.updates += 1;
         Ok(value)
     }
@@ -696,8 +700,10 @@ impl Agent for Gcsl {
     }
 
     /// `budget` counts env steps, rounded up to whole episodes. The first call records the
-    /// demonstrations first (their steps are not counted).
+    /// demonstrations first (their steps are not counted). After divergence every call fails:
+    /// the weights stay those of the last finite update.
     fn train_for(&mut self, budget: u64) -> Result<Progress, AgentError> {
+        self.diverged.check()?;
         if !self.demos_recorded {
             self.record_demos()?;
         }
@@ -782,8 +788,9 @@ impl Agent for Gcsl {
     /// State tensors: `state.adam.policy.{m,v}.*` and the episode sets `state.{buffer,resting,
     /// demos}.*`; JSON: the same keys (per episode its source, seed, length, ending),
     /// `resting_at`, `demos_resting`, `demos_recorded`, `commanded` (f32 bits), `rng`, `act_rng`,
-    /// `counters` (env steps, updates, episodes, act clock). Training stops between episodes, so
-    /// no episode is in flight.
+    /// `counters` (env steps, updates, episodes, act clock), `diverged` (absent from files saved
+    /// before GCSL had the guard: not diverged). Training stops between episodes, so no episode
+    /// is in flight.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
         let mut w = StateWriter::new();
         w.adam("policy", &self.optimizer, self.policy.params());
@@ -798,6 +805,7 @@ impl Agent for Gcsl {
         // f32 bit patterns: a JSON round trip of floats is not exact.
         w.value("commanded", &self.commanded.map(|(x, y)| (x.to_bits(), y.to_bits())));
         w.value("demos_recorded", &self.demos_recorded);
+        w.value("diverged", &self.diverged);
         w.write(self, self.policy.params())
     }
 
@@ -826,10 +834,33 @@ impl Agent for Gcsl {
         let [env_steps, updates, episodes, clock]: [u64; 4] = r.value("counters")?;
         (self.env_steps, self.updates, self.episodes_done) = (env_steps, updates, episodes);
         self.act_clock = (clock as usize) % self.config.command_horizon;
+        self.diverged = r.value_or_default("diverged")?;
         Ok(())
     }
 
-    fn as_gcsl_mut(&mut self) -> Option<&mut Gcsl> {
+    fn goal_command(&mut self) -> Option<&mut dyn GoalCommand> {
         Some(self)
+    }
+}
+
+impl GoalCommand for Gcsl {
+    fn set_goal(&mut self, terrain: &Terrain, x: f32) -> Result<(f32, f32), GoalError> {
+        Gcsl::set_goal(self, terrain, x)
+    }
+
+    fn clear_goal(&mut self) {
+        Gcsl::clear_goal(self)
+    }
+
+    fn goal(&self) -> (f32, f32) {
+        Gcsl::goal(self)
+    }
+
+    fn evaluate_goals(&self, choice: GoalChoice, first_seed: u64, episodes: usize) -> Result<GoalStats, AgentError> {
+        Gcsl::evaluate_goals(self, choice, first_seed, episodes)
+    }
+
+    fn goal_tolerance(&self) -> f64 {
+        self.config.success_x
     }
 }

@@ -17,6 +17,12 @@
 //! [`build_agent`] makes any of them from a name and a JSON config; [`load_agent`] rebuilds one
 //! from a checkpoint alone, [`resume`] from a training-state file exactly where it stopped.
 //!
+//! What only some agents can do is a small capability trait the base trait hands out, so no
+//! caller names an agent: [`Agent::goal_command`] ([`GoalCommand`]: a commandable goal, GCSL's)
+//! and [`Agent::corrections`] ([`Corrections`]: rounds from a person's take-overs and a policy
+//! expert, DAgger's). What a front end decides per agent (the score that picks the best
+//! checkpoint, a round's length, an expert's set-up) is the agent's [`registry`] entry.
+//!
 //! # Checkpoint format
 //! Safetensors bytes; tensor names are the networks' parameter names (e.g. `q.0.weight`,
 //! `actor.2.bias`, see each agent). Header metadata, every value JSON:
@@ -417,16 +423,53 @@ pub trait Agent {
         Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet", self.name())))
     }
 
-    /// The GCSL agent behind this one, for its goal commands (the page's click on the terrain).
-    fn as_gcsl_mut(&mut self) -> Option<&mut gcsl::Gcsl> {
+    /// Its commandable goal, if it takes one (see [`GoalCommand`]).
+    fn goal_command(&mut self) -> Option<&mut dyn GoalCommand> {
         None
     }
 
-    /// The DAgger agent behind this one, for a person's rounds (`Dagger::aggregate`) and its expert
-    /// (`Dagger::set_expert_checkpoint`), also after [`resume`].
-    fn as_dagger_mut(&mut self) -> Option<&mut dagger::Dagger> {
+    /// Its learning from an expert's and a person's corrections, if it learns so (see
+    /// [`Corrections`]), also after [`resume`].
+    fn corrections(&mut self) -> Option<&mut dyn Corrections> {
         None
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Capabilities: what only some agents can do, asked for through the base trait
+// ([`Agent::goal_command`], [`Agent::corrections`]) so a caller never names the agent.
+
+/// A goal the agent can be commanded to reach instead of the pad (the page's click on the
+/// terrain), and the evaluation of how well it reaches goals.
+pub trait GoalCommand {
+    /// Commands a landing at observation x of `terrain` for `act` and `policy_view`; returns the
+    /// goal (x, resting y). An unsuitable spot keeps the previous goal.
+    fn set_goal(&mut self, terrain: &env::Terrain, x: f32) -> Result<(f32, f32), gcsl::GoalError>;
+
+    /// Back to the pad.
+    fn clear_goal(&mut self);
+
+    /// The goal `act` commands: (x, y) in observation coordinates.
+    fn goal(&self) -> (f32, f32);
+
+    /// Greedy episodes commanded to `choice`'s goals, one per seed from `first_seed` until
+    /// `episodes` had a goal.
+    fn evaluate_goals(&self, choice: gcsl::GoalChoice, first_seed: u64, episodes: usize) -> Result<gcsl::GoalStats, AgentError>;
+
+    /// The distance (observation x) from a goal within which an arrival counts as on it.
+    fn goal_tolerance(&self) -> f64;
+}
+
+/// Learning from labels given after the start: an expert labelling the states the agent visits,
+/// or a person's take-overs, one round each.
+pub trait Corrections {
+    /// A round from a person's flights: adds the steps the person flew in `flights` to what the
+    /// agent learns from, and retrains on it in the next `train_for` calls. Returns the number of
+    /// steps added (0: nothing changes).
+    fn aggregate(&mut self, flights: &crate::demos::Demonstrations) -> Result<usize, AgentError>;
+
+    /// Makes a trained policy checkpoint (any agent, acting greedily) the expert that labels.
+    fn set_expert_checkpoint(&mut self, bytes: &[u8]) -> Result<(), AgentError>;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -6,6 +6,11 @@
 //! such as GAIL's `ppo` appear under dotted names) and three functions over its config type:
 //! the defaults, their validation, and the constructor. Adding an agent is one entry here.
 //!
+//! The decisions a front end would otherwise make by the agent's name are the entry's too: the
+//! [`Score`] that picks its best evaluation, the length of its rounds (where a run evaluates when
+//! not told otherwise), whether it learns from corrections, and how its expert is set up
+//! ([`ExpertSetup`]).
+//!
 //! The hyperparameters are declared with their agent (`super::hyperparams::hyperparameters!`):
 //! the table, the defaults and the bound checks come from that one declaration, so forms show
 //! (as input hints) the bounds validation applies.
@@ -17,6 +22,7 @@
 use serde::Serialize;
 
 use super::dagger::ExpertKind;
+use crate::eval::Stats;
 pub use super::hyperparams::{Hyperparameters, Param, ParamType, SearchRange, set_path};
 use super::{
     Agent, AgentError, AgentKind, AgentSetup, Bc, BcConfig, Dagger, DaggerConfig, Dqn, DqnConfig, Gail, GailConfig, Gcsl, GcslConfig,
@@ -50,6 +56,43 @@ pub const DQN_PRESETS: &[Preset] = &[
                     "learning_starts": 1000}"#,
     },
 ];
+
+/// What an evaluation is scored by, for keeping the best weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Score {
+    #[default]
+    MeanReturn,
+    /// The share of episodes that reached the commanded goal (a goal-conditioned agent).
+    GoalSuccess,
+}
+
+impl Score {
+    pub fn of(self, stats: &Stats) -> f32 {
+        match self {
+            Score::MeanReturn => stats.mean,
+            Score::GoalSuccess => stats.goal_success.unwrap_or(0.0),
+        }
+    }
+}
+
+/// How an agent taught by an expert from its start is set up (`lunar train --expert
+/// heuristic|w.safetensors`, `--expert-episodes N`, `--iterations N`): it starts from the
+/// expert's flights unless given demonstrations, and a policy expert's weights are handed to it
+/// once built ([`Corrections::set_expert_checkpoint`](super::Corrections::set_expert_checkpoint)).
+#[derive(Clone, Copy, Debug)]
+pub struct ExpertSetup {
+    /// The hyperparameter counting its rounds of labelling (`--iterations`).
+    pub rounds: &'static str,
+    /// The hyperparameter naming who labels, and its value when a policy checkpoint does.
+    pub expert: &'static str,
+    pub policy_expert: &'static str,
+    /// The expert's flights it starts from when no demonstrations are given.
+    pub start_flights: usize,
+}
+
+/// DAgger's.
+const DAGGER_EXPERT: ExpertSetup = ExpertSetup { rounds: "iterations", expert: "expert", policy_expert: "policy", start_flights: 5 };
 
 /// `json` over `base`, validated.
 pub fn parse<C: Hyperparameters>(base: C, json: &str) -> Result<C, AgentError> {
@@ -93,6 +136,15 @@ pub struct AgentInfo {
     pub learns_from_corrections: fn(&str) -> bool,
     /// Named hyperparameter sets, the defaults' first (empty: the agent has none).
     pub presets: &'static [Preset],
+    /// What picks its best evaluation (`--keep-best`, the page's and the experiments' `best`).
+    pub score: Score,
+    /// The units of work of one round under these hyperparameters (JSON over the defaults), where
+    /// its `train_for` ends a chunk so that an evaluation there sees the round's final policy:
+    /// where a run evaluates when not told otherwise. `None`: it has no rounds, or the
+    /// hyperparameters do not parse.
+    pub round_length: fn(&str) -> Option<u64>,
+    /// How its expert is set up, for an agent taught by one from its start (`None`: the others).
+    pub expert: Option<ExpertSetup>,
 }
 
 fn ddqn_defaults() -> DqnConfig {
@@ -101,9 +153,10 @@ fn ddqn_defaults() -> DqnConfig {
 
 /// One entry of [`REGISTRY`]: its table, budget and defaults are its `config` type's (the
 /// defaults can be replaced by a `base`); its functions read JSON over the defaults and
-/// build with `new`, given the parsed config `c` and the setup `s`. `warm_up` (default: none) and
-/// `corrections` (whether the parsed config learns from take-overs; default: never) are given
-/// only by the agents that have them.
+/// build with `new`, given the parsed config `c` and the setup `s`. `warm_up` (default: none),
+/// `corrections` (whether the parsed config learns from take-overs; default: never), `rounds`
+/// (the parsed config's round length; default: none), `expert` (default: none) and `score`
+/// (default: the mean return) are given only by the agents that have them.
 macro_rules! entry {
     (@some) => { None };
     (@some $value:expr) => { Some($value) };
@@ -113,8 +166,13 @@ macro_rules! entry {
     (@base $config:ty, $base:expr) => { $base };
     (@corrections ($($base:tt)*)) => { |_json| false };
     (@corrections ($($base:tt)*) |$cc:pat_param| $corrections:expr) => { |json| parse($($base)*, json).is_ok_and(|$cc| $corrections) };
+    (@rounds ($($base:tt)*)) => { |_json| None };
+    (@rounds ($($base:tt)*) |$rc:pat_param| $rounds:expr) => { |json| parse($($base)*, json).ok().map(|$rc| $rounds) };
+    (@score) => { Score::MeanReturn };
+    (@score $score:ident) => { Score::$score };
     ($name:literal, $label:literal, $kind:ident, demos: $demos:literal, config: $config:ty, $(base: $base:expr,)? new: |$c:ident, $s:ident| $new:expr, $(warm_up: $warm_up:expr,)?
-     $(corrections: |$cc:pat_param| $corrections:expr,)? $(presets: $presets:expr,)? about: $about:literal $(,)?) => {
+     $(corrections: |$cc:pat_param| $corrections:expr,)? $(rounds: |$rc:pat_param| $rounds:expr,)? $(expert: $expert:expr,)? $(score: $score:ident,)?
+     $(presets: $presets:expr,)? about: $about:literal $(,)?) => {
         AgentInfo {
             name: $name,
             label: $label,
@@ -133,6 +191,9 @@ macro_rules! entry {
             warm_up: entry!(@some $($warm_up)?),
             learns_from_corrections: entry!(@corrections (entry!(@base $config $(, $base)?)) $(|$cc| $corrections)?),
             presets: entry!(@or_none $($presets)?),
+            score: entry!(@score $($score)?),
+            round_length: entry!(@rounds (entry!(@base $config $(, $base)?)) $(|$rc| $rounds)?),
+            expert: entry!(@some $($expert)?),
         }
     };
 }
@@ -152,10 +213,10 @@ pub const REGISTRY: &[AgentInfo] = &[
     entry!("gail", "GAIL", Gail, demos: true, config: GailConfig, new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         about: "Generative Adversarial Imitation: a discriminator tells demonstration moves from the agent's, and PPO learns to fool it. Needs demonstrations."),
     entry!("gcsl", "GCSL", Gcsl, demos: false, config: GcslConfig, new: |c, s| Gcsl::new(c, s.env.clone(), s.seed),
-        warm_up: r#"{"random_episodes": 1, "total_steps": 1000000000}"#,
+        warm_up: r#"{"random_episodes": 1, "total_steps": 1000000000}"#, score: GoalSuccess,
         about: "Goal-Conditioned Supervised Learning: relabels its own flights with the states they reached and learns to reach any goal."),
     entry!("dagger", "DAgger", Dagger, demos: true, config: DaggerConfig, new: |c, s| Dagger::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
-        corrections: |c| c.expert == ExpertKind::Human,
+        corrections: |c| c.expert == ExpertKind::Human, rounds: |c| c.updates_per_iteration, expert: DAGGER_EXPERT,
         about: "Dataset Aggregation: starts as Behavioural Cloning on the demonstrations, then flies its own policy, has an expert label the states it visits (the heuristic, or you: take over when it goes wrong) and learns again from all of it. Needs demonstrations."),
 ];
 
@@ -236,6 +297,20 @@ impl AgentInfo {
 }
 
 impl AgentInfo {
+    /// Sets how its expert teaches in a JSON object of hyperparameters: `rounds` of labelling (if
+    /// given), and a policy checkpoint as the expert (`policy_expert`; its weights follow once the
+    /// agent is built). An agent without an expert set-up refuses.
+    pub fn set_expert(&self, config: &mut serde_json::Value, rounds: Option<usize>, policy_expert: bool) -> Result<(), AgentError> {
+        let setup = self.expert.ok_or_else(|| AgentError::Unsupported(format!("`{}` is not taught by an expert", self.name)))?;
+        if let Some(n) = rounds {
+            set_path(config, setup.rounds, n.into())?;
+        }
+        if policy_expert {
+            set_path(config, setup.expert, setup.policy_expert.into())?;
+        }
+        Ok(())
+    }
+
     /// Sets the run's budget in a JSON object of hyperparameters (nested objects made as needed).
     pub fn set_budget(&self, config: &mut serde_json::Value, env_steps: u64) -> Result<(), AgentError> {
         let path = self.budget.ok_or_else(|| {

@@ -33,7 +33,7 @@ use lunar_lab::agents::{self, Agent, AgentSetup, RecentReturns, WorkUnit};
 use lunar_lab::agents::gcsl::GoalChoice;
 use lunar_lab::{demos, env, sb3};
 use lunar_lab::eval::{self, Stats};
-use lunar_lab::session::{self, Score, Session, SessionConfig};
+use lunar_lab::session::{self, Session, SessionConfig};
 
 type CommandFn = fn(Args) -> Result<(), String>;
 
@@ -355,12 +355,14 @@ fn train(mut args: Args) -> Result<(), String> {
     let checkpoint_every: Option<u64> = args.parsed("checkpoint-every")?;
     let checkpoint_path = args.take("checkpoint")?.unwrap_or_else(|| out.clone());
     let reward_weights = args.take("reward-weights")?.as_deref().map(read_reward_weights).transpose()?;
-    let dagger = DaggerArgs::take(&mut args)?;
+    let expert = ExpertArgs::take(&mut args)?;
     args.finish()?;
     if checkpoint_every == Some(0) {
-        return Err("--checkpoint-every must be at least 1 (the run's unit: env steps, updates for BC and DAgger); \
-                    leave it out for a checkpoint once a minute"
-            .into());
+        let counting_updates = agent_names(|a| a.budget.is_none(), " and ");
+        return Err(format!(
+            "--checkpoint-every must be at least 1 (the run's unit: env steps, updates for {counting_updates}); \
+             leave it out for a checkpoint once a minute"
+        ));
     }
     if resume.is_some() && reward_weights.is_some() {
         return Err("--reward-weights cannot change a resumed run: its reward is the one in the file".into());
@@ -379,8 +381,10 @@ fn train(mut args: Args) -> Result<(), String> {
     if preset.is_some() && resume.is_some() {
         return Err("--preset chooses the hyperparameters of a new run; a resumed run keeps its own".into());
     }
-    if !dagger.is_empty() && (resume.is_some() || name.as_deref() != Some("dagger")) {
-        return Err("--expert, --expert-episodes and --iterations configure a new `--agent dagger` run".into());
+    let taught_by_expert = |name: &str| agents::registry::info(name).is_ok_and(|a| a.expert.is_some());
+    if !expert.is_empty() && (resume.is_some() || !name.as_deref().is_some_and(taught_by_expert)) {
+        let taught = agent_names(|a| a.expert.is_some(), "` or `--agent ");
+        return Err(format!("--expert, --expert-episodes and --iterations configure a new `--agent {taught}` run"));
     }
     let demos = demos_path.as_deref().map(read_bytes).transpose()?;
     let mut agent = match &resume {
@@ -410,20 +414,29 @@ fn train(mut args: Args) -> Result<(), String> {
             }
             let env_config = env::Config { continuous, reward_weights: reward_weights.unwrap_or_default(), ..env::Config::default() };
             let setup = AgentSetup { config_json: Some(config.to_string()), demos, ..AgentSetup::new(&name, env_config, seed.unwrap_or(0)) };
-            if name == "dagger" { dagger.build(setup, demos_path.is_some())? } else { agents::build_agent(&setup).map_err(|e| e.to_string())? }
+            match agents::registry::info(&name).ok().and_then(|a| a.expert) {
+                Some(teaching) => expert.build(&name, teaching, setup, demos_path.is_some())?,
+                None => agents::build_agent(&setup).map_err(|e| e.to_string())?,
+            }
         }
     };
-    if let (Some(n), Some(ppo)) = (threads, agent.rollout_ppo()) {
-        // A resumed run keeps its shards (they decide its results); the threads only run them.
-        ppo.set_threads(n);
+    if let Some(n) = threads {
+        run_rollout_on_threads(agent.as_mut(), n);
     }
     let name = agent.name();
     println!("{} {}", agent.name(), agent.config_json());
 
-    let score = if agent.kind() == agents::AgentKind::Gcsl { Score::GoalSuccess } else { Score::MeanReturn };
-    // DAgger is evaluated after every round's fit unless told otherwise.
-    let eval_every = eval_every.or_else(|| dagger_round_updates(agent.as_ref()));
-    let session_config = SessionConfig { eval_every, eval_episodes, eval_first_seed: first_seed, keep_best, keep_state: true, score, stop_at };
+    // An agent with rounds is evaluated after every round unless told otherwise.
+    let eval_every = eval_every.or_else(|| round_length(agent.as_ref()));
+    let session_config = SessionConfig {
+        eval_every,
+        eval_episodes,
+        eval_first_seed: first_seed,
+        keep_best,
+        keep_state: true,
+        stop_at,
+        ..SessionConfig::for_agent(agent.as_ref())
+    };
     let started = Instant::now();
     let mut session = Session::new(agent.as_ref(), session_config, Box::new(move || started.elapsed().as_secs_f64()));
     let mut recent = RecentReturns::new(100);
@@ -528,6 +541,25 @@ fn train(mut args: Args) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// The registry's names of the agents `which` picks, joined by `separator`.
+fn agent_names(which: impl Fn(&agents::AgentInfo) -> bool, separator: &str) -> String {
+    agents::REGISTRY.iter().filter(|a| which(a)).map(|a| a.name).collect::<Vec<_>>().join(separator)
+}
+
+/// `--threads`: one thread per rollout shard at most. A resumed run keeps its shards (they
+/// decide its results); the threads only run them.
+fn run_rollout_on_threads(agent: &mut dyn Agent, threads: usize) {
+    if let Some(ppo) = agent.rollout_ppo() {
+        ppo.set_threads(threads);
+    }
+}
+
+/// The units of work of one of `agent`'s rounds (its registry entry's `round_length`), for an
+/// evaluation after each round; `None` for an agent without rounds.
+fn round_length(agent: &dyn Agent) -> Option<u64> {
+    agents::registry::info(agent.name()).ok().and_then(|info| (info.round_length)(&agent.config_json()))
 }
 
 /// `lunar experiment`: one configuration over several training seeds (`lunar_lab::experiment`).
@@ -901,7 +933,7 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     let seeds = eval::seeds(first_seed, episodes);
     let stats = match reward_weights {
         // The agent flies its own env with these weights (its file's weights otherwise).
-        Some(reward_weights) if agent.as_gcsl_mut().is_none() => {
+        Some(reward_weights) if agent.goal_command().is_none() => {
             let config = env::Config { reward_weights, ..agent.env_config().clone() };
             eval::evaluate(&mut |obs: &env::Obs| agent.act(obs, !sample), &config, &seeds).map_err(|e| e.to_string())?
         }
@@ -910,8 +942,8 @@ fn evaluate(mut args: Args) -> Result<(), String> {
     };
     print_stats(&format!("{} {}", agent.name(), if sample { "sampled" } else { "greedy" }), &stats);
     println!("({:.1}s)", started.elapsed().as_secs_f64());
-    if let Some(gcsl) = agent.as_gcsl_mut() {
-        print_goal_stats(gcsl, first_seed, episodes)?;
+    if let Some(goals) = agent.goal_command() {
+        print_goal_stats(goals, first_seed, episodes)?;
     }
     Ok(())
 }
@@ -1032,15 +1064,6 @@ struct CurvePoint {
     landed_share: f32,
 }
 
-/// DAgger's updates per round, for an evaluation after each round's fit (its `train_for` ends a
-/// chunk there); `None` for other agents.
-fn dagger_round_updates(agent: &dyn Agent) -> Option<u64> {
-    (agent.kind() == agents::AgentKind::Dagger)
-        .then(|| serde_json::from_str::<agents::DaggerConfig>(&agent.config_json()).ok())
-        .flatten()
-        .map(|c| c.updates_per_iteration)
-}
-
 /// DAgger through a training session that evaluates greedily on `eval_episodes` seeds from
 /// `first_seed` after the BC start and after every round; `report` sees each point as it is
 /// measured, with its round.
@@ -1050,7 +1073,7 @@ fn dagger_curve(
     eval_episodes: usize,
     report: &mut dyn FnMut(f32, &CurvePoint, &Stats),
 ) -> Result<Vec<CurvePoint>, String> {
-    let config = SessionConfig { eval_every: dagger_round_updates(agent), eval_episodes, eval_first_seed: first_seed, ..SessionConfig::default() };
+    let config = SessionConfig { eval_every: round_length(agent), eval_episodes, eval_first_seed: first_seed, ..SessionConfig::for_agent(agent) };
     let clock = Instant::now();
     let mut session = Session::new(agent, config, Box::new(move || clock.elapsed().as_secs_f64()));
     let mut curve = Vec::new();
@@ -1068,14 +1091,15 @@ fn dagger_curve(
     Ok(curve)
 }
 
-/// `lunar train --agent dagger`'s own options: who labels, and what it starts from.
-struct DaggerArgs {
+/// `lunar train`'s options for an agent taught by an expert (`agents::registry::ExpertSetup`):
+/// who labels, and what it starts from.
+struct ExpertArgs {
     expert: Option<String>,
     expert_episodes: Option<usize>,
     iterations: Option<usize>,
 }
 
-impl DaggerArgs {
+impl ExpertArgs {
     fn take(args: &mut Args) -> Result<Self, String> {
         Ok(Self { expert: args.take("expert")?, expert_episodes: args.parsed("expert-episodes")?, iterations: args.parsed("iterations")? })
     }
@@ -1084,43 +1108,48 @@ impl DaggerArgs {
         self.expert.is_none() && self.expert_episodes.is_none() && self.iterations.is_none()
     }
 
-    /// The DAgger agent of `setup` (whose `demos`, if any, came from `--demos`): its expert's
-    /// flights to start from unless demonstrations were given, and a checkpoint expert loaded.
-    fn build(self, mut setup: AgentSetup, demos_given: bool) -> Result<Box<dyn Agent>, String> {
+    /// Agent `name` of `setup` (whose `demos`, if any, came from `--demos`), taught as `teaching`
+    /// says: its expert's flights to start from unless demonstrations were given (the env's
+    /// action kind follows theirs), and a checkpoint expert loaded.
+    fn build(self, name: &str, teaching: agents::registry::ExpertSetup, setup: AgentSetup, demos_given: bool) -> Result<Box<dyn Agent>, String> {
         let expert = self.expert.unwrap_or_else(|| "heuristic".into());
+        let policy_expert = expert != "heuristic";
         if demos_given && self.expert_episodes.is_some() {
             return Err("give --demos (recorded flights) or --expert-episodes (fresh expert flights), not both".into());
         }
         let mut config: serde_json::Value = serde_json::from_str(setup.config_json.as_deref().unwrap_or("{}")).map_err(|e| e.to_string())?;
-        if let Some(n) = self.iterations {
-            config["iterations"] = n.into();
-        }
-        if expert != "heuristic" {
-            config["expert"] = "policy".into();
-        }
-        let demos = match setup.demos.take() {
-            Some(bytes) => demos::Demonstrations::from_safetensors(&bytes).map_err(|e| format!("--demos: {e}"))?,
-            None => expert_demos(&expert, &eval::seeds(0, self.expert_episodes.unwrap_or(5)), setup.env.continuous)?,
+        agents::registry::info(name).and_then(|a| a.set_expert(&mut config, self.iterations, policy_expert)).map_err(|e| e.to_string())?;
+        let (demos, bytes) = match setup.demos {
+            Some(bytes) => (demos::Demonstrations::from_safetensors(&bytes).map_err(|e| format!("--demos: {e}"))?, bytes),
+            None => {
+                let flights = self.expert_episodes.unwrap_or(teaching.start_flights);
+                let demos = expert_demos(&expert, &eval::seeds(0, flights), setup.env.continuous)?;
+                let bytes = demos.to_safetensors().map_err(|e| e.to_string())?;
+                (demos, bytes)
+            }
         };
         println!("starting from {} flights, {} learnable steps", demos.len(), demos.learnable_steps());
         let env_config = env::Config { continuous: demos.action_space().is_continuous(), ..setup.env };
-        let config = agents::registry::parse(agents::DaggerConfig::default(), &config.to_string()).map_err(|e| e.to_string())?;
-        let mut agent = agents::Dagger::new(config, env_config, &demos, setup.seed).map_err(|e| e.to_string())?;
-        if expert != "heuristic" {
-            agent.set_expert_checkpoint(&read_weights(&expert)?).map_err(|e| format!("`{expert}`: {e}"))?;
+        let setup = AgentSetup { config_json: Some(config.to_string()), env: env_config, demos: Some(bytes), ..setup };
+        let mut agent = agents::build_agent(&setup).map_err(|e| e.to_string())?;
+        if policy_expert {
+            let bytes = read_weights(&expert)?;
+            let taught = agent.corrections().ok_or_else(|| format!("`{name}` takes no expert checkpoint"))?;
+            taught.set_expert_checkpoint(&bytes).map_err(|e| format!("`{expert}`: {e}"))?;
         }
-        Ok(Box::new(agent))
+        Ok(agent)
     }
 }
 
-/// GCSL's goal-reaching report of `lunar eval`: at rest on the commanded goal, for the pad and
-/// for random flat spots (seeds from `first_seed`, the goals drawn from each episode's seed).
-fn print_goal_stats(gcsl: &agents::Gcsl, first_seed: u64, episodes: usize) -> Result<(), String> {
+/// The goal-reaching report of `lunar eval` for an agent that takes goals (GCSL): at rest on the
+/// commanded goal, for the pad and for random flat spots (seeds from `first_seed`, the goals drawn
+/// from each episode's seed).
+fn print_goal_stats(goals: &dyn agents::GoalCommand, first_seed: u64, episodes: usize) -> Result<(), String> {
     for (choice, label) in [(GoalChoice::Pad, "pad"), (GoalChoice::Random, "random flat spots"), (GoalChoice::OffPad, "flat spots off the pad")] {
-        let s = gcsl.evaluate_goals(choice, first_seed, episodes).map_err(|e| e.to_string())?;
+        let s = goals.evaluate_goals(choice, first_seed, episodes).map_err(|e| e.to_string())?;
         println!(
             "goal {label:<22} at rest on the goal (|x - goal| < {}) {:>5.1}% of {}  mean distance {:.3}  env return {:.1}",
-            gcsl.config().success_x,
+            goals.goal_tolerance(),
             100.0 * s.success_rate,
             s.env.episodes,
             s.mean_distance,
