@@ -607,8 +607,10 @@ impl Agent {
 
     /// The agent table (`agents::registry`), in menu order: per agent `name`, `label`, `about`,
     /// `needs_demos`, `defaults` and `params` (`name`, `doc`, `type`, `min`, `min_exclusive`,
-    /// `max`, `choices`), `pretrained`: the files the page offers to fly (`pretrain::PLANS`), and
-    /// `solved_return`, the score a greedy evaluation counts as solved, and `max_rollout_workers`.
+    /// `max`, `choices`), `score`: what picks its best evaluation (`mean_return`, `goal_success`;
+    /// the `best` of `train_for`'s evaluations), `pretrained`: the files the page offers to fly
+    /// (`pretrain::PLANS`), and `solved_return`, the score a greedy evaluation counts as solved,
+    /// and `max_rollout_workers`.
     pub fn registry() -> Result<JsValue, JsError> {
         #[derive(Serialize)]
         struct Table {

@@ -267,6 +267,9 @@ fn the_registry_decides_what_picks_the_best_evaluation() {
     for agent in REGISTRY {
         let expected = if agent.name == "gcsl" { Score::GoalSuccess } else { Score::MeanReturn };
         assert_eq!(agent.score, expected, "{}", agent.name);
+        // The page's table says so too.
+        let view = serde_json::to_value(agent.view()).unwrap();
+        assert_eq!(view["score"], if agent.name == "gcsl" { "goal_success" } else { "mean_return" }, "{}", agent.name);
     }
     // A session over a built agent is scored as its entry says.
     let gcsl = build_agent(&AgentSetup { config_json: Some(r#"{"hidden": [8]}"#.into()), ..AgentSetup::new("gcsl", env::Config::default(), 0) }).unwrap();

@@ -256,6 +256,8 @@ pub struct AgentView {
     pub warm_up: Option<serde_json::Value>,
     /// Each preset with its hyperparameters in full (the defaults with the preset's changes).
     pub presets: Vec<PresetView>,
+    /// What picks its best evaluation (`mean_return`, `goal_success`).
+    pub score: Score,
 }
 
 /// A preset as exported: its name and description, and the hyperparameters it sets.
@@ -274,7 +276,17 @@ impl AgentInfo {
         }
         let warm_up = self.warm_up.map(|json| serde_json::from_str(json).expect("the table's warm-up configs are JSON"));
         let presets = self.presets.iter().map(|p| PresetView { preset: *p, config: self.preset(p.name).expect("the table's presets are valid") }).collect();
-        AgentView { name: self.name, label: self.label, about: self.about, needs_demos: self.needs_demos, defaults: (self.defaults)(), params, warm_up, presets }
+        AgentView {
+            name: self.name,
+            label: self.label,
+            about: self.about,
+            needs_demos: self.needs_demos,
+            defaults: (self.defaults)(),
+            params,
+            warm_up,
+            presets,
+            score: self.score,
+        }
     }
 
     /// The hyperparameters of preset `name` in full: the defaults with the preset's changes.
