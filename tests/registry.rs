@@ -334,12 +334,21 @@ fn lunar_train_names_no_agent() {
     // the best weights, when to evaluate, how an expert teaches) comes from the registry and the
     // agents' capabilities, so its source names none of them, in code, messages or comments.
     let cli = include_str!("../src/bin/lunar.rs");
-    let start = cli.find("\nfn train(").expect("lunar.rs has the train command");
-    let end = start + cli[start..].find("\n}\n").expect("the train command ends");
-    let train = &cli[start..end];
+    // An item of lunar.rs: from the line that starts with `head` to the next closing brace at the
+    // start of a line.
+    let item = |head: &str| {
+        let start = cli.find(&format!("\n{head}")).unwrap_or_else(|| panic!("lunar.rs has no `{head}`"));
+        let end = start + cli[start..].find("\n}\n").expect("the item ends");
+        &cli[start..end]
+    };
+    let train = item("fn train(");
     assert!(train.contains("Session::new") && train.lines().count() > 100, "not the train command:\n{train}");
-    let named = agents_named(train);
-    assert!(named.is_empty(), "`lunar train` names {named:?}: ask the registry or a capability instead");
+    let expert = item("impl ExpertArgs");
+    assert!(expert.contains("fn build("), "not the expert options:\n{expert}");
+    for (what, source) in [("`lunar train`", train), ("its expert options", expert)] {
+        let named = agents_named(source);
+        assert!(named.is_empty(), "{what} names {named:?}: ask the registry or a capability instead");
+    }
     // The check sees the ways a name can be spelt.
     assert_eq!(
         agents_named(r#"if name == "dagger" { DaggerArgs::take() } else if agent.as_gcsl_mut().is_some() { AgentKind::Gcsl } // DQN"#),
