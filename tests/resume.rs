@@ -279,6 +279,10 @@ fn state_files_from_before_the_guard_resume_exactly() {
         let mut resumed = agents::resume(file, None, None).unwrap_or_else(|e| panic!("{name}: {e}"));
         train_until(resumed.as_mut(), u64::MAX, chunk);
         assert_eq!(resumed.progress(), straight.progress(), "{name}: counters");
-        assert!(resumed.save().unwrap() == straight.save().unwrap(), "{name}: the weights differ from the straight run's");
+        // The files were trained natively: training is bit for bit the same within a platform, while
+        // across platforms only acting is (tests/determinism.rs), so wasm checks that they load and run on.
+        if cfg!(not(target_arch = "wasm32")) {
+            assert!(resumed.save().unwrap() == straight.save().unwrap(), "{name}: the weights differ from the straight run's");
+        }
     }
 }
