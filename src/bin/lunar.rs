@@ -548,8 +548,8 @@ fn agent_names(which: impl Fn(&agents::AgentInfo) -> bool, separator: &str) -> S
     agents::REGISTRY.iter().filter(|a| which(a)).map(|a| a.name).collect::<Vec<_>>().join(separator)
 }
 
-/// `--threads`: one thread per rollout shard at most. A resumed run keeps its shards (they
-/// decide its results); the threads only run them.
+/// `--threads`: the threads the agent's rollout shards run on, if it collects its rollout in
+/// shards. A resumed run keeps its shards (they decide its results); the threads only run them.
 fn run_rollout_on_threads(agent: &mut dyn Agent, threads: usize) {
     if let Some(ppo) = agent.rollout_ppo() {
         ppo.set_threads(threads);
