@@ -411,8 +411,12 @@ fn the_rl_zoo_preset_is_the_defaults_and_fast_is_a_valid_other_recipe() {
         let view = serde_json::to_value(info.view()).unwrap();
         assert_eq!(view["presets"][1]["name"], "fast");
         assert_eq!(view["presets"][1]["config"], fast);
+        assert_eq!((view["presets"][0]["page_default"].as_bool(), view["presets"][1]["page_default"].as_bool()), (Some(false), Some(true)), "{name}: the page starts from fast");
     }
     assert!(registry::info("ppo").unwrap().preset("fast").is_err());
+    for agent in registry::REGISTRY {
+        assert!(agent.presets.iter().filter(|p| p.page_default).count() <= 1, "{}: one preset at most is the page's default", agent.name);
+    }
 }
 
 /// Learning from the first step with n-step returns: the buffer's first transition comes only

@@ -39,6 +39,9 @@ pub struct Preset {
     /// JSON over the defaults.
     #[serde(skip)]
     pub config: &'static str,
+    /// The page's form starts from this preset (at most one per agent); the CLI and the
+    /// registry's defaults stay the agent's own, so runs compare with Stable-Baselines3's.
+    pub page_default: bool,
 }
 
 /// DQN's and Double DQN's presets (docs/dqn.md has the figures behind them).
@@ -47,13 +50,16 @@ pub const DQN_PRESETS: &[Preset] = &[
         name: "rl-zoo",
         about: "rl-baselines3-zoo's tuned LunarLander settings (the defaults): 256x256 network, batch 128, one gradient step per env step",
         config: "{}",
+        page_default: false,
     },
     Preset {
         name: "fast",
-        about: "a candidate for wall-clock learning in the browser, not yet chosen by a multi-seed study: 64x64 network, batch 64, \
-                one gradient step every 2 env steps, 3-step returns and prioritized replay to learn more from each step",
+        about: "for learning while you watch, the page's default: 64x64 network, batch 64, one gradient step every 2 env steps \
+                (about 20x less CPU per env step than rl-zoo's), 3-step returns and prioritized replay to learn more from each step; \
+                over 5 seeds of 300k env steps, 4 reached a greedy mean of 200, after a median 12 s of training CPU (docs/dqn.md)",
         config: r#"{"hidden": [64, 64], "batch_size": 64, "train_freq": 2, "gradient_steps": 1, "n_step": 3, "prioritized": true,
                     "learning_starts": 1000}"#,
+        page_default: true,
     },
 ];
 
