@@ -243,7 +243,7 @@ fn threshold(t: &stats::ToThreshold, show: &dyn Fn(f64) -> String) -> String {
 pub fn markdown(report: &Report) -> String {
     let mut out = String::new();
     out.push_str(
-        "| agent (default hyperparameters) | budget | seeds | IQM of final means [95 % CI] | median | runs ending ≥ 200 | median work to a first mean ≥ 200 (runs that got there) | median training CPU s to 200 |\n",
+        "| agent (its default hyperparameters, but for those in brackets) | budget | seeds | IQM of final means [95 % CI] | median | runs ending ≥ 200 | median work to a first mean ≥ 200 (runs that got there) | median training CPU s to 200 |\n",
     );
     out.push_str("|---|---|---|---|---|---|---|---|\n");
     for row in &report.rows {
