@@ -10,33 +10,49 @@
 #    (100 greedy episodes from seed 1 000 000 every 20k), to set against the defaults' row `ddqn`
 #    of the learning benchmark (seeds 1..5, same budget and evaluation).
 #
-#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build]
+# 3. With --seeds-per-trial K (K > 1): instead of 1, one median-pruned study whose trials train K
+#    seeds each (their mean is the trial's value), with two threads, and its best on 201..203.
+#
+#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K]
 # Everything is resumable: rerun after a kill and each step goes on from its files.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 out_dir="$ROOT/target/ddqn-study"
 build=1
+per_trial=1
 while [ $# -gt 0 ]; do
     case "$1" in
         --out-dir) out_dir="$2"; shift 2 ;;
         --no-build) build=0; shift ;;
-        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build)" >&2; exit 2 ;;
+        --seeds-per-trial) per_trial="$2"; shift 2 ;;
+        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K)" >&2; exit 2 ;;
     esac
 done
 LUNAR="${LUNAR:-$ROOT/target/release/lunar}"
 [ "$build" = 0 ] || (cd "$ROOT" && cargo build --quiet --release --bin lunar)
 mkdir -p "$out_dir"
 space="$ROOT/docs/studies/ddqn-100k/space.json"
-study() { # pruner
+study() { # pruner out-dir threads seeds-per-trial
     "$LUNAR" tune --agent ddqn --trials 40 --steps 100000 --eval-every 20000 --eval-episodes 10 \
-        --sampler tpe --pruner "$1" --threads 1 --seed 0 --space "$space" --out-dir "$out_dir/$1"
+        --sampler tpe --pruner "$1" --threads "$3" --seeds-per-trial "$4" --seed 0 --space "$space" --out-dir "$2"
 }
+best_on_fresh_seeds() { # study-dir out-dir
+    echo "==> $1's best configuration on seeds 201..203"
+    "$LUNAR" experiment --agent ddqn --config "$1/best.json" --seeds 201..203 --steps 100000 \
+        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$2"
+}
+if [ "$per_trial" != 1 ]; then
+    echo "==> a median-pruned study of $per_trial seeds per trial"
+    study median "$out_dir/median-k$per_trial" 2 "$per_trial" >"$out_dir/median-k$per_trial.log" 2>&1 ||
+        { echo "ddqn_study.sh: the study failed (see $out_dir/median-k$per_trial.log)" >&2; exit 1; }
+    tail -n 3 "$out_dir/median-k$per_trial.log"
+    best_on_fresh_seeds "$out_dir/median-k$per_trial" "$out_dir/best-k$per_trial"
+    exit 0
+fi
 echo "==> two studies side by side: median pruner, no pruner"
-study median >"$out_dir/median.log" 2>&1 & median=$!
-study none >"$out_dir/none.log" 2>&1 & none=$!
+study median "$out_dir/median" 1 1 >"$out_dir/median.log" 2>&1 & median=$!
+study none "$out_dir/none" 1 1 >"$out_dir/none.log" 2>&1 & none=$!
 wait "$median" || { echo "ddqn_study.sh: the median study failed (see $out_dir/median.log)" >&2; exit 1; }
 wait "$none" || { echo "ddqn_study.sh: the unpruned study failed (see $out_dir/none.log)" >&2; exit 1; }
 tail -n 3 "$out_dir/median.log" "$out_dir/none.log"
-echo "==> the median study's best configuration on seeds 201..203"
-"$LUNAR" experiment --agent ddqn --config "$out_dir/median/best.json" --seeds 201..203 --steps 100000 \
-    --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$out_dir/best"
+best_on_fresh_seeds "$out_dir/median" "$out_dir/best"
