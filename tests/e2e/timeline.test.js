@@ -1,8 +1,10 @@
 // The timeline with real key presses: the pretrained PPO crashes (in wind, where it does), the
 // person scrubs back 60 steps with Shift+←, takes over with a thruster key and lands; the
 // demonstrations hold the retry as a branch of the crashed flight, and an HG-DAgger round from it
-// learns exactly the person's steps. Scrubbing while the flight is paused, leaving steps out and
-// putting them back, the reward's terms in the HUD and on the timeline.
+// learns exactly the person's steps: in the module, and in the worker of an HG-DAgger run whose
+// policy is at the controls when the person takes the crash over again. Scrubbing while the
+// flight is paused, leaving steps out and putting them back, the reward's terms in the HUD and on
+// the timeline.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -296,6 +298,110 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   assert.equal(await page.evaluate(() => Number(document.getElementById('demo-selection').dataset.steps)), after.steps);
   await page.click('#demo-list li.branch [data-act="put-back"]');
   assert.equal(await page.evaluate(() => Number(document.getElementById('demo-selection').dataset.steps)), branch.human_steps);
+  assert.deepEqual(errors, []);
+});
+
+// The crashed PPO flight of the test above, flown on from the same step under an HG-DAgger run
+// with the person as its expert: the run's policy at the controls, the crashed flight shown from
+// the demonstrations, scrubbed back 60 steps with Shift+← and taken over with a thruster key.
+// The landed retry is the run's next round, in its worker: the aggregate grows by the retry's
+// own person steps, none of the parent's (which stay the PPO's, from the branch point back).
+test('that crash, taken over again with an HG-DAgger run at the controls, is a round in its worker that learns exactly the retry\'s person steps', async () => {
+  const { page, errors } = shared.session;
+  const [parent, firstRetry] = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(parent.source, 'agent:ppo', 'the crashed PPO flight of the test above');
+  assert.equal(firstRetry.parent, parent.id);
+  const k = parent.len - BACK;
+
+  // An HG-DAgger run, the person its expert, started from what the demonstrations hold (the
+  // first retry's person steps); its worker stays alive after the start for the rounds.
+  await page.selectOption('#agent-kind', 'dagger');
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  await page.selectOption('#hparams .field[data-name="expert"] select', 'human');
+  await page.waitForFunction(() => !document.getElementById('start').disabled, null, { timeout: 120000 });
+  const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
+  await page.click('#start');
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 300000, polling: 500 });
+  // Everything the worker reports from here on: the rounds' additions and the aggregate's size.
+  await page.evaluate(async (i) => {
+    const { FromWorker } = await import('./protocol.js');
+    const run = window.lunarLab.trainer.runs.get(i);
+    const onMessage = run.onMessage.bind(run);
+    window.workerReports = [];
+    run.onMessage = (msg) => {
+      if (msg.type === FromWorker.AGGREGATED) window.workerReports.push({ aggregated: msg.added });
+      const m = msg.progress && msg.progress.metrics;
+      if (m && m.aggregate_steps !== undefined) window.workerReports.push({ aggregateSteps: m.aggregate_steps, round: m.round });
+      onMessage(msg);
+    };
+  }, id);
+  const started = await page.evaluate((i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    return { rounds: run.rounds, live: !!run.worker, learns: run.learnsFromCorrections, metrics: run.lastMetrics };
+  }, id);
+  assert.deepEqual([started.rounds, started.live, started.learns], [0, true, true], 'a finished HG-DAgger run keeps its worker for the rounds');
+  assert.ok(started.metrics && Number.isFinite(started.metrics.aggregate_steps), 'the worker reports its aggregate\'s size');
+
+  // The run's policy at the controls (paused: its own flight is no demonstration), then the
+  // crashed flight from the demonstrations on the timeline, at its end.
+  await page.evaluate(() => { window.lunarLab.flight.paused = true; });
+  await page.click(`.run[data-run="${id}"] [data-act="fly"]`);
+  await page.waitForFunction((i) => document.getElementById('pilot').value === `run:${i}` && window.lunarLab.flight.pilot.learnsFromCorrections, id, { timeout: 60000 });
+  await page.click(`#demo-list li[data-id="${parent.id}"] button[aria-label^="show flight"]`);
+  const shown = await state(page);
+  assert.deepEqual({ position: shown.position, steps: shown.steps, outcome: shown.outcome }, { position: parent.len, steps: parent.len, outcome: 'Crashed' });
+  await blur(page);
+  for (let i = 0; i < BACK; i++) await page.keyboard.press('Shift+ArrowLeft');
+  assert.equal((await state(page)).position, k, `scrubbed back ${BACK} steps`);
+  await screenshot(page, 'timeline-dagger-rewound', { fullPage: false });
+
+  // The person takes over with a thruster key and lands, key by key, as in the test above.
+  const flown = await flyWithKeys(page, (flight, keys) => {
+    if (flight.scrub === null && flight.finalOutcome !== null) return { stop: true };
+    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
+    const key = keys[action];
+    if (flight.scrub !== null) return { keys: [key || 'ArrowUp'] };
+    return { keys: key ? [key] : [] };
+  }, KEY_OF_ACTION, { maxTicks: 2000 });
+  assert.ok(flown.ticks > 20 && flown.ticks < 2000, `ticks ${flown.ticks}`);
+  assert.equal(await page.evaluate(() => window.lunarLab.flight.finalOutcome), 'Landed', 'the person landed the retry');
+
+  // The demonstrations: a second branch of the crashed flight, the run's, its steps after the
+  // branch point the person's, one take-over.
+  const rows = await page.evaluate(() => window.lunarLab.demoPanel.demos.summaries());
+  assert.equal(rows.length, 3, 'the crashed flight and its two retries');
+  const retry = rows[2];
+  assert.deepEqual({ source: retry.source, parent: retry.parent, branchStep: retry.branch_step, outcome: retry.outcome, interventions: retry.interventions, policySteps: retry.policy_steps },
+    { source: 'agent:dagger', parent: parent.id, branchStep: k, outcome: 'Landed', interventions: 1, policySteps: k }, 'the retry, a branch of the crashed flight');
+  assert.equal(retry.human_steps, retry.len - k, 'every step after the branch point is the person\'s');
+  assert.ok(retry.human_steps >= 20, `person steps ${retry.human_steps}`);
+  // What the demonstrations say the retry adds on its own: its person steps, not its prefix.
+  const own = await page.evaluate(() => {
+    const { wasm, demoPanel } = window.lunarLab;
+    const one = wasm.Demos.from_bytes(demoPanel.demos.own_steps_bytes(2));
+    try {
+      return { learnable: one.learnable_steps(), human: one.summaries()[0].human_steps };
+    } finally {
+      one.free();
+    }
+  });
+  assert.deepEqual(own, { learnable: retry.human_steps, human: retry.human_steps }, 'the retry\'s own steps: the person\'s');
+
+  // The round in the worker: it reports adding exactly those steps, and its aggregate grows by
+  // them and by nothing of the parent.
+  await page.waitForFunction((i) => {
+    const run = window.lunarLab.trainer.runs.get(i);
+    return run.rounds === 1 && run.state === 'finished' && window.workerReports.some((r) => r.aggregateSteps !== undefined && r.round > 0);
+  }, id, { timeout: 300000, polling: 500 });
+  const reports = await page.evaluate(() => window.workerReports);
+  const aggregated = reports.filter((r) => r.aggregated !== undefined).map((r) => r.aggregated);
+  assert.deepEqual(aggregated, [own.learnable], `the worker's round adds the retry's ${own.learnable} person steps (reports: ${JSON.stringify(reports)})`);
+  const sizes = reports.filter((r) => r.aggregateSteps !== undefined);
+  const grown = sizes.at(-1).aggregateSteps - started.metrics.aggregate_steps;
+  assert.equal(grown, own.learnable, `the aggregate grew by ${grown}, the retry's person steps are ${own.learnable}, its parent's ${parent.len} steps`);
+  assert.equal(sizes.at(-1).round, started.metrics.round + 1, 'one round more');
+  assert.match(await page.textContent(`.run[data-run="${id}"] .stats`), /round 1 \(/);
+  await screenshot(page, 'timeline-dagger-round', { fullPage: false });
   assert.deepEqual(errors, []);
 });
 
