@@ -353,6 +353,7 @@ test('that crash, taken over again with an HG-DAgger run at the controls, is a r
   await blur(page);
   for (let i = 0; i < BACK; i++) await page.keyboard.press('Shift+ArrowLeft');
   assert.equal((await state(page)).position, k, `scrubbed back ${BACK} steps`);
+  await page.evaluate(() => document.getElementById('view').scrollIntoView({ block: 'start' }));
   await screenshot(page, 'timeline-dagger-rewound', { fullPage: false });
 
   // The person takes over with a thruster key and lands, key by key, as in the test above.
@@ -398,10 +399,13 @@ test('that crash, taken over again with an HG-DAgger run at the controls, is a r
   assert.deepEqual(aggregated, [own.learnable], `the worker's round adds the retry's ${own.learnable} person steps (reports: ${JSON.stringify(reports)})`);
   const sizes = reports.filter((r) => r.aggregateSteps !== undefined);
   const grown = sizes.at(-1).aggregateSteps - started.metrics.aggregate_steps;
+  console.log(`# HG-DAgger round in the worker: retry of a ${parent.len}-step crash from step ${k}, ${retry.len} steps, ${retry.human_steps} the person's; worker added ${aggregated.join(', ')}, aggregate ${started.metrics.aggregate_steps} -> ${sizes.at(-1).aggregateSteps}, round ${started.metrics.round} -> ${sizes.at(-1).round}`);
   assert.equal(grown, own.learnable, `the aggregate grew by ${grown}, the retry's person steps are ${own.learnable}, its parent's ${parent.len} steps`);
   assert.equal(sizes.at(-1).round, started.metrics.round + 1, 'one round more');
   assert.match(await page.textContent(`.run[data-run="${id}"] .stats`), /round 1 \(/);
+  await page.evaluate(() => document.getElementById('view').scrollIntoView({ block: 'start' }));
   await screenshot(page, 'timeline-dagger-round', { fullPage: false });
+  await page.locator(`.run[data-run="${id}"]`).screenshot({ path: join(ARTIFACTS, 'timeline-dagger-run-card.png') });
   assert.deepEqual(errors, []);
 });
 
