@@ -138,6 +138,8 @@ test('a worker that throws is reported and restarts from its last checkpoint', a
   assert.match(await page.textContent('.message.error'), /worker died/);
   assert.equal(await page.isVisible('.run[data-run="1"] [data-act="restart"]'), true);
   const crashed = await runView(page, 1);
+  const curveSteps = () => page.evaluate(() => window.lunarLab.chart.series.get(1).returns.map(([step]) => step));
+  const crashedCurve = await curveSteps();
   assert.ok(crashed.checkpointAt > restored.checkpointAt, JSON.stringify({ restored, crashed }));
   await screenshot(page, 'persist-worker-crashed');
 
@@ -147,8 +149,14 @@ test('a worker that throws is reported and restarts from its last checkpoint', a
   assert.deepEqual(inits[inits.length - 1], { weights: crashed.weights, state: true }, 'the new worker starts from the last checkpoint, a training state');
   const resumedAt = (await runView(page, 1)).steps;
   assert.ok(resumedAt >= crashed.checkpointAt, `resumed at ${resumedAt}, checkpoint was at ${crashed.checkpointAt}`);
-  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).progress.done > s, resumedAt, { timeout: 60000 });
-  assert.ok((await runView(page, 1)).points >= crashed.points, 'the curve so far is kept');
+  // The curve up to the checkpoint is kept; the episodes drawn between it and the crash go and
+  // come back as the run trains them again from the checkpoint, at the same steps (the resume is
+  // exact). A fast run ends many episodes in that gap, so the count dips meanwhile.
+  const kept = await curveSteps();
+  assert.ok(kept.filter((step) => step <= crashed.checkpointAt).length === crashedCurve.filter((step) => step <= crashed.checkpointAt).length, 'every episode up to the checkpoint is kept');
+  assert.deepEqual(kept, crashedCurve.slice(0, kept.length), 'the curve is the crashed one\'s start: up to the checkpoint, then the episodes trained again');
+  await page.waitForFunction((s) => window.lunarLab.trainer.runs.get(1).progress.done > s, crashed.steps, { timeout: 60000 });
+  assert.deepEqual((await curveSteps()).slice(0, crashedCurve.length), crashedCurve, 'past the step it crashed at, the curve holds every episode it had, at the same steps');
   await screenshot(page, 'persist-worker-restarted');
   await page.click('.run[data-run="1"] [data-act="stop"]');
   await page.waitForFunction(() => window.lunarLab.trainer.runs.get(1).state === 'finished', null, { timeout: 30000 });
@@ -157,6 +165,10 @@ test('a worker that throws is reported and restarts from its last checkpoint', a
 test('a worker killed without a word is reported and restarts from its last checkpoint', async () => {
   const { page } = session;
   await page.selectOption('#agent-kind', 'dqn');
+  // ε decays over the whole run, so it is still decaying whenever the kill comes (the page's fast
+  // preset trains past a decay over 12 % of the run within seconds).
+  await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
+  await page.fill('#hparams .field[data-name="exploration_fraction"] input', '1');
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
   await page.waitForFunction((i) => (window.lunarLab.trainer.runs.get(i)?.checkpointAt ?? 0) > 0, id, { timeout: 60000 });
