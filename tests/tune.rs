@@ -451,6 +451,7 @@ mod cli {
         let (ok, log) = tune(&dir, "dqn", "2");
         assert!(ok, "{log}");
         assert_eq!(log.matches("complete  value").count(), 2, "{log}");
+        assert!(log.contains("importance: needs 3 complete trials (2 so far)"), "{log}");
         let first: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("study/study.json")).unwrap()).unwrap();
         assert_eq!(first["trials"].as_array().unwrap().len(), 2);
 
@@ -464,6 +465,7 @@ mod cli {
         assert!(ok, "{log}");
         assert!(log.contains("resuming") && log.contains("1 interrupted"), "{log}");
         assert_eq!(log.matches("complete  value").count(), 2, "trial 1 again and trial 2: {log}");
+        assert!(log.contains("importance over 3 complete trials") && log.contains("learning_starts"), "each dimension's figure: {log}");
         let after: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("study/study.json")).unwrap()).unwrap();
         assert_eq!(after["trials"].as_array().unwrap().len(), 3);
         assert_eq!(after["trials"][0], first["trials"][0]);

@@ -540,6 +540,30 @@ fn train(mut args: Args) -> Result<(), String> {
     Ok(())
 }
 
+/// The parameters' importance (`tune::importance`), the strongest first: Spearman's ρ for
+/// ordered parameters (its sign says which way went with higher returns), the correlation ratio
+/// η for unordered ones.
+fn print_importance(importance: &[lunar_lab::tune::importance::Importance], complete: usize) {
+    use lunar_lab::tune::importance::{MIN_TRIALS, Measure};
+    if complete < MIN_TRIALS {
+        println!("importance: needs {MIN_TRIALS} complete trials ({complete} so far)");
+        return;
+    }
+    let mut rows: Vec<_> = importance.iter().collect();
+    rows.sort_by(|a, b| b.value.map_or(-1.0, f64::abs).total_cmp(&a.value.map_or(-1.0, f64::abs)));
+    println!("importance over {complete} complete trials (rank statistics, docs/tuning.md):");
+    for i in rows {
+        let measure = match i.measure {
+            Measure::Spearman => "rho",
+            Measure::CorrelationRatio => "eta",
+        };
+        match i.value {
+            Some(v) => println!("  {:<24} {measure} {v:+.2}", i.name),
+            None => println!("  {:<24} {measure}   —  (one value among the complete trials)", i.name),
+        }
+    }
+}
+
 /// `config` (a `--config` file's hyperparameters) over preset `preset` of agent `name`, in full.
 fn over_preset(name: &str, preset: &str, config: &serde_json::Value) -> Result<serde_json::Value, String> {
     let mut base = agents::registry::info(name).and_then(|a| a.preset(preset)).map_err(|e| format!("--preset: {e}"))?;
@@ -1834,6 +1858,7 @@ fn tune(mut args: Args) -> Result<(), String> {
     let study = shared.into_inner().unwrap_or_else(|e| e.into_inner());
     let (complete, pruned, failed, running) = study.counts();
     println!("study `{shown}`: {complete} complete, {pruned} pruned, {failed} failed, {running} running ({:.0}s)", started.elapsed().as_secs_f64());
+    print_importance(&study.importance(), complete);
     match study.best_config() {
         Some(config) => {
             let config = config.map_err(|e| e.to_string())?;
