@@ -84,9 +84,10 @@ test('a DQN run with the fuel weights at 0 trains on them, saves them, and its c
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   reshapedRun = id;
   await page.click('#start');
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 2, id, { timeout: 180000, polling: 500 });
-  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  // Its 3,000 steps end by themselves: with the page's fast DQN preset within about a second, so
+  // the run may be over before a Stop could be pressed.
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 180000, polling: 500 });
+  assert.ok(await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).curve.evals.length >= 2, id), 'the run was evaluated on the way');
   await page.waitForFunction((i) => {
     const run = window.lunarLab.trainer.runs.get(i);
     const box = document.querySelector(`.run[data-run="${i}"] .eval`);

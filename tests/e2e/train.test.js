@@ -288,10 +288,11 @@ test('the card shows the periodic greedy evaluation and every metric, the chart 
   }
   const id = await page.evaluate(() => window.lunarLab.trainer.nextId);
   await page.click('#start');
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.curve.evals.length >= 3, id, { timeout: 180000 });
-  // Stopped first, so that nothing arrives between reading the card and the download.
-  await page.click(`.run[data-run="${id}"] [data-act="stop"]`);
-  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i).state === 'finished', id, { timeout: 30000 });
+  // Finished first, so that nothing arrives between reading the card and the download. Its 6,000
+  // steps end by themselves (with the page's fast DQN preset within a second or so, before a Stop
+  // could be pressed).
+  await page.waitForFunction((i) => window.lunarLab.trainer.runs.get(i)?.state === 'finished', id, { timeout: 180000 });
+  assert.ok(await page.evaluate((i) => window.lunarLab.trainer.runs.get(i).curve.evals.length >= 3, id), 'at least 3 evaluations on the way');
   // The card is redrawn at most 4x a second: wait until it shows the last evaluation.
   await page.waitForFunction((i) => {
     const run = window.lunarLab.trainer.runs.get(i);
