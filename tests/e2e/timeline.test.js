@@ -84,6 +84,18 @@ const state = (page) => page.evaluate(() => {
   };
 });
 
+
+// A careful person at the keys: at every step the keys held are what the heuristic would do from
+// the state on screen; the first key, pressed on a rewound flight, takes over from there (a main
+// engine burst when the heuristic would coast). Runs in the page, for `flyWithKeys`.
+const carefulPilot = (flight, keys) => {
+  if (flight.scrub === null && flight.finalOutcome !== null) return { stop: true };
+  const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
+  const key = keys[action];
+  if (flight.scrub !== null) return { keys: [key || 'ArrowUp'] };
+  return { keys: key ? [key] : [] };
+};
+
 test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and landed, is a branch HG-DAgger learns from', async () => {
   const { page, errors } = shared.session;
   await waitUntilReady(page);
@@ -181,14 +193,7 @@ test('a crashed PPO flight, scrubbed back 60 steps with keys, taken over and lan
   // the heuristic would do from the state on screen (a careful person). The first key, pressed
   // on the rewound flight, takes over from there.
   await page.selectOption('#speed', '0.25');
-  const KEYS = KEY_OF_ACTION;
-  const flown = await flyWithKeys(page, (flight, keys) => {
-    if (flight.scrub === null && flight.finalOutcome !== null) return { stop: true };
-    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
-    const key = keys[action];
-    if (flight.scrub !== null) return { keys: [key || 'ArrowUp'] };
-    return { keys: key ? [key] : [] };
-  }, KEYS, { maxTicks: 2000 });
+  const flown = await flyWithKeys(page, carefulPilot, KEY_OF_ACTION, { maxTicks: 2000 });
   assert.ok(flown.ticks > 20 && flown.ticks < 2000, `ticks ${flown.ticks}`);
   const retry = await page.evaluate(() => {
     const { flight, demoPanel } = window.lunarLab;
@@ -357,13 +362,7 @@ test('that crash, taken over again with an HG-DAgger run at the controls, is a r
   await screenshot(page, 'timeline-dagger-rewound', { fullPage: false });
 
   // The person takes over with a thruster key and lands, key by key, as in the test above.
-  const flown = await flyWithKeys(page, (flight, keys) => {
-    if (flight.scrub === null && flight.finalOutcome !== null) return { stop: true };
-    const action = flight.env.heuristic(Float32Array.from(flight.obs)).Discrete;
-    const key = keys[action];
-    if (flight.scrub !== null) return { keys: [key || 'ArrowUp'] };
-    return { keys: key ? [key] : [] };
-  }, KEY_OF_ACTION, { maxTicks: 2000 });
+  const flown = await flyWithKeys(page, carefulPilot, KEY_OF_ACTION, { maxTicks: 2000 });
   assert.ok(flown.ticks > 20 && flown.ticks < 2000, `ticks ${flown.ticks}`);
   assert.equal(await page.evaluate(() => window.lunarLab.flight.finalOutcome), 'Landed', 'the person landed the retry');
 
