@@ -336,7 +336,8 @@ cmd_soak() {
 }
 
 case "${1:-}" in
-    setup) cmd_setup ;;
+    # Chromium and playwright-core too, so that the set-up is complete before a first test run.
+    setup) cmd_setup; setup_browser ;;
     setup-browser) setup_browser ;;
     setup-toolchain) setup_toolchain ;;
     build) shift; cmd_setup; cmd_build "$@" ;;
