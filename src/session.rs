@@ -164,7 +164,7 @@ impl Session {
             let weights = match (self.config.keep_best, self.config.keep_state) {
                 (false, _) => Vec::new(),
                 (true, false) => agent.save()?,
-                (true, true) => crate::agents::save_state_or_weights(agent)?,
+                (true, true) => agent.save_state()?,
             };
             self.best = Some(Best { score, at, weights });
         }

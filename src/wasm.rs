@@ -704,10 +704,10 @@ impl Agent {
         self.inner.get().save().map_err(err)
     }
 
-    /// The training state with the weights (what `resume` continues from), or the weights alone
-    /// for an agent that cannot save its state yet. It flies and loads like weights.
+    /// The training state with the weights (what `resume` continues from). It flies and loads
+    /// like weights.
     pub fn save_state(&self) -> Result<Vec<u8>, JsError> {
-        agents::save_state_or_weights(self.inner.get()).map_err(err)
+        self.inner.get().save_state().map_err(err)
     }
 
     /// Replaces the weights; a file for another agent or other shapes changes nothing.

@@ -90,7 +90,7 @@ fn a_diverging_discriminator_stops_gail_for_good_and_keeps_the_last_good_weights
     let obs = lunar_lab::env::LunarLander::new(Config::default()).unwrap().reset(0);
     assert!(gail.act(&obs, true).is_ok() && gail.save().is_ok(), "the last good weights still fly and save");
     // What `lunar train` saves on the error holds those weights.
-    let saved = agents::load_agent(&agents::save_state_or_weights(gail.as_ref()).unwrap(), None).unwrap();
+    let saved = agents::load_agent(&gail.save_state().unwrap(), None).unwrap();
     assert!(saved.weights().flat_values().unwrap() == before);
 }
 

@@ -286,3 +286,37 @@ fn state_files_from_before_the_guard_resume_exactly() {
         }
     }
 }
+
+/// Training-state files saved while every agent wrote its counters as a JSON array of unnamed
+/// numbers (`counters: [env_steps, updates]` and the like), one per agent that had no older file
+/// above or in tests/dqn_replay.rs: PPO as `ppo_resumes_exactly_mid_rollout` saves it (300 steps),
+/// BC as `bc_resumes_exactly_mid_epoch` (37 updates) and DAgger as `dagger_resumes_exactly_mid_fit`
+/// (70 updates), the two on two heuristic flights.
+const POSITIONAL_COUNTERS: [(&str, &[u8]); 3] = [
+    ("ppo", include_bytes!("fixtures/ppo_state_positional_counters.safetensors")),
+    ("bc", include_bytes!("fixtures/bc_state_positional_counters.safetensors")),
+    ("dagger", include_bytes!("fixtures/dagger_state_positional_counters.safetensors")),
+];
+
+#[wasm_bindgen_test(unsupported = test)]
+fn state_files_with_positional_counters_resume_exactly() {
+    let two_flights = lunar_lab::demos::record_heuristic(&env::Config::default(), &[0, 1]).unwrap().to_safetensors().unwrap();
+    let bc = r#"{"hidden": [16], "batch_size": 64, "max_epochs": 12, "patience": 4}"#;
+    for ((name, file), (config, demos, chunk, at)) in POSITIONAL_COUNTERS.into_iter().zip([
+        (PPO, None, 100, 300),
+        (bc, Some(two_flights.clone()), 10, 37),
+        (DAGGER, Some(two_flights), 30, 70),
+    ]) {
+        let setup = AgentSetup { config_json: Some(config.into()), demos, ..AgentSetup::new(name, env::Config::default(), 7) };
+        let mut straight = build_agent(&setup).unwrap();
+        train_until(straight.as_mut(), u64::MAX, chunk);
+        let mut resumed = agents::resume(file, None, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(resumed.progress().done >= at && !resumed.progress().finished, "{name}: the file was saved mid-run");
+        train_until(resumed.as_mut(), u64::MAX, chunk);
+        assert_eq!(resumed.progress(), straight.progress(), "{name}: counters");
+        // Saved natively: see `state_files_from_before_the_guard_resume_exactly`.
+        if cfg!(not(target_arch = "wasm32")) {
+            assert!(resumed.save().unwrap() == straight.save().unwrap(), "{name}: the weights differ from the straight run's");
+        }
+    }
+}

@@ -622,6 +622,16 @@ fn the_files_inside_each_module_of_src_import_downward_only() {
     check_tree("src/ files", &graph, &[("agents/dqn.rs", "agents/state.rs"), ("agents/registry.rs", "agents/dqn.rs"), ("agents/registry.rs", "agents/hyperparams.rs")]);
 }
 
+/// PPO is the file a student reads to learn the algorithm: it stays short enough to read at one
+/// sitting, in the paper's order, with its plumbing (update statistics, the rollout source, the
+/// state file) in the files that own it.
+#[test]
+fn ppo_reads_at_one_sitting() {
+    let src = std::fs::read_to_string(root().join("src/agents/ppo.rs")).expect("src/agents/ppo.rs");
+    let lines = src.split("#[cfg(test)]").next().unwrap_or_default().lines().count();
+    assert!(lines <= 400, "src/agents/ppo.rs is {lines} lines without its tests, more than 400");
+}
+
 #[test]
 fn the_search_is_a_leaf_and_its_study_sits_above_the_agents_and_the_session() {
     let graph = rust_graph(&read_tree(&root().join("src"), ".rs", true, &["bin"]));

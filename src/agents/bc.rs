@@ -14,7 +14,9 @@
 
 use candle_core::Tensor;
 
-use super::{Agent, AgentError, Identity, PolicyView, Progress};
+use serde::{Deserialize, Serialize};
+
+use super::{Agent, AgentError, DivergenceGuard, Identity, PolicyView, Progress};
 use super::hyperparams::hyperparameters;
 use crate::demos::{ActionSpace, Demonstrations};
 use crate::env::{self, Action, CONT_ACTION_DIM, N_DISCRETE_ACTIONS, OBS_DIM, Obs};
@@ -262,7 +264,7 @@ pub struct Bc {
     best: Option<(f32, Vec<Tensor>)>,
     epochs_since_best: usize,
     finished: bool,
-    diverged: super::DivergenceGuard,
+    diverged: DivergenceGuard,
 }
 
 impl Bc {
@@ -432,25 +434,9 @@ impl Agent for Bc {
 
     /// State tensors: `state.adam.policy.*`, the training and validation steps
     /// `state.{train,validation}.{obs,actions}`, the epoch order `state.order`, the best weights so
-    /// far `state.best.*`; JSON: `rng`, `counters`, `losses` (f32/f64 bit patterns: early stopping
-    /// compares them), `flags`, `diverged`. The demonstrations themselves are not needed again.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
-        self.write_state(&mut w)?;
-        w.write(self, self.cloner.params())
-    }
-
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(self.cloner.params())?;
-        self.read_state(&r)
-    }
-}
-
-impl Bc {
-    /// Everything of [`Agent::save_state`] but the weights, for an agent that starts from a BC
-    /// fit (GAIL's `bc_init`).
-    pub(crate) fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
+    /// far `state.best.*`; JSON: its `Record`. The demonstrations themselves are not needed
+    /// again. GAIL writes its BC start's state so, under `bc_init.`.
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         let c = &self.cloner;
         c.write_state(w);
         c.data.save(w, "train", c.space)?;
@@ -462,26 +448,31 @@ impl Bc {
                 w.floats(&format!("best.{}", p.name), p.var.dims(), &t.flatten_all()?.to_vec1::<f32>()?);
             }
         }
-        w.value("rng", &self.rng);
-        w.value("counters", &[c.cursor as u64, self.epoch as u64, self.updates, self.epoch_batches as u64, self.epochs_since_best as u64]);
+        let (epoch, updates, epoch_batches, epochs_since_best) = (self.epoch, self.updates, self.epoch_batches, self.epochs_since_best);
         let bits = |v: Option<f32>| v.map(f32::to_bits);
-        w.value("losses", &(self.epoch_loss_sum.to_bits(), bits(self.last_train_loss), bits(self.last_validation_loss), bits(self.best.as_ref().map(|b| b.0))));
-        w.value("flags", &[self.validation.is_some(), self.finished]);
-        w.value("diverged", &self.diverged);
+        w.record(&Record {
+            rng: self.rng.clone(),
+            counters: BcCounters { cursor: c.cursor, epoch, updates, epoch_batches, epochs_since_best },
+            losses: Losses {
+                epoch_sum: self.epoch_loss_sum.to_bits(),
+                train: bits(self.last_train_loss),
+                validation: bits(self.last_validation_loss),
+                best: bits(self.best.as_ref().map(|b| b.0)),
+            },
+            flags: Flags { validation: self.validation.is_some(), finished: self.finished },
+            diverged: self.diverged.clone(),
+        });
         Ok(())
     }
 
-    /// What [`write_state`](Self::write_state) wrote, into this BC (its weights apart).
-    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
+        let Record { rng, counters, losses, flags, diverged } = r.record()?;
         let space = self.cloner.space;
-        let [has_validation, finished]: [bool; 2] = r.value("flags")?;
         let data = Labelled::restore(r, "train", space)?;
-        self.validation = if has_validation { Some(Labelled::restore(r, "validation", space)?) } else { None };
-        let [cursor, epoch, updates, batches, since_best]: [u64; 5] = r.value("counters")?;
-        let (sum, train_loss, validation_loss, best): (u64, Option<u32>, Option<u32>, Option<u32>) = r.value("losses")?;
+        self.validation = if flags.validation { Some(Labelled::restore(r, "validation", space)?) } else { None };
         let c = &mut self.cloner;
-        c.read_state(r, data, cursor)?;
-        self.best = match best {
+        c.read_state(r, data, counters.cursor)?;
+        self.best = match losses.best {
             Some(b) => {
                 let weights = c
                     .params()
@@ -492,15 +483,54 @@ impl Bc {
             }
             None => None,
         };
-        self.rng = r.value("rng")?;
-        (self.epoch, self.updates, self.epoch_batches, self.epochs_since_best) = (epoch as usize, updates, batches as usize, since_best as usize);
-        self.epoch_loss_sum = f64::from_bits(sum);
-        self.last_train_loss = train_loss.map(f32::from_bits);
-        self.last_validation_loss = validation_loss.map(f32::from_bits);
-        self.finished = finished;
-        self.diverged = r.value("diverged")?;
+        self.rng = rng;
+        let BcCounters { epoch, updates, epoch_batches, epochs_since_best, .. } = counters;
+        (self.epoch, self.updates, self.epoch_batches, self.epochs_since_best) = (epoch, updates, epoch_batches, epochs_since_best);
+        self.epoch_loss_sum = f64::from_bits(losses.epoch_sum);
+        self.last_train_loss = losses.train.map(f32::from_bits);
+        self.last_validation_loss = losses.validation.map(f32::from_bits);
+        (self.finished, self.diverged) = (flags.finished, diverged);
         Ok(())
     }
+}
+
+/// What BC's training state holds beside its tensors, by name. Files saved before the fields
+/// had names hold `counters`, `losses` and `flags` as arrays in this order.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    rng: Rng,
+    counters: BcCounters,
+    losses: Losses,
+    flags: Flags,
+    diverged: DivergenceGuard,
+}
+
+#[derive(Serialize, Deserialize)]
+struct BcCounters {
+    /// Position in the epoch's order.
+    cursor: usize,
+    epoch: usize,
+    updates: u64,
+    epoch_batches: usize,
+    epochs_since_best: usize,
+}
+
+/// Bit patterns (f64 for the sum, f32 for the rest): early stopping compares these losses, and a
+/// JSON round trip of floats is not exact.
+#[derive(Serialize, Deserialize)]
+struct Losses {
+    /// The sum of this epoch's training losses so far.
+    epoch_sum: u64,
+    train: Option<u32>,
+    validation: Option<u32>,
+    best: Option<u32>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Flags {
+    /// Whether a validation set was split off.
+    validation: bool,
+    finished: bool,
 }
 
 impl Cloner {
@@ -512,7 +542,7 @@ impl Cloner {
     }
 
     /// Trains on `data` again from `cursor` in the saved epoch order, with the saved moments.
-    pub(crate) fn read_state(&mut self, r: &StateReader, data: Labelled, cursor: u64) -> Result<(), AgentError> {
+    pub(crate) fn read_state(&mut self, r: &StateReader, data: Labelled, cursor: usize) -> Result<(), AgentError> {
         let order = r.ints("order", data.len)?;
         if order.iter().any(|&i| i < 0 || i as usize >= data.len) {
             return Err(AgentError::Unsupported("the saved epoch order indexes past the saved steps".into()));
@@ -520,7 +550,7 @@ impl Cloner {
         r.adam("policy", &mut self.optimizer, self.policy.params())?;
         self.set_data(data);
         self.order = order.into_iter().map(|i| i as u32).collect();
-        self.cursor = (cursor as usize).min(self.data.len);
+        self.cursor = cursor.min(self.data.len);
         Ok(())
     }
 }

@@ -124,18 +124,7 @@ pub struct Dagger {
     /// The aggregate dataset D.
     obs: Vec<Obs>,
     labels: Vec<Action>,
-    /// Rounds begun after the BC start, and rounds planned (automatic: `iterations`, plus one per
-    /// `aggregate` call).
-    round: usize,
-    planned_rounds: usize,
-    /// Updates left in the current round's fit, and flights flown in this round's collection.
-    fit_left: u64,
-    flown: usize,
-    updates: u64,
-    env_steps: u64,
-    /// Steps labelled by the expert or a person after the demonstrations.
-    labelled_steps: u64,
-    demo_steps: u64,
+    counters: DaggerCounters,
     finished: bool,
     diverged: DivergenceGuard,
 }
@@ -161,8 +150,18 @@ impl Dagger {
         let planned_rounds = if expert_is_automatic(config.expert) { config.iterations } else { 0 };
         let mut agent = Self {
             env: LunarLander::new(env_config.clone())?,
-            demo_steps: obs.len() as u64,
-            fit_left: config.updates_per_iteration,
+            counters: DaggerCounters {
+                round: 0,
+                planned_rounds,
+                fit_left: config.updates_per_iteration,
+                flown: 0,
+                updates: 0,
+                env_steps: 0,
+                labelled_steps: 0,
+                demo_steps: obs.len() as u64,
+                fitted_on: 0,
+                cursor: 0,
+            },
             config,
             env_config,
             space,
@@ -172,12 +171,6 @@ impl Dagger {
             act_rng,
             obs,
             labels,
-            round: 0,
-            planned_rounds,
-            flown: 0,
-            updates: 0,
-            env_steps: 0,
-            labelled_steps: 0,
             finished: false,
             diverged: DivergenceGuard::default(),
         };
@@ -192,12 +185,12 @@ impl Dagger {
 
     /// Rounds begun after the BC start.
     pub fn round(&self) -> usize {
-        self.round
+        self.counters.round
     }
 
     /// The current round's fit is complete (its policy is final until the next round's data).
     pub fn fitted(&self) -> bool {
-        self.fit_left == 0
+        self.counters.fit_left == 0
     }
 
     /// Size of the aggregate dataset (demonstration steps included).
@@ -207,7 +200,7 @@ impl Dagger {
 
     /// Steps the expert (or a person) labelled after the demonstrations.
     pub fn labelled_steps(&self) -> u64 {
-        self.labelled_steps
+        self.counters.labelled_steps
     }
 
     /// Makes a trained policy checkpoint (any agent) the expert; it labels greedily.
@@ -221,7 +214,7 @@ impl Dagger {
         self.config.expert = ExpertKind::Policy;
         if !was_automatic {
             // A person was the expert: the loaded policy's rounds follow the ones flown so far.
-            self.planned_rounds = self.round + self.config.iterations;
+            self.counters.planned_rounds = self.counters.round + self.config.iterations;
             self.finished = false;
         }
         Ok(())
@@ -256,8 +249,8 @@ impl Dagger {
             self.obs.push(o);
             self.labels.push(a);
         }
-        self.labelled_steps += added as u64;
-        self.planned_rounds += 1;
+        self.counters.labelled_steps += added as u64;
+        self.counters.planned_rounds += 1;
         self.start_round()?;
         Ok(added)
     }
@@ -281,16 +274,16 @@ impl Dagger {
     /// Retrains on the aggregate from the current weights.
     fn start_round(&mut self) -> Result<(), AgentError> {
         self.refresh_data()?;
-        self.round += 1;
-        self.flown = 0;
-        self.fit_left = self.config.updates_per_iteration;
+        self.counters.round += 1;
+        self.counters.flown = 0;
+        self.counters.fit_left = self.config.updates_per_iteration;
         self.finished = false;
         Ok(())
     }
 
     /// beta_i for the current round (1-based in the formula; round 0 is the BC start).
     fn beta(&self) -> f64 {
-        self.config.beta * self.config.beta_decay.powi(self.round as i32)
+        self.config.beta * self.config.beta_decay.powi(self.counters.round as i32)
     }
 
     fn label(&mut self, obs: &Obs) -> Result<Action, AgentError> {
@@ -318,8 +311,8 @@ impl Dagger {
             let step = self.env.step(flown);
             ret += f64::from(step.reward);
             len += 1;
-            self.env_steps += 1;
-            self.labelled_steps += 1;
+            self.counters.env_steps += 1;
+            self.counters.labelled_steps += 1;
             obs = step.obs;
             if step.terminated || step.truncated {
                 metrics.add("expert_agreement", agreed as f32 / len as f32);
@@ -327,7 +320,7 @@ impl Dagger {
                     ret: ret as f32,
                     len,
                     outcome: step.outcome.unwrap_or(env::Outcome::TimeLimit),
-                    at_env_step: self.env_steps,
+                    at_env_step: self.counters.env_steps,
                 });
             }
         }
@@ -335,9 +328,9 @@ impl Dagger {
 
     fn progress_with(&self, metrics: &Metrics, episodes: Vec<EpisodeSummary>) -> Progress {
         let mut means = metrics.means();
-        means.insert("round".into(), self.round as f32);
+        means.insert("round".into(), self.counters.round as f32);
         means.insert("aggregate_steps".into(), self.obs.len() as f32);
-        means.insert("expert_labelled_steps".into(), (self.demo_steps + self.labelled_steps) as f32);
+        means.insert("expert_labelled_steps".into(), (self.counters.demo_steps + self.counters.labelled_steps) as f32);
         Progress { episodes, metrics: means, ..self.progress() }
     }
 }
@@ -368,18 +361,18 @@ impl Agent for Dagger {
         let mut episodes = Vec::new();
         let mut done = 0u64;
         while done < budget && !self.finished {
-            if self.fit_left > 0 {
-                let step = self.cloner.step(&mut self.rng).map_err(|e| self.diverged.network_error(self.updates + 1, e))?;
+            if self.counters.fit_left > 0 {
+                let step = self.cloner.step(&mut self.rng).map_err(|e| self.diverged.network_error(self.counters.updates + 1, e))?;
                 metrics.add("loss", step.loss);
-                self.fit_left -= 1;
-                self.updates += 1;
+                self.counters.fit_left -= 1;
+                self.counters.updates += 1;
                 done += 1;
-                if self.fit_left == 0 {
+                if self.counters.fit_left == 0 {
                     // A round's policy is complete: a natural point to evaluate it.
                     break;
                 }
-            } else if self.round < self.planned_rounds && expert_is_automatic(self.config.expert) {
-                if self.flown < self.config.episodes_per_iteration {
+            } else if self.counters.round < self.counters.planned_rounds && expert_is_automatic(self.config.expert) {
+                if self.counters.flown < self.config.episodes_per_iteration {
                     // A flight adds at most the env's time limit in steps.
                     if self.obs.len().saturating_add(self.env_config.max_episode_steps as usize) > self.config.max_aggregate_steps {
                         return Err(AgentError::Unsupported(format!(
@@ -389,7 +382,7 @@ impl Agent for Dagger {
                         )));
                     }
                     episodes.push(self.fly_episode(&mut metrics)?);
-                    self.flown += 1;
+                    self.counters.flown += 1;
                     break;
                 }
                 metrics.add("beta", self.beta() as f32);
@@ -402,11 +395,11 @@ impl Agent for Dagger {
     }
 
     fn progress(&self) -> Progress {
-        let total = (1 + self.planned_rounds as u64) * self.config.updates_per_iteration;
+        let total = (1 + self.counters.planned_rounds as u64) * self.config.updates_per_iteration;
         Progress {
             learning_rate: self.config.learning_rate,
             finished: self.finished,
-            ..Progress::of_updates(self.updates, total.max(self.updates), self.env_steps)
+            ..Progress::of_updates(self.counters.updates, total.max(self.counters.updates), self.counters.env_steps)
         }
     }
 
@@ -429,46 +422,28 @@ impl Agent for Dagger {
 
     /// State tensors: the aggregate `state.aggregate.{obs,actions}`, the fit's
     /// `state.adam.policy.*` and epoch order `state.order`, and a policy expert's checkpoint
-    /// `state.expert` (see `StateWriter::bytes`); JSON: `policy_expert`, `rng`, `act_rng`, `counters` (round,
-    /// rounds planned, updates left in the round's fit, flights flown in the round, updates, env
-    /// steps, labelled steps, demonstration steps, steps the fit trains on, position in its
-    /// epoch), `finished`, `diverged`. A flight is flown whole inside one chunk, so no episode is
-    /// in flight between chunks.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
+    /// `state.expert` (see `StateWriter::bytes`); JSON: its `Record`. A flight is flown whole
+    /// inside one chunk, so no episode is in flight between chunks.
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         w.floats("aggregate.obs", &[self.obs.len(), crate::env::OBS_DIM], &state::obs_rows(&self.obs));
         w.action_rows("aggregate.actions", &self.labels);
-        self.cloner.write_state(&mut w);
+        self.cloner.write_state(w);
         if let Expert::Policy(expert) = &self.expert {
             w.bytes("expert", &expert.save()?);
         }
-        w.value("policy_expert", &matches!(self.expert, Expert::Policy(_)));
-        w.value("rng", &self.rng);
-        w.value("act_rng", &self.act_rng);
-        let c = [
-            self.round as u64,
-            self.planned_rounds as u64,
-            self.fit_left,
-            self.flown as u64,
-            self.updates,
-            self.env_steps,
-            self.labelled_steps,
-            self.demo_steps,
-            self.cloner.data_len() as u64,
-            self.cloner.cursor() as u64,
-        ];
-        w.value("counters", &c);
-        w.value("finished", &self.finished);
-        w.value("diverged", &self.diverged);
-        w.write(self, self.cloner.params())
+        let counters = DaggerCounters { fitted_on: self.cloner.data_len(), cursor: self.cloner.cursor(), ..self.counters };
+        let policy_expert = matches!(self.expert, Expert::Policy(_));
+        let (rng, act_rng, finished, diverged) = (self.rng.clone(), self.act_rng.clone(), self.finished, self.diverged.clone());
+        w.record(&Record { policy_expert, rng, act_rng, counters, finished, diverged });
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         let labels = r.action_rows("aggregate.actions", self.space.is_continuous())?;
         let obs = state::rows_obs(&r.floats("aggregate.obs", &[labels.len(), crate::env::OBS_DIM])?);
-        let [round, planned, fit_left, flown, updates, env_steps, labelled, demo, fitted_on, cursor]: [u64; 10] = r.value("counters")?;
-        if fitted_on as usize > obs.len() || obs.len() > self.config.max_aggregate_steps {
+        let Record { policy_expert, rng, act_rng, counters: c, finished, diverged } = r.record()?;
+        let fitted_on = c.fitted_on;
+        if fitted_on > obs.len() || obs.len() > self.config.max_aggregate_steps {
             return Err(AgentError::Unsupported(format!(
                 "the saved fit trains on {fitted_on} of {} aggregate steps (max_aggregate_steps {})",
                 obs.len(),
@@ -476,24 +451,52 @@ impl Agent for Dagger {
             )));
         }
         // The fit's data is the aggregate as it stood when the round began.
-        let n = fitted_on as usize;
-        let data = Labelled::new(self.space, obs[..n].iter().zip(&labels[..n]))?;
-        r.weights(self.cloner.params())?;
-        self.cloner.read_state(&r, data, cursor)?;
-        let policy_expert: bool = r.value("policy_expert")?;
+        let data = Labelled::new(self.space, obs[..fitted_on].iter().zip(&labels[..fitted_on]))?;
+        self.cloner.read_state(r, data, c.cursor)?;
         if policy_expert {
             let expert = super::load_agent(&r.bytes("expert")?, None)?;
             self.expert = Expert::Policy(expert);
         }
         (self.obs, self.labels) = (obs, labels);
-        self.rng = r.value("rng")?;
-        self.act_rng = r.value("act_rng")?;
-        (self.round, self.planned_rounds, self.fit_left, self.flown) = (round as usize, planned as usize, fit_left, flown as usize);
-        (self.updates, self.env_steps, self.labelled_steps, self.demo_steps) = (updates, env_steps, labelled, demo);
-        self.finished = r.value("finished")?;
-        self.diverged = r.value("diverged")?;
+        (self.rng, self.act_rng, self.finished, self.diverged) = (rng, act_rng, finished, diverged);
+        self.counters = c;
         Ok(())
     }
+}
+
+/// What DAgger's training state holds beside its tensors, by name.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    /// Whether the expert is a policy checkpoint, saved as `state.expert`.
+    policy_expert: bool,
+    rng: Rng,
+    act_rng: Rng,
+    counters: DaggerCounters,
+    finished: bool,
+    diverged: DivergenceGuard,
+}
+
+/// DAgger's counters, saved whole in its training state. Files saved before the counters had names
+/// hold them as an array in this order.
+#[derive(Clone, Copy, Serialize, Deserialize)]
+struct DaggerCounters {
+    /// Rounds begun after the BC start, and rounds planned (automatic: `iterations`, plus one per
+    /// `aggregate` call).
+    round: usize,
+    planned_rounds: usize,
+    /// Updates left in the current round's fit, and flights flown in this round's collection.
+    fit_left: u64,
+    flown: usize,
+    updates: u64,
+    env_steps: u64,
+    /// Steps labelled by the expert or a person after the demonstrations.
+    labelled_steps: u64,
+    demo_steps: u64,
+    /// The aggregate steps the round's fit trains on (the aggregate as the round began) and the
+    /// position in the fit's epoch: the cloner keeps them while training, they are filled in here
+    /// when the state is saved.
+    fitted_on: usize,
+    cursor: usize,
 }
 
 impl Corrections for Dagger {

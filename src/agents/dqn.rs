@@ -30,14 +30,15 @@
 use std::collections::VecDeque;
 
 use candle_core::{D, Tensor};
+use serde::{Deserialize, Serialize};
 
 use super::{
-    Agent, AgentError, Identity, ConfigError, EpisodeSummary, Metrics, PolicyView, Progress, check,
+    Agent, AgentError, Identity, ConfigError, DivergenceGuard, EpisodeSummary, Metrics, PolicyView, Progress, check,
     flatten_obs,
 };
 use crate::env::{self, Action, N_DISCRETE_ACTIONS, OBS_DIM, Obs, VecEnv};
 use super::hyperparams::hyperparameters;
-use super::state::{StateReader, StateWriter};
+use super::state::{Counters, StateReader, StateWriter};
 use super::sum_tree::SumTree;
 use crate::nn::optim::{Adam, AdamConfig};
 use crate::nn::{Activation, DEVICE, Mlp, NnError, categorical};
@@ -608,7 +609,7 @@ pub struct Dqn {
     act_rng: Rng,
     env_steps: u64,
     updates: u64,
-    diverged: super::DivergenceGuard,
+    diverged: DivergenceGuard,
 }
 
 impl Dqn {
@@ -651,7 +652,7 @@ impl Dqn {
             act_rng,
             env_steps: 0,
             updates: 0,
-            diverged: super::DivergenceGuard::default(),
+            diverged: DivergenceGuard::default(),
         })
     }
 
@@ -855,48 +856,51 @@ impl Agent for Dqn {
 
     /// State tensors: `state.target.q.*`, `state.adam.q.{m,v}.q.*`, and the replay buffer's
     /// filled slots `state.replay.{obs,next_obs,rewards,terminated}` (f32) and
-    /// `state.replay.actions` (i64); JSON: `replay` (cursor, len), `rng`, `act_rng`, `counters`,
-    /// `diverged`, `envs`. With n_step > 1 also `state.replay.steps` (i64) and the incomplete
+    /// `state.replay.actions` (i64); JSON: `replay` (cursor, len), its `Record`, `envs`. With
+    /// n_step > 1 also `state.replay.steps` (i64) and the incomplete
     /// steps `state.nstep.*` ([`NStepQueue`]); with prioritized replay `state.per.priorities`
     /// ([`Priorities`]). Files without them (n_step = 1, uniform replay) are as before both existed.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         w.params("target", self.target.params())?;
         w.adam("q", &self.optimizer, self.q.params());
-        self.buffer.save(&mut w, self.config.n_step > 1);
+        self.buffer.save(w, self.config.n_step > 1);
         if self.config.n_step > 1 {
-            self.n_step.save(&mut w);
+            self.n_step.save(w);
         }
         if let Some(priorities) = &self.priorities {
-            priorities.save(&mut w, self.buffer.len());
+            priorities.save(w, self.buffer.len());
         }
-        w.value("rng", &self.rng);
-        w.value("act_rng", &self.act_rng);
-        w.value("counters", &[self.env_steps, self.updates]);
-        w.value("diverged", &self.diverged);
+        let counters = Counters { env_steps: self.env_steps, updates: self.updates };
+        w.record(&Record { rng: self.rng.clone(), act_rng: self.act_rng.clone(), counters, diverged: self.diverged.clone() });
         w.envs("envs", &self.envs);
-        w.write(self, self.q.params())
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(self.q.params())?;
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.params("target", self.target.params())?;
         r.adam("q", &mut self.optimizer, self.q.params())?;
-        self.buffer.restore(&r, self.config.n_step)?;
+        self.buffer.restore(r, self.config.n_step)?;
         if self.config.n_step > 1 {
-            self.n_step.restore(&r)?;
+            self.n_step.restore(r)?;
         }
         if let Some(priorities) = &mut self.priorities {
-            priorities.restore(&r, self.buffer.len())?;
+            priorities.restore(r, self.buffer.len())?;
         }
-        self.rng = r.value("rng")?;
-        self.act_rng = r.value("act_rng")?;
-        [self.env_steps, self.updates] = r.value("counters")?;
-        self.diverged = r.value("diverged")?;
+        let Record { rng, act_rng, counters, diverged } = r.record()?;
+        (self.rng, self.act_rng, self.diverged) = (rng, act_rng, diverged);
+        (self.env_steps, self.updates) = (counters.env_steps, counters.updates);
         self.envs = r.envs("envs", &self.env_config)?;
         Ok(())
     }
+}
+
+/// What DQN's training state holds beside its tensors, by name.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    rng: Rng,
+    act_rng: Rng,
+    counters: Counters,
+    diverged: DivergenceGuard,
 }
 
 /// Q-values of a batch of observations (for tests and tools).

@@ -356,30 +356,24 @@ impl Agent for Gail {
     /// State tensors: the generator's PPO state under `state.generator.` (see `agents::ppo`),
     /// `state.adam.discriminator.{m,v}.*`, the expert pairs `state.expert.{obs,actions}` (so the
     /// demonstrations are not needed again), and while the BC start runs its state under
-    /// `state.bc_init.` with its weights as `state.bc_init.weights.policy.*`; JSON: `rng`,
-    /// `bc_init` (whether the BC start is still running), `diverged` (the discriminator's guard;
-    /// absent from older files: not diverged), and the nested learners' keys.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
-        w.nested("generator", |w| self.generator.write_state(w));
+    /// `state.bc_init.` with its weights as `state.bc_init.weights.policy.*`; JSON: its
+    /// `Record`, and the nested learners' keys.
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
+        w.nested("generator", |w| self.generator.write_state(w))?;
         w.adam("discriminator", &self.discriminator.optimizer, self.discriminator.params());
         w.floats("expert.obs", &[self.expert_obs.len(), OBS_DIM], &state::obs_rows(&self.expert_obs));
         w.action_rows("expert.actions", &self.expert_actions);
-        w.value("rng", &self.rng);
-        w.value("bc_init", &self.pretrain.is_some());
-        w.value("diverged", &self.diverged);
+        w.record(&Record { rng: self.rng.clone(), bc_init: self.pretrain.is_some(), diverged: self.diverged.clone() });
         if let Some(bc) = &self.pretrain {
             w.nested("bc_init", |w| {
                 w.params("weights", bc.policy_params())?;
                 bc.write_state(w)
             })?;
         }
-        w.write(self, &self.params)
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let mut r = StateReader::new(bytes, self)?;
-        r.weights(&self.params)?;
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.nested("generator", |r| self.generator.read_state(r))?;
         r.adam("discriminator", &mut self.discriminator.optimizer, self.discriminator.net.params())?;
         let actions = r.action_rows("expert.actions", self.discriminator.space.is_continuous())?;
@@ -388,10 +382,9 @@ impl Agent for Gail {
         }
         self.expert_obs = state::rows_obs(&r.floats("expert.obs", &[actions.len(), OBS_DIM])?);
         self.expert_actions = actions;
-        self.rng = r.value("rng")?;
-        self.diverged = r.value_or_default("diverged")?;
-        let pretraining: bool = r.value("bc_init")?;
-        match (pretraining, self.pretrain.as_mut()) {
+        let Record { rng, bc_init, diverged } = r.record()?;
+        (self.rng, self.diverged) = (rng, diverged);
+        match (bc_init, self.pretrain.as_mut()) {
             (false, _) => self.pretrain = None,
             (true, Some(bc)) => r.nested("bc_init", |r| {
                 r.params("weights", bc.policy_params())?;
@@ -401,4 +394,15 @@ impl Agent for Gail {
         }
         Ok(())
     }
+}
+
+/// What GAIL's training state holds beside its tensors and nested learners, by name.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    rng: Rng,
+    /// Whether the BC start is still running.
+    bc_init: bool,
+    /// The discriminator's guard (absent from files saved before GAIL had one: not diverged).
+    #[serde(default)]
+    diverged: DivergenceGuard,
 }

@@ -787,31 +787,28 @@ impl Agent for Gcsl {
 
     /// State tensors: `state.adam.policy.{m,v}.*` and the episode sets `state.{buffer,resting,
     /// demos}.*`; JSON: the same keys (per episode its source, seed, length, ending),
-    /// `resting_at`, `demos_resting`, `demos_recorded`, `commanded` (f32 bits), `rng`, `act_rng`,
-    /// `counters` (env steps, updates, episodes, act clock), `diverged` (absent from files saved
-    /// before GCSL had the guard: not diverged). Training stops between episodes, so no episode
-    /// is in flight.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
+    /// `resting_at`, `demos_resting`, and its `Record`. Training stops between episodes, so no
+    /// episode is in flight.
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         w.adam("policy", &self.optimizer, self.policy.params());
         w.episodes("buffer", &self.buffer);
         w.episodes("resting", self.resting.iter().map(|(e, _)| e));
         w.value("resting_at", &self.resting.iter().map(|(_, t)| *t).collect::<Vec<_>>());
         w.episodes("demos", &self.demos);
         w.value("demos_resting", &self.demos_resting);
-        w.value("rng", &self.rng);
-        w.value("act_rng", &self.act_rng);
-        w.value("counters", &[self.env_steps, self.updates, self.episodes_done, self.act_clock as u64]);
-        // f32 bit patterns: a JSON round trip of floats is not exact.
-        w.value("commanded", &self.commanded.map(|(x, y)| (x.to_bits(), y.to_bits())));
-        w.value("demos_recorded", &self.demos_recorded);
-        w.value("diverged", &self.diverged);
-        w.write(self, self.policy.params())
+        let counters = GcslCounters { env_steps: self.env_steps, updates: self.updates, episodes: self.episodes_done, act_clock: self.act_clock };
+        w.record(&Record {
+            rng: self.rng.clone(),
+            act_rng: self.act_rng.clone(),
+            counters,
+            commanded: self.commanded.map(|(x, y)| (x.to_bits(), y.to_bits())),
+            demos_recorded: self.demos_recorded,
+            diverged: self.diverged.clone(),
+        });
+        Ok(())
     }
 
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(self.policy.params())?;
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.adam("policy", &mut self.optimizer, self.policy.params())?;
         let max = self.config.buffer_episodes;
         self.buffer = r.episodes("buffer", false, max)?.into();
@@ -826,21 +823,42 @@ impl Agent for Gcsl {
         if self.demos_resting.iter().any(|&(d, t)| self.demos.get(d).is_none_or(|e| t > e.len())) {
             return Err(AgentError::Unsupported("the saved demonstrations at rest do not match the demonstrations".into()));
         }
-        self.demos_recorded = r.value("demos_recorded")?;
-        let commanded: Option<(u32, u32)> = r.value("commanded")?;
+        let Record { rng, act_rng, counters: c, commanded, demos_recorded, diverged } = r.record()?;
         self.commanded = commanded.map(|(x, y)| (f32::from_bits(x), f32::from_bits(y)));
-        self.rng = r.value("rng")?;
-        self.act_rng = r.value("act_rng")?;
-        let [env_steps, updates, episodes, clock]: [u64; 4] = r.value("counters")?;
-        (self.env_steps, self.updates, self.episodes_done) = (env_steps, updates, episodes);
-        self.act_clock = (clock as usize) % self.config.command_horizon;
-        self.diverged = r.value_or_default("diverged")?;
+        (self.rng, self.act_rng, self.demos_recorded, self.diverged) = (rng, act_rng, demos_recorded, diverged);
+        (self.env_steps, self.updates, self.episodes_done) = (c.env_steps, c.updates, c.episodes);
+        self.act_clock = c.act_clock % self.config.command_horizon;
         Ok(())
     }
 
     fn goal_command(&mut self) -> Option<&mut dyn GoalCommand> {
         Some(self)
     }
+}
+
+/// What GCSL's training state holds beside its tensors and episode sets, by name.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    rng: Rng,
+    act_rng: Rng,
+    counters: GcslCounters,
+    /// The commanded goal as f32 bit patterns: a JSON round trip of floats is not exact.
+    commanded: Option<(u32, u32)>,
+    demos_recorded: bool,
+    /// Absent from files saved before GCSL had the guard: not diverged.
+    #[serde(default)]
+    diverged: DivergenceGuard,
+}
+
+/// Files saved before the counters had names hold them as an array in this order.
+#[derive(Serialize, Deserialize)]
+struct GcslCounters {
+    env_steps: u64,
+    updates: u64,
+    /// Episodes finished.
+    episodes: u64,
+    /// Steps since the goal was last commanded in `act`.
+    act_clock: usize,
 }
 
 impl GoalCommand for Gcsl {

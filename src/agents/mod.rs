@@ -54,6 +54,7 @@ pub mod shard;
 pub mod registry;
 pub mod state;
 pub mod sum_tree;
+pub mod update_stats;
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -413,16 +414,24 @@ pub trait Agent {
         None
     }
 
+    /// Its training state but the weights, declared once (see [`state`]): its record of named
+    /// counters, RNG states, flags and guard ([`state::StateWriter::record`]) and its named tensors.
+    fn write_state(&self, w: &mut state::StateWriter) -> Result<(), AgentError>;
+
+    /// What [`write_state`](Agent::write_state) wrote, back into this agent (its weights are read
+    /// already).
+    fn read_state(&mut self, r: &state::StateReader) -> Result<(), AgentError>;
+
     /// Weights and the whole training state in one file (see [`state`]), for an exact resume.
     fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet: save() keeps its weights", self.name())))
+        state::save(self)
     }
 
     /// Restores a [`save_state`](Agent::save_state) file into this agent, freshly built from the
     /// file's header. On an error the agent may be half restored: use [`resume`], which builds
     /// the agent, restores it and hands it over only when all went well.
-    fn restore_state(&mut self, _bytes: &[u8]) -> Result<(), AgentError> {
-        Err(AgentError::Unsupported(format!("exact resume is not available for `{}` yet", self.name())))
+    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
+        state::restore(self, bytes)
     }
 
     /// Its commandable goal, if it takes one (see [`GoalCommand`]).
@@ -593,15 +602,6 @@ pub fn check_checkpoint_agent<A: Agent + ?Sized>(agent: &A, bytes: &[u8]) -> Res
         return Err(AgentError::WrongAgent { expected: agent.name().into(), found: header.agent });
     }
     Ok(header)
-}
-
-/// The training state with the weights ([`Agent::save_state`], what [`resume`] continues from),
-/// or the weights alone for an agent that cannot save its state yet.
-pub fn save_state_or_weights(agent: &dyn Agent) -> Result<Vec<u8>, AgentError> {
-    match agent.save_state() {
-        Err(AgentError::Unsupported(_)) => agent.save(),
-        other => other,
-    }
 }
 
 /// Rebuilds an agent exactly as it was when [`Agent::save_state`] wrote `bytes`: same weights,

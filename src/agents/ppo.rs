@@ -16,9 +16,10 @@
 //! ```
 //!
 //! The file reads in that order: [`Ppo::collect`] fills the rollout, [`Ppo::update`] runs GAE and
-//! the epochs of minibatches, [`Ppo::minibatch_step`] the losses. Defaults are rl-zoo's tuned
-//! LunarLander-v3 PPO with SB3's loss conventions. The networks are an [`ActorCritic`]: tensor
-//! names `actor.{i}.weight|bias`, `critic.{i}.weight|bias`, and `actor.log_std` `[2]` for the
+//! the epochs of minibatches, [`Ppo::minibatch_step`] the losses (an update reports their means,
+//! an [`UpdateStats`] of `agents::update_stats`). Defaults are rl-zoo's tuned LunarLander-v3 PPO
+//! with SB3's loss conventions. The networks are an [`ActorCritic`]: tensor names
+//! `actor.{i}.weight|bias`, `critic.{i}.weight|bias`, and `actor.log_std` `[2]` for the
 //! continuous lander.
 //!
 //! GAIL drives the loop split: [`Ppo::collect`] fills the rollout, [`Ppo::rollout`] exposes it
@@ -34,7 +35,8 @@ use serde::{Deserialize, Serialize};
 
 use super::hyperparams::hyperparameters;
 use super::rollout::{ActorCritic, RolloutSource, Shape, ShardedRollout, clip_action, next_piece};
-use super::state::{StateReader, StateWriter};
+use super::state::{Counters, StateReader, StateWriter};
+pub use super::update_stats::UpdateStats;
 use super::{
     Agent, AgentError, ConfigError, DivergenceGuard, EpisodeSummary, Identity, Metrics, PolicyView, Progress, Rollout,
     check, compute_gae, flatten_obs, learning_rate_at, permutation,
@@ -111,53 +113,6 @@ impl PpoConfig {
     fn shards_fit_envs(&self) -> Result<(), ConfigError> {
         let (n_envs, shards) = (self.n_envs, self.rollout_shards);
         check::that(AGENT, "rollout_shards", shards <= n_envs, || format!("at most n_envs = {n_envs} (one env per shard), got {shards}"))
-    }
-}
-
-/// Averages over one update's minibatches.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct UpdateStats {
-    pub loss: f32,
-    pub policy_loss: f32,
-    pub value_loss: f32,
-    pub entropy: f32,
-    /// Estimate of KL(pi_old || pi): mean of (ratio - 1) - ln ratio.
-    pub approx_kl: f32,
-    /// Share of samples whose ratio left [1 - eps, 1 + eps].
-    pub clip_fraction: f32,
-    /// 1 - Var(returns - V_old) / Var(returns) over the rollout: how much of the return the
-    /// critic explained before this update (1 perfect, 0 no better than a constant, below 0 worse).
-    pub explained_variance: f32,
-    pub grad_norm: f32,
-    pub learning_rate: f64,
-    pub minibatches: u32,
-}
-
-impl UpdateStats {
-    /// What a chunk reports of an update, by name (the one place the names are written).
-    pub fn metrics(&self) -> [(&'static str, f32); 8] {
-        [
-            ("loss", self.loss),
-            ("policy_loss", self.policy_loss),
-            ("value_loss", self.value_loss),
-            ("entropy", self.entropy),
-            ("approx_kl", self.approx_kl),
-            ("clip_fraction", self.clip_fraction),
-            ("explained_variance", self.explained_variance),
-            ("grad_norm", self.grad_norm),
-        ]
-    }
-
-    /// The means over the minibatches `steps` (summed in f64, in order), with the rollout's
-    /// explained variance and the update's learning rate.
-    fn mean(steps: &[UpdateStats], explained_variance: f32, learning_rate: f64) -> Self {
-        let mut sums = [0.0f64; 8];
-        for step in steps {
-            sums.iter_mut().zip(step.metrics()).for_each(|(sum, (_, value))| *sum += value as f64);
-        }
-        let [loss, policy_loss, value_loss, entropy, approx_kl, clip_fraction, _, grad_norm] = sums.map(|sum| (sum / steps.len() as f64) as f32);
-        let minibatches = steps.len() as u32;
-        UpdateStats { loss, policy_loss, value_loss, entropy, approx_kl, clip_fraction, explained_variance, grad_norm, learning_rate, minibatches }
     }
 }
 
@@ -264,7 +219,6 @@ impl Ppo {
         let gamma = c.gamma as f32;
         let rewards: Vec<f32> = rewards.iter().zip(&r.timeout_values).map(|(rw, tv)| rw + gamma * tv).collect();
         let (advantages, returns) = compute_gae(&rewards, &r.values, &r.dones, &r.last_values, gamma, c.gae_lambda as f32);
-        let explained_variance = explained_variance(&r.values, &returns);
 
         let lr = learning_rate_at(c.learning_rate, c.anneal_lr, self.env_steps, c.total_steps);
         self.optimizer.set_lr(lr);
@@ -274,9 +228,9 @@ impl Ppo {
                 steps.push(self.minibatch_step(minibatch, &advantages, &returns)?);
             }
         }
+        let stats = UpdateStats::of_update(&steps, &self.rollout.values, &returns, lr);
         self.rollout.clear();
         self.env_rewards.clear();
-        let stats = UpdateStats::mean(&steps, explained_variance, lr);
         self.last_stats = Some(stats);
         Ok(stats)
     }
@@ -392,63 +346,39 @@ impl Agent for Ppo {
     }
 
     /// State tensors: `state.adam.policy.{m,v}.*` and the rollout being collected,
-    /// `state.rollout.*` with its env rewards `state.env_rewards`; JSON: `rng`, `act_rng`,
-    /// `counters`, `last_stats`, `diverged`, `envs`; with several shards `shard_rngs` and
-    /// `shards.{k}.envs` instead of `envs`.
-    fn save_state(&self) -> Result<Vec<u8>, AgentError> {
-        let mut w = StateWriter::new();
-        self.write_state(&mut w);
-        w.write(self, &self.params)
-    }
-
-    fn restore_state(&mut self, bytes: &[u8]) -> Result<(), AgentError> {
-        let r = StateReader::new(bytes, self)?;
-        r.weights(&self.params)?;
-        self.read_state(&r)
-    }
-}
-
-impl Ppo {
-    /// Everything of [`Agent::save_state`] but the weights, for an agent that drives a PPO (GAIL).
-    pub(crate) fn write_state(&self, w: &mut StateWriter) {
+    /// `state.rollout.*` with its env rewards `state.env_rewards`; JSON: its `Record` and
+    /// `envs`, or with several shards `shard_rngs` and `shards.{k}.envs`. GAIL writes its
+    /// generator's state so, under `generator.`.
+    fn write_state(&self, w: &mut StateWriter) -> Result<(), AgentError> {
         w.adam("policy", &self.optimizer, &self.params);
         w.rollout("rollout", &self.rollout);
         w.floats("env_rewards", &[self.env_rewards.len()], &self.env_rewards);
-        w.value("rng", &self.rng);
-        w.value("act_rng", &self.act_rng);
-        w.value("counters", &[self.env_steps, self.updates]);
-        w.value("last_stats", &self.last_stats);
-        w.value("diverged", &self.diverged);
+        let counters = Counters { env_steps: self.env_steps, updates: self.updates };
+        let (rng, act_rng, diverged) = (self.rng.clone(), self.act_rng.clone(), self.diverged.clone());
+        w.record(&Record { rng, act_rng, counters, last_stats: self.last_stats, diverged });
         self.source.write_state(w);
+        Ok(())
     }
 
-    /// What [`write_state`](Self::write_state) wrote, into this PPO (its weights apart).
-    pub(crate) fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
+    fn read_state(&mut self, r: &StateReader) -> Result<(), AgentError> {
         r.adam("policy", &mut self.optimizer, &self.params)?;
         r.rollout("rollout", &mut self.rollout, self.env_config.continuous)?;
         self.env_rewards = r.floats("env_rewards", &[self.rollout.len()])?;
-        self.rng = r.value("rng")?;
-        self.act_rng = r.value("act_rng")?;
-        [self.env_steps, self.updates] = r.value("counters")?;
-        self.last_stats = r.value("last_stats")?;
-        self.diverged = r.value("diverged")?;
+        let Record { rng, act_rng, counters, last_stats, diverged } = r.record()?;
+        (self.rng, self.act_rng, self.last_stats, self.diverged) = (rng, act_rng, last_stats, diverged);
+        (self.env_steps, self.updates) = (counters.env_steps, counters.updates);
         self.source.read_state(r, &self.env_config)
     }
 }
 
-/// 1 - Var(y - pred) / Var(y), NaN when the returns do not vary (as CleanRL reports it).
-fn explained_variance(pred: &[f32], y: &[f32]) -> f32 {
-    let var = |xs: &mut dyn Iterator<Item = f64>| {
-        let v: Vec<f64> = xs.collect();
-        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
-        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64
-    };
-    let var_y = var(&mut y.iter().map(|&x| x as f64));
-    if var_y == 0.0 {
-        return f32::NAN;
-    }
-    let var_residual = var(&mut y.iter().zip(pred).map(|(&a, &b)| a as f64 - b as f64));
-    (1.0 - var_residual / var_y) as f32
+/// What PPO's training state holds beside its tensors, by name.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    rng: Rng,
+    act_rng: Rng,
+    counters: Counters,
+    last_stats: Option<UpdateStats>,
+    diverged: DivergenceGuard,
 }
 
 /// (x - mean) / (std + 1e-8) with the sample standard deviation (n - 1), as torch's `std()`

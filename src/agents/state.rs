@@ -9,14 +9,25 @@
 //! - tensors under `state.` (`crate::nn::checkpoint::STATE_PREFIX`), named by each agent:
 //!   `state.<net>.<param>` for other networks (DQN's target), `state.adam.<net>.m.<param>` and
 //!   `.v.<param>` for optimiser moments, and agent buffers such as `state.replay.obs`;
-//! - a header key `state`: JSON with the counters, RNG states, schedules' positions, the
-//!   in-flight episodes of the vectorised envs (each env's episode index and the actions taken
-//!   since its reset, replayed on load: the env is deterministic);
+//! - a header key `state`: JSON with the agent's record (a struct of named counters, RNG states,
+//!   flags and the divergence guard, one key a field, see [`StateWriter::record`]), the metadata
+//!   of its buffers, and the in-flight episodes of the vectorised envs (each env's episode index
+//!   and the actions taken since its reset, replayed on load: the env is deterministic);
 //! - a header key `state_digest`: an FNV-1a hash of every state tensor and of the text of
 //!   `agent`, `config`, `env` and `state`, so an edited or truncated file is refused.
 //!
 //! Loading builds a fresh agent from the header (name, hyperparameters, env) and restores into
 //! it; on any error nothing is kept, so the caller's agent is untouched.
+//!
+//! An agent declares its state in [`Agent::write_state`] and [`Agent::read_state`]: its record and
+//! its named tensors. [`save`] and [`restore`] are the rest, once for all agents: the header, the
+//! weights and the digest.
+//!
+//! Files written before the records had names hold some fields as JSON arrays of unnamed numbers
+//! (`counters: [env_steps, updates]`, BC's `losses` and `flags`): a record's fields are declared in
+//! that order, and serde reads a struct from an array by position, so those files load as before.
+
+use std::rc::Rc;
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -69,6 +80,28 @@ fn param_values(params: &ParamSet) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>
         .collect()
 }
 
+/// Weights and the whole training state of `agent` in one file ([`Agent::save_state`]).
+pub fn save<A: Agent + ?Sized>(agent: &A) -> Result<Vec<u8>, AgentError> {
+    let mut w = StateWriter::new();
+    agent.write_state(&mut w)?;
+    w.write(agent, agent.weights())
+}
+
+/// A [`save`]d file into `agent` ([`Agent::restore_state`]): checked whole first, then the weights
+/// and the rest of the state.
+pub fn restore<A: Agent + ?Sized>(agent: &mut A, bytes: &[u8]) -> Result<(), AgentError> {
+    let r = StateReader::new(bytes, agent)?;
+    r.weights(agent.weights())?;
+    agent.read_state(&r)
+}
+
+/// The counters of an agent that counts env steps and updates (PPO, DQN).
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize)]
+pub struct Counters {
+    pub env_steps: u64,
+    pub updates: u64,
+}
+
 /// Collects an agent's state, then writes it with its weights.
 pub struct StateWriter {
     tensors: Vec<(String, TensorData)>,
@@ -96,6 +129,17 @@ impl StateWriter {
         let out = f(self);
         self.prefix = outer;
         out
+    }
+
+    /// An agent's record: a struct of named counters, RNG states, flags and its divergence guard,
+    /// each field a key of the state JSON (read back whole by [`StateReader::record`]).
+    pub fn record<T: Serialize>(&mut self, record: &T) {
+        let serde_json::Value::Object(fields) = serde_json::to_value(record).expect("plain data serialises to JSON") else {
+            panic!("a state record is a struct with named fields");
+        };
+        for (key, value) in fields {
+            self.json.insert(format!("{}{key}", self.prefix), value);
+        }
     }
 
     /// A value of the state JSON.
@@ -170,7 +214,7 @@ impl StateWriter {
     }
 
     /// The file: `agent`'s weights (`weights`) and header, and the state.
-    pub fn write(mut self, agent: &dyn Agent, weights: &ParamSet) -> Result<Vec<u8>, AgentError> {
+    pub fn write<A: Agent + ?Sized>(mut self, agent: &A, weights: &ParamSet) -> Result<Vec<u8>, AgentError> {
         let mut tensors: Vec<(String, TensorData)> = Vec::new();
         for (name, shape, values) in param_values(weights)? {
             tensors.push((name, TensorData::f32(&shape, &values)));
@@ -194,8 +238,9 @@ impl StateWriter {
 
 /// Reads a state file back, for the agent built from its header.
 pub struct StateReader<'a> {
-    reader: Reader<'a>,
-    json: serde_json::Map<String, serde_json::Value>,
+    /// Shared with the readers [`nested`](Self::nested) makes.
+    reader: Rc<Reader<'a>>,
+    json: Rc<serde_json::Map<String, serde_json::Value>>,
     /// Put before every name read (see [`nested`](Self::nested)).
     prefix: String,
 }
@@ -203,7 +248,7 @@ pub struct StateReader<'a> {
 impl<'a> StateReader<'a> {
     /// Checks that `bytes` is a state file for `agent` (same name, hyperparameters and env) whose
     /// digest matches, before anything is read.
-    pub fn new(bytes: &'a [u8], agent: &dyn Agent) -> Result<Self, AgentError> {
+    pub fn new<A: Agent + ?Sized>(bytes: &'a [u8], agent: &A) -> Result<Self, AgentError> {
         let header = super::check_checkpoint_agent(agent, bytes)?;
         if header.agent != agent.name() {
             return Err(AgentError::WrongAgent { expected: agent.name().into(), found: header.agent });
@@ -237,16 +282,13 @@ impl<'a> StateReader<'a> {
             return Err(bad(STATE_KEY, "the training state does not match its digest: the file was edited or damaged"));
         }
         let json: serde_json::Map<String, serde_json::Value> = reader.metadata_json(STATE_KEY)?;
-        Ok(Self { reader, json, prefix: String::new() })
+        Ok(Self { reader: Rc::new(reader), json: Rc::new(json), prefix: String::new() })
     }
 
     /// Reads under `<scope>.` what [`StateWriter::nested`] wrote there.
-    pub fn nested<T>(&mut self, scope: &str, f: impl FnOnce(&Self) -> T) -> T {
-        let inner = format!("{}{scope}.", self.prefix);
-        let outer = std::mem::replace(&mut self.prefix, inner);
-        let out = f(self);
-        self.prefix = outer;
-        out
+    pub fn nested<T>(&self, scope: &str, f: impl FnOnce(&Self) -> T) -> T {
+        let prefix = format!("{}{scope}.", self.prefix);
+        f(&Self { reader: Rc::clone(&self.reader), json: Rc::clone(&self.json), prefix })
     }
 
     /// The full name of a state tensor.
@@ -260,9 +302,12 @@ impl<'a> StateReader<'a> {
         serde_json::from_value(v.clone()).map_err(|e| bad(STATE_KEY, format!("`{key}`: {e}")))
     }
 
-    /// A value that files saved before it existed lack: those read as its default.
-    pub fn value_or_default<T: DeserializeOwned + Default>(&self, key: &str) -> Result<T, AgentError> {
-        if self.json.contains_key(&format!("{}{key}", self.prefix)) { self.value(key) } else { Ok(T::default()) }
+    /// The record [`StateWriter::record`] wrote. A field that files saved before it existed lack
+    /// reads as its default where the record says `#[serde(default)]`.
+    pub fn record<T: DeserializeOwned>(&self) -> Result<T, AgentError> {
+        let fields = self.json.iter().filter_map(|(key, value)| Some((key.strip_prefix(&self.prefix)?.to_string(), value.clone())));
+        serde_json::from_value(serde_json::Value::Object(fields.collect()))
+            .map_err(|e| bad(STATE_KEY, format!("the record `{}`: {e}", self.prefix.trim_end_matches('.'))))
     }
 
     pub fn floats(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, AgentError> {

@@ -449,7 +449,7 @@ fn train(mut args: Args) -> Result<(), String> {
             Ok(p) => p,
             Err(e) => {
                 // The guard kept the last good weights: save them so the run is not lost.
-                write_atomically(&out, &agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?)?;
+                write_atomically(&out, &agent.save_state().map_err(|e| e.to_string())?)?;
                 return Err(format!("{e} (last good weights saved to {out})"));
             }
         };
@@ -515,7 +515,7 @@ fn train(mut args: Args) -> Result<(), String> {
     };
     let bytes = match session.best() {
         Some(b) => b.weights.clone(),
-        None => agents::save_state_or_weights(agent.as_ref()).map_err(|e| e.to_string())?,
+        None => agent.save_state().map_err(|e| e.to_string())?,
     };
     write_atomically(&out, &bytes)?;
     println!(
@@ -881,7 +881,7 @@ impl Checkpoints {
 
     /// Saves what `--out` would hold now; returns the path.
     fn write(&mut self, agent: &dyn Agent) -> Result<&str, String> {
-        let bytes = agents::save_state_or_weights(agent).map_err(|e| e.to_string())?;
+        let bytes = agent.save_state().map_err(|e| e.to_string())?;
         write_atomically(&self.path, &bytes)?;
         let done = agent.progress().done;
         if let Some(n) = self.every {
