@@ -66,6 +66,9 @@ export class Run {
     worker.postMessage(toWorker.init({
       module: this.trainer.module, kind: this.kindId, config: this.config, envConfig: this.envConfig, seed: this.seed,
       demos: this.demos, weights: fromCheckpoint ? this.checkpoint : null, expert: this.expert,
+      // A benchmark's evaluation size (tests/e2e/bench-learn.js scores on 20 episodes, as its bar
+      // does): `data-eval-episodes` on the body; without it the worker's own.
+      evalEpisodes: Number(document.body.dataset.evalEpisodes) || undefined,
     }));
     this.setState('starting');
   }

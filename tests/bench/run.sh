@@ -3,7 +3,8 @@
 #   env throughput (random actions, one thread): native release, wasm under Node, and — with
 #   --peers — Gymnasium's LunarLander in a venv, all measured in this run, medians of 5.
 #   update time: one PPO minibatch step (batch 64, 64x64 actor + critic) and one Double DQN
-#   gradient step (batch 64, 64x64), native and wasm, wall and CPU time, medians.
+#   gradient step (batch 64, 64x64), native and wasm, wall and CPU time, medians; and a whole
+#   Double DQN env step once learning, per preset (rl-zoo, fast), in wasm.
 #   --learning [--only ROWS ...]: the learning benchmark, every agent over five seeds
 #   (tests/bench/learning.sh and its options, docs/learning-benchmark.md); only that.
 #   --learning-time: env steps and training time (wall and CPU, evaluations excluded and reported
@@ -46,6 +47,8 @@ echo "==> update time, native (release)"
 cargo run --quiet --release --bin lunar -- update-time --rollouts 2 --json | tee -a "$results"
 echo "==> update time, wasm (Node)"
 node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" update | tee -a "$results"
+echo "==> Double DQN env step once learning, wasm (Node): presets rl-zoo and fast (lunar bench dqn natively)"
+node "$ROOT/tests/bench/wasm_learning.mjs" "$ROOT/target/bench-pkg" step ddqn rl-zoo,fast | tee -a "$results"
 
 if [ "$peers" = 1 ]; then
     echo "==> Gymnasium env throughput (venv in $TOOLS/venv)"

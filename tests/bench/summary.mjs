@@ -32,6 +32,11 @@ if (updates.length) {
     console.log(`  ${name.padEnd(24)} native ${cell('native')}   wasm ${cell('wasm')}${ratio}`);
   }
 }
+const steps = rows.filter((r) => r.bench === 'dqn' && r.engine === 'wasm');
+if (steps.length) {
+  console.log('\nDQN env step once learning, wasm (median; wall / CPU microseconds per env step):');
+  for (const r of steps) console.log(`  ${`${r.agent} ${r.preset}`.padEnd(24)} ${r.median_us_per_env_step.toFixed(0).padStart(6)} / ${r.median_cpu_us_per_env_step.toFixed(0).padStart(6)}`);
+}
 const learning = rows.filter((r) => r.learning !== undefined);
 if (learning.length) {
   console.log('\nfirst greedy mean >= 200 over 100 episodes (evaluated every 50k steps, Double DQN every 20k; training time excludes evaluation):');
