@@ -413,7 +413,10 @@ fn the_rl_zoo_preset_is_the_defaults_and_fast_is_a_valid_other_recipe() {
         assert_eq!(view["presets"][1]["config"], fast);
         assert_eq!((view["presets"][0]["page_default"].as_bool(), view["presets"][1]["page_default"].as_bool()), (Some(false), Some(true)), "{name}: the page starts from fast");
     }
-    assert!(registry::info("ppo").unwrap().preset("fast").is_err());
+    let ppo = registry::info("ppo").unwrap();
+    assert_eq!(ppo.preset("rl-zoo").unwrap(), (ppo.defaults)(), "PPO's rl-zoo preset must be exactly its defaults");
+    assert!(ppo.presets.iter().any(|p| p.name == "fast" && p.page_default), "the page starts PPO from fast");
+    assert!(registry::info("bc").unwrap().preset("fast").is_err(), "an agent without presets has none");
     for agent in registry::REGISTRY {
         assert!(agent.presets.iter().filter(|p| p.page_default).count() <= 1, "{}: one preset at most is the page's default", agent.name);
     }

@@ -58,7 +58,28 @@ pub const DQN_PRESETS: &[Preset] = &[
                 (about 20x less CPU per env step than rl-zoo's), 3-step returns and prioritized replay to learn more from each step; \
                 over 5 seeds of 300k env steps, 4 reached a greedy mean of 200, after a median 12 s of training CPU (docs/dqn.md)",
         config: r#"{"hidden": [64, 64], "batch_size": 64, "train_freq": 2, "gradient_steps": 1, "n_step": 3, "prioritized": true,
-                    "learning_starts": 1000}"#,
+                    "learning_starts": 1000, "total_steps": 300000}"#,
+        page_default: true,
+    },
+];
+
+/// PPO's presets (docs/tuning.md has the study behind `fast`).
+pub const PPO_PRESETS: &[Preset] = &[
+    Preset {
+        name: "rl-zoo",
+        about: "rl-baselines3-zoo's tuned LunarLander settings (the defaults): 16 envs of 1024 steps, minibatches of 64, 4 epochs, 1M env steps",
+        config: "{}",
+        page_default: false,
+    },
+    Preset {
+        name: "fast",
+        about: "for learning while you watch, the page's default, found by a 30-trial search at 300k env steps: 8 envs of 512 steps, \
+                minibatches of 256 (a quarter as many gradient steps per epoch), 6 epochs, a learning rate 4x rl-zoo's, clip 0.3, \
+                little entropy bonus, 600k env steps (about 30 s in a browser); natively over 5 seeds all reached a greedy mean of 200, \
+                after a median 300k env steps and 12 s of training CPU, but at this learning rate a run may also never take off \
+                (in the page 2 of 5 seeds reached 200; docs/tuning.md)",
+        config: r#"{"n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 6, "learning_rate": 0.001166263525, "clip_range": 0.3,
+                    "ent_coef": 0.0007839625436, "max_grad_norm": 1.0, "total_steps": 600000}"#,
         page_default: true,
     },
 ];
@@ -212,7 +233,7 @@ pub const REGISTRY: &[AgentInfo] = &[
     entry!("ddqn", "Double DQN", Dqn, demos: false, config: DqnConfig, base: ddqn_defaults(), new: |c, s| Dqn::new(c, s.env.clone(), s.seed), presets: DQN_PRESETS,
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, config: PpoConfig, new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
-        warm_up: r#"{"n_steps": 32, "total_steps": 1000000000}"#,
+        warm_up: r#"{"n_steps": 32, "total_steps": 1000000000}"#, presets: PPO_PRESETS,
         about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
     entry!("bc", "Behavioural Cloning", Bc, demos: true, config: BcConfig, new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
