@@ -234,7 +234,7 @@ pub const REGISTRY: &[AgentInfo] = &[
         about: "DQN whose target uses the online network to pick the next action, which curbs over-optimistic Q-values."),
     entry!("ppo", "PPO", Ppo, demos: false, config: PpoConfig, new: |c, s| Ppo::new(c, s.env.clone(), s.seed),
         warm_up: r#"{"n_steps": 32, "total_steps": 1000000000}"#, presets: PPO_PRESETS,
-        about: "Proximal Policy Optimization: a policy-gradient method that flies 16 landers at once and takes small, clipped policy steps."),
+        about: "Proximal Policy Optimization: a policy-gradient method that flies many landers at once and takes small, clipped policy steps."),
     entry!("bc", "Behavioural Cloning", Bc, demos: true, config: BcConfig, new: |c, s| Bc::new(c, s.env.clone(), &s.demonstrations()?, s.seed),
         about: "Supervised learning of your demonstrations: copies what the pilot did in each state. Needs demonstrations."),
     entry!("gail", "GAIL", Gail, demos: true, config: GailConfig, new: |c, s| Gail::new(c, s.env.clone(), &s.demonstrations()?, s.seed),

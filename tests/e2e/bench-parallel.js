@@ -1,5 +1,5 @@
 // Browser benchmark, not a test (`node --test` runs *.test.js only): the wall time of one PPO run
-// in the page, rl-zoo's settings (16 landers, 1024 steps each per rollout), from its Start to its
+// in the page, rl-zoo's preset (16 landers, 1024 steps each per rollout), from its Start to its
 // end, with 1 rollout worker (the training worker collects alone) and with more (the rollout's
 // shards collected in rollout workers while the training worker learns).
 //

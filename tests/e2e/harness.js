@@ -326,10 +326,12 @@ export function option(args, name, fallback) {
 
 /// Fills the training form for a PPO run of `steps` on `rolloutWorkers` rollout workers (and,
 /// where given, `seeds` training seeds), once the warm-up is over, and waits until Start may be
-/// pressed.
-export async function preparePpoRun(page, { steps, rolloutWorkers, seeds = null }) {
+/// pressed. `preset`: rl-zoo's unless told, the settings the benchmarks that call this document
+/// (the page itself starts PPO from its `fast` preset).
+export async function preparePpoRun(page, { steps, rolloutWorkers, seeds = null, preset = 'rl-zoo' }) {
   await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
   await page.selectOption('#agent-kind', 'ppo');
+  await page.selectOption('#agent-preset', preset);
   await page.evaluate(() => { document.getElementById('hparams-box').open = true; });
   await page.fill('#hparams .field[data-name="total_steps"] input', String(steps));
   await page.fill('#rollout-workers', String(rolloutWorkers));
