@@ -288,13 +288,10 @@ impl Gail {
         let rewards: Vec<f32> = logits.into_iter().map(|l| self.config.reward.of_logit(l)).collect();
         metrics.add("gail_reward", rewards.iter().sum::<f32>() / n as f32);
         metrics.add("disc_policy_as_expert", policy_fooled);
-        let stats = self.generator.update(&rewards)?;
-        metrics.add("policy_loss", stats.policy_loss);
-        metrics.add("value_loss", stats.value_loss);
-        metrics.add("entropy", stats.entropy);
-        metrics.add("approx_kl", stats.approx_kl);
-        metrics.add("clip_fraction", stats.clip_fraction);
-        metrics.add("explained_variance", stats.explained_variance);
+        // The generator's update under the names PPO reports it with (written once, in UpdateStats).
+        for (name, value) in self.generator.update(&rewards)?.metrics() {
+            metrics.add(name, value);
+        }
         Ok(())
     }
 }
