@@ -240,3 +240,23 @@ fn a_run_that_could_not_save_refuses_to_start() {
     let (ok, log) = lunar(&dir, &["train", "--resume", "a.safetensors", "--steps", "800", "--out", "b.safetensors"]);
     assert!(ok && log.contains("total changes from 400 to 800 env steps") && log.contains("differs from a straight 800-step run"), "{log}");
 }
+
+/// `--check-args` (what the documentation tests parse commands with) refuses what the command
+/// itself would refuse before training: an unknown agent, a preset the agent does not have, a
+/// checkpoint interval of 0; and it lets a valid command through without running it.
+#[test]
+fn check_args_refuses_what_the_command_would_refuse() {
+    let dir = cli_support::scratch("checkpoint_cli", "check_args");
+    for (args, expected) in [
+        (&["train", "--agent", "nosuch", "--out", "a.safetensors"][..], "unknown agent `nosuch`"),
+        (&["train", "--agent", "ppo", "--preset", "fastest", "--out", "a.safetensors"][..], "has no preset `fastest` (known: rl-zoo, fast)"),
+        (&["train", "--agent", "ddqn", "--checkpoint-every", "0", "--out", "a.safetensors"][..], "--checkpoint-every must be at least 1"),
+        (&["experiment", "--agent", "bc", "--preset", "fast", "--seeds", "1..2", "--eval-every", "10", "--out-dir", "e"][..], "`bc` has no presets"),
+    ] {
+        let (ok, out) = lunar(&dir, &[args, &["--check-args"]].concat());
+        assert!(!ok && out.contains(expected), "lunar {}: {out}", args.join(" "));
+    }
+    let (ok, out) = lunar(&dir, &["train", "--agent", "ppo", "--preset", "fast", "--out", "a.safetensors", "--check-args"]);
+    assert!(ok && out.contains("nothing was run"), "{out}");
+    assert!(!dir.join("a.safetensors").exists(), "--check-args trained nothing");
+}

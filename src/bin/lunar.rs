@@ -356,7 +356,7 @@ fn train(mut args: Args) -> Result<(), String> {
     let checkpoint_path = args.take("checkpoint")?.unwrap_or_else(|| out.clone());
     let reward_weights = args.take("reward-weights")?.as_deref().map(read_reward_weights).transpose()?;
     let expert = ExpertArgs::take(&mut args)?;
-    args.finish()?;
+    // Checked before `finish`, so that `--check-args` checks them too.
     if checkpoint_every == Some(0) {
         let counting_updates = agent_names(|a| a.budget.is_none(), " and ");
         return Err(format!(
@@ -364,6 +364,13 @@ fn train(mut args: Args) -> Result<(), String> {
              leave it out for a checkpoint once a minute"
         ));
     }
+    if let Some(name) = &name {
+        agents::registry::info(name).map_err(|e| e.to_string())?;
+        if let Some(preset) = &preset {
+            over_preset(name, preset, &serde_json::json!({}))?;
+        }
+    }
+    args.finish()?;
     if resume.is_some() && reward_weights.is_some() {
         return Err("--reward-weights cannot change a resumed run: its reward is the one in the file".into());
     }
@@ -600,6 +607,10 @@ fn experiment(mut args: Args) -> Result<(), String> {
     let eval_first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let continuous = args.switch("continuous")?;
     let demos_path = args.take("demos")?;
+    agents::registry::info(&agent).map_err(|e| e.to_string())?;
+    if let Some(preset) = &preset {
+        over_preset(&agent, preset, &serde_json::json!({}))?;
+    }
     args.finish()?;
     let config: serde_json::Value = match &config_path {
         Some(path) => serde_json::from_slice(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
