@@ -64,14 +64,6 @@ struct Fixture {
     agents: Vec<AgentFigures>,
 }
 
-fn fnv1a(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
-}
-
 fn train(name: &str, config: &str, seed: u64, budget: u64) -> Box<dyn Agent> {
     let mut setup = AgentSetup::new(name, Config::default(), seed);
     setup.config_json = Some(config.to_string());
@@ -94,7 +86,7 @@ fn figures() -> Vec<AgentFigures> {
             for &seed in &SEEDS {
                 let mut agent = train(name, config, seed, budget);
                 means.push(agent.evaluate(&eval_seeds, greedy).unwrap().mean);
-                weight_digests.push(fnv1a(&agent.save().unwrap()));
+                weight_digests.push(lunar_lab::experiment::digest(&agent.save().unwrap()));
             }
             AgentFigures { agent: name.into(), config: config.into(), greedy, means, weight_digests }
         })
