@@ -651,6 +651,9 @@ impl LunarLander {
         )
     }
 
+    #[doc(hidden)]
+    pub fn hull_state(&self) -> (physics::BodyState, f64) { self.world.hull_state() }
+
     /// The latest observation (of the last reset or step).
     pub fn obs(&self) -> Obs {
         self.obs
@@ -676,7 +679,8 @@ impl LunarLander {
         self.wind
     }
 
-    /// The joint angles (leg minus hull) of both legs, for tests of the leg mechanics.
+    /// Box2D's joint angles (leg minus hull minus the reference angle) of both legs, for tests
+    /// of the leg mechanics.
     pub fn leg_joint_angles(&self) -> [f32; 2] {
         [self.world.leg_joint_angle(0), self.world.leg_joint_angle(1)]
     }

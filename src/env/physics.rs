@@ -1,11 +1,11 @@
 //! The rapier2d world of one episode: terrain, hull, legs on motorised revolute joints, the contact
-//! listener (game over, leg contact) and Box2D's island-sleep rule ("the lander is not awake").
+//! listener (game over), Gymnasium's leg flags and Box2D's island-sleep rule ("the lander is not awake").
 //!
 //! Gymnasium builds a fresh Box2D world on every reset so that an episode never depends on the
 //! previous one; [`World::new`] does the same with a fresh set of rapier structures. Within an
 //! episode nothing is allocated per step beyond what rapier keeps in its own reused buffers.
 
-use core::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use core::sync::atomic::{AtomicBool, Ordering};
 
 use rapier2d::prelude::*;
 
@@ -33,10 +33,6 @@ const POLYGON_SKIN: f32 = 0.01;
 const SOLVER_SUBSTEPS: usize = 8;
 const PGS_ITERATIONS: usize = 2;
 
-/// Position share of a step's constant acceleration under `SOLVER_SUBSTEPS` substeps of
-/// semi-implicit Euler: the position advances by v dt + (n + 1) / (2n) a dt², 9/16 for n = 8.
-const POSITION_SHARE: f32 = (SOLVER_SUBSTEPS as f32 + 1.0) / (2.0 * SOLVER_SUBSTEPS as f32);
-
 /// Distance bound from the hull's centre of mass to any point of the lander (the legs' far
 /// corners lie about 1.1 away).
 const LANDER_RADIUS: f32 = 1.5;
@@ -49,11 +45,35 @@ const CONTACT_MARGIN: f32 = 0.5;
 /// Damping ratio of rapier's soft contacts (see `World::new`).
 const CONTACT_DAMPING_RATIO: f32 = 1.0;
 
-/// Joint angle magnitude of a fully extended leg (its limit on the motor's side).
+/// Box2D's hull after the reset's step, as a function of the push (Fx, Fy) in it. Box2D builds
+/// the legs 0.63 units away from their joint anchors and snaps them into place during that step;
+/// the snap lifts the hull and couples the push into a turn and a spin. Over 300 seeds (Gymnasium
+/// 1.4 / Box2D 2.3.10, `lunar_lander` with g = −10) the hull's state after the step is linear in
+/// the push to within 4e-6: centre of mass (W/2, H) + local centre + (0, g dt²) + `RESET_LIFT` +
+/// `RESET_SHIFT_PER_FORCE` ⊙ F, angle `RESET_ANGLE` + `RESET_ANGLE_PER_FORCE` Fx, velocity g dt +
+/// `RESET_VELOCITY_PER_FORCE` ⊙ F, spin `RESET_SPIN_PER_FORCE` Fx. The multibody's legs start in
+/// place (a snap through rapier's reduced coordinates would not be Box2D's), so the reset's step
+/// ends by putting the hull there (see `settle_as_after_box2d_reset`); before, the spin alone was
+/// set, about the hull's origin, and a random flight's centre drifted 0.03 units/s off Box2D's.
+const RESET_LIFT: f32 = 0.006134;
+const RESET_SHIFT_PER_FORCE: [f32; 2] = [8.0764e-5, 8.06632e-5];
+const RESET_ANGLE: f32 = 6.61e-6;
+const RESET_ANGLE_PER_FORCE: f32 = -9.24994e-6;
+const RESET_VELOCITY_PER_FORCE: [f32; 2] = [4.042799e-3, 4.033161e-3];
+const RESET_SPIN_PER_FORCE: f32 = -4.578771e-4;
+
+/// Box2D's joint angle magnitude of a fully extended leg (its limit on the motor's side).
 const LEG_EXTENDED: f32 = 0.4;
 
-/// Joint angle magnitude the legs start at (see `World::new`).
+/// Box2D's joint angle magnitude the legs start at (see `World::new`).
 const INITIAL_LEG_ANGLE: f32 = 0.546;
+
+/// The legs are built at angle ±0.05 (legs[0] at −0.05) and pybox2d's joint definition takes
+/// the bodies' angle difference at creation as the joint's reference angle, so Box2D's joint
+/// angle is (leg − hull) − side × 0.05 and its limits [0.4, 0.9], [−0.9, −0.4] hold the legs at
+/// leg − hull ∈ [0.35, 0.85] and [−0.85, −0.35]. Rapier's joint angle is leg − hull; its limits
+/// are Box2D's shifted by this reference (times the leg's side, −1 for legs[0]).
+const LEG_REFERENCE_ANGLE: f32 = 0.05;
 
 // LEG_JOINT_NOTE: the legs weigh 1/68 of the hull. Rapier solves impulse joints before contacts
 // in each pass and its iterative solver barely converges at that mass ratio, so with impulse
@@ -72,16 +92,14 @@ const GROUND_GROUP: Group = Group::GROUP_1;
 const HULL_GROUP: Group = Group::GROUP_5;
 const LEG_GROUP: Group = Group::GROUP_6;
 
-/// Gymnasium's contact listener, driven by rapier's collision events.
+/// Gymnasium's game-over listener (the hull touched the ground), driven by rapier's collision
+/// events. The legs' flags are not events here: see `LegFlags`.
 ///
-/// Flags are atomics only because rapier requires event handlers to be `Sync`; the env steps on
-/// one thread, so relaxed ordering is enough.
+/// The flag is an atomic only because rapier requires event handlers to be `Sync`; the env steps
+/// on one thread, so relaxed ordering is enough.
 struct ContactListener {
     hull: ColliderHandle,
-    legs: [ColliderHandle; 2],
     game_over: AtomicBool,
-    /// Number of ground colliders each leg touches.
-    leg_contacts: [AtomicU32; 2],
 }
 
 impl EventHandler for ContactListener {
@@ -92,29 +110,8 @@ impl EventHandler for ContactListener {
         event: CollisionEvent,
         _contact_pair: Option<&ContactPair>,
     ) {
-        let involves = |handle: ColliderHandle| {
-            event.collider1() == handle || event.collider2() == handle
-        };
-        if event.started() && involves(self.hull) {
+        if event.started() && (event.collider1() == self.hull || event.collider2() == self.hull) {
             self.game_over.store(true, Ordering::Relaxed);
-        }
-        // Gymnasium's flag is a plain boolean that any EndContact clears, even while the leg
-        // still touches the neighbouring terrain edge. Box2D's contacts persist, so that rarely
-        // matters there; rapier's contacts flicker at the speculative margin while a foot rests
-        // across an edge vertex, and the plain boolean then loses the contact of resting legs
-        // (the heuristic, believing itself airborne, never settles). Counting the touching
-        // edges per leg keeps the flag true exactly while the leg touches the ground.
-        for (leg, count) in self.legs.iter().zip(&self.leg_contacts) {
-            if involves(*leg) {
-                if event.started() {
-                    count.fetch_add(1, Ordering::Relaxed);
-                } else {
-                    // Saturating: a Stopped without its Started (never expected) must not wrap.
-                    let _ = count.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |c| {
-                        Some(c.saturating_sub(1))
-                    });
-                }
-            }
         }
     }
 
@@ -130,6 +127,33 @@ impl EventHandler for ContactListener {
 
     fn handle_soft_body_tear_event(&self, _soft_bodies: &SoftBodySet, _event: &SoftBodyTearEvent) {}
 }
+
+/// Gymnasium's leg-contact flags, as Box2D sets them.
+///
+/// Gymnasium's `ContactDetector` sets a leg's flag on any `BeginContact` of that leg and clears it
+/// on any `EndContact`: a plain boolean, not a count. Box2D calls them once per fixture pair (leg
+/// and one terrain edge) when the pair starts or stops touching, so a foot that slides off one of
+/// two edges it touches, or across a vertex onto the next edge, clears the flag while it still
+/// rests on the ground, and a policy reading it believes itself airborne (the heuristic then fires
+/// its engines again; in Box2D that lengthens its landings by about 20 steps on average).
+///
+/// Box2D updates its contacts at the start of each step, on the positions the previous step left,
+/// and a polygon pair touches when their cores are closer than their two skins. Rapier's events
+/// come from its own manifolds (a speculative margin, soft contacts), which start and stop on
+/// another schedule, so the flags are computed here by Box2D's rule: at the start of each step,
+/// the edges each leg's core is within `TOUCH_DISTANCE` of; if one it touched no longer is, the
+/// flag clears (an `EndContact`), else if a new one is touched, it sets (a `BeginContact`).
+/// Measured in Box2D with `tools/gym_compare/run.sh --check-flag-rule`, this rule agrees with
+/// Gymnasium's flag on 99.1 % of the heuristic's leg-steps (see docs/fidelity.md).
+#[derive(Clone, Copy, Debug, Default)]
+struct LegFlags {
+    /// Bit i: the leg touched `ground_colliders[i]` at the start of the last step.
+    touched: [u16; 2],
+    flag: [bool; 2],
+}
+
+/// Two `POLYGON_SKIN`s: Box2D's polygon-edge pairs touch when their cores are this close.
+const TOUCH_DISTANCE: f32 = 2.0 * POLYGON_SKIN;
 
 /// Pose and velocity of one body, in world units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -164,25 +188,24 @@ pub struct World {
     /// The terrain polyline's vertices.
     ground: [[f32; 2]; CHUNKS],
     leg_joints: [MultibodyJointHandle; 2],
+    /// The moon's colliders: its bottom edge, then one per terrain edge.
+    ground_colliders: [ColliderHandle; CHUNKS],
     listener: ContactListener,
+    leg_flags: LegFlags,
     /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
     sleep_time: [f32; 3],
     asleep: bool,
-    /// Whether a step has run, so the multibody's Jacobians and mass matrix exist.
-    dynamics_ready: bool,
+    /// Whether a step has run (the reset's own step always runs the full solver).
+    stepped: bool,
+    /// (linear, angular) velocities of hull, legs[0], legs[1] reported by the last step.
+    velocities: [(Vector, f32); 3],
     /// Force and torque on the hull's centre of mass for the next step only.
     pending_force: Option<Vector>,
     pending_torque: Option<f32>,
     /// The multibody link index of hull, legs[0], legs[1].
     links: [usize; 3],
-    /// Velocities (linear, angular) of hull, legs[0], legs[1] after a free-flight step, as the
-    /// substepped solver reports them (see `flight_step`); `None` after a full step, whose
-    /// rigid-body velocities are read directly.
-    flight_velocities: Option<[(Vector, f32); 3]>,
-    /// Whether steps far from the ground may run as `flight_step` (off only to compare).
+    /// Whether steps far from the ground may run as one substep (off only to compare).
     flight_steps: bool,
-    /// Reused workspace: the generalized acceleration of a free-flight step.
-    flight_acceleration: rapier2d::na::DVector<Real>,
     /// Reused workspace for `apply_impulse_at` (no allocation per step).
     generalized_impulse: rapier2d::na::DVector<Real>,
     /// The hull angle, unwrapped like Box2D's integrated angle (rapier keeps a unit complex).
@@ -218,21 +241,20 @@ impl Clone for World {
             lander_colliders: self.lander_colliders,
             ground: self.ground,
             leg_joints: self.leg_joints,
+            ground_colliders: self.ground_colliders,
             listener: ContactListener {
                 hull: self.listener.hull,
-                legs: self.listener.legs,
                 game_over: AtomicBool::new(self.listener.game_over.load(Ordering::Relaxed)),
-                leg_contacts: core::array::from_fn(|k| AtomicU32::new(self.listener.leg_contacts[k].load(Ordering::Relaxed))),
             },
+            leg_flags: self.leg_flags,
             sleep_time: self.sleep_time,
             asleep: self.asleep,
-            dynamics_ready: self.dynamics_ready,
+            stepped: self.stepped,
+            velocities: self.velocities,
             pending_force: self.pending_force,
             pending_torque: self.pending_torque,
             links: self.links,
-            flight_velocities: self.flight_velocities,
             flight_steps: self.flight_steps,
-            flight_acceleration: self.flight_acceleration.clone(),
             generalized_impulse: self.generalized_impulse.clone(),
             hull_angle: self.hull_angle,
             hull_angle_wrapped: self.hull_angle_wrapped,
@@ -262,8 +284,9 @@ impl World {
         let ground_groups =
             InteractionGroups::new(GROUND_GROUP, Group::ALL, InteractionTestMode::And);
         let moon = bodies.insert(RigidBodyBuilder::fixed());
+        let mut ground_colliders = [ColliderHandle::invalid(); CHUNKS];
         // Gymnasium's first moon fixture: the bottom edge with Box2D's default friction 0.2.
-        colliders.insert_with_parent(
+        ground_colliders[0] = colliders.insert_with_parent(
             ColliderBuilder::segment(v(0.0, 0.0), v(w, 0.0))
                 .friction(0.2)
                 .friction_combine_rule(CoefficientCombineRule::GeometricMean)
@@ -273,12 +296,12 @@ impl World {
             moon,
             &mut bodies,
         );
-        // One collider per terrain edge, as Box2D's one fixture per edge: contact events are
-        // per edge, which keeps the plain-boolean leg-contact quirk of the original.
-        for i in 0..terrain.chunk_x.len() - 1 {
+        // One collider per terrain edge, as Box2D's one fixture per edge: the legs' flags are
+        // per edge (see `LegFlags`).
+        for i in 0..CHUNKS - 1 {
             let p1 = v(terrain.chunk_x[i], terrain.smooth_y[i]);
             let p2 = v(terrain.chunk_x[i + 1], terrain.smooth_y[i + 1]);
-            colliders.insert_with_parent(
+            ground_colliders[i + 1] = colliders.insert_with_parent(
                 ColliderBuilder::segment(p1, p2)
                     .friction(0.1)
                     .friction_combine_rule(CoefficientCombineRule::GeometricMean)
@@ -339,17 +362,18 @@ impl World {
                         LEG_GROUP,
                         GROUND_GROUP,
                         InteractionTestMode::And,
-                    ))
-                    .active_events(ActiveEvents::COLLISION_EVENTS),
+                    )),
                 leg,
                 &mut bodies,
             );
-            // Joint angle = leg angle - hull angle, as in Box2D. The motor drives each leg to
-            // its lowest pose; ground loads push it the other way against 40 units of torque.
+            // Rapier's joint angle = leg angle - hull angle = Box2D's + the reference angle.
+            // The motor drives each leg to its lowest pose; ground loads push it the other way
+            // against 40 units of torque.
+            let reference = side as f32 * LEG_REFERENCE_ANGLE;
             let limits = if side < 0.0 {
-                [LEG_EXTENDED, 0.9]
+                [LEG_EXTENDED + reference, 0.9 + reference]
             } else {
-                [-0.9, -LEG_EXTENDED]
+                [-0.9 + reference, -LEG_EXTENDED + reference]
             };
             let joint = RevoluteJointBuilder::new()
                 .local_anchor1(Vector::ZERO)
@@ -375,9 +399,16 @@ impl World {
                     .links()
                     .find(|link| link.rigid_body_handle() == legs[k])
                     .expect("each leg is a link");
-                displacement[link.assembly_id()] = -side * INITIAL_LEG_ANGLE;
+                displacement[link.assembly_id()] = -side * INITIAL_LEG_ANGLE + side * LEG_REFERENCE_ANGLE;
             }
             multibody.apply_displacements(&displacement);
+            // Rapier gives every angular degree of freedom of a multibody a damping of 0.1 by
+            // default (the hull's rotation and both leg joints); Box2D's bodies have none. The
+            // hull lost 0.2 % of its spin per step to it.
+            multibody.damping_mut().fill(0.0);
+            // The step kicks the velocities with M⁻¹ Jᵀ (F, τ) before rapier runs (see
+            // `kick_velocities`), the reset's push included: build M and J now.
+            multibody.dof_inverse_inertia(&bodies);
         }
         let links = {
             let (multibody, _) = multibody_joints
@@ -420,21 +451,20 @@ impl World {
             legs,
             lander_colliders: [hull_collider, leg_colliders[0], leg_colliders[1]],
             ground: core::array::from_fn(|i| [terrain.chunk_x[i] as f32, terrain.smooth_y[i] as f32]),
+            ground_colliders,
             listener: ContactListener {
                 hull: hull_collider,
-                legs: leg_colliders,
                 game_over: AtomicBool::new(false),
-                leg_contacts: [AtomicU32::new(0), AtomicU32::new(0)],
             },
+            leg_flags: LegFlags::default(),
             sleep_time: [0.0; 3],
             asleep: false,
-            dynamics_ready: false,
+            stepped: false,
+            velocities: [(Vector::ZERO, 0.0); 3],
             pending_force: None,
             pending_torque: None,
             links,
-            flight_velocities: None,
             flight_steps: true,
-            flight_acceleration: rapier2d::na::DVector::zeros(5),
             generalized_impulse: rapier2d::na::DVector::zeros(5),
             hull_angle: 0.0,
             hull_angle_wrapped: 0.0,
@@ -460,35 +490,27 @@ impl World {
     ///
     /// The multibody's generalized velocities are its state, so the impulse is applied there:
     /// Δq̇ = M⁻¹ Jᵀ (j, r × j), with the hull's body Jacobian J and the articulated mass M, so the
-    /// legs respond as the joints dictate. (A one-step force would not do: rapier builds the
-    /// first substep's multibody accelerations from the previous step's forces, so 1/8 of it
-    /// would arrive a step late.) Before the first step has built M, it falls back to a force.
+    /// legs respond as the joints dictate.
     pub fn apply_impulse_at(&mut self, impulse: [f32; 2], point: [f32; 2]) {
-        let com = self.bodies[self.hull].center_of_mass();
+        // From the pose: rapier updates a multibody link's world centre of mass only before its
+        // last substep, so `center_of_mass()` lags the body by a substep (a whole step after a
+        // free-flight step).
+        let hull = &self.bodies[self.hull];
+        let com = *hull.position() * hull.local_center_of_mass();
         let j = Vector::new(impulse[0], impulse[1]);
         let r = Vector::new(point[0], point[1]) - com;
         let angular = r.x * j.y - r.y * j.x;
-        if !self.dynamics_ready {
-            let inv_dt = 1.0 / self.params.dt;
-            self.bodies[self.hull].add_force_at_point(j * inv_dt, com + r, true);
-            return;
-        }
-        if self.generalized_response(j, angular) {
-            let response = core::mem::take(&mut self.generalized_impulse);
-            self.add_generalized_velocity(&response, 1.0);
-            self.generalized_impulse = response;
-        }
+        self.generalized_response(j, angular);
+        let response = core::mem::take(&mut self.generalized_impulse);
+        self.add_generalized_velocity(&response, 1.0);
+        self.generalized_impulse = response;
     }
 
     /// Writes into `generalized_impulse` the generalized velocity change M⁻¹ Jᵀ (j, τ) of a linear
-    /// impulse `j` on the hull's centre of mass and an angular impulse `τ`; false (and nothing
-    /// written) before the first step has built M.
-    fn generalized_response(&mut self, j: Vector, angular: f32) -> bool {
-        if !self.dynamics_ready {
-            return false;
-        }
+    /// impulse `j` on the hull's centre of mass and an angular impulse `τ`.
+    fn generalized_response(&mut self, j: Vector, angular: f32) {
         let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) else {
-            return false;
+            return;
         };
         let jacobian = multibody.body_jacobian(self.links[0]);
         let ndofs = multibody.ndofs();
@@ -500,7 +522,6 @@ impl World {
         multibody
             .inv_augmented_mass()
             .solve_mut(&mut self.generalized_impulse);
-        true
     }
 
     /// Adds `scale × change` to the multibody's generalized velocities.
@@ -515,17 +536,43 @@ impl World {
 
     /// Advances the world by 1/50 s, then clears the one-step forces and applies the sleep rule.
     ///
-    /// Far from the ground nothing but gravity, the hull's forces, the engines' impulses and the
-    /// legs' joints act, and the substeps buy no accuracy the solver needs: such a step runs
-    /// as one `flight_step`, a fraction of the cost (see `flight_step` for how it keeps the
-    /// substepped trajectory). Every step that could meet the ground runs the full solver.
+    /// Box2D's step integrates the velocities first (v += dt (g + F/m)), then solves the
+    /// contacts and joints, then moves the bodies with the new velocities. Rapier spreads
+    /// gravity over its substeps, which moves a falling body by only 9/16 of g dt² per step
+    /// (8 substeps) where Box2D moves it by g dt²; with the velocities rapier reports (from
+    /// before its last substep) the lander sank 0.06 units/s slower than its observed velocity
+    /// said, and descents lasted longer. So gravity's missing share goes into the velocities
+    /// before the step and out after it (gravity itself stays in the substeps: fed in whole
+    /// before the first one, it let a lander resting on a slope creep downhill, friction being
+    /// bounded per substep by that substep's normal impulse), and forces are velocity kicks at
+    /// the start of the step, as in Box2D.
+    ///
+    /// Far from the ground nothing but the engines' impulses, gravity and the legs' joints act,
+    /// and the substeps buy no accuracy the solver needs: such a step runs as one substep, a
+    /// fraction of the cost. Every step that could meet the ground, and the reset's own step,
+    /// runs the full solver.
     pub fn step(&mut self) {
-        if self.flight_steps && self.dynamics_ready && !self.contact_possible() {
-            self.flight_step();
+        self.update_leg_flags();
+        let before = self.poses();
+        let reset_force = if self.stepped { None } else { self.pending_force };
+        let substeps = if self.flight_steps && self.stepped && !self.contact_possible() {
+            1
         } else {
-            self.full_step();
+            SOLVER_SUBSTEPS
+        };
+        self.params.num_solver_iterations = substeps;
+        // n substeps of gravity move a body by v dt + (n + 1) / (2n) g dt²; Box2D by v dt + g dt²
+        // (its step adds g dt before moving). The rest, (n − 1) / (2n) g dt, goes into the
+        // velocities before the step and comes out after it.
+        let lead = (substeps as f32 - 1.0) / (2.0 * substeps as f32) * self.params.dt;
+        self.kick_velocities(self.gravity * lead);
+        self.run_pipeline(self.gravity);
+        self.kick_velocities(-self.gravity * lead);
+        self.stepped = true;
+        self.measure_velocities(&before);
+        if let Some(force) = reset_force {
+            self.settle_as_after_box2d_reset(force);
         }
-        self.dynamics_ready = true;
         let hull = &mut self.bodies[self.hull];
         let wrapped = angle_of(hull.rotation());
         let mut delta = (wrapped - self.hull_angle_wrapped) as f64;
@@ -538,6 +585,26 @@ impl World {
         self.hull_angle_wrapped = wrapped;
 
         self.update_sleep();
+    }
+
+    /// Adds `uniform` to every body's velocity, and the pending force and torque on the hull as
+    /// Box2D's step does (dt M⁻¹ Jᵀ (F, τ), before the bodies move; they are consumed). A velocity
+    /// shared by every link is, in the multibody's coordinates, the root's linear velocity alone.
+    fn kick_velocities(&mut self, uniform: Vector) {
+        let dt = self.params.dt;
+        let force = self.pending_force.take().unwrap_or(Vector::ZERO);
+        let torque = self.pending_torque.take().unwrap_or(0.0);
+        if force != Vector::ZERO || torque != 0.0 {
+            self.generalized_response(force * dt, torque * dt);
+            let response = core::mem::take(&mut self.generalized_impulse);
+            self.add_generalized_velocity(&response, 1.0);
+            self.generalized_impulse = response;
+        }
+        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
+            let mut velocities = multibody.generalized_velocity_mut();
+            velocities[0] += uniform.x;
+            velocities[1] += uniform.y;
+        }
     }
 
     fn run_pipeline(&mut self, gravity: Vector) {
@@ -558,89 +625,83 @@ impl World {
         );
     }
 
-    /// One step of the full solver (`SOLVER_SUBSTEPS` substeps), forces applied through rapier.
-    fn full_step(&mut self) {
-        let hull = &mut self.bodies[self.hull];
-        if let Some(force) = self.pending_force.take() {
-            hull.add_force(force, true);
-        }
-        if let Some(torque) = self.pending_torque.take() {
-            hull.add_torque(torque, true);
-        }
-        self.params.num_solver_iterations = SOLVER_SUBSTEPS;
-        self.run_pipeline(self.gravity);
-        let hull = &mut self.bodies[self.hull];
-        hull.reset_forces(false);
-        hull.reset_torques(false);
-        self.flight_velocities = None;
-    }
-
-    /// One free-flight step: a single solver substep that reproduces the substepped one.
-    ///
-    /// With no contact, the step's accelerations (gravity, wind and turbulence) are known
-    /// beforehand: a = (0, g, 0, …) for gravity (it moves every link alike) plus M⁻¹ Jᵀ (F, τ).
-    /// `SOLVER_SUBSTEPS` substeps of semi-implicit Euler move the bodies by v dt + 9/16 a dt² and
-    /// end at v + a dt; one substep would move them by v dt + a dt². So the step runs without
-    /// gravity or forces on 9/16 of the velocity change and the remaining 7/16 is added after
-    /// it. Rapier reports rigid-body velocities as they were before its last substep, i.e. with
-    /// 7/8 of the change; the velocities reported here are the same, so observations and the
-    /// sleep rule see what the full solver would show. The joints (motors and limits) are
-    /// solved by rapier as in every step.
-    fn flight_step(&mut self) {
-        let dt = self.params.dt;
-        let force = self.pending_force.take().unwrap_or(Vector::ZERO);
-        let torque = self.pending_torque.take().unwrap_or(0.0);
-        let ndofs = self
-            .multibody_joints
-            .get(self.leg_joints[0])
-            .map_or(0, |(multibody, _)| multibody.ndofs());
-        self.flight_acceleration.resize_vertically_mut(ndofs, 0.0);
-        self.flight_acceleration.fill(0.0);
-        if force != Vector::ZERO || torque != 0.0 {
-            if self.generalized_response(force, torque) {
-                self.flight_acceleration.copy_from(&self.generalized_impulse);
-            }
-        }
-        self.flight_acceleration[1] += self.gravity.y;
-        self.flight_acceleration[0] += self.gravity.x;
-        let acceleration = core::mem::replace(&mut self.flight_acceleration, rapier2d::na::DVector::zeros(0));
-        self.add_generalized_velocity(&acceleration, POSITION_SHARE * dt);
-        self.params.num_solver_iterations = 1;
-        self.run_pipeline(Vector::ZERO);
-        self.add_generalized_velocity(&acceleration, (1.0 - POSITION_SHARE) * dt);
-
-        let reported_lag = dt / SOLVER_SUBSTEPS as f32;
-        let mut velocities = [(Vector::ZERO, 0.0); 3];
-        if let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) {
-            let q_dot = multibody.generalized_velocity();
-            for (out, &link) in velocities.iter_mut().zip(&self.links) {
-                let jacobian = multibody.body_jacobian(link);
-                let mut v = [0.0f32; 3];
-                for (r, value) in v.iter_mut().enumerate() {
-                    for c in 0..q_dot.len() {
-                        *value += jacobian[(r, c)] * (q_dot[c] - reported_lag * acceleration[c]);
-                    }
-                }
-                *out = (Vector::new(v[0], v[1]), v[2]);
-            }
-        }
-        self.flight_acceleration = acceleration;
-        self.flight_velocities = Some(velocities);
-    }
-
     /// The rigid body of hull (0), legs[0] (1) or legs[1] (2).
     fn lander_body(&self, index: usize) -> RigidBodyHandle {
         [self.hull, self.legs[0], self.legs[1]][index]
     }
 
-    /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed.
+    /// Linear and angular velocity of hull (0), legs[0] (1) or legs[1] (2), as observed and as
+    /// the sleep rule sees them (see `measure_velocities`).
     fn velocity(&self, index: usize) -> (Vector, f32) {
-        match &self.flight_velocities {
-            Some(velocities) => velocities[index],
-            None => {
-                let body = &self.bodies[self.lander_body(index)];
-                (body.linvel(), body.angvel())
-            }
+        self.velocities[index]
+    }
+
+    /// Ends the reset's step with the hull where Box2D's is after it (see `RESET_LIFT`): the
+    /// whole lander moves rigidly (the legs keep their joint angles and joint velocities).
+    fn settle_as_after_box2d_reset(&mut self, force: Vector) {
+        let dt = self.params.dt;
+        let local_centre = self.bodies[self.hull].local_center_of_mass();
+        let start = Vector::new(VIEWPORT_W as f32 / SCALE as f32 / 2.0, VIEWPORT_H as f32 / SCALE as f32) + local_centre;
+        let centre = start
+            + self.gravity * (dt * dt)
+            + Vector::new(RESET_SHIFT_PER_FORCE[0] * force.x, RESET_LIFT + RESET_SHIFT_PER_FORCE[1] * force.y);
+        let angle = RESET_ANGLE + RESET_ANGLE_PER_FORCE * force.x;
+        let velocity = self.gravity * dt
+            + Vector::new(RESET_VELOCITY_PER_FORCE[0] * force.x, RESET_VELOCITY_PER_FORCE[1] * force.y);
+        let spin = RESET_SPIN_PER_FORCE * force.x;
+        let origin = centre - Rotation::new(angle) * local_centre;
+        let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) else {
+            return;
+        };
+        let mut displacement = [0.0; 5];
+        if let Some(root) = multibody.links().next() {
+            let coords = root.joint().coords();
+            displacement[0] = origin.x - coords[0];
+            displacement[1] = origin.y - coords[1];
+            displacement[2] = angle - coords[2];
+        }
+        multibody.apply_displacements(&displacement[..multibody.ndofs()]);
+        // The root's linear dofs move the hull's origin: v_origin = v_centre + ω × (origin − centre).
+        let arm = origin - centre;
+        let mut velocities = multibody.generalized_velocity_mut();
+        velocities[0] = velocity.x - spin * arm.y;
+        velocities[1] = velocity.y + spin * arm.x;
+        velocities[2] = spin;
+        multibody.dof_inverse_inertia(&self.bodies);
+        multibody.update_rigid_bodies(&mut self.bodies, false);
+        let poses = self.poses();
+        for (reported, (body_centre, _)) in self.velocities.iter_mut().zip(poses) {
+            let r = body_centre - centre;
+            *reported = (velocity + Vector::new(-spin * r.y, spin * r.x), spin);
+        }
+    }
+
+    /// Centre of mass and rotation of hull, legs[0], legs[1], from each body's pose (rapier's own
+    /// world centre of mass of a multibody link is updated only before its last substep).
+    fn poses(&self) -> [(Vector, Rotation); 3] {
+        core::array::from_fn(|index| {
+            let body = &self.bodies[self.lander_body(index)];
+            (*body.position() * body.local_center_of_mass(), *body.rotation())
+        })
+    }
+
+    /// The velocities a step reports: how far each body's centre of mass moved and how far the
+    /// body turned over the step, divided by dt. Box2D moves its bodies' centres with the
+    /// velocities it reports (c' = c + v' dt) and reports the centre's velocity (the observation's
+    /// `lander.linearVelocity`), so in flight this is Box2D's velocity exactly. In contact the
+    /// multibody's velocity after the step is not what the bodies moved with: it holds gravity's
+    /// lead (see `step`) and the motion of rapier's soft contacts, which push a resting body down
+    /// and back up within a step (with gravity fed in before the step, a lander at rest on the pad
+    /// read +0.07 units/s upwards for ever, above the sleep tolerance); Box2D leaves a resting
+    /// body with none.
+    fn measure_velocities(&mut self, before: &[(Vector, Rotation); 3]) {
+        let inv_dt = 1.0 / self.params.dt;
+        let after = self.poses();
+        for (velocity, ((centre0, rot0), (centre1, rot1))) in
+            self.velocities.iter_mut().zip(before.iter().zip(after.iter()))
+        {
+            let turn = rot0.inverse() * *rot1;
+            *velocity = ((*centre1 - *centre0) * inv_dt, angle_of(&turn) * inv_dt);
         }
     }
 
@@ -663,6 +724,76 @@ impl World {
         self.ground.windows(2).any(|edge| {
             edge[1][0] >= x0 && edge[0][0] <= x1 && (edge[0][1] >= y0 || edge[1][1] >= y0)
         }) || y0 <= 0.0
+    }
+
+    /// Applies `LegFlags`' rule to the positions the last step left. The legs' poses come from
+    /// their bodies (a collider's pose is synced only inside rapier's step, and tests move the
+    /// lander between steps); each leg collider sits at its body's origin.
+    fn update_leg_flags(&mut self) {
+        for k in 0..2 {
+            let leg_pose = *self.bodies[self.legs[k]].position();
+            let leg_shape = self.colliders[self.lander_colliders[1 + k]].shape();
+            let reach = leg_shape.compute_aabb(&leg_pose).loosened(TOUCH_DISTANCE);
+            let mut touched = 0u16;
+            for (i, handle) in self.ground_colliders.iter().enumerate() {
+                let edge = &self.colliders[*handle];
+                if !reach.intersects(&edge.compute_aabb()) {
+                    continue;
+                }
+                let close = rapier2d::parry::query::distance(&leg_pose, leg_shape, edge.position(), edge.shape())
+                    .is_ok_and(|d| d.distance < TOUCH_DISTANCE);
+                if close {
+                    touched |= 1 << i;
+                }
+            }
+            let before = self.leg_flags.touched[k];
+            if before & !touched != 0 {
+                self.leg_flags.flag[k] = false;
+            } else if touched & !before != 0 {
+                self.leg_flags.flag[k] = true;
+            }
+            self.leg_flags.touched[k] = touched;
+        }
+        self.toi_events();
+    }
+
+    /// Box2D's continuous collision (`b2World::SolveTOI`): a lander body that reaches an edge
+    /// within a step is stopped at its time of impact (core distance 0.005 = max(slop, 2 skins −
+    /// 3 slop), tolerance 0.00125) and the contact is updated there, so its `BeginContact` comes in
+    /// that step, not at the start of the next. Box2D's solve leaves a body with no touching
+    /// contact in free flight, so the end of its sweep is the free-flight pose, predicted here
+    /// from the multibody's velocities (rapier's free root moves the hull's origin with them;
+    /// the legs move rigidly with it). Measured on 300 random flights flown the same in both
+    /// envs: the crash came one step later here in 151 flights, in 6 with this rule.
+    fn toi_events(&mut self) {
+        let Some((multibody, _)) = self.multibody_joints.get(self.leg_joints[0]) else { return };
+        let q = multibody.generalized_velocity();
+        let dt = self.params.dt;
+        let vel = Vector::new(q[0], q[1]) + self.gravity * dt;
+        let omega = q[2];
+        let origin = self.bodies[self.hull].translation();
+        let delta = Pose::new(origin + vel * dt, omega * dt) * Pose::new(-origin, 0.0);
+        let target = 0.005 + 0.00125;
+        for index in 0..3 {
+            let pose = delta * *self.bodies[self.lander_body(index)].position();
+            let shape = self.colliders[self.lander_colliders[index]].shape();
+            let reach = shape.compute_aabb(&pose).loosened(TOUCH_DISTANCE);
+            let already = if index == 0 { 0 } else { self.leg_flags.touched[index - 1] };
+            for (i, handle) in self.ground_colliders.iter().enumerate() {
+                if already & (1 << i) != 0 { continue; }
+                let edge = &self.colliders[*handle];
+                if reach.intersects(&edge.compute_aabb())
+                    && rapier2d::parry::query::distance(&pose, shape, edge.position(), edge.shape()).is_ok_and(|d| d.distance < target)
+                {
+                    if index == 0 {
+                        self.listener.game_over.store(true, Ordering::Relaxed);
+                    } else {
+                        self.leg_flags.flag[index - 1] = true;
+                        self.leg_flags.touched[index - 1] |= 1 << i;
+                    }
+                }
+            }
+        }
     }
 
     /// Box2D 2.3's island-sleep rule (`b2Island::Solve`) on the lander's island (hull and legs;
@@ -690,7 +821,7 @@ impl World {
         }
     }
 
-    /// Runs every step with the full solver when false (to measure what `flight_step` changes).
+    /// Runs every step with the full solver when false (to measure what the one-substep path changes).
     pub fn set_flight_steps(&mut self, enabled: bool) {
         self.flight_steps = enabled;
     }
@@ -707,7 +838,7 @@ impl World {
 
     /// Gymnasium's `legs[k].ground_contact`.
     pub fn leg_contact(&self, k: usize) -> bool {
-        self.listener.leg_contacts[k].load(Ordering::Relaxed) > 0
+        self.leg_flags.flag[k]
     }
 
     /// The hull's body-origin position, unwrapped angle, and velocities.
@@ -727,11 +858,13 @@ impl World {
         }
     }
 
-    /// The joint angle (leg angle minus hull angle) of leg `k`, in (-π, π].
+    /// Box2D's joint angle of leg `k` (leg angle minus hull angle minus the reference angle,
+    /// see `LEG_REFERENCE_ANGLE`), in (-π, π].
     pub fn leg_joint_angle(&self, k: usize) -> f32 {
         let hull = angle_of(self.bodies[self.hull].rotation());
         let leg = angle_of(self.bodies[self.legs[k]].rotation());
-        let mut a = leg - hull;
+        let side = if k == 0 { -1.0 } else { 1.0 };
+        let mut a = leg - hull - side * LEG_REFERENCE_ANGLE;
         if a > core::f32::consts::PI {
             a -= core::f32::consts::TAU;
         } else if a < -core::f32::consts::PI {
@@ -763,23 +896,47 @@ impl World {
         if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
             // Legs fully extended (at their motor-side limits), the pose they rest in.
             let mut displacement = vec![0.0; multibody.ndofs()];
+            // The root's free joint keeps its angle as a coordinate and rebuilds its rotation
+            // from it when it integrates; rapier copies only the body's translation and rotation
+            // into the joint, so the angle coordinate must move too or the next step turns the
+            // hull back to its old angle.
+            if let Some(root) = multibody.links().next() {
+                let coords = root.joint().coords();
+                displacement[0] = position[0] - coords[0];
+                displacement[1] = position[1] - coords[1];
+                displacement[2] = angle - coords[2];
+            }
             for link in multibody.links().skip(1) {
                 let current = link.joint().coords()[2];
-                let target = if current > 0.0 { LEG_EXTENDED } else { -LEG_EXTENDED };
+                let target = if current > 0.0 {
+                    LEG_EXTENDED - LEG_REFERENCE_ANGLE
+                } else {
+                    -LEG_EXTENDED + LEG_REFERENCE_ANGLE
+                };
                 displacement[link.assembly_id()] = target - current;
             }
             multibody.apply_displacements(&displacement);
             let mut velocities = multibody.generalized_velocity_mut();
             velocities.fill(0.0);
-            velocities[0] = linvel.x;
-            velocities[1] = linvel.y;
+            // The root's linear dofs move the hull's origin: v_origin = v_centre + ω × (origin − centre).
+            let r = new * Vector::ZERO - new_com;
+            velocities[0] = linvel.x - angvel * r.y;
+            velocities[1] = linvel.y + angvel * r.x;
             velocities[2] = angvel;
+            // M and J of the new pose for the next kick, and the legs' bodies where the
+            // multibody now puts them.
+            multibody.dof_inverse_inertia(&self.bodies);
+            multibody.update_rigid_bodies(&mut self.bodies, false);
+        }
+        let poses = self.poses();
+        for (velocity, (centre, _)) in self.velocities.iter_mut().zip(poses) {
+            let r = centre - new_com;
+            *velocity = (linvel + Vector::new(-angvel * r.y, angvel * r.x), angvel);
         }
         self.hull_angle = angle as f64;
         self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
         self.sleep_time = [0.0; 3];
         self.asleep = false;
-        self.flight_velocities = None;
     }
 
     /// World-space vertices of the hull polygon (in `LANDER_POLY` order).
