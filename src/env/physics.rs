@@ -192,6 +192,8 @@ pub struct World {
     ground_colliders: [ColliderHandle; CHUNKS],
     listener: ContactListener,
     leg_flags: LegFlags,
+    /// The hull's centre of mass in Box2D's body frame (the hull's rapier frame sits there).
+    hull_centre: Vector,
     /// Box2D's per-body `m_sleepTime` for hull, legs[0], legs[1].
     sleep_time: [f32; 3],
     asleep: bool,
@@ -247,6 +249,7 @@ impl Clone for World {
                 game_over: AtomicBool::new(self.listener.game_over.load(Ordering::Relaxed)),
             },
             leg_flags: self.leg_flags,
+            hull_centre: self.hull_centre,
             sleep_time: self.sleep_time,
             asleep: self.asleep,
             stepped: self.stepped,
@@ -313,17 +316,28 @@ impl World {
             );
         }
 
-        let hull = bodies.insert(
-            RigidBodyBuilder::dynamic()
-                .translation(v(w / 2.0, h))
-                // The env decides "asleep" itself with Box2D's rule (see `update_sleep`);
-                // rapier's own sleeping would freeze bodies on a different criterion.
-                .can_sleep(false),
-        );
         let hull_points: Vec<Vector> = LANDER_POLY
             .iter()
             .map(|&(x, y)| v(x / SCALE, y / SCALE))
             .collect();
+        // The hull's body frame sits at its centre of mass, not at Box2D's body origin: rapier's
+        // free multibody root integrates its frame with velocities its dynamics treat as the
+        // centre's, so with the frame at the origin a spinning hull's centre swung around it
+        // (a side engine's kick moved the centre 21 % faster sideways than in Box2D).
+        let hull_centre = ColliderBuilder::convex_hull(&hull_points)
+            .expect("the lander polygon is convex")
+            .density(5.0)
+            .build()
+            .mass_properties()
+            .local_com;
+        let hull = bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(v(w / 2.0, h) + hull_centre)
+                // The env decides "asleep" itself with Box2D's rule (see `update_sleep`);
+                // rapier's own sleeping would freeze bodies on a different criterion.
+                .can_sleep(false),
+        );
+        let hull_points: Vec<Vector> = hull_points.iter().map(|p| *p - hull_centre).collect();
         let hull_collider = colliders.insert_with_parent(
             ColliderBuilder::convex_hull(&hull_points)
                 .expect("the lander polygon is convex")
@@ -376,7 +390,7 @@ impl World {
                 [-0.9 + reference, -LEG_EXTENDED + reference]
             };
             let joint = RevoluteJointBuilder::new()
-                .local_anchor1(Vector::ZERO)
+                .local_anchor1(-hull_centre)
                 .local_anchor2(v(side * LEG_AWAY / SCALE, LEG_DOWN / SCALE))
                 .limits(limits)
                 .motor_velocity((0.3 * side) as f32, LEG_MOTOR_DAMPING)
@@ -457,6 +471,7 @@ impl World {
                 game_over: AtomicBool::new(false),
             },
             leg_flags: LegFlags::default(),
+            hull_centre,
             sleep_time: [0.0; 3],
             asleep: false,
             stepped: false,
@@ -640,8 +655,7 @@ impl World {
     /// whole lander moves rigidly (the legs keep their joint angles and joint velocities).
     fn settle_as_after_box2d_reset(&mut self, force: Vector) {
         let dt = self.params.dt;
-        let local_centre = self.bodies[self.hull].local_center_of_mass();
-        let start = Vector::new(VIEWPORT_W as f32 / SCALE as f32 / 2.0, VIEWPORT_H as f32 / SCALE as f32) + local_centre;
+        let start = Vector::new(VIEWPORT_W as f32 / SCALE as f32 / 2.0, VIEWPORT_H as f32 / SCALE as f32) + self.hull_centre;
         let centre = start
             + self.gravity * (dt * dt)
             + Vector::new(RESET_SHIFT_PER_FORCE[0] * force.x, RESET_LIFT + RESET_SHIFT_PER_FORCE[1] * force.y);
@@ -649,23 +663,20 @@ impl World {
         let velocity = self.gravity * dt
             + Vector::new(RESET_VELOCITY_PER_FORCE[0] * force.x, RESET_VELOCITY_PER_FORCE[1] * force.y);
         let spin = RESET_SPIN_PER_FORCE * force.x;
-        let origin = centre - Rotation::new(angle) * local_centre;
         let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) else {
             return;
         };
         let mut displacement = [0.0; 5];
         if let Some(root) = multibody.links().next() {
             let coords = root.joint().coords();
-            displacement[0] = origin.x - coords[0];
-            displacement[1] = origin.y - coords[1];
+            displacement[0] = centre.x - coords[0];
+            displacement[1] = centre.y - coords[1];
             displacement[2] = angle - coords[2];
         }
         multibody.apply_displacements(&displacement[..multibody.ndofs()]);
-        // The root's linear dofs move the hull's origin: v_origin = v_centre + ω × (origin − centre).
-        let arm = origin - centre;
         let mut velocities = multibody.generalized_velocity_mut();
-        velocities[0] = velocity.x - spin * arm.y;
-        velocities[1] = velocity.y + spin * arm.x;
+        velocities[0] = velocity.x;
+        velocities[1] = velocity.y;
         velocities[2] = spin;
         multibody.dof_inverse_inertia(&self.bodies);
         multibody.update_rigid_bodies(&mut self.bodies, false);
@@ -848,7 +859,8 @@ impl World {
 
     fn body_state(&self, index: usize) -> BodyState {
         let body = &self.bodies[self.lander_body(index)];
-        let p = body.translation();
+        // The hull's position is Box2D's body origin (the spec's `lander.position`).
+        let p = if index == 0 { *body.position() * -self.hull_centre } else { body.translation() };
         let (lv, angvel) = self.velocity(index);
         BodyState {
             position: [p.x, p.y],
@@ -878,7 +890,7 @@ impl World {
     /// the sleep timers.
     pub fn set_hull_state(&mut self, position: [f32; 2], angle: f32, linvel: [f32; 2], angvel: f32) {
         let old = *self.bodies[self.hull].position();
-        let new = Pose::new(Vector::new(position[0], position[1]), angle);
+        let new = Pose::new(Vector::new(position[0], position[1]) + Rotation::new(angle) * self.hull_centre, angle);
         let delta = new * old.inverse();
         let linvel = Vector::new(linvel[0], linvel[1]);
         let new_com = new * self.bodies[self.hull].local_center_of_mass();
@@ -902,8 +914,8 @@ impl World {
             // hull back to its old angle.
             if let Some(root) = multibody.links().next() {
                 let coords = root.joint().coords();
-                displacement[0] = position[0] - coords[0];
-                displacement[1] = position[1] - coords[1];
+                displacement[0] = new.translation.x - coords[0];
+                displacement[1] = new.translation.y - coords[1];
                 displacement[2] = angle - coords[2];
             }
             for link in multibody.links().skip(1) {
@@ -918,10 +930,8 @@ impl World {
             multibody.apply_displacements(&displacement);
             let mut velocities = multibody.generalized_velocity_mut();
             velocities.fill(0.0);
-            // The root's linear dofs move the hull's origin: v_origin = v_centre + ω × (origin − centre).
-            let r = new * Vector::ZERO - new_com;
-            velocities[0] = linvel.x - angvel * r.y;
-            velocities[1] = linvel.y + angvel * r.x;
+            velocities[0] = linvel.x;
+            velocities[1] = linvel.y;
             velocities[2] = angvel;
             // M and J of the new pose for the next kick, and the legs' bodies where the
             // multibody now puts them.
@@ -945,7 +955,7 @@ impl World {
         LANDER_POLY
             .iter()
             .map(|&(x, y)| {
-                let p = pose * v(x / SCALE, y / SCALE);
+                let p = pose * (v(x / SCALE, y / SCALE) - self.hull_centre);
                 [p.x, p.y]
             })
             .collect()
