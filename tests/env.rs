@@ -766,10 +766,9 @@ fn fidelity_heuristic_and_random_returns_match_gymnasium() {
     return_bar("random_discrete", &random_figures(), &gymnasium("random_discrete"));
 }
 
-/// Measured: 276.1 ± 13.8 here (100 episodes) against Gymnasium's 282.8 ± 25.0 (1000): a
-/// difference of −6.7 for a bar of ±4.8.
+/// Before the Box2D-order step: 276.1 ± 13.8 here (100 episodes) against Gymnasium's 282.8 ± 25.0
+/// (1000), a difference of −6.7 for a bar of ±4.8; with it 283.9 (bar ±5.3).
 #[wasm_bindgen_test(unsupported = test)]
-#[ignore = "known gap: the continuous heuristic scores 276.1 here vs 282.8 in Gymnasium, outside 3 SE (±4.8); see issue 26 (flights as long as Gymnasium's)"]
 fn fidelity_continuous_heuristic_return_matches_gymnasium() {
     let (f, gym) = heuristic_figures("heuristic_continuous");
     return_bar("heuristic_continuous", &f, &gym);
