@@ -862,3 +862,55 @@ fn the_config_bounds_are_what_validation_checks() {
         assert!(c.validate().unwrap_err().to_string().contains(bounds.expected));
     }
 }
+
+/// Centre of mass of hull and legs from the rendered polygons (uniform densities: each body's
+/// centre is its polygon's area centroid), weighted by the bodies' masses.
+fn lander_centre_of_mass(env: &LunarLander) -> [f64; 2] {
+    fn centroid(points: &[[f32; 2]]) -> ([f64; 2], f64) {
+        let (mut area, mut cx, mut cy) = (0.0f64, 0.0f64, 0.0f64);
+        for (i, p) in points.iter().enumerate() {
+            let q = points[(i + 1) % points.len()];
+            let cross = p[0] as f64 * q[1] as f64 - q[0] as f64 * p[1] as f64;
+            area += cross / 2.0;
+            cx += (p[0] as f64 + q[0] as f64) * cross / 6.0;
+            cy += (p[1] as f64 + q[1] as f64) * cross / 6.0;
+        }
+        ([cx / area, cy / area], area)
+    }
+    let render = env.render_state();
+    let masses = env.body_masses();
+    let bodies = [centroid(&render.hull).0, centroid(&render.legs[0]).0, centroid(&render.legs[1]).0];
+    let total: f64 = masses.iter().map(|&m| m as f64).sum();
+    let mut c = [0.0f64; 2];
+    for (body, &m) in bodies.iter().zip(&masses) {
+        c[0] += body[0] * m as f64 / total;
+        c[1] += body[1] * m as f64 / total;
+    }
+    c
+}
+
+/// With the engines off, only gravity acts on the lander from outside, so however it spins its
+/// centre of mass falls on a parabola: constant horizontal velocity, and g dt² more downward per
+/// step (Box2D's integrator: v += g dt, then c += v dt). A physics engine that moves a spinning hull's
+/// body origin, rather than its centre, with the velocity its dynamics hold for the centre's swings
+/// the centre around the origin: by about c ω² dt² ≈ 0.1 × 25 × 0.0004 = 1e-3 per step at 5 rad/s,
+/// ten times the tolerance (f32 positions near 10 are exact to 1e-6; second differences to ~4e-6;
+/// the legs' joints are internal forces).
+#[wasm_bindgen_test(unsupported = test)]
+fn a_spinning_lander_in_free_flight_moves_its_centre_of_mass_on_a_parabola() {
+    let mut env = LunarLander::new(discrete()).unwrap();
+    env.reset(0);
+    env.set_hull_state_for_test([10.0, 11.0], 0.3, [1.5, 0.5], 5.0);
+    let dt = 1.0 / 50.0;
+    let g = env.config().gravity as f64;
+    let mut centres = vec![lander_centre_of_mass(&env)];
+    for _ in 0..25 {
+        env.step(Action::Discrete(0));
+        centres.push(lander_centre_of_mass(&env));
+    }
+    for (k, w) in centres.windows(3).enumerate() {
+        let second = [w[2][0] - 2.0 * w[1][0] + w[0][0], w[2][1] - 2.0 * w[1][1] + w[0][1]];
+        assert!(second[0].abs() < 1e-4, "step {k}: the centre's horizontal velocity changed by {:.2e} units/step", second[0]);
+        assert!((second[1] - g * dt * dt).abs() < 1e-4, "step {k}: the centre fell {:.3e} more per step, gravity says {:.3e}", second[1], g * dt * dt);
+    }
+}

@@ -651,9 +651,6 @@ impl LunarLander {
         )
     }
 
-    #[doc(hidden)]
-    pub fn hull_state(&self) -> (physics::BodyState, f64) { self.world.hull_state() }
-
     /// The latest observation (of the last reset or step).
     pub fn obs(&self) -> Obs {
         self.obs
@@ -691,7 +688,8 @@ impl LunarLander {
     }
 
     /// Moves the lander rigidly to a constructed state (world position of the hull's body
-    /// origin, angle, velocities) and makes the next reward a difference from that state.
+    /// origin, angle, the velocity of its centre of mass as Box2D's `linearVelocity`, spin) and
+    /// makes the next reward a difference from that state.
     /// For tests and tools; not part of the Gymnasium API.
     #[doc(hidden)]
     pub fn set_hull_state_for_test(

@@ -296,7 +296,7 @@ TOUCH_DISTANCE = 0.02  # two b2_polygonRadius skins
 
 
 class LegFlagRule:
-    """Lunar Lab's reading of Gymnasium's flag (src/env/physics.rs, update_leg_contacts): at the
+    """Lunar Lab's reading of Gymnasium's flag (src/env/physics.rs, LegFlags and update_leg_flags): at the
     start of a step, a leg touches an edge when their core shapes are closer than two skins; the
     flag clears when any touched edge is no longer touched, else it sets when a new one is."""
 
