@@ -365,10 +365,7 @@ fn train(mut args: Args) -> Result<(), String> {
         ));
     }
     if let Some(name) = &name {
-        agents::registry::info(name).map_err(|e| e.to_string())?;
-        if let Some(preset) = &preset {
-            over_preset(name, preset, &serde_json::json!({}))?;
-        }
+        check_agent_and_preset(name, preset.as_deref())?;
     }
     args.finish()?;
     if resume.is_some() && reward_weights.is_some() {
@@ -572,6 +569,16 @@ fn print_importance(importance: &[lunar_lab::tune::importance::Importance], comp
 }
 
 /// `config` (a `--config` file's hyperparameters) over preset `preset` of agent `name`, in full.
+/// Refuses an unknown agent or a preset it does not have, with the messages the full command
+/// gives; called before `Args::finish`, so that `--check-args` refuses them too.
+fn check_agent_and_preset(name: &str, preset: Option<&str>) -> Result<(), String> {
+    let info = agents::registry::info(name).map_err(|e| e.to_string())?;
+    if let Some(preset) = preset {
+        info.preset(preset).map_err(|e| format!("--preset: {e}"))?;
+    }
+    Ok(())
+}
+
 fn over_preset(name: &str, preset: &str, config: &serde_json::Value) -> Result<serde_json::Value, String> {
     let mut base = agents::registry::info(name).and_then(|a| a.preset(preset)).map_err(|e| format!("--preset: {e}"))?;
     let own = config.as_object().ok_or("--config must hold a JSON object of hyperparameters")?;
@@ -607,10 +614,7 @@ fn experiment(mut args: Args) -> Result<(), String> {
     let eval_first_seed: u64 = args.parsed("first-seed")?.unwrap_or(session::DEFAULT_EVAL_FIRST_SEED);
     let continuous = args.switch("continuous")?;
     let demos_path = args.take("demos")?;
-    agents::registry::info(&agent).map_err(|e| e.to_string())?;
-    if let Some(preset) = &preset {
-        over_preset(&agent, preset, &serde_json::json!({}))?;
-    }
+    check_agent_and_preset(&agent, preset.as_deref())?;
     args.finish()?;
     let config: serde_json::Value = match &config_path {
         Some(path) => serde_json::from_slice(&read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))?,
