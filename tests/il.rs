@@ -13,60 +13,99 @@ use wasm_bindgen_test::wasm_bindgen_test;
 /// Five heuristic episodes recorded with `lunar demos record --expert heuristic --episodes 5`.
 const EXPERT_FIXTURE: &[u8] = include_bytes!("fixtures/il_expert5.safetensors");
 
-#[wasm_bindgen_test(unsupported = test)]
-fn discriminator_separates_expert_from_random_pairs() {
-    use lunar_lab::agents::gail::Discriminator;
-    use lunar_lab::demos::{ActionSpace, Demonstrations, Source, record};
+/// Held-out figures of a discriminator trained to tell heuristic pairs from random ones, both flown
+/// on the env that runs (a recorded fixture would go stale when the env's dynamics change).
+struct Separation {
+    /// The mean of the two recalls: 0.5 for a constant answer or an untrained net, whatever the
+    /// classes' sizes (pooled accuracy would reward leaning to the larger class).
+    balanced: f32,
+    expert_recall: f32,
+    random_recall: f32,
+    /// The random recall on the pairs of each random flight's first 30 steps, near the spawn.
+    random_recall_early: f32,
+}
 
-    let expert = Demonstrations::from_safetensors(EXPERT_FIXTURE).unwrap();
-    assert_eq!(expert.len(), 5);
-    let mut rng = Rng::new(3);
-    let random = record(&Config::default(), &[50, 51, 52, 53, 54, 55, 56, 57, 58, 59], Source::Agent("random".into()), |_| {
-        random_action(&mut rng, false)
-    })
-    .unwrap();
-    // Hold out the last expert episode and the last random ones.
-    let (e_train, e_test) = expert.episodes().split_at(4);
-    let (r_train, r_test) = random.episodes().split_at(8);
-    let pairs = |eps: &[lunar_lab::demos::Episode]| -> Vec<([f32; 8], Action)> {
-        eps.iter().flat_map(|e| e.obs.iter().copied().zip(e.actions.iter().copied())).collect()
+/// One measurement's seeds, all from `k`: the expert's flights (8, two held out), the random
+/// flights (20, four held out) and their actions, the net's initialisation and its minibatches.
+fn discriminator_separation(k: u64) -> Separation {
+    use lunar_lab::agents::gail::Discriminator;
+    use lunar_lab::demos::{ActionSpace, Source, record, record_heuristic};
+
+    let expert_seeds: Vec<u64> = (10 * k..10 * k + 8).collect();
+    let random_seeds: Vec<u64> = (1_000_000 + 20 * k..1_000_000 + 20 * k + 20).collect();
+    let expert = record_heuristic(&Config::default(), &expert_seeds).unwrap();
+    let mut rng = Rng::new(300 + k);
+    let random = record(&Config::default(), &random_seeds, Source::Agent("random".into()), |_| random_action(&mut rng, false)).unwrap();
+    let (e_train, e_test) = expert.episodes().split_at(6);
+    let (r_train, r_test) = random.episodes().split_at(16);
+    let pairs = |eps: &[lunar_lab::demos::Episode]| -> Vec<([f32; 8], Action, usize)> {
+        eps.iter().flat_map(|e| e.obs.iter().copied().zip(e.actions.iter().copied()).enumerate().map(|(t, (o, a))| (o, a, t))).collect()
     };
     let (e_train, e_test, r_train, r_test) = (pairs(e_train), pairs(e_test), pairs(r_train), pairs(r_test));
 
-    let mut init = Rng::new(0);
+    let mut init = Rng::new(100 + k);
     let mut d = Discriminator::new(ActionSpace::Discrete, &[64, 64], 1e-3, &mut init).unwrap();
-    // Held-out recall of each class: the pooled accuracy alone could be carried by the larger class.
-    let recalls = |d: &Discriminator| {
-        let e = d.logits(e_test.iter().map(|(o, a)| (o, a))).unwrap();
-        let r = d.logits(r_test.iter().map(|(o, a)| (o, a))).unwrap();
-        let expert_right = e.iter().filter(|&&l| l > 0.0).count();
-        let random_right = r.iter().filter(|&&l| l <= 0.0).count();
-        let pooled = (expert_right + random_right) as f32 / (e.len() + r.len()) as f32;
-        (pooled, expert_right as f32 / e.len() as f32, random_right as f32 / r.len() as f32)
-    };
-    let (before, _, _) = recalls(&d);
-    let mut pick = Rng::new(9);
+    let mut pick = Rng::new(200 + k);
     for _ in 0..1500 {
         let eb: Vec<usize> = (0..128).map(|_| pick.below(e_train.len() as u64) as usize).collect();
         let rb: Vec<usize> = (0..128).map(|_| pick.below(r_train.len() as u64) as usize).collect();
         d.train_step(eb.iter().map(|&i| (&e_train[i].0, &e_train[i].1)), rb.iter().map(|&i| (&r_train[i].0, &r_train[i].1)))
             .unwrap();
     }
-    let (after, expert_recall, random_recall) = recalls(&d);
-    // Measured on the faithful env over six init/minibatch seeds: pooled 0.85-0.87, expert recall
-    // 0.99, random recall 0.74-0.78. Random flights start where the expert's start (same spawn,
-    // same early states), so the first part of each random flight is hard to tell apart; that caps
-    // the random recall, hence not 0.9. An untrained net scores ~0.5 and a constant answer fails
-    // one of the per-class bars.
-    assert!(
-        after >= 0.8 && after > before + 0.2 && expert_recall >= 0.9 && random_recall >= 0.6,
-        "held-out accuracy {after:.3} (before training {before:.3}), expert recall {expert_recall:.3}, random recall {random_recall:.3}"
-    );
+    let e = d.logits(e_test.iter().map(|(o, a, _)| (o, a))).unwrap();
+    let r = d.logits(r_test.iter().map(|(o, a, _)| (o, a))).unwrap();
+    let expert_recall = e.iter().filter(|&&l| l > 0.0).count() as f32 / e.len() as f32;
+    let random_recall = r.iter().filter(|&&l| l <= 0.0).count() as f32 / r.len() as f32;
+    let early: Vec<f32> = r_test.iter().zip(&r).filter(|((_, _, t), _)| *t < 30).map(|(_, &l)| l).collect();
+    let random_recall_early = early.iter().filter(|&&l| l <= 0.0).count() as f32 / early.len() as f32;
     // The reward -log(1 - D) is higher on expert pairs.
     let mean = |v: Vec<f32>| v.iter().sum::<f32>() / v.len() as f32;
-    let re = mean(d.rewards(e_test.iter().map(|(o, a)| (o, a))).unwrap());
-    let rr = mean(d.rewards(r_test.iter().map(|(o, a)| (o, a))).unwrap());
-    assert!(re > rr && rr >= 0.0, "expert reward {re}, random reward {rr}");
+    let re = mean(d.rewards(e_test.iter().map(|(o, a, _)| (o, a))).unwrap());
+    let rr = mean(d.rewards(r_test.iter().map(|(o, a, _)| (o, a))).unwrap());
+    assert!(re > rr && rr >= 0.0, "k={k}: expert reward {re}, random reward {rr}");
+    Separation { balanced: (expert_recall + random_recall) / 2.0, expert_recall, random_recall, random_recall_early }
+}
+
+fn median(mut v: Vec<f32>) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn discriminator_separates_expert_from_random_pairs() {
+    // Bars from `discriminator_separation_benchmark` (seeds k = 1..15, run before these k =
+    // 100..104), each its minimum over the fifteen rounded down: balanced 0.837-0.978, expert
+    // recall 0.781-1.000, random recall 0.727-1.000 on the env with Box2D's contact rules. If the
+    // test's five runs come from the same distribution, their median falls below the fifteen's
+    // minimum only when the three lowest of all twenty are test runs:
+    // C(5,3)/C(20,3) < 1 % per figure. A constant answer or an untrained net scores 0.5 balanced.
+    const BALANCED_BAR: f32 = 0.83;
+    const EXPERT_RECALL_BAR: f32 = 0.78;
+    const RANDOM_RECALL_BAR: f32 = 0.72;
+    let runs: Vec<Separation> = (100..105).map(discriminator_separation).collect();
+    let figure = |f: fn(&Separation) -> f32| (median(runs.iter().map(f).collect()), runs.iter().map(|s| format!("{:.3}", f(s))).collect::<Vec<_>>().join(" "));
+    let (balanced, all_balanced) = figure(|s| s.balanced);
+    let (expert_recall, all_expert) = figure(|s| s.expert_recall);
+    let (random_recall, all_random) = figure(|s| s.random_recall);
+    println!("balanced {all_balanced}, expert recall {all_expert}, random recall {all_random}");
+    assert!(
+        balanced >= BALANCED_BAR && expert_recall >= EXPERT_RECALL_BAR && random_recall >= RANDOM_RECALL_BAR,
+        "medians of five: balanced accuracy {balanced:.3} ({all_balanced}), expert recall {expert_recall:.3} ({all_expert}), random recall {random_recall:.3} ({all_random})"
+    );
+}
+
+/// The benchmark the bars above come from: fifteen measurements on seeds disjoint from the test's.
+/// `cargo test --test il -- --ignored discriminator_separation_benchmark --nocapture`
+#[test]
+#[ignore]
+fn discriminator_separation_benchmark() {
+    for k in 1..=15 {
+        let s = discriminator_separation(k);
+        println!(
+            "k={k}: balanced {:.3} expert recall {:.3} random recall {:.3} (first 30 steps {:.3})",
+            s.balanced, s.expert_recall, s.random_recall, s.random_recall_early
+        );
+    }
 }
 
 /// A discriminator step that would leave it non-finite trips GAIL's divergence guard: training
