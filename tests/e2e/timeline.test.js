@@ -16,9 +16,9 @@ const BACK = 60;
 const KEY_OF_ACTION = { 1: 'ArrowLeft', 2: 'ArrowUp', 3: 'ArrowRight' };
 
 // In the page, without touching the flight on screen: the first seed from `first` where the
-// pretrained PPO (the pilot on screen, in the env on screen) crashes after at least 2 * BACK steps, and where the
-// heuristic, flying on from BACK steps before the crash, lands without ever coasting (no key
-// held) long enough for the controls to go back to the policy. The module flies both.
+// pretrained PPO (the pilot on screen, in the env on screen) crashes after at least 2 * BACK steps, and where
+// carefulPilot's keys, flying on from BACK steps before the crash, land without ever coasting (no
+// key held) long enough for the controls to go back to the policy. The module flies both.
 function findSeed(page, first) {
   return page.evaluate(async ({ first, back }) => {
     const { wasm, flight } = window.lunarLab;
@@ -53,7 +53,15 @@ function findSeed(page, first) {
         const ppo = fly(seed, [], (obs) => flight.pilot.policy.act(Float32Array.from(obs)));
         if (ppo.outcome !== 'Crashed' || ppo.actions.length < 2 * back) continue;
         const k = ppo.actions.length - back;
-        const retry = fly(seed, ppo.actions.slice(0, k), (obs) => env.heuristic(Float32Array.from(obs)));
+        // As carefulPilot flies it: its first key is a main-engine burst where the heuristic would
+        // coast, then the heuristic's keys.
+        let first = true;
+        const retry = fly(seed, ppo.actions.slice(0, k), (obs) => {
+          const a = env.heuristic(Float32Array.from(obs));
+          const taken = first && a.Discrete === 0 ? { Discrete: 2 } : a;
+          first = false;
+          return taken;
+        });
         // A margin of ten steps: a key may reach the page a step late.
         if (retry.outcome === 'Landed' && retry.longestCoast < HANDBACK_STEPS - 10) return { seed, crashAt: ppo.actions.length };
       }
