@@ -75,9 +75,9 @@ pub const PPO_PRESETS: &[Preset] = &[
         name: "fast",
         about: "for learning while you watch, the page's default, found by a 30-trial search at 300k env steps: 8 envs of 512 steps, \
                 minibatches of 256 (a quarter as many gradient steps per epoch), 6 epochs, a learning rate 4x rl-zoo's, clip 0.3, \
-                little entropy bonus, 600k env steps (about 30 s in a browser); natively 5 of 5 seeds the search had partly trained \
-                reached a greedy mean of 200 (median 300k env steps, 12 s of training CPU), but on 5 fresh seeds only 1 did by 500k: \
-                at this learning rate a run may never take off (in the page 2 of 5 seeds reached 200; docs/tuning.md)",
+                little entropy bonus, 600k env steps (about 30 s in a browser); on 5 fresh seeds natively all 5 \
+                reached a greedy mean of 200 (median 250k env steps, 10 s of training CPU), and in the page 5 of 5 seeds did within \
+                45 s (median 28 s; docs/tuning.md)",
         config: r#"{"n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 6, "learning_rate": 0.001166263525, "clip_range": 0.3,
                     "ent_coef": 0.0007839625436, "max_grad_norm": 1.0, "total_steps": 600000}"#,
         page_default: true,
