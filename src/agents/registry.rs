@@ -56,7 +56,8 @@ pub const DQN_PRESETS: &[Preset] = &[
         name: "fast",
         about: "for learning while you watch, the page's default: 64x64 network, batch 64, one gradient step every 2 env steps \
                 (about 20x less CPU per env step than rl-zoo's), 3-step returns and prioritized replay to learn more from each step; \
-                over 5 seeds of 300k env steps, 4 reached a greedy mean of 200, after a median 12 s of training CPU (docs/dqn.md)",
+                over 5 seeds of 300k env steps, all 5 reached a greedy mean of 200, after a median 150k env steps and 13 s of training CPU \
+                (the learning benchmark in the README; docs/dqn.md)",
         config: r#"{"hidden": [64, 64], "batch_size": 64, "train_freq": 2, "gradient_steps": 1, "n_step": 3, "prioritized": true,
                     "learning_starts": 1000, "total_steps": 300000}"#,
         page_default: true,
