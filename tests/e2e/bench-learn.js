@@ -2,7 +2,8 @@
 // the page, until a run's greedy evaluation first reaches a mean >= 200 over 20 episodes, for each
 // of five training seeds fixed here before any run (issue "Fast enough to watch it learn").
 //
-//   node bench-learn.js [--agent ddqn|ppo|ddqn,ppo] [--cap-ddqn 180] [--cap-ppo 90] [--json]
+//   node bench-learn.js [--agent ddqn,ppo,gail,dagger] [--cap-ddqn 180] [--cap-ppo 90] [--cap-gail 120]
+//                       [--cap-dagger 60] [--json]
 //
 // Build the page first (`./build.sh build`: the release module). Each run is started as a student
 // starts one: the agent chosen in the Agent menu, its Preset menu left at what the page selects
@@ -19,6 +20,10 @@
 // Seeds: a single run's training seed is its run number (www/train.js), so the five seeds are the
 // page's runs #1..#5, trained one after the other in a page of the agent's own, each the page's
 // only run, once the page's warm-up of the compiler is over.
+//
+// GAIL and DAgger learn from demonstrations: their page first records the heuristic's flights
+// with the Demonstrations panel's button (10 flights), as a student who has not flown would. The
+// issue sets no bar for them; they are timed against the DDQN one (120 s) for the report only.
 
 import { loadavg, availableParallelism } from 'node:os';
 import { startServer, openPage, option, screenshot } from './harness.js';
@@ -28,16 +33,17 @@ const SEEDS = [1, 2, 3, 4, 5];
 const EVAL_EPISODES = 20;
 const TARGET = 200;
 // The issue's bars (seconds from Start) and this script's caps per run.
-const BAR = { ddqn: 120, ppo: 45 };
+const BAR = { ddqn: 120, ppo: 45, gail: 120, dagger: 120 };
+const NEEDS_DEMOS = new Set(['gail', 'dagger']);
 
 const args = process.argv.slice(2);
 const opt = (name, fallback) => option(args, name, fallback);
 const agents = opt('agent', 'ddqn,ppo').split(',');
-const cap = { ddqn: Number(opt('cap-ddqn', '180')), ppo: Number(opt('cap-ppo', '90')) };
+const cap = { ddqn: Number(opt('cap-ddqn', '180')), ppo: Number(opt('cap-ppo', '90')), gail: Number(opt('cap-gail', '120')), dagger: Number(opt('cap-dagger', '60')) };
 const json = args.includes('--json');
 const say = (line) => { if (!json) console.log(line); };
 for (const a of agents) {
-  if (!(a in BAR)) { console.error(`bench-learn: unknown agent ${a} (ddqn or ppo)`); process.exit(2); }
+  if (!(a in BAR)) { console.error(`bench-learn: unknown agent ${a} (ddqn, ppo, gail or dagger)`); process.exit(2); }
 }
 
 const median = (xs) => {
@@ -55,7 +61,8 @@ async function timeRun(page, kind, seed, capSeconds) {
   const setup = await page.evaluate(() => {
     const { trainer } = window.lunarLab;
     const preset = document.getElementById('agent-preset');
-    const total = document.querySelector('#hparams .field[data-name="total_steps"] input');
+    const total = document.querySelector('#hparams .field[data-name="total_steps"] input')
+      || document.querySelector('#hparams .field[data-name="ppo.total_steps"] input');
     // An agent without presets starts from its defaults (the menu is hidden).
     return { nextId: trainer.nextId, preset: preset.closest('label').hidden ? 'defaults' : preset.value, total_steps: Number(total && total.value) };
   });
@@ -91,10 +98,10 @@ async function timeRun(page, kind, seed, capSeconds) {
 function line(r) {
   const load = `load ${r.load_before.toFixed(2)} → ${r.load_after.toFixed(2)}`;
   if (r.reached) {
-    return `  seed ${r.seed}: ${r.seconds.toFixed(1)} s to ${TARGET} (env step ${r.at.toLocaleString('en')}, greedy mean ${r.mean.toFixed(1)} over ${r.episodes} episodes; ${load})`;
+    return `  seed ${r.seed}: ${r.seconds.toFixed(1)} s to ${TARGET} (${r.agent === 'dagger' ? 'update' : 'env step'} ${r.at.toLocaleString('en')}, greedy mean ${r.mean.toFixed(1)} over ${r.episodes} episodes; ${load})`;
   }
   const why = r.why === 'cap' ? `within the ${r.cap_s} s cap` : `(${r.why} after ${r.seconds.toFixed(1)} s)`;
-  return `  seed ${r.seed}: not reached ${why} (${r.done.toLocaleString('en')} env steps, ${r.evaluations} evaluations, best mean ${r.best === null ? '-' : r.best.toFixed(1)}; ${load})`;
+  return `  seed ${r.seed}: not reached ${why} (${r.done.toLocaleString('en')} ${r.agent === 'dagger' ? 'updates' : 'env steps'}, ${r.evaluations} evaluations, best mean ${r.best === null ? '-' : r.best.toFixed(1)}; ${load})`;
 }
 
 // The five runs of one agent in a page of their own (its runs are numbered from 1).
@@ -106,12 +113,20 @@ async function benchAgent(server, kind) {
     // The page warms the browser's optimising compiler first; a run started meanwhile cuts it short.
     await page.waitForFunction(() => document.body.dataset.warm !== 'warming', null, { timeout: 120000 });
     const cores = await page.evaluate(() => navigator.hardwareConcurrency);
+    if (NEEDS_DEMOS.has(kind)) {
+      await page.click('#record-heuristic');
+      await page.waitForFunction(() => window.lunarLab.demoPanel.demos.len() >= 10, null, { timeout: 60000 });
+    }
     say(`${kind}: seeds ${SEEDS.join(', ')}, bar ${TARGET} within ${BAR[kind]} s in at least 3 of 5, cap ${cap[kind]} s per run, ${cores} cores`);
     const results = [];
     for (const seed of SEEDS) {
       const r = await timeRun(page, kind, seed, cap[kind]);
       results.push(r);
-      if (results.length === 1) say(`  preset "${r.preset}", a budget of ${r.total_steps.toLocaleString('en')} env steps, evaluated every ${(r.total_steps / 20).toLocaleString('en')}`);
+      if (results.length === 1) {
+        say(r.total_steps > 0
+          ? `  preset "${r.preset}", a budget of ${r.total_steps.toLocaleString('en')} env steps, evaluated every ${(r.total_steps / 20).toLocaleString('en')}`
+          : `  preset "${r.preset}", its default budget`);
+      }
       say(line(r));
     }
     if (session.errors.length) throw new Error(`page errors: ${session.errors.join('; ')}`);
