@@ -462,7 +462,9 @@ fn rows_merged_into_a_report_join_it_in_place_and_say_where_they_ran() {
     assert_eq!(merged.rows[at(&merged, "ddqn_other")].provenance, Some(elsewhere));
     let line = report::source_line(&merged);
     assert!(line.contains("Row `ddqn_other`") && line.contains("Row `ppo`") && line.contains("abc1234"), "{line}");
-    assert!(!line.contains("Row `dqn`"), "rows of the report's own run are not listed apart: {line}");
+    // A row the committed report's own run made (the data file decides which rows those are).
+    let own = &base.rows.iter().find(|r| r.provenance.is_none() && r.name != "ppo").expect("a row of the report's own run").name;
+    assert!(!line.contains(&format!("Row `{own}`")), "rows of the report's own run are not listed apart: {line}");
     // A merged report reads back as it was written.
     let back: Report = serde_json::from_str(&serde_json::to_string(&merged).unwrap()).unwrap();
     assert_eq!(back.rows, merged.rows);
