@@ -66,11 +66,6 @@ fn discriminator_separation(k: u64) -> Separation {
     Separation { balanced: (expert_recall + random_recall) / 2.0, expert_recall, random_recall, random_recall_early }
 }
 
-fn median(mut v: Vec<f32>) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v[v.len() / 2]
-}
-
 #[wasm_bindgen_test(unsupported = test)]
 fn discriminator_separates_expert_from_random_pairs() {
     // Bars from `discriminator_separation_benchmark` (seeds k = 1..15, run before these k =
@@ -83,7 +78,8 @@ fn discriminator_separates_expert_from_random_pairs() {
     const EXPERT_RECALL_BAR: f32 = 0.78;
     const RANDOM_RECALL_BAR: f32 = 0.72;
     let runs: Vec<Separation> = (100..105).map(discriminator_separation).collect();
-    let figure = |f: fn(&Separation) -> f32| (median(runs.iter().map(f).collect()), runs.iter().map(|s| format!("{:.3}", f(s))).collect::<Vec<_>>().join(" "));
+    let median = |f: fn(&Separation) -> f32| lunar_lab::stats::median(&runs.iter().map(|s| f(s) as f64).collect::<Vec<_>>()).unwrap() as f32;
+    let figure = |f: fn(&Separation) -> f32| (median(f), runs.iter().map(|s| format!("{:.3}", f(s))).collect::<Vec<_>>().join(" "));
     let (balanced, all_balanced) = figure(|s| s.balanced);
     let (expert_recall, all_expert) = figure(|s| s.expert_recall);
     let (random_recall, all_random) = figure(|s| s.random_recall);

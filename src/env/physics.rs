@@ -674,12 +674,25 @@ impl World {
             displacement[2] = angle - coords[2];
         }
         multibody.apply_displacements(&displacement[..multibody.ndofs()]);
-        let mut velocities = multibody.generalized_velocity_mut();
-        velocities[0] = velocity.x;
-        velocities[1] = velocity.y;
-        velocities[2] = spin;
-        multibody.dof_inverse_inertia(&self.bodies);
-        multibody.update_rigid_bodies(&mut self.bodies, false);
+        self.set_root_motion(velocity, spin, centre, false);
+    }
+
+    /// Gives the multibody's root (the hull's free joint: dofs vx, vy, ω of its centre of mass)
+    /// this velocity and spin, the legs' joints none if `stop_legs`, then refreshes its inertia for
+    /// the next kick and its bodies, and reports every lander body's velocity as the rigid motion
+    /// about `centre`: v = v_c + ω × r.
+    fn set_root_motion(&mut self, velocity: Vector, spin: f32, centre: Vector, stop_legs: bool) {
+        if let Some((multibody, _)) = self.multibody_joints.get_mut(self.leg_joints[0]) {
+            let mut dofs = multibody.generalized_velocity_mut();
+            if stop_legs {
+                dofs.fill(0.0);
+            }
+            dofs[0] = velocity.x;
+            dofs[1] = velocity.y;
+            dofs[2] = spin;
+            multibody.dof_inverse_inertia(&self.bodies);
+            multibody.update_rigid_bodies(&mut self.bodies, false);
+        }
         let poses = self.poses();
         for (reported, (body_centre, _)) in self.velocities.iter_mut().zip(poses) {
             let r = body_centre - centre;
@@ -928,21 +941,8 @@ impl World {
                 displacement[link.assembly_id()] = target - current;
             }
             multibody.apply_displacements(&displacement);
-            let mut velocities = multibody.generalized_velocity_mut();
-            velocities.fill(0.0);
-            velocities[0] = linvel.x;
-            velocities[1] = linvel.y;
-            velocities[2] = angvel;
-            // M and J of the new pose for the next kick, and the legs' bodies where the
-            // multibody now puts them.
-            multibody.dof_inverse_inertia(&self.bodies);
-            multibody.update_rigid_bodies(&mut self.bodies, false);
         }
-        let poses = self.poses();
-        for (velocity, (centre, _)) in self.velocities.iter_mut().zip(poses) {
-            let r = centre - new_com;
-            *velocity = (linvel + Vector::new(-angvel * r.y, angvel * r.x), angvel);
-        }
+        self.set_root_motion(linvel, angvel, new_com, true);
         self.hull_angle = angle as f64;
         self.hull_angle_wrapped = angle_of(&Rotation::new(angle));
         self.sleep_time = [0.0; 3];
