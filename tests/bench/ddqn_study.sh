@@ -10,22 +10,26 @@
 #    (100 greedy episodes from seed 1 000 000 every 20k), to set against the defaults' row `ddqn`
 #    of the learning benchmark (seeds 1..5, same budget and evaluation).
 #
-# 3. With --seeds-per-trial K (K > 1): instead of 1, one median-pruned study whose trials train K
-#    seeds each (their mean is the trial's value), with two threads, and its best on 201..203.
+# 3. With --seeds-per-trial K (K > 1): instead of 1 and 2, studies whose trials train K seeds each
+#    (their mean is the trial's value), two threads each, one after the other: the median-pruned
+#    one, its best on 201..203, the unpruned one (skipped with --median-only), and the defaults on
+#    201..203 as well, so that tuned and default runs share their training seeds.
 #
-#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K]
+#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K] [--median-only]
 # Everything is resumable: rerun after a kill and each step goes on from its files.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 out_dir="$ROOT/target/ddqn-study"
 build=1
 per_trial=1
+median_only=0
 while [ $# -gt 0 ]; do
     case "$1" in
         --out-dir) out_dir="$2"; shift 2 ;;
         --no-build) build=0; shift ;;
         --seeds-per-trial) per_trial="$2"; shift 2 ;;
-        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K)" >&2; exit 2 ;;
+        --median-only) median_only=1; shift ;;
+        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K --median-only)" >&2; exit 2 ;;
     esac
 done
 LUNAR="${LUNAR:-$ROOT/target/release/lunar}"
@@ -42,11 +46,19 @@ best_on_fresh_seeds() { # study-dir out-dir
         --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$2"
 }
 if [ "$per_trial" != 1 ]; then
-    echo "==> a median-pruned study of $per_trial seeds per trial"
-    study median "$out_dir/median-k$per_trial" 2 "$per_trial" >"$out_dir/median-k$per_trial.log" 2>&1 ||
-        { echo "ddqn_study.sh: the study failed (see $out_dir/median-k$per_trial.log)" >&2; exit 1; }
-    tail -n 3 "$out_dir/median-k$per_trial.log"
+    k_study() { # pruner
+        echo "==> a study of $per_trial seeds per trial, pruner $1"
+        study "$1" "$out_dir/$1-k$per_trial" 2 "$per_trial" >"$out_dir/$1-k$per_trial.log" 2>&1 ||
+            { echo "ddqn_study.sh: the study failed (see $out_dir/$1-k$per_trial.log)" >&2; exit 1; }
+        tail -n 3 "$out_dir/$1-k$per_trial.log"
+    }
+    k_study median
     best_on_fresh_seeds "$out_dir/median-k$per_trial" "$out_dir/best-k$per_trial"
+    [ "$median_only" = 1 ] && exit 0
+    k_study none
+    echo "==> the defaults on seeds 201..203"
+    "$LUNAR" experiment --agent ddqn --seeds 201..203 --steps 100000 \
+        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$out_dir/defaults"
     exit 0
 fi
 echo "==> two studies side by side: median pruner, no pruner"
