@@ -18,6 +18,10 @@ pub use crate::agents::registry::Score;
 /// derives by hashing (64-bit values), and from the demonstrations' small ones.
 pub const DEFAULT_EVAL_FIRST_SEED: u64 = 1_000_000;
 
+/// The page's periodic evaluations fly half the CLI's episodes: they run on the training worker
+/// between chunks, so each one is time the student waits for the next frame of progress.
+pub const PAGE_EVAL_EPISODES: usize = 5;
+
 #[derive(Clone, Debug)]
 pub struct SessionConfig {
     /// Units of work (see [`Progress::unit`]) between evaluations; `None`: never evaluate.

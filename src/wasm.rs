@@ -9,7 +9,7 @@ use wasm_bindgen::prelude::*;
 use crate::agents::{self, AgentError, AgentSetup, PpoConfig, registry};
 use crate::demos::{self, ActionSpace, Actor, Demonstrations, EpisodeRecorder, Selection, Source};
 use crate::env::{self, Action, Config, LunarLander, Obs, Outcome, RewardTerms, Step, Timeline, N_DISCRETE_ACTIONS, OBS_DIM};
-use crate::session::{Session, SessionConfig};
+use crate::session::{Session, SessionConfig, PAGE_EVAL_EPISODES};
 
 fn to_js<T: Serialize + ?Sized>(value: &T) -> Result<JsValue, JsError> {
     // Plain objects, not JS Maps, so the page can read fields directly.
@@ -672,13 +672,15 @@ impl Agent {
 
     /// Evaluates the greedy policy every `every` units of work on `episodes` seeds (from
     /// `session::DEFAULT_EVAL_FIRST_SEED`, disjoint from training) during `train_for`; `every`
-    /// undefined: a twentieth of the run's budget. `episodes` 0 switches evaluation off.
-    pub fn evaluate_every(&mut self, every: Option<f64>, episodes: u32) {
+    /// undefined: a twentieth of the run's budget; `episodes` undefined:
+    /// `session::PAGE_EVAL_EPISODES`, 0: no evaluation.
+    pub fn evaluate_every(&mut self, every: Option<f64>, episodes: Option<u32>) {
         let total = self.inner.get().progress().total;
         let every = every.map(|e| e.max(1.0) as u64).unwrap_or((total / 20).max(1));
+        let episodes = episodes.map_or(PAGE_EVAL_EPISODES, |n| n as usize);
         // Scored as the registry says (GCSL's best evaluation is its goal success).
         let config =
-            SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes as usize, ..SessionConfig::for_agent(self.inner.get()) };
+            SessionConfig { eval_every: (episodes > 0).then_some(every), eval_episodes: episodes, ..SessionConfig::for_agent(self.inner.get()) };
         self.session = session_for(self.inner.get(), config);
     }
 

@@ -163,9 +163,9 @@ self.onmessage = async (e) => {
           // A policy expert's weights are not in a DAgger run's own checkpoint.
           if (msg.expert) agent.set_expert(msg.expert);
         }
-        // Periodic greedy evaluation on seeds disjoint from training (defaults: a twentieth of
-        // the budget, `evalEpisodes` episodes), reported in the Progress of the chunk it follows.
-        agent.evaluate_every(undefined, msg.evalEpisodes ?? 5);
+        // Periodic greedy evaluation on seeds disjoint from training (the agent's defaults unless
+        // `evalEpisodes` is given), reported in the Progress of the chunk it follows.
+        agent.evaluate_every(undefined, msg.evalEpisodes);
         lastCheckpoint = performance.now();
         post(fromWorker.ready(agent.progress()));
         break;
