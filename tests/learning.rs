@@ -13,6 +13,11 @@
 //! each bar sits well above what the untrained agent or a random policy scores, so the test fails
 //! when nothing is learnt.
 //!
+//! The figures quoted below are those of the benchmark run on the env before it took Box2D's
+//! contact rules (docs/fidelity.md; `git show f60a468:docs/learning-benchmark.json`). The bars
+//! were not re-derived from the benchmark's later run on today's env: these seeds had been run
+//! on today's env by then, and a bar chosen after its test's result is a tuned bar.
+//!
 //! Native only: the runs are the benchmark's, and wasm's last bits differ (its own learning is
 //! checked by the wasm tests of the agents and by the page's tests).
 #![cfg(not(target_arch = "wasm32"))]
