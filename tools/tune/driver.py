@@ -42,8 +42,21 @@ def storage_of(spec):
     return JournalStorage(JournalFileBackend(spec))
 
 
+# The binary of the checkout this driver belongs to, wherever the driver is started from.
+DEFAULT_LUNAR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "target", "release", "lunar")
+
+
+class Refused(Exception):
+    """A reason to stop before any trial runs, printed as one line instead of a traceback."""
+
+
 def lunar_json(lunar, args):
-    out = subprocess.run([lunar, *args], check=True, capture_output=True, text=True)
+    if not os.path.isfile(lunar):
+        raise Refused(f"no lunar binary at {os.path.normpath(lunar)}: build it with `cargo build --release --bin lunar`, or give --lunar PATH")
+    out = subprocess.run([lunar, *args], capture_output=True, text=True)
+    if out.returncode != 0:
+        # lunar's own message (a bad space file, an unknown agent) says what to change.
+        raise Refused(out.stderr.strip() or f"`lunar {' '.join(args)}` exited with {out.returncode}")
     return json.loads(out.stdout)
 
 
@@ -168,7 +181,10 @@ def run(args):
 def report(args):
     """The study's trials and the checks of a shared run: every number from 0 once, every trial
     finished, and each run by exactly one process."""
-    study = optuna.load_study(study_name=args.study_name, storage=storage_of(args.storage))
+    try:
+        study = optuna.load_study(study_name=args.study_name, storage=storage_of(args.storage))
+    except KeyError:
+        raise Refused(f"no study named `{args.study_name}` in {args.storage} (see --study-name)")
     trials = study.get_trials(deepcopy=False)
     for t in trials:
         value = f"{t.value:8.1f}" if t.value is not None else "       -"
@@ -209,15 +225,19 @@ def main():
             p.add_argument("--sampler", choices=["tpe", "random"], default="tpe")
             p.add_argument("--pruner", choices=["median", "asha", "none"], default="median")
             p.add_argument("--seed", type=int, default=None, help="this process's sampler seed (give each process its own)")
-            p.add_argument("--lunar", default="target/release/lunar", help="the lunar binary")
+            p.add_argument("--lunar", default=DEFAULT_LUNAR, help="the lunar binary (default: this checkout's release build)")
     args = parser.parse_args()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    if args.command == "run":
-        started = time.time()
-        run(args)
-        print(f"process {os.getpid()} done in {time.time() - started:.0f}s", flush=True)
-        return 0
-    return report(args)
+    try:
+        if args.command == "run":
+            started = time.time()
+            run(args)
+            print(f"process {os.getpid()} done in {time.time() - started:.0f}s", flush=True)
+            return 0
+        return report(args)
+    except Refused as e:
+        print(f"driver.py: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
