@@ -15,7 +15,10 @@
 #    one, its best on 201..203, the unpruned one (skipped with --median-only), and the defaults on
 #    201..203 as well, so that tuned and default runs share their training seeds.
 #
-#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K] [--median-only]
+# --space FILE searches another space (default docs/studies/ddqn-100k/space.json; the second study
+# of docs/tuning.md: docs/studies/ddqn-100k/space-with-defaults.json).
+#
+#   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K] [--median-only] [--space FILE]
 # Everything is resumable: rerun after a kill and each step goes on from its files.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -23,19 +26,20 @@ out_dir="$ROOT/target/ddqn-study"
 build=1
 per_trial=1
 median_only=0
+space="$ROOT/docs/studies/ddqn-100k/space.json"
 while [ $# -gt 0 ]; do
     case "$1" in
         --out-dir) out_dir="$2"; shift 2 ;;
         --no-build) build=0; shift ;;
         --seeds-per-trial) per_trial="$2"; shift 2 ;;
         --median-only) median_only=1; shift ;;
-        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K --median-only)" >&2; exit 2 ;;
+        --space) space="$2"; shift 2 ;;
+        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K --median-only --space FILE)" >&2; exit 2 ;;
     esac
 done
 LUNAR="${LUNAR:-$ROOT/target/release/lunar}"
 [ "$build" = 0 ] || (cd "$ROOT" && cargo build --quiet --release --bin lunar)
 mkdir -p "$out_dir"
-space="$ROOT/docs/studies/ddqn-100k/space.json"
 study() { # pruner out-dir threads seeds-per-trial
     "$LUNAR" tune --agent ddqn --trials 40 --steps 100000 --eval-every 20000 --eval-episodes 10 \
         --sampler tpe --pruner "$1" --threads "$3" --seeds-per-trial "$4" --seed 0 --space "$space" --out-dir "$2"
