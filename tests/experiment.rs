@@ -433,7 +433,12 @@ fn a_dagger_experiment_finishes_after_its_last_round() {
 fn rows_merged_into_a_report_join_it_in_place_and_say_where_they_ran() {
     use lunar_lab::learning_report::{self as report, Provenance, Report};
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/learning-benchmark.json")).unwrap();
-    let base: Report = serde_json::from_str(&text).unwrap();
+    let mut base: Report = serde_json::from_str(&text).unwrap();
+    // A row of the report's own run (no provenance of its own): the committed data has none once
+    // every row has been re-run and merged, so the test makes one.
+    let own = base.rows.iter().position(|r| r.name != "ppo").unwrap();
+    base.rows[own].provenance = None;
+    let own = base.rows[own].name.clone();
     let at = |r: &Report, name: &str| r.rows.iter().position(|x| x.name == name).unwrap_or_else(|| panic!("no row {name}"));
     let elsewhere = Provenance { commit: "abc1234".into(), machine: "8 cores".into(), date: "2026-12-24".into() };
     let mut added = Report { provenance: elsewhere.clone(), rows: Vec::new(), profiles: Vec::new(), ..base.clone() };
@@ -462,8 +467,6 @@ fn rows_merged_into_a_report_join_it_in_place_and_say_where_they_ran() {
     assert_eq!(merged.rows[at(&merged, "ddqn_other")].provenance, Some(elsewhere));
     let line = report::source_line(&merged);
     assert!(line.contains("Row `ddqn_other`") && line.contains("Row `ppo`") && line.contains("abc1234"), "{line}");
-    // A row the committed report's own run made (the data file decides which rows those are).
-    let own = &base.rows.iter().find(|r| r.provenance.is_none() && r.name != "ppo").expect("a row of the report's own run").name;
     assert!(!line.contains(&format!("Row `{own}`")), "rows of the report's own run are not listed apart: {line}");
     // A merged report reads back as it was written.
     let back: Report = serde_json::from_str(&serde_json::to_string(&merged).unwrap()).unwrap();
