@@ -44,10 +44,13 @@ study() { # pruner out-dir threads seeds-per-trial
     "$LUNAR" tune --agent ddqn --trials 40 --steps 100000 --eval-every 20000 --eval-episodes 10 \
         --sampler tpe --pruner "$1" --threads "$3" --seeds-per-trial "$4" --seed 0 --space "$space" --out-dir "$2"
 }
+on_fresh_seeds() { # out-dir [--config FILE]: trained and evaluated as the learning benchmark's row
+    "$LUNAR" experiment --agent ddqn "${@:2}" --seeds 201..203 --steps 100000 \
+        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$1"
+}
 best_on_fresh_seeds() { # study-dir out-dir
     echo "==> $1's best configuration on seeds 201..203"
-    "$LUNAR" experiment --agent ddqn --config "$1/best.json" --seeds 201..203 --steps 100000 \
-        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$2"
+    on_fresh_seeds "$2" --config "$1/best.json"
 }
 if [ "$per_trial" != 1 ]; then
     k_study() { # pruner
@@ -61,8 +64,7 @@ if [ "$per_trial" != 1 ]; then
     [ "$median_only" = 1 ] && exit 0
     k_study none
     echo "==> the defaults on seeds 201..203"
-    "$LUNAR" experiment --agent ddqn --seeds 201..203 --steps 100000 \
-        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$out_dir/defaults"
+    on_fresh_seeds "$out_dir/defaults"
     exit 0
 fi
 echo "==> two studies side by side: median pruner, no pruner"
