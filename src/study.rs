@@ -338,6 +338,12 @@ pub struct Study {
     pub space: Space,
     pub fixed: Params,
     pub trials: Vec<Trial>,
+    /// Trials given before the sampler's (Optuna's `enqueue_trial`): trial `n` <
+    /// `enqueued.len()` runs `enqueued[n]` instead of a draw, so a study can measure a known
+    /// configuration (the defaults, last study's best) under its own objective and start from it
+    /// (files from before this field: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub enqueued: Vec<Params>,
     /// Trials interrupted while running, to be run again first.
     #[serde(skip)]
     rerun: VecDeque<usize>,
@@ -348,7 +354,7 @@ impl Study {
     pub fn new(settings: Settings, space_file: Option<&str>) -> Result<Self, StudyError> {
         let info = settings.validate()?;
         let (space, fixed) = resolve_space(info, space_file)?;
-        Ok(Self { format: FORMAT.into(), version: VERSION, settings, space, fixed, trials: Vec::new(), rerun: VecDeque::new() })
+        Ok(Self { format: FORMAT.into(), version: VERSION, settings, space, fixed, trials: Vec::new(), enqueued: Vec::new(), rerun: VecDeque::new() })
     }
 
     pub fn info(&self) -> &'static AgentInfo {
@@ -401,20 +407,22 @@ impl Study {
         if study.trials.len() > MAX_TRIALS {
             return err(format!("the study file holds more than {MAX_TRIALS} trials"));
         }
+        if study.enqueued.len() > MAX_TRIALS {
+            return err(format!("the study file enqueues more than {MAX_TRIALS} trials"));
+        }
+        for (i, params) in study.enqueued.iter().enumerate() {
+            study.check_params(params).map_err(|what| StudyError(format!("enqueued trial {i}: {what}")))?;
+        }
         for (i, t) in study.trials.iter().enumerate() {
             let bad = |what: String| err(format!("trial {i}: {what}"));
+            if study.enqueued.get(i).is_some_and(|p| p != &t.params) {
+                return bad("its parameters are not the ones enqueued for it".into());
+            }
             if t.number != i {
                 return bad(format!("numbered {} (trials are numbered 0, 1, 2, ... in order)", t.number));
             }
-            if t.params.len() != study.space.len() {
-                return bad("its parameters are not the space's".into());
-            }
-            for d in &study.space {
-                match t.params.get(&d.name) {
-                    Some(v) if d.dist.contains(v) => {}
-                    Some(v) => return bad(format!("`{}` = {v} lies outside the space", d.name)),
-                    None => return bad(format!("has no `{}`", d.name)),
-                }
+            if let Err(what) = study.check_params(&t.params) {
+                return bad(what);
             }
             if t.intermediate.windows(2).any(|w| w[0].step >= w[1].step) || t.intermediate.iter().any(|p| !p.value.is_finite()) {
                 return bad("its intermediate values must be finite, at increasing steps".into());
@@ -432,6 +440,62 @@ impl Study {
         }
         study.rerun = study.trials.iter().filter(|t| t.state == TrialState::Running).map(|t| t.number).collect();
         Ok(study)
+    }
+
+    /// Whether `params` names each dimension of the space once, with a value inside it.
+    fn check_params(&self, params: &Params) -> Result<(), String> {
+        if params.len() != self.space.len() {
+            return Err("its parameters are not the space's".into());
+        }
+        for d in &self.space {
+            match params.get(&d.name) {
+                Some(v) if d.dist.contains(v) => {}
+                Some(v) => return Err(format!("`{}` = {v} lies outside the space", d.name)),
+                None => return Err(format!("has no `{}`", d.name)),
+            }
+        }
+        Ok(())
+    }
+
+    /// Queues a trial of `values`, a JSON object of searched parameters; those it leaves out take
+    /// the agent's defaults (`{}`: the defaults themselves). Refused for a parameter the space
+    /// does not search, a value (given or default) outside the space, and once the sampler has
+    /// drawn a trial, since the queue comes first.
+    pub fn enqueue(&mut self, values: &Value) -> Result<(), StudyError> {
+        let Some(given) = values.as_object() else {
+            return err("an enqueued trial is a JSON object of parameter values");
+        };
+        if self.trials.len() > self.enqueued.len() {
+            return err("trials can only be enqueued before the sampler's first one");
+        }
+        if self.enqueued.len() >= MAX_TRIALS {
+            return err(format!("more than {MAX_TRIALS} enqueued trials"));
+        }
+        let info = self.info();
+        let all = all_params(info);
+        for name in given.keys() {
+            lookup(&all, info, name)?;
+            if self.fixed.contains_key(name) {
+                return Err(SpaceError::new(name, "is fixed by the space, not searched: it cannot be enqueued").into());
+            }
+            if !self.space.iter().any(|d| &d.name == name) {
+                return Err(SpaceError::new(name, "is not searched by this space: it cannot be enqueued").into());
+            }
+        }
+        let defaults = (info.defaults)();
+        let mut params = Params::new();
+        for d in &self.space {
+            let (v, whose) = match given.get(&d.name) {
+                Some(v) => (v.clone(), "the enqueued value"),
+                None => (defaults.pointer(&format!("/{}", d.name.replace('.', "/"))).cloned().unwrap_or(Value::Null), "its default"),
+            };
+            if !d.dist.contains(&v) {
+                return Err(SpaceError::new(&d.name, format!("{whose} {v} lies outside the space ({})", serde_json::to_string(&d.dist).unwrap_or_default())).into());
+            }
+            params.insert(d.name.clone(), v);
+        }
+        self.enqueued.push(params);
+        Ok(())
     }
 
     pub fn to_json(&self) -> String {
@@ -487,8 +551,10 @@ impl Study {
             if number >= n_trials.min(MAX_TRIALS) {
                 return Ok(None);
             }
-            let mut rng = tune::trial_rng(self.settings.seed, number);
-            let params = self.settings.sampler.sample(&self.space, &self.trials, &mut rng);
+            let params = match self.enqueued.get(number) {
+                Some(params) => params.clone(),
+                None => self.settings.sampler.sample(&self.space, &self.trials, &mut tune::trial_rng(self.settings.seed, number)),
+            };
             self.trials.push(Trial { number, state: TrialState::Running, params, intermediate: Vec::new(), value: None, error: None });
             number
         };
@@ -571,10 +637,14 @@ impl Study {
 
     /// The complete trial with the highest objective (the first of equals).
     pub fn best(&self) -> Option<&Trial> {
-        self.trials
-            .iter()
-            .filter(|t| t.state == TrialState::Complete)
-            .fold(None, |best: Option<&Trial>, t| if best.is_none_or(|b| t.value > b.value) { Some(t) } else { best })
+        self.ranked().into_iter().next()
+    }
+
+    /// The complete trials, the highest objective first (equals in trial order).
+    pub fn ranked(&self) -> Vec<&Trial> {
+        let mut complete: Vec<&Trial> = self.trials.iter().filter(|t| t.state == TrialState::Complete).collect();
+        complete.sort_by(|a, b| b.value.partial_cmp(&a.value).unwrap_or(std::cmp::Ordering::Equal).then(a.number.cmp(&b.number)));
+        complete
     }
 
     /// The best trial's hyperparameters, as a `--config` file for `lunar train`.

@@ -108,7 +108,8 @@ const COMMANDS: &[(&str, &str, CommandFn)] = &[
     (
         "tune",
         "tune --agent NAME --trials 40 --steps 300000 --eval-every 50000 [--sampler tpe|random] [--pruner median|asha|none] \
-         [--threads 2] [--space space.json] [--seed S] [--seeds-per-trial 1] [--eval-episodes 10] [--demos d.safetensors] --out-dir tune/NAME\n  \
+         [--threads 2] [--space space.json] [--seed S] [--seeds-per-trial 1] [--eval-episodes 10] [--last-k 3] \
+         [--enqueue-defaults] [--enqueue trials.json] [--write-top K] [--timeout SECONDS] [--demos d.safetensors] --out-dir tune/NAME\n  \
          lunar tune --agent NAME [--space space.json] --print-space   (the search space as JSON; see docs/tuning.md)",
         tune,
     ),
@@ -1719,7 +1720,8 @@ fn soak_dqn_memory(steps: u64, buffer: usize, seed: u64) -> Result<(), String> {
 /// threads. `--out-dir` holds `study.json`, rewritten (through a temporary file and a rename)
 /// after every trial event, so an interrupted study resumes from it: complete, pruned and failed
 /// trials are kept and running ones run again from scratch. `best.json` is the best trial's
-/// hyperparameters, a `--config` file for `lunar train`.
+/// hyperparameters, a `--config` file for `lunar train`, rewritten whenever the best changes;
+/// `--write-top K` adds `top-1.json` .. `top-K.json` at the end.
 fn tune(mut args: Args) -> Result<(), String> {
     use lunar_lab::study::{self, Study};
     use lunar_lab::tune::{Pruner, Sampler, TrialState};
@@ -1766,13 +1768,45 @@ fn tune(mut args: Args) -> Result<(), String> {
     let threads: usize = args.parsed("threads")?.unwrap_or(1);
     let seed: u64 = args.parsed("seed")?.unwrap_or(0);
     let seeds_per_trial: usize = args.parsed("seeds-per-trial")?.unwrap_or(1);
+    let last_k: usize = args.parsed("last-k")?.unwrap_or(lunar_lab::tune::DEFAULT_LAST_K);
+    let enqueue_defaults = args.switch("enqueue-defaults")?;
+    let enqueue_path = args.take("enqueue")?;
+    let write_top: usize = args.parsed("write-top")?.unwrap_or(1);
+    // As Optuna's `optimize(timeout=...)`: no trial starts after it, the running ones finish.
+    let timeout: Option<f64> = args.parsed("timeout")?;
+    if timeout.is_some_and(|t| !(t >= 0.0 && t.is_finite())) {
+        return Err("--timeout must be a number of seconds, 0 or more".into());
+    }
     let demos = args.take("demos")?.map(|path| read_bytes(&path)).transpose()?;
     let out_dir = args.required("out-dir")?;
     args.finish()?;
     if threads == 0 {
         return Err("--threads must be at least 1".into());
     }
-    let settings = study::Settings { agent: agent.clone(), steps, eval_every, eval_episodes, last_k: lunar_lab::tune::DEFAULT_LAST_K, seed, sampler, pruner, seeds_per_trial };
+    if write_top == 0 || write_top > study::MAX_TRIALS {
+        return Err(format!("--write-top must be between 1 and {}", study::MAX_TRIALS));
+    }
+    let settings = study::Settings { agent: agent.clone(), steps, eval_every, eval_episodes, last_k, seed, sampler, pruner, seeds_per_trial };
+    // The enqueued trials as this command asks for them, checked against the space before any
+    // file is touched: a new study takes them, a resumed one must have been given the same.
+    let mut asked = Study::new(settings.clone(), space_text.as_deref()).map_err(space_error)?;
+    if enqueue_defaults {
+        asked.enqueue(&serde_json::json!({})).map_err(|e| format!("--enqueue-defaults: {e}"))?;
+    }
+    if let Some(path) = &enqueue_path {
+        let bytes = read_bytes(path)?;
+        if bytes.len() > study::MAX_FILE_BYTES {
+            return Err(format!("`{path}` is over {} bytes", study::MAX_FILE_BYTES));
+        }
+        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| format!("`{path}` is not JSON: {e}"))?;
+        let entries = match value {
+            serde_json::Value::Array(entries) => entries,
+            one => vec![one],
+        };
+        for (i, entry) in entries.iter().enumerate() {
+            asked.enqueue(entry).map_err(|e| format!("`{path}`, trial {i}: {e}"))?;
+        }
+    }
 
     let dir = std::path::Path::new(&out_dir);
     let study_path = dir.join("study.json");
@@ -1781,17 +1815,33 @@ fn tune(mut args: Args) -> Result<(), String> {
         let text = String::from_utf8(read_bytes(&shown)?).map_err(|_| format!("`{shown}` is not UTF-8 (the file is left as it is)"))?;
         let study = Study::from_json(&text, &agent).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
         study.check_same(&settings, space_text.as_deref()).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
+        if study.enqueued != asked.enqueued {
+            return Err(format!(
+                "`{shown}`: the study was run with {} enqueued trials, this command gives {} others; resume it with its own --enqueue options (the file is left as it is)",
+                study.enqueued.len(),
+                asked.enqueued.len()
+            ));
+        }
         let (complete, pruned, failed, running) = study.counts();
         println!("resuming `{shown}`: {complete} complete, {pruned} pruned, {failed} failed, {running} interrupted (run again from scratch)");
         study
     } else {
-        Study::new(settings, space_text.as_deref()).map_err(space_error)?
+        asked
     };
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create `{out_dir}`: {e}"))?;
     let save = |study: &Study| -> Result<(), String> {
         let tmp = dir.join("study.json.tmp");
         write_bytes(&tmp.display().to_string(), study.to_json().as_bytes())?;
         std::fs::rename(&tmp, &study_path).map_err(|e| format!("cannot write `{shown}`: {e}"))
+    };
+    let best_path = dir.join("best.json").display().to_string();
+    // Rewritten whenever the best changes, so a study stopped by a kill still leaves its best.
+    let save_best = |study: &Study| -> Result<(), String> {
+        let Some(config) = study.best_config() else { return Ok(()) };
+        let config = config.map_err(|e| e.to_string())?;
+        let tmp = dir.join("best.json.tmp");
+        write_bytes(&tmp.display().to_string(), serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
+        std::fs::rename(&tmp, &best_path).map_err(|e| format!("cannot write `{best_path}`: {e}"))
     };
     save(&study)?;
     let settings = study.settings.clone();
@@ -1810,6 +1860,9 @@ fn tune(mut args: Args) -> Result<(), String> {
     let worker = || -> Result<(), String> {
         loop {
             if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                return Ok(());
+            }
+            if timeout.is_some_and(|t| started.elapsed().as_secs_f64() >= t) {
                 return Ok(());
             }
             let ask = {
@@ -1836,6 +1889,9 @@ fn tune(mut args: Args) -> Result<(), String> {
             let mut st = lock();
             st.finish(ask.number, result);
             save(&st)?;
+            if st.best().is_some_and(|b| b.number == ask.number) {
+                save_best(&st)?;
+            }
             let t = &st.trials[ask.number];
             let outcome = match t.state {
                 TrialState::Complete => format!("complete  value {:>7.1}", t.value.unwrap_or(f64::NAN)),
@@ -1874,19 +1930,24 @@ fn tune(mut args: Args) -> Result<(), String> {
     let (complete, pruned, failed, running) = study.counts();
     println!("study `{shown}`: {complete} complete, {pruned} pruned, {failed} failed, {running} running ({:.0}s)", started.elapsed().as_secs_f64());
     print_importance(&study.importance(), complete);
-    match study.best_config() {
-        Some(config) => {
-            let config = config.map_err(|e| e.to_string())?;
-            let best = study.best().expect("a best config has a best trial");
-            let path = dir.join("best.json").display().to_string();
-            write_bytes(&path, serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
+    match study.best() {
+        Some(best) => {
+            save_best(&study)?;
             println!(
-                "best: trial {} with value {:.1} -> {path}\n  train it: lunar train --agent {agent} --config {path} --eval-every {eval_every} --out {agent}.safetensors",
+                "best: trial {} with value {:.1} -> {best_path}\n  train it: lunar train --agent {agent} --config {best_path} --eval-every {eval_every} --out {agent}.safetensors",
                 best.number,
                 best.value.unwrap_or(f64::NAN)
             );
         }
         None => println!("no trial completed: no best.json"),
+    }
+    if write_top > 1 {
+        for (rank, t) in study.ranked().into_iter().take(write_top).enumerate() {
+            let config = study.config_of(&t.params).map_err(|e| e.to_string())?;
+            let path = dir.join(format!("top-{}.json", rank + 1)).display().to_string();
+            write_bytes(&path, serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
+            println!("top {}: trial {} with value {:.1} -> {path}", rank + 1, t.number, t.value.unwrap_or(f64::NAN));
+        }
     }
     Ok(())
 }

@@ -15,10 +15,17 @@
 #    one, its best on 201..203, the unpruned one (skipped with --median-only), and the defaults on
 #    201..203 as well, so that tuned and default runs share their training seeds.
 #
+# 4. With --third: the third study of docs/tuning.md, against the winner's curse: the space
+#    docs/studies/ddqn-100k/space-with-defaults-anneal.json, the defaults enqueued as trial 0, the
+#    objective the last evaluation on 20 episodes, 3 seeds per trial, median pruner, two threads, no
+#    trial started after --stop-at (default 16:05 UTC, the plan's); its 3 best trained on seeds
+#    301..303, the best of them there (highest mean final evaluation) on seeds 201..203.
+#
 # --space FILE searches another space (default docs/studies/ddqn-100k/space.json; the second study
 # of docs/tuning.md: docs/studies/ddqn-100k/space-with-defaults.json).
 #
 #   tests/bench/ddqn_study.sh [--out-dir target/ddqn-study] [--no-build] [--seeds-per-trial K] [--median-only] [--space FILE]
+#                             [--third [--stop-at HH:MM]]
 # Everything is resumable: rerun after a kill and each step goes on from its files.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -26,6 +33,8 @@ out_dir="$ROOT/target/ddqn-study"
 build=1
 per_trial=1
 median_only=0
+third=0
+stop_at="16:05"
 space="$ROOT/docs/studies/ddqn-100k/space.json"
 while [ $# -gt 0 ]; do
     case "$1" in
@@ -34,7 +43,9 @@ while [ $# -gt 0 ]; do
         --seeds-per-trial) per_trial="$2"; shift 2 ;;
         --median-only) median_only=1; shift ;;
         --space) space="$2"; shift 2 ;;
-        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K --median-only --space FILE)" >&2; exit 2 ;;
+        --third) third=1; shift ;;
+        --stop-at) stop_at="$2"; shift 2 ;;
+        *) echo "ddqn_study.sh: unknown option $1 (known: --out-dir DIR --no-build --seeds-per-trial K --median-only --space FILE --third --stop-at HH:MM)" >&2; exit 2 ;;
     esac
 done
 LUNAR="${LUNAR:-$ROOT/target/release/lunar}"
@@ -52,6 +63,40 @@ best_on_fresh_seeds() { # study-dir out-dir
     echo "==> $1's best configuration on seeds 201..203"
     on_fresh_seeds "$2" --config "$1/best.json"
 }
+if [ "$third" = 1 ]; then
+    # Seconds from now to the plan's stopping time today (UTC); a resumed run gets what is left.
+    timeout=$(( $(date -u -d "$stop_at" +%s) - $(date -u +%s) ))
+    [ "$timeout" -gt 0 ] || timeout=0
+    echo "==> the third study (no trial starts after $stop_at UTC, in ${timeout}s)"
+    "$LUNAR" tune --agent ddqn --trials 40 --steps 100000 --eval-every 20000 --eval-episodes 20 --last-k 1 \
+        --enqueue-defaults --write-top 3 --timeout "$timeout" --sampler tpe --pruner median --threads 2 \
+        --seeds-per-trial 3 --seed 0 --space "$ROOT/docs/studies/ddqn-100k/space-with-defaults-anneal.json" \
+        --out-dir "$out_dir/study" >"$out_dir/study.log" 2>&1 ||
+        { echo "ddqn_study.sh: the study failed (see $out_dir/study.log)" >&2; exit 1; }
+    tail -n 8 "$out_dir/study.log"
+    best_mean=""
+    chosen=""
+    for rank in 1 2 3; do
+        config="$out_dir/study/top-$rank.json"
+        [ -f "$config" ] || continue
+        echo "==> validation: top $rank on seeds 301..303"
+        "$LUNAR" experiment --agent ddqn --config "$config" --seeds 301..303 --steps 100000 \
+            --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$out_dir/validate-top-$rank" |
+            tee "$out_dir/validate-top-$rank.log" | tail -n 4
+        mean=$(sed -n 's/^IQM of the final means .*  mean \(-\{0,1\}[0-9.]*\)  share.*/\1/p' "$out_dir/validate-top-$rank.log")
+        [ -n "$mean" ] || { echo "ddqn_study.sh: no mean in $out_dir/validate-top-$rank.log" >&2; exit 1; }
+        echo "top $rank: mean final evaluation on seeds 301..303 = $mean"
+        # Strictly higher, so that of equals the better-ranked (lower) one stays chosen.
+        if [ -z "$best_mean" ] || awk -v a="$mean" -v b="$best_mean" 'BEGIN { exit !(a > b) }'; then
+            best_mean="$mean"; chosen="$rank"
+        fi
+    done
+    [ -n "$chosen" ] || { echo "ddqn_study.sh: no complete trial to validate" >&2; exit 1; }
+    echo "==> chosen: top $chosen ($best_mean on seeds 301..303); on seeds 201..203"
+    cp "$out_dir/study/top-$chosen.json" "$out_dir/tuned.json"
+    on_fresh_seeds "$out_dir/tuned" --config "$out_dir/tuned.json"
+    exit 0
+fi
 if [ "$per_trial" != 1 ]; then
     k_study() { # pruner
         echo "==> a study of $per_trial seeds per trial, pruner $1"
