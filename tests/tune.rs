@@ -477,6 +477,56 @@ mod cli {
     }
 
     #[test]
+    fn lunar_tune_enqueues_the_defaults_writes_its_top_trials_and_stops_at_its_timeout() {
+        let dir = scratch("enqueue");
+        let run = |extra: &[&str]| {
+            let mut a = vec![
+                "tune", "--agent", "dqn", "--trials", "2", "--steps", "400", "--eval-every", "200", "--eval-episodes", "1", "--threads", "1",
+                "--space", "space.json", "--pruner", "none", "--out-dir", "study", "--last-k", "1",
+            ];
+            a.extend_from_slice(extra);
+            lunar(&dir, &a)
+        };
+        let (ok, log) = run(&["--enqueue-defaults", "--write-top", "3"]);
+        assert!(ok, "{log}");
+        let study: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("study/study.json")).unwrap()).unwrap();
+        assert_eq!(study["enqueued"].as_array().map(Vec::len), Some(1));
+        assert_eq!(study["trials"][0]["params"], study["enqueued"][0]);
+        assert_eq!(study["settings"]["last_k"], 1);
+        let values: Vec<f64> = (0..2).map(|i| study["trials"][i]["value"].as_f64().unwrap()).collect();
+        let top = if values[1] > values[0] { 1 } else { 0 };
+        let best = std::fs::read(dir.join("study/best.json")).unwrap();
+        assert_eq!(best, std::fs::read(dir.join("study/top-1.json")).unwrap(), "top 1 is the best");
+        assert!(dir.join("study/top-2.json").exists() && !dir.join("study/top-3.json").exists(), "two complete trials, two files: {log}");
+        assert!(log.contains(&format!("top 1: trial {top} ")), "{log}");
+
+        // Resumed without the queue it was run with: refused, the file kept.
+        let before = std::fs::read(dir.join("study/study.json")).unwrap();
+        let (ok, log) = run(&[]);
+        assert!(!ok && log.contains("enqueued") && log.contains("left as it is"), "{log}");
+        assert_eq!(std::fs::read(dir.join("study/study.json")).unwrap(), before);
+
+        // --timeout 0: no trial starts; a bad enqueue file names its parameter and writes nothing.
+        let fresh = scratch("timeout");
+        let (ok, log) = lunar(
+            &fresh,
+            &["tune", "--agent", "dqn", "--trials", "2", "--steps", "400", "--eval-every", "200", "--space", "space.json", "--timeout", "0", "--out-dir", "study"],
+        );
+        assert!(ok && log.contains("0 complete, 0 pruned, 0 failed, 0 running"), "{log}");
+        std::fs::write(fresh.join("trials.json"), r#"[{"train_freq": 8}, {"warp": 1}]"#).unwrap();
+        let (ok, log) = lunar(
+            &fresh,
+            &["tune", "--agent", "dqn", "--steps", "400", "--eval-every", "200", "--space", "space.json", "--enqueue", "trials.json", "--out-dir", "other"],
+        );
+        assert!(!ok && log.contains("trials.json") && log.contains("trial 1") && log.contains("warp"), "{log}");
+        assert!(!fresh.join("other").exists());
+        for bad in [["--timeout", "-1"], ["--write-top", "0"]] {
+            let (ok, log) = lunar(&fresh, &["tune", "--agent", "dqn", "--steps", "400", "--eval-every", "200", bad[0], bad[1], "--out-dir", "x"]);
+            assert!(!ok && log.contains(bad[0]), "{log}");
+        }
+    }
+
+    #[test]
     fn a_study_file_of_another_agent_or_broken_is_refused_and_kept() {
         let dir = scratch("bad");
         let (ok, log) = tune(&dir, "dqn", "1");
@@ -562,6 +612,88 @@ fn interrupted_trials_are_handed_out_again_first_from_scratch() {
     assert!(study.trials[0].intermediate.is_empty(), "its curve starts again");
     assert_eq!(study.ask(5).unwrap().unwrap().number, 2);
     assert_ne!(b.params, a.params);
+}
+
+/// Trials given before the sampler's (Optuna's `enqueue_trial`) run first, in order, and the
+/// sampler's trials after them are the ones it would have drawn anyway.
+#[wasm_bindgen_test(unsupported = test)]
+fn enqueued_trials_run_first_survive_the_study_file_and_bad_ones_are_refused() {
+    let defaults = (registry::info("dqn").unwrap().defaults)();
+    let mut study = Study::new(tiny_settings("dqn", Sampler::Random), Some(TINY_DQN)).unwrap();
+    let plain_text = study.to_json();
+    assert!(!plain_text.contains("enqueued"), "a study without enqueued trials writes the format of before");
+    study.enqueue(&json!({})).unwrap();
+    study.enqueue(&json!({"train_freq": 8})).unwrap();
+    let mut plain = Study::new(tiny_settings("dqn", Sampler::Random), Some(TINY_DQN)).unwrap();
+
+    let first = study.ask(5).unwrap().unwrap();
+    for d in &study.space {
+        assert_eq!(first.params[&d.name], defaults[d.name.as_str()], "trial 0 is the defaults: {}", d.name);
+        assert_eq!(first.config[d.name.as_str()], defaults[d.name.as_str()]);
+    }
+    let second = study.ask(5).unwrap().unwrap();
+    assert_eq!(second.params["train_freq"], json!(8));
+    assert_eq!(second.params["learning_starts"], defaults["learning_starts"], "left out: the default");
+    let third = study.ask(5).unwrap().unwrap();
+    let plain_draws: Vec<Params> = (0..3).map(|_| plain.ask(5).unwrap().unwrap().params).collect();
+    assert_eq!(third.params, plain_draws[2], "the sampler's trial 2 is the one it draws without a queue");
+    assert_eq!((first.seed, second.seed, third.seed), (7, 8, 9));
+
+    // The study file keeps the queue, and a trial edited away from its enqueued values is refused.
+    study.report(0, 200, 1.0);
+    study.finish(0, Ok(Ended::Complete));
+    let text = study.to_json();
+    let back = Study::from_json(&text, "dqn").unwrap();
+    assert_eq!((back.enqueued.clone(), back.to_json()), (study.enqueued.clone(), text.clone()));
+    let refused = |f: &dyn Fn(&mut Value)| {
+        let mut v: Value = serde_json::from_str(&text).unwrap();
+        f(&mut v);
+        Study::from_json(&v.to_string(), "dqn").unwrap_err().to_string()
+    };
+    let e = refused(&|v| v["trials"][1]["params"]["train_freq"] = json!(4));
+    assert!(e.contains("trial 1") && e.contains("enqueued for it"), "{e}");
+    let e = refused(&|v| v["enqueued"][0]["train_freq"] = json!(3));
+    assert!(e.contains("enqueued trial 0") && e.contains("outside the space"), "{e}");
+    let e = refused(&|v| v["enqueued"][1] = json!({"train_freq": 8}));
+    assert!(e.contains("enqueued trial 1") && e.contains("not the space's"), "{e}");
+
+    // Bad trials are refused with the parameter named, and the queue is left as it was.
+    let mut fresh = Study::new(tiny_settings("dqn", Sampler::Random), Some(TINY_DQN)).unwrap();
+    let cases: Vec<(Value, &[&str])> = vec![
+        (json!({"warp": 1}), &["warp", "unknown parameter"]),
+        (json!({"hidden": [32]}), &["hidden", "fixed"]),
+        (json!({"train_freq": 3}), &["train_freq", "outside the space"]),
+        (json!({"learning_starts": "soon"}), &["learning_starts", "outside the space"]),
+        (json!([1, 2]), &["JSON object"]),
+    ];
+    for (values, words) in cases {
+        let e = fresh.enqueue(&values).unwrap_err().to_string();
+        for w in words {
+            assert!(e.contains(w), "{values}: `{e}` does not say `{w}`");
+        }
+    }
+    assert!(fresh.enqueued.is_empty());
+    // A space that leaves a default out cannot enqueue the defaults without a value for it.
+    let mut narrowed = Study::new(tiny_settings("dqn", Sampler::Random), Some(r#"{"learning_starts": {"values": [100, 200]}}"#)).unwrap();
+    let e = narrowed.enqueue(&json!({})).unwrap_err().to_string();
+    assert!(e.contains("learning_starts") && e.contains("its default 0"), "{e}");
+    narrowed.enqueue(&json!({"learning_starts": 200})).unwrap();
+    // Once the sampler has drawn, the queue is closed.
+    fresh.ask(5).unwrap();
+    assert!(fresh.enqueue(&json!({})).unwrap_err().to_string().contains("before the sampler's first"));
+}
+
+#[wasm_bindgen_test(unsupported = test)]
+fn complete_trials_rank_by_objective_and_equals_by_number() {
+    let mut study = Study::new(tiny_settings("ppo", Sampler::Random), None).unwrap();
+    for (number, value) in [(0, 5.0), (1, 9.0), (2, -1.0), (3, 9.0), (4, 2.0)] {
+        study.ask(5).unwrap();
+        study.report(number, 200, value);
+        study.finish(number, Ok(if number == 4 { Ended::Pruned } else { Ended::Complete }));
+    }
+    let order: Vec<usize> = study.ranked().iter().map(|t| t.number).collect();
+    assert_eq!(order, [1, 3, 0, 2], "the pruned trial 4 is not ranked");
+    assert_eq!(study.best().map(|t| t.number), Some(1));
 }
 
 fn complete(number: usize, params: Value, value: f64) -> Trial {
