@@ -1134,6 +1134,8 @@ struct TuneView<'a> {
     space: &'a crate::tune::Space,
     fixed: &'a crate::tune::Params,
     trials: &'a [crate::tune::Trial],
+    /// The trials given before the sampler's (trial n < its length runs `enqueued[n]`).
+    enqueued: &'a [crate::tune::Params],
     /// The best complete trial's number.
     best: Option<usize>,
     complete: usize,
@@ -1199,6 +1201,13 @@ impl TuneStudy {
         Ok(())
     }
 
+    /// Queues a trial of `values` (an object of searched parameters; `{}`: the agent's defaults)
+    /// before the sampler's, as `lunar tune --enqueue` (see `study::Study::enqueue`).
+    pub fn enqueue(&mut self, values: JsValue) -> Result<(), JsError> {
+        let values: serde_json::Value = from_json(&values, "an enqueued trial")?;
+        self.inner.enqueue(&values).map_err(err)
+    }
+
     /// The running trials' workers were stopped: they run again first, from scratch.
     pub fn interrupt(&mut self) {
         self.inner.interrupt();
@@ -1213,6 +1222,7 @@ impl TuneStudy {
             space: &self.inner.space,
             fixed: &self.inner.fixed,
             trials: &self.inner.trials,
+            enqueued: &self.inner.enqueued,
             best: self.inner.best().map(|t| t.number),
             complete,
             pruned,

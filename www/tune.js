@@ -67,6 +67,8 @@ export class TunePanel {
     const workers = num('tune-workers', CORES, `Trials trained at once, one worker (one core) each; this machine has ${plural(CORES, 'core')}`);
     workers.max = String(MAX_WORKERS);
     const seed = el('input', { id: 'tune-seed', type: 'number', value: '0', min: '0', step: '1', title: 'The study\'s seed: the sampler\'s draws for trial n, and trial n trains with seeds from seed + n × (seeds per trial) on' });
+    const lastK = num('tune-last-k', this.defaults.last_k, 'The objective: the mean of a trial\'s last this many greedy evaluations (1: its final evaluation)');
+    const enqueueDefaults = el('input', { id: 'tune-enqueue-defaults', type: 'checkbox', title: 'Trial 0 trains with the agent\'s defaults (on the searched parameters), so the study measures them under its own objective and the sampler learns from them' });
     const seedsPerTrial = num('tune-seeds-per-trial', 1, 'Training seeds per trial: a trial\'s value at each evaluation is the mean of its seeds\' runs (trained one after the other in its worker), so the study judges configurations rather than one seed\'s luck');
     const sampler = el('select', { id: 'tune-sampler' });
     sampler.replaceChildren(...Object.keys(this.defaults.samplers).map((n) => new Option(n, n)));
@@ -81,9 +83,10 @@ export class TunePanel {
     const upload = el('input', { type: 'file', accept: '.json,application/json', hidden: true, id: 'tune-upload' });
     upload.onchange = () => this.uploadStudy(upload);
     r.append(
-      el('p', { className: 'hint', textContent: 'Trials train on Gymnasium\'s default environment, each in a worker of its own. The objective is the mean of a trial\'s last greedy evaluations; see docs/tuning.md.' }),
+      el('p', { className: 'hint', textContent: 'Trials train on Gymnasium\'s default environment, each in a worker of its own. The objective is the mean of a trial\'s last greedy evaluations (as many as "Objective: last" says); see docs/tuning.md.' }),
       el('div', { className: 'row' }, label('Agent', agent), label('Trials', trials), label('Steps per trial', steps), label('Evaluate every', every)),
       el('div', { className: 'row' }, label('Workers', workers), label('Seed', seed), label('Seeds per trial', seedsPerTrial), label('Sampler', sampler), label('Pruner', pruner)),
+      el('div', { className: 'row' }, label('Objective: last', lastK), label('Trial 0: the defaults', enqueueDefaults)),
       el('div', { className: 'row knobs', id: 'tune-knobs' }),
       el('details', { className: 'tune-space-box', open: true }, el('summary', { textContent: 'Search space' }),
         el('p', { className: 'hint', textContent: 'Each parameter\'s default range is the agent registry\'s: narrow or widen it, or fix the parameter. Untick values to leave them out.' }),
@@ -195,7 +198,7 @@ export class TunePanel {
       steps: number('tune-steps'),
       eval_every: number('tune-eval-every'),
       eval_episodes: this.defaults.eval_episodes,
-      last_k: this.defaults.last_k,
+      last_k: number('tune-last-k'),
       seed: number('tune-seed'),
       seeds_per_trial: number('tune-seeds-per-trial'),
       sampler: { ...this.defaults.samplers[$('tune-sampler').value], ...knobs.sampler },
@@ -220,6 +223,9 @@ export class TunePanel {
     try {
       form = this.settingsFromForm();
       candidate = new this.wasm.TuneStudy(form.settings, this.spaceFile());
+      if ($('tune-enqueue-defaults').checked) {
+        try { candidate.enqueue({}); } catch (err) { candidate.free(); throw new Error(`trial 0 cannot be the defaults: ${errorText(err)}`); }
+      }
     } catch (err) {
       this.refuse(`The study cannot start: ${errorText(err)}`);
       return null;
@@ -276,7 +282,8 @@ export class TunePanel {
   showSettings() {
     const s = this.settings;
     if (this.defaults.agents.includes(s.agent) && $('tune-agent').value !== s.agent) { $('tune-agent').value = s.agent; this.buildSpace(); }
-    for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed], ['tune-seeds-per-trial', s.seeds_per_trial]]) $(id).value = String(value);
+    for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed], ['tune-seeds-per-trial', s.seeds_per_trial], ['tune-last-k', s.last_k]]) $(id).value = String(value);
+    $('tune-enqueue-defaults').checked = this.study.view().enqueued.length > 0;
     $('tune-sampler').value = s.sampler.kind;
     $('tune-pruner').value = s.pruner.kind;
     this.buildKnobs();
@@ -558,14 +565,16 @@ export class TunePanel {
     const body = rows.map((t) => {
       const l = last(t);
       const stateText = t.state === 'pruned' && l ? `pruned at ${l.step.toLocaleString()}` : t.state === 'failed' ? `failed: ${t.error || ''}` : t.state;
+      const given = t.number < v.enqueued.length;
       const tr = el('tr', {},
-        el('td', { textContent: String(t.number) }),
+        el('td', { textContent: given ? `${t.number} (given)` : String(t.number), title: given ? 'An enqueued trial: its parameters were given, not drawn by the sampler' : '' }),
         el('td', { textContent: stateText, className: 'state' }),
         el('td', { textContent: t.value === null || t.value === undefined ? '' : fmt(t.value) }),
         el('td', { textContent: l ? `${fmt(l.value)} at ${l.step.toLocaleString()}` : '' }),
         ...names.map((n) => el('td', { textContent: numberText(t.params[n]) })));
       tr.dataset.trial = String(t.number);
       tr.dataset.state = t.state;
+      tr.dataset.given = String(given);
       tr.classList.toggle('pruned', t.state === 'pruned');
       tr.classList.toggle('best', t.number === v.best);
       return tr;

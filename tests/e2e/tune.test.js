@@ -349,7 +349,7 @@ test('a 12-trial PPO study on 2 workers prunes, draws, survives a reload mid-stu
   assert.deepEqual(errors, [], 'no console errors');
 });
 
-test('a trial whose worker goes silent fails saying so, the study goes on; Remove drops the study from the page and the browser', async () => {
+test('a trial whose worker goes silent fails saying so, the study goes on; Remove drops the study from the page and the browser; the defaults run as trial 0 when asked', async () => {
   const { page } = shared.session;
   await clearMessages(page);
   const finalStudy = await page.evaluate(() => window.lunarLab.tune.study.to_json());
@@ -366,6 +366,13 @@ test('a trial whose worker goes silent fails saying so, the study goes on; Remov
   assert.match(await page.textContent('.message.ok:last-child'), /study\.json: a study of 12 trials loaded/);
   await page.click('#tune-study [data-act="remove"]');
   await page.fill('#tune-trials', '3');
+  // This one runs the defaults as trial 0 (as `lunar tune --enqueue-defaults`) and judges the
+  // final evaluation alone. The space above left out PPO's default n_steps: refused, saying so.
+  await page.check('#tune-enqueue-defaults');
+  await page.fill('#tune-last-k', '1');
+  await clearMessages(page);
+  await refusedWithMessage(page, /trial 0 cannot be the defaults.*n_steps.*its default 1024 lies outside the space/, 'the defaults outside the space');
+  await page.check(`${dim('n_steps')} input[data-value="1024"]`);
   await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 1500; });
   await page.click('#tune-start');
   await page.waitForFunction(() => window.lunarLab.tune.active.size === 2, null, { timeout: 30000 });
@@ -376,6 +383,12 @@ test('a trial whose worker goes silent fails saying so, the study goes on; Remov
   assert.equal(v.trials[0].state, 'failed');
   assert.match(v.trials[0].error, /its worker said nothing for \d+ s/);
   assert.equal(v.trials.length, 3, 'the other trials ran');
+  assert.equal(v.settings.last_k, 1);
+  assert.equal(v.enqueued.length, 1);
+  const defaults = await page.evaluate(() => window.lunarLab.trainer.kind('ppo').defaults);
+  for (const d of v.space) assert.deepEqual(v.trials[0].params[d.name], defaults[d.name], `trial 0 trains with the default ${d.name}`);
+  assert.notDeepEqual(v.trials[1].params, v.trials[0].params, 'trial 1 is the sampler\'s');
+  assert.equal(await page.getAttribute('#tune-table tr[data-trial="0"]', 'data-given'), 'true');
   assert.ok(v.trials.slice(1).every((t) => t.state === 'complete' || t.state === 'pruned'));
   await page.waitForFunction(() => /^failed: its worker said nothing/.test(document.querySelector('#tune-table tr[data-trial="0"] .state')?.textContent), null, { timeout: 5000 });
   await page.evaluate(() => { window.lunarLab.trainer.silentWorkerMs = 60000; });
