@@ -204,6 +204,10 @@ fn work(unit: WorkUnit, n: f64) -> String {
         format!("{}M{suffix}", n / 1e6)
     } else if n >= 1e3 && (n / 1e3).fract() == 0.0 {
         format!("{}k{suffix}", n / 1e3)
+    } else if n >= 1e4 {
+        // A median between two runs' first steps at 200 need not be round (GCSL's episodes end
+        // anywhere); a tenth of a thousand is as much as a column of medians can tell.
+        format!("{:.1}k{suffix}", n / 1e3)
     } else {
         format!("{n:.0}{suffix}")
     }

@@ -472,3 +472,24 @@ fn rows_merged_into_a_report_join_it_in_place_and_say_where_they_ran() {
     let back: Report = serde_json::from_str(&serde_json::to_string(&merged).unwrap()).unwrap();
     assert_eq!(back.rows, merged.rows);
 }
+
+/// The table's "work to 200" column: round medians as 80k or 3k updates, a median between two
+/// runs' first steps at 200 (not round) to a tenth of a thousand, never as a bare count.
+#[test]
+fn the_table_writes_work_to_200_in_thousands() {
+    use lunar_lab::learning_report::{self as report, Report};
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/learning-benchmark.json")).unwrap();
+    let mut base: Report = serde_json::from_str(&text).unwrap();
+    let at = |r: &Report, name: &str| r.rows.iter().position(|x| x.name == name).unwrap();
+    let (ddqn, bc) = (at(&base, "ddqn"), at(&base, "bc"));
+    base.rows.retain(|r| r.name == "ddqn" || r.name == "bc");
+    let (ddqn, bc) = if ddqn < bc { (0, 1) } else { (1, 0) };
+    let cases = [(ddqn, 120_777.0, "120.8k ("), (ddqn, 80_000.0, "80k ("), (bc, 3_000.0, "3k updates ("), (ddqn, 1_500_000.0, "1.5M (")];
+    for (row, median, cell) in cases {
+        let mut r = base.clone();
+        r.rows[row].summary.to_200.median = Some(median);
+        let table = report::markdown(&r);
+        let line = table.lines().find(|l| l.starts_with(if row == bc { "| BC" } else { "| Double DQN" })).unwrap();
+        assert!(line.contains(cell), "{median}: `{line}` has no `{cell}`");
+    }
+}
