@@ -281,9 +281,10 @@ export class TunePanel {
   // study's sampler and pruner values.
   showSettings() {
     const s = this.settings;
+    const v = this.study.view();
     if (this.defaults.agents.includes(s.agent) && $('tune-agent').value !== s.agent) { $('tune-agent').value = s.agent; this.buildSpace(); }
     for (const [id, value] of [['tune-trials', this.meta.nTrials], ['tune-steps', s.steps], ['tune-eval-every', s.eval_every], ['tune-workers', this.meta.workers], ['tune-seed', s.seed], ['tune-seeds-per-trial', s.seeds_per_trial], ['tune-last-k', s.last_k]]) $(id).value = String(value);
-    $('tune-enqueue-defaults').checked = this.study.view().enqueued.length > 0;
+    $('tune-enqueue-defaults').checked = v.enqueued.length > 0;
     $('tune-sampler').value = s.sampler.kind;
     $('tune-pruner').value = s.pruner.kind;
     this.buildKnobs();
@@ -291,7 +292,7 @@ export class TunePanel {
       const [what, key] = input.dataset.knob.split('.');
       if (s[what][key] !== undefined) input.value = String(s[what][key]);
     }
-    this.showSpace(this.study.view());
+    this.showSpace(v);
   }
 
   // The rows show the study's space; what they cannot (a value or parameter the registry's

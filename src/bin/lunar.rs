@@ -287,6 +287,15 @@ fn read_bytes(path: &str) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))
 }
 
+/// A UTF-8 text file of at most `max` bytes, its size checked before it is read.
+fn read_text_capped(path: &str, max: usize) -> Result<String, String> {
+    let size = std::fs::metadata(path).map_err(|e| format!("cannot read `{path}`: {e}"))?.len();
+    if size > max as u64 {
+        return Err(format!("`{path}` is over {max} bytes"));
+    }
+    String::from_utf8(read_bytes(path)?).map_err(|_| format!("`{path}` is not UTF-8"))
+}
+
 /// A weights file: one of our checkpoints, or a Stable-Baselines3 zip converted into one.
 fn read_weights(path: &str) -> Result<Vec<u8>, String> {
     sb3::checkpoint_bytes(read_bytes(path)?).map_err(|e| format!("`{path}`: {e}"))
@@ -1729,16 +1738,7 @@ fn tune(mut args: Args) -> Result<(), String> {
 
     let agent = args.required("agent")?;
     let space_path = args.take("space")?;
-    let space_text = space_path
-        .as_deref()
-        .map(|path| {
-            let bytes = read_bytes(path)?;
-            if bytes.len() > study::MAX_FILE_BYTES {
-                return Err(format!("`{path}` is over {} bytes", study::MAX_FILE_BYTES));
-            }
-            String::from_utf8(bytes).map_err(|_| format!("`{path}` is not UTF-8"))
-        })
-        .transpose()?;
+    let space_text = space_path.as_deref().map(|path| read_text_capped(path, study::MAX_FILE_BYTES)).transpose()?;
     let space_error = |e: study::StudyError| match &space_path {
         Some(path) => format!("`{path}`: {e}"),
         None => e.to_string(),
@@ -1794,11 +1794,8 @@ fn tune(mut args: Args) -> Result<(), String> {
         asked.enqueue(&serde_json::json!({})).map_err(|e| format!("--enqueue-defaults: {e}"))?;
     }
     if let Some(path) = &enqueue_path {
-        let bytes = read_bytes(path)?;
-        if bytes.len() > study::MAX_FILE_BYTES {
-            return Err(format!("`{path}` is over {} bytes", study::MAX_FILE_BYTES));
-        }
-        let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| format!("`{path}` is not JSON: {e}"))?;
+        let text = read_text_capped(path, study::MAX_FILE_BYTES)?;
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("`{path}` is not JSON: {e}"))?;
         let entries = match value {
             serde_json::Value::Array(entries) => entries,
             one => vec![one],
@@ -1812,7 +1809,7 @@ fn tune(mut args: Args) -> Result<(), String> {
     let study_path = dir.join("study.json");
     let shown = study_path.display().to_string();
     let study = if study_path.exists() {
-        let text = String::from_utf8(read_bytes(&shown)?).map_err(|_| format!("`{shown}` is not UTF-8 (the file is left as it is)"))?;
+        let text = read_text_capped(&shown, study::MAX_FILE_BYTES).map_err(|e| format!("{e} (the file is left as it is)"))?;
         let study = Study::from_json(&text, &agent).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
         study.check_same(&settings, space_text.as_deref()).map_err(|e| format!("`{shown}`: {e} (the file is left as it is)"))?;
         if study.enqueued != asked.enqueued {
@@ -1829,20 +1826,15 @@ fn tune(mut args: Args) -> Result<(), String> {
         asked
     };
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create `{out_dir}`: {e}"))?;
-    let save = |study: &Study| -> Result<(), String> {
-        let tmp = dir.join("study.json.tmp");
-        write_bytes(&tmp.display().to_string(), study.to_json().as_bytes())?;
-        std::fs::rename(&tmp, &study_path).map_err(|e| format!("cannot write `{shown}`: {e}"))
+    let save = |study: &Study| write_atomically(&shown, study.to_json().as_bytes());
+    // A trial's hyperparameters as a `--config` file for `lunar train`.
+    let save_config = |study: &Study, trial: &lunar_lab::tune::Trial, path: &str| -> Result<(), String> {
+        let config = study.config_of(&trial.params).map_err(|e| e.to_string())?;
+        write_atomically(path, serde_json::to_string_pretty(&config).expect("JSON").as_bytes())
     };
     let best_path = dir.join("best.json").display().to_string();
     // Rewritten whenever the best changes, so a study stopped by a kill still leaves its best.
-    let save_best = |study: &Study| -> Result<(), String> {
-        let Some(config) = study.best_config() else { return Ok(()) };
-        let config = config.map_err(|e| e.to_string())?;
-        let tmp = dir.join("best.json.tmp");
-        write_bytes(&tmp.display().to_string(), serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
-        std::fs::rename(&tmp, &best_path).map_err(|e| format!("cannot write `{best_path}`: {e}"))
-    };
+    let save_best = |study: &Study| study.best().map_or(Ok(()), |best| save_config(study, best, &best_path));
     save(&study)?;
     let settings = study.settings.clone();
     println!(
@@ -1943,9 +1935,8 @@ fn tune(mut args: Args) -> Result<(), String> {
     }
     if write_top > 1 {
         for (rank, t) in study.ranked().into_iter().take(write_top).enumerate() {
-            let config = study.config_of(&t.params).map_err(|e| e.to_string())?;
             let path = dir.join(format!("top-{}.json", rank + 1)).display().to_string();
-            write_bytes(&path, serde_json::to_string_pretty(&config).expect("JSON").as_bytes())?;
+            save_config(&study, t, &path)?;
             println!("top {}: trial {} with value {:.1} -> {path}", rank + 1, t.number, t.value.unwrap_or(f64::NAN));
         }
     }

@@ -55,9 +55,12 @@ study() { # pruner out-dir threads seeds-per-trial
     "$LUNAR" tune --agent ddqn --trials 40 --steps 100000 --eval-every 20000 --eval-episodes 10 \
         --sampler tpe --pruner "$1" --threads "$3" --seeds-per-trial "$4" --seed 0 --space "$space" --out-dir "$2"
 }
-on_fresh_seeds() { # out-dir [--config FILE]: trained and evaluated as the learning benchmark's row
-    "$LUNAR" experiment --agent ddqn "${@:2}" --seeds 201..203 --steps 100000 \
-        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$1"
+on_seeds() { # seeds out-dir [--config FILE]: trained and evaluated as the learning benchmark's row
+    "$LUNAR" experiment --agent ddqn "${@:3}" --seeds "$1" --steps 100000 \
+        --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$2"
+}
+on_fresh_seeds() { # out-dir [--config FILE]
+    on_seeds 201..203 "$@"
 }
 best_on_fresh_seeds() { # study-dir out-dir
     echo "==> $1's best configuration on seeds 201..203"
@@ -80,8 +83,7 @@ if [ "$third" = 1 ]; then
         config="$out_dir/study/top-$rank.json"
         [ -f "$config" ] || continue
         echo "==> validation: top $rank on seeds 301..303"
-        "$LUNAR" experiment --agent ddqn --config "$config" --seeds 301..303 --steps 100000 \
-            --eval-every 20000 --eval-episodes 100 --threads 2 --out-dir "$out_dir/validate-top-$rank" |
+        on_seeds 301..303 "$out_dir/validate-top-$rank" --config "$config" |
             tee "$out_dir/validate-top-$rank.log" | tail -n 4
         mean=$(sed -n 's/^IQM of the final means .*  mean \(-\{0,1\}[0-9.]*\)  share.*/\1/p' "$out_dir/validate-top-$rank.log")
         [ -n "$mean" ] || { echo "ddqn_study.sh: no mean in $out_dir/validate-top-$rank.log" >&2; exit 1; }
